@@ -1,0 +1,1 @@
+"""sdv_control."""

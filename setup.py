@@ -1,0 +1,34 @@
+"""ament_python package `sdv`: five Python packages, one console script per node and CLI."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "sdv"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="sdv developers",
+    maintainer_email="dev@sdv.invalid",
+    description="Language-conditioned self-driving stack on ROS 2 Jazzy and PyBullet.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            # nodes (ros2 run sdv <name>)
+            "town_sim = sdv_sim.sim_node:main",
+            "expert = sdv_control.expert_node:main",
+            # CLIs
+            "sdv-demo = sdv_bench.demo:main",
+            "sdv-town-map = sdv_sim.map_cli:main",
+            "sdv-sim-bench = sdv_sim.bench:main",
+        ],
+    },
+)

@@ -106,9 +106,9 @@ class InfractionMonitor:
         self.obstacles = StaticObstacles(self.town)
 
     def collisions(self, x: float, y: float, yaw: float,
-                   npcs: list[tuple[float, float, float, float, float]]) -> list[str]:
-        """Everything the ego footprint at (x, y, yaw) overlaps."""
-        corners = obb_corners(x, y, yaw, self.length, self.width)
+                   npcs: list[tuple[float, float, float, float, float]], grow: float = 0.0) -> list[str]:
+        """Everything the ego footprint at (x, y, yaw), grown by `grow` metres, overlaps."""
+        corners = obb_corners(x, y, yaw, self.length + 2 * grow, self.width + 2 * grow)
         hits = self.obstacles.hits(corners)
         for k, (nx, ny, nyaw, nl, nw) in enumerate(npcs):
             if math.hypot(nx - x, ny - y) < (self.length + nl) / 2 + 1.0:
@@ -117,12 +117,16 @@ class InfractionMonitor:
         return hits
 
     def update(self, frame: int, t: float, x: float, y: float, yaw: float, speed: float,
-               hits: list[str], lane_id: int | None, dist: float) -> list[Event]:
+               hits: list[str], lane_id: int | None, dist: float,
+               npcs: list[tuple[float, float, float, float, float]] | None = None) -> list[Event]:
         """Events of this frame given the new pose and what it collided with."""
         ev: list[Event] = []
         c = self.counters
         c.distance_m += dist
         now = set(hits)
+        if self._touching:
+            # A car resting against what it hit is still in the same collision.
+            now |= self._touching & set(self.collisions(x, y, yaw, npcs or [], grow=0.25))
         for h in sorted(now - self._touching):
             ev.append(Event("collision", h, frame))
             if h.startswith("vehicle"):

@@ -194,8 +194,9 @@ class TownEnv:
         vp = cfg.vehicle
         self.traffic.step(cfg.dt, self.time, (prev.x, prev.y, prev.yaw, vp.length, vp.width), ego_lane)
         cand = step_vehicle(prev, s, t, b, cfg.dt, vp)
-        hits = self.monitor.collisions(cand.x, cand.y, cand.yaw, self.traffic.footprints())
-        self.state = stopped(replace(prev, wheel_angle=cand.wheel_angle)) if hits else cand
+        npcs = self.traffic.footprints()
+        hits = self.monitor.collisions(cand.x, cand.y, cand.yaw, npcs)
+        self.state = self._contact_pose(prev, cand, npcs) if hits else cand
         self.frame += 1
         self.time = self.frame * cfg.dt
         st = self.state
@@ -203,11 +204,26 @@ class TownEnv:
         fx, fy = st.x + math.cos(st.yaw) * vp.length / 2, st.y + math.sin(st.yaw) * vp.length / 2
         front_lane = self._lane_of(fx, fy, st.yaw)
         events = self.monitor.update(self.frame, self.time, st.x, st.y, st.yaw, st.speed, hits,
-                                     front_lane, dist)
+                                     front_lane, dist, npcs)
         if status != "ok":
             events.append(Event(f"{status}_control", f"{steer!r}, {throttle!r}, {brake!r}", self.frame))
         obs = self._observe(events)
         return obs, dist, False, self.frame >= cfg.max_frames, {}
+
+    def _contact_pose(self, prev: VehicleState, cand: VehicleState, npcs) -> VehicleState:
+        """The car stops where it touched: the last collision-free point between the two
+        poses (bisection), at rest. A car already overlapping stays where it was."""
+        lo, hi = 0.0, 1.0
+        dyaw = (cand.yaw - prev.yaw + math.pi) % (2 * math.pi) - math.pi
+        for _ in range(7):
+            mid = (lo + hi) / 2
+            if self.monitor.collisions(prev.x + (cand.x - prev.x) * mid, prev.y + (cand.y - prev.y) * mid,
+                                       prev.yaw + dyaw * mid, npcs):
+                hi = mid
+            else:
+                lo = mid
+        return stopped(replace(prev, x=prev.x + (cand.x - prev.x) * lo, y=prev.y + (cand.y - prev.y) * lo,
+                               yaw=prev.yaw + dyaw * lo, wheel_angle=cand.wheel_angle))
 
     def count_lockstep_timeout(self) -> None:
         self.monitor.counters.lockstep_timeouts += 1

@@ -40,7 +40,7 @@ class FamilyParams:
 
 FAMILIES: dict[str, FamilyParams] = {
     "dense": FamilyParams(
-        grid_x=(3, 4), grid_y=(3, 3), spacing=(44.0, 60.0), remove_fraction=0.18,
+        grid_x=(4, 4), grid_y=(3, 4), spacing=(42.0, 56.0), remove_fraction=0.10,
         lot_gap=(1.0, 3.5), setback=(0.8, 2.5), lot_skip=0.06, driveway_prob=0.0,
         type_weights={"house": 0.38, "building": 0.42, "garage": 0.14, "gas station": 0.06},
         speed_limits=(30, 30, 30, 40), lights_4way=1.0, lights_t=0.7),

@@ -1,0 +1,186 @@
+"""Conversions between simulator observations and standard ROS 2 messages.
+
+Message classes only (no rclpy node machinery), so they are testable without DDS and
+shared by every node that reads what the sim publishes. Images are filled from bytes,
+never from numpy arrays (element-wise assignment costs ~50 ms per frame).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import CameraInfo, Image, Imu, Joy, NavSatFix, NavSatStatus
+
+from .camera import CameraConfig
+from .sim_env import Observation
+
+MAP_FRAME = "map"
+BASE_FRAME = "base_link"
+CAMERA_FRAME = "camera_optical"
+
+
+def stamp_of(t: float) -> Time:
+    sec = int(math.floor(t))
+    return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+
+
+def stamp_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def image_msg(arr: np.ndarray, encoding: str, stamp: Time, frame_id: str = CAMERA_FRAME) -> Image:
+    arr = np.ascontiguousarray(arr)
+    msg = Image()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.height, msg.width = int(arr.shape[0]), int(arr.shape[1])
+    msg.encoding = encoding
+    msg.is_bigendian = 0
+    msg.step = int(arr.strides[0])
+    msg.data = arr.tobytes()
+    return msg
+
+
+def image_array(msg: Image) -> np.ndarray:
+    """Zero-copy view of an Image's pixels for the encodings sdv publishes."""
+    dtypes = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "mono8": (np.uint8, 1),
+              "32FC1": (np.float32, 1)}
+    if msg.encoding not in dtypes:
+        raise ValueError(f"unsupported image encoding {msg.encoding!r}; expected one of {list(dtypes)}")
+    dt, ch = dtypes[msg.encoding]
+    a = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, (bytes, memoryview)) else msg.data, dt)
+    expected = msg.height * msg.width * ch
+    if a.size != expected:
+        raise ValueError(f"image data has {a.size} values, {msg.width}x{msg.height}x{ch} needs {expected}")
+    return a.reshape(msg.height, msg.width, ch) if ch > 1 else a.reshape(msg.height, msg.width)
+
+
+def camera_info_msg(cam: CameraConfig, stamp: Time) -> CameraInfo:
+    fx, fy, cx, cy = cam.intrinsics()
+    msg = CameraInfo()
+    msg.header.stamp = stamp
+    msg.header.frame_id = CAMERA_FRAME
+    msg.height, msg.width = cam.height, cam.width
+    msg.distortion_model = "plumb_bob"
+    msg.d = [0.0] * 5
+    msg.k = [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg.p = [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return msg
+
+
+def _yaw_quat(yaw: float):
+    return 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
+
+
+def odometry_msg(obs: Observation, stamp: Time) -> Odometry:
+    """Pose in the map frame; twist in base_link (linear.x is the speed the thesis uses)."""
+    msg = Odometry()
+    msg.header.stamp = stamp
+    msg.header.frame_id = MAP_FRAME
+    msg.child_frame_id = BASE_FRAME
+    p = msg.pose.pose
+    p.position.x, p.position.y = float(obs.x), float(obs.y)
+    q = _yaw_quat(obs.yaw)
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = q
+    msg.twist.twist.linear.x = float(obs.speed)
+    msg.twist.twist.angular.z = float(obs.yaw_rate)
+    return msg
+
+
+def odometry_pose(msg: Odometry) -> tuple[float, float, float, float]:
+    """(x, y, yaw, speed) from an odometry message."""
+    p = msg.pose.pose
+    yaw = 2.0 * math.atan2(p.orientation.z, p.orientation.w)
+    return p.position.x, p.position.y, yaw, msg.twist.twist.linear.x
+
+
+def imu_msg(obs: Observation, stamp: Time) -> Imu:
+    msg = Imu()
+    msg.header.stamp = stamp
+    msg.header.frame_id = BASE_FRAME
+    q = _yaw_quat(obs.yaw)   # compass: orientation of base_link in the (ENU) map frame
+    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = q
+    msg.angular_velocity.z = float(obs.yaw_rate)
+    msg.linear_acceleration.x = float(obs.accel_long)
+    msg.linear_acceleration.y = float(obs.accel_lat)
+    msg.linear_acceleration.z = 9.81
+    return msg
+
+
+def gnss_msg(obs: Observation, stamp: Time, noise_m: float) -> NavSatFix:
+    msg = NavSatFix()
+    msg.header.stamp = stamp
+    msg.header.frame_id = BASE_FRAME
+    msg.status.status = NavSatStatus.STATUS_FIX
+    msg.status.service = NavSatStatus.SERVICE_GPS
+    msg.latitude, msg.longitude, msg.altitude = obs.gnss
+    var = max(noise_m, 0.01) ** 2
+    msg.position_covariance = [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var]
+    msg.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
+    return msg
+
+
+def _kv(**kw) -> list[KeyValue]:
+    return [KeyValue(key=k, value=str(v)) for k, v in kw.items()]
+
+
+def ground_truth_msg(obs: Observation, stamp: Time) -> DiagnosticArray:
+    """The auxiliary-head labels and the visible buildings, as named key/value groups."""
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp
+    tl, sl, ss = obs.traffic_light, obs.speed_limit_sign, obs.stop_sign
+    msg.status.append(DiagnosticStatus(name="traffic_light", values=_kv(
+        present=int(tl is not None), id=tl.id if tl else -1, state=tl.state if tl else "none",
+        distance_m=f"{tl.distance_m:.2f}" if tl else "nan")))
+    msg.status.append(DiagnosticStatus(name="speed_limit", values=_kv(
+        in_force_kmh=obs.speed_limit_kmh, sign_present=int(sl is not None),
+        sign_value_kmh=sl.value if sl else 0,
+        sign_distance_m=f"{sl.distance_m:.2f}" if sl else "nan")))
+    msg.status.append(DiagnosticStatus(name="stop_sign", values=_kv(
+        present=int(ss is not None), id=ss.id if ss else -1,
+        distance_m=f"{ss.distance_m:.2f}" if ss else "nan")))
+    msg.status.append(DiagnosticStatus(name="lane", values=_kv(
+        lane_id=obs.lane_id if obs.lane_id is not None else -1)))
+    msg.status.append(DiagnosticStatus(name="visible_buildings", values=[
+        KeyValue(key=str(v.id), value=f"{v.description};{v.pixels};{v.distance_m:.2f}")
+        for v in obs.visible_buildings]))
+    return msg
+
+
+def parse_ground_truth(msg: DiagnosticArray) -> dict[str, dict[str, str]]:
+    return {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}
+
+
+def events_msg(obs: Observation, stamp: Time, extra: dict[str, int] | None = None) -> DiagnosticArray:
+    """This frame's events (one status each) after a status with the running counters."""
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp
+    counters = dict(vars(obs.counters))
+    counters["distance_m"] = f"{counters['distance_m']:.3f}"
+    if extra:
+        counters.update(extra)
+    msg.status.append(DiagnosticStatus(level=DiagnosticStatus.OK, name="counters",
+                                       values=_kv(**counters)))
+    for ev in obs.events:
+        msg.status.append(DiagnosticStatus(level=DiagnosticStatus.WARN, name="event",
+                                           message=ev.kind, values=_kv(detail=ev.detail, frame=ev.frame)))
+    return msg
+
+
+def control_msg(steer: float, throttle: float, brake: float, stamp: Time) -> Joy:
+    """vehicle/control: axes = [steer (-1..1, + left), throttle (0..1), brake (0..1)]."""
+    msg = Joy()
+    msg.header.stamp = stamp
+    msg.header.frame_id = BASE_FRAME
+    msg.axes = [float(steer), float(throttle), float(brake)]
+    return msg
+
+
+def parse_control(msg: Joy) -> tuple[float, float, float]:
+    if len(msg.axes) < 3:
+        raise ValueError(f"vehicle/control needs axes [steer, throttle, brake], got {len(msg.axes)} axes")
+    return float(msg.axes[0]), float(msg.axes[1]), float(msg.axes[2])

@@ -1,0 +1,236 @@
+"""Node `town_sim`: the simulator on the ROS graph.
+
+It owns the clock. In lockstep mode (the default) it publishes every sensor of frame k
+stamped with the frame's sim time, waits for a vehicle/control whose header stamp equals
+that time, then steps 0.1 s; a control that does not come within `lockstep_timeout_s`
+of wall time is counted in sim/events (lockstep_timeouts) and the previous control is
+held. Until a controller has answered the first frame of an episode, the sim re-offers
+that frame (same stamp) every timeout instead of stepping, so a graph that is still
+discovering itself loses nothing; consumers de-duplicate by stamp.
+In free-running mode it steps on a wall timer with the latest control, for live driving.
+"""
+from __future__ import annotations
+
+import time
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, Imu, Joy, NavSatFix
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from . import ros_io
+from .camera import CameraConfig
+from .sim_env import EpisodeConfig, SimConfig, TownEnv
+from .town_generator import FAMILIES
+from .weather import PRESETS
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
+
+
+class TownSimNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("town_sim", **kwargs)
+        P = ParameterDescriptor
+        self.declare_parameter("town_family", "dense", P(description=f"town family: {', '.join(FAMILIES)}"))
+        self.declare_parameter("town_seed", 0, P(description="town seed (non-negative); the town is a pure function of family and seed"))
+        self.declare_parameter("episode_seed", 0, P(description="episode seed: spawn, NPCs, sensor noise"))
+        self.declare_parameter("weather", "clear_noon", P(description=f"weather preset: {', '.join(PRESETS)}"))
+        self.declare_parameter("npc_count", 0, P(description="number of NPC vehicles (0 allowed)"))
+        self.declare_parameter("spawn_lane", -1, P(description="road lane id to spawn on; -1 = random from episode_seed"))
+        self.declare_parameter("spawn_s", 0.0, P(description="metres along spawn_lane"))
+        self.declare_parameter("camera_width", 400, P(description="camera width in pixels (read at start)"))
+        self.declare_parameter("camera_height", 176, P(description="camera height in pixels (read at start)"))
+        self.declare_parameter("renderer", "tiny", P(description="tiny (CPU TinyRenderer) or egl (GPU plugin); read at start"))
+        self.declare_parameter("mode", "lockstep", P(description="lockstep: wait for the control of each frame; free: step on a wall timer"))
+        self.declare_parameter("lockstep_timeout_s", 1.0, P(description="wall seconds to wait for a frame's control before holding the last one (counted)"))
+        self.declare_parameter("real_time_factor", 1.0, P(description="free mode: sim seconds per wall second"))
+        self.declare_parameter("max_frames", 0, P(description="stop stepping after this many frames of an episode (0 = never)"))
+        self.declare_parameter("sensor_qos", "sensor_data", P(description="camera/imu/gnss QoS: sensor_data (best effort) or reliable"))
+        self.add_on_set_parameters_callback(self._check_params)
+
+        g = self.get_parameter
+        cam = CameraConfig(width=g("camera_width").value, height=g("camera_height").value)
+        self.env = TownEnv(SimConfig(camera=cam, renderer=g("renderer").value))
+        self.cam = cam
+        sensor_qos = qos_profile_sensor_data if g("sensor_qos").value != "reliable" else RELIABLE
+        self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE)
+        self.pub_rgb = self.create_publisher(Image, "camera/rgb/image_raw", sensor_qos)
+        self.pub_depth = self.create_publisher(Image, "camera/depth/image_raw", sensor_qos)
+        self.pub_sem = self.create_publisher(Image, "camera/semantic/image_raw", sensor_qos)
+        self.pub_info = self.create_publisher(CameraInfo, "camera/camera_info", sensor_qos)
+        self.pub_imu = self.create_publisher(Imu, "vehicle/imu", sensor_qos)
+        self.pub_gnss = self.create_publisher(NavSatFix, "vehicle/gnss", sensor_qos)
+        # Odometry, ground truth and events are small and every lockstep consumer needs
+        # every frame of them, so they are reliable.
+        self.pub_odom = self.create_publisher(Odometry, "vehicle/odometry", RELIABLE)
+        self.pub_gt = self.create_publisher(DiagnosticArray, "sim/ground_truth", RELIABLE)
+        self.pub_events = self.create_publisher(DiagnosticArray, "sim/events", QoSProfile(
+            depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.pub_town = self.create_publisher(String, "sim/town", LATCHED)
+        self.create_subscription(Joy, "vehicle/control", self._on_control, RELIABLE)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+
+        self._time_base = 0.0      # sim time keeps rising across episodes; /clock never jumps back
+        self._control = (0.0, 0.0, 1.0)
+        self._awaiting: int | None = None
+        self._published_wall = 0.0
+        self._bad_messages = 0
+        self._stale = 0
+        self._running = False
+        self._reset_episode()
+        mode = g("mode").value
+        if mode == "free":
+            period = self.env.config.dt / max(g("real_time_factor").value, 1e-3)
+            self.create_timer(period, self._free_step)
+        else:
+            self.create_timer(0.01, self._watchdog)
+        self.get_logger().info(f"town_sim ready: {self.env.town.name}, {mode} mode, "
+                               f"{cam.width}x{cam.height} camera")
+
+    # --- parameters and reset -------------------------------------------------------------
+    def _check_params(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name == "town_family" and p.value not in FAMILIES:
+                return SetParametersResult(successful=False, reason=f"unknown town family {p.value!r}; choose one of {', '.join(FAMILIES)}")
+            if p.name == "weather" and p.value not in PRESETS:
+                return SetParametersResult(successful=False, reason=f"unknown weather {p.value!r}; choose one of {', '.join(PRESETS)}")
+            if p.name in ("town_seed", "episode_seed", "npc_count") and (not isinstance(p.value, int) or p.value < 0):
+                return SetParametersResult(successful=False, reason=f"{p.name} must be a non-negative integer, got {p.value!r}")
+        return SetParametersResult(successful=True)
+
+    def _episode_config(self) -> EpisodeConfig:
+        g = lambda n: self.get_parameter(n).value  # noqa: E731
+        spawn = (g("spawn_lane"), g("spawn_s")) if g("spawn_lane") >= 0 else None
+        return EpisodeConfig(g("town_family"), g("town_seed"), g("episode_seed"), g("weather"),
+                             g("npc_count"), spawn)
+
+    def _reset_episode(self) -> None:
+        if self._running:
+            self._time_base += self.env.time + 1.0
+        ep = self._episode_config()
+        self.obs, _ = self.env.reset(options=ep)
+        self._control = (0.0, 0.0, 1.0)
+        self._answered = False
+        self._running = True
+        self._publish_town(ep)
+        self._publish_frame()
+
+    def _on_reset(self, request, response):
+        try:
+            self._reset_episode()
+        except ValueError as exc:
+            response.success, response.message = False, str(exc)
+            self.get_logger().error(f"reset refused: {exc}")
+            return response
+        response.success = True
+        response.message = f"episode started in {self.env.town.name} (episode seed {self._episode_config().episode_seed})"
+        return response
+
+    def _publish_town(self, ep: EpisodeConfig) -> None:
+        import json
+        info = json.loads(self.env.town.to_json())
+        info["episode"] = {"episode_seed": ep.episode_seed, "weather": ep.weather,
+                           "npc_count": ep.npc_count, "start_time": self._time_base}
+        self.pub_town.publish(String(data=json.dumps(info)))
+
+    # --- frame loop -----------------------------------------------------------------------
+    def _stamp(self):
+        return ros_io.stamp_of(self._time_base + self.obs.time)
+
+    def _publish_frame(self) -> None:
+        obs, stamp = self.obs, self._stamp()
+        self.pub_clock.publish(Clock(clock=stamp))
+        if obs.rgb is not None:
+            self.pub_rgb.publish(ros_io.image_msg(obs.rgb, "rgb8", stamp))
+            self.pub_depth.publish(ros_io.image_msg(obs.depth, "32FC1", stamp))
+            self.pub_sem.publish(ros_io.image_msg(obs.semantic, "mono8", stamp))
+            self.pub_info.publish(ros_io.camera_info_msg(self.cam, stamp))
+        self.pub_imu.publish(ros_io.imu_msg(obs, stamp))
+        self.pub_gnss.publish(ros_io.gnss_msg(obs, stamp, self.env.config.gnss_noise_m))
+        self.pub_gt.publish(ros_io.ground_truth_msg(obs, stamp))
+        self.pub_events.publish(ros_io.events_msg(
+            obs, stamp, {"bad_control_messages": self._bad_messages, "stale_controls": self._stale}))
+        self.pub_odom.publish(ros_io.odometry_msg(obs, stamp))
+        self._awaiting = ros_io.stamp_ns(stamp)
+        self._published_wall = time.monotonic()
+
+    def _done(self) -> bool:
+        mf = self.get_parameter("max_frames").value
+        return mf > 0 and self.obs.frame >= mf
+
+    def _advance(self) -> None:
+        if self._done():
+            self._awaiting = None
+            return
+        self.obs, *_ = self.env.step(*self._control)
+        self._publish_frame()
+
+    def _on_control(self, msg: Joy) -> None:
+        try:
+            control = ros_io.parse_control(msg)
+        except ValueError as exc:
+            self._bad_messages += 1
+            self.get_logger().warn(f"ignored control: {exc}", throttle_duration_sec=2.0)
+            return
+        self._control = control
+        if self.get_parameter("mode").value != "lockstep":
+            return
+        if self._awaiting is not None and ros_io.stamp_ns(msg.header.stamp) == self._awaiting:
+            self._answered = True
+            self._advance()
+        else:
+            self._stale += 1
+
+    def _watchdog(self) -> None:
+        if self._awaiting is None:
+            return
+        if time.monotonic() - self._published_wall < self.get_parameter("lockstep_timeout_s").value:
+            return
+        if not self._answered or self.count_publishers("vehicle/control") == 0:
+            # Nobody drives yet (no controller, or it has not answered any frame of this
+            # episode, e.g. still discovering us): offer the same frame again, do not step.
+            self._publish_frame()
+            return
+        self.env.count_lockstep_timeout()
+        self.get_logger().warn(f"no control for frame {self.obs.frame} within timeout; holding the last one",
+                               throttle_duration_sec=2.0)
+        self._advance()
+
+    def _free_step(self) -> None:
+        self._advance()
+
+    def destroy_node(self) -> None:
+        self.env.close()
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = TownSimNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f"town_sim: {exc}")
+        raise SystemExit(2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,137 @@
+"""town_sim over real rclpy: lockstep exchange with a test controller, reset, bad input."""
+from __future__ import annotations
+
+import json
+
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, qos_profile_sensor_data
+
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import Image, Joy
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from sdv_sim import ros_io
+from sdv_sim.sim_node import TownSimNode
+from conftest import spin_until
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Driver(Node):
+    """Answers every odometry frame with a control carrying the same stamp."""
+
+    def __init__(self, context, axes=(0.0, 0.4, 0.0)):
+        super().__init__("test_driver", context=context)
+        self.axes = list(axes)
+        self.stamps, self.gt_stamps, self.rgb_stamps, self.events = [], [], [], []
+        self.pub = self.create_publisher(Joy, "vehicle/control", RELIABLE)
+        self.create_subscription(Odometry, "vehicle/odometry", self.on_odom, RELIABLE)
+        self.create_subscription(DiagnosticArray, "sim/ground_truth",
+                                 lambda m: self.gt_stamps.append(ros_io.stamp_ns(m.header.stamp)), RELIABLE)
+        self.create_subscription(DiagnosticArray, "sim/events", self.events.append, RELIABLE)
+        self.create_subscription(Image, "camera/rgb/image_raw",
+                                 lambda m: self.rgb_stamps.append(ros_io.stamp_ns(m.header.stamp)),
+                                 qos_profile_sensor_data)
+        self.speeds = []
+
+    def on_odom(self, msg: Odometry) -> None:
+        self.stamps.append(ros_io.stamp_ns(msg.header.stamp))
+        self.speeds.append(msg.twist.twist.linear.x)
+        j = Joy()
+        j.header.stamp = msg.header.stamp
+        j.axes = self.axes
+        self.pub.publish(j)
+
+
+def _sim(context, **params):
+    over = [Parameter("camera_width", value=160), Parameter("camera_height", value=72)]
+    over += [Parameter(k, value=v) for k, v in params.items()]
+    return TownSimNode(context=context, parameter_overrides=over)
+
+
+def test_lockstep_exchange(ros_context):
+    ctx, _ = ros_context
+    sim = _sim(ctx, max_frames=30, npc_count=2)
+    drv = Driver(ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(sim)
+    ex.add_node(drv)
+    try:
+        assert spin_until(ex, lambda: sim.obs.frame >= 30, timeout=30.0)
+        spin_until(ex, lambda: len(drv.stamps) >= 31, timeout=5.0)
+        # Every frame 0..30 came once, 0.1 s apart, in order, and none timed out.
+        assert drv.stamps[-31:] == [int(k * 1e8) for k in range(31)]
+        assert sim.obs.counters.lockstep_timeouts == 0
+        assert drv.speeds[-1] > 1.0          # the controls were applied
+        assert set(drv.stamps) <= set(drv.gt_stamps) | {drv.stamps[-1]}
+        assert drv.rgb_stamps and set(drv.rgb_stamps) <= set(drv.stamps)
+        counters = {kv.key: kv.value for kv in drv.events[-1].status[0].values}
+        assert counters["lockstep_timeouts"] == "0" and float(counters["distance_m"]) > 5.0
+    finally:
+        ex.shutdown()
+        sim.destroy_node()
+        drv.destroy_node()
+
+
+def test_timeout_is_counted_and_bad_controls_do_not_kill_the_node(ros_context):
+    ctx, _ = ros_context
+    sim = _sim(ctx, lockstep_timeout_s=0.2, max_frames=5)
+    helper = Node("helper", context=ctx)
+    pub = helper.create_publisher(Joy, "vehicle/control", RELIABLE)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(sim)
+    ex.add_node(helper)
+    try:
+        bad = Joy()
+        bad.axes = [0.1]               # too few axes
+        spin_until(ex, lambda: sim.count_subscribers("vehicle/control") > 0, timeout=3.0)
+        pub.publish(bad)
+        nan = Joy()
+        nan.header.stamp = ros_io.stamp_of(0.0)
+        nan.axes = [float("nan"), 0.0, 0.0]
+        pub.publish(nan)
+        # Nobody answers frames 1..: each one times out, is counted, and the sim goes on.
+        assert spin_until(ex, lambda: sim.obs.frame >= 5, timeout=10.0)
+        assert sim._bad_messages == 1
+        assert sim.obs.counters.invalid_controls >= 1
+        assert sim.obs.counters.lockstep_timeouts >= 3
+    finally:
+        ex.shutdown()
+        sim.destroy_node()
+        helper.destroy_node()
+
+
+def test_reset_service_and_parameter_validation(ros_context):
+    ctx, _ = ros_context
+    sim = _sim(ctx)
+    client_node = Node("client", context=ctx)
+    towns: list[str] = []
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    client_node.create_subscription(String, "sim/town", lambda m: towns.append(m.data), latched)
+    cli = client_node.create_client(Trigger, "town_sim/reset")
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(sim)
+    ex.add_node(client_node)
+    try:
+        assert spin_until(ex, lambda: len(towns) >= 1, timeout=5.0)   # latched: late joiner gets it
+        assert json.loads(towns[-1])["family"] == "dense"
+        res = sim.set_parameters([Parameter("town_family", value="atlantis")])
+        assert not res[0].successful and "dense, sparse" in res[0].reason
+        sim.set_parameters([Parameter("town_family", value="sparse"), Parameter("town_seed", value=3)])
+        assert cli.wait_for_service(timeout_sec=5.0)
+        fut = cli.call_async(Trigger.Request())
+        ex.spin_until_future_complete(fut, timeout_sec=20.0)
+        assert fut.result().success, fut.result().message
+        assert spin_until(ex, lambda: json.loads(towns[-1])["family"] == "sparse", timeout=5.0)
+        assert sim.env.town.name == "sparse-3"
+        assert json.loads(towns[-1])["episode"]["start_time"] > 0.0   # the clock never runs back
+    finally:
+        ex.shutdown()
+        sim.destroy_node()
+        client_node.destroy_node()

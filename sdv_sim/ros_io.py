@@ -11,6 +11,7 @@ import math
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Pose, PoseArray
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, Imu, Joy, NavSatFix, NavSatStatus
 
@@ -184,3 +185,21 @@ def parse_control(msg: Joy) -> tuple[float, float, float]:
     if len(msg.axes) < 3:
         raise ValueError(f"vehicle/control needs axes [steer, throttle, brake], got {len(msg.axes)} axes")
     return float(msg.axes[0]), float(msg.axes[1]), float(msg.axes[2])
+
+
+def npc_poses_msg(obs: Observation, stamp: Time) -> PoseArray:
+    """Privileged NPC poses for the expert (position.z carries the NPC's speed in m/s)."""
+    msg = PoseArray()
+    msg.header.stamp = stamp
+    msg.header.frame_id = MAP_FRAME
+    for x, y, yaw, v in obs.npcs:
+        p = Pose()
+        p.position.x, p.position.y, p.position.z = float(x), float(y), float(v)
+        p.orientation.z, p.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+        msg.poses.append(p)
+    return msg
+
+
+def parse_npc_poses(msg: PoseArray) -> list[tuple[float, float, float, float]]:
+    return [(p.position.x, p.position.y, 2.0 * math.atan2(p.orientation.z, p.orientation.w),
+             p.position.z) for p in msg.poses]

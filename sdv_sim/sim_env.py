@@ -103,6 +103,7 @@ class Observation:
     speed_limit_sign: SignGT | None
     stop_sign: SignGT | None
     visible_buildings: list[VisibleBuilding]
+    npcs: list[tuple[float, float, float, float]]   # NPC (x, y, yaw, speed), privileged
     events: list[Event]
     counters: Counters
     control: tuple[float, float, float]
@@ -253,7 +254,8 @@ class TownEnv:
             accel_long=st.accel, accel_lat=st.speed * st.yaw_rate, wheel_angle=st.wheel_angle,
             gnss=self._gnss(st.x, st.y), lane_id=lane_id, speed_limit_kmh=self._limit,
             traffic_light=self._light_gt(), speed_limit_sign=self._sign_gt("speed_limit"),
-            stop_sign=self._sign_gt("stop"), visible_buildings=visible, events=events,
+            stop_sign=self._sign_gt("stop"), visible_buildings=visible,
+            npcs=[(n.x, n.y, n.yaw, n.speed) for n in self.traffic.npcs], events=events,
             counters=replace(self.monitor.counters), control=self._control,
             control_status=self._status)
 

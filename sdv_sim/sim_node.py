@@ -20,6 +20,7 @@ from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, Imu, Joy, NavSatFix
@@ -75,6 +76,7 @@ class TownSimNode(Node):
         # every frame of them, so they are reliable.
         self.pub_odom = self.create_publisher(Odometry, "vehicle/odometry", RELIABLE)
         self.pub_gt = self.create_publisher(DiagnosticArray, "sim/ground_truth", RELIABLE)
+        self.pub_npcs = self.create_publisher(PoseArray, "sim/npc_poses", RELIABLE)
         self.pub_events = self.create_publisher(DiagnosticArray, "sim/events", QoSProfile(
             depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.pub_town = self.create_publisher(String, "sim/town", LATCHED)
@@ -159,8 +161,11 @@ class TownSimNode(Node):
         self.pub_imu.publish(ros_io.imu_msg(obs, stamp))
         self.pub_gnss.publish(ros_io.gnss_msg(obs, stamp, self.env.config.gnss_noise_m))
         self.pub_gt.publish(ros_io.ground_truth_msg(obs, stamp))
+        self.pub_npcs.publish(ros_io.npc_poses_msg(obs, stamp))
         self.pub_events.publish(ros_io.events_msg(
             obs, stamp, {"bad_control_messages": self._bad_messages, "stale_controls": self._stale}))
+        # Odometry last: a controller that waits for it has the rest of the frame too
+        # (it should still match by stamp; DDS does not order different topics).
         self.pub_odom.publish(ros_io.odometry_msg(obs, stamp))
         self._awaiting = ros_io.stamp_ns(stamp)
         self._published_wall = time.monotonic()

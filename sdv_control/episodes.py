@@ -37,17 +37,25 @@ class EpisodeSpec:
 
 def sample_episode(town: Town, seed: int, n_decisions: int = 1, max_skips: int = 2,
                    min_frames: int = 50, max_frames: int = 600, dt: float = 0.1,
-                   planner: RoutePlanner | None = None, tries: int = 200) -> tuple[EpisodeSpec, Route]:
+                   planner: RoutePlanner | None = None, tries: int = 200,
+                   start: LanePosition | None = None) -> tuple[EpisodeSpec, Route]:
+    """Sample an episode; with `start`, one that begins there (the car's current place)."""
     if n_decisions not in (1, 2):
         raise ValueError(f"n_decisions must be 1 or 2, got {n_decisions}")
     planner = planner or RoutePlanner(town)
     rng = np.random.default_rng([0xE915 + n_decisions, town.seed, seed])
-    for _ in range(tries):
-        skips = int(rng.choice([0, 1, 2], p=[0.6, 0.3, 0.1])) if max_skips > 0 else 0
-        skips = min(skips, max_skips)
-        lane_id, s = town.spawn_points[int(rng.integers(len(town.spawn_points)))]
-        lane = town.lanes[lane_id]
-        s = min(s, max(lane.length - 18.0, 0.0))
+    wanted = min(int(rng.choice([0, 1, 2], p=[0.6, 0.3, 0.1])), max_skips)
+    for attempt in range(tries):
+        # Keep the drawn number of skipped junctions for a while before settling for fewer,
+        # so long-road towns still get their share of skip-junction episodes.
+        skips = max(wanted - attempt // 40, 0)
+        if start is not None:
+            lane_id, s = start.lane, start.s
+            if town.lanes[lane_id].kind != "road":
+                raise RouteError(f"episodes start on a road lane; lane {lane_id} is a junction connector")
+        else:
+            lane_id, s = town.spawn_points[int(rng.integers(len(town.spawn_points)))]
+            s = min(s, max(town.lanes[lane_id].length - 18.0, 0.0))
         lanes, decisions, n_junction = [lane_id], [], 0
         ok = True
         while len(decisions) < n_decisions:
@@ -82,7 +90,7 @@ def sample_episode(town: Town, seed: int, n_decisions: int = 1, max_skips: int =
         except RouteError:
             continue
         est = route.length / EXPECTED_SPEED / dt
-        if not (min_frames <= est <= max_frames * 0.7):
+        if not (min_frames <= est <= max_frames * 0.7) and start is None:
             continue
         spec = EpisodeSpec(town.family, town.seed, int(seed), route.start, route.goal, tuple(lanes),
                            tuple(decisions), skips)

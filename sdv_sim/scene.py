@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as pb
+from ._pybullet import pb
 
 from . import semantics as sem
 from .building_layout import Part, building_parts

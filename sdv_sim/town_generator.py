@@ -126,6 +126,30 @@ def generate_town(family: str, seed: int) -> Town:
     ys = np.concatenate([[0.0], np.cumsum(rng.uniform(*p.spacing, size=ny - 1))])
     xs, ys = np.round(xs, 1), np.round(ys, 1)
     edges = _thin_edges(nx, ny, p.remove_fraction, rng)
+    return _build(family, int(seed), p, nx, ny, xs, ys, edges, rng)
+
+
+def grid_town(nx: int, ny: int, spacing: float = 50.0, removed: tuple[tuple[int, int], ...] = (),
+              family: str = "dense", seed: int = 0) -> Town:
+    """A hand-built town: a full nx-by-ny grid of roads minus `removed` edges (node ids
+    j * nx + i). Buildings, lights and signs still follow the family's rules."""
+    p = FAMILIES[family]
+    rng = np.random.default_rng([0x6D5, nx, ny, seed])
+    xs = np.arange(nx) * float(spacing)
+    ys = np.arange(ny) * float(spacing)
+    edges = set()
+    for j in range(ny):
+        for i in range(nx):
+            if i + 1 < nx:
+                edges.add((j * nx + i, j * nx + i + 1))
+            if j + 1 < ny:
+                edges.add((j * nx + i, (j + 1) * nx + i))
+    edges -= {tuple(sorted(e)) for e in removed}
+    return _build(family, seed, p, nx, ny, xs, ys, edges, rng)
+
+
+def _build(family: str, seed: int, p: FamilyParams, nx: int, ny: int, xs: np.ndarray, ys: np.ndarray,
+           edges: set[tuple[int, int]], rng: np.random.Generator) -> Town:
 
     # --- nodes -------------------------------------------------------------------------
     arms: dict[int, list[tuple[int, int]]] = {k: [] for k in range(nx * ny)}

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# sdv: set up a virtual environment with the pinned dependencies, then do the work.
+#   ./run.sh demo    the main job: one language-conditioned drive on the shipped defaults
+#   ./run.sh test    the test suite (what CI runs)
+#   ./run.sh <cli> [args]   any console script of the package, e.g. ./run.sh sdv-sim-bench
+set -euo pipefail
+cd "$(dirname "$0")"
+VENV=${SDV_VENV:-.venv}
+if [ ! -x "$VENV/bin/python" ] || [ requirements-dev.txt -nt "$VENV/.sdv-installed" ] || [ setup.py -nt "$VENV/.sdv-installed" ]; then
+  python3 -m venv "$VENV"
+  "$VENV/bin/pip" install -q --upgrade pip
+  "$VENV/bin/pip" install -q -r requirements-dev.txt
+  "$VENV/bin/pip" install -q -e . --no-deps
+  touch "$VENV/.sdv-installed"
+fi
+export ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
+unset ROS_LOCALHOST_ONLY
+cmd=${1:-demo}
+shift || true
+case "$cmd" in
+  demo) exec "$VENV/bin/sdv-demo" "$@" ;;
+  test) exec "$VENV/bin/python" -m pytest -q -n 2 test "$@" ;;
+  *)    exec "$VENV/bin/$cmd" "$@" ;;
+esac

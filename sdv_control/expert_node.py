@@ -1,0 +1,196 @@
+"""Node `expert`: the route planner + PID expert on the ROS graph.
+
+It rebuilds the town's lane graph from sim/town (family + seed), plans a route from the
+car's first pose of each episode (to `destination_lane`/`destination_s`, or a sampled
+single- or two-decision episode), and answers every frame with a vehicle/control stamped
+like that frame. A frame is answered once its odometry, ground truth and NPC poses (all
+stamped alike) are in. It also publishes the low-level command it executes and the
+route. Without odometry it keeps running and says so.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseArray, PoseStamped
+from nav_msgs.msg import Odometry, Path
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Joy
+from std_msgs.msg import String
+
+from sdv_sim import ros_io
+from sdv_sim.town_generator import generate_town
+
+from .behaviour import BEHAVIOURS
+from .episodes import sample_episode
+from .expert import Expert, WorldView
+from .noise import SteeringNoise
+from .route_planner import LanePosition, RouteError, RoutePlanner
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class ExpertNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("expert", **kwargs)
+        P = ParameterDescriptor
+        self.declare_parameter("behaviour", "normal", P(description=f"driving style: {', '.join(BEHAVIOURS)}"))
+        self.declare_parameter("noise", False, P(description="inject triangular steering noise (the label stays clean)"))
+        self.declare_parameter("route_seed", 0, P(description="seed of the sampled episode when no destination is given"))
+        self.declare_parameter("decisions", 1, P(description="instructed junction decisions of a sampled episode (1 or 2)"))
+        self.declare_parameter("destination_lane", -1, P(description="destination lane id; -1 samples an episode"))
+        self.declare_parameter("destination_s", 0.0, P(description="metres along destination_lane"))
+        self.declare_parameter("odometry_timeout_s", 2.0, P(description="warn when odometry is silent this long"))
+        self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
+        self.pub_command = self.create_publisher(DiagnosticArray, "expert/command", RELIABLE)
+        self.pub_route = self.create_publisher(Path, "expert/route", LATCHED)
+        self.create_subscription(String, "sim/town", self._on_town, LATCHED)
+        self.create_subscription(Odometry, "vehicle/odometry", self._on_odom, RELIABLE)
+        self.create_subscription(DiagnosticArray, "sim/ground_truth", self._on_gt, RELIABLE)
+        self.create_subscription(PoseArray, "sim/npc_poses", self._on_npcs, RELIABLE)
+        self.create_timer(0.5, self._check_alive)
+        self.town = None
+        self.expert: Expert | None = None
+        self.route = None
+        self.done = False
+        self._start_time = 0.0
+        self._frames: dict[int, dict] = {}
+        self._last_odom = time.monotonic()
+        self._episode_key = None
+        self.last_error: str | None = None
+
+    # --- inputs ---------------------------------------------------------------------------
+    def _on_town(self, msg: String) -> None:
+        try:
+            info = json.loads(msg.data)
+            key = (info["family"], info["seed"], info["episode"]["start_time"])
+        except (ValueError, KeyError, TypeError) as exc:
+            self.get_logger().error(f"malformed sim/town message ignored: {exc}")
+            return
+        if self.town is None or (self.town.family, self.town.seed) != key[:2]:
+            self.town = generate_town(info["family"], info["seed"])
+        self._start_time = float(info["episode"]["start_time"])
+        self._episode_key = key
+        self.expert, self.route, self.done, self.last_error = None, None, False, None
+        self._frames.clear()
+        self.get_logger().info(f"new episode in {self.town.name}")
+
+    def _part(self, stamp, name, value) -> None:
+        k = ros_io.stamp_ns(stamp)
+        self._frames.setdefault(k, {})[name] = value
+        frame = self._frames[k]
+        if {"odom", "gt", "npcs"} <= frame.keys():
+            del self._frames[k]
+            for old in [s for s in self._frames if s < k]:
+                del self._frames[old]   # frames that will never complete
+            self._answer(k, frame)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self._last_odom = time.monotonic()
+        self._part(msg.header.stamp, "odom", msg)
+
+    def _on_gt(self, msg: DiagnosticArray) -> None:
+        self._part(msg.header.stamp, "gt", ros_io.parse_ground_truth(msg))
+
+    def _on_npcs(self, msg: PoseArray) -> None:
+        self._part(msg.header.stamp, "npcs", ros_io.parse_npc_poses(msg))
+
+    def _check_alive(self) -> None:
+        silent = time.monotonic() - self._last_odom
+        if silent > self.get_parameter("odometry_timeout_s").value:
+            self.get_logger().warn(f"no vehicle/odometry for {silent:.1f} s; waiting",
+                                   throttle_duration_sec=5.0)
+
+    # --- planning and control -------------------------------------------------------------
+    def _plan(self, x: float, y: float, yaw: float) -> None:
+        g = lambda n: self.get_parameter(n).value  # noqa: E731
+        planner = RoutePlanner(self.town)
+        start = planner.locate(x, y, yaw)
+        if g("destination_lane") >= 0:
+            route = planner.plan(start, LanePosition(g("destination_lane"), g("destination_s")))
+        else:
+            _, route = sample_episode(self.town, g("route_seed"), n_decisions=g("decisions"), start=start)
+        rng = np.random.default_rng([0x401, self.town.seed, g("route_seed")])
+        self.expert = Expert(self.town, route, g("behaviour"), SteeringNoise(rng, enabled=g("noise")))
+        self.route = route
+        path = Path()
+        path.header.frame_id = ros_io.MAP_FRAME
+        path.header.stamp = self.get_clock().now().to_msg()
+        for (px, py), cmd in zip(route.waypoints, route.commands):
+            ps = PoseStamped()
+            ps.header.frame_id = ros_io.MAP_FRAME
+            ps.pose.position.x, ps.pose.position.y = float(px), float(py)
+            ps.pose.position.z = float(int(cmd))   # the low-level command id of the waypoint
+            path.poses.append(ps)
+        self.pub_route.publish(path)
+        cmds = [j.command.name for j in route.junctions]
+        self.get_logger().info(f"route planned: {route.length:.0f} m through {cmds}")
+
+    def _answer(self, stamp_ns: int, frame: dict) -> None:
+        stamp = frame["odom"].header.stamp
+        if self.town is None:
+            self._publish_control(stamp, (0.0, 0.0, 1.0))
+            return
+        x, y, yaw, speed = ros_io.odometry_pose(frame["odom"])
+        if self.expert is None and self.last_error is None:
+            try:
+                self._plan(x, y, yaw)
+            except (RouteError, ValueError) as exc:
+                self.last_error = str(exc)
+                self.get_logger().error(f"cannot plan: {exc}; holding the brake")
+        if self.expert is None:
+            self._publish_control(stamp, (0.0, 0.0, 1.0))
+            return
+        gt = frame["gt"]
+        tl, ss = gt.get("traffic_light", {}), gt.get("stop_sign", {})
+        t = stamp_ns * 1e-9 - self._start_time
+        w = WorldView(t, x, y, yaw, speed,
+                      tl.get("state") if tl.get("present") == "1" else None,
+                      float(tl["distance_m"]) if tl.get("present") == "1" else None,
+                      int(ss["id"]) if ss.get("present") == "1" else None,
+                      float(ss["distance_m"]) if ss.get("present") == "1" else None,
+                      tuple(frame["npcs"]))
+        out = self.expert.step(w)
+        if out.done and not self.done:
+            self.done = True
+            self.get_logger().info("destination reached")
+        control = (0.0, 0.0, 1.0) if self.done else out.executed
+        self._publish_control(stamp, control)
+        msg = DiagnosticArray()
+        msg.header.stamp = stamp
+        kv = lambda **k: [KeyValue(key=a, value=str(b)) for a, b in k.items()]  # noqa: E731
+        msg.status.append(DiagnosticStatus(name="low_level_command", message=out.command.name, values=kv(
+            id=int(out.command), steer=f"{out.steer:.5f}", throttle=f"{out.throttle:.5f}",
+            brake=f"{out.brake:.5f}", target_speed=f"{out.target_speed:.3f}", reason=out.reason,
+            remaining_m=f"{out.remaining_m:.2f}", done=int(self.done),
+            noise_active=int(bool(self.expert.noise and self.expert.noise.active)))))
+        self.pub_command.publish(msg)
+
+    def _publish_control(self, stamp, control) -> None:
+        self.pub_control.publish(ros_io.control_msg(*control, stamp))
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ExpertNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -29,6 +29,7 @@ setup(
             "sdv-demo = sdv_bench.demo:main",
             "sdv-town-map = sdv_sim.map_cli:main",
             "sdv-sim-bench = sdv_sim.bench:main",
+            "sdv-expert-bench = sdv_control.bench:main",
         ],
     },
 )

@@ -81,6 +81,8 @@ def sample_episode(town: Town, seed: int, n_decisions: int = 1, max_skips: int =
             n_junction += 1
         if not ok:
             continue
+        if len(set(lanes)) != len(lanes):
+            continue   # a loop round a block: the shortest route would not be this one
         exit_lane = town.lanes[lanes[-1]]
         if exit_lane.length < 14.0:
             continue

@@ -226,6 +226,16 @@ class TownEnv:
         return stopped(replace(prev, x=prev.x + (cand.x - prev.x) * lo, y=prev.y + (cand.y - prev.y) * lo,
                                yaw=prev.yaw + dyaw * lo, wheel_angle=cand.wheel_angle))
 
+    def peek(self, x: float, y: float, yaw: float) -> Observation:
+        """What the car would observe standing at (x, y, yaw) now, without stepping or
+        changing the episode (used to choose landmarks from the driver's view)."""
+        saved = self.state
+        self.state = VehicleState(x, y, yaw)
+        try:
+            return self._observe([])
+        finally:
+            self.state = saved
+
     def count_lockstep_timeout(self) -> None:
         self.monitor.counters.lockstep_timeouts += 1
 

@@ -9,10 +9,13 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),
+    package_data={"sdv_language": ["checkpoints/*.pt", "checkpoints/*.md"]},
+    include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*")),
+        ("share/" + package_name + "/checkpoints", glob("sdv_language/checkpoints/*.pt")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
@@ -25,11 +28,14 @@ setup(
             # nodes (ros2 run sdv <name>)
             "town_sim = sdv_sim.sim_node:main",
             "expert = sdv_control.expert_node:main",
+            "instruction_encoder = sdv_language.encoder_node:main",
             # CLIs
             "sdv-demo = sdv_bench.demo:main",
             "sdv-town-map = sdv_sim.map_cli:main",
             "sdv-sim-bench = sdv_sim.bench:main",
             "sdv-expert-bench = sdv_control.bench:main",
+            "sdv-say = sdv_language.say_cli:main",
+            "sdv-train-instruction-classifier = sdv_language.classifier:main",
         ],
     },
 )

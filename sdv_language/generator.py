@@ -68,7 +68,7 @@ class InstructionGenerator:
         raise RuntimeError("phrasing split leaves no wording")  # pragma: no cover
 
     def _step(self, rng, d: DecisionContext, first: bool) -> tuple[str, str, bool]:
-        """(text, kind, heldout?) for one decision."""
+        """(text, kind, heldout?) for one decision; kind building/skip names d.landmark."""
         w = self.words
         counted = d.junctions_ahead > 1
         use_simple = not counted and (d.landmark is None or rng.random() < self.simple_fraction)
@@ -101,12 +101,14 @@ class InstructionGenerator:
     def generate(self, decisions: list[DecisionContext], rng: np.random.Generator) -> Instruction:
         if not 1 <= len(decisions) <= 2:
             raise ValueError("an instruction covers one or two decisions")
-        parts, kinds, held = [], [], False
+        parts, kinds, held, named = [], [], False, []
         for k, d in enumerate(decisions):
             text, kind, h = self._step(rng, d, first=(k == 0))
             parts.append(text)
             kinds.append(kind)
             held |= h
+            if kind in ("building", "skip") and d.landmark_id is not None:
+                named.append(d.landmark_id)
         if len(parts) == 2:
             then = self._pick(rng, self.words.then)
             held |= then in HELDOUT_THEN
@@ -115,5 +117,4 @@ class InstructionGenerator:
         else:
             text, kind = parts[0], kinds[0]
         return Instruction(text, tuple(d.command for d in decisions), tuple(d.junction_index for d in decisions),
-                           kind, tuple(d.landmark_id for d in decisions if d.landmark_id is not None and
-                                       d.landmark is not None), held, tuple(parts))
+                           kind, tuple(named), held, tuple(parts))

@@ -29,7 +29,7 @@ ACTIONS: dict[C, tuple[str, ...]] = {
 HELDOUT_ACTIONS: dict[C, tuple[str, ...]] = {
     C.LEFT: ("hang a left", "go left"),
     C.RIGHT: ("hang a right", "go right"),
-    C.STRAIGHT: ("continue straight", "go straight ahead"),
+    C.STRAIGHT: ("continue straight", "go straight ahead", "carry on ahead", "go through"),
 }
 PREPOSITIONS = ("at", "from")
 HELDOUT_PREPOSITIONS = ("by",)
@@ -48,7 +48,7 @@ HELDOUT_TEMPLATES: tuple[str, ...] = (
 )
 STRAIGHT_ON_STREET = "{action} on this street"          # Table 5.3, simple STRAIGHT only
 ORDINALS = ("first", "second", "third")
-ORDINAL_TEMPLATES: tuple[str, ...] = ("take the {ordinal} {side}", "{ordinal_turn} at the {ordinal} {junction}")
+ORDINAL_TEMPLATES: tuple[str, ...] = ("take the {ordinal} {side}",)
 HELDOUT_ORDINAL_TEMPLATES: tuple[str, ...] = ("make the {ordinal} {side}",)
 SIDES = {C.LEFT: "left", C.RIGHT: "right"}
 JUNCTION_NOUNS = ("intersection", "junction")

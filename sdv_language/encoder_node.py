@@ -1,0 +1,97 @@
+"""Node `instruction_encoder`: instruction text in, 128-d embedding out (latched).
+
+Subscribes raw to instruction/text so that even bytes that are not UTF-8 reach the
+validator and get a clear reason instead of failing inside deserialisation. On bad
+input it publishes the reason on instruction/status, logs it, and leaves the previous
+instruction (embedding and normalised text) in force.
+"""
+from __future__ import annotations
+
+import json
+import struct
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
+
+from .classifier import DEFAULT_CHECKPOINT
+from .encoder import EncoderCheckpointError, embed_text, load
+from .tokenizer import InstructionError, normalize
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TEXT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def string_from_cdr(raw: bytes) -> bytes:
+    """The payload bytes of a serialized std_msgs/String (CDR: 4-byte encapsulation,
+    uint32 length including the NUL, bytes, NUL), without decoding them."""
+    if len(raw) < 8:
+        raise InstructionError("instruction message is truncated")
+    little = raw[1] == 1
+    (n,) = struct.unpack("<I" if little else ">I", raw[4:8])
+    data = raw[8:8 + n]
+    if len(data) != n:
+        raise InstructionError("instruction message is truncated")
+    return data[:-1] if data.endswith(b"\x00") else data
+
+
+class InstructionEncoderNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("instruction_encoder", **kwargs)
+        self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT,
+                               ParameterDescriptor(description="instruction encoder checkpoint (.pt)"))
+        path = self.get_parameter("checkpoint").value
+        self.encoder, self.vocab, _ = load(path)
+        self.pub_embedding = self.create_publisher(Float32MultiArray, "instruction/embedding", LATCHED)
+        self.pub_text = self.create_publisher(String, "instruction/normalized", LATCHED)
+        self.pub_status = self.create_publisher(String, "instruction/status", QoSProfile(
+            depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.create_subscription(String, "instruction/text", self._on_text, TEXT_QOS, raw=True)
+        self.current: str | None = None
+        self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, {path})")
+
+    def _on_text(self, raw: bytes) -> None:
+        try:
+            payload = string_from_cdr(bytes(raw))
+            text = normalize(payload)
+            emb = embed_text(self.encoder, self.vocab, payload)
+        except InstructionError as exc:
+            keep = f"; keeping {self.current!r}" if self.current else ""
+            self.get_logger().warn(f"instruction rejected: {exc}{keep}")
+            self.pub_status.publish(String(data=json.dumps({"ok": False, "reason": str(exc),
+                                                            "current": self.current})))
+            return
+        unknown = self.vocab.unknown(text.split())
+        msg = Float32MultiArray()
+        msg.layout.dim = [MultiArrayDimension(label="embedding", size=len(emb), stride=len(emb))]
+        msg.data = emb.astype("float32").tolist()
+        self.pub_embedding.publish(msg)
+        self.pub_text.publish(String(data=text))
+        self.current = text
+        status = {"ok": True, "text": text, "unknown_words": unknown}
+        self.pub_status.publish(String(data=json.dumps(status)))
+        self.get_logger().info(f"instruction: {text!r}" + (f" (unknown words: {unknown})" if unknown else ""))
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = InstructionEncoderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except EncoderCheckpointError as exc:
+        print(f"instruction_encoder: {exc}")
+        raise SystemExit(2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,79 @@
+"""sdv-say: tell the running car what to do.
+
+    sdv-say "take a left at the gas station"     # one shot
+    sdv-say -i                                   # a prompt; every line is sent
+
+Publishes on instruction/text (reliable, transient local, so an encoder that starts
+later still gets the last one) and prints what the instruction_encoder answers on
+instruction/status (accepted, or the reason it was rejected).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+LATCH = None
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sdv-say", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("text", nargs="*", help="the instruction (omit with -i)")
+    ap.add_argument("-i", "--interactive", action="store_true", help="prompt for instructions until EOF")
+    ap.add_argument("--wait", type=float, default=3.0, help="seconds to wait for the encoder's answer")
+    a = ap.parse_args(argv)
+    if not a.text and not a.interactive:
+        ap.error("give an instruction or -i")
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    rclpy.init()
+    node = Node("sdv_say")
+    pub = node.create_publisher(String, "instruction/text", QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    answers: list[dict] = []
+    node.create_subscription(String, "instruction/status", lambda m: answers.append(json.loads(m.data)),
+                             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+
+    def send(text: str) -> bool:
+        deadline = time.monotonic() + a.wait
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        answers.clear()
+        pub.publish(String(data=text))
+        while not answers and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        if not answers:
+            print("sent; no instruction_encoder answered (is the graph running?)")
+            return True
+        ans = answers[-1]
+        if ans.get("ok"):
+            extra = f" (unknown words: {', '.join(ans['unknown_words'])})" if ans.get("unknown_words") else ""
+            print(f"accepted: {ans['text']!r}{extra}")
+            return True
+        print(f"rejected: {ans['reason']}; still following {ans.get('current')!r}", file=sys.stderr)
+        return False
+
+    ok = True
+    try:
+        if a.interactive:
+            print("instruction> ", end="", flush=True)
+            for line in sys.stdin:
+                if line.strip():
+                    send(line.rstrip("\n"))
+                print("instruction> ", end="", flush=True)
+            print()
+        else:
+            ok = send(" ".join(a.text))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,97 @@
+"""instruction_encoder over real rclpy: embeddings latched, bad input keeps the previous."""
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float32MultiArray, String
+
+from sdv_language.encoder_node import InstructionEncoderNode
+from conftest import spin_until
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TEXT = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def test_encoder_node_answers_and_keeps_previous_on_bad_input(ros_context):
+    ctx, _ = ros_context
+    node = InstructionEncoderNode(context=ctx)
+    client = Node("operator", context=ctx)
+    pub = client.create_publisher(String, "instruction/text", TEXT)
+    status: list[dict] = []
+    client.create_subscription(String, "instruction/status", lambda m: status.append(json.loads(m.data)),
+                               QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(client)
+    try:
+        spin_until(ex, lambda: pub.get_subscription_count() > 0, timeout=5.0)
+        pub.publish(String(data="From the small grey gallery house, turn left!"))
+        assert spin_until(ex, lambda: len(status) >= 1, timeout=5.0)
+        assert status[-1]["ok"] and status[-1]["text"] == "from the small grey gallery house turn left"
+        # A late subscriber still gets the embedding and the text (latched).
+        late = Node("late_policy", context=ctx)
+        got_emb, got_text = [], []
+        late.create_subscription(Float32MultiArray, "instruction/embedding", got_emb.append, LATCHED)
+        late.create_subscription(String, "instruction/normalized", got_text.append, LATCHED)
+        ex.add_node(late)
+        assert spin_until(ex, lambda: got_emb and got_text, timeout=5.0)
+        first = np.array(got_emb[-1].data)
+        assert first.shape == (128,) and np.isfinite(first).all()
+        # Bad inputs: each is answered with a reason, the previous instruction stays.
+        bad_cdr = b"\x00\x01\x00\x00" + struct.pack("<I", 9) + b"turn \xff\xfe\xfd\x00"
+        for bad in ("   ", "turn left at the blue castle", "qwerty asdf"):
+            pub.publish(String(data=bad))
+        pub.publish(bad_cdr)
+        assert spin_until(ex, lambda: len(status) >= 5, timeout=5.0)
+        reasons = [s["reason"] for s in status[1:5]]
+        assert not any(s["ok"] for s in status[1:5])
+        assert any("empty" in r for r in reasons) and any("building type" in r for r in reasons)
+        assert any("no known word" in r for r in reasons) and any("UTF-8" in r for r in reasons)
+        assert all(s["current"] == "from the small grey gallery house turn left" for s in status[1:5])
+        assert node.current == "from the small grey gallery house turn left"
+        pub.publish(String(data="take a right at the next junction"))
+        assert spin_until(ex, lambda: len(got_emb) >= 2, timeout=5.0)
+        second = np.array(got_emb[-1].data)
+        assert np.linalg.norm(second - first) > 0.1
+        late.destroy_node()
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        client.destroy_node()
+
+
+def test_say_cli_reaches_the_encoder(ros_context):
+    import os
+    import subprocess
+    import sys
+    import threading
+    exe = os.path.join(os.path.dirname(sys.executable), "sdv-say")
+    if not os.path.exists(exe):
+        import pytest
+        pytest.skip("package not pip-installed in this environment")
+    ctx, dom = ros_context
+    node = InstructionEncoderNode(context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    stop = threading.Event()
+    t = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05) for _ in iter(stop.is_set, True)])
+    t.start()
+    try:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+        ok = subprocess.run([exe, "--wait", "8", "take a left at the gas station"], capture_output=True,
+                            text=True, timeout=60, env=env)
+        assert ok.returncode == 0 and "accepted: 'take a left at the gas station'" in ok.stdout, ok.stdout + ok.stderr
+        bad = subprocess.run([exe, "--wait", "8", "turn left at the blue castle"], capture_output=True,
+                             text=True, timeout=60, env=env)
+        assert bad.returncode == 1 and "names no building type" in bad.stderr
+        assert node.current == "take a left at the gas station"
+    finally:
+        stop.set()
+        t.join()
+        ex.shutdown()
+        node.destroy_node()

@@ -1,0 +1,154 @@
+"""Writing episodes into ROS 2 bags with `rosbags`, and the CDR details both sides need.
+
+A bag is written under `<out>/.partial/<name>/` and renamed to `<out>/<name>/` only
+when complete (os.rename is atomic), so an interrupted run never leaves a half bag that
+looks whole. Messages arrive serialized and are written as they came, except camera
+images, which are re-encoded as sensor_msgs/CompressedImage on `<topic>/compressed`
+(PNG, lossless: RGB as is, class ids as 8-bit, depth as 16-bit millimetres with 65535
+for sky / beyond 65.5 m), as image_transport would name them.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import struct
+from pathlib import Path
+
+import cv2
+import numpy as np
+from rosbags.rosbag2 import Writer
+from rosbags.rosbag2.enums import StoragePlugin
+from rosbags.typesys import Stores, get_typestore
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+EPISODE_FILE = "episode.json"
+PARTIAL_DIR = ".partial"
+DEPTH_FORMAT = "16UC1; png; depth_mm"
+
+# The topics sdv records, with their types; images are stored compressed.
+RECORDED_TOPICS: dict[str, str] = {
+    "camera/rgb/image_raw": "sensor_msgs/msg/Image",
+    "camera/depth/image_raw": "sensor_msgs/msg/Image",
+    "camera/semantic/image_raw": "sensor_msgs/msg/Image",
+    "camera/camera_info": "sensor_msgs/msg/CameraInfo",
+    "vehicle/odometry": "nav_msgs/msg/Odometry",
+    "vehicle/imu": "sensor_msgs/msg/Imu",
+    "vehicle/gnss": "sensor_msgs/msg/NavSatFix",
+    "vehicle/control": "sensor_msgs/msg/Joy",
+    "sim/ground_truth": "diagnostic_msgs/msg/DiagnosticArray",
+    "sim/events": "diagnostic_msgs/msg/DiagnosticArray",
+    "expert/command": "diagnostic_msgs/msg/DiagnosticArray",
+    "instruction/text": "std_msgs/msg/String",
+    "sim/town": "std_msgs/msg/String",
+}
+IMAGE_TOPICS = ("camera/rgb/image_raw", "camera/depth/image_raw", "camera/semantic/image_raw")
+PER_FRAME_TOPICS = ("camera/rgb/image_raw", "camera/depth/image_raw", "camera/semantic/image_raw",
+                    "vehicle/odometry", "sim/ground_truth", "expert/command")
+
+
+def stored_topic(topic: str, compress: bool) -> str:
+    return topic.replace("/image_raw", "/compressed") if compress and topic in IMAGE_TOPICS else topic
+
+
+def header_stamp_ns(raw: bytes) -> int:
+    """Stamp of a serialized message whose first field is a std_msgs/Header."""
+    little = raw[1] == 1
+    sec, nsec = struct.unpack("<iI" if little else ">iI", bytes(raw[4:12]))
+    return sec * 1_000_000_000 + nsec
+
+
+def compress_image(raw: bytes) -> bytes:
+    """Serialized sensor_msgs/Image to serialized sensor_msgs/CompressedImage (PNG)."""
+    img = TYPESTORE.deserialize_cdr(bytes(raw), "sensor_msgs/msg/Image")
+    h, w, enc = img.height, img.width, img.encoding
+    data = np.asarray(img.data, np.uint8)
+    if enc == "rgb8":
+        arr = cv2.cvtColor(data.reshape(h, w, 3), cv2.COLOR_RGB2BGR)
+        fmt = "rgb8; png compressed bgr8"
+    elif enc == "mono8":
+        arr, fmt = data.reshape(h, w), "mono8; png compressed mono8"
+    elif enc == "32FC1":
+        d = data.view(np.float32).reshape(h, w)
+        arr = np.where(np.isfinite(d) & (d < 65.5), np.round(d * 1000.0), 65535).astype(np.uint16)
+        fmt = DEPTH_FORMAT
+    else:
+        raise ValueError(f"cannot compress image encoding {enc!r}")
+    ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise ValueError("PNG encoding failed")
+    Msg = TYPESTORE.types["sensor_msgs/msg/CompressedImage"]
+    msg = Msg(header=img.header, format=fmt, data=np.frombuffer(buf.tobytes(), np.uint8))
+    return bytes(TYPESTORE.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage"))
+
+
+def decompress_image(msg) -> np.ndarray:
+    """A deserialized CompressedImage back to RGB (H,W,3) uint8, ids (H,W) uint8 or depth (H,W) float32 m."""
+    buf = np.asarray(msg.data, np.uint8)
+    arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    if arr is None:
+        raise ValueError(f"cannot decode compressed image ({msg.format})")
+    if msg.format.startswith("rgb8"):
+        return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
+    if msg.format == DEPTH_FORMAT:
+        d = arr.astype(np.float32) / 1000.0
+        d[arr == 65535] = np.inf
+        return d
+    return arr
+
+
+class EpisodeBagWriter:
+    """One episode, one bag; complete only after `finish`."""
+
+    def __init__(self, out_dir: str, name: str, storage: str = "mcap", compress_images: bool = True):
+        if storage not in ("mcap", "sqlite3"):
+            raise ValueError(f"unknown bag storage {storage!r}; choose mcap or sqlite3")
+        self.out_dir, self.name, self.compress = Path(out_dir), name, compress_images
+        self.final = self.out_dir / name
+        self.partial = self.out_dir / PARTIAL_DIR / name
+        if self.final.exists():
+            raise FileExistsError(f"bag {self.final} already exists")
+        self.partial.parent.mkdir(parents=True, exist_ok=True)
+        if self.partial.exists():
+            shutil.rmtree(self.partial)
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        self.writer = Writer(self.partial, version=9, storage_plugin=plugin)
+        self.writer.open()
+        self.connections: dict[str, object] = {}
+        self.counts: dict[str, int] = {}
+        self.bytes = 0
+
+    def write(self, topic: str, raw: bytes, t_ns: int | None = None) -> None:
+        msgtype = RECORDED_TOPICS.get(topic)
+        if msgtype is None:
+            raise KeyError(f"topic {topic} is not recordable")
+        raw = bytes(raw)
+        if t_ns is None:
+            t_ns = header_stamp_ns(raw)
+        if self.compress and topic in IMAGE_TOPICS:
+            raw, msgtype = compress_image(raw), "sensor_msgs/msg/CompressedImage"
+        name = stored_topic(topic, self.compress)
+        if name not in self.connections:
+            self.connections[name] = self.writer.add_connection(name, msgtype, typestore=TYPESTORE)
+        self.writer.write(self.connections[name], int(t_ns), raw)
+        self.counts[name] = self.counts.get(name, 0) + 1
+        self.bytes += len(raw)
+
+    def finish(self, metadata: dict) -> Path:
+        self.writer.set_custom_data("sdv_episode", json.dumps(metadata))
+        self.writer.close()
+        with open(self.partial / EPISODE_FILE, "w") as f:
+            json.dump(metadata, f, indent=1)
+        os.rename(self.partial, self.final)
+        return self.final
+
+    def abort(self) -> None:
+        try:
+            self.writer.close()
+        except Exception:  # noqa: BLE001 - the bag is being thrown away
+            pass
+        shutil.rmtree(self.partial, ignore_errors=True)
+
+
+def bag_size(path: Path) -> int:
+    return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())

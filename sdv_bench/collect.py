@@ -1,0 +1,354 @@
+"""sdv-collect: expert demonstrations recorded as ROS 2 bags, one per episode.
+
+Each worker process runs the real graph in lockstep (town_sim, expert and recorder as
+nodes in one process, as ros2/demos composition, on its own ROS domain) and drives the
+episodes handed to it; the instruction for each episode is generated from the route and
+the landmarks the driver camera sees, and published on instruction/text so the bag has
+it. An episode's bag appears only when the episode is complete and clean (destination
+reached, no collision, no red-light or stop-sign run); rejected episodes leave a marker
+so a resumed run does not redo them. Re-running the same command resumes: complete
+bags are kept and skipped, half-written ones are discarded and redone.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import queue
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .bag_io import EPISODE_FILE, PARTIAL_DIR, bag_size
+
+REJECTED_DIR = ".rejected"
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    name: str
+    family: str
+    town_seed: int
+    episode_seed: int
+    weather: str
+    npcs: int
+    noise: bool
+    decisions: int
+    behaviour: str = "normal"
+
+
+def parse_range(text: str) -> list[int]:
+    """'0-9' or '0,3,5' or '2' to a list of ints."""
+    out: list[int] = []
+    for part in text.split(","):
+        if "-" in part:
+            a, b = part.split("-")
+            out += list(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    if not out or min(out) < 0:
+        raise ValueError(f"bad seed range {text!r}; use e.g. 0-9 or 0,3,5")
+    return out
+
+
+def plan_episodes(families: list[str], town_seeds: list[int], per_family: int, seed: int = 0,
+                  weathers: tuple[str, ...] = ("clear_noon", "cloudy_noon", "wet_noon", "clear_sunset"),
+                  npc_range: tuple[int, int] = (0, 10), noise_fraction: float = 0.2,
+                  two_step_fraction: float = 0.1) -> list[EpisodePlan]:
+    """The episode list: a pure function of the arguments (so a resumed run agrees)."""
+    plans = []
+    for fam in families:
+        for k in range(per_family):
+            rng = np.random.default_rng([0xC011, seed, list(("dense", "sparse")).index(fam) if fam in ("dense", "sparse") else 9, k])
+            ts = town_seeds[k % len(town_seeds)]
+            ep = seed * 100_000 + k
+            plans.append(EpisodePlan(
+                f"{fam}-t{ts:04d}-e{ep:06d}", fam, ts, ep, weathers[int(rng.integers(len(weathers)))],
+                int(rng.integers(npc_range[0], npc_range[1] + 1)), bool(rng.random() < noise_fraction),
+                2 if rng.random() < two_step_fraction else 1))
+    return plans
+
+
+class CollectionWorker:
+    """The node graph of one worker, reused across its episodes."""
+
+    def __init__(self, out_dir: str, domain_id: int, width: int = 200, height: int = 88,
+                 storage: str = "mcap", max_frames: int = 1200):
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from std_msgs.msg import String
+
+        from sdv_control.expert_node import ExpertNode
+        from sdv_sim import ros_io
+        from sdv_sim.sim_node import TownSimNode
+
+        from .recorder_node import RecorderNode
+        self.out_dir, self.max_frames = out_dir, max_frames
+        self.P, self.String, self.ros_io = Parameter, String, ros_io
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        P = Parameter
+        self.sim = TownSimNode(context=self.ctx, parameter_overrides=[
+            P("camera_width", value=width), P("camera_height", value=height), P("sensor_qos", value="reliable")])
+        self.expert = ExpertNode(context=self.ctx)
+        self.recorder = RecorderNode(context=self.ctx, parameter_overrides=[
+            P("output_dir", value=out_dir), P("storage", value=storage), P("sensor_qos", value="reliable"),
+            P("use_sim_time", value=True)])
+        self.io = Node("collector", context=self.ctx)
+        self.pub_instruction = self.io.create_publisher(String, "instruction/text", QoSProfile(
+            depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.commands: dict[int, str] = {}
+        self.io.create_subscription(DiagnosticArray, "expert/command", self._on_command,
+                                    QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        for n in (self.sim, self.expert, self.recorder, self.io):
+            self.ex.add_node(n)
+        self._towns: dict = {}
+
+    def _on_command(self, msg) -> None:
+        self.commands[self.ros_io.stamp_ns(msg.header.stamp)] = msg.status[0].message
+
+    def _spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.01)
+
+    def run(self, plan: EpisodePlan) -> dict:
+        from sdv_control.episodes import sample_episode
+        from sdv_language.episode_instruction import instruct
+        from sdv_language.generator import InstructionGenerator
+        from sdv_sim.town_generator import generate_town
+        P = self.P
+        key = (plan.family, plan.town_seed)
+        if key not in self._towns:
+            self._towns[key] = generate_town(*key)
+        town = self._towns[key]
+        spec, route = sample_episode(town, plan.episode_seed, n_decisions=plan.decisions)
+        self.sim.set_parameters([
+            P("town_family", value=plan.family), P("town_seed", value=plan.town_seed),
+            P("episode_seed", value=plan.episode_seed), P("weather", value=plan.weather),
+            P("npc_count", value=plan.npcs), P("spawn_lane", value=spec.start.lane),
+            P("spawn_s", value=float(spec.start.s)), P("max_frames", value=0)])
+        self.expert.set_parameters([
+            P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
+            P("noise", value=plan.noise), P("behaviour", value=plan.behaviour),
+            P("route_seed", value=plan.episode_seed)])
+        self.commands.clear()
+        self.recorder.start(plan.name)
+        t0 = time.perf_counter()
+        self.sim._reset_episode()
+        env = self.sim.env
+        gen = InstructionGenerator("train", 0)
+        ins = instruct(env, route, spec, gen, np.random.default_rng([0x1257, plan.episode_seed]))
+        self.pub_instruction.publish(self.String(data=ins.text))
+        # The expert starts the episode when it gets the new sim/town (latched).
+        deadline = time.monotonic() + 10.0
+        while (self.expert._episode_key is None or self.expert._episode_key[2] != self.sim._time_base) \
+                and time.monotonic() < deadline:
+            self.ex.spin_once(timeout_sec=0.01)
+        while not self.expert.done and self.sim.obs.frame < self.max_frames and not self.expert.last_error:
+            self.ex.spin_once(timeout_sec=0.1)
+        # Freeze the sim (no more frames), let the last messages land, then close the bag.
+        self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
+        self._spin_for(0.15)
+        c = self.sim.obs.counters
+        clean = (self.expert.done and c.collisions_vehicle == 0 and c.collisions_static == 0
+                 and c.red_light_runs == 0 and c.stop_sign_runs == 0)
+        wall = time.perf_counter() - t0
+        stamps = sorted(self.commands)
+        meta = {
+            "name": plan.name, "plan": asdict(plan),
+            "town": {"family": plan.family, "seed": plan.town_seed},
+            "weather": plan.weather, "npcs": plan.npcs, "noise": plan.noise, "behaviour": plan.behaviour,
+            "camera": [self.sim.cam.width, self.sim.cam.height],
+            "route": {"start": [spec.start.lane, spec.start.s], "goal": [spec.goal.lane, spec.goal.s],
+                      "lanes": list(spec.lanes), "skipped": spec.skipped,
+                      "junction_commands": [j.command.name for j in route.junctions],
+                      "waypoints": np.round(route.waypoints, 2).tolist(),
+                      "commands": [c_.name for c_ in route.commands]},
+            "instruction": {"text": ins.text, "kind": ins.kind, "commands": [c_.name for c_ in ins.commands],
+                            "junction_indices": list(ins.junction_indices), "landmarks": list(ins.landmarks),
+                            "heldout_wording": ins.heldout_wording},
+            "low_level_commands": [self.commands[s] for s in stamps],
+            "frames": self.sim.obs.frame + 1,
+            "outcome": {"reached": self.expert.done, "clean": clean, "counters": vars(c),
+                        "error": self.expert.last_error},
+            "wall_s": wall,
+        }
+        if clean:
+            path = self.recorder.finish(meta)
+            return {"name": plan.name, "status": "ok", "frames": meta["frames"], "path": str(path),
+                    "bytes": bag_size(path), "wall_s": wall}
+        self.recorder.abort()
+        rej = Path(self.out_dir) / REJECTED_DIR
+        rej.mkdir(parents=True, exist_ok=True)
+        with open(rej / f"{plan.name}.json", "w") as f:
+            json.dump(meta, f)
+        return {"name": plan.name, "status": "rejected", "frames": meta["frames"], "wall_s": wall,
+                "why": meta["outcome"]}
+
+    def close(self) -> None:
+        import rclpy
+        self.ex.shutdown()
+        for n in (self.sim, self.expert, self.recorder, self.io):
+            n.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def _worker_main(index: int, args: dict, tasks, results) -> None:
+    worker = CollectionWorker(args["out"], args["domain_base"] + index, args["width"], args["height"],
+                              args["storage"], args["max_frames"])
+    try:
+        while True:
+            item = tasks.get()
+            if item is None:
+                break
+            plan = EpisodePlan(**item)
+            try:
+                results.put(worker.run(plan))
+            except OSError as exc:
+                worker.recorder.abort()
+                results.put({"name": plan.name, "status": "error", "frames": 0, "why": f"disk: {exc}"})
+                break
+            except Exception as exc:  # noqa: BLE001 - report and go on with the next episode
+                worker.recorder.abort()
+                results.put({"name": plan.name, "status": "error", "frames": 0, "why": repr(exc)})
+    finally:
+        worker.close()
+
+
+def existing(out: Path) -> set[str]:
+    """Names of complete bags and rejected episodes; half-written bags are removed."""
+    done = set()
+    if not out.exists():
+        return done
+    shutil.rmtree(out / PARTIAL_DIR, ignore_errors=True)
+    for p in out.iterdir():
+        if p.is_dir() and (p / EPISODE_FILE).exists():
+            done.add(p.name)
+    rej = out / REJECTED_DIR
+    if rej.exists():
+        done |= {p.stem for p in rej.glob("*.json")}
+    return done
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sdv-collect", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="bags/collection")
+    ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
+    ap.add_argument("--town-seeds", default="0-9", help="training towns, e.g. 0-9")
+    ap.add_argument("--episodes-per-family", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the episode list")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--noise-fraction", type=float, default=0.2)
+    ap.add_argument("--two-step-fraction", type=float, default=0.1)
+    ap.add_argument("--npcs", default="0-10", help="NPC count range")
+    ap.add_argument("--weathers", nargs="+", default=None, help="default: the training weathers")
+    ap.add_argument("--width", type=int, default=200)
+    ap.add_argument("--height", type=int, default=88)
+    ap.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"))
+    ap.add_argument("--max-frames", type=int, default=1200)
+    ap.add_argument("--disk-budget-gb", type=float, default=20.0)
+    ap.add_argument("--domain-base", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "60")))
+    a = ap.parse_args(argv)
+    from sdv_sim.town_generator import FAMILIES
+    from sdv_sim.weather import PRESETS, TRAIN_WEATHERS
+    try:
+        for f in a.families:
+            if f not in FAMILIES:
+                raise ValueError(f"unknown town family {f!r}; choose one of {', '.join(FAMILIES)}")
+        weathers = tuple(a.weathers or TRAIN_WEATHERS)
+        for w in weathers:
+            if w not in PRESETS:
+                raise ValueError(f"unknown weather {w!r}; choose one of {', '.join(PRESETS)}")
+        npc = parse_range(a.npcs)
+        plans = plan_episodes(a.families, parse_range(a.town_seeds), a.episodes_per_family, a.seed, weathers,
+                              (min(npc), max(npc)), a.noise_fraction, a.two_step_fraction)
+    except ValueError as exc:
+        print(f"sdv-collect: {exc}", file=sys.stderr)
+        return 2
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    done = existing(out)
+    todo = [p for p in plans if p.name not in done]
+    print(f"{len(plans)} episodes planned, {len(plans) - len(todo)} already done, {len(todo)} to collect "
+          f"with {a.workers} worker(s) into {out}")
+    if not todo:
+        return 0
+    from tqdm import tqdm
+    ctx = mp.get_context("spawn")
+    tasks, results = ctx.Queue(), ctx.Queue()
+    for p in todo:
+        tasks.put(asdict(p))
+    for _ in range(a.workers):
+        tasks.put(None)
+    args = {"out": str(out), "domain_base": a.domain_base, "width": a.width, "height": a.height,
+            "storage": a.storage, "max_frames": a.max_frames}
+    procs = [ctx.Process(target=_worker_main, args=(i, args, tasks, results), daemon=True) for i in range(a.workers)]
+    for p in procs:
+        p.start()
+    frames = ok = rejected = errors = ok_frames = 0
+    nbytes = 0
+    t0 = time.perf_counter()
+    budget = a.disk_budget_gb * 1e9
+    bar = tqdm(total=len(todo), unit="ep", desc="collect")
+    finished = 0
+    stop_reason = None
+    try:
+        while finished < len(todo):
+            try:
+                r = results.get(timeout=1.0)
+            except queue.Empty:
+                if not any(p.is_alive() for p in procs):
+                    stop_reason = "all workers exited"
+                    break
+                continue
+            finished += 1
+            frames += r["frames"]
+            if r["status"] == "ok":
+                ok += 1
+                nbytes += r["bytes"]
+                ok_frames += r["frames"]
+            elif r["status"] == "rejected":
+                rejected += 1
+            else:
+                errors += 1
+                tqdm.write(f"episode {r['name']} failed: {r['why']}")
+            bar.update(1)
+            el = time.perf_counter() - t0
+            bar.set_postfix(fps=f"{frames / el:.0f}", ok=ok, rejected=rejected,
+                            MB=f"{nbytes / 1e6:.0f}")
+            if bag_size(out) > budget:
+                stop_reason = f"disk budget of {a.disk_budget_gb} GB reached"
+                break
+    except KeyboardInterrupt:
+        stop_reason = "interrupted"
+    finally:
+        bar.close()
+        for p in procs:
+            if stop_reason:
+                p.terminate()
+            p.join(timeout=10)
+    el = time.perf_counter() - t0
+    summary = {"episodes_ok": ok, "rejected": rejected, "errors": errors, "frames": frames,
+               "wall_s": round(el, 1), "frames_per_s": round(frames / el, 1) if el else 0.0,
+               "bytes_per_frame": round(nbytes / ok_frames) if ok_frames else None,
+               "bag_bytes": nbytes, "workers": a.workers, "stopped": stop_reason}
+    print(json.dumps(summary))
+    return 0 if not stop_reason or stop_reason.startswith("disk") else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

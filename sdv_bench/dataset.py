@@ -1,0 +1,205 @@
+"""The training dataset: a torch Dataset over a folder of episode bags.
+
+Each frame's messages are matched by header stamp (camera images, odometry, ground
+truth and the expert's command must all be there; re-offered duplicates of a stamp
+count once). Decoding PNG frames out of MCAP is far slower than a training step, so the
+first use of a bag decodes it once into a cache of memory-mapped .npy arrays under
+`<root>/.cache/` (keyed by the bag file's size and mtime; the bags stay the dataset).
+A bag that cannot be read is reported with its path and the reason and skipped;
+nothing else is lost. Splits follow the town seed (sdv_sim.splits).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from sdv_sim.splits import split_of
+
+from .bag_io import EPISODE_FILE, decompress_image
+
+log = logging.getLogger("sdv.dataset")
+CACHE_VERSION = 2
+LIGHT_STATES = {"none": 0, "red": 1, "yellow": 2, "green": 3}
+LABEL_FIELDS = ("stamp_ns", "speed", "steer", "throttle", "brake", "exec_steer", "exec_throttle", "exec_brake",
+                "command", "tl_present", "tl_state", "tl_distance", "sl_present", "sl_value", "speed_limit",
+                "stop_present", "noise_active")
+
+
+class BagError(Exception):
+    pass
+
+
+def _kv(status) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def _fnum(v: str) -> float:
+    try:
+        return float(v)
+    except ValueError:
+        return float("nan")
+
+
+def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """All complete frames of one bag: arrays and episode metadata."""
+    from rosbags.highlevel import AnyReader
+    meta_path = bag / EPISODE_FILE
+    if not meta_path.exists():
+        raise BagError("no episode.json (not a complete sdv episode bag)")
+    meta = json.loads(meta_path.read_text())
+    frames: dict[int, dict] = {}
+    instruction = meta.get("instruction", {}).get("text", "")
+    try:
+        with AnyReader([bag]) as reader:
+            for conn, t, raw in reader.messages():
+                topic = conn.topic
+                if topic == "instruction/text":
+                    instruction = reader.deserialize(raw, conn.msgtype).data
+                    continue
+                if topic not in ("camera/rgb/compressed", "camera/depth/compressed", "camera/semantic/compressed",
+                                 "vehicle/odometry", "sim/ground_truth", "expert/command", "vehicle/control"):
+                    continue
+                msg = reader.deserialize(raw, conn.msgtype)
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                f = frames.setdefault(stamp, {})
+                if topic.endswith("/compressed"):
+                    f[topic.split("/")[1]] = decompress_image(msg)
+                elif topic == "vehicle/odometry":
+                    f["speed"] = msg.twist.twist.linear.x
+                elif topic == "vehicle/control":
+                    f["exec"] = tuple(float(a) for a in msg.axes[:3])
+                elif topic == "sim/ground_truth":
+                    f["gt"] = {s.name: _kv(s) for s in msg.status}
+                else:
+                    f["cmd"] = _kv(msg.status[0])
+    except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds on damaged files
+        raise BagError(f"{type(exc).__name__}: {exc}") from None
+    need = ("rgb", "depth", "semantic", "speed", "gt", "cmd")
+    stamps = sorted(s for s, f in frames.items() if all(k in f for k in need))
+    if not stamps:
+        raise BagError("no complete frame (camera, odometry, ground truth and expert command with one stamp)")
+    rgb = np.stack([frames[s]["rgb"] for s in stamps])
+    sem = np.stack([frames[s]["semantic"] for s in stamps])
+    depth = np.stack([frames[s]["depth"] for s in stamps]).astype(np.float16)
+    lab = {k: [] for k in LABEL_FIELDS}
+    for s in stamps:
+        f = frames[s]
+        tl, sl, ss, cmd = f["gt"]["traffic_light"], f["gt"]["speed_limit"], f["gt"]["stop_sign"], f["cmd"]
+        ex = f.get("exec", (np.nan, np.nan, np.nan))
+        for k, v in (("stamp_ns", s), ("speed", f["speed"]), ("steer", _fnum(cmd["steer"])),
+                     ("throttle", _fnum(cmd["throttle"])), ("brake", _fnum(cmd["brake"])),
+                     ("exec_steer", ex[0]), ("exec_throttle", ex[1]), ("exec_brake", ex[2]),
+                     ("command", int(cmd["id"])), ("tl_present", int(tl["present"])),
+                     ("tl_state", LIGHT_STATES.get(tl["state"], 0)), ("tl_distance", _fnum(tl["distance_m"])),
+                     ("sl_present", int(sl["sign_present"])), ("sl_value", int(sl["sign_value_kmh"])),
+                     ("speed_limit", int(sl["in_force_kmh"])), ("stop_present", int(ss["present"])),
+                     ("noise_active", int(cmd.get("noise_active", "0")))):
+            lab[k].append(v)
+    arrays = {"rgb": rgb, "semantic": sem, "depth": depth}
+    arrays.update({k: np.asarray(v) for k, v in lab.items()})
+    meta["instruction_text"] = instruction
+    return arrays, meta
+
+
+@dataclass
+class _Episode:
+    name: str
+    meta: dict
+    n: int
+    arrays: dict[str, np.ndarray]
+
+
+class BagDataset(Dataset):
+    """Frames of every readable episode bag under `root` (optionally one split).
+
+    An item is a dict: rgb (3, H, W) uint8, semantic (H, W) int64, depth (H, W) float32
+    metres (inf = far), the scalar labels of LABEL_FIELDS, and instruction (str), episode
+    (str), frame (int).
+    """
+
+    def __init__(self, root: str | Path, split: str | None = None, families: list[str] | None = None,
+                 cache_dir: str | Path | None = None, progress: bool = False):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"dataset folder {self.root} does not exist")
+        self.cache = Path(cache_dir) if cache_dir else self.root / ".cache"
+        self.skipped: list[tuple[str, str]] = []
+        self.episodes: list[_Episode] = []
+        bags = sorted(p for p in self.root.iterdir() if p.is_dir() and not p.name.startswith("."))
+        it = bags
+        if progress:
+            from tqdm import tqdm
+            it = tqdm(bags, desc="index", unit="bag")
+        for bag in it:
+            try:
+                meta = json.loads((bag / EPISODE_FILE).read_text())
+            except (OSError, ValueError) as exc:
+                self._skip(bag, f"unreadable episode.json: {exc}")
+                continue
+            town = meta.get("town", {})
+            if split is not None and split_of(int(town.get("seed", -1))) != split:
+                continue
+            if families is not None and town.get("family") not in families:
+                continue
+            try:
+                arrays, meta = self._cached(bag)
+            except BagError as exc:
+                self._skip(bag, str(exc))
+                continue
+            self.episodes.append(_Episode(bag.name, meta, len(arrays["stamp_ns"]), arrays))
+        self.offsets = np.cumsum([0] + [e.n for e in self.episodes])
+
+    def _skip(self, bag: Path, reason: str) -> None:
+        log.warning("skipping bag %s: %s", bag, reason)
+        self.skipped.append((str(bag), reason))
+
+    def _cached(self, bag: Path) -> tuple[dict[str, np.ndarray], dict]:
+        files = sorted(p for p in bag.iterdir() if p.suffix in (".mcap", ".db3"))
+        if not files:
+            raise BagError("no .mcap or .db3 file in the bag folder")
+        key = {"v": CACHE_VERSION, "files": [[p.name, p.stat().st_size, p.stat().st_mtime_ns] for p in files]}
+        cdir = self.cache / bag.name
+        kfile = cdir / "key.json"
+        if kfile.exists() and json.loads(kfile.read_text()) == key:
+            meta = json.loads((cdir / "meta.json").read_text())
+            arrays = {p.stem: np.load(p, mmap_mode="r") for p in cdir.glob("*.npy")}
+            return arrays, meta
+        arrays, meta = decode_bag(bag)
+        tmp = self.cache / f".{bag.name}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        for k, v in arrays.items():
+            np.save(tmp / f"{k}.npy", v)
+        (tmp / "meta.json").write_text(json.dumps(meta))
+        (tmp / "key.json").write_text(json.dumps(key))
+        shutil.rmtree(cdir, ignore_errors=True)
+        tmp.rename(cdir)
+        return {p.stem: np.load(p, mmap_mode="r") for p in cdir.glob("*.npy")}, meta
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def locate(self, i: int) -> tuple[_Episode, int]:
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        e = int(np.searchsorted(self.offsets, i, side="right") - 1)
+        return self.episodes[e], int(i - self.offsets[e])
+
+    def __getitem__(self, i: int) -> dict:
+        ep, k = self.locate(i)
+        a = ep.arrays
+        item = {"rgb": torch.from_numpy(np.ascontiguousarray(a["rgb"][k].transpose(2, 0, 1))),
+                "semantic": torch.from_numpy(a["semantic"][k].astype(np.int64)),
+                "depth": torch.from_numpy(a["depth"][k].astype(np.float32)),
+                "instruction": ep.meta.get("instruction_text", ""), "episode": ep.name, "frame": k}
+        for f in LABEL_FIELDS:
+            v = a[f][k]
+            item[f] = torch.tensor(float(v) if f not in ("stamp_ns",) else int(v))
+        return item

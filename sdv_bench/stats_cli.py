@@ -1,0 +1,108 @@
+"""sdv-dataset-stats: what a folder of episode bags holds.
+
+Frames per low-level command per town family (thesis Table 5.4), instruction counts by
+kind (simple, building, skip-junction, ordinal, two-step), episode lengths, weathers and
+the share of noisy episodes, from each bag's episode.json. With --check, every bag is
+also opened with rosbags' own reader and each per-frame topic's message count is
+compared with the bag's frame count.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .bag_io import EPISODE_FILE, PER_FRAME_TOPICS, stored_topic
+
+COMMANDS = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
+
+
+def check_bag(bag: Path) -> list[str]:
+    """Problems found when rosbags reads the bag; [] when every per-frame count matches."""
+    from rosbags.highlevel import AnyReader
+    meta = json.loads((bag / EPISODE_FILE).read_text())
+    problems = []
+    try:
+        with AnyReader([bag]) as r:
+            counts = Counter()
+            stamps = defaultdict(set)
+            for c, _, raw in r.messages():
+                counts[c.topic] += 1
+                if c.topic in ("vehicle/odometry",):
+                    m = r.deserialize(raw, c.msgtype)
+                    stamps[c.topic].add((m.header.stamp.sec, m.header.stamp.nanosec))
+    except Exception as exc:  # noqa: BLE001
+        return [f"rosbags cannot read it: {exc}"]
+    frames = meta["frames"]
+    unique = len(stamps["vehicle/odometry"])
+    if unique != frames:
+        problems.append(f"{unique} distinct odometry stamps, episode.json says {frames} frames")
+    for t in PER_FRAME_TOPICS:
+        name = stored_topic(t, True)
+        if counts[name] < frames:
+            problems.append(f"{name}: {counts[name]} messages for {frames} frames")
+    return problems
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sdv-dataset-stats", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("root", help="folder of episode bags")
+    ap.add_argument("--check", action="store_true", help="read every bag with rosbags and check counts")
+    ap.add_argument("--json", help="also write the figures here")
+    a = ap.parse_args(argv)
+    root = Path(a.root)
+    if not root.is_dir():
+        print(f"sdv-dataset-stats: {root} is not a folder", file=sys.stderr)
+        return 2
+    fam_cmd: dict[str, Counter] = defaultdict(Counter)
+    kinds: dict[str, Counter] = defaultdict(Counter)
+    lengths: dict[str, list[int]] = defaultdict(list)
+    weathers: dict[str, Counter] = defaultdict(Counter)
+    noisy: dict[str, int] = Counter()
+    bad = []
+    for bag in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        try:
+            m = json.loads((bag / EPISODE_FILE).read_text())
+        except (OSError, ValueError) as exc:
+            bad.append((bag.name, f"episode.json: {exc}"))
+            continue
+        fam = m["town"]["family"]
+        fam_cmd[fam].update(m["low_level_commands"])
+        kinds[fam][m["instruction"]["kind"]] += 1
+        lengths[fam].append(m["frames"])
+        weathers[fam][m["weather"]] += 1
+        noisy[fam] += bool(m["noise"])
+        if a.check:
+            for p in check_bag(bag):
+                bad.append((bag.name, p))
+    report = {}
+    print(f"{'family':8} {'episodes':>8} " + " ".join(f"{c:>12}" for c in COMMANDS) + f" {'frames':>9}")
+    for fam in sorted(fam_cmd):
+        tot = sum(fam_cmd[fam].values())
+        row = " ".join(f"{fam_cmd[fam][c]:>7} {100 * fam_cmd[fam][c] / tot:3.0f}%" for c in COMMANDS)
+        print(f"{fam:8} {len(lengths[fam]):>8} {row} {tot:>9}")
+    for fam in sorted(fam_cmd):
+        L = np.array(lengths[fam])
+        print(f"\n{fam}: episode length mean {L.mean():.0f} frames (min {L.min()}, median {np.median(L):.0f}, "
+              f"max {L.max()}); noisy episodes {noisy[fam]}/{len(L)}")
+        print(f"  instructions: " + ", ".join(f"{k} {v}" for k, v in sorted(kinds[fam].items())))
+        print(f"  weathers: " + ", ".join(f"{k} {v}" for k, v in sorted(weathers[fam].items())))
+        report[fam] = {"episodes": len(L), "frames_by_command": dict(fam_cmd[fam]),
+                       "instruction_kinds": dict(kinds[fam]), "length_mean": float(L.mean()),
+                       "length_min": int(L.min()), "length_max": int(L.max()), "noisy": noisy[fam],
+                       "weathers": dict(weathers[fam])}
+    if a.check:
+        print(f"\ncheck: {len(bad)} problem(s)" + "".join(f"\n  {n}: {p}" for n, p in bad))
+    report["problems"] = bad
+    if a.json:
+        Path(a.json).write_text(json.dumps(report, indent=1))
+    return 1 if (a.check and bad) else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

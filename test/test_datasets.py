@@ -1,0 +1,140 @@
+"""Datasets as bags: record through the real nodes and read back, resume after a kill,
+skip a corrupt bag."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sdv_bench.bag_io import EPISODE_FILE, PARTIAL_DIR, PER_FRAME_TOPICS, TYPESTORE, compress_image, decompress_image, stored_topic
+from sdv_bench.collect import CollectionWorker, plan_episodes
+from sdv_bench.dataset import BagDataset
+from sdv_control.commands import LowLevelCommand as C
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """Two short episodes recorded through town_sim + expert + recorder in lockstep."""
+    out = tmp_path_factory.mktemp("bags")
+    plans = plan_episodes(["dense"], [0, 1], 2, seed=7, npc_range=(2, 4), noise_fraction=0.5)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    w = CollectionWorker(str(out), domain_id=30 + os.getpid() % 50, width=80, height=40)
+    try:
+        results = [w.run(p) for p in plans]
+    finally:
+        w.close()
+    return out, results
+
+
+def test_recorded_episode_reads_back(recorded):
+    from rosbags.highlevel import AnyReader
+    out, results = recorded
+    assert all(r["status"] == "ok" for r in results), results
+    for r in results:
+        bag = Path(r["path"])
+        meta = json.loads((bag / EPISODE_FILE).read_text())
+        assert meta["frames"] == r["frames"] >= 50
+        with AnyReader([bag]) as reader:
+            counts = Counter(c.topic for c in reader.connections for _ in range(c.msgcount))
+            assert {c.msgtype for c in reader.connections if "compressed" in c.topic} == {"sensor_msgs/msg/CompressedImage"}
+        for t in PER_FRAME_TOPICS:
+            assert counts[stored_topic(t, True)] == meta["frames"], t
+        assert counts["instruction/text"] == 1
+    ds = BagDataset(out)
+    assert not ds.skipped and len(ds) == sum(r["frames"] for r in results)
+    for ep in ds.episodes:
+        stamps = np.asarray(ep.arrays["stamp_ns"])
+        assert np.all(np.diff(stamps) == 100_000_000)            # every frame, 0.1 s apart, once
+        names = [C(int(c)).name for c in ep.arrays["command"]]
+        assert names == ep.meta["low_level_commands"]            # the labels the expert published
+        assert ep.meta["instruction_text"] == ep.meta["instruction"]["text"]
+    item = ds[5]
+    assert item["rgb"].shape == (3, 40, 80) and item["semantic"].shape == (40, 80)
+    assert item["semantic"].max() < 10 and np.isfinite(item["steer"].item())
+    noisy = [e for e in ds.episodes if e.meta["noise"]]
+    if noisy:   # the executed (noisy) steer differs from the clean label somewhere
+        a = noisy[0].arrays
+        assert np.abs(np.asarray(a["exec_steer"]) - np.asarray(a["steer"])).max() > 0.01
+
+
+def test_image_compression_is_lossless(recorded):
+    from sdv_sim import ros_io
+    from rclpy.serialization import serialize_message
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (20, 30, 3), dtype=np.uint8)
+    sem = rng.integers(0, 10, (20, 30), dtype=np.uint8)
+    depth = rng.uniform(0.5, 60.0, (20, 30)).astype(np.float32)
+    depth[0, 0] = 150.0
+    st = ros_io.stamp_of(1.5)
+    for arr, enc in ((rgb, "rgb8"), (sem, "mono8"), (depth, "32FC1")):
+        raw = serialize_message(ros_io.image_msg(arr, enc, st))
+        msg = TYPESTORE.deserialize_cdr(compress_image(raw), "sensor_msgs/msg/CompressedImage")
+        back = decompress_image(msg)
+        if enc == "32FC1":
+            assert np.isinf(back[0, 0]) and np.abs(back[1:] - depth[1:]).max() <= 0.0006
+        else:
+            assert np.array_equal(back, arr)
+        assert msg.header.stamp.sec == 1 and msg.header.stamp.nanosec == 500_000_000
+
+
+def test_corrupt_bag_is_reported_and_skipped(recorded, tmp_path):
+    out, results = recorded
+    root = tmp_path / "mixed"
+    root.mkdir()
+    good, bad = Path(results[0]["path"]), Path(results[1]["path"])
+    shutil.copytree(good, root / good.name)
+    shutil.copytree(bad, root / "truncated")
+    mcap = next((root / "truncated").glob("*.mcap"))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: len(data) // 3])
+    (root / "nometa").mkdir()
+    ds = BagDataset(root)
+    names = {Path(p).name: why for p, why in ds.skipped}
+    assert set(names) == {"truncated", "nometa"}
+    assert "episode.json" in names["nometa"] and names["truncated"]
+    assert len(ds) == results[0]["frames"]
+
+
+def test_killed_collection_resumes(tmp_path):
+    exe = os.path.join(os.path.dirname(sys.executable), "sdv-collect")
+    if not os.path.exists(exe):
+        pytest.skip("package not pip-installed in this environment")
+    out = tmp_path / "c"
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    args = [exe, "--out", str(out), "--families", "dense", "--town-seeds", "0", "--episodes-per-family", "3",
+            "--width", "64", "--height", "32", "--npcs", "0", "--domain-base", str(80 + os.getpid() % 15),
+            "--noise-fraction", "0", "--two-step-fraction", "0"]
+    p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+                         start_new_session=True)
+    first = None
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline:
+            done = [d for d in out.glob("dense-*") if (d / EPISODE_FILE).exists()] if out.exists() else []
+            partial = list((out / PARTIAL_DIR).glob("*")) if (out / PARTIAL_DIR).exists() else []
+            if done and partial and any(q.name not in {d.name for d in done} for q in partial):
+                first = done[0]
+                break
+            time.sleep(0.05)
+        assert first is not None, "collection never got to a second episode"
+    finally:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+    assert list((out / PARTIAL_DIR).iterdir())           # the killed episode's half bag is there ...
+    mtime = (first / EPISODE_FILE).stat().st_mtime_ns
+    r = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "already done" in r.stdout
+    bags = sorted(d.name for d in out.glob("dense-*") if (d / EPISODE_FILE).exists())
+    assert len(bags) == 3
+    assert (first / EPISODE_FILE).stat().st_mtime_ns == mtime   # ... complete ones are kept, not redone
+    assert not (out / PARTIAL_DIR).exists() or not list((out / PARTIAL_DIR).iterdir())

@@ -143,7 +143,7 @@ class CollectionWorker:
         self.expert.set_parameters([
             P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
             P("noise", value=plan.noise), P("behaviour", value=plan.behaviour),
-            P("route_seed", value=plan.episode_seed)])
+            P("route_seed", value=plan.episode_seed), P("route_lanes", value=list(spec.lanes))])
         self.commands.clear()
         self.recorder.start(plan.name)
         t0 = time.perf_counter()
@@ -163,8 +163,9 @@ class CollectionWorker:
         self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
         self._spin_for(0.15)
         c = self.sim.obs.counters
+        driven = list(self.expert.route.lanes) if self.expert.route is not None else []
         clean = (self.expert.done and c.collisions_vehicle == 0 and c.collisions_static == 0
-                 and c.red_light_runs == 0 and c.stop_sign_runs == 0)
+                 and c.red_light_runs == 0 and c.stop_sign_runs == 0 and driven == list(spec.lanes))
         wall = time.perf_counter() - t0
         stamps = sorted(self.commands)
         meta = {
@@ -182,7 +183,7 @@ class CollectionWorker:
                             "heldout_wording": ins.heldout_wording},
             "low_level_commands": [self.commands[s] for s in stamps],
             "frames": self.sim.obs.frame + 1,
-            "outcome": {"reached": self.expert.done, "clean": clean, "counters": vars(c),
+            "outcome": {"reached": self.expert.done, "clean": clean, "counters": vars(c), "driven_lanes": driven,
                         "error": self.expert.last_error},
             "wall_s": wall,
         }

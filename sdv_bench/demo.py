@@ -66,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         P("spawn_s", value=float(spec.start.s)), P("max_frames", value=a.max_frames)])
     expert = ExpertNode(context=ctx, parameter_overrides=[
         P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
-        P("route_seed", value=a.episode_seed), P("use_sim_time", value=True)])
+        P("route_seed", value=a.episode_seed), P("route_lanes", value=list(spec.lanes)),
+        P("use_sim_time", value=True)])
     viewer = Node("demo_viewer", context=ctx)
     latest: dict[str, dict[int, object]] = {"rgb": {}, "depth": {}, "sem": {}}
     for key, topic in (("rgb", "camera/rgb/image_raw"), ("depth", "camera/depth/image_raw"),

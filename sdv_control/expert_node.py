@@ -48,6 +48,8 @@ class ExpertNode(Node):
         self.declare_parameter("decisions", 1, P(description="instructed junction decisions of a sampled episode (1 or 2)"))
         self.declare_parameter("destination_lane", -1, P(description="destination lane id; -1 samples an episode"))
         self.declare_parameter("destination_s", 0.0, P(description="metres along destination_lane"))
+        self.declare_parameter("route_lanes", [-1], P(description="lane sequence to follow to the destination "
+                                                       "(an episode's lanes); [-1] = shortest route"))
         self.declare_parameter("odometry_timeout_s", 2.0, P(description="warn when odometry is silent this long"))
         self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
         self.pub_command = self.create_publisher(DiagnosticArray, "expert/command", RELIABLE)
@@ -114,7 +116,14 @@ class ExpertNode(Node):
         g = lambda n: self.get_parameter(n).value  # noqa: E731
         planner = RoutePlanner(self.town)
         start = planner.locate(x, y, yaw)
-        if g("destination_lane") >= 0:
+        lanes = [int(v) for v in g("route_lanes")]
+        if g("destination_lane") >= 0 and lanes and lanes[0] >= 0:
+            # Follow the episode's own lanes: between two places a grid town often has
+            # several equally short routes, and the instruction describes this one.
+            if start.lane != lanes[0]:
+                raise RouteError(f"the car is on lane {start.lane}, the route starts on lane {lanes[0]}")
+            route = planner.route_along(lanes, start, LanePosition(g("destination_lane"), g("destination_s")))
+        elif g("destination_lane") >= 0:
             route = planner.plan(start, LanePosition(g("destination_lane"), g("destination_s")))
         else:
             _, route = sample_episode(self.town, g("route_seed"), n_decisions=g("decisions"), start=start)

@@ -71,8 +71,11 @@ class InstructionGenerator:
         """(text, kind, heldout?) for one decision; kind building/skip names d.landmark."""
         w = self.words
         counted = d.junctions_ahead > 1
-        use_simple = not counted and (d.landmark is None or rng.random() < self.simple_fraction)
-        if counted and d.landmark is None:
+        # 20% of steps name no building (thesis: "simple"); at a later junction that
+        # means counting junctions, at the next one "the next junction" or "the light".
+        no_building = d.landmark is None or rng.random() < self.simple_fraction
+        use_simple = not counted and no_building
+        if counted and no_building:
             ordinal = ORDINALS[min(d.junctions_ahead, 3) - 1]
             if d.command in SIDES and d.side_count is not None and d.side_count <= 3 and rng.random() < 0.5:
                 tpl = self._pick(rng, w.ordinal_templates)

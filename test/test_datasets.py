@@ -43,6 +43,7 @@ def test_recorded_episode_reads_back(recorded):
         bag = Path(r["path"])
         meta = json.loads((bag / EPISODE_FILE).read_text())
         assert meta["frames"] == r["frames"] >= 50
+        assert meta["outcome"]["driven_lanes"] == meta["route"]["lanes"]   # the instructed route was driven
         with AnyReader([bag]) as reader:
             counts = Counter(c.topic for c in reader.connections for _ in range(c.msgcount))
             assert {c.msgtype for c in reader.connections if "compressed" in c.topic} == {"sensor_msgs/msg/CompressedImage"}

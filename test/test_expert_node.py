@@ -27,7 +27,8 @@ def test_episode_end_to_end_through_nodes_in_lockstep(ros_context):
         P("npc_count", value=4), P("spawn_lane", value=spec.start.lane), P("spawn_s", value=float(spec.start.s)),
         P("camera_width", value=96), P("camera_height", value=48)])
     expert = ExpertNode(context=ctx, parameter_overrides=[
-        P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s))])
+        P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
+        P("route_lanes", value=list(spec.lanes))])
     probe = Node("probe", context=ctx)
     commands, paths = [], []
     probe.create_subscription(DiagnosticArray, "expert/command",
@@ -45,6 +46,7 @@ def test_episode_end_to_end_through_nodes_in_lockstep(ros_context):
         assert c.collisions_vehicle == c.collisions_static == c.red_light_runs == c.stop_sign_runs == 0
         spin_until(ex, lambda: bool(paths), timeout=2.0)
         assert paths and len(paths[-1].poses) == len(route.waypoints)
+        assert expert.route.lanes == list(spec.lanes)           # the episode's lanes, not any shortest route
         decision = spec.commands(route)[0].name
         assert decision in commands and commands[0] == C.LANE_FOLLOW.name
         assert 50 <= sim.obs.frame <= 1200

@@ -1,0 +1,30 @@
+"""Photometric augmentation for towns and weathers the segmenter has not seen.
+
+Colour jitter (brightness, contrast, saturation, per-channel gain for tinted light),
+random Gaussian blur and sensor noise, on batches of float RGB in [0, 1]. Geometry is
+left alone: the camera is fixed to the car and labels stay pixel-exact.
+"""
+from __future__ import annotations
+
+import torch
+from torch.nn import functional as F
+
+
+def augment(rgb: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+    b = rgb.shape[0]
+    def u(lo, hi, *shape):
+        return lo + (hi - lo) * torch.rand(b, *shape, generator=g)
+    x = rgb * u(0.6, 1.35, 1, 1, 1)
+    mean = x.mean(dim=(1, 2, 3), keepdim=True)
+    x = (x - mean) * u(0.6, 1.4, 1, 1, 1) + mean
+    gray = x.mean(dim=1, keepdim=True)
+    x = (x - gray) * u(0.4, 1.5, 1, 1, 1) + gray
+    x = x * u(0.85, 1.15, 3, 1, 1)
+    blur = torch.rand(b, generator=g) < 0.3
+    if blur.any():
+        k = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0])
+        k = (k[:, None] * k[None, :]) / 256.0
+        w = k.expand(3, 1, 5, 5).contiguous()
+        x[blur] = F.conv2d(F.pad(x[blur], (2, 2, 2, 2), mode="replicate"), w, groups=3)
+    x = x + torch.randn(x.shape, generator=g) * u(0.0, 0.04, 1, 1, 1)
+    return x.clamp(0.0, 1.0)

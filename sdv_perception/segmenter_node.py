@@ -1,0 +1,110 @@
+"""Node `segmenter`: camera image in, class-id image out, stamped like its input.
+
+The subscription keeps only the newest image (depth 1): when inference falls behind,
+older frames are overwritten rather than queued, and the node counts the frames it
+never saw (gaps in the input stamps) and says so. Images of another size are resized
+to the model's input size (logged once); encodings other than rgb8 / bgr8 are rejected
+with a log line; nothing crashes the node.
+"""
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+import rclpy
+import torch
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+
+from sdv_sim import ros_io
+
+from .checkpoint import CheckpointError, load
+from .classes import colorize
+
+DEFAULT_CHECKPOINT = __file__.rsplit("/", 1)[0] + "/checkpoints/segmenter.pt"
+
+
+class SegmenterNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("segmenter", **kwargs)
+        P = ParameterDescriptor
+        self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT, P(description="segmenter checkpoint (.pt)"))
+        self.declare_parameter("input_width", 200, P(description="model input width; other sizes are resized"))
+        self.declare_parameter("input_height", 88, P(description="model input height"))
+        self.declare_parameter("publish_color", False, P(description="also publish a colour overlay for viewing"))
+        self.declare_parameter("frame_period_s", 0.1, P(description="expected spacing of input stamps (for drop counting)"))
+        self.declare_parameter("threads", 1, P(description="torch threads for inference"))
+        torch.set_num_threads(self.get_parameter("threads").value)
+        self.model, _ = load(self.get_parameter("checkpoint").value)
+        qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
+        out_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = self.create_publisher(Image, "perception/segmentation", out_qos)
+        self.pub_color = self.create_publisher(Image, "perception/segmentation_color", out_qos)
+        self.create_subscription(Image, "camera/rgb/image_raw", self._on_image, qos)
+        self.processed = self.dropped = self.rejected = 0
+        self._last_stamp: int | None = None
+        self._warned_size = False
+        self._ms: list[float] = []
+
+    def _on_image(self, msg: Image) -> None:
+        try:
+            img = ros_io.image_array(msg)
+        except ValueError as exc:
+            self.rejected += 1
+            self.get_logger().warn(f"image rejected: {exc}", throttle_duration_sec=5.0)
+            return
+        if msg.encoding == "bgr8":
+            img = img[:, :, ::-1]
+        elif msg.encoding != "rgb8":
+            self.rejected += 1
+            self.get_logger().warn(f"image rejected: encoding {msg.encoding!r}, expected rgb8 or bgr8",
+                                   throttle_duration_sec=5.0)
+            return
+        stamp = ros_io.stamp_ns(msg.header.stamp)
+        if self._last_stamp is not None:
+            gap = round((stamp - self._last_stamp) / (self.get_parameter("frame_period_s").value * 1e9)) - 1
+            if gap > 0:
+                self.dropped += gap
+                self.get_logger().warn(f"fell behind: {self.dropped} frames dropped so far", throttle_duration_sec=5.0)
+        self._last_stamp = stamp
+        w, h = self.get_parameter("input_width").value, self.get_parameter("input_height").value
+        if img.shape[:2] != (h, w):
+            if not self._warned_size:
+                self.get_logger().warn(f"resizing {img.shape[1]}x{img.shape[0]} images to {w}x{h}")
+                self._warned_size = True
+            img = cv2.resize(np.ascontiguousarray(img), (w, h), interpolation=cv2.INTER_AREA)
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            x = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1)[None].float() / 255.0
+            ids = self.model(x).argmax(1)[0].numpy().astype(np.uint8)
+        self._ms.append((time.perf_counter() - t0) * 1e3)
+        self.pub.publish(ros_io.image_msg(ids, "mono8", msg.header.stamp))
+        if self.get_parameter("publish_color").value:
+            over = (0.5 * img + 0.5 * colorize(ids)).astype(np.uint8)
+            self.pub_color.publish(ros_io.image_msg(over, "rgb8", msg.header.stamp))
+        self.processed += 1
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SegmenterNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except CheckpointError as exc:
+        print(f"segmenter: {exc}")
+        raise SystemExit(2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,172 @@
+"""sdv-train-segmenter: train the UNet on the segmentation recorded in episode bags.
+
+Progress shows loss and samples/s; every epoch ends with validation mIoU and a
+checkpoint (`<out>/last.pt`, and `<out>/best.pt` by validation mIoU); `--resume`
+continues from last.pt (weights, optimiser, epoch, RNG). Seeds make runs repeatable on
+the same machine and thread count.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from .augment import augment
+from .checkpoint import save
+from .classes import CLASS_NAMES, NUM_CLASSES, SIM_TO_SEG
+from .metrics import confusion, iou
+from .unet import UNet
+
+LUT = torch.from_numpy(SIM_TO_SEG.astype(np.int64))
+
+
+def frames_of(ds, stride: int = 1) -> np.ndarray:
+    return np.arange(0, len(ds), stride)
+
+
+def batch_of(ds, idx) -> tuple[torch.Tensor, torch.Tensor]:
+    """RGB float (B,3,H,W) and merged class ids (B,H,W), read straight from the cache arrays."""
+    rgbs, sems = [], []
+    for i in idx:
+        ep, k = ds.locate(int(i))
+        rgbs.append(np.asarray(ep.arrays["rgb"][k]))
+        sems.append(np.asarray(ep.arrays["semantic"][k]))
+    rgb = torch.from_numpy(np.stack(rgbs)).permute(0, 3, 1, 2).float() / 255.0
+    sem = LUT[torch.from_numpy(np.stack(sems).astype(np.int64))]
+    return rgb, sem
+
+
+@torch.no_grad()
+def evaluate(model: UNet, ds, idx: np.ndarray, batch: int = 64) -> np.ndarray:
+    model.eval()
+    conf = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
+    for k in range(0, len(idx), batch):
+        rgb, sem = batch_of(ds, idx[k:k + batch])
+        conf += confusion(model(rgb).argmax(1), sem, NUM_CLASSES)
+    return conf
+
+
+def class_weights(ds, idx: np.ndarray) -> torch.Tensor:
+    counts = np.zeros(NUM_CLASSES)
+    for i in idx[:: max(1, len(idx) // 400)]:
+        ep, k = ds.locate(int(i))
+        counts += np.bincount(SIM_TO_SEG[np.asarray(ep.arrays["semantic"][k])].ravel(), minlength=NUM_CLASSES)
+    freq = counts / counts.sum()
+    w = 1.0 / np.sqrt(freq + 1e-4)
+    return torch.tensor(w / w.mean(), dtype=torch.float32)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sdv-train-segmenter", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True, help="folder of training episode bags")
+    ap.add_argument("--families", nargs="*", default=None)
+    ap.add_argument("--val-data", help="folder of validation bags (default: every 10th training episode)")
+    ap.add_argument("--out", default="out/segmenter")
+    ap.add_argument("--epochs", type=int, default=4)
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--base", type=int, default=8)
+    ap.add_argument("--stride", type=int, default=1, help="use every n-th frame")
+    ap.add_argument("--max-minutes", type=float, default=0.0, help="stop after this wall time (0 = no limit)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--resume", action="store_true")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    from tqdm import tqdm
+
+    from sdv_bench.dataset import BagDataset
+    try:
+        ds = BagDataset(a.data, families=a.families, progress=True)
+    except FileNotFoundError as exc:
+        print(f"sdv-train-segmenter: {exc}")
+        return 2
+    if len(ds) == 0:
+        print(f"sdv-train-segmenter: no readable frames in {a.data}")
+        return 2
+    if a.val_data:
+        val_ds = BagDataset(a.val_data, families=a.families)
+        train_idx = frames_of(ds, a.stride)
+        val_idx = frames_of(val_ds, 5)
+    else:
+        val_eps = set(range(0, len(ds.episodes), 10))
+        all_idx = frames_of(ds, a.stride)
+        ep_of = np.searchsorted(ds.offsets, all_idx, side="right") - 1
+        train_idx = all_idx[~np.isin(ep_of, list(val_eps))]
+        val_idx = all_idx[np.isin(ep_of, list(val_eps))][::5]
+        val_ds = ds
+    os.makedirs(a.out, exist_ok=True)
+    torch.manual_seed(a.seed)
+    model = UNet(NUM_CLASSES, base=a.base)
+    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
+    steps_per_epoch = len(train_idx) // a.batch
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=max(1, a.epochs * steps_per_epoch),
+                                                pct_start=0.1)
+    start_epoch, best, history = 0, -1.0, []
+    last = os.path.join(a.out, "last.pt")
+    rng = np.random.default_rng(a.seed)
+    g = torch.Generator().manual_seed(a.seed)
+    if a.resume and os.path.exists(last):
+        st = torch.load(last, map_location="cpu", weights_only=False)
+        model.load_state_dict(st["state_dict"])
+        opt.load_state_dict(st["extra"]["optimizer"])
+        sched.load_state_dict(st["extra"]["scheduler"])
+        start_epoch, best, history = st["extra"]["epoch"] + 1, st["extra"]["best"], st["extra"]["history"]
+        rng = np.random.default_rng(a.seed + start_epoch)
+        g.manual_seed(a.seed + start_epoch)
+        print(f"resumed from {last} at epoch {start_epoch}")
+    weights = class_weights(ds, train_idx)
+    info = {"command": "sdv-train-segmenter " + " ".join(argv or []), "data": a.data, "families": a.families,
+            "episodes": len(ds.episodes), "train_frames": int(len(train_idx)), "val_frames": int(len(val_idx)),
+            "towns": sorted({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
+            "weathers": sorted({e.meta["weather"] for e in ds.episodes}), "base": a.base, "batch": a.batch}
+    t_start = time.perf_counter()
+    seen = 0
+    stop = False
+    for epoch in range(start_epoch, a.epochs):
+        model.train()
+        order = rng.permutation(train_idx)
+        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{a.epochs}", unit="step")
+        t_ep = time.perf_counter()
+        for s in bar:
+            rgb, sem = batch_of(ds, order[s * a.batch:(s + 1) * a.batch])
+            rgb = augment(rgb, g)
+            loss = F.cross_entropy(model(rgb), sem, weight=weights)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            seen += len(rgb)
+            if s % 20 == 0:
+                bar.set_postfix(loss=f"{loss.item():.3f}", sps=f"{(s + 1) * a.batch / (time.perf_counter() - t_ep):.0f}")
+            if a.max_minutes and time.perf_counter() - t_start > a.max_minutes * 60:
+                stop = True
+                break
+        conf = evaluate(model, val_ds, val_idx)
+        ious = iou(conf)
+        miou = float(np.nanmean(ious))
+        history.append({"epoch": epoch, "val_miou": miou, "val_iou": dict(zip(CLASS_NAMES, np.round(ious, 4).tolist())),
+                        "wall_s": time.perf_counter() - t_start, "samples": seen})
+        print(f"epoch {epoch + 1}: val mIoU {miou:.4f} " + " ".join(f"{n}={v:.3f}" for n, v in zip(CLASS_NAMES, ious)))
+        extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": epoch, "best": max(best, miou),
+                 "history": history, "training": info}
+        save(last, model, extra)
+        if miou > best:
+            best = miou
+            save(os.path.join(a.out, "best.pt"), model, {"history": history, "training": info})
+        if stop:
+            print(f"stopped after {a.max_minutes} min")
+            break
+    wall = time.perf_counter() - t_start
+    print(json.dumps({"best_val_miou": best, "wall_s": round(wall, 1), "samples_per_s": round(seen / wall, 1)}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -79,7 +79,7 @@ class SegmenterNode(Node):
             img = cv2.resize(np.ascontiguousarray(img), (w, h), interpolation=cv2.INTER_AREA)
         t0 = time.perf_counter()
         with torch.no_grad():
-            x = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1)[None].float() / 255.0
+            x = torch.from_numpy(np.array(img)).permute(2, 0, 1)[None].float() / 255.0
             ids = self.model(x).argmax(1)[0].numpy().astype(np.uint8)
         self._ms.append((time.perf_counter() - t0) * 1e3)
         self.pub.publish(ros_io.image_msg(ids, "mono8", msg.header.stamp))

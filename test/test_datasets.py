@@ -139,3 +139,18 @@ def test_killed_collection_resumes(tmp_path):
     assert len(bags) == 3
     assert (first / EPISODE_FILE).stat().st_mtime_ns == mtime   # ... complete ones are kept, not redone
     assert not (out / PARTIAL_DIR).exists() or not list((out / PARTIAL_DIR).iterdir())
+
+
+def test_committed_sample_bags(tmp_path):
+    root = Path(__file__).resolve().parent.parent / "bags" / "sample"
+    from sdv_bench.stats_cli import check_bag
+    bags = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    assert len(bags) >= 2
+    for b in bags:
+        assert check_bag(b) == []
+    ds = BagDataset(root, cache_dir=tmp_path / "cache")
+    frames = sum(json.loads((b / EPISODE_FILE).read_text())["frames"] for b in bags)
+    assert len(ds) == frames and not ds.skipped
+    assert len(BagDataset(root, split="train", cache_dir=tmp_path / "cache")) == frames   # town seed 0
+    assert len(BagDataset(root, split="test", cache_dir=tmp_path / "cache")) == 0
+    assert {e.meta["town"]["family"] for e in ds.episodes} == {"dense", "sparse"}

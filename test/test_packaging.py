@@ -10,7 +10,7 @@ import sys
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-NODES = ["town_sim", "expert", "instruction_encoder"]
+NODES = ["town_sim", "expert", "instruction_encoder", "recorder", "segmenter"]
 
 
 @pytest.mark.skipif(shutil.which("colcon", path=os.path.dirname(sys.executable)) is None,

@@ -1,0 +1,145 @@
+"""Perception: the UNet learns, checkpoints guard their class table, evaluation uses
+real predictions on the committed sample bags, and the segmenter node answers over rclpy."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch.nn import functional as F
+
+from sdv_perception.checkpoint import CheckpointError, load, save
+from sdv_perception.classes import CLASS_NAMES, NUM_CLASSES, merge
+from sdv_perception.metrics import confusion, iou
+from sdv_perception.unet import UNet
+
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLE = ROOT / "bags" / "sample"
+SHIPPED = ROOT / "sdv_perception" / "checkpoints" / "segmenter.pt"
+
+
+@pytest.fixture(scope="module")
+def frames():
+    from sdv_sim import CameraConfig, EpisodeConfig, SimConfig, TownEnv
+    env = TownEnv(SimConfig(camera=CameraConfig(width=64, height=32)))
+    obs, _ = env.reset(options=EpisodeConfig("dense", 0, 2, npc_count=3))
+    out = []
+    for k in range(4):
+        for _ in range(8):
+            obs, *_ = env.step(0.0, 0.4, 0.0)
+        out.append((obs.rgb.copy(), merge(obs.semantic)))
+    env.close()
+    rgb = torch.from_numpy(np.stack([f[0] for f in out])).permute(0, 3, 1, 2).float() / 255
+    sem = torch.from_numpy(np.stack([f[1] for f in out]).astype(np.int64))
+    return rgb, sem
+
+
+def test_unet_overfits_a_handful_of_frames(frames):
+    torch.manual_seed(0)
+    rgb, sem = frames
+    m = UNet(NUM_CLASSES, base=8)
+    opt = torch.optim.Adam(m.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(120):
+        loss = F.cross_entropy(m(rgb), sem)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0] / 10
+    m.eval()
+    with torch.no_grad():
+        acc = (m(rgb).argmax(1) == sem).float().mean().item()
+    assert acc > 0.9
+
+
+def test_checkpoint_round_trip_and_refusals(tmp_path, frames):
+    rgb, _ = frames
+    m = UNet(NUM_CLASSES, base=8).eval()
+    p = tmp_path / "seg.pt"
+    save(str(p), m, {"note": "x"})
+    m2, extra = load(str(p))
+    assert extra["note"] == "x"
+    with torch.no_grad():
+        assert torch.allclose(m(rgb), m2(rgb))
+    other = tuple(CLASS_NAMES[:-1]) + ("pedestrian",)
+    save(str(tmp_path / "other.pt"), m, class_names=other)
+    with pytest.raises(CheckpointError) as e:
+        load(str(tmp_path / "other.pt"))
+    assert "pedestrian" in str(e.value) and "traffic_control" in str(e.value)   # both tables named
+    ck = torch.load(p, weights_only=False)
+    ck["config"]["base"] = 16
+    torch.save(ck, tmp_path / "shape.pt")
+    with pytest.raises(CheckpointError, match="do not fit"):
+        load(str(tmp_path / "shape.pt"))
+    (tmp_path / "junk.pt").write_bytes(b"\x00" * 10)
+    with pytest.raises(CheckpointError, match="cannot read"):
+        load(str(tmp_path / "junk.pt"))
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="no shipped segmenter checkpoint yet")
+def test_evaluation_on_sample_bags_uses_real_predictions(tmp_path):
+    from sdv_bench.dataset import BagDataset
+    from sdv_perception.train import batch_of, evaluate
+    model, extra = load(str(SHIPPED))
+    ds = BagDataset(SAMPLE, cache_dir=tmp_path / "cache")
+    assert len(ds) > 100 and not ds.skipped
+    idx = np.arange(0, len(ds), 25)
+    conf = evaluate(model, ds, idx)
+    rgb, sem = batch_of(ds, idx)
+    with torch.no_grad():
+        pred = model(rgb).argmax(1)
+    assert np.array_equal(conf, confusion(pred, sem, NUM_CLASSES))
+    assert conf.sum() == len(idx) * 88 * 200
+    miou = np.nanmean(iou(conf))
+    assert 0.5 < miou <= 1.0      # a trained model, not chance (chance is about 0.1)
+
+
+def test_segmenter_node_answers_with_same_stamp(ros_context, tmp_path):
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    from sdv_perception.segmenter_node import SegmenterNode
+    from sdv_sim import ros_io
+    from conftest import spin_until
+    ctx, _ = ros_context
+    ck = tmp_path / "seg.pt"
+    save(str(ck), UNet(NUM_CLASSES, base=8).eval())
+    node = SegmenterNode(context=ctx, parameter_overrides=[Parameter("checkpoint", value=str(ck)),
+                                                           Parameter("publish_color", value=True)])
+    cam = Node("camera", context=ctx)
+    pub = cam.create_publisher(Image, "camera/rgb/image_raw", QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+    got = []
+    cam.create_subscription(Image, "perception/segmentation", got.append, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(cam)
+    try:
+        spin_until(ex, lambda: pub.get_subscription_count() > 0, timeout=5)
+        rng = np.random.default_rng(0)
+        img = rng.integers(0, 255, (88, 200, 3), dtype=np.uint8)
+        pub.publish(ros_io.image_msg(img, "rgb8", ros_io.stamp_of(3.2)))
+        assert spin_until(ex, lambda: len(got) >= 1, timeout=10)
+        out = got[-1]
+        assert (out.header.stamp.sec, out.header.stamp.nanosec) == (3, 200_000_000)
+        assert out.encoding == "mono8" and (out.height, out.width) == (88, 200)
+        assert ros_io.image_array(out).max() < NUM_CLASSES
+        # Another size is resized; another encoding is rejected; the node keeps serving.
+        pub.publish(ros_io.image_msg(rng.integers(0, 255, (176, 400, 3), dtype=np.uint8), "rgb8", ros_io.stamp_of(3.3)))
+        assert spin_until(ex, lambda: len(got) >= 2, timeout=10)
+        assert (got[-1].height, got[-1].width) == (88, 200)
+        pub.publish(ros_io.image_msg(np.zeros((88, 200), np.uint8), "mono8", ros_io.stamp_of(3.4)))
+        spin_until(ex, lambda: node.rejected >= 1, timeout=5)
+        assert node.rejected == 1
+        pub.publish(ros_io.image_msg(img, "rgb8", ros_io.stamp_of(3.8)))   # 3 frames never arrived
+        assert spin_until(ex, lambda: len(got) >= 3, timeout=10)
+        assert node.dropped == 4     # 3.5, 3.6, 3.7 and the rejected 3.4 were never segmented
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        cam.destroy_node()

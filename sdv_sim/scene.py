@@ -1,11 +1,12 @@
 """The PyBullet scene of a town: bodies for everything that stands on the ground,
 distance culling, and the camera render composited over the ground raster.
 
-Rendering uses TinyRenderer by default (no GPU, deterministic). The EGL plugin can be
-chosen with renderer='egl' where a GPU makes it the fast path; under EGL
-changeVisualShape has no effect (bullet3 #2571), so culling is off there, and traffic
-lamps are switched by moving lit lamp bodies in and out of their housings, which works
-with both renderers.
+Rendering uses TinyRenderer (no GPU, deterministic). The EGL plugin would be the fast
+path on a GPU, but pybullet 3.2.7's EGL plugin segfaults on visual shapes built from
+vertex arrays, which sdv's facades, roofs and signs are, so renderer='egl' is refused
+with that reason. Traffic lamps are switched by moving lit lamp bodies in and out of
+their housings (changeVisualShape has no effect under EGL, bullet3 #2571), so the scene
+needs no change when the plugin is fixed.
 """
 from __future__ import annotations
 
@@ -102,8 +103,14 @@ class TownScene:
 
     def __init__(self, town: Town, camera: CameraConfig, renderer: str = "tiny",
                  cull_distance: float = 90.0):
-        if renderer not in ("tiny", "egl"):
-            raise ValueError(f"unknown renderer {renderer!r}; choose tiny or egl")
+        if renderer == "egl":
+            # Measured with pybullet 3.2.7 on Mesa llvmpipe: the EGL plugin cannot convert
+            # visual shapes built from vertex arrays ("issue extracting mesh") and the
+            # process then segfaults; sdv's facades, roofs and signs are such meshes.
+            raise ValueError("renderer 'egl' is not supported: pybullet 3.2.7's EGL plugin crashes on "
+                             "mesh visual shapes; use 'tiny'")
+        if renderer != "tiny":
+            raise ValueError(f"unknown renderer {renderer!r}; choose tiny")
         self.town, self.camera, self.renderer = town, camera, renderer
         self.cull_distance = cull_distance
         self.client = pb.connect(pb.DIRECT)

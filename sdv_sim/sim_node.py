@@ -52,7 +52,7 @@ class TownSimNode(Node):
         self.declare_parameter("spawn_s", 0.0, P(description="metres along spawn_lane"))
         self.declare_parameter("camera_width", 400, P(description="camera width in pixels (read at start)"))
         self.declare_parameter("camera_height", 176, P(description="camera height in pixels (read at start)"))
-        self.declare_parameter("renderer", "tiny", P(description="tiny (CPU TinyRenderer) or egl (GPU plugin); read at start"))
+        self.declare_parameter("renderer", "tiny", P(description="tiny (CPU TinyRenderer; egl is refused, see README); read at start"))
         self.declare_parameter("mode", "lockstep", P(description="lockstep: wait for the control of each frame; free: step on a wall timer"))
         self.declare_parameter("lockstep_timeout_s", 1.0, P(description="wall seconds to wait for a frame's control before holding the last one (counted)"))
         self.declare_parameter("real_time_factor", 1.0, P(description="free mode: sim seconds per wall second"))

@@ -135,3 +135,16 @@ def test_reset_service_and_parameter_validation(ros_context):
         ex.shutdown()
         sim.destroy_node()
         client_node.destroy_node()
+
+
+def test_free_running_mode_steps_without_a_controller(ros_context):
+    ctx, _ = ros_context
+    sim = _sim(ctx, mode="free", real_time_factor=20.0, max_frames=15)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(sim)
+    try:
+        assert spin_until(ex, lambda: sim.obs.frame >= 15, timeout=20.0)
+        assert sim.obs.counters.lockstep_timeouts == 0
+    finally:
+        ex.shutdown()
+        sim.destroy_node()

@@ -18,7 +18,7 @@ def _block(cin: int, cout: int) -> nn.Sequential:
 
 
 class UNet(nn.Module):
-    def __init__(self, n_classes: int, base: int = 12, in_ch: int = 3, levels: int = 3):
+    def __init__(self, n_classes: int, base: int = 8, in_ch: int = 3, levels: int = 3):
         super().__init__()
         self.config = {"n_classes": n_classes, "base": base, "in_ch": in_ch, "levels": levels}
         ch = [base * 2 ** k for k in range(levels + 1)]

@@ -166,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         os.makedirs(os.path.dirname(a.save) or ".", exist_ok=True)
         enc_mod.save(a.save, model.encoder, vocab, {"head": {k: v.tolist() for k, v in model.head.state_dict().items()},
                                                     "training": info,
-                                                    "command": "sdv-train-instruction-classifier " + " ".join(argv or [])})
+                                                    "command": "sdv-train-instruction-classifier " + " ".join(
+                                                        __import__("sys").argv[1:] if argv is None else argv)})
         print(f"saved {a.save}")
     return 0
 

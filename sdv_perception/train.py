@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 
 import numpy as np
@@ -122,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         g.manual_seed(a.seed + start_epoch)
         print(f"resumed from {last} at epoch {start_epoch}")
     weights = class_weights(ds, train_idx)
-    info = {"command": "sdv-train-segmenter " + " ".join(argv or []), "data": a.data, "families": a.families,
+    info = {"command": "sdv-train-segmenter " + " ".join(sys.argv[1:] if argv is None else argv), "data": a.data, "families": a.families,
             "episodes": len(ds.episodes), "train_frames": int(len(train_idx)), "val_frames": int(len(val_idx)),
             "towns": sorted({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
             "weathers": sorted({e.meta["weather"] for e in ds.episodes}), "base": a.base, "batch": a.batch}

@@ -11,15 +11,14 @@ from __future__ import annotations
 
 import json
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 import importlib
 from std_srvs.srv import Trigger
 
 from .bag_io import IMAGE_TOPICS, RECORDED_TOPICS, EpisodeBagWriter
+from sdv_sim.node_main import run_node
 
 SENSOR_TOPICS = IMAGE_TOPICS + ("camera/camera_info", "vehicle/imu", "vehicle/gnss")
 LATCHED_TOPICS = ("instruction/text", "sim/town")
@@ -116,20 +115,7 @@ class RecorderNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f"recorder: {exc}")
-        raise SystemExit(2)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(RecorderNode, "recorder", (ValueError,), args)
 
 
 if __name__ == "__main__":

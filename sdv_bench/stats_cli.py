@@ -90,8 +90,8 @@ def main(argv: list[str] | None = None) -> int:
         L = np.array(lengths[fam])
         print(f"\n{fam}: episode length mean {L.mean():.0f} frames (min {L.min()}, median {np.median(L):.0f}, "
               f"max {L.max()}); noisy episodes {noisy[fam]}/{len(L)}")
-        print(f"  instructions: " + ", ".join(f"{k} {v}" for k, v in sorted(kinds[fam].items())))
-        print(f"  weathers: " + ", ".join(f"{k} {v}" for k, v in sorted(weathers[fam].items())))
+        print("  instructions: " + ", ".join(f"{k} {v}" for k, v in sorted(kinds[fam].items())))
+        print("  weathers: " + ", ".join(f"{k} {v}" for k, v in sorted(weathers[fam].items())))
         report[fam] = {"episodes": len(L), "frames_by_command": dict(fam_cmd[fam]),
                        "instruction_kinds": dict(kinds[fam]), "length_mean": float(L.mean()),
                        "length_min": int(L.min()), "length_max": int(L.max()), "noisy": noisy[fam],

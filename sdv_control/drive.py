@@ -11,7 +11,6 @@ import numpy as np
 
 from sdv_sim.sim_env import EpisodeConfig, Observation, TownEnv
 
-from .commands import LowLevelCommand as C
 from .episodes import EpisodeSpec
 from .expert import Expert, ExpertOutput, WorldView
 from .noise import SteeringNoise

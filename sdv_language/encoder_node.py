@@ -10,9 +10,7 @@ from __future__ import annotations
 import json
 import struct
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
@@ -20,6 +18,7 @@ from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 from .classifier import DEFAULT_CHECKPOINT
 from .encoder import EncoderCheckpointError, embed_text, load
 from .tokenizer import InstructionError, normalize
+from sdv_sim.node_main import run_node
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TEXT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -77,20 +76,7 @@ class InstructionEncoderNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = InstructionEncoderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except EncoderCheckpointError as exc:
-        print(f"instruction_encoder: {exc}")
-        raise SystemExit(2)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(InstructionEncoderNode, "instruction_encoder", (EncoderCheckpointError,), args)
 
 
 if __name__ == "__main__":

@@ -12,10 +12,8 @@ import time
 
 import cv2
 import numpy as np
-import rclpy
 import torch
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
@@ -24,6 +22,7 @@ from sdv_sim import ros_io
 
 from .checkpoint import CheckpointError, load
 from .classes import colorize
+from sdv_sim.node_main import run_node
 
 DEFAULT_CHECKPOINT = __file__.rsplit("/", 1)[0] + "/checkpoints/segmenter.pt"
 
@@ -90,20 +89,7 @@ class SegmenterNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SegmenterNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except CheckpointError as exc:
-        print(f"segmenter: {exc}")
-        raise SystemExit(2)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SegmenterNode, "segmenter", (CheckpointError,), args)
 
 
 if __name__ == "__main__":

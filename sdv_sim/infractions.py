@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry import obb_corners, polygons_overlap, rect_corners
-from .ground import GroundMap, G_DRIVABLE
-from .town import LANE_WIDTH, ROAD_HALF_WIDTH, Town
+from .ground import GroundMap
+from .town import ROAD_HALF_WIDTH, Town
 
 STOP_SPEED = 0.1          # m/s: below this a car has stopped at a stop sign (CARLA uses 0.1)
 STOP_ZONE_M = 10.0        # the stop must happen within this distance before the line

@@ -6,7 +6,6 @@ import os
 import sys
 
 import cv2
-import numpy as np
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -245,7 +245,7 @@ class TownEnv:
         return hit[0] if hit else None
 
     def _observe(self, events: list[Event]) -> Observation:
-        town, st, cfg = self.town, self.state, self.config
+        town, st = self.town, self.state
         t = self.time
         lane_id = self._lane_of(st.x, st.y, st.yaw)
         if lane_id is not None and town.lanes[lane_id].kind == "road":

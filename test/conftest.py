@@ -15,12 +15,21 @@ os.environ.pop("ROS_LOCALHOST_ONLY", None)
 _counter = [0]
 
 
-def _domain_id() -> int:
+def _worker() -> int:
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-    w = int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else 0
+    return int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else 0
+
+
+def _domain_id() -> int:
+    """Domains 10..49 for ros_context, 20 per xdist worker, so parallel tests never share one."""
     _counter[0] += 1
-    # 0..101 are valid with default port mapping on Linux; spread workers apart.
-    return 10 + (w * 23 + _counter[0]) % 90
+    return 10 + _worker() * 20 + _counter[0] % 20
+
+
+def reserved_domain(offset: int) -> int:
+    """Domains 50..89 for tests that start their own graphs or subprocesses (offset < 20)."""
+    assert 0 <= offset < 20
+    return 50 + _worker() * 20 + offset
 
 
 @pytest.fixture

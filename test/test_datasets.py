@@ -27,7 +27,8 @@ def recorded(tmp_path_factory):
     out = tmp_path_factory.mktemp("bags")
     plans = plan_episodes(["dense"], [0, 1], 2, seed=7, npc_range=(2, 4), noise_fraction=0.5)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    w = CollectionWorker(str(out), domain_id=30 + os.getpid() % 50, width=80, height=40)
+    from conftest import reserved_domain
+    w = CollectionWorker(str(out), domain_id=reserved_domain(0), width=80, height=40)
     try:
         results = [w.run(p) for p in plans]
     finally:
@@ -106,13 +107,14 @@ def test_corrupt_bag_is_reported_and_skipped(recorded, tmp_path):
 
 
 def test_killed_collection_resumes(tmp_path):
+    from conftest import reserved_domain
     exe = os.path.join(os.path.dirname(sys.executable), "sdv-collect")
     if not os.path.exists(exe):
         pytest.skip("package not pip-installed in this environment")
     out = tmp_path / "c"
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     args = [exe, "--out", str(out), "--families", "dense", "--town-seeds", "0", "--episodes-per-family", "3",
-            "--width", "64", "--height", "32", "--npcs", "0", "--domain-base", str(80 + os.getpid() % 15),
+            "--width", "64", "--height", "32", "--npcs", "0", "--domain-base", str(reserved_domain(5)),
             "--noise-fraction", "0", "--two-step-fraction", "0"]
     p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                          start_new_session=True)

@@ -45,7 +45,8 @@ def test_town_sim_exits_with_one_line_on_unknown_town():
     exe = os.path.join(os.path.dirname(sys.executable), "town_sim")
     if not os.path.exists(exe):
         pytest.skip("package not pip-installed in this environment")
-    env = dict(os.environ, ROS_DOMAIN_ID="97", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    from conftest import reserved_domain
+    env = dict(os.environ, ROS_DOMAIN_ID=str(reserved_domain(10)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     r = subprocess.run([exe, "--ros-args", "-p", "town_family:=atlantis"], capture_output=True, text=True,
                        timeout=120, env=env)
     assert r.returncode == 2

@@ -2,7 +2,6 @@
 real predictions on the committed sample bags, and the segmenter node answers over rclpy."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np

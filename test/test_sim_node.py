@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 
-import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter

@@ -1,0 +1,28 @@
+"""The one `main()` every sdv node shares (the ros2/examples shape): init, build the
+node, spin; Ctrl-C and external shutdown leave quietly; a start-up error of a known
+kind (bad parameter, bad checkpoint) exits 2 with one line."""
+from __future__ import annotations
+
+from typing import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+
+def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Exception], ...] = (ValueError,),
+             args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except fatal as exc:
+        print(f"{name}: {exc}")
+        raise SystemExit(2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -8,7 +8,6 @@ with a log line; nothing crashes the node.
 """
 from __future__ import annotations
 
-import time
 
 import cv2
 import numpy as np
@@ -47,7 +46,6 @@ class SegmenterNode(Node):
         self.processed = self.dropped = self.rejected = 0
         self._last_stamp: int | None = None
         self._warned_size = False
-        self._ms: list[float] = []
 
     def _on_image(self, msg: Image) -> None:
         try:
@@ -76,11 +74,9 @@ class SegmenterNode(Node):
                 self.get_logger().warn(f"resizing {img.shape[1]}x{img.shape[0]} images to {w}x{h}")
                 self._warned_size = True
             img = cv2.resize(np.ascontiguousarray(img), (w, h), interpolation=cv2.INTER_AREA)
-        t0 = time.perf_counter()
         with torch.no_grad():
             x = torch.from_numpy(np.array(img)).permute(2, 0, 1)[None].float() / 255.0
             ids = self.model(x).argmax(1)[0].numpy().astype(np.uint8)
-        self._ms.append((time.perf_counter() - t0) * 1e3)
         self.pub.publish(ros_io.image_msg(ids, "mono8", msg.header.stamp))
         if self.get_parameter("publish_color").value:
             over = (0.5 * img + 0.5 * colorize(ids)).astype(np.uint8)

@@ -138,13 +138,17 @@ def test_scripted_lane_invasion_and_off_road(env):
     assert "off_road" in kinds and ("lane_invasion") in kinds
 
 
+def _red_for_3s(town):
+    """An approach whose light is red for the whole next 3 s, and its lane."""
+    light = next(l for l in town.lights
+                 if all(town.light_state(l, t) == "red" for t in np.arange(0.0, 3.0, 0.1)))
+    return light, town.lanes[light.lane]
+
+
 def test_red_light_run_and_light_ground_truth(env):
     env.reset(options=EpisodeConfig("dense", 0, 0))
     town = env.town
-    # An approach whose light is red for the whole next 3 s.
-    light = next(l for l in town.lights
-                 if all(town.light_state(l, t) == "red" for t in np.arange(0.0, 3.0, 0.1)))
-    lane = town.lanes[light.lane]
+    light, lane = _red_for_3s(town)
     x, y, yaw = town.lane_pose(lane.id, lane.length - 12.0)
     env.state = VehicleState(x, y, yaw, 9.0)
     obs = env._observe([])
@@ -160,9 +164,7 @@ def test_red_light_run_and_light_ground_truth(env):
 def test_stopping_at_red_is_not_an_infraction(env):
     env.reset(options=EpisodeConfig("dense", 0, 0))
     town = env.town
-    light = next(l for l in town.lights
-                 if all(town.light_state(l, t) == "red" for t in np.arange(0.0, 3.0, 0.1)))
-    lane = town.lanes[light.lane]
+    light, lane = _red_for_3s(town)
     x, y, yaw = town.lane_pose(lane.id, lane.length - 20.0)
     env.state = VehicleState(x, y, yaw, 6.0)
     for _ in range(25):

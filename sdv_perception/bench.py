@@ -17,15 +17,17 @@ from pathlib import Path
 import numpy as np
 
 
-def latency(checkpoint: str, n: int = 200) -> dict:
+def latency(checkpoint: str, n: int = 200, inference: bool = True) -> dict:
+    """Per-frame latency of the model as the node runs it (fused, channels-last) or as trained."""
     import torch
 
     from .checkpoint import load
     torch.set_num_threads(1)
-    model, _ = load(checkpoint)
-    x = torch.rand(1, 3, 88, 200)
+    model, _ = load(checkpoint, inference=inference)
+    # An image decoded HWC and permuted, exactly like the node's input.
+    x = torch.rand(88, 200, 3).permute(2, 0, 1)[None]
     ts = []
-    with torch.no_grad():
+    with torch.inference_mode():
         for k in range(n + 10):
             t0 = time.perf_counter()
             model(x).argmax(1)
@@ -97,8 +99,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bag", default="bags/sample/dense-t0000-e500000")
     ap.add_argument("--seconds", type=float, default=10.0)
     a = ap.parse_args(argv)
-    res = {"latency_1_core": latency(a.checkpoint)}
-    print(f"inference 200x88, one core: {res['latency_1_core']}", flush=True)
+    res = {"latency_1_core": latency(a.checkpoint),
+           "latency_1_core_unfused": latency(a.checkpoint, inference=False)}
+    print(f"inference 200x88, one core, as the node runs it (BatchNorm folded, channels-last): "
+          f"{res['latency_1_core']}", flush=True)
+    print(f"inference 200x88, one core, the model as trained: {res['latency_1_core_unfused']}", flush=True)
     for hz in (10.0, 30.0, 100.0):
         r = node_rate(a.checkpoint, a.bag, hz, a.seconds)
         res[f"node_{int(hz)}hz"] = r

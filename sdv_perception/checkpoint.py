@@ -18,7 +18,8 @@ def save(path: str, model: UNet, extra: dict | None = None, class_names: tuple[s
                 "state_dict": model.state_dict(), "extra": extra or {}}, path)
 
 
-def load(path: str, class_names: tuple[str, ...] = CLASS_NAMES) -> tuple[UNet, dict]:
+def load(path: str, class_names: tuple[str, ...] = CLASS_NAMES, inference: bool = False) -> tuple[UNet, dict]:
+    """The model (fused for CPU inference when `inference`) and the checkpoint's extra dict."""
     try:
         ck = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # noqa: BLE001
@@ -29,9 +30,13 @@ def load(path: str, class_names: tuple[str, ...] = CLASS_NAMES) -> tuple[UNet, d
         raise CheckpointError(f"{path} was trained for classes {list(ck['class_names'])}, "
                               f"but this segmenter uses {list(class_names)}")
     model = UNet(**ck["config"])
+    state = dict(ck["state_dict"])
+    state.setdefault("logit_bias", torch.zeros(model.config["n_classes"]))  # checkpoints from before calibration
     try:
-        model.load_state_dict(ck["state_dict"])
+        model.load_state_dict(state)
     except RuntimeError as exc:
         raise CheckpointError(f"{path}: weights do not fit UNet{ck['config']}: {str(exc).splitlines()[0]}") from None
     model.eval()
+    if inference:
+        model.for_inference()
     return model, ck.get("extra", {})

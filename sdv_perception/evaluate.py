@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     try:
-        model, extra = load(a.checkpoint)
+        model, extra = load(a.checkpoint, inference=True)
     except CheckpointError as exc:
         print(f"sdv-eval-segmenter: {exc}")
         return 2

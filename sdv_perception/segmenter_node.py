@@ -37,7 +37,7 @@ class SegmenterNode(Node):
         self.declare_parameter("frame_period_s", 0.1, P(description="expected spacing of input stamps (for drop counting)"))
         self.declare_parameter("threads", 1, P(description="torch threads for inference"))
         torch.set_num_threads(self.get_parameter("threads").value)
-        self.model, _ = load(self.get_parameter("checkpoint").value)
+        self.model, _ = load(self.get_parameter("checkpoint").value, inference=True)
         qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
         out_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
         self.pub = self.create_publisher(Image, "perception/segmentation", out_qos)
@@ -74,7 +74,8 @@ class SegmenterNode(Node):
                 self.get_logger().warn(f"resizing {img.shape[1]}x{img.shape[0]} images to {w}x{h}")
                 self._warned_size = True
             img = cv2.resize(np.ascontiguousarray(img), (w, h), interpolation=cv2.INTER_AREA)
-        with torch.no_grad():
+        with torch.inference_mode():
+            # HWC memory seen as NCHW is already channels-last, the layout the fused model runs fastest in.
             x = torch.from_numpy(np.array(img)).permute(2, 0, 1)[None].float() / 255.0
             ids = self.model(x).argmax(1)[0].numpy().astype(np.uint8)
         self.pub.publish(ros_io.image_msg(ids, "mono8", msg.header.stamp))

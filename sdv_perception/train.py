@@ -2,8 +2,11 @@
 
 Progress shows loss and samples/s; every epoch ends with validation mIoU and a
 checkpoint (`<out>/last.pt`, and `<out>/best.pt` by validation mIoU); `--resume`
-continues from last.pt (weights, optimiser, epoch, RNG). Seeds make runs repeatable on
-the same machine and thread count.
+continues from last.pt (weights, optimiser, epoch, RNG). `--init` starts from another
+checkpoint's weights (fine-tuning). The loss is cross-entropy plus Lovász-softmax by
+default (see `losses`). After the last epoch the per-class logit offsets of best.pt are
+fitted on the validation frames (`losses.calibrate_bias`) and stored in it. Seeds make
+runs repeatable on the same machine and thread count.
 """
 from __future__ import annotations
 
@@ -15,10 +18,10 @@ import time
 
 import numpy as np
 import torch
-from torch.nn import functional as F
 
 from .augment import augment
-from .checkpoint import save
+from .checkpoint import CheckpointError, load, save
+from .losses import calibrate_bias, segmentation_loss
 from .classes import CLASS_NAMES, NUM_CLASSES, SIM_TO_SEG
 from .metrics import confusion, iou
 from .unet import UNet
@@ -77,6 +80,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop after this wall time (0 = no limit)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--loss", default="ce+lovasz", choices=("ce", "lovasz", "ce+lovasz"))
+    ap.add_argument("--class-weights", default="none", choices=("none", "sqrt"),
+                    help="cross-entropy class weights: none, or inverse square root of pixel frequency")
+    ap.add_argument("--init", help="start from this segmenter checkpoint's weights (its base wins over --base)")
+    ap.add_argument("--no-calibrate", action="store_true", help="skip fitting logit offsets on validation frames")
     ap.add_argument("--resume", action="store_true")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -105,6 +113,16 @@ def main(argv: list[str] | None = None) -> int:
     os.makedirs(a.out, exist_ok=True)
     torch.manual_seed(a.seed)
     model = UNet(NUM_CLASSES, base=a.base)
+    if a.init:
+        try:
+            model, _ = load(a.init)
+        except CheckpointError as exc:
+            print(f"sdv-train-segmenter: {exc}")
+            return 2
+        model.logit_bias.zero_()
+        print(f"initialised from {a.init} (UNet{model.config})")
+    # Channels-last runs the CPU convolutions about 1.5x faster in training too.
+    model = model.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
     steps_per_epoch = len(train_idx) // a.batch
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=max(1, a.epochs * steps_per_epoch),
@@ -122,11 +140,12 @@ def main(argv: list[str] | None = None) -> int:
         rng = np.random.default_rng(a.seed + start_epoch)
         g.manual_seed(a.seed + start_epoch)
         print(f"resumed from {last} at epoch {start_epoch}")
-    weights = class_weights(ds, train_idx)
+    weights = class_weights(ds, train_idx) if a.class_weights == "sqrt" else None
     info = {"command": "sdv-train-segmenter " + " ".join(sys.argv[1:] if argv is None else argv), "data": a.data, "families": a.families,
             "episodes": len(ds.episodes), "train_frames": int(len(train_idx)), "val_frames": int(len(val_idx)),
             "towns": sorted({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
-            "weathers": sorted({e.meta["weather"] for e in ds.episodes}), "base": a.base, "batch": a.batch}
+            "weathers": sorted({e.meta["weather"] for e in ds.episodes}), "base": model.config["base"], "batch": a.batch, "loss": a.loss, "class_weights": a.class_weights,
+            "init": a.init, "epochs": a.epochs, "stride": a.stride, "lr": a.lr, "seed": a.seed}
     t_start = time.perf_counter()
     seen = 0
     stop = False
@@ -137,8 +156,8 @@ def main(argv: list[str] | None = None) -> int:
         t_ep = time.perf_counter()
         for s in bar:
             rgb, sem = batch_of(ds, order[s * a.batch:(s + 1) * a.batch])
-            rgb = augment(rgb, g)
-            loss = F.cross_entropy(model(rgb), sem, weight=weights)
+            rgb = augment(rgb, g).contiguous(memory_format=torch.channels_last)
+            loss = segmentation_loss(model(rgb), sem, a.loss, weights)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -165,8 +184,37 @@ def main(argv: list[str] | None = None) -> int:
             print(f"stopped after {a.max_minutes} min")
             break
     wall = time.perf_counter() - t_start
-    print(json.dumps({"best_val_miou": best, "wall_s": round(wall, 1), "samples_per_s": round(seen / wall, 1)}))
+    summary = {"best_val_miou": best, "wall_s": round(wall, 1), "samples_per_s": round(seen / wall, 1) if seen else None}
+    best_path = os.path.join(a.out, "best.pt")
+    if not a.no_calibrate and os.path.exists(best_path) and not stop:
+        summary["calibration"] = calibrate(best_path, val_ds, val_idx)
+    print(json.dumps(summary))
     return 0
+
+
+@torch.no_grad()
+def calibrate(path: str, ds, idx: np.ndarray, batch: int = 64) -> dict:
+    """Fit best.pt's logit offsets on the validation frames and store them in it."""
+    st = torch.load(path, map_location="cpu", weights_only=False)
+    model, extra = load(path)
+    model.logit_bias.zero_()
+    logits, target = [], []
+    for k in range(0, len(idx), batch):
+        rgb, sem = batch_of(ds, idx[k:k + batch])
+        logits.append(model(rgb).half())
+        target.append(sem.to(torch.uint8))
+    logits, target = torch.cat(logits).float(), torch.cat(target).long()
+    before = iou(confusion(logits.argmax(1), target, NUM_CLASSES))
+    bias = calibrate_bias(logits, target, NUM_CLASSES)
+    after = iou(confusion((logits + bias.view(1, -1, 1, 1)).argmax(1), target, NUM_CLASSES))
+    model.logit_bias.copy_(bias)
+    extra["calibration"] = {"logit_bias": dict(zip(CLASS_NAMES, bias.tolist())), "val_frames": int(len(idx)),
+                            "val_iou_before": dict(zip(CLASS_NAMES, np.round(before, 4).tolist())),
+                            "val_iou_after": dict(zip(CLASS_NAMES, np.round(after, 4).tolist()))}
+    save(path, model, extra, tuple(st["class_names"]))
+    print(f"calibrated {path}: val mIoU {np.nanmean(before):.4f} -> {np.nanmean(after):.4f}, offsets "
+          + " ".join(f"{n}={v:+.2f}" for n, v in zip(CLASS_NAMES, bias.tolist())))
+    return extra["calibration"]
 
 
 if __name__ == "__main__":

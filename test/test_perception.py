@@ -78,6 +78,67 @@ def test_checkpoint_round_trip_and_refusals(tmp_path, frames):
         load(str(tmp_path / "junk.pt"))
 
 
+def test_lovasz_loss_is_zero_when_perfect_and_tracks_iou():
+    from sdv_perception.losses import lovasz_softmax, segmentation_loss
+    target = torch.zeros(1, 8, 8, dtype=torch.int64)
+    target[:, 2:4, 2:4] = 1
+    perfect = F.one_hot(target, 2).permute(0, 3, 1, 2).float() * 50.0
+    assert lovasz_softmax(perfect, target).item() < 1e-6
+    # Confident and fat: class 1 painted over a 4x4 block around its 2x2 truth (IoU 4/16).
+    fat = torch.zeros(1, 8, 8, dtype=torch.int64)
+    fat[:, 1:5, 1:5] = 1
+    fat_logits = F.one_hot(fat, 2).permute(0, 3, 1, 2).float() * 50.0
+    loss = lovasz_softmax(fat_logits, target).item()
+    # With hard predictions the Lovász extension equals the Jaccard loss: mean over classes of 1 - IoU.
+    iou_bg, iou_fg = 48 / 60, 4 / 16
+    assert loss == pytest.approx(((1 - iou_bg) + (1 - iou_fg)) / 2, abs=1e-4)
+    logits = torch.randn(2, NUM_CLASSES, 6, 10, requires_grad=True)
+    y = torch.randint(0, NUM_CLASSES, (2, 6, 10))
+    segmentation_loss(logits, y, "ce+lovasz").backward()
+    assert torch.isfinite(logits.grad).all() and logits.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="ce, lovasz or ce\\+lovasz"):
+        segmentation_loss(logits, y, "dice")
+
+
+def test_calibration_moves_an_over_predicted_class_back():
+    from sdv_perception.losses import calibrate_bias
+    torch.manual_seed(0)
+    target = torch.zeros(4, 16, 16, dtype=torch.int64)
+    target[:, 6:10, 6:10] = 1
+    logits = torch.zeros(4, 2, 16, 16)
+    logits[:, 1, 4:12, 4:12] = 1.0     # class 1 wins on a block four times its true area...
+    logits[:, 1, 6:10, 6:10] = 3.0     # ...but is most confident where it is right
+    before = iou(confusion(logits.argmax(1), target, 2))
+    bias = calibrate_bias(logits, target, 2)
+    after = iou(confusion((logits + bias.view(1, -1, 1, 1)).argmax(1), target, 2))
+    assert before[1] == pytest.approx(0.25)
+    assert -3.0 <= bias[1].item() < -1.0 and after[1] == pytest.approx(1.0)
+
+
+def test_inference_form_matches_the_trained_model(frames, tmp_path):
+    rgb, _ = frames
+    torch.manual_seed(1)
+    m = UNet(NUM_CLASSES, base=8)
+    m.train()
+    with torch.no_grad():   # give BatchNorm non-trivial running statistics
+        for _ in range(3):
+            m(rgb)
+    m.eval()
+    m.logit_bias.copy_(torch.linspace(-1, 1, NUM_CLASSES))
+    p = tmp_path / "seg.pt"
+    save(str(p), m)
+    fused, _ = load(str(p), inference=True)
+    assert not any(isinstance(x, torch.nn.BatchNorm2d) for x in fused.modules())
+    with torch.no_grad():
+        assert torch.allclose(m(rgb), fused(rgb), atol=1e-4)
+    # A checkpoint saved before logit offsets existed still loads, with zero offsets.
+    ck = torch.load(p, weights_only=False)
+    del ck["state_dict"]["logit_bias"]
+    torch.save(ck, tmp_path / "old.pt")
+    old, _ = load(str(tmp_path / "old.pt"))
+    assert torch.equal(old.logit_bias, torch.zeros(NUM_CLASSES))
+
+
 @pytest.mark.skipif(not SHIPPED.exists(), reason="no shipped segmenter checkpoint yet")
 def test_evaluation_on_sample_bags_uses_real_predictions(tmp_path):
     from sdv_bench.dataset import BagDataset

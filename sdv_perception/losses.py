@@ -56,11 +56,15 @@ def segmentation_loss(logits: torch.Tensor, target: torch.Tensor, kind: str = "c
 
 
 def calibrate_bias(logits: torch.Tensor, target: torch.Tensor, n_classes: int,
-                   grid: tuple[float, ...] = tuple(x / 4 for x in range(-12, 13)), passes: int = 2) -> torch.Tensor:
+                   grid: tuple[float, ...] = tuple(x / 4 for x in range(-12, 13)), passes: int = 2,
+                   min_gain: float = 1e-4) -> torch.Tensor:
     """Per-class logit offsets that maximise mIoU on held-back frames (coordinate search).
 
     Training's class balance sets where the argmax boundaries sit; this moves them to
-    where the metric wants them, measured on validation frames, never on a test set.
+    where the metric wants them, measured on validation frames, never on a test set. An
+    offset is only taken for a gain of at least `min_gain` mIoU, so a model that is
+    already calibrated (as Lovász-trained ones are) keeps zero offsets instead of
+    fitting noise.
     """
     from .metrics import confusion, iou
     bias = torch.zeros(n_classes)
@@ -76,6 +80,6 @@ def calibrate_bias(logits: torch.Tensor, target: torch.Tensor, n_classes: int,
                 trial = bias.clone()
                 trial[k] = v
                 s = score(trial)
-                if s > best + 1e-6:
+                if s > best + min_gain:
                     best, bias = s, trial
     return bias

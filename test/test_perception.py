@@ -203,3 +203,41 @@ def test_segmenter_node_answers_with_same_stamp(ros_context, tmp_path):
         ex.shutdown()
         node.destroy_node()
         cam.destroy_node()
+
+
+def test_training_cli_checkpoints_resumes_fine_tunes_and_calibrates(tmp_path, capsys):
+    """The CLI end to end on the committed sample bags: a short run, a resume that has
+    nothing left to do, a fine-tune from a checkpoint, and the refusals."""
+    import shutil
+
+    from sdv_perception.train import main as train_main
+    data = tmp_path / "bags"
+    shutil.copytree(SAMPLE, data)      # the dataset writes its cache next to the bags
+    out = tmp_path / "run"
+    args = ["--data", str(data), "--out", str(out), "--epochs", "1", "--batch", "8", "--stride", "20",
+            "--threads", "1", "--base", "4"]
+    assert train_main(args) == 0
+    printed = capsys.readouterr().out
+    assert "epoch 1: val mIoU" in printed and "calibrated" in printed
+    model, extra = load(str(out / "best.pt"))
+    assert model.config["base"] == 4
+    assert extra["training"]["loss"] == "ce+lovasz" and len(extra["history"]) == 1
+    assert set(extra["calibration"]["logit_bias"]) == set(CLASS_NAMES)
+    assert torch.equal(model.logit_bias, torch.tensor([extra["calibration"]["logit_bias"][n] for n in CLASS_NAMES]))
+    # Resume with every epoch done: no training, same history.
+    assert train_main(args + ["--resume", "--no-calibrate"]) == 0
+    assert "resumed from" in capsys.readouterr().out
+    _, extra2 = load(str(out / "last.pt"))
+    assert len(extra2["history"]) == 1
+    # Fine-tune from it: the base comes from the checkpoint, offsets restart at zero before training.
+    out2 = tmp_path / "ft"
+    assert train_main(["--data", str(data), "--out", str(out2), "--epochs", "1", "--batch", "8", "--stride", "20",
+                       "--threads", "1", "--init", str(out / "best.pt"), "--loss", "ce", "--no-calibrate"]) == 0
+    ft, extra3 = load(str(out2 / "best.pt"))
+    assert ft.config["base"] == 4 and extra3["training"]["init"] == str(out / "best.pt")
+    assert torch.equal(ft.logit_bias, torch.zeros(NUM_CLASSES))
+    capsys.readouterr()
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    assert train_main(["--data", str(data), "--out", str(tmp_path / "x"), "--init", str(tmp_path / "junk.pt")]) == 2
+    assert "cannot read segmenter checkpoint" in capsys.readouterr().out
+    assert train_main(["--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "y")]) == 2

@@ -3,6 +3,11 @@
 1. Inference latency per 200x88 frame on one core (torch.set_num_threads(1)).
 2. The segmenter node (its own process, one thread) fed the camera frames of a recorded
    bag at a fixed offered rate: frames segmented per second, and frames dropped.
+3. With `--resolution-check`: the same expert drives rendered twice, at 200x88 (what the
+   model was trained on) and at 400x176 (town_sim's default camera) brought down to
+   200x88 the way the node does it; both predictions are scored against the native
+   200x88 labels of the same poses, next to how well the 400x176 render's own labels
+   (every 2nd pixel) agree with them: what sampling alone changes.
 """
 from __future__ import annotations
 
@@ -91,6 +96,56 @@ def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict
         proc.wait(timeout=10)
 
 
+def resolution_check(checkpoint: str, town_seeds: tuple[int, ...] = (1100, 1101, 1102), episodes: int = 2,
+                     every: int = 5) -> dict:
+    import cv2
+    import torch
+
+    from sdv_control.drive import run_expert_episode
+    from sdv_control.episodes import sample_episode
+    from sdv_sim import CameraConfig, SimConfig, TownEnv, generate_town
+
+    from .checkpoint import load
+    from .classes import CLASS_NAMES, NUM_CLASSES, merge
+    from .metrics import confusion, iou
+    model, _ = load(checkpoint, inference=True)
+    conf = {k: np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64) for k in ("native", "resized", "labels")}
+
+    def seg(rgb: np.ndarray):
+        with torch.inference_mode():
+            return model(torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255).argmax(1)
+
+    for town_seed in town_seeds:
+        town = generate_town("dense", town_seed)
+        for ep in range(episodes):
+            spec, route = sample_episode(town, 7000 + ep)
+            frames: dict[int, dict] = {}
+            for mode, (w, h) in (("native", (200, 88)), ("big", (400, 176))):
+                env = TownEnv(SimConfig(camera=CameraConfig(width=w, height=h)))
+                count = [0]
+
+                def on_frame(obs, _out, mode=mode, count=count):
+                    count[0] += 1
+                    if count[0] % every == 0:
+                        frames.setdefault(count[0], {})[mode] = (obs.rgb.copy(), merge(obs.semantic))
+                run_expert_episode(env, spec, route, npc_count=6, max_frames=300, on_frame=on_frame)
+                env.close()
+            for f in frames.values():
+                if len(f) < 2:
+                    continue
+                gt = torch.from_numpy(f["native"][1].astype(np.int64))
+                conf["native"] += confusion(seg(f["native"][0]), gt, NUM_CLASSES)
+                small = cv2.resize(f["big"][0], (200, 88), interpolation=cv2.INTER_AREA)   # as the node resizes
+                conf["resized"] += confusion(seg(small), gt, NUM_CLASSES)
+                conf["labels"] += confusion(torch.from_numpy(f["big"][1][::2, ::2].astype(np.int64)), gt, NUM_CLASSES)
+    out = {}
+    for k, c in conf.items():
+        ious = iou(c)
+        out[k] = {"frames": int(c.sum() // (200 * 88)), "miou": round(float(np.nanmean(ious)), 3),
+                  "iou": dict(zip(CLASS_NAMES, np.round(ious, 3).tolist()))}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-segmenter-bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -98,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default=os.path.join(here, "checkpoints", "segmenter.pt"))
     ap.add_argument("--bag", default="bags/sample/dense-t0000-e500000")
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--resolution-check", action="store_true",
+                    help="also score 400x176 renders resized to 200x88 against native 200x88 labels")
     a = ap.parse_args(argv)
     res = {"latency_1_core": latency(a.checkpoint),
            "latency_1_core_unfused": latency(a.checkpoint, inference=False)}
@@ -108,6 +165,13 @@ def main(argv: list[str] | None = None) -> int:
         r = node_rate(a.checkpoint, a.bag, hz, a.seconds)
         res[f"node_{int(hz)}hz"] = r
         print(f"segmenter node, frames offered at {hz:.0f} Hz: {r}", flush=True)
+    if a.resolution_check:
+        res["resolution_check"] = r = resolution_check(a.checkpoint)
+        names = {"native": "200x88 renders", "resized": "400x176 renders, area-resized",
+                 "labels": "400x176 labels, every 2nd pixel"}
+        for k, v in r.items():
+            print(f"{names[k]:38} {v['frames']} frames, mIoU {v['miou']:.3f}: "
+                  + " ".join(f"{n}={x:.3f}" for n, x in v["iou"].items()), flush=True)
     print(json.dumps(res))
     return 0
 

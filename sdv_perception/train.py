@@ -5,7 +5,7 @@ checkpoint (`<out>/last.pt`, and `<out>/best.pt` by validation mIoU); `--resume`
 continues from last.pt (weights, optimiser, epoch, RNG). `--init` starts from another
 checkpoint's weights (fine-tuning). The loss is cross-entropy plus Lovász-softmax by
 default (see `losses`). After the last epoch the per-class logit offsets of best.pt are
-fitted on the validation frames (`losses.calibrate_bias`) and stored in it. Seeds make
+fitted on the validation frames (`calibration.calibrate_bias`) and stored in it. Seeds make
 runs repeatable on the same machine and thread count.
 """
 from __future__ import annotations
@@ -21,7 +21,8 @@ import torch
 
 from .augment import augment
 from .checkpoint import CheckpointError, load, save
-from .losses import calibrate_bias, segmentation_loss
+from .calibration import calibrate_bias
+from .losses import segmentation_loss
 from .classes import CLASS_NAMES, NUM_CLASSES, SIM_TO_SEG
 from .metrics import confusion, iou
 from .unet import UNet
@@ -195,8 +196,7 @@ def main(argv: list[str] | None = None) -> int:
 @torch.no_grad()
 def calibrate(path: str, ds, idx: np.ndarray, batch: int = 64) -> dict:
     """Fit best.pt's logit offsets on the validation frames and store them in it."""
-    st = torch.load(path, map_location="cpu", weights_only=False)
-    model, extra = load(path)
+    model, extra = load(path)   # load() has checked the class table is CLASS_NAMES
     model.logit_bias.zero_()
     logits, target = [], []
     for k in range(0, len(idx), batch):
@@ -211,7 +211,7 @@ def calibrate(path: str, ds, idx: np.ndarray, batch: int = 64) -> dict:
     extra["calibration"] = {"logit_bias": dict(zip(CLASS_NAMES, bias.tolist())), "val_frames": int(len(idx)),
                             "val_iou_before": dict(zip(CLASS_NAMES, np.round(before, 4).tolist())),
                             "val_iou_after": dict(zip(CLASS_NAMES, np.round(after, 4).tolist()))}
-    save(path, model, extra, tuple(st["class_names"]))
+    save(path, model, extra)
     print(f"calibrated {path}: val mIoU {np.nanmean(before):.4f} -> {np.nanmean(after):.4f}, offsets "
           + " ".join(f"{n}={v:+.2f}" for n, v in zip(CLASS_NAMES, bias.tolist())))
     return extra["calibration"]

@@ -4,7 +4,7 @@ Encoder: three downsamplings of double 3x3 conv + BatchNorm + ReLU blocks; decod
 bilinear upsampling, concatenation with the skip, double conv. `base` channels double
 per level. Any input size works (the decoder crops or pads to the skip's size).
 `logit_bias` is a per-class offset fitted on validation frames after training (see
-`losses.calibrate_bias`); `for_inference` folds BatchNorm into the convolutions and
+`calibration.calibrate_bias`); `for_inference` folds BatchNorm into the convolutions and
 switches to channels-last memory, which halves CPU latency (12.2 -> 6.2 ms per 200x88
 frame on one core, measured) without changing the outputs beyond float rounding.
 """

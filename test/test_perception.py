@@ -101,7 +101,7 @@ def test_lovasz_loss_is_zero_when_perfect_and_tracks_iou():
 
 
 def test_calibration_moves_an_over_predicted_class_back():
-    from sdv_perception.losses import calibrate_bias
+    from sdv_perception.calibration import calibrate_bias
     torch.manual_seed(0)
     target = torch.zeros(4, 16, 16, dtype=torch.int64)
     target[:, 6:10, 6:10] = 1

@@ -10,14 +10,16 @@ setup(
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),
     package_data={"sdv_language": ["checkpoints/*.pt", "checkpoints/*.md"],
-                  "sdv_perception": ["checkpoints/*.pt", "checkpoints/*.md"]},
+                  "sdv_perception": ["checkpoints/*.pt", "checkpoints/*.md"],
+                  "sdv_control.policy": ["checkpoints/*.pt", "checkpoints/*.md"]},
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*")),
         ("share/" + package_name + "/checkpoints", glob("sdv_language/checkpoints/*.pt")
-         + glob("sdv_perception/checkpoints/*.pt")),
+         + glob("sdv_perception/checkpoints/*.pt")
+         + glob("sdv_control/policy/checkpoints/*.pt")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
@@ -33,6 +35,7 @@ setup(
             "instruction_encoder = sdv_language.encoder_node:main",
             "recorder = sdv_bench.recorder_node:main",
             "segmenter = sdv_perception.segmenter_node:main",
+            "policy = sdv_control.policy.policy_node:main",
             # CLIs
             "sdv-demo = sdv_bench.demo:main",
             "sdv-town-map = sdv_sim.map_cli:main",
@@ -45,8 +48,13 @@ setup(
             "sdv-dataset-bench = sdv_bench.dataset_bench:main",
             "sdv-train-segmenter = sdv_perception.train:main",
             "sdv-eval-segmenter = sdv_perception.evaluate:main",
-            "sdv-segmenter-bench = sdv_perception.bench:main",
+            "sdv-segmenter-bench = sdv_bench.segmenter_bench:main",
             "sdv-train-instruction-classifier = sdv_language.classifier:main",
+            "sdv-train-policy = sdv_control.policy.train:main",
+            "sdv-cache-segmentation = sdv_perception.cache_predictions:main",
+            "sdv-closed-loop = sdv_bench.closed_loop:main",
+            "sdv-policy-bench = sdv_control.policy.bench:main",
+            "sdv-saliency = sdv_control.policy.saliency:main",
         ],
     },
 )

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag_io import EPISODE_FILE, PARTIAL_DIR, bag_size
+from sdv_data.bag_io import EPISODE_FILE, PARTIAL_DIR, bag_size
 
 REJECTED_DIR = ".rejected"
 
@@ -126,7 +126,7 @@ class CollectionWorker:
 
     def run(self, plan: EpisodePlan) -> dict:
         from sdv_control.episodes import sample_episode
-        from sdv_language.episode_instruction import instruct
+        from sdv_control.episode_instruction import instruct
         from sdv_language.generator import InstructionGenerator
         from sdv_sim.town_generator import generate_town
         P = self.P

@@ -36,7 +36,7 @@ def reader_rate(folder: str) -> dict:
     import torch
     from torch.utils.data import DataLoader
 
-    from .dataset import BagDataset
+    from sdv_data.dataset import BagDataset
     t0 = time.perf_counter()
     ds = BagDataset(folder, progress=True)
     t_index = time.perf_counter() - t0

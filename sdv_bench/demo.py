@@ -1,12 +1,17 @@
-"""sdv-demo: the main job. One episode driven through the real node graph.
+"""sdv-demo: the main job. One language-conditioned episode driven through the real
+node graph by the learned policy (ModelV2) on the shipped checkpoints.
 
-town_sim, expert, instruction_encoder and (when its checkpoint is shipped) segmenter run
-as nodes in one process (composition, as ros2/demos composed.py) in lockstep. The
-instruction for the route is generated from what the driver's seat sees and sent on
-instruction/text. The drive is recorded as pictures: the town map with the planned route
-coloured by low-level command and the driven trajectory, and a montage of camera, depth,
-ground-truth segmentation and the segmenter's prediction along the way. Until the
-learned policy lands, the expert is the controller.
+town_sim (at the policy's camera size), segmenter, instruction_encoder and policy run as
+nodes in one process (composition, as ros2/demos composed.py) in lockstep, in a town of
+the test split that no model was trained on. The instruction for the route is generated
+from what the driver's seat sees and sent on instruction/text; the policy only ever sees
+the camera, the segmentation, the speed and the instruction's embedding. Whether the car
+got there is judged by a route monitor on the simulator's pose (the instructed route,
+a wrong turn, a collision, no progress). `--agent expert` drives with the route-planner
+expert instead. Pictures: the town map with the planned route coloured by low-level
+command and the driven trajectory, and a montage of camera, depth, ground-truth
+segmentation and the segmenter's prediction with the policy's predicted command, light
+and speed limit written on the frames.
 """
 from __future__ import annotations
 
@@ -20,50 +25,60 @@ import time
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-demo", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--agent", default="policy", choices=("policy", "expert"))
+    ap.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one)")
     ap.add_argument("--family", default="dense")
-    ap.add_argument("--town-seed", type=int, default=0)
+    ap.add_argument("--town-seed", type=int, default=1100, help="default: a town of the test split (1100+)")
     ap.add_argument("--episode-seed", type=int, default=3)
     ap.add_argument("--weather", default="clear_noon")
-    ap.add_argument("--npcs", type=int, default=8)
+    ap.add_argument("--npcs", type=int, default=4)
     ap.add_argument("--decisions", type=int, default=1, choices=(1, 2))
-    ap.add_argument("--max-frames", type=int, default=1200)
+    ap.add_argument("--max-frames", type=int, default=1500)
     ap.add_argument("--out", default="out/demo")
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "42")))
     a = ap.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
     from sdv_control.episodes import sample_episode
+    from sdv_control.policy.checkpoint import DEFAULT_CHECKPOINT as POLICY_CK, PolicyCheckpointError, read
     from sdv_sim.sim_env import EpisodeConfig
     from sdv_sim.town_generator import generate_town
+    checkpoint = a.checkpoint or POLICY_CK
     try:
         EpisodeConfig(a.family, a.town_seed, a.episode_seed, a.weather, a.npcs).validate()
         town = generate_town(a.family, a.town_seed)
         spec, route = sample_episode(town, a.episode_seed, n_decisions=a.decisions)
-    except ValueError as exc:
+        width, height = 200, 88
+        if a.agent == "policy":
+            cfg = read(checkpoint)["config"]
+            width, height = int(cfg["width"]), int(cfg["height"])
+    except (ValueError, PolicyCheckpointError) as exc:
         print(f"sdv-demo: {exc}", file=sys.stderr)
         return 2
 
     import cv2
+    import numpy as np
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from rclpy.qos import qos_profile_sensor_data
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import Image
-
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float32MultiArray, String
 
-    from sdv_control.expert_node import ExpertNode
     from sdv_control.route_plot import plot_route
     from sdv_language.encoder_node import InstructionEncoderNode
-    from sdv_language.episode_instruction import instruct
+    from sdv_control.episode_instruction import instruct
     from sdv_language.generator import InstructionGenerator
-    from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT as SEG_CK, SegmenterNode
+    from sdv_perception.classes import colorize
+    from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim import ros_io
     from sdv_sim.sim_node import TownSimNode
     from sdv_sim.town_map import montage
+
+    from .route_monitor import RouteMonitor
 
     ctx = Context()
     rclpy.init(context=ctx, domain_id=a.domain_id)
@@ -72,26 +87,38 @@ def main(argv: list[str] | None = None) -> int:
         P("town_family", value=a.family), P("town_seed", value=a.town_seed),
         P("episode_seed", value=a.episode_seed), P("weather", value=a.weather),
         P("npc_count", value=a.npcs), P("spawn_lane", value=spec.start.lane),
-        P("spawn_s", value=float(spec.start.s)), P("max_frames", value=a.max_frames)])
-    expert = ExpertNode(context=ctx, parameter_overrides=[
-        P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
-        P("route_seed", value=a.episode_seed), P("route_lanes", value=list(spec.lanes)),
-        P("use_sim_time", value=True)])
+        P("spawn_s", value=float(spec.start.s)), P("max_frames", value=a.max_frames),
+        P("camera_width", value=width), P("camera_height", value=height)])
     encoder = InstructionEncoderNode(context=ctx)
-    nodes = [sim, expert, encoder]
-    segmenter = None
-    if os.path.exists(SEG_CK):
-        segmenter = SegmenterNode(context=ctx, parameter_overrides=[P("checkpoint", value=SEG_CK)])
-        nodes.append(segmenter)
+    segmenter = SegmenterNode(context=ctx, parameter_overrides=[P("input_width", value=width),
+                                                                P("input_height", value=height)])
+    if a.agent == "policy":
+        from sdv_control.policy.policy_node import PolicyNode
+        agent = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=checkpoint)])
+    else:
+        from sdv_control.expert_node import ExpertNode
+        agent = ExpertNode(context=ctx, parameter_overrides=[
+            P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
+            P("route_seed", value=a.episode_seed), P("route_lanes", value=list(spec.lanes)),
+            P("use_sim_time", value=True)])
     viewer = Node("demo_viewer", context=ctx)
-    nodes.append(viewer)
-    latest: dict[str, dict[int, object]] = {"rgb": {}, "depth": {}, "sem": {}, "pred": {}}
+    nodes = [sim, encoder, segmenter, agent, viewer]
+    latest: dict[str, dict[int, object]] = {"rgb": {}, "depth": {}, "sem": {}, "pred": {}, "policy": {}}
     for key, topic, qos in (("rgb", "camera/rgb/image_raw", qos_profile_sensor_data),
                             ("depth", "camera/depth/image_raw", qos_profile_sensor_data),
                             ("sem", "camera/semantic/image_raw", qos_profile_sensor_data),
                             ("pred", "perception/segmentation", QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))):
         viewer.create_subscription(Image, topic, lambda m, k=key: latest[k].__setitem__(
             ros_io.stamp_ns(m.header.stamp), ros_io.image_array(m).copy()), qos)
+
+    def on_prediction(m: DiagnosticArray) -> None:
+        st = m.status[0]
+        v = {kv.key: kv.value for kv in st.values}
+        latest["policy"][ros_io.stamp_ns(m.header.stamp)] = (
+            f"{st.message} | light {v['light_state'] if float(v['light_present']) > 0.5 else '-'}"
+            f" | limit {v['limit_kmh'] if float(v['limit_present']) > 0.5 else '-'} | v {float(v['speed']):.1f}")
+    viewer.create_subscription(DiagnosticArray, "policy/prediction", on_prediction,
+                               QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     say = viewer.create_publisher(String, "instruction/text", QoSProfile(
         depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     embeddings: list = []
@@ -101,47 +128,66 @@ def main(argv: list[str] | None = None) -> int:
     for n in nodes:
         ex.add_node(n)
     # The instruction a person would give for this route, from what the driver's seat sees.
-    import numpy as np
     ins = instruct(sim.env, route, spec, InstructionGenerator("train", 0), np.random.default_rng(a.episode_seed))
     say.publish(String(data=ins.text))
-    print(f"instruction: {ins.text!r} ({ins.kind}; {', '.join(c.name for c in ins.commands)})")
+    print(f"instruction: {ins.text!r} ({ins.kind}; {', '.join(c.name for c in ins.commands)}); agent {a.agent}")
+    monitor = RouteMonitor(route)
     trajectory = []
+    end = None
+    t_start = sim.obs.time
+    last_frame = -1
     t0 = time.perf_counter()
     try:
-        while not expert.done and sim.obs.frame < a.max_frames:
+        while sim.obs.frame < a.max_frames:
             ex.spin_once(timeout_sec=0.1)
-            if not trajectory or trajectory[-1] != (sim.obs.x, sim.obs.y):
-                trajectory.append((sim.obs.x, sim.obs.y))
-            if expert.last_error:
-                print(f"sdv-demo: expert could not plan: {expert.last_error}", file=sys.stderr)
+            obs = sim.obs
+            if obs.frame == last_frame:
+                continue
+            last_frame = obs.frame
+            trajectory.append((obs.x, obs.y))
+            hit = [e for e in obs.events if e.kind == "collision"]
+            if hit:
+                end = ("collision", {"with": hit[0].detail, "frame": obs.frame})
+                break
+            from .closed_loop import waiting_reason
+            r = monitor.update(obs.x, obs.y, obs.time - t_start, waiting_reason(obs))
+            if r is not None:
+                end = (r.reason, r.detail)
+                break
+            if a.agent == "expert" and agent.last_error:
+                print(f"sdv-demo: expert could not plan: {agent.last_error}", file=sys.stderr)
                 return 1
     except KeyboardInterrupt:
         pass
+    end = end or ("timeout", {"max_frames": a.max_frames})
+    reached = end[0] == "success"
     wall = time.perf_counter() - t0
     obs = sim.obs
     os.makedirs(a.out, exist_ok=True)
-    stamps = sorted(set(latest["rgb"]) & set(latest["depth"]) & set(latest["sem"]))
-    if segmenter is not None and set(stamps) & set(latest["pred"]):
-        stamps = sorted(set(stamps) & set(latest["pred"]))   # the segmenter drops frames it cannot keep up with
-    pick = [stamps[int(i)] for i in
-            __import__("numpy").linspace(0, len(stamps) - 1, min(6, len(stamps)))] if stamps else []
+    stamps = sorted(set(latest["rgb"]) & set(latest["depth"]) & set(latest["sem"]) & set(latest["pred"]))
+    pick = [stamps[int(i)] for i in np.linspace(0, len(stamps) - 1, min(6, len(stamps)))] if stamps else []
     if pick:
         img = montage([(latest["rgb"][s], latest["depth"][s], latest["sem"][s]) for s in pick])
-        if segmenter is not None and all(s in latest["pred"] for s in pick):
-            from sdv_perception.classes import colorize
-            import cv2 as _cv
-            h, w = latest["rgb"][pick[0]].shape[:2]
-            preds = [_cv.resize(colorize(latest["pred"][s]), (w, h), interpolation=_cv.INTER_NEAREST) for s in pick]
-            img = np.concatenate([img, np.concatenate(preds, 0)], axis=1)
+        h, w = latest["rgb"][pick[0]].shape[:2]
+        preds = [cv2.resize(colorize(latest["pred"][s]), (w, h), interpolation=cv2.INTER_NEAREST) for s in pick]
+        img = np.concatenate([img, np.concatenate(preds, 0)], axis=1)
+        img = cv2.resize(img, (img.shape[1] * 2, img.shape[0] * 2), interpolation=cv2.INTER_NEAREST)
+        for row, s in enumerate(pick):
+            text = latest["policy"].get(s, "expert" if a.agent == "expert" else "")
+            cv2.putText(img, text, (6, row * 2 * h + 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 2)
         cv2.imwrite(os.path.join(a.out, "camera_montage.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     cmds = [c.name for c in spec.commands(route)]
-    plot_route(town, expert.route or route, trajectory, os.path.join(a.out, "route_map.png"),
-               title=f"{town.name} episode {a.episode_seed}: \"{ins.text}\""
-                     f" ({'reached' if expert.done else 'not reached'})")
-    summary = {"town": town.name, "episode_seed": a.episode_seed, "weather": a.weather,
-               "instruction": ins.text, "instruction_embedding_received": bool(embeddings),
-               "segmenter": segmenter is not None, "decisions": cmds, "skipped_junctions": spec.skipped, "reached": expert.done,
-               "frames": obs.frame, "wall_s": round(wall, 2), "counters": vars(obs.counters)}
+    plot_route(town, route, trajectory, os.path.join(a.out, "route_map.png"),
+               title=f"{town.name} episode {a.episode_seed} ({a.agent}): \"{ins.text}\" -> {end[0]}")
+    summary = {"agent": a.agent, "checkpoint": checkpoint if a.agent == "policy" else None,
+               "town": town.name, "episode_seed": a.episode_seed, "weather": a.weather, "npcs": a.npcs,
+               "instruction": ins.text, "instruction_kind": ins.kind,
+               "instruction_embedding_received": bool(embeddings), "decisions": cmds,
+               "skipped_junctions": spec.skipped, "end": end[0], "end_detail": end[1], "reached": reached,
+               "route_completion": round(monitor.completion, 3), "frames": obs.frame, "wall_s": round(wall, 2),
+               "counters": vars(obs.counters)}
+    if a.agent == "policy":
+        summary["policy_counts"] = dict(agent.counts)
     with open(os.path.join(a.out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
     print(json.dumps(summary))
@@ -150,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     for n in nodes:
         n.destroy_node()
     rclpy.try_shutdown(context=ctx)
-    return 0 if expert.done else 1
+    return 0 if reached else 1
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 import importlib
 from std_srvs.srv import Trigger
 
-from .bag_io import IMAGE_TOPICS, RECORDED_TOPICS, EpisodeBagWriter
+from sdv_data.bag_io import IMAGE_TOPICS, RECORDED_TOPICS, EpisodeBagWriter
 from sdv_sim.node_main import run_node
 
 SENSOR_TOPICS = IMAGE_TOPICS + ("camera/camera_info", "vehicle/imu", "vehicle/gnss")

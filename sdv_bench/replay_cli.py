@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from sdv_sim import ros_io
 
-    from .bag_io import decompress_image
+    from sdv_data.bag_io import decompress_image
     rclpy.init()
     node = rclpy.create_node("replay")
     reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)

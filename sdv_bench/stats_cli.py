@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag_io import EPISODE_FILE, PER_FRAME_TOPICS, stored_topic
+from sdv_data.bag_io import EPISODE_FILE, PER_FRAME_TOPICS, stored_topic
 
 COMMANDS = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
 

@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_sim.town_generator import generate_town
     from tqdm import tqdm
 
-    from .commands import LowLevelCommand as C
+    from sdv_sim.commands import LowLevelCommand as C
     from .drive import run_expert_episode
     from .episodes import sample_episode
     from .route_plot import plot_route

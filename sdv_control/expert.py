@@ -18,7 +18,7 @@ from sdv_sim.town import LANE_STEP, Town
 from sdv_sim.traffic import NPC_LENGTH, connector_conflicts
 
 from .behaviour import Behaviour, get_behaviour
-from .commands import LowLevelCommand as C
+from sdv_sim.commands import LowLevelCommand as C
 from .noise import SteeringNoise
 from .pid import PID
 from .route_planner import Route

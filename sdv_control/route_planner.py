@@ -19,7 +19,7 @@ import numpy as np
 from sdv_sim.geometry import resample_polyline
 from sdv_sim.town import LANE_STEP, Town
 
-from .commands import LowLevelCommand as C
+from sdv_sim.commands import LowLevelCommand as C
 
 WAYPOINT_STEP = 2.0
 

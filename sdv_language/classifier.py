@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from sdv_control.commands import DECISIONS
+from sdv_sim.commands import DECISIONS
 
 from . import encoder as enc_mod
 from .encoder import EncoderConfig, InstructionEncoder, batch_ids

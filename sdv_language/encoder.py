@@ -96,3 +96,17 @@ def embed_text(encoder: InstructionEncoder, vocab: Vocabulary, text: str | bytes
     tokens = validate(text, vocab)
     ids, lengths = batch_ids([tokens], vocab)
     return encoder(ids, lengths)[0].numpy()
+
+
+def identity(encoder: InstructionEncoder, vocab: Vocabulary) -> str:
+    """A short fingerprint of the vocabulary and the weights: what an embedding means.
+
+    The encoder node announces it with every embedding and a policy stores the one it was
+    trained with, so an embedding from another encoder is refused instead of being read
+    as if it meant the same thing. Re-saving a checkpoint does not change it."""
+    import hashlib
+    h = hashlib.sha256("\n".join(vocab.words).encode())
+    for k, v in sorted(encoder.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]

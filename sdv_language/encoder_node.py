@@ -16,7 +16,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
 from .classifier import DEFAULT_CHECKPOINT
-from .encoder import EncoderCheckpointError, embed_text, load
+from .encoder import EncoderCheckpointError, embed_text, identity, load
 from .tokenizer import InstructionError, normalize
 from sdv_sim.node_main import run_node
 
@@ -37,6 +37,18 @@ def string_from_cdr(raw: bytes) -> bytes:
     return data[:-1] if data.endswith(b"\x00") else data
 
 
+def embedding_label(encoder_identity: str) -> str:
+    """The layout label of instruction/embedding: `embedding@<encoder identity>`."""
+    return f"embedding@{encoder_identity}"
+
+
+def encoder_of(msg: Float32MultiArray) -> str | None:
+    """The encoder identity an embedding message announces (None when it names none)."""
+    if not msg.layout.dim or not msg.layout.dim[0].label.startswith("embedding@"):
+        return None
+    return msg.layout.dim[0].label.split("@", 1)[1]
+
+
 class InstructionEncoderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("instruction_encoder", **kwargs)
@@ -44,13 +56,16 @@ class InstructionEncoderNode(Node):
                                ParameterDescriptor(description="instruction encoder checkpoint (.pt)"))
         path = self.get_parameter("checkpoint").value
         self.encoder, self.vocab, _ = load(path)
+        # Announced in every embedding's layout label, so a consumer can check that it
+        # reads embeddings of the encoder it was trained with.
+        self.identity = identity(self.encoder, self.vocab)
         self.pub_embedding = self.create_publisher(Float32MultiArray, "instruction/embedding", LATCHED)
         self.pub_text = self.create_publisher(String, "instruction/normalized", LATCHED)
         self.pub_status = self.create_publisher(String, "instruction/status", QoSProfile(
             depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.create_subscription(String, "instruction/text", self._on_text, TEXT_QOS, raw=True)
         self.current: str | None = None
-        self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, {path})")
+        self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, identity {self.identity}, {path})")
 
     def _on_text(self, raw: bytes) -> None:
         try:
@@ -65,7 +80,7 @@ class InstructionEncoderNode(Node):
             return
         unknown = self.vocab.unknown(text.split())
         msg = Float32MultiArray()
-        msg.layout.dim = [MultiArrayDimension(label="embedding", size=len(emb), stride=len(emb))]
+        msg.layout.dim = [MultiArrayDimension(label=embedding_label(self.identity), size=len(emb), stride=len(emb))]
         msg.data = emb.astype("float32").tolist()
         self.pub_embedding.publish(msg)
         self.pub_text.publish(String(data=text))

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sdv_control.commands import LowLevelCommand as C
+from sdv_sim.commands import LowLevelCommand as C
 
 from .grammar import (HELDOUT_PLACE_NOUNS, HELDOUT_PREPOSITIONS, HELDOUT_THEN, JUNCTION_NOUNS, ORDINALS,
                       SIDES, STRAIGHT_ON_STREET, Phrasing, is_heldout_wording, phrasing)

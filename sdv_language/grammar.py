@@ -19,7 +19,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 
-from sdv_control.commands import LowLevelCommand as C
+from sdv_sim.commands import LowLevelCommand as C
 
 ACTIONS: dict[C, tuple[str, ...]] = {
     C.LEFT: ("take a left", "turn left", "make a left"),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sdv_control.commands import DECISIONS
+from sdv_sim.commands import DECISIONS
 from sdv_sim.town import Building
 from sdv_sim.town_generator import FAMILIES, _building_spec
 

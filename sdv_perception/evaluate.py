@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     except CheckpointError as exc:
         print(f"sdv-eval-segmenter: {exc}")
         return 2
-    from sdv_bench.dataset import BagDataset
+    from sdv_data.dataset import BagDataset
     os.makedirs(a.out, exist_ok=True)
     report = {}
     print(f"{'set':24} {'frames':>6} {'mIoU':>6} " + " ".join(f"{n[:10]:>10}" for n in CLASS_NAMES))

@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(a.threads)
     from tqdm import tqdm
 
-    from sdv_bench.dataset import BagDataset
+    from sdv_data.dataset import BagDataset
     try:
         ds = BagDataset(a.data, families=a.families, progress=True)
     except FileNotFoundError as exc:

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sdv_bench.bag_io import EPISODE_FILE, PARTIAL_DIR, PER_FRAME_TOPICS, TYPESTORE, compress_image, decompress_image, stored_topic
+from sdv_data.bag_io import EPISODE_FILE, PARTIAL_DIR, PER_FRAME_TOPICS, TYPESTORE, compress_image, decompress_image, stored_topic
 from sdv_bench.collect import CollectionWorker, plan_episodes
-from sdv_bench.dataset import BagDataset
-from sdv_control.commands import LowLevelCommand as C
+from sdv_data.dataset import BagDataset
+from sdv_sim.commands import LowLevelCommand as C
 
 
 @pytest.fixture(scope="module")

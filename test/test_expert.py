@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sdv_control.commands import LowLevelCommand as C
+from sdv_sim.commands import LowLevelCommand as C
 from sdv_control.drive import run_expert_episode, world_view
 from sdv_control.episodes import sample_episode
 from sdv_control.expert import Expert, WorldView

@@ -9,7 +9,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Path
 
-from sdv_control.commands import LowLevelCommand as C
+from sdv_sim.commands import LowLevelCommand as C
 from sdv_control.episodes import sample_episode
 from sdv_control.expert_node import ExpertNode
 from sdv_sim.sim_node import TownSimNode

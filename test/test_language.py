@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from sdv_control.commands import LowLevelCommand as C
+from sdv_sim.commands import LowLevelCommand as C
 from sdv_language import grammar as g
 from sdv_language.encoder import (EncoderCheckpointError, EncoderConfig, InstructionEncoder, batch_ids,
                                   embed_text, load, save)
@@ -90,7 +90,7 @@ def test_generator_rules_and_labels():
 
 def test_generator_labels_match_the_route_in_a_real_town():
     from sdv_control.episodes import sample_episode
-    from sdv_language.episode_instruction import instruct
+    from sdv_control.episode_instruction import instruct
     from sdv_sim import CameraConfig, EpisodeConfig, SimConfig, TownEnv
     env = TownEnv(SimConfig(camera=CameraConfig(width=400, height=176)))
     try:

@@ -141,7 +141,7 @@ def test_inference_form_matches_the_trained_model(frames, tmp_path):
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason="no shipped segmenter checkpoint yet")
 def test_evaluation_on_sample_bags_uses_real_predictions(tmp_path):
-    from sdv_bench.dataset import BagDataset
+    from sdv_data.dataset import BagDataset
     from sdv_perception.train import batch_of, evaluate
     model, extra = load(str(SHIPPED))
     ds = BagDataset(SAMPLE, cache_dir=tmp_path / "cache")

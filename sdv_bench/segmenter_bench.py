@@ -26,7 +26,7 @@ def latency(checkpoint: str, n: int = 200, inference: bool = True) -> dict:
     """Per-frame latency of the model as the node runs it (fused, channels-last) or as trained."""
     import torch
 
-    from .checkpoint import load
+    from sdv_perception.checkpoint import load
     torch.set_num_threads(1)
     model, _ = load(checkpoint, inference=inference)
     # An image decoded HWC and permuted, exactly like the node's input.
@@ -48,7 +48,7 @@ def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import Image
 
-    from sdv_bench.bag_io import decompress_image
+    from sdv_data.bag_io import decompress_image
     from sdv_sim import ros_io
     frames = []
     with AnyReader([Path(bag)]) as r:
@@ -105,9 +105,9 @@ def resolution_check(checkpoint: str, town_seeds: tuple[int, ...] = (1100, 1101,
     from sdv_control.episodes import sample_episode
     from sdv_sim import CameraConfig, SimConfig, TownEnv, generate_town
 
-    from .checkpoint import load
-    from .classes import CLASS_NAMES, NUM_CLASSES, merge
-    from .metrics import confusion, iou
+    from sdv_perception.checkpoint import load
+    from sdv_perception.classes import CLASS_NAMES, NUM_CLASSES, merge
+    from sdv_perception.metrics import confusion, iou
     model, _ = load(checkpoint, inference=True)
     conf = {k: np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64) for k in ("native", "resized", "labels")}
 

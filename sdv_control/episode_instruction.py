@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 
-from sdv_control.commands import LowLevelCommand as C
-from sdv_control.episodes import EpisodeSpec
-from sdv_control.route_planner import Route
+from sdv_language.generator import DecisionContext, Instruction, InstructionGenerator
+from sdv_language.landmarks import VIEW_DISTANCE_M, Seen, choose_landmark
+from sdv_sim.commands import LowLevelCommand as C
 from sdv_sim.sim_env import TownEnv
 
-from .generator import DecisionContext, Instruction, InstructionGenerator
-from .landmarks import VIEW_DISTANCE_M, Seen, choose_landmark
+from .episodes import EpisodeSpec
+from .route_planner import Route
 
 
 def viewpoint(route: Route, distance_m: float) -> tuple[float, float, float]:

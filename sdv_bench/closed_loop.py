@@ -1,0 +1,263 @@
+"""sdv-closed-loop: drive episodes in-process (TownEnv, no ROS) with an agent and score
+where each one ended. The policy agent runs the same cores as the graph: the segmenter
+model on the RGB frame (or the ground truth with `--seg gt`), the instruction encoder on
+the episode's instruction, and `PolicyRunner.act`, i.e. what the `segmenter`,
+`instruction_encoder` and `policy` nodes do per frame. The episode list is a pure
+function of the arguments; the instruction of each is generated from what the driver's
+seat sees, as in collection.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sdv_sim.commands import LowLevelCommand as C
+
+from .route_monitor import EndReason, RouteMonitor
+
+
+@dataclass(frozen=True)
+class EpisodeCase:
+    family: str
+    town_seed: int
+    episode_seed: int
+    weather: str
+    npcs: int
+    decisions: int = 1
+
+    @property
+    def name(self) -> str:
+        return f"{self.family}-t{self.town_seed:04d}-e{self.episode_seed:06d}"
+
+
+def plan_cases(families, town_seeds, per_family: int, seed: int, weathers, npc_range, decisions: int = 1):
+    out = []
+    for fam in families:
+        for k in range(per_family):
+            rng = np.random.default_rng([0xC105ED, seed, ("dense", "sparse").index(fam), k])
+            out.append(EpisodeCase(fam, town_seeds[k % len(town_seeds)], 900_000 + seed * 1000 + k,
+                                   weathers[int(rng.integers(len(weathers)))],
+                                   int(rng.integers(npc_range[0], npc_range[1] + 1)), decisions))
+    return out
+
+
+@dataclass
+class EpisodeOutcome:
+    case: dict
+    instruction: str
+    kind: str
+    end: str
+    detail: dict
+    route_completion: float
+    frames: int
+    distance_m: float
+    counters: dict
+    command_similarity: float | None
+    trajectory: list = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+class ExpertAgent:
+    name = "expert"
+
+    def reset(self, env, spec, route, instruction: str) -> None:
+        from sdv_control.expert import Expert
+        from sdv_control.noise import SteeringNoise
+        self.expert = Expert(env.town, route, "normal", SteeringNoise(np.random.default_rng(0), enabled=False),
+                             env.config.dt, env.config.vehicle)
+
+    def act(self, obs):
+        from sdv_control.drive import world_view
+        out = self.expert.step(world_view(obs))
+        return out.executed, out.command.name
+
+
+class PolicyAgent:
+    name = "policy"
+
+    def __init__(self, checkpoint: str, seg: str = "pred", threads: int = 1):
+        from sdv_control.policy.runner import PolicyRunner
+        from sdv_language.classifier import DEFAULT_CHECKPOINT as ENC
+        from sdv_language.encoder import identity, load as load_encoder
+        from sdv_perception.checkpoint import load as load_seg
+        from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT as SEG
+        self.runner = PolicyRunner(checkpoint, threads)
+        self.segmenter = load_seg(SEG, inference=True)[0] if seg == "pred" else None
+        self.encoder, self.vocab, _ = load_encoder(ENC)
+        self.encoder_identity = identity(self.encoder, self.vocab)
+        self.embedding = None
+        self.last = None
+
+    def reset(self, env, spec, route, instruction: str) -> None:
+        from sdv_language.encoder import embed_text
+        self.embedding = embed_text(self.encoder, self.vocab, instruction)
+
+    def segment(self, obs) -> np.ndarray:
+        import torch
+        from sdv_perception.classes import merge
+        if self.segmenter is None:
+            return merge(obs.semantic)
+        with torch.inference_mode():
+            x = torch.from_numpy(np.ascontiguousarray(obs.rgb)).permute(2, 0, 1)[None].float() / 255.0
+            return self.segmenter(x).argmax(1)[0].numpy().astype(np.uint8)
+
+    def act(self, obs):
+        out = self.runner.act(obs.rgb, self.segment(obs), obs.speed, self.embedding, self.encoder_identity)
+        self.last = out
+        return out.control, out.command or None
+
+
+def waiting_reason(obs) -> bool:
+    """A red / yellow light ahead or a vehicle close in front: reasons to stand still."""
+    tl = obs.traffic_light
+    if tl is not None and tl.state in ("red", "yellow"):
+        return True
+    for nx, ny, _, _ in obs.npcs:
+        dx, dy = nx - obs.x, ny - obs.y
+        ahead = dx * math.cos(obs.yaw) + dy * math.sin(obs.yaw)
+        side = -dx * math.sin(obs.yaw) + dy * math.cos(obs.yaw)
+        if 0 < ahead < 15 and abs(side) < 2.5:
+            return True
+    return False
+
+
+def run_episode(env, case: EpisodeCase, agent, max_frames: int = 1500) -> EpisodeOutcome | None:
+    """None when the episode cannot be set up (not the agent's failure)."""
+    from sdv_control.episodes import sample_episode
+    from sdv_control.episode_instruction import instruct
+    from sdv_language.generator import InstructionGenerator
+    from sdv_sim.sim_env import EpisodeConfig
+    from sdv_sim.town_generator import generate_town
+    t0 = time.perf_counter()
+    town = generate_town(case.family, case.town_seed)
+    try:
+        spec, route = sample_episode(town, case.episode_seed, n_decisions=case.decisions)
+    except ValueError:
+        return None
+    obs, _ = env.reset(options=EpisodeConfig(case.family, case.town_seed, case.episode_seed, case.weather,
+                                             case.npcs, (spec.start.lane, spec.start.s)))
+    ins = instruct(env, route, spec, InstructionGenerator("train", 0), np.random.default_rng(case.episode_seed))
+    agent.reset(env, spec, route, ins.text)
+    mon = RouteMonitor(route)
+    same = total = 0
+    traj = [(obs.x, obs.y)]
+    end: EndReason | None = None
+    t_start = obs.time
+    for _ in range(max_frames):
+        control, cmd = agent.act(obs)
+        if cmd is not None:
+            want = route.commands[min(mon.index, len(route.commands) - 1)]
+            total += 1
+            same += int(cmd == want.name)
+        obs, *_ = env.step(*control)
+        traj.append((obs.x, obs.y))
+        hit = [e for e in obs.events if e.kind == "collision"]
+        if hit:
+            end = EndReason("collision", {"with": hit[0].detail, "frame": obs.frame})
+            break
+        end = mon.update(obs.x, obs.y, obs.time - t_start, waiting_reason(obs))
+        if end is not None:
+            break
+    if end is None:
+        end = EndReason("timeout", {"max_frames": max_frames})
+    return EpisodeOutcome(vars(case) | {"name": case.name}, ins.text, ins.kind, end.reason, end.detail,
+                          round(mon.completion, 4), obs.frame, round(obs.counters.distance_m, 1),
+                          dict(vars(obs.counters)), round(same / total, 4) if total else None, traj,
+                          round(time.perf_counter() - t0, 1))
+
+
+def summarize(results: list[EpisodeOutcome]) -> dict:
+    n = len(results)
+    if not n:
+        return {"episodes": 0}
+    ends = Counter(r.end for r in results)
+    sims = [r.command_similarity for r in results if r.command_similarity is not None]
+    return {"episodes": n, "success_rate": round(ends["success"] / n, 4),
+            "route_completion": round(float(np.mean([r.route_completion for r in results])), 4),
+            "red_light_runs": sum(r.counters["red_light_runs"] for r in results),
+            "collisions": ends["collision"], "km": round(sum(r.distance_m for r in results) / 1000, 3),
+            "command_similarity": round(float(np.mean(sims)), 4) if sims else None,
+            "end_reasons": dict(ends)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sdv-closed-loop", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--agent", default="policy", choices=("policy", "expert"))
+    ap.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one)")
+    ap.add_argument("--seg", default="pred", choices=("pred", "gt"),
+                    help="segmentation channel in the loop: the segmenter's prediction or ground truth")
+    ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
+    ap.add_argument("--town-seeds", default="1100-1109", help="e.g. 0-9 (seen) or 1100-1109 (unseen)")
+    ap.add_argument("--episodes", type=int, default=10, help="per family")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--npcs", default="0-6")
+    ap.add_argument("--weathers", nargs="+", default=["clear_noon", "cloudy_noon", "wet_noon", "clear_sunset"])
+    ap.add_argument("--decisions", type=int, default=1, choices=(1, 2))
+    ap.add_argument("--max-frames", type=int, default=1500)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", help="write the summary and every episode here")
+    ap.add_argument("--maps", help="draw the route map of every failed episode into this folder")
+    a = ap.parse_args(argv)
+    from sdv_control.policy.checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
+    from sdv_sim.camera import CameraConfig
+    from sdv_sim.sim_env import SimConfig, TownEnv
+
+    from .collect import parse_range
+    try:
+        seeds = parse_range(a.town_seeds)
+        lo, hi = (int(v) for v in a.npcs.split("-"))
+        agent = (PolicyAgent(a.checkpoint or DEFAULT_CHECKPOINT, a.seg, a.threads) if a.agent == "policy"
+                 else ExpertAgent())
+    except (ValueError, PolicyCheckpointError) as exc:
+        print(f"sdv-closed-loop: {exc}")
+        return 2
+    import torch
+    torch.set_num_threads(a.threads)
+    from tqdm import tqdm
+    cases = plan_cases(a.families, seeds, a.episodes, a.seed, a.weathers, (lo, hi), a.decisions)
+    env = TownEnv(SimConfig(camera=CameraConfig(width=200, height=88)))
+    results, unplannable = [], []
+    bar = tqdm(cases, desc="closed loop", unit="ep")
+    for case in bar:
+        r = run_episode(env, case, agent, a.max_frames)
+        if r is None:
+            unplannable.append(case.name)
+            continue
+        results.append(r)
+        ok = sum(x.end == "success" for x in results)
+        bar.set_postfix(success=f"{ok}/{len(results)}", last=r.end)
+        if r.end != "success" and a.maps:
+            from sdv_control.episodes import sample_episode
+            from sdv_control.route_plot import plot_route
+            from sdv_sim.town_generator import generate_town
+            os.makedirs(a.maps, exist_ok=True)
+            town = generate_town(case.family, case.town_seed)
+            _, route = sample_episode(town, case.episode_seed, n_decisions=case.decisions)
+            plot_route(town, route, r.trajectory, os.path.join(a.maps, f"{case.name}.png"),
+                       title=f"{case.name}: \"{r.instruction}\" -> {r.end} {r.detail}")
+    summary = {"agent": a.agent, "checkpoint": a.checkpoint if a.agent == "policy" else None, "seg": a.seg,
+               "town_seeds": a.town_seeds, "unplannable": unplannable,
+               "families": {f: summarize([r for r in results if r.case["family"] == f]) for f in a.families},
+               "all": summarize(results)}
+    print(json.dumps(summary, indent=1))
+    for r in results:
+        print(f"{r.case['name']:24s} {r.end:16s} rc={r.route_completion:.2f} {r.kind:9s} {r.instruction!r} {r.detail}")
+    if a.json:
+        os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
+        with open(a.json, "w") as f:
+            json.dump(summary | {"results": [{k: v for k, v in vars(r).items() if k != "trajectory"}
+                                             for r in results]}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""Progress along the instructed route and the reasons an episode ends, for any agent.
+
+Progress is the furthest route waypoint reached while the car is within `on_route_m` of
+the route (searched in a window ahead of the last one, so a route that passes the same
+place twice is still followed in order). The episode ends with:
+
+- `success`: within `goal_m` of the route's end,
+- `wrong_turn`: more than `wrong_turn_m` off the route next to a junction of the route
+  (within `junction_m` of where its connector starts): which junction, what the route
+  wanted, and the side the car went,
+- `route_deviation`: more than `deviation_m` from every point of the route,
+- `blocked`: no progress for `blocked_s` of sim time while not waiting (a red light or a
+  vehicle ahead is a reason to wait, not a block),
+- `timeout`: the route's length at 2 m/s plus `timeout_margin_s`.
+A collision is ended by the caller from the simulator's events.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class EndReason:
+    reason: str
+    detail: dict = field(default_factory=dict)
+
+
+class RouteMonitor:
+    def __init__(self, route, on_route_m: float = 4.0, goal_m: float = 3.0, wrong_turn_m: float = 6.0,
+                 junction_m: float = 30.0, deviation_m: float = 30.0, blocked_s: float = 30.0,
+                 timeout_margin_s: float = 30.0):
+        self.route = route
+        self.wp = np.asarray(route.waypoints, float)
+        self.cum = route.cumulative()
+        self.length = float(self.cum[-1])
+        self.on_route_m, self.goal_m, self.wrong_turn_m = on_route_m, goal_m, wrong_turn_m
+        self.junction_m, self.deviation_m, self.blocked_s = junction_m, deviation_m, blocked_s
+        self.timeout_s = self.length / 2.0 + timeout_margin_s
+        self.index = 0
+        self._last_progress_t = 0.0
+        self._best = 0.0
+
+    @property
+    def completion(self) -> float:
+        """Share of the route driven (0..1)."""
+        return min(1.0, float(self.cum[self.index]) / self.length) if self.length > 0 else 1.0
+
+    @property
+    def driven_m(self) -> float:
+        return float(self.cum[self.index])
+
+    def update(self, x: float, y: float, t: float, waiting: bool = False) -> EndReason | None:
+        p = np.array([x, y])
+        lo, hi = max(0, self.index - 3), min(len(self.wp), self.index + 15)
+        d = np.hypot(*(self.wp[lo:hi] - p).T)
+        j = int(np.argmin(d))
+        near = float(d[j])
+        if near <= self.on_route_m and lo + j > self.index:
+            self.index = lo + j
+        if self.cum[self.index] > self._best + 0.5:
+            self._best = float(self.cum[self.index])
+            self._last_progress_t = t
+        if waiting:
+            self._last_progress_t = t
+        if math.hypot(*(self.wp[-1] - p)) <= self.goal_m and self.index >= len(self.wp) - 10:
+            self.index = len(self.wp) - 1
+            return EndReason("success")
+        if near > self.wrong_turn_m:
+            jn = self._junction_near(p)
+            if jn is not None:
+                return EndReason("wrong_turn", jn)
+        if float(np.min(np.hypot(*(self.wp - p).T))) > self.deviation_m:
+            return EndReason("route_deviation", {"distance_m": round(near, 1)})
+        if t - self._last_progress_t > self.blocked_s:
+            return EndReason("blocked", {"since_s": round(self._last_progress_t, 1)})
+        if t > self.timeout_s:
+            return EndReason("timeout", {"limit_s": round(self.timeout_s, 1)})
+        return None
+
+    def _junction_near(self, p: np.ndarray) -> dict | None:
+        for k, dec in enumerate(self.route.junctions):
+            w = self.wp[min(dec.waypoint_index, len(self.wp) - 1)]
+            if math.hypot(*(w - p)) <= self.junction_m and self.index <= dec.waypoint_index + 12:
+                # Which way did the car go, seen from the junction's entry heading?
+                a = self.wp[max(dec.waypoint_index - 2, 0)]
+                hx, hy = w - a
+                vx, vy = p - w
+                cross = hx * vy - hy * vx
+                dot = hx * vx + hy * vy
+                ang = math.degrees(math.atan2(cross, dot))
+                went = "LEFT" if ang > 35 else "RIGHT" if ang < -35 else "STRAIGHT"
+                return {"junction": k, "node": int(dec.node), "instructed": dec.command.name, "went": went}
+        return None

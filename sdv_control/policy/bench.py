@@ -1,0 +1,76 @@
+"""sdv-policy-bench: policy inference latency per frame, as the node runs it
+(`PolicyRunner.act`: input checks, 4-channel tensor, network, head read-out), on real
+frames of a bag, with one torch thread. Run it under `taskset -c 0` for one core. Also
+times the training step (samples/s) of the same configuration."""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
+from .runner import PolicyRunner
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sdv-policy-bench", description=__doc__)
+    ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
+    ap.add_argument("--bag", default="bags/sample", help="bag folder whose frames are fed")
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--train-steps", type=int, default=8, help="timed training steps (0 = skip)")
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--json")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    try:
+        runner = PolicyRunner(a.checkpoint, threads=1)
+    except PolicyCheckpointError as exc:
+        print(f"sdv-policy-bench: {exc}")
+        return 2
+    from sdv_data.dataset import BagDataset
+    from sdv_perception.classes import merge
+    ds = BagDataset(a.bag)
+    rng = np.random.default_rng(0)
+    emb = rng.standard_normal(128).astype(np.float32) * 0.3
+    lat = []
+    for i in range(a.frames + 20):
+        ep, k = ds.locate(int(i % len(ds)))
+        rgb, seg = np.asarray(ep.arrays["rgb"][k]), merge(ep.arrays["semantic"][k])
+        t = time.perf_counter()
+        out = runner.act(rgb, seg, float(ep.arrays["speed"][k]), emb, runner.encoder_identity)
+        if i >= 20:
+            lat.append((time.perf_counter() - t) * 1e3)
+        if not out.ok:
+            print(f"sdv-policy-bench: frame refused: {out.reason}")
+            return 1
+    res = {"checkpoint": a.checkpoint, "frames": len(lat), "infer_ms_mean": round(float(np.mean(lat)), 2),
+           "infer_ms_p95": round(float(np.percentile(lat, 95)), 2), "threads": 1}
+    if a.train_steps:
+        from .model import ModelV2
+        model = ModelV2(runner.model.cfg).to(memory_format=torch.channels_last)
+        opt = torch.optim.AdamW(model.parameters())
+        x = torch.randn(a.batch, 4, runner.height, runner.width).contiguous(memory_format=torch.channels_last)
+        s, e = torch.rand(a.batch) * 10, torch.randn(a.batch, 128)
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            for j in range(a.train_steps + 2):
+                if j == 2:
+                    t = time.perf_counter()
+                p = model(x, s, e)
+                loss = sum(v.float().mean() for v in p.values())
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            res[f"train_samples_per_s_{threads}_threads"] = round(a.batch * a.train_steps / (time.perf_counter() - t), 1)
+    print(json.dumps(res))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(res, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

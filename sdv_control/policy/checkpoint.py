@@ -1,0 +1,66 @@
+"""Policy checkpoints: weights, the network configuration, the segmentation class table,
+the command table and the identity of the instruction encoder the policy was trained
+with. Loaded with `weights_only=True`, so a crafted file cannot run code; anything that
+does not match is refused in one line naming what differs."""
+from __future__ import annotations
+
+import os
+
+import torch
+
+from sdv_perception.classes import CLASS_NAMES
+
+from .model import COMMAND_CLASSES, ModelV2, PolicyConfig
+
+FORMAT = "sdv-policy/1"
+DEFAULT_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "policy.pt")
+
+
+class PolicyCheckpointError(ValueError):
+    pass
+
+
+def save(path: str, model: ModelV2, encoder_identity: str | None, extra: dict | None = None) -> None:
+    tmp = path + ".tmp"
+    torch.save({"format": FORMAT, "config": model.cfg.to_dict(), "class_names": list(CLASS_NAMES),
+                "command_classes": list(COMMAND_CLASSES), "encoder_identity": encoder_identity,
+                "state_dict": model.state_dict(), "extra": extra or {}}, tmp)
+    os.replace(tmp, path)   # a stopped run never leaves a half-written checkpoint
+
+
+def read(path: str) -> dict:
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise PolicyCheckpointError(f"policy checkpoint {path} does not exist") from None
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds on bad or unsafe files
+        raise PolicyCheckpointError(f"cannot read policy checkpoint {path}: {str(exc).splitlines()[0]}") from None
+    if not isinstance(ck, dict) or ck.get("format") != FORMAT:
+        kind = ck.get("format") if isinstance(ck, dict) else None
+        raise PolicyCheckpointError(f"{path} is not an sdv policy checkpoint"
+                                    + (f" (it is {kind!r})" if kind else ""))
+    return ck
+
+
+def load(path: str, class_names: tuple[str, ...] = CLASS_NAMES) -> tuple[ModelV2, dict]:
+    """(model in eval mode, checkpoint dict without the weights)."""
+    ck = read(path)
+    if tuple(ck["class_names"]) != tuple(class_names):
+        raise PolicyCheckpointError(f"{path} was trained for segmentation classes {list(ck['class_names'])}, "
+                                    f"but the segmenter uses {list(class_names)}")
+    if tuple(ck["command_classes"]) != COMMAND_CLASSES:
+        raise PolicyCheckpointError(f"{path} predicts commands {list(ck['command_classes'])}, "
+                                    f"this policy reads {list(COMMAND_CLASSES)}")
+    try:
+        cfg = PolicyConfig.from_dict(ck["config"])
+    except (TypeError, ValueError, KeyError) as exc:
+        raise PolicyCheckpointError(f"{path}: bad network configuration: {exc}") from None
+    model = ModelV2(cfg)
+    try:
+        model.load_state_dict(ck["state_dict"])
+    except RuntimeError as exc:
+        raise PolicyCheckpointError(f"{path}: weights do not fit the network {cfg}: "
+                                    f"{str(exc).splitlines()[0]}") from None
+    model.eval()
+    info = {k: v for k, v in ck.items() if k != "state_dict"}
+    return model, info

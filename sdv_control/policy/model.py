@@ -1,0 +1,194 @@
+"""ModelV2 (thesis 5.3, Figures 5.6-5.12), sized for CPU training.
+
+Vision block: a ResNet written here (no torchvision), its first convolution taking 4
+channels (RGB + the segmentation channel), pooled and projected to `vision_dim`.
+NLP block: the 128-d instruction embedding (the sdv_language GRU encoder; the policy
+either takes the encoder's embedding as an input, frozen, or carries a copy of the
+encoder and fine-tunes it). Measure block: speed to 32-d. Heads:
+
+- control (steer, throttle, brake) from vision + NLP + measure,
+- low-level command from vision + NLP (Figure 5.10),
+- traffic light: governing light within 25 m present, and its state (red/yellow/green),
+- speed limit: sign within 25 m present, and its value (30/40/50 km/h),
+- speed from vision alone (CILRS: it makes the vision features carry the car's motion,
+  which is what breaks the "stand still because I am standing still" inertia loop).
+
+`conditioning` switches the NLP block for the baselines: `language` (ModelV2), `none`
+(non-conditional imitation: no instruction at all).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+COMMAND_CLASSES = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
+COMMAND_IDS = (0, 1, 2, 3, 6)            # sdv_sim.commands.LowLevelCommand ids of the classes
+LIGHT_STATES = ("red", "yellow", "green")   # dataset tl_state 1, 2, 3
+SPEED_LIMITS = (30, 40, 50)
+SPEED_SCALE = 10.0                        # m/s per unit of the speed input and the speed head
+CONDITIONINGS = ("language", "none")
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    conditioning: str = "language"
+    block: str = "basic"                  # basic (ResNet18/34-style) | bottleneck (ResNet50-style)
+    layers: tuple[int, ...] = (1, 1, 1, 1)
+    widths: tuple[int, ...] = (32, 64, 128, 256)
+    stem_width: int = 32
+    vision_dim: int = 512                  # thesis: 1000
+    in_channels: int = 4                   # RGB + segmentation channel
+    height: int = 88
+    width: int = 200
+    embed_dim: int = 128
+    measure_dim: int = 32
+    dropout: float = 0.3
+    seg_source: str = "gt"                 # what the segmentation channel was trained on: gt | pred
+
+    def __post_init__(self):
+        if self.conditioning not in CONDITIONINGS:
+            raise ValueError(f"unknown conditioning {self.conditioning!r}; choose one of {', '.join(CONDITIONINGS)}")
+        if self.block not in ("basic", "bottleneck"):
+            raise ValueError(f"unknown block {self.block!r}; choose basic or bottleneck")
+        if len(self.layers) != len(self.widths):
+            raise ValueError("layers and widths must have the same length")
+
+    @classmethod
+    def preset(cls, name: str, **kw) -> "PolicyConfig":
+        """Named vision sizes: the CPU default and the thesis's ResNet50."""
+        presets = {
+            "resnet10s": dict(block="basic", layers=(1, 1, 1, 1), widths=(32, 64, 128, 256), stem_width=32),
+            "resnet18": dict(block="basic", layers=(2, 2, 2, 2), widths=(64, 128, 256, 512), stem_width=64),
+            "resnet34": dict(block="basic", layers=(3, 4, 6, 3), widths=(64, 128, 256, 512), stem_width=64),
+            "resnet50": dict(block="bottleneck", layers=(3, 4, 6, 3), widths=(64, 128, 256, 512), stem_width=64,
+                             vision_dim=1000),
+        }
+        if name not in presets:
+            raise ValueError(f"unknown vision preset {name!r}; choose one of {', '.join(presets)}")
+        return cls(**{**presets[name], **kw})
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["layers"], d["widths"] = list(self.layers), list(self.widths)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PolicyConfig":
+        d = dict(d)
+        d["layers"], d["widths"] = tuple(d["layers"]), tuple(d["widths"])
+        return cls(**d)
+
+
+class BasicBlock(nn.Module):
+    expansion = 1
+
+    def __init__(self, cin: int, width: int, stride: int):
+        super().__init__()
+        self.c1 = nn.Conv2d(cin, width, 3, stride, 1, bias=False)
+        self.b1 = nn.BatchNorm2d(width)
+        self.c2 = nn.Conv2d(width, width, 3, 1, 1, bias=False)
+        self.b2 = nn.BatchNorm2d(width)
+        self.down = None
+        if stride != 1 or cin != width:
+            self.down = nn.Sequential(nn.Conv2d(cin, width, 1, stride, bias=False), nn.BatchNorm2d(width))
+
+    def forward(self, x):
+        y = torch.relu(self.b1(self.c1(x)))
+        y = self.b2(self.c2(y))
+        return torch.relu(y + (x if self.down is None else self.down(x)))
+
+
+class Bottleneck(nn.Module):
+    expansion = 4
+
+    def __init__(self, cin: int, width: int, stride: int):
+        super().__init__()
+        out = width * 4
+        self.c1 = nn.Conv2d(cin, width, 1, bias=False)
+        self.b1 = nn.BatchNorm2d(width)
+        self.c2 = nn.Conv2d(width, width, 3, stride, 1, bias=False)
+        self.b2 = nn.BatchNorm2d(width)
+        self.c3 = nn.Conv2d(width, out, 1, bias=False)
+        self.b3 = nn.BatchNorm2d(out)
+        self.down = None
+        if stride != 1 or cin != out:
+            self.down = nn.Sequential(nn.Conv2d(cin, out, 1, stride, bias=False), nn.BatchNorm2d(out))
+
+    def forward(self, x):
+        y = torch.relu(self.b1(self.c1(x)))
+        y = torch.relu(self.b2(self.c2(y)))
+        y = self.b3(self.c3(y))
+        return torch.relu(y + (x if self.down is None else self.down(x)))
+
+
+class ResNet(nn.Module):
+    """He et al. 2016 with a 4-channel stem; the last feature map is kept for Grad-CAM."""
+
+    def __init__(self, cfg: PolicyConfig):
+        super().__init__()
+        block = BasicBlock if cfg.block == "basic" else Bottleneck
+        self.stem = nn.Sequential(nn.Conv2d(cfg.in_channels, cfg.stem_width, 5, 2, 2, bias=False),
+                                  nn.BatchNorm2d(cfg.stem_width), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1))
+        stages, cin = [], cfg.stem_width
+        for i, (n, w) in enumerate(zip(cfg.layers, cfg.widths)):
+            blocks = []
+            for j in range(n):
+                blocks.append(block(cin, w, 2 if (j == 0 and i > 0) else 1))
+                cin = w * block.expansion
+            stages.append(nn.Sequential(*blocks))
+        self.stages = nn.Sequential(*stages)
+        self.out_channels = cin
+        self.fc = nn.Linear(cin, cfg.vision_dim)
+        self.feature_map: torch.Tensor | None = None
+
+    def forward(self, x):
+        f = self.stages(self.stem(x))
+        self.feature_map = f
+        return torch.relu(self.fc(f.mean(dim=(2, 3))))
+
+
+def mlp(cin: int, hidden: int, cout: int, dropout: float) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(cin, hidden), nn.ReLU(inplace=True), nn.Dropout(dropout), nn.Linear(hidden, cout))
+
+
+class ModelV2(nn.Module):
+    def __init__(self, cfg: PolicyConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.vision = ResNet(cfg)
+        v, e, m, d = cfg.vision_dim, cfg.embed_dim, cfg.measure_dim, cfg.dropout
+        self.uses_language = cfg.conditioning == "language"
+        e = e if self.uses_language else 0
+        self.measure = nn.Sequential(nn.Linear(1, m), nn.ReLU(inplace=True), nn.Linear(m, m), nn.ReLU(inplace=True))
+        self.nlp = nn.Sequential(nn.Linear(cfg.embed_dim, cfg.embed_dim), nn.ReLU(inplace=True)) if e else None
+        self.control = mlp(v + e + m, 256, 3, d)
+        self.command = mlp(v + e, 128, len(COMMAND_CLASSES), d)
+        self.light = mlp(v, 128, 1 + len(LIGHT_STATES), d)       # presence logit, state logits
+        self.limit = mlp(v, 128, 1 + len(SPEED_LIMITS), d)       # presence logit, value logits
+        self.speed = mlp(v, 128, 1, d)
+
+    def forward(self, image: torch.Tensor, speed: torch.Tensor, embedding: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """image (B, 4, H, W) as `features.image_tensor` makes it, speed (B,) m/s,
+        embedding (B, 128) or None for the non-conditional model."""
+        v = self.vision(image)
+        m = self.measure((speed / SPEED_SCALE).unsqueeze(1))
+        parts = [v]
+        if self.nlp is not None:
+            if embedding is None:
+                raise ValueError("this policy is conditioned on language: an instruction embedding is needed")
+            parts.append(self.nlp(embedding))
+        vn = torch.cat(parts, 1)
+        c = self.control(torch.cat([vn, m], 1))
+        light, limit = self.light(v), self.limit(v)
+        return {"steer": torch.tanh(c[:, 0]), "throttle": torch.sigmoid(c[:, 1]), "brake": torch.sigmoid(c[:, 2]),
+                "command_logits": self.command(vn),
+                "light_present_logit": light[:, 0], "light_state_logits": light[:, 1:],
+                "limit_present_logit": limit[:, 0], "limit_value_logits": limit[:, 1:],
+                "speed": self.speed(v)[:, 0] * SPEED_SCALE}
+
+
+def parameter_count(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+

@@ -1,0 +1,144 @@
+"""Node `policy`: ModelV2 on the graph, beside the expert (both answer vehicle/control).
+
+A frame is answered once its camera image, its segmentation and its odometry (all with
+the frame's stamp) are in, with a vehicle/control stamped like the frame, so the node
+sits in town_sim's lockstep exactly where the expert does. The head outputs go out on
+policy/prediction. A frame whose segmentation or odometry does not arrive within
+`input_timeout_s` is answered with a full brake and counted; so is any frame the runner
+refuses (wrong image size or encoding, NaN speed, an embedding of the wrong length or
+from another encoder), with a log line. Without an instruction the car holds the brake.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, Joy
+from std_msgs.msg import Float32MultiArray
+
+from sdv_language.encoder_node import encoder_of
+from sdv_sim import ros_io
+from sdv_sim.node_main import run_node
+
+from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
+from .runner import BRAKE, PolicyOutput, PolicyRunner, braking
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CAMERA_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
+SEG_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class PolicyNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("policy", **kwargs)
+        P = ParameterDescriptor
+        self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT, P(description="policy checkpoint (.pt)"))
+        self.declare_parameter("threads", 1, P(description="torch threads for inference"))
+        self.declare_parameter("input_timeout_s", 1.0, P(
+            description="wall seconds to wait for a frame's segmentation / odometry before braking on it"))
+        self.runner = PolicyRunner(self.get_parameter("checkpoint").value, self.get_parameter("threads").value)
+        self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
+        self.pub_pred = self.create_publisher(DiagnosticArray, "policy/prediction", RELIABLE)
+        self.create_subscription(Image, "camera/rgb/image_raw", lambda m: self._part(m.header.stamp, "rgb", m), CAMERA_QOS)
+        self.create_subscription(Image, "perception/segmentation", lambda m: self._part(m.header.stamp, "seg", m), SEG_QOS)
+        self.create_subscription(Odometry, "vehicle/odometry", lambda m: self._part(m.header.stamp, "odom", m), RELIABLE)
+        self.create_subscription(Float32MultiArray, "instruction/embedding", self._on_embedding, LATCHED)
+        self.create_timer(0.05, self._expire)
+        self.embedding: np.ndarray | None = None
+        self.embedding_identity: str | None = None
+        self._frames: dict[int, dict] = {}
+        self._answered: list[int] = []
+        self.counts = {"answered": 0, "missing_inputs": 0, "refused": 0}
+        self._said: set[str] = set()
+        self.last: PolicyOutput | None = None
+        self.get_logger().info(f"policy ready ({self.runner.path}; {self.runner.width}x{self.runner.height}, "
+                               f"encoder {self.runner.encoder_identity})")
+
+    def _once(self, text: str) -> None:
+        if text not in self._said:
+            self._said.add(text)
+            self.get_logger().warn(text)
+
+    def _on_embedding(self, msg: Float32MultiArray) -> None:
+        emb = np.asarray(msg.data, np.float32)
+        ident = encoder_of(msg)
+        why = self.runner.check_embedding(emb, ident)
+        if why:
+            self._once(f"instruction embedding refused: {why}; braking until a usable one arrives")
+        self.embedding, self.embedding_identity = emb, ident   # checked again per frame: the car brakes on it
+
+    def _part(self, stamp, name: str, msg) -> None:
+        k = ros_io.stamp_ns(stamp)
+        if k in self._answered:
+            return                               # a re-offered frame already answered
+        f = self._frames.setdefault(k, {"t": time.monotonic()})
+        f[name] = msg
+        if {"rgb", "seg", "odom"} <= f.keys():
+            del self._frames[k]
+            self._answer(k, stamp, f)
+
+    def _expire(self) -> None:
+        limit = self.get_parameter("input_timeout_s").value
+        now = time.monotonic()
+        for k in [k for k, f in self._frames.items() if now - f["t"] > limit]:
+            f = self._frames.pop(k)
+            missing = [n for n in ("rgb", "seg", "odom") if n not in f]
+            self.counts["missing_inputs"] += 1
+            self.get_logger().warn(f"frame {k * 1e-9:.1f} s: no {', '.join(missing)} within {limit} s; braking "
+                                   f"({self.counts['missing_inputs']} so far)", throttle_duration_sec=5.0)
+            stamp = next(m.header.stamp for n, m in f.items() if n != "t")
+            self._publish(k, stamp, braking(f"missing {', '.join(missing)}"))
+
+    def _answer(self, k: int, stamp, f: dict) -> None:
+        try:
+            rgb = ros_io.image_array(f["rgb"])
+            if f["rgb"].encoding == "bgr8":
+                rgb = rgb[:, :, ::-1]
+            elif f["rgb"].encoding != "rgb8":
+                raise ValueError(f"camera encoding {f['rgb'].encoding!r}, expected rgb8 or bgr8")
+            seg = ros_io.image_array(f["seg"])
+            if f["seg"].encoding != "mono8":
+                raise ValueError(f"segmentation encoding {f['seg'].encoding!r}, expected mono8")
+            speed = ros_io.odometry_pose(f["odom"])[3]
+        except (ValueError, TypeError) as exc:
+            out = braking(str(exc))
+        else:
+            out = self.runner.act(np.ascontiguousarray(rgb), seg, speed, self.embedding, self.embedding_identity)
+        self._publish(k, stamp, out)
+
+    def _publish(self, k: int, stamp, out: PolicyOutput) -> None:
+        self._answered = (self._answered + [k])[-50:]
+        if out.ok:
+            self.counts["answered"] += 1
+        elif out.reason == "no instruction yet":
+            self._once("no instruction yet: holding the brake")
+        elif not out.reason.startswith("missing"):
+            self.counts["refused"] += 1
+            self.get_logger().warn(f"frame refused: {out.reason}; braking", throttle_duration_sec=5.0)
+        self.last = out
+        self.pub_control.publish(ros_io.control_msg(*(out.control if out.ok else BRAKE), stamp))
+        msg = DiagnosticArray()
+        msg.header.stamp = stamp
+        kv = lambda **kw: [KeyValue(key=a, value=str(b)) for a, b in kw.items()]  # noqa: E731
+        values = kv(ok=int(out.ok), reason=out.reason, steer=f"{out.steer:.4f}", throttle=f"{out.throttle:.4f}",
+                    brake=f"{out.brake:.4f}", light_present=f"{out.light_present:.3f}", light_state=out.light_state,
+                    limit_present=f"{out.limit_present:.3f}", limit_kmh=out.limit_kmh, speed=f"{out.speed:.3f}")
+        values += [KeyValue(key=f"p_{c}", value=f"{p:.3f}") for c, p in out.command_probs.items()]
+        values += [KeyValue(key=f"p_light_{c}", value=f"{p:.3f}") for c, p in out.light_probs.items()]
+        msg.status.append(DiagnosticStatus(name="low_level_command", message=out.command, values=values,
+                                           level=DiagnosticStatus.OK if out.ok else DiagnosticStatus.WARN))
+        self.pub_pred.publish(msg)
+
+
+def main(args=None) -> None:
+    run_node(PolicyNode, "policy", (PolicyCheckpointError, ValueError), args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,104 @@
+"""sdv-saliency: Grad-CAM maps (Selvaraju et al. 2017) of the policy's heads over chosen
+frames of a bag, as in thesis Figures 5.16-5.18: where in the image the network looks
+when it decides the traffic light's state, the speed limit's value and the low-level
+command. The map is the ReLU of the last vision feature map weighted by the spatially
+averaged gradient of the head's chosen logit, upsampled onto the RGB frame."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import cv2
+import numpy as np
+import torch
+
+from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError, load
+from .features import image_tensor
+from .model import COMMAND_CLASSES, LIGHT_STATES, SPEED_LIMITS
+
+HEADS = {"light": ("light_state_logits", LIGHT_STATES), "limit": ("limit_value_logits", SPEED_LIMITS),
+         "command": ("command_logits", COMMAND_CLASSES)}
+
+
+def grad_cam(model, x: torch.Tensor, speed: torch.Tensor, emb, head: str) -> tuple[np.ndarray, str]:
+    """(H, W) map in [0, 1] for one frame, and the class the head chose."""
+    key, names = HEADS[head]
+    model.zero_grad()
+    out = model(x, speed, emb)
+    fmap = model.vision.feature_map
+    fmap.retain_grad()
+    logits = out[key][0]
+    c = int(logits.argmax())
+    logits[c].backward()
+    w = fmap.grad[0].mean(dim=(1, 2))
+    cam = torch.relu((w[:, None, None] * fmap[0]).sum(0)).detach().numpy()
+    cam = cv2.resize(cam, (x.shape[3], x.shape[2]), interpolation=cv2.INTER_LINEAR)
+    return cam / (cam.max() + 1e-8), str(names[c])
+
+
+def overlay(rgb: np.ndarray, cam: np.ndarray, label: str, scale: int = 3) -> np.ndarray:
+    heat = cv2.applyColorMap((cam * 255).astype(np.uint8), cv2.COLORMAP_JET)[:, :, ::-1]
+    img = (0.55 * rgb + 0.45 * heat).astype(np.uint8)
+    img = cv2.resize(img, (rgb.shape[1] * scale, rgb.shape[0] * scale), interpolation=cv2.INTER_NEAREST)
+    cv2.putText(img, label, (6, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.65, (255, 255, 255), 2)
+    return img
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sdv-saliency", description=__doc__)
+    ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
+    ap.add_argument("--bag", required=True, help="a bag folder (BagDataset root)")
+    ap.add_argument("--frames", type=int, default=6, help="frames per head, chosen where the head has something to see")
+    ap.add_argument("--heads", nargs="+", default=list(HEADS), choices=list(HEADS))
+    ap.add_argument("--out", default="out/saliency")
+    a = ap.parse_args(argv)
+    try:
+        model, info = load(a.checkpoint)
+    except PolicyCheckpointError as exc:
+        print(f"sdv-saliency: {exc}")
+        return 2
+    from sdv_data.dataset import BagDataset
+    from sdv_language.classifier import DEFAULT_CHECKPOINT as ENC
+    from sdv_language.encoder import embed_text, load as load_encoder
+    from sdv_perception.classes import merge
+    encoder, vocab, _ = load_encoder(ENC)
+    ds = BagDataset(a.bag)
+    if not len(ds):
+        print(f"sdv-saliency: no frames in {a.bag}")
+        return 2
+    os.makedirs(a.out, exist_ok=True)
+    rng = np.random.default_rng(0)
+    written = []
+    for head in a.heads:
+        pool = []
+        for e, ep in enumerate(ds.episodes):
+            arr = ep.arrays
+            mask = {"light": np.asarray(arr["tl_present"]) > 0, "limit": np.asarray(arr["sl_present"]) > 0,
+                    "command": np.isin(np.asarray(arr["command"]), (1, 2, 3))}[head]
+            pool += [(e, int(k)) for k in np.nonzero(mask)[0]]
+        if not pool:
+            print(f"no frames for the {head} head in {a.bag}")
+            continue
+        pick = [pool[i] for i in sorted(rng.choice(len(pool), min(a.frames, len(pool)), replace=False))]
+        tiles = []
+        for e, k in pick:
+            ep = ds.episodes[e]
+            rgb = np.array(ep.arrays["rgb"][k])
+            seg = merge(ep.arrays["semantic"][k])
+            x = image_tensor(torch.from_numpy(rgb).permute(2, 0, 1)[None], torch.from_numpy(seg.astype(np.int64))[None])
+            emb = (torch.from_numpy(embed_text(encoder, vocab, ep.meta.get("instruction_text", "")))[None]
+                   if model.uses_language else None)
+            cam, label = grad_cam(model, x, torch.tensor([float(ep.arrays["speed"][k])]), emb, head)
+            tiles.append(overlay(rgb, cam, f"{head}: {label}"))
+        grid = np.concatenate([np.concatenate(tiles[i:i + 2], 1) if i + 1 < len(tiles) else
+                               np.concatenate([tiles[i], np.zeros_like(tiles[i])], 1) for i in range(0, len(tiles), 2)], 0)
+        path = os.path.join(a.out, f"saliency_{head}.png")
+        cv2.imwrite(path, cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
+        written.append(path)
+    print(json.dumps({"written": written}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,412 @@
+"""sdv-train-policy: train ModelV2 (or a baseline configuration of it) from episode bags.
+
+Frames come from `BagDataset` (memory-mapped caches of the bags). Sampling is balanced
+over the low-level command (LANE_FOLLOW dominates, thesis Table 5.4) with frames where a
+red or yellow light governs the lane drawn more often (the first wall a small policy
+hits is running lights). Labels are the expert's clean controls, also on frames where
+steering noise was driving. RGB gets photometric augmentation (sdv_perception.augment);
+geometry is never touched (no mirror flips: traffic keeps right).
+
+Runs against a sample budget with a cosine schedule and a wall-time budget; every
+`--eval-every` samples it validates every head on held-out episodes of the training towns
+(`val_seen`) and on validation towns (`val_unseen`, town seeds 1000-1099) per family,
+and writes `last.pt` (with optimiser, schedule and sampler state) and `best.pt`.
+`--resume` continues a stopped run where it was.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from .checkpoint import PolicyCheckpointError, read, save
+from .features import image_tensor
+from .model import COMMAND_IDS, ModelV2, PolicyConfig, parameter_count
+
+CMD_INDEX = np.full(16, -1, np.int64)
+CMD_INDEX[list(COMMAND_IDS)] = np.arange(len(COMMAND_IDS))
+LIMIT_INDEX = {30: 0, 40: 1, 50: 2}
+LOSS_WEIGHTS = {"steer": 1.0, "throttle": 0.5, "brake": 0.5, "speed": 0.3, "command": 0.3,
+                "light_present": 0.2, "light_state": 0.3, "limit_present": 0.1, "limit_value": 0.1}
+
+
+@dataclass
+class FrameSet:
+    """Frames of some episodes of one BagDataset, with their episode's instruction."""
+    ds: object
+    episodes: np.ndarray      # index into ds.episodes, per frame
+    frames: np.ndarray        # frame within the episode
+    name: str
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+def _labels(ds, ep: int, key: str) -> np.ndarray:
+    return np.asarray(ds.episodes[ep].arrays[key])
+
+
+def frame_set(ds, episode_ids, name: str, stride: int = 1) -> FrameSet:
+    eps, frs = [], []
+    for e in episode_ids:
+        n = ds.episodes[e].n
+        k = np.arange(0, n, stride)
+        eps.append(np.full(len(k), e))
+        frs.append(k)
+    if not eps:
+        return FrameSet(ds, np.zeros(0, np.int64), np.zeros(0, np.int64), name)
+    return FrameSet(ds, np.concatenate(eps), np.concatenate(frs), name)
+
+
+def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, torch.Tensor] | None) -> dict:
+    """Gather frames straight from the memory maps (much faster than item-by-item)."""
+    from sdv_perception.classes import merge
+    rgb, seg, lab = [], [], {k: [] for k in ("speed", "steer", "throttle", "brake", "command", "tl_present",
+                                             "tl_state", "sl_present", "sl_value")}
+    emb = []
+    for i in idx:
+        e, k = int(fs.episodes[i]), int(fs.frames[i])
+        a = fs.ds.episodes[e].arrays
+        rgb.append(a["rgb"][k])
+        seg.append(merge(a["semantic"][k]) if seg_source == "gt" else a["seg_pred"][k])
+        for f in lab:
+            lab[f].append(a[f][k])
+        if embeddings is not None:
+            emb.append(embeddings[e])
+    out = {"rgb": torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2),
+           "seg": torch.from_numpy(np.stack(seg).astype(np.int64))}
+    for f, v in lab.items():
+        out[f] = torch.from_numpy(np.asarray(v, np.float32))
+    out["command_class"] = torch.from_numpy(CMD_INDEX[np.asarray(lab["command"], np.int64)])
+    out["limit_class"] = torch.tensor([LIMIT_INDEX.get(int(v), -1) for v in lab["sl_value"]])
+    out["embedding"] = torch.stack(emb) if emb else None
+    return out
+
+
+def losses(pred: dict, b: dict) -> dict[str, torch.Tensor]:
+    L = {"steer": F.l1_loss(pred["steer"], b["steer"]),
+         "throttle": F.l1_loss(pred["throttle"], b["throttle"]),
+         "brake": F.l1_loss(pred["brake"], b["brake"]),
+         "speed": F.l1_loss(pred["speed"], b["speed"]) / 10.0,
+         "command": F.cross_entropy(pred["command_logits"], b["command_class"], ignore_index=-1),
+         "light_present": F.binary_cross_entropy_with_logits(pred["light_present_logit"], b["tl_present"]),
+         "limit_present": F.binary_cross_entropy_with_logits(pred["limit_present_logit"], b["sl_present"])}
+    lit = b["tl_present"] > 0.5
+    L["light_state"] = (F.cross_entropy(pred["light_state_logits"][lit], (b["tl_state"][lit] - 1).long().clamp(0, 2))
+                        if lit.any() else pred["speed"].sum() * 0)
+    sl = (b["sl_present"] > 0.5) & (b["limit_class"] >= 0)
+    L["limit_value"] = (F.cross_entropy(pred["limit_value_logits"][sl], b["limit_class"][sl])
+                        if sl.any() else pred["speed"].sum() * 0)
+    L["total"] = sum(LOSS_WEIGHTS[k] * v for k, v in L.items())
+    return L
+
+
+@torch.no_grad()
+def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, batch_size: int = 128,
+                   encode=None) -> dict:
+    """Per-head validation figures of one frame set."""
+    model.eval()
+    acc = {k: [] for k in ("steer_err", "throttle_err", "brake_err", "speed_err", "cmd_ok", "tl_p_ok", "tl_s_ok",
+                           "sl_p_ok", "sl_v_ok", "loss")}
+    for s in range(0, len(fs), batch_size):
+        b = batch(fs, np.arange(s, min(s + batch_size, len(fs))), seg_source, embeddings)
+        emb = encode(b) if encode else b["embedding"]
+        p = model(image_tensor(b["rgb"], b["seg"]), b["speed"], emb)
+        acc["loss"].append(losses(p, b)["total"].item() * len(b["speed"]))
+        acc["steer_err"].append((p["steer"] - b["steer"]).abs())
+        acc["throttle_err"].append((p["throttle"] - b["throttle"]).abs())
+        acc["brake_err"].append((p["brake"] - b["brake"]).abs())
+        acc["speed_err"].append((p["speed"] - b["speed"]).abs())
+        ok = b["command_class"] >= 0
+        acc["cmd_ok"].append((p["command_logits"].argmax(1) == b["command_class"])[ok].float())
+        acc["tl_p_ok"].append(((p["light_present_logit"] > 0).float() == b["tl_present"]).float())
+        lit = b["tl_present"] > 0.5
+        acc["tl_s_ok"].append((p["light_state_logits"].argmax(1)[lit] == (b["tl_state"][lit] - 1).long()).float())
+        acc["sl_p_ok"].append(((p["limit_present_logit"] > 0).float() == b["sl_present"]).float())
+        sl = (b["sl_present"] > 0.5) & (b["limit_class"] >= 0)
+        acc["sl_v_ok"].append((p["limit_value_logits"].argmax(1)[sl] == b["limit_class"][sl]).float())
+    n = len(fs)
+    out = {"frames": n, "loss": sum(acc.pop("loss")) / max(n, 1)}
+    names = {"steer_err": "steer_mae", "throttle_err": "throttle_mae", "brake_err": "brake_mae",
+             "speed_err": "speed_mae_mps", "cmd_ok": "command_acc", "tl_p_ok": "light_present_acc",
+             "tl_s_ok": "light_state_acc", "sl_p_ok": "limit_present_acc", "sl_v_ok": "limit_value_acc"}
+    for k, v in acc.items():
+        t = torch.cat(v) if v else torch.zeros(0)
+        out[names[k]] = round(float(t.mean()), 4) if len(t) else None
+    return out
+
+
+def sampling_weights(fs: FrameSet, light_boost: float) -> np.ndarray:
+    cmd = np.concatenate([_labels(fs.ds, e, "command")[fs.frames[fs.episodes == e]] for e in np.unique(fs.episodes)])
+    tl = np.concatenate([_labels(fs.ds, e, "tl_state")[fs.frames[fs.episodes == e]] for e in np.unique(fs.episodes)])
+    order = np.concatenate([np.nonzero(fs.episodes == e)[0] for e in np.unique(fs.episodes)])
+    cmd_all, tl_all = np.empty(len(fs), np.int64), np.empty(len(fs), np.int64)
+    cmd_all[order], tl_all[order] = cmd, tl
+    w = np.zeros(len(fs))
+    classes = np.unique(cmd_all)
+    for c in classes:            # each command class gets an equal share of the draws
+        m = cmd_all == c
+        w[m] = 1.0 / m.sum()
+    w[(tl_all == 1) | (tl_all == 2)] *= light_boost
+    return w / w.sum()
+
+
+def episode_embeddings(ds, episode_ids, encoder, vocab) -> dict[int, torch.Tensor]:
+    from sdv_language.encoder import embed_text
+    cache: dict[str, torch.Tensor] = {}
+    out = {}
+    for e in episode_ids:
+        text = ds.episodes[e].meta.get("instruction_text") or ds.episodes[e].meta.get("instruction", {}).get("text", "")
+        if text not in cache:
+            cache[text] = torch.from_numpy(embed_text(encoder, vocab, text))
+        out[e] = cache[text]
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sdv-train-policy", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", default="bags/policy", help="training bags (town seeds of the train split)")
+    ap.add_argument("--val-data", default="bags/policy_val", help="bags of validation towns (split val)")
+    ap.add_argument("--out", default="runs/policy")
+    ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
+    ap.add_argument("--preset", default="resnet10s", help="vision size: resnet10s (CPU default), resnet18, resnet34, resnet50")
+    ap.add_argument("--conditioning", default="language", choices=("language", "none"))
+    ap.add_argument("--nlp", default="frozen", choices=("frozen", "finetune"),
+                    help="keep the shipped instruction encoder frozen, or fine-tune a copy with the policy")
+    ap.add_argument("--seg-source", default="gt", choices=("gt", "pred"),
+                    help="segmentation channel: ground truth, or the segmenter's cached predictions "
+                         "(sdv-cache-segmentation)")
+    ap.add_argument("--episode-fraction", type=float, default=1.0, help="train on this share of the episodes (data-size study)")
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--samples", type=int, default=600_000, help="training samples (the schedule's length)")
+    ap.add_argument("--eval-every", type=int, default=50_000, help="validate and checkpoint every this many samples")
+    ap.add_argument("--val-stride", type=int, default=4, help="every n-th frame of the validation episodes")
+    ap.add_argument("--light-boost", type=float, default=2.0, help="sampling weight of frames at red / yellow lights")
+    ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--resume", action="store_true")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    command_line = "sdv-train-policy " + " ".join(sys.argv[1:] if argv is None else argv)
+
+    from tqdm import tqdm
+
+    from sdv_data.dataset import BagDataset
+    from sdv_language.classifier import DEFAULT_CHECKPOINT as ENCODER_CK
+    from sdv_language.encoder import batch_ids, identity, load as load_encoder, save as save_encoder
+    from sdv_language.tokenizer import validate
+    from sdv_perception.augment import augment
+
+    def fail(msg: str) -> int:
+        print(f"sdv-train-policy: {msg}")
+        return 2
+
+    try:
+        ds = BagDataset(a.data, split="train", families=a.families, progress=True)
+        val = BagDataset(a.val_data, split="val", families=a.families) if a.val_data and os.path.isdir(a.val_data) else None
+    except FileNotFoundError as exc:
+        return fail(str(exc))
+    if not ds.episodes:
+        return fail(f"no readable training-split episodes in {a.data} (skipped: {len(ds.skipped)})")
+    if a.seg_source == "pred":
+        missing = [e.name for e in ds.episodes + (val.episodes if val else []) if "seg_pred" not in e.arrays]
+        if missing:
+            return fail(f"{len(missing)} episodes have no cached segmenter predictions (first: {missing[0]}); "
+                        f"run sdv-cache-segmentation --data {a.data} (and --data {a.val_data})")
+    # Held-out episodes of the training towns (every 20th) measure the seen-town error.
+    n_eps = len(ds.episodes)
+    seen_val = [e for e in range(n_eps) if e % 20 == 7]
+    train_eps = [e for e in range(n_eps) if e % 20 != 7]
+    if a.episode_fraction < 1.0:
+        rng_eps = np.random.default_rng(a.seed)
+        train_eps = sorted(rng_eps.choice(train_eps, max(1, int(len(train_eps) * a.episode_fraction)), replace=False).tolist())
+    train = frame_set(ds, train_eps, "train")
+    val_sets = {}
+    for fam in a.families:
+        val_sets[f"seen_{fam}"] = frame_set(ds, [e for e in seen_val if ds.episodes[e].meta["town"]["family"] == fam],
+                                            f"seen_{fam}", a.val_stride)
+        if val is not None:
+            val_sets[f"unseen_{fam}"] = frame_set(val, [e for e in range(len(val.episodes))
+                                                        if val.episodes[e].meta["town"]["family"] == fam],
+                                                  f"unseen_{fam}", a.val_stride)
+    val_sets = {k: v for k, v in val_sets.items() if len(v)}
+
+    encoder, vocab = load_encoder(ENCODER_CK)[:2]
+    enc_id = identity(encoder, vocab)
+    use_lang = a.conditioning == "language"
+    finetune = use_lang and a.nlp == "finetune"
+    emb_train = emb_val = None
+    tokens: dict[tuple[int, int], list[str]] = {}
+
+    def token_lists(fs, b_idx):
+        out = []
+        for i in b_idx:
+            e = int(fs.episodes[i])
+            key = (id(fs.ds), e)
+            if key not in tokens:
+                m = fs.ds.episodes[e].meta
+                tokens[key] = validate(m.get("instruction_text") or m["instruction"]["text"], vocab)
+            out.append(tokens[key])
+        return out
+
+    if use_lang and not finetune:
+        emb_train = episode_embeddings(ds, range(n_eps), encoder, vocab)
+        emb_val = episode_embeddings(val, range(len(val.episodes)), encoder, vocab) if val else None
+
+    os.makedirs(a.out, exist_ok=True)
+    torch.manual_seed(a.seed)
+    cfg = PolicyConfig.preset(a.preset, conditioning=a.conditioning, seg_source=a.seg_source)
+    model = ModelV2(cfg).to(memory_format=torch.channels_last)
+    params = [{"params": model.parameters(), "lr": a.lr}]
+    if finetune:
+        encoder.train()
+        params.append({"params": [p for p in encoder.parameters() if p.requires_grad], "lr": a.lr * 0.1})
+    else:
+        encoder.eval()
+    opt = torch.optim.AdamW(params, weight_decay=1e-4)
+    steps = max(1, a.samples // a.batch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in params], total_steps=steps,
+                                                pct_start=0.05)
+    weights = sampling_weights(train, a.light_boost)
+    g = torch.Generator().manual_seed(a.seed)
+    rng = np.random.default_rng(a.seed)
+    step, best, history, wall_before = 0, float("inf"), [], 0.0
+    last = os.path.join(a.out, "last.pt")
+    if a.resume and os.path.exists(last):
+        try:
+            st = read(last)
+        except PolicyCheckpointError as exc:
+            return fail(f"cannot resume: {exc}")
+        model.load_state_dict(st["state_dict"])
+        ex = st["extra"]
+        if ex["training"]["samples"] != a.samples or ex["training"]["batch"] != a.batch:
+            return fail(f"cannot resume: {last} was started with --samples {ex['training']['samples']} "
+                        f"--batch {ex['training']['batch']}; resume with the same budget")
+        opt.load_state_dict(ex["optimizer"])
+        sched.load_state_dict(ex["scheduler"])
+        if finetune and "encoder_state" in ex:
+            encoder.load_state_dict(ex["encoder_state"])
+        step, best, history, wall_before = ex["step"], ex["best"], ex["history"], ex["wall_s"]
+        rng = np.random.default_rng([a.seed, step])
+        g.manual_seed(a.seed * 1_000_003 + step)
+        print(f"resumed from {last} at sample {step * a.batch}")
+    info = {"command": command_line, "data": a.data, "val_data": a.val_data, "families": a.families,
+            "train_episodes": len(train_eps), "train_frames": len(train), "seen_val_episodes": len(seen_val),
+            "val_frames": {k: len(v) for k, v in val_sets.items()},
+            "train_towns": len({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
+            "preset": a.preset, "parameters": parameter_count(model), "nlp": a.nlp if use_lang else None,
+            "seg_source": a.seg_source, "batch": a.batch, "lr": a.lr, "samples": a.samples, "seed": a.seed,
+            "light_boost": a.light_boost, "augment": not a.no_augment, "encoder_identity": enc_id}
+    print(json.dumps({k: v for k, v in info.items() if k != "command"}))
+
+    def encode(b, fs, b_idx):
+        if not use_lang:
+            return None
+        if not finetune:
+            return b["embedding"]
+        ids, lengths = batch_ids(token_lists(fs, b_idx), vocab)
+        return encoder(ids, lengths)
+
+    def validate_all() -> dict:
+        encoder.eval()
+        res = {}
+        for name, fs in val_sets.items():
+            embs = emb_train if fs.ds is ds else emb_val
+            res[name] = evaluate_heads(model, fs, a.seg_source, embs,
+                                       encode=(lambda b, fs=fs: None) if not use_lang else
+                                       (None if not finetune else _enc_for(fs)))
+        if finetune:
+            encoder.train()
+        return res
+
+    def _enc_for(fs):
+        # Evaluation walks the set in order, so the batch indices are a running range.
+        state = {"s": 0}
+
+        def f(b):
+            n = len(b["speed"])
+            ids, lengths = batch_ids(token_lists(fs, np.arange(state["s"], state["s"] + n)), vocab)
+            state["s"] += n
+            return encoder(ids, lengths)
+        return f
+
+    def checkpoint(path: str, extra: dict) -> None:
+        ident = identity(encoder, vocab) if finetune else (enc_id if use_lang else None)
+        save(path, model, ident, extra)
+
+    t0 = time.perf_counter()
+    bar = tqdm(total=steps, initial=step, desc="train", unit="step")
+    run_loss: dict[str, float] = {}
+    seen_since = 0
+    stopped = False
+    while step < steps:
+        idx = rng.choice(len(train), a.batch, p=weights)
+        b = batch(train, idx, a.seg_source, emb_train)
+        rgb = b["rgb"].float() / 255.0
+        if not a.no_augment:
+            rgb = augment(rgb, g)
+        x = image_tensor(rgb, b["seg"]).contiguous(memory_format=torch.channels_last)
+        model.train()
+        p = model(x, b["speed"], encode(b, train, idx))
+        L = losses(p, b)
+        opt.zero_grad()
+        L["total"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+        opt.step()
+        sched.step()
+        step += 1
+        seen_since += a.batch
+        for k, v in L.items():
+            run_loss[k] = 0.98 * run_loss.get(k, v.item()) + 0.02 * v.item()
+        wall = wall_before + time.perf_counter() - t0
+        if step % 10 == 0:
+            bar.set_postfix(loss=f"{run_loss['total']:.3f}", steer=f"{run_loss['steer']:.3f}",
+                            sps=f"{step * a.batch / max(wall, 1e-9):.0f}" if not wall_before else None)
+        bar.update(1)
+        over = a.max_minutes and wall > a.max_minutes * 60
+        if step % max(1, a.eval_every // a.batch) == 0 or step == steps or over:
+            res = validate_all()
+            losses_ = ([r["loss"] for k, r in res.items() if k.startswith("unseen")] or
+                       [r["loss"] for r in res.values()] or [run_loss["total"]])
+            score = float(np.mean(losses_))
+            history.append({"samples": step * a.batch, "wall_s": round(wall, 1), "train_loss": {k: round(v, 4) for k, v in run_loss.items()},
+                            "val": res, "score": round(score, 4)})
+            print(f"\nsamples {step * a.batch}: " + "  ".join(
+                f"{k}: loss {r['loss']:.3f} steer {r['steer_mae']:.3f} cmd {r['command_acc']} light {r['light_state_acc']}"
+                for k, r in res.items()), flush=True)
+            best = min(best, score)
+            extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step, "best": best,
+                     "history": history, "wall_s": round(wall, 1), "training": info}
+            if finetune:
+                extra["encoder_state"] = encoder.state_dict()
+            checkpoint(last, extra)
+            if score <= best:
+                checkpoint(os.path.join(a.out, "best.pt"), {"history": history, "training": info,
+                                                            "wall_s": round(wall, 1), "samples": step * a.batch})
+                if finetune:
+                    save_encoder(os.path.join(a.out, "instruction_encoder.pt"), encoder, vocab,
+                                 {"fine_tuned_with": os.path.join(a.out, "best.pt")})
+            if over:
+                stopped = True
+                break
+    bar.close()
+    wall = wall_before + time.perf_counter() - t0
+    print(json.dumps({"best_score": best, "samples": step * a.batch, "wall_s": round(wall, 1),
+                      "samples_per_s": round(seen_since / max(time.perf_counter() - t0, 1e-9), 1),
+                      "stopped_by_budget": stopped}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -36,6 +36,7 @@ setup(
             "recorder = sdv_bench.recorder_node:main",
             "segmenter = sdv_perception.segmenter_node:main",
             "policy = sdv_control.policy.policy_node:main",
+            "benchmark = sdv_bench.benchmark_node:main",
             # CLIs
             "sdv-demo = sdv_bench.demo:main",
             "sdv-town-map = sdv_sim.map_cli:main",
@@ -53,6 +54,7 @@ setup(
             "sdv-train-policy = sdv_control.policy.train:main",
             "sdv-cache-segmentation = sdv_perception.cache_predictions:main",
             "sdv-closed-loop = sdv_bench.closed_loop:main",
+            "sdv-benchmark = sdv_bench.benchmark:main",
             "sdv-policy-bench = sdv_control.policy.bench:main",
             "sdv-saliency = sdv_control.policy.saliency:main",
         ],

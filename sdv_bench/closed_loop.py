@@ -10,18 +10,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
-from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from sdv_sim.commands import LowLevelCommand as C
-
-from .route_monitor import EndReason, RouteMonitor
+from .episode_scorer import EpisodeScorer, should_wait, summarize
 
 
 @dataclass(frozen=True)
@@ -47,22 +43,6 @@ def plan_cases(families, town_seeds, per_family: int, seed: int, weathers, npc_r
                                    weathers[int(rng.integers(len(weathers)))],
                                    int(rng.integers(npc_range[0], npc_range[1] + 1)), decisions))
     return out
-
-
-@dataclass
-class EpisodeOutcome:
-    case: dict
-    instruction: str
-    kind: str
-    end: str
-    detail: dict
-    route_completion: float
-    frames: int
-    distance_m: float
-    counters: dict
-    command_similarity: float | None
-    trajectory: list = field(default_factory=list)
-    wall_s: float = 0.0
 
 
 class ExpertAgent:
@@ -116,23 +96,15 @@ class PolicyAgent:
 
 
 def waiting_reason(obs) -> bool:
-    """A red / yellow light ahead or a vehicle close in front: reasons to stand still."""
     tl = obs.traffic_light
-    if tl is not None and tl.state in ("red", "yellow"):
-        return True
-    for nx, ny, _, _ in obs.npcs:
-        dx, dy = nx - obs.x, ny - obs.y
-        ahead = dx * math.cos(obs.yaw) + dy * math.sin(obs.yaw)
-        side = -dx * math.sin(obs.yaw) + dy * math.cos(obs.yaw)
-        if 0 < ahead < 15 and abs(side) < 2.5:
-            return True
-    return False
+    return should_wait(tl.state if tl is not None else None, obs.x, obs.y, obs.yaw, obs.npcs)
 
 
-def run_episode(env, case: EpisodeCase, agent, max_frames: int = 1500) -> EpisodeOutcome | None:
-    """None when the episode cannot be set up (not the agent's failure)."""
-    from sdv_control.episodes import sample_episode
+def run_episode(env, case: EpisodeCase, agent, max_frames: int = 1500, wording: str = "train") -> dict | None:
+    """The episode's result (EpisodeScorer.result plus what it was), or None when it cannot
+    be set up (an unplannable route is not the agent's failure)."""
     from sdv_control.episode_instruction import instruct
+    from sdv_control.episodes import sample_episode
     from sdv_language.generator import InstructionGenerator
     from sdv_sim.sim_env import EpisodeConfig
     from sdv_sim.town_generator import generate_town
@@ -144,48 +116,22 @@ def run_episode(env, case: EpisodeCase, agent, max_frames: int = 1500) -> Episod
         return None
     obs, _ = env.reset(options=EpisodeConfig(case.family, case.town_seed, case.episode_seed, case.weather,
                                              case.npcs, (spec.start.lane, spec.start.s)))
-    ins = instruct(env, route, spec, InstructionGenerator("train", 0), np.random.default_rng(case.episode_seed))
+    ins = instruct(env, route, spec, InstructionGenerator(wording, 0), np.random.default_rng(case.episode_seed))
     agent.reset(env, spec, route, ins.text)
-    mon = RouteMonitor(route)
-    same = total = 0
+    scorer = EpisodeScorer(route)
     traj = [(obs.x, obs.y)]
-    end: EndReason | None = None
     t_start = obs.time
     for _ in range(max_frames):
         control, cmd = agent.act(obs)
-        if cmd is not None:
-            want = route.commands[min(mon.index, len(route.commands) - 1)]
-            total += 1
-            same += int(cmd == want.name)
         obs, *_ = env.step(*control)
         traj.append((obs.x, obs.y))
-        hit = [e for e in obs.events if e.kind == "collision"]
-        if hit:
-            end = EndReason("collision", {"with": hit[0].detail, "frame": obs.frame})
+        if scorer.update(obs.frame, obs.time - t_start, obs.x, obs.y, [(e.kind, e.detail) for e in obs.events],
+                         waiting_reason(obs), cmd) is not None:
             break
-        end = mon.update(obs.x, obs.y, obs.time - t_start, waiting_reason(obs))
-        if end is not None:
-            break
-    if end is None:
-        end = EndReason("timeout", {"max_frames": max_frames})
-    return EpisodeOutcome(vars(case) | {"name": case.name}, ins.text, ins.kind, end.reason, end.detail,
-                          round(mon.completion, 4), obs.frame, round(obs.counters.distance_m, 1),
-                          dict(vars(obs.counters)), round(same / total, 4) if total else None, traj,
-                          round(time.perf_counter() - t0, 1))
-
-
-def summarize(results: list[EpisodeOutcome]) -> dict:
-    n = len(results)
-    if not n:
-        return {"episodes": 0}
-    ends = Counter(r.end for r in results)
-    sims = [r.command_similarity for r in results if r.command_similarity is not None]
-    return {"episodes": n, "success_rate": round(ends["success"] / n, 4),
-            "route_completion": round(float(np.mean([r.route_completion for r in results])), 4),
-            "red_light_runs": sum(r.counters["red_light_runs"] for r in results),
-            "collisions": ends["collision"], "km": round(sum(r.distance_m for r in results) / 1000, 3),
-            "command_similarity": round(float(np.mean(sims)), 4) if sims else None,
-            "end_reasons": dict(ends)}
+    scorer.finish("timeout", {"max_frames": max_frames})
+    return {"name": case.name, "case": vars(case), "instruction": ins.text, "kind": ins.kind,
+            "counters": dict(vars(obs.counters)), **scorer.result(), "trajectory": traj,
+            "wall_s": round(time.perf_counter() - t0, 1)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -233,28 +179,29 @@ def main(argv: list[str] | None = None) -> int:
             unplannable.append(case.name)
             continue
         results.append(r)
-        ok = sum(x.end == "success" for x in results)
-        bar.set_postfix(success=f"{ok}/{len(results)}", last=r.end)
-        if r.end != "success" and a.maps:
+        ok = sum(x["success"] for x in results)
+        bar.set_postfix(success=f"{ok}/{len(results)}", last=r["end_reason"])
+        if not r["success"] and a.maps:
             from sdv_control.episodes import sample_episode
             from sdv_control.route_plot import plot_route
             from sdv_sim.town_generator import generate_town
             os.makedirs(a.maps, exist_ok=True)
             town = generate_town(case.family, case.town_seed)
             _, route = sample_episode(town, case.episode_seed, n_decisions=case.decisions)
-            plot_route(town, route, r.trajectory, os.path.join(a.maps, f"{case.name}.png"),
-                       title=f"{case.name}: \"{r.instruction}\" -> {r.end} {r.detail}")
+            plot_route(town, route, r["trajectory"], os.path.join(a.maps, f"{case.name}.png"),
+                       title=f"{case.name}: \"{r['instruction']}\" -> {r['end_reason']} {r['end_detail']}")
     summary = {"agent": a.agent, "checkpoint": a.checkpoint if a.agent == "policy" else None, "seg": a.seg,
                "town_seeds": a.town_seeds, "unplannable": unplannable,
-               "families": {f: summarize([r for r in results if r.case["family"] == f]) for f in a.families},
+               "families": {f: summarize([r for r in results if r["case"]["family"] == f]) for f in a.families},
                "all": summarize(results)}
     print(json.dumps(summary, indent=1))
     for r in results:
-        print(f"{r.case['name']:24s} {r.end:16s} rc={r.route_completion:.2f} {r.kind:9s} {r.instruction!r} {r.detail}")
+        print(f"{r['name']:24s} {r['end_reason']:16s} rc={r['route_completion']:.2f} {r['kind']:9s} "
+              f"{r['instruction']!r} {r['end_detail']} {[i['kind'] for i in r['infractions']]}")
     if a.json:
         os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
         with open(a.json, "w") as f:
-            json.dump(summary | {"results": [{k: v for k, v in vars(r).items() if k != "trajectory"}
+            json.dump(summary | {"results": [{k: v for k, v in r.items() if k != "trajectory"}
                                              for r in results]}, f, indent=1)
     return 0
 

@@ -9,8 +9,8 @@ place twice is still followed in order). The episode ends with:
   (within `junction_m` of where its connector starts): which junction, what the route
   wanted, and the side the car went,
 - `route_deviation`: more than `deviation_m` from every point of the route,
-- `blocked`: no progress for `blocked_s` of sim time while not waiting (a red light or a
-  vehicle ahead is a reason to wait, not a block),
+- `blocked`: `blocked_s` of sim time without progress and without a reason to wait (a red
+  light or a vehicle ahead pauses that clock; progress resets it),
 - `timeout`: the route's length at 2 m/s plus `timeout_margin_s`.
 A collision is ended by the caller from the simulator's events.
 """
@@ -41,6 +41,8 @@ class RouteMonitor:
         self.timeout_s = self.length / 2.0 + timeout_margin_s
         self.index = 0
         self._last_progress_t = 0.0
+        self._last_t = 0.0
+        self._idle_s = 0.0
         self._best = 0.0
 
     @property
@@ -60,11 +62,16 @@ class RouteMonitor:
         near = float(d[j])
         if near <= self.on_route_m and lo + j > self.index:
             self.index = lo + j
+        # Time standing without progress counts only while there is no reason to wait
+        # (a red light, a vehicle ahead): waiting pauses the clock, progress resets it.
+        dt = max(0.0, t - self._last_t)
+        self._last_t = t
         if self.cum[self.index] > self._best + 0.5:
             self._best = float(self.cum[self.index])
+            self._idle_s = 0.0
             self._last_progress_t = t
-        if waiting:
-            self._last_progress_t = t
+        elif not waiting:
+            self._idle_s += dt
         if math.hypot(*(self.wp[-1] - p)) <= self.goal_m and self.index >= len(self.wp) - 10:
             self.index = len(self.wp) - 1
             return EndReason("success")
@@ -74,8 +81,8 @@ class RouteMonitor:
                 return EndReason("wrong_turn", jn)
         if float(np.min(np.hypot(*(self.wp - p).T))) > self.deviation_m:
             return EndReason("route_deviation", {"distance_m": round(near, 1)})
-        if t - self._last_progress_t > self.blocked_s:
-            return EndReason("blocked", {"since_s": round(self._last_progress_t, 1)})
+        if self._idle_s > self.blocked_s:
+            return EndReason("blocked", {"since_s": round(self._last_progress_t, 1), "idle_s": round(self._idle_s, 1)})
         if t > self.timeout_s:
             return EndReason("timeout", {"limit_s": round(self.timeout_s, 1)})
         return None

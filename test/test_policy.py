@@ -118,7 +118,7 @@ def test_runner_brakes_with_a_reason_on_bad_input(tmp_path):
 def test_training_cli_runs_resumes_and_refuses(tmp_path):
     from sdv_control.policy.train import main
     out = tmp_path / "run"
-    base = ["--data", SAMPLE, "--val-data", "", "--out", str(out), "--batch", "8", "--samples", "48",
+    base = ["--data", SAMPLE, "--val-data", "", "--seen-val-data", "", "--out", str(out), "--batch", "8", "--samples", "48",
             "--eval-every", "24", "--threads", "1", "--preset", "resnet10s"]
     assert main(base) == 0
     st = ckpt.read(str(out / "last.pt"))
@@ -136,14 +136,14 @@ def test_training_cli_runs_resumes_and_refuses(tmp_path):
     # no usable data
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert main(["--data", str(empty), "--val-data", "", "--out", str(tmp_path / "r2")]) == 2
+    assert main(["--data", str(empty), "--val-data", "", "--seen-val-data", "", "--out", str(tmp_path / "r2")]) == 2
     assert main(["--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r3")]) == 2
 
 
 def test_training_with_a_stopped_run_resumes_where_it_was(tmp_path):
     from sdv_control.policy.train import main
     out = tmp_path / "run"
-    base = ["--data", SAMPLE, "--val-data", "", "--out", str(out), "--batch", "8", "--samples", "64",
+    base = ["--data", SAMPLE, "--val-data", "", "--seen-val-data", "", "--out", str(out), "--batch", "8", "--samples", "64",
             "--eval-every", "16", "--threads", "1", "--nlp", "finetune"]
     assert main(base + ["--max-minutes", "0.0001"]) == 0          # stops at the first step
     first = ckpt.read(str(out / "last.pt"))["extra"]["step"]

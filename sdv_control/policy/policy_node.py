@@ -57,6 +57,7 @@ class PolicyNode(Node):
         self.counts = {"answered": 0, "missing_inputs": 0, "refused": 0}
         self._said: set[str] = set()
         self.last: PolicyOutput | None = None
+        self.paused = False        # a runner hosting several policies answers with one at a time
         self.get_logger().info(f"policy ready ({self.runner.path}; {self.runner.width}x{self.runner.height}, "
                                f"encoder {self.runner.encoder_identity})")
 
@@ -74,6 +75,8 @@ class PolicyNode(Node):
         self.embedding, self.embedding_identity = emb, ident   # checked again per frame: the car brakes on it
 
     def _part(self, stamp, name: str, msg) -> None:
+        if self.paused:
+            return
         k = ros_io.stamp_ns(stamp)
         if k in self._answered:
             return                               # a re-offered frame already answered

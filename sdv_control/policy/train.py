@@ -175,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", default="bags/policy", help="training bags (town seeds of the train split)")
     ap.add_argument("--val-data", default="bags/policy_val", help="bags of validation towns (split val)")
+    ap.add_argument("--seen-val-data", default="bags/policy_val_seen",
+                    help="bags of new episodes in training towns (seen-town validation)")
     ap.add_argument("--out", default="runs/policy")
     ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
     ap.add_argument("--preset", default="resnet10s", help="vision size: resnet10s (CPU default), resnet18, resnet34, resnet50")
@@ -220,33 +222,47 @@ def main(argv: list[str] | None = None) -> int:
     if not ds.episodes:
         return fail(f"no readable training-split episodes in {a.data} (skipped: {len(ds.skipped)})")
     if a.seg_source == "pred":
-        missing = [e.name for e in ds.episodes + (val.episodes if val else []) if "seg_pred" not in e.arrays]
+        others = [d for d in (val, ) if d is not None]
+        if a.seen_val_data and os.path.isdir(a.seen_val_data):
+            others.append(BagDataset(a.seen_val_data, split="train", families=a.families))
+        missing = [e.name for d in [ds, *others] for e in d.episodes if "seg_pred" not in e.arrays]
         if missing:
             return fail(f"{len(missing)} episodes have no cached segmenter predictions (first: {missing[0]}); "
                         f"run sdv-cache-segmentation --data {a.data} (and --data {a.val_data})")
-    # Held-out episodes of the training towns (every 20th) measure the seen-town error.
+    # Seen towns: new episodes in training towns (--seen-val-data); without that folder,
+    # every 20th training episode is held out instead (named "heldout", since in a
+    # collection of one episode per town those towns were never trained on either).
     n_eps = len(ds.episodes)
-    seen_val = [e for e in range(n_eps) if e % 20 == 7]
-    train_eps = [e for e in range(n_eps) if e % 20 != 7]
+    seen = None
+    if a.seen_val_data and os.path.isdir(a.seen_val_data):
+        seen = BagDataset(a.seen_val_data, split="train", families=a.families)
+        held = []
+    else:
+        held = [e for e in range(n_eps) if e % 20 == 7]
+    train_eps = [e for e in range(n_eps) if e not in set(held)]
     if a.episode_fraction < 1.0:
         rng_eps = np.random.default_rng(a.seed)
         train_eps = sorted(rng_eps.choice(train_eps, max(1, int(len(train_eps) * a.episode_fraction)), replace=False).tolist())
     train = frame_set(ds, train_eps, "train")
     val_sets = {}
+
+    def fam_eps(d, fam, among=None):
+        return [e for e in (range(len(d.episodes)) if among is None else among)
+                if d.episodes[e].meta["town"]["family"] == fam]
     for fam in a.families:
-        val_sets[f"seen_{fam}"] = frame_set(ds, [e for e in seen_val if ds.episodes[e].meta["town"]["family"] == fam],
-                                            f"seen_{fam}", a.val_stride)
+        if seen is not None:
+            val_sets[f"seen_{fam}"] = frame_set(seen, fam_eps(seen, fam), f"seen_{fam}", a.val_stride)
+        else:
+            val_sets[f"heldout_{fam}"] = frame_set(ds, fam_eps(ds, fam, held), f"heldout_{fam}", a.val_stride)
         if val is not None:
-            val_sets[f"unseen_{fam}"] = frame_set(val, [e for e in range(len(val.episodes))
-                                                        if val.episodes[e].meta["town"]["family"] == fam],
-                                                  f"unseen_{fam}", a.val_stride)
+            val_sets[f"unseen_{fam}"] = frame_set(val, fam_eps(val, fam), f"unseen_{fam}", a.val_stride)
     val_sets = {k: v for k, v in val_sets.items() if len(v)}
 
     encoder, vocab = load_encoder(ENCODER_CK)[:2]
     enc_id = identity(encoder, vocab)
     use_lang = a.conditioning == "language"
     finetune = use_lang and a.nlp == "finetune"
-    emb_train = emb_val = None
+    emb_train = emb_val = emb_seen = None
     tokens: dict[tuple[int, int], list[str]] = {}
 
     def token_lists(fs, b_idx):
@@ -263,6 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     if use_lang and not finetune:
         emb_train = episode_embeddings(ds, range(n_eps), encoder, vocab)
         emb_val = episode_embeddings(val, range(len(val.episodes)), encoder, vocab) if val else None
+        emb_seen = episode_embeddings(seen, range(len(seen.episodes)), encoder, vocab) if seen else None
 
     os.makedirs(a.out, exist_ok=True)
     torch.manual_seed(a.seed)
@@ -302,7 +319,8 @@ def main(argv: list[str] | None = None) -> int:
         g.manual_seed(a.seed * 1_000_003 + step)
         print(f"resumed from {last} at sample {step * a.batch}")
     info = {"command": command_line, "data": a.data, "val_data": a.val_data, "families": a.families,
-            "train_episodes": len(train_eps), "train_frames": len(train), "seen_val_episodes": len(seen_val),
+            "train_episodes": len(train_eps), "train_frames": len(train), "heldout_episodes": len(held),
+            "seen_val": a.seen_val_data if seen is not None else None,
             "val_frames": {k: len(v) for k, v in val_sets.items()},
             "train_towns": len({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
             "preset": a.preset, "parameters": parameter_count(model), "nlp": a.nlp if use_lang else None,
@@ -322,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
         encoder.eval()
         res = {}
         for name, fs in val_sets.items():
-            embs = emb_train if fs.ds is ds else emb_val
+            embs = emb_train if fs.ds is ds else emb_val if fs.ds is val else emb_seen
             res[name] = evaluate_heads(model, fs, a.seg_source, embs,
                                        encode=(lambda b, fs=fs: None) if not use_lang else
                                        (None if not finetune else _enc_for(fs)))

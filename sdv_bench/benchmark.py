@@ -1,0 +1,395 @@
+"""sdv-benchmark: run named suites through the real node graph and score every episode.
+
+Each worker process runs one lockstep graph of real nodes on its own ROS domain, as
+sdv-collect does: town_sim (at the agent's camera size), segmenter, instruction_encoder,
+the agent (`policy` or `expert`) and `benchmark`, composed in one process. Per episode
+the worker resets the sim, generates the instruction from what the driver's seat sees
+(in the suite's wording), publishes it on instruction/text and the episode's definition
+on benchmark/episode, and waits for benchmark/result. Results are written one file per
+episode under `<out>/episodes/`, so a re-run of the same command resumes: finished
+episodes are kept, the rest are run. A worker that dies has its episode redone by a new
+worker. An episode that cannot be set up (unplannable route, no instruction of the wanted
+kind) is reported under `not_run`, never counted as the agent's failure.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import queue
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .episode_scorer import summarize
+from .suites import SUITES, BenchEpisode, build_suite, read_phrasings
+
+AGENTS = ("expert", "policy")
+MAX_SEED_TRIES = 60
+
+
+class BenchWorker:
+    """The node graph of one worker, reused across its episodes."""
+
+    def __init__(self, agent: str, checkpoints: dict[str, str], domain_id: int, max_frames: int = 2000):
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import String
+
+        from sdv_language.encoder_node import InstructionEncoderNode
+        from sdv_perception.segmenter_node import SegmenterNode
+        from sdv_sim.sim_node import TownSimNode
+
+        from .benchmark_node import BenchmarkNode
+        self.P, self.String = Parameter, String
+        self.agent_kind, self.checkpoints, self.max_frames = agent, checkpoints, max_frames
+        width, height = 200, 88
+        if agent == "policy":
+            from sdv_control.policy.checkpoint import read
+            cfg = read(next(iter(checkpoints.values())))["config"]
+            width, height = int(cfg["width"]), int(cfg["height"])
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        P = Parameter
+        self.sim = TownSimNode(context=self.ctx, parameter_overrides=[
+            P("camera_width", value=width), P("camera_height", value=height), P("lockstep_timeout_s", value=5.0)])
+        self.nodes = [self.sim, InstructionEncoderNode(context=self.ctx), BenchmarkNode(context=self.ctx)]
+        self.bench = self.nodes[-1]
+        self.policies: dict[str, object] = {}
+        if agent == "policy":
+            from sdv_control.policy.policy_node import PolicyNode
+            self.nodes.append(SegmenterNode(context=self.ctx, parameter_overrides=[
+                P("input_width", value=width), P("input_height", value=height)]))
+            # One policy node per training family; only the active one answers (the others
+            # are paused by pointing them at no camera), so no topic has two answers.
+            for fam, path in checkpoints.items():
+                self.policies[fam] = PolicyNode(context=self.ctx, parameter_overrides=[P("checkpoint", value=path)])
+            self.nodes += list(self.policies.values())
+            self.expert = None
+        else:
+            from sdv_control.expert_node import ExpertNode
+            self.expert = ExpertNode(context=self.ctx)
+            self.nodes.append(self.expert)
+        self.io = Node("bench_runner", context=self.ctx)
+        latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub_text = self.io.create_publisher(String, "instruction/text", latched)
+        self.pub_episode = self.io.create_publisher(String, "benchmark/episode", QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.nodes.append(self.io)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        for n in self.nodes:
+            self.ex.add_node(n)
+        self._towns: dict = {}
+
+    def _instruction(self, ep: BenchEpisode, env, route, spec):
+        from sdv_control.episode_instruction import decision_contexts, instruct
+        from sdv_language.generator import InstructionGenerator
+        rng = np.random.default_rng([0xBE7C, ep.episode_seed])
+        if ep.wording == "custom":
+            ctx = decision_contexts(env, route, spec)
+            if len(ctx) != 1 or ctx[0].command.name != ep.action:
+                return None
+            place = f"the {ctx[0].landmark}" if ctx[0].landmark and ctx[0].junctions_ahead == 1 else (
+                "the next junction" if ctx[0].junctions_ahead == 1 else None)
+            if place is None:
+                return None
+            return {"text": ep.template.format(place=place), "kind": "custom", "commands": [ep.action]}
+        ins = instruct(env, route, spec, InstructionGenerator(ep.wording, 0), rng)
+        if ep.kind and ins.kind != ep.kind:
+            return None
+        if ep.wording == "heldout" and not ins.heldout_wording:
+            return None
+        return {"text": ins.text, "kind": ins.kind, "commands": [c.name for c in ins.commands],
+                "heldout_wording": ins.heldout_wording}
+
+    def setup(self, ep: BenchEpisode):
+        """Reset the sim on the first episode seed (from the listed one up) that gives the
+        wanted instruction; None when none does."""
+        from sdv_control.episodes import sample_episode
+        from sdv_sim.town_generator import generate_town
+        P = self.P
+        key = (ep.family, ep.town_seed)
+        if key not in self._towns:
+            self._towns[key] = generate_town(*key)
+        town = self._towns[key]
+        tries = MAX_SEED_TRIES if (ep.kind or ep.wording != "train") else 5
+        for seed in range(ep.episode_seed, ep.episode_seed + tries):
+            try:
+                spec, route = sample_episode(town, seed, n_decisions=ep.decisions)
+            except ValueError:
+                continue
+            self.sim.set_parameters([
+                P("town_family", value=ep.family), P("town_seed", value=ep.town_seed), P("episode_seed", value=seed),
+                P("weather", value=ep.weather), P("npc_count", value=ep.npcs), P("spawn_lane", value=spec.start.lane),
+                P("spawn_s", value=float(spec.start.s)), P("max_frames", value=1)])
+            self.sim._reset_episode()
+            ins = self._instruction(ep, self.sim.env, route, spec)
+            if ins is not None:
+                return seed, spec, route, ins
+        return None
+
+    def run(self, ep: BenchEpisode) -> dict:
+        P = self.P
+        t0 = time.perf_counter()
+        got = self.setup(ep)
+        if got is None:
+            return {"name": ep.name, "episode": ep.to_dict(), "not_run": "no episode seed gives the wanted "
+                    f"instruction or a plannable route within {MAX_SEED_TRIES} tries"}
+        seed, spec, route, ins = got
+        if self.expert is not None:
+            self.expert.set_parameters([
+                P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
+                P("route_seed", value=seed), P("route_lanes", value=list(spec.lanes))])
+        active = self.policies.get(ep.train_family) if ep.train_family else None
+        for fam, node in self.policies.items():
+            node.paused = active is not None and node is not active
+        self.bench.result = None
+        defn = {"id": ep.name, "family": ep.family, "town_seed": ep.town_seed, "episode_seed": seed,
+                "start": [spec.start.lane, spec.start.s], "goal": [spec.goal.lane, spec.goal.s],
+                "lanes": list(spec.lanes), "start_time": self.sim._time_base, "instruction": ins}
+        self.pub_episode.publish(self.String(data=json.dumps(defn)))
+        self.pub_text.publish(self.String(data=ins["text"]))
+        # Let the definition and the instruction land, then let the sim run the episode.
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and (self.bench.episode or {}).get("id") != ep.name:
+            self.ex.spin_once(timeout_sec=0.01)
+        self.sim._reset_episode()    # the same episode again, now with everyone listening
+        defn["start_time"] = self.sim._time_base
+        self.pub_episode.publish(self.String(data=json.dumps(defn)))
+        self.sim.set_parameters([P("max_frames", value=self.max_frames + 5)])
+        traj = []
+        wall_limit = time.monotonic() + 600.0
+        while self.bench.result is None or self.bench.result.get("id") != ep.name or \
+                self.bench.episode.get("start_time") != defn["start_time"]:
+            self.ex.spin_once(timeout_sec=0.05)
+            o = self.sim.obs
+            if not traj or traj[-1] != (round(o.x, 2), round(o.y, 2)):
+                traj.append((round(o.x, 2), round(o.y, 2)))
+            if time.monotonic() > wall_limit:
+                return {"name": ep.name, "episode": ep.to_dict(), "not_run": "no result within 600 s of wall time"}
+        self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
+        res = dict(self.bench.result)
+        res.update({"name": ep.name, "episode": ep.to_dict() | {"episode_seed_used": seed},
+                    "counters": dict(vars(self.sim.obs.counters)), "trajectory": traj,
+                    "wall_s": round(time.perf_counter() - t0, 1),
+                    "lockstep_timeouts": self.sim.obs.counters.lockstep_timeouts})
+        return res
+
+    def close(self) -> None:
+        import rclpy
+        self.ex.shutdown()
+        for n in self.nodes:
+            n.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def _maybe_die(name: str) -> None:
+    """Fault injection for the resume test: SDV_BENCH_KILL_ONCE=<episode>:<marker file>
+    kills the worker abruptly the first time it starts that episode."""
+    spec = os.environ.get("SDV_BENCH_KILL_ONCE", "")
+    if spec and spec.split(":", 1)[0] == name and not os.path.exists(spec.split(":", 1)[1]):
+        Path(spec.split(":", 1)[1]).touch()
+        os._exit(9)
+
+
+def _worker_main(index: int, args: dict, tasks, results) -> None:
+    import torch
+    torch.set_num_threads(1)
+    worker = BenchWorker(args["agent"], args["checkpoints"], args["domain_base"] + index, args["max_frames"])
+    try:
+        while True:
+            item = tasks.get()
+            if item is None:
+                break
+            ep = BenchEpisode(**item)
+            results.put(("start", index, ep.name))
+            _maybe_die(ep.name)
+            try:
+                results.put(("done", index, worker.run(ep)))
+            except Exception as exc:  # noqa: BLE001 - report it, go on with the next one
+                results.put(("done", index, {"name": ep.name, "episode": ep.to_dict(), "not_run": repr(exc)}))
+    finally:
+        worker.close()
+
+
+def parse_checkpoints(values: list[str] | None, agent: str) -> dict[str, str]:
+    """`F` (one checkpoint for every family) or `dense=F1 sparse=F2` (per training family)."""
+    from sdv_control.policy.checkpoint import DEFAULT_CHECKPOINT, load
+    if agent != "policy":
+        if values:
+            raise ValueError(f"--checkpoint is for --agent policy, not {agent}")
+        return {}
+    values = values or [DEFAULT_CHECKPOINT]
+    out = {}
+    for v in values:
+        fam, _, path = v.rpartition("=") if "=" in v else ("all", "", v)
+        if fam not in ("all", "dense", "sparse"):
+            raise ValueError(f"--checkpoint {v!r}: the family before '=' must be dense or sparse")
+        load(path)            # refuses a wrong file here, in one line, before any worker starts
+        out[fam] = path
+    if "all" in out and len(out) > 1:
+        raise ValueError("give either one --checkpoint or one per family (dense=F sparse=F)")
+    return out
+
+
+def episode_file(out: Path, name: str) -> Path:
+    return out / "episodes" / f"{name}.json"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sdv-benchmark", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--agent", default="policy", help=f"one of {', '.join(AGENTS)}")
+    ap.add_argument("--checkpoint", nargs="+", help="policy checkpoint, or dense=F sparse=F (thesis suite)")
+    ap.add_argument("--suite", nargs="+", default=["quick"], help=f"one or more of {', '.join(SUITES)}")
+    ap.add_argument("--episodes", type=int, default=25, help="episodes per cell and family")
+    ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
+    ap.add_argument("--phrasings", help="phrasing suite: a file of ACTION<TAB>TEMPLATE lines")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--max-frames", type=int, default=2000)
+    ap.add_argument("--out", default=None, help="default out/benchmark/<agent>")
+    ap.add_argument("--json", help="write the summary and every episode's result here")
+    ap.add_argument("--no-report", action="store_true", help="skip the markdown report and pictures")
+    ap.add_argument("--domain-base", type=int, default=int(os.environ.get("SDV_BENCH_DOMAIN_BASE", "92")),
+                    help="worker i runs on ROS domain base+i (Linux: keep base+workers-1 <= 101, above that "
+                         "the DDS ports fall into the ephemeral port range)")
+    a = ap.parse_args(argv)
+
+    def fail(msg: str) -> int:
+        print(f"sdv-benchmark: {msg}", file=sys.stderr)
+        return 2
+    if a.agent not in AGENTS:
+        return fail(f"unknown agent {a.agent!r}; choose one of {', '.join(AGENTS)} "
+                    "(noconditional, gcil, cil and modelv1 arrive with the baselines issue)")
+    if not 0 <= a.domain_base or a.domain_base + max(a.workers, 1) - 1 > 101:
+        return fail(f"--domain-base {a.domain_base} with {a.workers} workers leaves domains 0..101 "
+                    "(higher ones collide with Linux's ephemeral ports)")
+    for s in a.suite:
+        if s not in SUITES:
+            return fail(f"unknown suite {s!r}; choose one of {', '.join(SUITES)}")
+    from sdv_control.policy.checkpoint import PolicyCheckpointError
+    try:
+        checkpoints = parse_checkpoints(a.checkpoint, a.agent)
+        phrasings = read_phrasings(a.phrasings) if a.phrasings else None
+        train_families = sorted(k for k in checkpoints if k != "all") or None
+        plan: list[BenchEpisode] = []
+        for s in a.suite:
+            plan += build_suite(s, a.episodes, tuple(a.families), train_families if s == "thesis" else None, phrasings)
+    except (ValueError, OSError, PolicyCheckpointError) as exc:
+        return fail(str(exc))
+    if "all" in checkpoints:
+        checkpoints = {"all": checkpoints["all"]}
+    out = Path(a.out or f"out/benchmark/{a.agent}")
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    meta = {"agent": a.agent, "checkpoint": checkpoints or None}
+    meta_file = out / "run.json"
+    if meta_file.exists() and json.loads(meta_file.read_text()).get("checkpoint") != meta["checkpoint"]:
+        return fail(f"{out} holds results of another checkpoint ({json.loads(meta_file.read_text())['checkpoint']}); "
+                    "use another --out")
+    meta_file.write_text(json.dumps(meta))
+    todo = [e for e in plan if not episode_file(out, e.name).exists()]
+    print(f"{len(plan)} episodes in {', '.join(a.suite)}; {len(plan) - len(todo)} already scored; "
+          f"{len(todo)} to run with {a.workers} worker(s)")
+    t0 = time.perf_counter()
+    if todo:
+        run_all(todo, a, checkpoints, out)
+    wall = time.perf_counter() - t0
+    results = [json.loads(episode_file(out, e.name).read_text()) for e in plan if episode_file(out, e.name).exists()]
+    summary = summarize_suites(results, meta)
+    summary["wall_s"] = round(wall, 1)
+    print(json.dumps({k: v for k, v in summary.items() if k != "episodes"}, indent=1))
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        with open(a.json, "w") as f:
+            json.dump(summary, f, indent=1)
+    if not a.no_report:
+        from .report import write_report
+        print(f"report: {write_report(summary, results, out)}")
+    missing = [e.name for e in plan if not episode_file(out, e.name).exists()]
+    return 1 if missing else 0
+
+
+def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
+    from tqdm import tqdm
+    ctx = mp.get_context("spawn")
+    tasks, results = ctx.Queue(), ctx.Queue()
+    for e in todo:
+        tasks.put(e.to_dict())
+    by_name = {e.name: e for e in todo}
+    args = {"agent": a.agent, "checkpoints": checkpoints, "domain_base": a.domain_base, "max_frames": a.max_frames}
+    n_workers = max(1, min(a.workers, len(todo)))
+    procs: dict[int, object] = {}
+    holding: dict[int, str] = {}
+
+    def start(i: int) -> None:
+        procs[i] = ctx.Process(target=_worker_main, args=(i, args, tasks, results), daemon=True)
+        procs[i].start()
+    for i in range(n_workers):
+        start(i)
+    bar = tqdm(total=len(todo), unit="ep", desc="benchmark")
+    done = ok = 0
+    restarts = 0
+    try:
+        while done < len(todo):
+            try:
+                kind, i, payload = results.get(timeout=1.0)
+            except queue.Empty:
+                for i, p in list(procs.items()):
+                    if not p.is_alive() and i in holding:
+                        name = holding.pop(i)
+                        tqdm.write(f"worker {i} died during {name}; redoing it in a new worker")
+                        restarts += 1
+                        if restarts > 10:
+                            raise RuntimeError("workers keep dying; stopping") from None
+                        tasks.put(by_name[name].to_dict())
+                        start(i)
+                if not any(p.is_alive() for p in procs.values()):
+                    break
+                continue
+            if kind == "start":
+                holding[i] = payload
+                continue
+            holding.pop(i, None)
+            r = payload
+            tmp = episode_file(out, r["name"]).with_suffix(".tmp")
+            tmp.write_text(json.dumps(r))
+            os.replace(tmp, episode_file(out, r["name"]))
+            done += 1
+            ok += int(bool(r.get("success")))
+            bar.update(1)
+            bar.set_postfix(success=f"{ok}/{done}", last=r.get("end_reason", r.get("not_run", "?"))[:20])
+    finally:
+        bar.close()
+        for _ in procs:
+            tasks.put(None)      # workers stop once everything is scored
+        for p in procs.values():
+            p.join(timeout=10)
+            if p.is_alive():
+                p.terminate()
+
+
+def summarize_suites(results: list[dict], meta: dict) -> dict:
+    scored = [r for r in results if "not_run" not in r]
+    suites: dict[str, dict] = {}
+    for r in scored:
+        ep = r["episode"]
+        suites.setdefault(ep["suite"], {}).setdefault(ep["cell"], []).append(r)
+    out = {"agent": meta["agent"], "checkpoint": meta["checkpoint"], "suites": {}}
+    for s, cells in suites.items():
+        allr = [r for rs in cells.values() for r in rs]
+        out["suites"][s] = summarize(allr) | {"cells": {c: summarize(rs) for c, rs in cells.items()}}
+    out["not_run"] = [{"name": r["name"], "why": r["not_run"]} for r in results if "not_run" in r]
+    out["episodes"] = [{k: v for k, v in r.items() if k != "trajectory"} for r in results]
+    return out
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,130 @@
+"""The benchmark's suites: deterministic episode lists (a pure function of the suite name,
+the episode count and the phrasings file), in cells that are reported as table rows.
+
+- quick: 2 episodes a family in test towns (for tests and smoke runs),
+- thesis (Table 5.6): per training family F of the checkpoint(s), F's training towns
+  (new episodes) and the other family; with one checkpoint trained on both families the
+  cells are dense and sparse training towns (new episodes),
+- unseen: test-split towns (1100+) of each family, and held-out weathers,
+- traffic: empty / regular / dense NPC counts (0 / 8 / 16) in test towns (NoCrash),
+- kinds: simple, building, skip-junction, ordinal and two-step instructions, a row each,
+- phrasing: the training wording against the held-out wording of sdv_language.grammar,
+  and with `--phrasings FILE` a user's own wordings (`ACTION<TAB>TEMPLATE` with `{place}`).
+Episodes whose instruction must be of one kind, wording or action carry the wanted
+property; the worker tries episode seeds from the listed one upwards until it gets it,
+which keeps the list deterministic.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+TRAIN_WEATHERS = ("clear_noon", "cloudy_noon", "wet_noon", "clear_sunset")
+HELDOUT_WEATHERS = ("rainy_sunset", "foggy_morning")
+SUITES = ("quick", "thesis", "unseen", "traffic", "kinds", "phrasing")
+KINDS = ("simple", "building", "skip", "ordinal", "two_step")
+TRAIN_TOWNS = (0, 199)
+TEST_TOWNS = (1100, 1199)
+
+
+@dataclass(frozen=True)
+class BenchEpisode:
+    suite: str
+    cell: str
+    family: str
+    town_seed: int
+    episode_seed: int
+    weather: str
+    npcs: int
+    decisions: int = 1
+    wording: str = "train"          # train | heldout | custom
+    kind: str | None = None         # wanted instruction kind
+    action: str | None = None       # custom phrasing: LEFT / RIGHT / STRAIGHT
+    template: str | None = None     # custom phrasing with {place}
+    train_family: str | None = None  # thesis suite: which checkpoint drives
+
+    @property
+    def name(self) -> str:
+        return f"{self.suite}-{self.cell}-{self.family}-t{self.town_seed:04d}-e{self.episode_seed:07d}"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def read_phrasings(path: str) -> list[tuple[str, str]]:
+    """`ACTION<TAB>TEMPLATE` lines (blank lines and # comments skipped); raises ValueError
+    naming the line that is wrong."""
+    out = []
+    with open(path, encoding="utf-8") as f:
+        for n, line in enumerate(f, 1):
+            line = line.rstrip("\n")
+            if not line.strip() or line.lstrip().startswith("#"):
+                continue
+            parts = line.split("\t")
+            if len(parts) != 2 or parts[0].strip().upper() not in ("LEFT", "RIGHT", "STRAIGHT") \
+                    or "{place}" not in parts[1]:
+                raise ValueError(f"{path}:{n}: expected ACTION<TAB>TEMPLATE with ACTION one of LEFT/RIGHT/STRAIGHT "
+                                 f"and {{place}} in the template, got {line!r}")
+            try:
+                parts[1].format(place="the gas station")
+            except (KeyError, IndexError, ValueError) as exc:
+                raise ValueError(f"{path}:{n}: template {parts[1]!r} has a placeholder other than {{place}}: {exc}") \
+                    from None
+            out.append((parts[0].strip().upper(), parts[1].strip()))
+    if not out:
+        raise ValueError(f"{path}: no phrasings in the file")
+    return out
+
+
+def _cell(suite: str, cell: str, families, towns: tuple[int, int], n: int, salt: int, weathers=TRAIN_WEATHERS,
+          npcs: tuple[int, int] = (0, 6), **kw) -> list[BenchEpisode]:
+    out = []
+    for fam in families:
+        rng = np.random.default_rng([0xBE7C, salt, ("dense", "sparse").index(fam)])
+        for k in range(n):
+            town = int(rng.integers(towns[0], towns[1] + 1))
+            out.append(BenchEpisode(suite, cell, fam, town, 2_000_000 + salt * 10_000 + k * 100,
+                                    weathers[int(rng.integers(len(weathers)))],
+                                    int(rng.integers(npcs[0], npcs[1] + 1)), **kw))
+    return out
+
+
+def build_suite(name: str, episodes: int = 25, families=("dense", "sparse"), train_families=None,
+                phrasings: list[tuple[str, str]] | None = None) -> list[BenchEpisode]:
+    """The episode list of a suite; `episodes` per cell and family."""
+    n = episodes
+    if name == "quick":
+        return _cell("quick", "test_towns", families, TEST_TOWNS, min(n, 2), 1, npcs=(2, 2))
+    if name == "thesis":
+        out = []
+        if not train_families:
+            for fam in families:
+                out += _cell("thesis", f"seen_{fam}", [fam], TRAIN_TOWNS, n, 10)
+            return out
+        for tf in train_families:
+            other = [f for f in ("dense", "sparse") if f != tf]
+            out += _cell("thesis", f"{tf}->{tf}", [tf], TRAIN_TOWNS, n, 10, train_family=tf)
+            out += _cell("thesis", f"{tf}->{other[0]}", other, TEST_TOWNS, n, 11, train_family=tf)
+        return out
+    if name == "unseen":
+        return (_cell("unseen", "test_towns", families, TEST_TOWNS, n, 20)
+                + _cell("unseen", "heldout_weather", families, TEST_TOWNS, n, 21, weathers=HELDOUT_WEATHERS))
+    if name == "traffic":
+        return (_cell("traffic", "empty", families, TEST_TOWNS, n, 30, npcs=(0, 0))
+                + _cell("traffic", "regular", families, TEST_TOWNS, n, 31, npcs=(8, 8))
+                + _cell("traffic", "dense", families, TEST_TOWNS, n, 32, npcs=(16, 16)))
+    if name == "kinds":
+        out = []
+        for i, kind in enumerate(KINDS):
+            out += _cell("kinds", kind, families, TEST_TOWNS, n, 40 + i, kind=kind,
+                         decisions=2 if kind == "two_step" else 1)
+        return out
+    if name == "phrasing":
+        out = (_cell("phrasing", "training_wording", families, TEST_TOWNS, n, 50)
+               + _cell("phrasing", "heldout_wording", families, TEST_TOWNS, n, 51, wording="heldout"))
+        for i, (action, template) in enumerate(phrasings or []):
+            out += _cell("phrasing", f"custom_{i}", families, TEST_TOWNS, max(2, n // 5), 60 + i, wording="custom",
+                         action=action, template=template)
+        return out
+    raise ValueError(f"unknown suite {name!r}; choose one of {', '.join(SUITES)}")

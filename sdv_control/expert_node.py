@@ -86,6 +86,8 @@ class ExpertNode(Node):
 
     def _part(self, stamp, name, value) -> None:
         k = ros_io.stamp_ns(stamp)
+        if self._episode_key is not None and k < round(self._start_time * 1e9) - 1000:
+            return      # a late message of the previous episode: planning on it would use its pose
         self._frames.setdefault(k, {})[name] = value
         frame = self._frames[k]
         if {"odom", "gt", "npcs"} <= frame.keys():

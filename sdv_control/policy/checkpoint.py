@@ -64,3 +64,34 @@ def load(path: str, class_names: tuple[str, ...] = CLASS_NAMES) -> tuple[ModelV2
     model.eval()
     info = {k: v for k, v in ck.items() if k != "state_dict"}
     return model, info
+
+
+def export(src: str, dst: str) -> dict:
+    """A checkpoint to ship: the weights and what describes them, without the optimiser
+    and schedule state that `last.pt` carries for resuming (a third of the size)."""
+    model, info = load(src)
+    ex = info.get("extra", {})
+    keep = {k: ex[k] for k in ("training", "history", "wall_s", "samples", "step") if k in ex}
+    keep["exported_from"] = os.path.basename(src)
+    save(dst, model, info.get("encoder_identity"), keep)
+    return keep
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m sdv_control.policy.checkpoint SRC DST: export SRC for shipping."""
+    import sys
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 2:
+        print("usage: python -m sdv_control.policy.checkpoint SRC.pt DST.pt")
+        return 2
+    try:
+        export(*args)
+    except PolicyCheckpointError as exc:
+        print(f"export: {exc}")
+        return 2
+    print(f"wrote {args[1]} ({os.path.getsize(args[1]) / 1e6:.1f} MB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

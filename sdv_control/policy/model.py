@@ -10,8 +10,11 @@ encoder and fine-tunes it). Measure block: speed to 32-d. Heads:
 - low-level command from vision + NLP (Figure 5.10),
 - traffic light: governing light within 25 m present, and its state (red/yellow/green),
 - speed limit: sign within 25 m present, and its value (30/40/50 km/h),
-- speed from vision alone (CILRS: it makes the vision features carry the car's motion,
-  which is what breaks the "stand still because I am standing still" inertia loop).
+- speed from vision alone (CILRS: it makes the vision features carry the car's motion),
+- target speed (the speed the expert drives 1 s later) from vision + NLP, without the
+  measured speed: the runner can drive the pedals from it with the car's known engine and
+  brake figures instead of the control head's throttle / brake, which, reading the car's
+  own speed, learns that a car standing still stays still (the inertia problem).
 
 `conditioning` switches the NLP block for the baselines: `language` (ModelV2), `none`
 (non-conditional imitation: no instruction at all).
@@ -46,6 +49,7 @@ class PolicyConfig:
     measure_dim: int = 32
     dropout: float = 0.3
     seg_source: str = "gt"                 # what the segmentation channel was trained on: gt | pred
+    target_horizon: int = 10               # frames ahead whose speed the target-speed head predicts
 
     def __post_init__(self):
         if self.conditioning not in CONDITIONINGS:
@@ -168,6 +172,7 @@ class ModelV2(nn.Module):
         self.light = mlp(v, 128, 1 + len(LIGHT_STATES), d)       # presence logit, state logits
         self.limit = mlp(v, 128, 1 + len(SPEED_LIMITS), d)       # presence logit, value logits
         self.speed = mlp(v, 128, 1, d)
+        self.target_speed = mlp(v + e, 128, 1, d)
 
     def forward(self, image: torch.Tensor, speed: torch.Tensor, embedding: torch.Tensor | None) -> dict[str, torch.Tensor]:
         """image (B, 4, H, W) as `features.image_tensor` makes it, speed (B,) m/s,
@@ -186,7 +191,8 @@ class ModelV2(nn.Module):
                 "command_logits": self.command(vn),
                 "light_present_logit": light[:, 0], "light_state_logits": light[:, 1:],
                 "limit_present_logit": limit[:, 0], "limit_value_logits": limit[:, 1:],
-                "speed": self.speed(v)[:, 0] * SPEED_SCALE}
+                "speed": self.speed(v)[:, 0] * SPEED_SCALE,
+                "target_speed": torch.relu(self.target_speed(vn)[:, 0]) * SPEED_SCALE}
 
 
 def parameter_count(model: nn.Module) -> int:

@@ -42,7 +42,10 @@ class PolicyNode(Node):
         self.declare_parameter("threads", 1, P(description="torch threads for inference"))
         self.declare_parameter("input_timeout_s", 1.0, P(
             description="wall seconds to wait for a frame's segmentation / odometry before braking on it"))
-        self.runner = PolicyRunner(self.get_parameter("checkpoint").value, self.get_parameter("threads").value)
+        self.declare_parameter("longitudinal", "target_speed", P(
+            description="pedals from the target-speed head (target_speed) or the control head's throttle/brake (direct)"))
+        self.runner = PolicyRunner(self.get_parameter("checkpoint").value, self.get_parameter("threads").value,
+                                   self.get_parameter("longitudinal").value)
         self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
         self.pub_pred = self.create_publisher(DiagnosticArray, "policy/prediction", RELIABLE)
         self.create_subscription(Image, "camera/rgb/image_raw", lambda m: self._part(m.header.stamp, "rgb", m), CAMERA_QOS)
@@ -131,7 +134,8 @@ class PolicyNode(Node):
         kv = lambda **kw: [KeyValue(key=a, value=str(b)) for a, b in kw.items()]  # noqa: E731
         values = kv(ok=int(out.ok), reason=out.reason, steer=f"{out.steer:.4f}", throttle=f"{out.throttle:.4f}",
                     brake=f"{out.brake:.4f}", light_present=f"{out.light_present:.3f}", light_state=out.light_state,
-                    limit_present=f"{out.limit_present:.3f}", limit_kmh=out.limit_kmh, speed=f"{out.speed:.3f}")
+                    limit_present=f"{out.limit_present:.3f}", limit_kmh=out.limit_kmh, speed=f"{out.speed:.3f}",
+                    target_speed=f"{out.target_speed:.3f}")
         values += [KeyValue(key=f"p_{c}", value=f"{p:.3f}") for c, p in out.command_probs.items()]
         values += [KeyValue(key=f"p_light_{c}", value=f"{p:.3f}") for c, p in out.light_probs.items()]
         msg.status.append(DiagnosticStatus(name="low_level_command", message=out.command, values=values,

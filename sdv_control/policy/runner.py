@@ -18,6 +18,23 @@ from .model import COMMAND_CLASSES, LIGHT_STATES, SPEED_LIMITS
 
 BRAKE = (0.0, 0.0, 1.0)
 BRAKE_DEADBAND = 0.1   # predicted brake below this is released (a regressor never says exactly 0)
+LONGITUDINAL = ("target_speed", "direct")
+
+
+def pedals_for(target: float, v: float, horizon_s: float, vp=None) -> tuple[float, float]:
+    """Throttle and brake that change the speed from v to `target` over `horizon_s`, through
+    the car's engine, brake and resistance figures (the expert's feedforward, without its
+    route knowledge). Standing still with a target near zero holds the brake."""
+    from sdv_sim.dynamics import VehicleParams
+    vp = vp or VehicleParams()
+    if target < 0.3 and v < 0.3:
+        return 0.0, 0.6
+    a_des = max(-7.0, min(2.5, (target - v) / horizon_s))
+    resist = vp.rolling + vp.drag * v * v
+    if a_des + resist >= 0.0:
+        authority = vp.max_accel * max(0.05, 1.0 - v / vp.top_speed)
+        return max(0.0, min(0.85, (a_des + resist) / authority)), 0.0
+    return 0.0, max(0.0, min(1.0, -(a_des + resist) / vp.max_brake))
 
 
 @dataclass
@@ -35,6 +52,7 @@ class PolicyOutput:
     limit_present: float = 0.0
     limit_kmh: int = 0
     speed: float = 0.0
+    target_speed: float = 0.0
 
     @property
     def control(self) -> tuple[float, float, float]:
@@ -46,7 +64,13 @@ def braking(reason: str) -> PolicyOutput:
 
 
 class PolicyRunner:
-    def __init__(self, checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None):
+    def __init__(self, checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,
+                 longitudinal: str = "target_speed"):
+        """`longitudinal`: `target_speed` drives the pedals from the target-speed head
+        (pedals_for), `direct` uses the control head's throttle and brake (thesis)."""
+        if longitudinal not in LONGITUDINAL:
+            raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
+        self.longitudinal = longitudinal
         if threads:
             torch.set_num_threads(threads)
         self.path = checkpoint
@@ -97,7 +121,10 @@ class PolicyRunner:
         x = from_numpy(rgb, seg7).contiguous(memory_format=torch.channels_last)
         p = self.model(x, torch.tensor([speed], dtype=torch.float32), emb)
         steer, throttle, brake = float(p["steer"][0]), float(p["throttle"][0]), float(p["brake"][0])
-        if brake < BRAKE_DEADBAND:
+        target = float(p["target_speed"][0])
+        if self.longitudinal == "target_speed":
+            throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
+        elif brake < BRAKE_DEADBAND:
             brake = 0.0
         cmd = torch.softmax(p["command_logits"][0], 0).tolist()
         light = torch.softmax(p["light_state_logits"][0], 0).tolist()
@@ -108,4 +135,4 @@ class PolicyRunner:
             light_present=float(torch.sigmoid(p["light_present_logit"][0])),
             light_state=LIGHT_STATES[int(np.argmax(light))], light_probs=dict(zip(LIGHT_STATES, light)),
             limit_present=float(torch.sigmoid(p["limit_present_logit"][0])),
-            limit_kmh=SPEED_LIMITS[int(np.argmax(limit))], speed=float(p["speed"][0]))
+            limit_kmh=SPEED_LIMITS[int(np.argmax(limit))], speed=float(p["speed"][0]), target_speed=target)

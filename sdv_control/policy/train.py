@@ -33,7 +33,7 @@ from .model import COMMAND_IDS, ModelV2, PolicyConfig, parameter_count
 CMD_INDEX = np.full(16, -1, np.int64)
 CMD_INDEX[list(COMMAND_IDS)] = np.arange(len(COMMAND_IDS))
 LIMIT_INDEX = {30: 0, 40: 1, 50: 2}
-LOSS_WEIGHTS = {"steer": 1.0, "throttle": 0.5, "brake": 0.5, "speed": 0.3, "command": 0.3,
+LOSS_WEIGHTS = {"steer": 1.0, "throttle": 0.5, "brake": 0.5, "speed": 0.3, "target_speed": 1.0, "command": 0.3,
                 "light_present": 0.2, "light_state": 0.3, "limit_present": 0.1, "limit_value": 0.1}
 
 
@@ -65,12 +65,13 @@ def frame_set(ds, episode_ids, name: str, stride: int = 1) -> FrameSet:
     return FrameSet(ds, np.concatenate(eps), np.concatenate(frs), name)
 
 
-def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, torch.Tensor] | None) -> dict:
+def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, torch.Tensor] | None,
+          horizon: int = 10) -> dict:
     """Gather frames straight from the memory maps (much faster than item-by-item)."""
     from sdv_perception.classes import merge
     rgb, seg, lab = [], [], {k: [] for k in ("speed", "steer", "throttle", "brake", "command", "tl_present",
                                              "tl_state", "sl_present", "sl_value")}
-    emb = []
+    emb, target = [], []
     for i in idx:
         e, k = int(fs.episodes[i]), int(fs.frames[i])
         a = fs.ds.episodes[e].arrays
@@ -78,12 +79,14 @@ def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, 
         seg.append(merge(a["semantic"][k]) if seg_source == "gt" else a["seg_pred"][k])
         for f in lab:
             lab[f].append(a[f][k])
+        target.append(a["speed"][min(k + horizon, fs.ds.episodes[e].n - 1)])
         if embeddings is not None:
             emb.append(embeddings[e])
     out = {"rgb": torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2),
            "seg": torch.from_numpy(np.stack(seg).astype(np.int64))}
     for f, v in lab.items():
         out[f] = torch.from_numpy(np.asarray(v, np.float32))
+    out["target_speed"] = torch.from_numpy(np.asarray(target, np.float32))
     out["command_class"] = torch.from_numpy(CMD_INDEX[np.asarray(lab["command"], np.int64)])
     out["limit_class"] = torch.tensor([LIMIT_INDEX.get(int(v), -1) for v in lab["sl_value"]])
     out["embedding"] = torch.stack(emb) if emb else None
@@ -95,6 +98,7 @@ def losses(pred: dict, b: dict) -> dict[str, torch.Tensor]:
          "throttle": F.l1_loss(pred["throttle"], b["throttle"]),
          "brake": F.l1_loss(pred["brake"], b["brake"]),
          "speed": F.l1_loss(pred["speed"], b["speed"]) / 10.0,
+         "target_speed": F.l1_loss(pred["target_speed"], b["target_speed"]) / 10.0,
          "command": F.cross_entropy(pred["command_logits"], b["command_class"], ignore_index=-1),
          "light_present": F.binary_cross_entropy_with_logits(pred["light_present_logit"], b["tl_present"]),
          "limit_present": F.binary_cross_entropy_with_logits(pred["limit_present_logit"], b["sl_present"])}
@@ -113,8 +117,8 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
                    encode=None) -> dict:
     """Per-head validation figures of one frame set."""
     model.eval()
-    acc = {k: [] for k in ("steer_err", "throttle_err", "brake_err", "speed_err", "cmd_ok", "tl_p_ok", "tl_s_ok",
-                           "sl_p_ok", "sl_v_ok", "loss")}
+    acc = {k: [] for k in ("steer_err", "throttle_err", "brake_err", "speed_err", "target_err", "cmd_ok", "tl_p_ok",
+                           "tl_s_ok", "sl_p_ok", "sl_v_ok", "loss")}
     for s in range(0, len(fs), batch_size):
         b = batch(fs, np.arange(s, min(s + batch_size, len(fs))), seg_source, embeddings)
         emb = encode(b) if encode else b["embedding"]
@@ -124,6 +128,7 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
         acc["throttle_err"].append((p["throttle"] - b["throttle"]).abs())
         acc["brake_err"].append((p["brake"] - b["brake"]).abs())
         acc["speed_err"].append((p["speed"] - b["speed"]).abs())
+        acc["target_err"].append((p["target_speed"] - b["target_speed"]).abs())
         ok = b["command_class"] >= 0
         acc["cmd_ok"].append((p["command_logits"].argmax(1) == b["command_class"])[ok].float())
         acc["tl_p_ok"].append(((p["light_present_logit"] > 0).float() == b["tl_present"]).float())
@@ -134,8 +139,14 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
         acc["sl_v_ok"].append((p["limit_value_logits"].argmax(1)[sl] == b["limit_class"][sl]).float())
     n = len(fs)
     out = {"frames": n, "loss": sum(acc.pop("loss")) / max(n, 1)}
+    # The control loss alone: what `best.pt` is chosen by (the auxiliary heads' cross
+    # entropies overfit long before the controls stop improving).
+    out["control_loss"] = round(sum(LOSS_WEIGHTS[k] * float(torch.cat(acc[f"{k}_err"]).mean())
+                                    for k in ("steer", "throttle", "brake")) if n else float("nan"), 5)
+    if n:   # what drives the pedals in target-speed mode: steer and target speed
+        out["control_loss"] = round(out["control_loss"] + float(torch.cat(acc["target_err"]).mean()) / 10.0, 5)
     names = {"steer_err": "steer_mae", "throttle_err": "throttle_mae", "brake_err": "brake_mae",
-             "speed_err": "speed_mae_mps", "cmd_ok": "command_acc", "tl_p_ok": "light_present_acc",
+             "speed_err": "speed_mae_mps", "target_err": "target_speed_mae_mps", "cmd_ok": "command_acc", "tl_p_ok": "light_present_acc",
              "tl_s_ok": "light_state_acc", "sl_p_ok": "limit_present_acc", "sl_v_ok": "limit_value_acc"}
     for k, v in acc.items():
         t = torch.cat(v) if v else torch.zeros(0)
@@ -143,18 +154,40 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
     return out
 
 
-def sampling_weights(fs: FrameSet, light_boost: float) -> np.ndarray:
-    cmd = np.concatenate([_labels(fs.ds, e, "command")[fs.frames[fs.episodes == e]] for e in np.unique(fs.episodes)])
-    tl = np.concatenate([_labels(fs.ds, e, "tl_state")[fs.frames[fs.episodes == e]] for e in np.unique(fs.episodes)])
-    order = np.concatenate([np.nonzero(fs.episodes == e)[0] for e in np.unique(fs.episodes)])
-    cmd_all, tl_all = np.empty(len(fs), np.int64), np.empty(len(fs), np.int64)
-    cmd_all[order], tl_all[order] = cmd, tl
+def frame_labels(fs: FrameSet, key: str) -> np.ndarray:
+    """One label per frame of the set, in the set's order."""
+    out = np.empty(len(fs), np.float64)
+    for e in np.unique(fs.episodes):
+        m = fs.episodes == e
+        out[m] = _labels(fs.ds, e, key)[fs.frames[m]]
+    return out
+
+
+def sampling_weights(fs: FrameSet, light_boost: float, start_boost: float = 5.0,
+                     keep_destination_stops: bool = False) -> np.ndarray:
+    """Draw probabilities: an equal share per directional low-level command (STOP, the
+    last 5 m before the invisible goal, 5%); frames at red / yellow
+    lights x light_boost; frames where the expert pulls away from standstill x start_boost;
+    frames standing at the destination left out unless kept.
+
+    The last two are against inertia: in the bags 20% of frames stand still and 87% of
+    those brake, so a policy that reads its own speed learns that standing still means
+    staying still. The destination is not visible (it is a point 8-30 m past the turn),
+    so standing there is not a function of the image and only teaches that lesson."""
+    cmd, tl = frame_labels(fs, "command"), frame_labels(fs, "tl_state")
+    speed, thr = frame_labels(fs, "speed"), frame_labels(fs, "throttle")
     w = np.zeros(len(fs))
-    classes = np.unique(cmd_all)
-    for c in classes:            # each command class gets an equal share of the draws
-        m = cmd_all == c
-        w[m] = 1.0 / m.sum()
-    w[(tl_all == 1) | (tl_all == 2)] *= light_boost
+    directional = [c for c in np.unique(cmd) if c != 6]
+    for c in directional:               # each directional command class gets an equal share
+        m = cmd == c
+        w[m] = 0.95 / len(directional) / m.sum()
+    stop = cmd == 6                     # STOP (the last 5 m) only 5%: it brakes for an invisible goal
+    if stop.any():
+        w[stop] = 0.05 / stop.sum()
+    w[(tl == 1) | (tl == 2)] *= light_boost
+    w[(speed < 1.0) & (thr > 0.2)] *= start_boost
+    if not keep_destination_stops:
+        w[(speed < 0.5) & (cmd == 6)] = 0.0
     return w / w.sum()
 
 
@@ -193,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-every", type=int, default=50_000, help="validate and checkpoint every this many samples")
     ap.add_argument("--val-stride", type=int, default=4, help="every n-th frame of the validation episodes")
     ap.add_argument("--light-boost", type=float, default=2.0, help="sampling weight of frames at red / yellow lights")
+    ap.add_argument("--start-boost", type=float, default=5.0, help="sampling weight of frames pulling away from standstill")
+    ap.add_argument("--keep-destination-stops", action="store_true",
+                    help="also train on frames standing at the (invisible) destination")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
     ap.add_argument("--threads", type=int, default=2)
@@ -295,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     steps = max(1, a.samples // a.batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in params], total_steps=steps,
                                                 pct_start=0.05)
-    weights = sampling_weights(train, a.light_boost)
+    weights = sampling_weights(train, a.light_boost, a.start_boost, a.keep_destination_stops)
     g = torch.Generator().manual_seed(a.seed)
     rng = np.random.default_rng(a.seed)
     step, best, history, wall_before = 0, float("inf"), [], 0.0
@@ -325,7 +361,8 @@ def main(argv: list[str] | None = None) -> int:
             "train_towns": len({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
             "preset": a.preset, "parameters": parameter_count(model), "nlp": a.nlp if use_lang else None,
             "seg_source": a.seg_source, "batch": a.batch, "lr": a.lr, "samples": a.samples, "seed": a.seed,
-            "light_boost": a.light_boost, "augment": not a.no_augment, "encoder_identity": enc_id}
+            "light_boost": a.light_boost, "start_boost": a.start_boost,
+            "keep_destination_stops": a.keep_destination_stops, "augment": not a.no_augment, "encoder_identity": enc_id}
     print(json.dumps({k: v for k, v in info.items() if k != "command"}))
 
     def encode(b, fs, b_idx):
@@ -395,13 +432,13 @@ def main(argv: list[str] | None = None) -> int:
         over = a.max_minutes and wall > a.max_minutes * 60
         if step % max(1, a.eval_every // a.batch) == 0 or step == steps or over:
             res = validate_all()
-            losses_ = ([r["loss"] for k, r in res.items() if k.startswith("unseen")] or
-                       [r["loss"] for r in res.values()] or [run_loss["total"]])
+            losses_ = ([r["control_loss"] for k, r in res.items() if k.startswith("unseen")] or
+                       [r["control_loss"] for r in res.values()] or [run_loss["total"]])
             score = float(np.mean(losses_))
             history.append({"samples": step * a.batch, "wall_s": round(wall, 1), "train_loss": {k: round(v, 4) for k, v in run_loss.items()},
                             "val": res, "score": round(score, 4)})
             print(f"\nsamples {step * a.batch}: " + "  ".join(
-                f"{k}: loss {r['loss']:.3f} steer {r['steer_mae']:.3f} cmd {r['command_acc']} light {r['light_state_acc']}"
+                f"{k}: loss {r['loss']:.3f} control {r['control_loss']:.4f} steer {r['steer_mae']:.3f} vt {r['target_speed_mae_mps']:.2f} cmd {r['command_acc']} light {r['light_state_acc']}"
                 for k, r in res.items()), flush=True)
             best = min(best, score)
             extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step, "best": best,

@@ -4,10 +4,12 @@ Progress is the furthest route waypoint reached while the car is within `on_rout
 the route (searched in a window ahead of the last one, so a route that passes the same
 place twice is still followed in order). The episode ends with:
 
-- `success`: within `goal_m` of the route's end,
+- `success`: the route's last waypoint reached (within `on_route_m` of it), or within
+  `goal_m` of the end,
 - `wrong_turn`: more than `wrong_turn_m` off the route next to a junction of the route
-  (within `junction_m` of where its connector starts): which junction, what the route
-  wanted, and the side the car went,
+  (within `junction_m` of where its connector starts), gone another way than instructed:
+  which junction, what the route wanted, and the way the car went (off the route but the
+  instructed way is left to the deviation and collision checks),
 - `route_deviation`: more than `deviation_m` from every point of the route,
 - `blocked`: `blocked_s` of sim time without progress and without a reason to wait (a red
   light or a vehicle ahead pauses that clock; progress resets it),
@@ -72,12 +74,13 @@ class RouteMonitor:
             self._last_progress_t = t
         elif not waiting:
             self._idle_s += dt
-        if math.hypot(*(self.wp[-1] - p)) <= self.goal_m and self.index >= len(self.wp) - 10:
+        if self.index >= len(self.wp) - 1 or (math.hypot(*(self.wp[-1] - p)) <= self.goal_m
+                                               and self.index >= len(self.wp) - 10):
             self.index = len(self.wp) - 1
             return EndReason("success")
         if near > self.wrong_turn_m:
             jn = self._junction_near(p)
-            if jn is not None:
+            if jn is not None and jn["went"] != jn["instructed"]:
                 return EndReason("wrong_turn", jn)
         if float(np.min(np.hypot(*(self.wp - p).T))) > self.deviation_m:
             return EndReason("route_deviation", {"distance_m": round(near, 1)})

@@ -267,3 +267,27 @@ def test_policy_node_refuses_a_wrong_checkpoint_in_one_line(tmp_path):
     assert len(lines) == 1 and "cannot read policy checkpoint" in lines[0], p.stdout + p.stderr
     assert "Traceback" not in p.stderr
     json.dumps(lines)   # printable
+
+
+def test_target_speed_pedals_pull_away_and_stop():
+    from sdv_control.policy.runner import pedals_for
+    thr, br = pedals_for(8.0, 0.0, 1.0)
+    assert thr > 0.5 and br == 0.0                      # standing still, told to go: go
+    thr, br = pedals_for(0.0, 8.0, 1.0)
+    assert thr == 0.0 and br > 0.5                      # moving, told to stop: brake
+    assert pedals_for(0.1, 0.1, 1.0) == (0.0, 0.6)      # standing, told to stand: hold
+    thr, _ = pedals_for(8.0, 8.0, 1.0)
+    assert 0.0 < thr < 0.1                              # cruising: just the resistance
+
+
+def test_runner_modes_and_export(tmp_path):
+    path = tiny_checkpoint(tmp_path / "p.pt")
+    rgb, seg, emb = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8), np.zeros(128, np.float32)
+    for mode in ("target_speed", "direct"):
+        out = PolicyRunner(path, longitudinal=mode).act(rgb, seg, 3.0, emb, "enc-test")
+        assert out.ok and 0 <= out.throttle <= 1 and 0 <= out.brake <= 1 and out.target_speed >= 0
+    with pytest.raises(ValueError, match="longitudinal"):
+        PolicyRunner(path, longitudinal="cruise")
+    ckpt.export(path, str(tmp_path / "shipped.pt"))
+    m, info = ckpt.load(str(tmp_path / "shipped.pt"))
+    assert info["encoder_identity"] == "enc-test" and info["extra"]["exported_from"] == "p.pt"

@@ -77,12 +77,43 @@ def export(src: str, dst: str) -> dict:
     return keep
 
 
+VAL_COLUMNS = (("steer_mae", "steer MAE"), ("throttle_mae", "throttle MAE"), ("brake_mae", "brake MAE"),
+               ("target_speed_mae_mps", "target speed MAE m/s"), ("speed_mae_mps", "speed MAE m/s"),
+               ("command_acc", "command acc"), ("light_present_acc", "light present acc"),
+               ("light_state_acc", "light state acc"), ("limit_present_acc", "limit present acc"),
+               ("limit_value_acc", "limit value acc"))
+
+
+def validation_table(path: str) -> str:
+    """The per-head validation figures of a checkpoint's last evaluation, as markdown."""
+    info = read(path)
+    hist = info["extra"].get("history") or []
+    if not hist:
+        return "(no validation history in the checkpoint)"
+    h = hist[-1]
+    rows = [f"after {h['samples']:,} samples, {h['wall_s'] / 60:.1f} min", "",
+            "| set | frames | " + " | ".join(c for _, c in VAL_COLUMNS) + " |",
+            "|---|---|" + "---|" * len(VAL_COLUMNS)]
+    for name, r in h["val"].items():
+        cells = [("-" if r.get(k) is None else f"{r[k]:.3f}") for k, _ in VAL_COLUMNS]
+        rows.append(f"| {name} | {r['frames']} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """python -m sdv_control.policy.checkpoint SRC DST: export SRC for shipping."""
+    """python -m sdv_control.policy.checkpoint SRC DST: export SRC for shipping;
+    python -m sdv_control.policy.checkpoint --table CKPT: its validation table."""
     import sys
     args = sys.argv[1:] if argv is None else argv
+    if len(args) == 2 and args[0] == "--table":
+        try:
+            print(validation_table(args[1]))
+        except PolicyCheckpointError as exc:
+            print(f"table: {exc}")
+            return 2
+        return 0
     if len(args) != 2:
-        print("usage: python -m sdv_control.policy.checkpoint SRC.pt DST.pt")
+        print("usage: python -m sdv_control.policy.checkpoint SRC.pt DST.pt | --table CKPT.pt")
         return 2
     try:
         export(*args)

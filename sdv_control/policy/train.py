@@ -164,7 +164,7 @@ def frame_labels(fs: FrameSet, key: str) -> np.ndarray:
 
 
 def sampling_weights(fs: FrameSet, light_boost: float, start_boost: float = 5.0,
-                     keep_destination_stops: bool = False) -> np.ndarray:
+                     keep_destination_stops: bool = False, steer_boost: float = 0.0) -> np.ndarray:
     """Draw probabilities: an equal share per directional low-level command (STOP, the
     last 5 m before the invisible goal, 5%); frames at red / yellow
     lights x light_boost; frames where the expert pulls away from standstill x start_boost;
@@ -186,6 +186,8 @@ def sampling_weights(fs: FrameSet, light_boost: float, start_boost: float = 5.0,
         w[stop] = 0.05 / stop.sum()
     w[(tl == 1) | (tl == 2)] *= light_boost
     w[(speed < 1.0) & (thr > 0.2)] *= start_boost
+    # Bends and turns are a few frames of large steer among many straight ones.
+    w *= 1.0 + steer_boost * np.abs(frame_labels(fs, "steer"))
     if not keep_destination_stops:
         w[(speed < 0.5) & (cmd == 6)] = 0.0
     return w / w.sum()
@@ -229,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--start-boost", type=float, default=5.0, help="sampling weight of frames pulling away from standstill")
     ap.add_argument("--keep-destination-stops", action="store_true",
                     help="also train on frames standing at the (invisible) destination")
+    ap.add_argument("--steer-boost", type=float, default=0.0,
+                    help="frames weighted by 1 + steer_boost x |steer| (more bends and turns)")
+    ap.add_argument("--init", help="start from this policy checkpoint's weights (same preset)")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
     ap.add_argument("--threads", type=int, default=2)
@@ -320,7 +325,15 @@ def main(argv: list[str] | None = None) -> int:
     os.makedirs(a.out, exist_ok=True)
     torch.manual_seed(a.seed)
     cfg = PolicyConfig.preset(a.preset, conditioning=a.conditioning, seg_source=a.seg_source)
-    model = ModelV2(cfg).to(memory_format=torch.channels_last)
+    model = ModelV2(cfg)
+    if a.init:
+        try:
+            init = read(a.init)
+            model.load_state_dict(init["state_dict"])
+        except (PolicyCheckpointError, RuntimeError) as exc:
+            return fail(f"cannot start from {a.init}: {str(exc).splitlines()[0]}")
+        print(f"initialised from {a.init}")
+    model = model.to(memory_format=torch.channels_last)
     params = [{"params": model.parameters(), "lr": a.lr}]
     if finetune:
         encoder.train()
@@ -331,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
     steps = max(1, a.samples // a.batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in params], total_steps=steps,
                                                 pct_start=0.05)
-    weights = sampling_weights(train, a.light_boost, a.start_boost, a.keep_destination_stops)
+    weights = sampling_weights(train, a.light_boost, a.start_boost, a.keep_destination_stops, a.steer_boost)
     g = torch.Generator().manual_seed(a.seed)
     rng = np.random.default_rng(a.seed)
     step, best, history, wall_before = 0, float("inf"), [], 0.0
@@ -362,7 +375,8 @@ def main(argv: list[str] | None = None) -> int:
             "preset": a.preset, "parameters": parameter_count(model), "nlp": a.nlp if use_lang else None,
             "seg_source": a.seg_source, "batch": a.batch, "lr": a.lr, "samples": a.samples, "seed": a.seed,
             "light_boost": a.light_boost, "start_boost": a.start_boost,
-            "keep_destination_stops": a.keep_destination_stops, "augment": not a.no_augment, "encoder_identity": enc_id}
+            "keep_destination_stops": a.keep_destination_stops, "steer_boost": a.steer_boost, "init": a.init,
+            "augment": not a.no_augment, "encoder_identity": enc_id}
     print(json.dumps({k: v for k, v in info.items() if k != "command"}))
 
     def encode(b, fs, b_idx):

@@ -203,7 +203,7 @@ def _maybe_die(name: str) -> None:
 def _worker_main(index: int, args: dict, tasks, results) -> None:
     import torch
     torch.set_num_threads(1)
-    worker = BenchWorker(args["agent"], args["checkpoints"], args["domain_base"] + index, args["max_frames"])
+    worker = BenchWorker(args["agent"], args["checkpoints"], args["domains"][index], args["max_frames"])
     try:
         while True:
             item = tasks.get()
@@ -259,8 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", help="write the summary and every episode's result here")
     ap.add_argument("--no-report", action="store_true", help="skip the markdown report and pictures")
     ap.add_argument("--domain-base", type=int, default=int(os.environ.get("SDV_BENCH_DOMAIN_BASE", "92")),
-                    help="worker i runs on ROS domain base+i (Linux: keep base+workers-1 <= 101, above that "
-                         "the DDS ports fall into the ephemeral port range)")
+                    help="workers take free ROS domains from here up to 101 (locked per host, so runs side by "
+                         "side never share one; above 101 Fast DDS's ports fall into Linux's ephemeral range)")
     a = ap.parse_args(argv)
 
     def fail(msg: str) -> int:
@@ -300,7 +300,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{len(todo)} to run with {a.workers} worker(s)")
     t0 = time.perf_counter()
     if todo:
-        run_all(todo, a, checkpoints, out)
+        try:
+            run_all(todo, a, checkpoints, out)
+        except RuntimeError as exc:
+            return fail(str(exc))
     wall = time.perf_counter() - t0
     results = [json.loads(episode_file(out, e.name).read_text()) for e in plan if episode_file(out, e.name).exists()]
     summary = summarize_suites(results, meta)
@@ -317,6 +320,29 @@ def main(argv: list[str] | None = None) -> int:
     return 1 if missing else 0
 
 
+def claim_domains(base: int, n: int, last: int = 101) -> tuple[list[int], list]:
+    """n ROS domain ids in base..last that no other sdv-benchmark on this host holds
+    (an flock on /tmp/sdv-ros-domain-<id>.lock, held for the run): two runs started side
+    by side would otherwise share domains and score each other's cars."""
+    import fcntl
+    ids, held = [], []
+    for d in range(base, last + 1):
+        f = open(f"/tmp/sdv-ros-domain-{d}.lock", "w")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        ids.append(d)
+        held.append(f)
+        if len(ids) == n:
+            return ids, held
+    for f in held:
+        f.close()
+    raise RuntimeError(f"only {len(ids)} free ROS domains in {base}..{last} for {n} workers "
+                       "(another sdv-benchmark holds the rest)")
+
+
 def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     from tqdm import tqdm
     ctx = mp.get_context("spawn")
@@ -326,6 +352,8 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     by_name = {e.name: e for e in todo}
     args = {"agent": a.agent, "checkpoints": checkpoints, "domain_base": a.domain_base, "max_frames": a.max_frames}
     n_workers = max(1, min(a.workers, len(todo)))
+    domains, locks = claim_domains(a.domain_base, n_workers)
+    args["domains"] = domains
     procs: dict[int, object] = {}
     holding: dict[int, str] = {}
 
@@ -374,6 +402,8 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
             p.join(timeout=10)
             if p.is_alive():
                 p.terminate()
+        for f in locks:
+            f.close()
 
 
 def summarize_suites(results: list[dict], meta: dict) -> dict:

@@ -243,3 +243,16 @@ def test_bad_arguments_name_the_choices(tmp_path, capsys):
     assert main(["--agent", "policy", "--checkpoint", str(junk)]) == 2
     assert "cannot read policy checkpoint" in capsys.readouterr().err
     assert main(["--agent", "expert", "--workers", "20", "--domain-base", "95"]) == 2
+
+
+def test_side_by_side_runs_never_share_a_ros_domain():
+    from sdv_bench.benchmark import claim_domains
+    a, la = claim_domains(95, 2)
+    b, lb = claim_domains(95, 2)
+    try:
+        assert len(set(a) | set(b)) == 4 and max(a + b) <= 101
+        with pytest.raises(RuntimeError, match="free ROS domains"):
+            claim_domains(95, 4)
+    finally:
+        for f in la + lb:
+            f.close()

@@ -291,3 +291,13 @@ def test_runner_modes_and_export(tmp_path):
     ckpt.export(path, str(tmp_path / "shipped.pt"))
     m, info = ckpt.load(str(tmp_path / "shipped.pt"))
     assert info["encoder_identity"] == "enc-test" and info["extra"]["exported_from"] == "p.pt"
+
+
+def test_the_shipped_policy_loads_and_matches_the_shipped_encoder():
+    """What the demo drives with: it loads with weights only, is under 25 MB, and names
+    the encoder the encoder node serves by default."""
+    assert os.path.getsize(ckpt.DEFAULT_CHECKPOINT) < 25e6
+    model, info = ckpt.load(ckpt.DEFAULT_CHECKPOINT)
+    assert info["encoder_identity"] == shipped_encoder_identity()
+    assert (model.cfg.width, model.cfg.height) == (200, 88)
+    assert info["extra"]["training"]["command"].startswith("sdv-train-policy")

@@ -344,27 +344,35 @@ def claim_domains(base: int, n: int, last: int = 101) -> tuple[list[int], list]:
 
 
 def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
+    """The parent hands each worker one episode at a time on the worker's own queue, so it
+    always knows what a worker holds: a worker that dies has that episode handed to a new
+    worker (nothing already scored is touched)."""
     from tqdm import tqdm
     ctx = mp.get_context("spawn")
-    tasks, results = ctx.Queue(), ctx.Queue()
-    for e in todo:
-        tasks.put(e.to_dict())
-    by_name = {e.name: e for e in todo}
-    args = {"agent": a.agent, "checkpoints": checkpoints, "domain_base": a.domain_base, "max_frames": a.max_frames}
+    results = ctx.Queue()
+    pending = [e for e in todo]
+    args = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames}
     n_workers = max(1, min(a.workers, len(todo)))
     domains, locks = claim_domains(a.domain_base, n_workers)
     args["domains"] = domains
     procs: dict[int, object] = {}
-    holding: dict[int, str] = {}
+    queues: dict[int, object] = {}
+    holding: dict[int, BenchEpisode] = {}
 
     def start(i: int) -> None:
-        procs[i] = ctx.Process(target=_worker_main, args=(i, args, tasks, results), daemon=True)
+        queues[i] = ctx.Queue()
+        procs[i] = ctx.Process(target=_worker_main, args=(i, args, queues[i], results), daemon=True)
         procs[i].start()
+
+    def feed(i: int) -> None:
+        if pending:
+            holding[i] = pending.pop(0)
+            queues[i].put(holding[i].to_dict())
     for i in range(n_workers):
         start(i)
+        feed(i)
     bar = tqdm(total=len(todo), unit="ep", desc="benchmark")
-    done = ok = 0
-    restarts = 0
+    done = ok = restarts = 0
     try:
         while done < len(todo):
             try:
@@ -372,32 +380,31 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
             except queue.Empty:
                 for i, p in list(procs.items()):
                     if not p.is_alive() and i in holding:
-                        name = holding.pop(i)
-                        tqdm.write(f"worker {i} died during {name}; redoing it in a new worker")
+                        ep = holding.pop(i)
                         restarts += 1
                         if restarts > 10:
-                            raise RuntimeError("workers keep dying; stopping") from None
-                        tasks.put(by_name[name].to_dict())
+                            raise RuntimeError("benchmark workers keep dying; stopping (scored episodes are kept)")
+                        tqdm.write(f"worker {i} died during {ep.name}; redoing it in a new worker")
+                        pending.insert(0, ep)
                         start(i)
-                if not any(p.is_alive() for p in procs.values()):
-                    break
+                        feed(i)
                 continue
             if kind == "start":
-                holding[i] = payload
                 continue
-            holding.pop(i, None)
             r = payload
             tmp = episode_file(out, r["name"]).with_suffix(".tmp")
             tmp.write_text(json.dumps(r))
             os.replace(tmp, episode_file(out, r["name"]))
+            holding.pop(i, None)
+            feed(i)
             done += 1
             ok += int(bool(r.get("success")))
             bar.update(1)
             bar.set_postfix(success=f"{ok}/{done}", last=r.get("end_reason", r.get("not_run", "?"))[:20])
     finally:
         bar.close()
-        for _ in procs:
-            tasks.put(None)      # workers stop once everything is scored
+        for q in queues.values():
+            q.put(None)      # workers stop once everything is scored
         for p in procs.values():
             p.join(timeout=10)
             if p.is_alive():

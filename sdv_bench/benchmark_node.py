@@ -67,7 +67,6 @@ class BenchmarkNode(Node):
         self._commands: dict[int, str] = {}
         self._index_at: dict[int, int] = {}
         self._start_ns = 0
-        self._first_frame: int | None = None
 
     def _on_episode(self, msg: String) -> None:
         try:
@@ -88,7 +87,7 @@ class BenchmarkNode(Node):
         self._frames.clear()
         self._commands.clear()
         self._index_at.clear()
-        self._start_ns, self._first_frame = start_ns, None
+        self._start_ns = start_ns
         self.get_logger().info(f"scoring episode {defn.get('id')}: {route.length:.0f} m, "
                                f"\"{defn.get('instruction', {}).get('text', '')}\"")
 

@@ -78,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_sim.sim_node import TownSimNode
     from sdv_sim.town_map import montage
 
+    from .closed_loop import waiting_reason
     from .route_monitor import RouteMonitor
 
     ctx = Context()
@@ -149,7 +150,6 @@ def main(argv: list[str] | None = None) -> int:
             if hit:
                 end = ("collision", {"with": hit[0].detail, "frame": obs.frame})
                 break
-            from .closed_loop import waiting_reason
             r = monitor.update(obs.x, obs.y, obs.time - t_start, waiting_reason(obs))
             if r is not None:
                 end = (r.reason, r.detail)

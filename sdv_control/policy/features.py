@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from sdv_perception.classes import NUM_CLASSES, merge
+from sdv_perception.classes import NUM_CLASSES
 
 SEG_SCALE = 1.0 / (NUM_CLASSES - 1)
 
@@ -31,7 +31,3 @@ def from_numpy(rgb_hwc: np.ndarray, seg7_hw: np.ndarray) -> torch.Tensor:
     rgb = torch.from_numpy(np.array(rgb_hwc, np.uint8)).permute(2, 0, 1)[None]
     seg = torch.from_numpy(np.asarray(seg7_hw).astype(np.int64))[None]
     return image_tensor(rgb, seg)
-
-
-def sim_to_seg7(sim_ids: np.ndarray) -> np.ndarray:
-    return merge(sim_ids)

@@ -11,6 +11,7 @@ from another encoder), with a log line. Without an instruction the car holds the
 from __future__ import annotations
 
 import time
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -56,7 +57,7 @@ class PolicyNode(Node):
         self.embedding: np.ndarray | None = None
         self.embedding_identity: str | None = None
         self._frames: dict[int, dict] = {}
-        self._answered: list[int] = []
+        self._answered: deque[int] = deque(maxlen=50)   # stamps answered lately (re-offers)
         self.counts = {"answered": 0, "missing_inputs": 0, "refused": 0}
         self._said: set[str] = set()
         self.last: PolicyOutput | None = None
@@ -119,7 +120,7 @@ class PolicyNode(Node):
         self._publish(k, stamp, out)
 
     def _publish(self, k: int, stamp, out: PolicyOutput) -> None:
-        self._answered = (self._answered + [k])[-50:]
+        self._answered.append(k)
         if out.ok:
             self.counts["answered"] += 1
         elif out.reason == "no instruction yet":

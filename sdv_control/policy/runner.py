@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from sdv_sim.dynamics import VehicleParams
+
 from .checkpoint import DEFAULT_CHECKPOINT, load
 from .features import from_numpy
 from .model import COMMAND_CLASSES, LIGHT_STATES, SPEED_LIMITS
@@ -19,14 +21,13 @@ from .model import COMMAND_CLASSES, LIGHT_STATES, SPEED_LIMITS
 BRAKE = (0.0, 0.0, 1.0)
 BRAKE_DEADBAND = 0.1   # predicted brake below this is released (a regressor never says exactly 0)
 LONGITUDINAL = ("target_speed", "direct")
+CAR = VehicleParams()
 
 
-def pedals_for(target: float, v: float, horizon_s: float, vp=None) -> tuple[float, float]:
+def pedals_for(target: float, v: float, horizon_s: float, vp: VehicleParams = CAR) -> tuple[float, float]:
     """Throttle and brake that change the speed from v to `target` over `horizon_s`, through
     the car's engine, brake and resistance figures (the expert's feedforward, without its
     route knowledge). Standing still with a target near zero holds the brake."""
-    from sdv_sim.dynamics import VehicleParams
-    vp = vp or VehicleParams()
     if target < 0.3 and v < 0.3:
         return 0.0, 0.6
     a_des = max(-7.0, min(2.5, (target - v) / horizon_s))

@@ -6,10 +6,12 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 VENV=${SDV_VENV:-.venv}
-if [ ! -x "$VENV/bin/python" ] || [ requirements-dev.txt -nt "$VENV/.sdv-installed" ] || [ setup.py -nt "$VENV/.sdv-installed" ]; then
+if [ ! -x "$VENV/bin/python" ] || [ requirements-dev.txt -nt "$VENV/.sdv-installed" ] || [ setup.py -nt "$VENV/.sdv-installed" ] \
+   || [ requirements-nodeps.txt -nt "$VENV/.sdv-installed" ]; then
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install -q --upgrade pip
   "$VENV/bin/pip" install -q -r requirements-dev.txt
+  "$VENV/bin/pip" install -q --no-deps -r requirements-nodeps.txt
   "$VENV/bin/pip" install -q -e . --no-deps
   touch "$VENV/.sdv-installed"
 fi

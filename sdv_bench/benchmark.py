@@ -27,7 +27,8 @@ import numpy as np
 from .episode_scorer import summarize
 from .suites import SUITES, BenchEpisode, build_suite, read_phrasings
 
-AGENTS = ("expert", "policy")
+AGENTS = ("expert", "policy", "modelv2", "noconditional", "gcil", "cil", "modelv1")
+GUIDED = ("goal", "command")      # conditionings that read the route planner's guidance (cil, gcil)
 MAX_SEED_TRIES = 60
 
 
@@ -52,10 +53,13 @@ class BenchWorker:
         self.P, self.String = Parameter, String
         self.agent_kind, self.checkpoints, self.max_frames = agent, checkpoints, max_frames
         width, height = 200, 88
-        if agent == "policy":
-            from sdv_control.policy.checkpoint import read
-            cfg = read(next(iter(checkpoints.values())))["config"]
+        learned = agent != "expert"
+        guided = False
+        if learned:
+            from sdv_control.policy.checkpoint import peek_config
+            cfg = peek_config(next(iter(checkpoints.values())))
             width, height = int(cfg["width"]), int(cfg["height"])
+            guided = cfg.get("conditioning") in GUIDED
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=domain_id)
         P = Parameter
@@ -64,19 +68,22 @@ class BenchWorker:
         self.nodes = [self.sim, InstructionEncoderNode(context=self.ctx), BenchmarkNode(context=self.ctx)]
         self.bench = self.nodes[-1]
         self.policies: dict[str, object] = {}
-        if agent == "policy":
+        self.expert = None
+        if learned:
             from sdv_control.policy.policy_node import PolicyNode
             self.nodes.append(SegmenterNode(context=self.ctx, parameter_overrides=[
                 P("input_width", value=width), P("input_height", value=height)]))
             # One policy node per training family; only the active one answers (the others
             # are paused by pointing them at no camera), so no topic has two answers.
             for fam, path in checkpoints.items():
-                self.policies[fam] = PolicyNode(context=self.ctx, parameter_overrides=[P("checkpoint", value=path)])
+                self.policies[fam] = PolicyNode(context=self.ctx, parameter_overrides=[
+                    P("checkpoint", value=path), P("agent", value="" if agent == "policy" else agent)])
             self.nodes += list(self.policies.values())
-            self.expert = None
-        else:
+        if not learned or guided:
+            # The expert drives, or (drive:=false) only advises the privileged baselines:
+            # the planner's command (cil) and the goal in the car frame (gcil).
             from sdv_control.expert_node import ExpertNode
-            self.expert = ExpertNode(context=self.ctx)
+            self.expert = ExpertNode(context=self.ctx, parameter_overrides=[P("drive", value=not learned)])
             self.nodes.append(self.expert)
         self.io = Node("bench_runner", context=self.ctx)
         latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -222,18 +229,23 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
 
 def parse_checkpoints(values: list[str] | None, agent: str) -> dict[str, str]:
     """`F` (one checkpoint for every family) or `dense=F1 sparse=F2` (per training family)."""
-    from sdv_control.policy.checkpoint import DEFAULT_CHECKPOINT, load
-    if agent != "policy":
+    from sdv_control.policy.checkpoint import load, peek_format, shipped_checkpoint
+    if agent == "expert":
         if values:
-            raise ValueError(f"--checkpoint is for --agent policy, not {agent}")
+            raise ValueError("--checkpoint is for the learned agents, not the expert")
         return {}
-    values = values or [DEFAULT_CHECKPOINT]
+    values = values or [shipped_checkpoint(agent)]
     out = {}
     for v in values:
         fam, _, path = v.rpartition("=") if "=" in v else ("all", "", v)
         if fam not in ("all", "dense", "sparse"):
             raise ValueError(f"--checkpoint {v!r}: the family before '=' must be dense or sparse")
-        load(path)            # refuses a wrong file here, in one line, before any worker starts
+        # a wrong file is refused here, in one line, before any worker starts
+        if agent == "modelv1" or (agent == "policy" and peek_format(path) == "sdv-modelv1/1"):
+            from sdv_control.policy.modelv1 import load as load_v1
+            load_v1(path)
+        else:
+            load(path, agent=None if agent == "policy" else agent)
         out[fam] = path
     if "all" in out and len(out) > 1:
         raise ValueError("give either one --checkpoint or one per family (dense=F sparse=F)")
@@ -247,8 +259,10 @@ def episode_file(out: Path, name: str) -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-benchmark", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--agent", default="policy", help=f"one of {', '.join(AGENTS)}")
-    ap.add_argument("--checkpoint", nargs="+", help="policy checkpoint, or dense=F sparse=F (thesis suite)")
+    ap.add_argument("--agent", default="policy", help=f"one of {', '.join(AGENTS)}: policy = any policy "
+                    "checkpoint, the others refuse a checkpoint of another agent")
+    ap.add_argument("--checkpoint", nargs="+", help="checkpoint (default: the agent's shipped one), or "
+                    "dense=F sparse=F (thesis suite)")
     ap.add_argument("--suite", nargs="+", default=["quick"], help=f"one or more of {', '.join(SUITES)}")
     ap.add_argument("--episodes", type=int, default=25, help="episodes per cell and family")
     ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
@@ -267,8 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sdv-benchmark: {msg}", file=sys.stderr)
         return 2
     if a.agent not in AGENTS:
-        return fail(f"unknown agent {a.agent!r}; choose one of {', '.join(AGENTS)} "
-                    "(noconditional, gcil, cil and modelv1 arrive with the baselines issue)")
+        return fail(f"unknown agent {a.agent!r}; choose one of {', '.join(AGENTS)}")
     if not 0 <= a.domain_base or a.domain_base + max(a.workers, 1) - 1 > 101:
         return fail(f"--domain-base {a.domain_base} with {a.workers} workers leaves domains 0..101 "
                     "(higher ones collide with Linux's ephemeral ports)")

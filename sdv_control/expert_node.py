@@ -23,6 +23,7 @@ from sensor_msgs.msg import Joy
 from std_msgs.msg import String
 
 from sdv_sim import ros_io
+from sdv_sim.geometry import to_body_frame
 from sdv_sim.town_generator import generate_town
 
 from .behaviour import BEHAVIOURS
@@ -50,6 +51,9 @@ class ExpertNode(Node):
         self.declare_parameter("route_lanes", [-1], P(description="lane sequence to follow to the destination "
                                                        "(an episode's lanes); [-1] = shortest route"))
         self.declare_parameter("odometry_timeout_s", 2.0, P(description="warn when odometry is silent this long"))
+        self.declare_parameter("drive", True, P(
+            description="answer vehicle/control; false = route advisor only (expert/command, expert/route) "
+                        "for the privileged baselines cil and gcil"))
         self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
         self.pub_command = self.create_publisher(DiagnosticArray, "expert/command", RELIABLE)
         self.pub_route = self.create_publisher(Path, "expert/route", LATCHED)
@@ -177,7 +181,10 @@ class ExpertNode(Node):
         msg = DiagnosticArray()
         msg.header.stamp = stamp
         kv = lambda **k: [KeyValue(key=a, value=str(b)) for a, b in k.items()]  # noqa: E731
+        gx, gy = self.route.waypoints[-1]
+        forward, left = to_body_frame(float(gx), float(gy), x, y, yaw)
         msg.status.append(DiagnosticStatus(name="low_level_command", message=out.command.name, values=kv(
+            goal_forward=f"{forward:.2f}", goal_left=f"{left:.2f}",
             id=int(out.command), steer=f"{out.steer:.5f}", throttle=f"{out.throttle:.5f}",
             brake=f"{out.brake:.5f}", target_speed=f"{out.target_speed:.3f}", reason=out.reason,
             remaining_m=f"{out.remaining_m:.2f}", done=int(self.done),
@@ -185,6 +192,8 @@ class ExpertNode(Node):
         self.pub_command.publish(msg)
 
     def _publish_control(self, stamp, control) -> None:
+        if not self.get_parameter("drive").value:
+            return
         self.pub_control.publish(ros_io.control_msg(*control, stamp))
 
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import json
 import logging
+import math
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +32,7 @@ LIGHT_STATES = {"none": 0, "red": 1, "yellow": 2, "green": 3}
 LABEL_FIELDS = ("stamp_ns", "speed", "steer", "throttle", "brake", "exec_steer", "exec_throttle", "exec_brake",
                 "command", "tl_present", "tl_state", "tl_distance", "sl_present", "sl_value", "speed_limit",
                 "stop_present", "noise_active")
+POSE_FIELDS = ("x", "y", "yaw")    # the car's pose per frame (odometry, map frame): goal-conditioned baselines
 
 
 class BagError(Exception):
@@ -45,6 +48,31 @@ def _fnum(v: str) -> float:
         return float(v)
     except ValueError:
         return float("nan")
+
+
+def _pose(msg) -> tuple[float, float, float]:
+    p = msg.pose.pose
+    return p.position.x, p.position.y, 2.0 * math.atan2(p.orientation.z, p.orientation.w)
+
+
+def decode_poses(bag: Path, stamps: np.ndarray) -> dict[str, np.ndarray]:
+    """x, y, yaw of the given frames from the bag's odometry alone (cheap: no images), for
+    caches written before poses were kept."""
+    from rosbags.highlevel import AnyReader
+    poses: dict[int, tuple[float, float, float]] = {}
+    try:
+        with AnyReader([bag]) as reader:
+            cons = [c for c in reader.connections if c.topic == "vehicle/odometry"]
+            for conn, _, raw in reader.messages(connections=cons):
+                msg = reader.deserialize(raw, conn.msgtype)
+                poses[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = _pose(msg)
+    except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds on damaged files
+        raise BagError(f"{type(exc).__name__}: {exc}") from None
+    missing = [int(s) for s in stamps if int(s) not in poses]
+    if missing:
+        raise BagError(f"{len(missing)} cached frames have no odometry in the bag (first stamp {missing[0]})")
+    a = np.asarray([poses[int(s)] for s in stamps], np.float64).reshape(-1, 3)
+    return {k: a[:, i] for i, k in enumerate(POSE_FIELDS)}
 
 
 def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
@@ -73,6 +101,7 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
                     f[topic.split("/")[1]] = decompress_image(msg)
                 elif topic == "vehicle/odometry":
                     f["speed"] = msg.twist.twist.linear.x
+                    f["pose"] = _pose(msg)
                 elif topic == "vehicle/control":
                     f["exec"] = tuple(float(a) for a in msg.axes[:3])
                 elif topic == "sim/ground_truth":
@@ -104,6 +133,8 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
             lab[k].append(v)
     arrays = {"rgb": rgb, "semantic": sem, "depth": depth}
     arrays.update({k: np.asarray(v) for k, v in lab.items()})
+    pose = np.asarray([frames[s]["pose"] for s in stamps], np.float64)
+    arrays.update({k: pose[:, i] for i, k in enumerate(POSE_FIELDS)})
     meta["instruction_text"] = instruction
     return arrays, meta
 
@@ -170,6 +201,13 @@ class BagDataset(Dataset):
         if kfile.exists() and json.loads(kfile.read_text()) == key:
             meta = json.loads((cdir / "meta.json").read_text())
             arrays = {p.stem: np.load(p, mmap_mode="r") for p in cdir.glob("*.npy")}
+            if not all(k in arrays for k in POSE_FIELDS):     # a cache from before poses were kept
+                for k, v in decode_poses(bag, np.asarray(arrays["stamp_ns"])).items():
+                    tmp = cdir / f"{k}.{os.getpid()}.tmp"    # two readers may add them at once
+                    with open(tmp, "wb") as f:
+                        np.save(f, v)
+                    tmp.rename(cdir / f"{k}.npy")
+                    arrays[k] = np.load(cdir / f"{k}.npy", mmap_mode="r")
             return arrays, meta
         arrays, meta = decode_bag(bag)
         tmp = self.cache / f".{bag.name}.tmp"

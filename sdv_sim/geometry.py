@@ -11,6 +11,13 @@ def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def to_body_frame(px, py, x, y, yaw):
+    """A map-frame point's (forward, left) offset in metres from a pose; works on arrays."""
+    dx, dy = px - x, py - y
+    c, s = np.cos(yaw), np.sin(yaw)
+    return c * dx + s * dy, -s * dx + c * dy
+
+
 def right_normal(d: np.ndarray) -> np.ndarray:
     """Unit normal to the right of heading d (right-hand traffic drives on this side)."""
     return np.array([d[1], -d[0]], dtype=float)

@@ -10,10 +10,16 @@ import torch
 
 from sdv_perception.classes import CLASS_NAMES
 
-from .model import COMMAND_CLASSES, ModelV2, PolicyConfig
+from .model import COMMAND_CLASSES, ModelV2, PolicyConfig, agent_name
 
 FORMAT = "sdv-policy/1"
-DEFAULT_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "policy.pt")
+CHECKPOINT_DIR = os.path.join(os.path.dirname(__file__), "checkpoints")
+DEFAULT_CHECKPOINT = os.path.join(CHECKPOINT_DIR, "policy.pt")
+
+
+def shipped_checkpoint(agent: str) -> str:
+    """The shipped checkpoint of an agent: ModelV2 is policy.pt, a baseline <agent>.pt."""
+    return DEFAULT_CHECKPOINT if agent in ("modelv2", "policy") else os.path.join(CHECKPOINT_DIR, f"{agent}.pt")
 
 
 class PolicyCheckpointError(ValueError):
@@ -28,6 +34,38 @@ def save(path: str, model: ModelV2, encoder_identity: str | None, extra: dict | 
     os.replace(tmp, path)   # a stopped run never leaves a half-written checkpoint
 
 
+def agent_of_file(ck) -> str:
+    """Which agent a loaded checkpoint dict belongs to, for refusals that say so."""
+    if not isinstance(ck, dict):
+        return "non-sdv"
+    if ck.get("format") == FORMAT:
+        try:
+            return agent_name(PolicyConfig.from_dict(ck["config"]))
+        except (KeyError, TypeError, ValueError):
+            return "malformed sdv policy"
+    return {"sdv-modelv1/1": "modelv1", "sdv-modelv1-nlp/1": "ModelV1 NLP block"}.get(ck.get("format"), "non-sdv")
+
+
+def peek_format(path: str) -> str | None:
+    """The format tag of a checkpoint file (None when unreadable: the loader says why)."""
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001
+        return None
+    return ck.get("format") if isinstance(ck, dict) else None
+
+
+def peek_config(path: str) -> dict:
+    """The network configuration of any sdv policy checkpoint (ModelV2 family or ModelV1)."""
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001
+        raise PolicyCheckpointError(f"cannot read policy checkpoint {path}: {str(exc).splitlines()[0]}") from None
+    if not isinstance(ck, dict) or "config" not in ck:
+        raise PolicyCheckpointError(f"{path} is not an sdv policy checkpoint")
+    return ck["config"]
+
+
 def read(path: str) -> dict:
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True)
@@ -35,6 +73,8 @@ def read(path: str) -> dict:
         raise PolicyCheckpointError(f"policy checkpoint {path} does not exist") from None
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds on bad or unsafe files
         raise PolicyCheckpointError(f"cannot read policy checkpoint {path}: {str(exc).splitlines()[0]}") from None
+    if isinstance(ck, dict) and ck.get("format") in ("sdv-modelv1/1", "sdv-modelv1-nlp/1"):
+        raise PolicyCheckpointError(f"{path} is a {agent_of_file(ck)} checkpoint; serve it with agent modelv1")
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         kind = ck.get("format") if isinstance(ck, dict) else None
         raise PolicyCheckpointError(f"{path} is not an sdv policy checkpoint"
@@ -42,8 +82,9 @@ def read(path: str) -> dict:
     return ck
 
 
-def load(path: str, class_names: tuple[str, ...] = CLASS_NAMES) -> tuple[ModelV2, dict]:
-    """(model in eval mode, checkpoint dict without the weights)."""
+def load(path: str, class_names: tuple[str, ...] = CLASS_NAMES, agent: str | None = None) -> tuple[ModelV2, dict]:
+    """(model in eval mode, checkpoint dict without the weights). `agent` (modelv2,
+    noconditional, gcil, cil) refuses a checkpoint of another agent."""
     ck = read(path)
     if tuple(ck["class_names"]) != tuple(class_names):
         raise PolicyCheckpointError(f"{path} was trained for segmentation classes {list(ck['class_names'])}, "
@@ -55,6 +96,8 @@ def load(path: str, class_names: tuple[str, ...] = CLASS_NAMES) -> tuple[ModelV2
         cfg = PolicyConfig.from_dict(ck["config"])
     except (TypeError, ValueError, KeyError) as exc:
         raise PolicyCheckpointError(f"{path}: bad network configuration: {exc}") from None
+    if agent and agent_name(cfg) != agent:
+        raise PolicyCheckpointError(f"{path} is a {agent_name(cfg)} checkpoint, not {agent}")
     model = ModelV2(cfg)
     try:
         model.load_state_dict(ck["state_dict"])

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from sdv_perception.classes import NUM_CLASSES
+from sdv_sim.geometry import to_body_frame
 
 SEG_SCALE = 1.0 / (NUM_CLASSES - 1)
 
@@ -31,3 +32,20 @@ def from_numpy(rgb_hwc: np.ndarray, seg7_hw: np.ndarray) -> torch.Tensor:
     rgb = torch.from_numpy(np.array(rgb_hwc, np.uint8)).permute(2, 0, 1)[None]
     seg = torch.from_numpy(np.asarray(seg7_hw).astype(np.int64))[None]
     return image_tensor(rgb, seg)
+
+
+GOAL_SCALE_M = 50.0
+
+
+goal_in_car_frame = to_body_frame    # the goal's (forward, left) offset from the car
+
+
+def goal_features(forward, left) -> np.ndarray:
+    """The goal-conditional baseline's input: forward / 50 m, left / 50 m (each clipped to
+    +-3) and the distance / 100 m (clipped to 3), so nearby goals are resolved finely and
+    far ones still say which way. (N, 3) float32 for arrays, (3,) for scalars."""
+    f, lft = np.asarray(forward, np.float64), np.asarray(left, np.float64)
+    d = np.hypot(f, lft)
+    out = np.stack([np.clip(f / GOAL_SCALE_M, -3, 3), np.clip(lft / GOAL_SCALE_M, -3, 3),
+                    np.clip(d / (2 * GOAL_SCALE_M), 0, 3)], -1)
+    return out.astype(np.float32)

@@ -16,8 +16,15 @@ encoder and fine-tunes it). Measure block: speed to 32-d. Heads:
   brake figures instead of the control head's throttle / brake, which, reading the car's
   own speed, learns that a car standing still stays still (the inertia problem).
 
-`conditioning` switches the NLP block for the baselines: `language` (ModelV2), `none`
-(non-conditional imitation: no instruction at all).
+`conditioning` switches the NLP block for the baselines (issue: baselines run, not copied):
+
+- `language`: ModelV2,
+- `none`: non-conditional imitation (Codevilla et al. 2018): no instruction at all,
+- `goal`: goal-conditional imitation: the goal's position in the car's frame
+  (`features.goal_features`) through a small MLP where the NLP block was,
+- `command`: branched conditional imitation (CIL): one control branch (steer, throttle,
+  brake, target speed) per low-level command, the branch picked by the route planner's
+  command (privileged); the command head then reads vision alone.
 """
 from __future__ import annotations
 
@@ -31,7 +38,9 @@ COMMAND_IDS = (0, 1, 2, 3, 6)            # sdv_sim.commands.LowLevelCommand ids 
 LIGHT_STATES = ("red", "yellow", "green")   # dataset tl_state 1, 2, 3
 SPEED_LIMITS = (30, 40, 50)
 SPEED_SCALE = 10.0                        # m/s per unit of the speed input and the speed head
-CONDITIONINGS = ("language", "none")
+CONDITIONINGS = ("language", "none", "goal", "command")
+AGENT_OF = {"language": "modelv2", "none": "noconditional", "goal": "gcil", "command": "cil"}
+GOAL_FEATURES = 3
 
 
 @dataclass(frozen=True)
@@ -163,36 +172,63 @@ class ModelV2(nn.Module):
         self.cfg = cfg
         self.vision = ResNet(cfg)
         v, e, m, d = cfg.vision_dim, cfg.embed_dim, cfg.measure_dim, cfg.dropout
+        self.conditioning = cfg.conditioning
         self.uses_language = cfg.conditioning == "language"
-        e = e if self.uses_language else 0
         self.measure = nn.Sequential(nn.Linear(1, m), nn.ReLU(inplace=True), nn.Linear(m, m), nn.ReLU(inplace=True))
-        self.nlp = nn.Sequential(nn.Linear(cfg.embed_dim, cfg.embed_dim), nn.ReLU(inplace=True)) if e else None
-        self.control = mlp(v + e + m, 256, 3, d)
+        self.nlp = self.goal = self.branches = None
+        if cfg.conditioning == "language":
+            self.nlp = nn.Sequential(nn.Linear(e, e), nn.ReLU(inplace=True))
+        elif cfg.conditioning == "goal":
+            self.goal = nn.Sequential(nn.Linear(GOAL_FEATURES, 64), nn.ReLU(inplace=True), nn.Linear(64, e),
+                                      nn.ReLU(inplace=True))
+        else:
+            e = 0
+        if cfg.conditioning == "command":
+            # (steer, throttle, brake, target speed) per command, as Codevilla's branches
+            self.branches = nn.ModuleList(mlp(v + m, 256, 4, d) for _ in COMMAND_CLASSES)
+        else:
+            self.control = mlp(v + e + m, 256, 3, d)
         self.command = mlp(v + e, 128, len(COMMAND_CLASSES), d)
         self.light = mlp(v, 128, 1 + len(LIGHT_STATES), d)       # presence logit, state logits
         self.limit = mlp(v, 128, 1 + len(SPEED_LIMITS), d)       # presence logit, value logits
         self.speed = mlp(v, 128, 1, d)
-        self.target_speed = mlp(v + e, 128, 1, d)
+        if self.branches is None:
+            self.target_speed = mlp(v + e, 128, 1, d)
 
-    def forward(self, image: torch.Tensor, speed: torch.Tensor, embedding: torch.Tensor | None) -> dict[str, torch.Tensor]:
-        """image (B, 4, H, W) as `features.image_tensor` makes it, speed (B,) m/s,
-        embedding (B, 128) or None for the non-conditional model."""
+    def forward(self, image: torch.Tensor, speed: torch.Tensor, condition: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """image (B, 4, H, W) as `features.image_tensor` makes it, speed (B,) m/s, and the
+        condition: the instruction embedding (B, 128) for `language`, the goal features
+        (B, 3) for `goal`, the command class index (B,) int64 for `command`, None for `none`."""
         v = self.vision(image)
         m = self.measure((speed / SPEED_SCALE).unsqueeze(1))
         parts = [v]
+        if self.conditioning != "none" and condition is None:
+            need = {"language": "an instruction embedding", "goal": "the goal features",
+                    "command": "the route planner's command"}[self.conditioning]
+            raise ValueError(f"this policy is conditioned on {self.conditioning}: {need} is needed")
         if self.nlp is not None:
-            if embedding is None:
-                raise ValueError("this policy is conditioned on language: an instruction embedding is needed")
-            parts.append(self.nlp(embedding))
+            parts.append(self.nlp(condition))
+        elif self.goal is not None:
+            parts.append(self.goal(condition))
         vn = torch.cat(parts, 1)
-        c = self.control(torch.cat([vn, m], 1))
+        if self.branches is not None:
+            out = torch.stack([b(torch.cat([v, m], 1)) for b in self.branches], 1)   # (B, commands, 4)
+            c = out[torch.arange(len(v)), condition.long()]
+            target = c[:, 3]
+        else:
+            c = self.control(torch.cat([vn, m], 1))
+            target = self.target_speed(vn)[:, 0]
         light, limit = self.light(v), self.limit(v)
         return {"steer": torch.tanh(c[:, 0]), "throttle": torch.sigmoid(c[:, 1]), "brake": torch.sigmoid(c[:, 2]),
                 "command_logits": self.command(vn),
                 "light_present_logit": light[:, 0], "light_state_logits": light[:, 1:],
                 "limit_present_logit": limit[:, 0], "limit_value_logits": limit[:, 1:],
                 "speed": self.speed(v)[:, 0] * SPEED_SCALE,
-                "target_speed": torch.relu(self.target_speed(vn)[:, 0]) * SPEED_SCALE}
+                "target_speed": torch.relu(target) * SPEED_SCALE}
+
+
+def agent_name(cfg: PolicyConfig) -> str:
+    return AGENT_OF[cfg.conditioning]
 
 
 def parameter_count(model: nn.Module) -> int:

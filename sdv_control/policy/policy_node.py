@@ -7,6 +7,14 @@ policy/prediction. A frame whose segmentation or odometry does not arrive within
 `input_timeout_s` is answered with a full brake and counted; so is any frame the runner
 refuses (wrong image size or encoding, NaN speed, an embedding of the wrong length or
 from another encoder), with a log line. Without an instruction the car holds the brake.
+
+ModelV1 (a `sdv-modelv1/1` checkpoint) also waits for the frame's depth image and the
+simulator's ground truth (its sensor block reads the traffic-light state, privileged as in
+the thesis) and embeds instruction/text with its own frozen transformer.
+
+The privileged baselines (`cil`, `gcil`) also wait for the frame's route guidance: the
+route planner's expert/command (its low-level command id, and the goal in the car frame),
+published by an expert node with `drive:=false`.
 """
 from __future__ import annotations
 
@@ -20,18 +28,20 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, Joy
-from std_msgs.msg import Float32MultiArray
+from std_msgs.msg import Float32MultiArray, String
 
 from sdv_language.encoder_node import encoder_of
 from sdv_sim import ros_io
 from sdv_sim.node_main import run_node
 
 from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
-from .runner import BRAKE, PolicyOutput, PolicyRunner, braking
+from .modelv1 import LIGHT_INPUTS
+from .runner import BRAKE, PolicyOutput, braking, make_runner
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 CAMERA_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
+LATCHED_TEXT = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SEG_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
 
 
@@ -45,14 +55,28 @@ class PolicyNode(Node):
             description="wall seconds to wait for a frame's segmentation / odometry before braking on it"))
         self.declare_parameter("longitudinal", "target_speed", P(
             description="pedals from the target-speed head (target_speed) or the control head's throttle/brake (direct)"))
-        self.runner = PolicyRunner(self.get_parameter("checkpoint").value, self.get_parameter("threads").value,
-                                   self.get_parameter("longitudinal").value)
+        self.declare_parameter("agent", "", P(
+            description="refuse a checkpoint of another agent (modelv2, noconditional, gcil, cil); empty = any"))
+        self.runner = make_runner(self.get_parameter("checkpoint").value, self.get_parameter("threads").value,
+                                  self.get_parameter("longitudinal").value, self.get_parameter("agent").value or None)
+        self.v1 = getattr(self.runner, "needs_sim_inputs", False)
+        self._needs = ("rgb", "seg", "odom") + (("guide",) if self.runner.needs_guidance else ()) + \
+            (("depth", "gt") if self.v1 else ())
         self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
         self.pub_pred = self.create_publisher(DiagnosticArray, "policy/prediction", RELIABLE)
         self.create_subscription(Image, "camera/rgb/image_raw", lambda m: self._part(m.header.stamp, "rgb", m), CAMERA_QOS)
         self.create_subscription(Image, "perception/segmentation", lambda m: self._part(m.header.stamp, "seg", m), SEG_QOS)
         self.create_subscription(Odometry, "vehicle/odometry", lambda m: self._part(m.header.stamp, "odom", m), RELIABLE)
         self.create_subscription(Float32MultiArray, "instruction/embedding", self._on_embedding, LATCHED)
+        if self.v1:
+            self.create_subscription(Image, "camera/depth/image_raw", lambda m: self._part(m.header.stamp, "depth", m),
+                                     CAMERA_QOS)
+            self.create_subscription(DiagnosticArray, "sim/ground_truth", lambda m: self._part(m.header.stamp, "gt", m),
+                                     RELIABLE)
+            self.create_subscription(String, "instruction/text", self._on_text, LATCHED_TEXT)
+        if self.runner.needs_guidance:
+            self.create_subscription(DiagnosticArray, "expert/command",
+                                     lambda m: self._part(m.header.stamp, "guide", m), RELIABLE)
         self.create_timer(0.05, self._expire)
         self.embedding: np.ndarray | None = None
         self.embedding_identity: str | None = None
@@ -62,15 +86,22 @@ class PolicyNode(Node):
         self._said: set[str] = set()
         self.last: PolicyOutput | None = None
         self.paused = False        # a runner hosting several policies answers with one at a time
-        self.get_logger().info(f"policy ready ({self.runner.path}; {self.runner.width}x{self.runner.height}, "
-                               f"encoder {self.runner.encoder_identity})")
+        self.get_logger().info(f"policy ready ({self.runner.agent}, {self.runner.path}; "
+                               f"{self.runner.width}x{self.runner.height}, encoder {self.runner.encoder_identity})")
 
     def _once(self, text: str) -> None:
         if text not in self._said:
             self._said.add(text)
             self.get_logger().warn(text)
 
+    def _on_text(self, msg: String) -> None:
+        why = self.runner.set_instruction(msg.data)
+        if why:
+            self.get_logger().warn(f"instruction refused: {why}; the previous one stays in force")
+
     def _on_embedding(self, msg: Float32MultiArray) -> None:
+        if self.v1:
+            return              # ModelV1 embeds the text itself
         emb = np.asarray(msg.data, np.float32)
         ident = encoder_of(msg)
         why = self.runner.check_embedding(emb, ident)
@@ -86,7 +117,7 @@ class PolicyNode(Node):
             return                               # a re-offered frame already answered
         f = self._frames.setdefault(k, {"t": time.monotonic()})
         f[name] = msg
-        if {"rgb", "seg", "odom"} <= f.keys():
+        if all(n in f for n in self._needs):
             del self._frames[k]
             self._answer(k, stamp, f)
 
@@ -95,7 +126,7 @@ class PolicyNode(Node):
         now = time.monotonic()
         for k in [k for k, f in self._frames.items() if now - f["t"] > limit]:
             f = self._frames.pop(k)
-            missing = [n for n in ("rgb", "seg", "odom") if n not in f]
+            missing = [n for n in self._needs if n not in f]
             self.counts["missing_inputs"] += 1
             self.get_logger().warn(f"frame {k * 1e-9:.1f} s: no {', '.join(missing)} within {limit} s; braking "
                                    f"({self.counts['missing_inputs']} so far)", throttle_duration_sec=5.0)
@@ -113,10 +144,22 @@ class PolicyNode(Node):
             if f["seg"].encoding != "mono8":
                 raise ValueError(f"segmentation encoding {f['seg'].encoding!r}, expected mono8")
             speed = ros_io.odometry_pose(f["odom"])[3]
+            guide = None
+            if "guide" in f:
+                guide = {kv.key: kv.value for kv in f["guide"].status[0].values} if f["guide"].status else None
+            if self.v1:
+                depth = ros_io.image_array(f["depth"])
+                tl = ros_io.parse_ground_truth(f["gt"]).get("traffic_light", {})
+                light = LIGHT_INPUTS.index(tl.get("state")) if tl.get("state") in LIGHT_INPUTS else 0
         except (ValueError, TypeError) as exc:
             out = braking(str(exc))
         else:
-            out = self.runner.act(np.ascontiguousarray(rgb), seg, speed, self.embedding, self.embedding_identity)
+            if self.v1:
+                out = self.runner.act(np.ascontiguousarray(rgb), seg, speed, depth, light, k * 1e-9)
+            else:
+                out = self.runner.act(np.ascontiguousarray(rgb), seg, speed, self.embedding, self.embedding_identity,
+                                      guidance={"command_id": guide.get("id"), "goal_forward": guide.get("goal_forward"),
+                                                "goal_left": guide.get("goal_left")} if guide else None)
         self._publish(k, stamp, out)
 
     def _publish(self, k: int, stamp, out: PolicyOutput) -> None:

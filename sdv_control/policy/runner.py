@@ -15,8 +15,8 @@ import torch
 from sdv_sim.dynamics import VehicleParams
 
 from .checkpoint import DEFAULT_CHECKPOINT, load
-from .features import from_numpy
-from .model import COMMAND_CLASSES, LIGHT_STATES, SPEED_LIMITS
+from .features import from_numpy, goal_features
+from .model import COMMAND_CLASSES, COMMAND_IDS, LIGHT_STATES, SPEED_LIMITS, agent_name
 
 BRAKE = (0.0, 0.0, 1.0)
 BRAKE_DEADBAND = 0.1   # predicted brake below this is released (a regressor never says exactly 0)
@@ -66,18 +66,23 @@ def braking(reason: str) -> PolicyOutput:
 
 class PolicyRunner:
     def __init__(self, checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,
-                 longitudinal: str = "target_speed"):
+                 longitudinal: str = "target_speed", agent: str | None = None):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
-        (pedals_for), `direct` uses the control head's throttle and brake (thesis)."""
+        (pedals_for), `direct` uses the control head's throttle and brake (thesis).
+        `agent` (modelv2, noconditional, gcil, cil), when given, refuses a checkpoint of
+        another agent."""
         if longitudinal not in LONGITUDINAL:
             raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
         self.longitudinal = longitudinal
         if threads:
             torch.set_num_threads(threads)
         self.path = checkpoint
-        self.model, self.info = load(checkpoint)
+        self.model, self.info = load(checkpoint, agent=agent)
         self.model = self.model.to(memory_format=torch.channels_last)
         cfg = self.model.cfg
+        self.agent = agent_name(cfg)
+        self.conditioning = cfg.conditioning
+        self.needs_guidance = cfg.conditioning in ("goal", "command")
         self.height, self.width = cfg.height, cfg.width
         self.uses_language = self.model.uses_language
         self.encoder_identity: str | None = self.info.get("encoder_identity")
@@ -98,10 +103,32 @@ class PolicyRunner:
             return "embedding holds NaN or infinite values"
         return None
 
+    def condition(self, embedding, guidance: dict | None) -> tuple[torch.Tensor | None, str | None]:
+        """(the network's condition input, None) or (None, why it cannot be made)."""
+        if self.conditioning == "language":
+            return torch.from_numpy(np.asarray(embedding, np.float32))[None], None
+        if self.conditioning == "none":
+            return None, None
+        if guidance is None:
+            return None, "no route guidance yet"
+        try:
+            if self.conditioning == "command":
+                cid = int(guidance["command_id"])
+                idx = COMMAND_IDS.index(cid) if cid in COMMAND_IDS else 0
+                return torch.tensor([idx]), None
+            f, left = float(guidance["goal_forward"]), float(guidance["goal_left"])
+        except (KeyError, TypeError, ValueError) as exc:
+            return None, f"route guidance unusable: {exc!r}"
+        if not (math.isfinite(f) and math.isfinite(left)):
+            return None, "route guidance holds NaN or infinite values"
+        return torch.from_numpy(goal_features(f, left))[None], None
+
     @torch.inference_mode()
-    def act(self, rgb: np.ndarray, seg7: np.ndarray, speed: float, embedding: np.ndarray | None,
-            embedding_identity: str | None = None) -> PolicyOutput:
-        """rgb (H, W, 3) uint8, seg7 (H, W) 7-class ids, speed m/s, embedding (128,)."""
+    def act(self, rgb: np.ndarray, seg7: np.ndarray, speed: float, embedding: np.ndarray | None = None,
+            embedding_identity: str | None = None, guidance: dict | None = None) -> PolicyOutput:
+        """rgb (H, W, 3) uint8, seg7 (H, W) 7-class ids, speed m/s, embedding (128,) for
+        ModelV2; `guidance` for the privileged baselines: {"command_id"} (cil, a
+        LowLevelCommand id) or {"goal_forward", "goal_left"} (gcil, metres in the car frame)."""
         want = (self.height, self.width)
         if rgb is None or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             return braking(f"camera image must be (H, W, 3) uint8, got {getattr(rgb, 'shape', None)}")
@@ -118,7 +145,9 @@ class PolicyRunner:
         why = self.check_embedding(embedding, embedding_identity)
         if why:
             return braking(why)
-        emb = torch.from_numpy(np.asarray(embedding, np.float32))[None] if self.uses_language else None
+        emb, why = self.condition(embedding, guidance)
+        if why:
+            return braking(why)
         x = from_numpy(rgb, seg7).contiguous(memory_format=torch.channels_last)
         p = self.model(x, torch.tensor([speed], dtype=torch.float32), emb)
         steer, throttle, brake = float(p["steer"][0]), float(p["throttle"][0]), float(p["brake"][0])
@@ -137,3 +166,88 @@ class PolicyRunner:
             light_state=LIGHT_STATES[int(np.argmax(light))], light_probs=dict(zip(LIGHT_STATES, light)),
             limit_present=float(torch.sigmoid(p["limit_present_logit"][0])),
             limit_kmh=SPEED_LIMITS[int(np.argmax(limit))], speed=float(p["speed"][0]), target_speed=target)
+
+
+class ModelV1Runner:
+    """ModelV1 as a function of one frame: camera, segmentation, depth, speed, the
+    simulator's traffic-light state (privileged, as the thesis's CARLA measurements) and
+    the instruction text, which its own frozen transformer embeds. The acceleration
+    input is the change of speed since the previous frame, as in training."""
+
+    needs_guidance = False
+    needs_sim_inputs = True
+    uses_language = True
+    conditioning = agent = "modelv1"
+    encoder_identity = None          # it embeds the text itself
+
+    def __init__(self, checkpoint: str, threads: int | None = None, longitudinal: str = "direct",
+                 agent: str | None = None):
+        from .checkpoint import PolicyCheckpointError
+        from .modelv1 import load
+        if agent and agent != "modelv1":
+            raise PolicyCheckpointError(f"{checkpoint} is a modelv1 checkpoint, not {agent}")
+        if threads:
+            torch.set_num_threads(threads)
+        self.path = checkpoint
+        self.model, self.nlp, self.info = load(checkpoint)
+        self.height, self.width = self.model.cfg.height, self.model.cfg.width
+        self.longitudinal = "direct"      # ModelV1 has no target-speed head
+        self.sentence: torch.Tensor | None = None
+        self.text = ""
+        self._prev: tuple[float, float] | None = None
+
+    def set_instruction(self, text: str) -> str | None:
+        """None when the text is now in force, else why not (the previous one stays)."""
+        if not isinstance(text, str) or not text.strip():
+            return "empty instruction"
+        if len(text) > 400:
+            return "instruction longer than 400 characters"
+        self.sentence = torch.from_numpy(self.nlp.embed([text]))
+        self.text, self._prev = text, None
+        return None
+
+    def check_embedding(self, embedding, identity) -> str | None:
+        return None if self.sentence is not None else "no instruction yet"
+
+    @torch.inference_mode()
+    def act(self, rgb: np.ndarray, seg7: np.ndarray, speed: float, depth: np.ndarray | None = None,
+            light_state: int = 0, t: float | None = None) -> PolicyOutput:
+        from .modelv1 import image5, sensors
+        want = (self.height, self.width)
+        if rgb is None or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or rgb.shape[:2] != want:
+            return braking(f"camera image must be {want[1]}x{want[0]} rgb uint8, got {getattr(rgb, 'shape', None)}")
+        if seg7 is None or seg7.shape != want:
+            return braking(f"segmentation is {getattr(seg7, 'shape', None)}, expected {want}")
+        if depth is None or depth.shape != want:
+            return braking(f"depth is {getattr(depth, 'shape', None)}, expected {want}")
+        try:
+            speed = float(speed)
+        except (TypeError, ValueError):
+            return braking(f"speed {speed!r} is not a number")
+        if not math.isfinite(speed):
+            return braking("speed is NaN or infinite")
+        if self.sentence is None:
+            return braking("no instruction yet")
+        accel = 0.0
+        if t is not None and self._prev is not None and 0.0 < t - self._prev[0] < 0.5:
+            accel = (speed - self._prev[1]) / (t - self._prev[0])
+        if t is not None:
+            self._prev = (t, speed)
+        rgb_t = torch.from_numpy(np.array(rgb, np.uint8)).permute(2, 0, 1)[None]
+        x = image5(rgb_t, torch.from_numpy(np.asarray(seg7).astype(np.int64))[None],
+                   torch.from_numpy(np.array(depth, np.float32))[None])
+        s = sensors(torch.tensor([speed]), torch.tensor([accel], dtype=torch.float32),
+                    torch.tensor([int(light_state)]))
+        p = self.model(x, s, self.sentence)
+        brake = float(p["brake"][0])
+        return PolicyOutput(float(p["steer"][0]), float(p["throttle"][0]), 0.0 if brake < BRAKE_DEADBAND else brake,
+                            speed=speed)
+
+
+def make_runner(checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,
+                longitudinal: str = "target_speed", agent: str | None = None):
+    """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
+    from .checkpoint import peek_format
+    if peek_format(checkpoint) == "sdv-modelv1/1":
+        return ModelV1Runner(checkpoint, threads, agent=agent)
+    return PolicyRunner(checkpoint, threads, longitudinal, agent)

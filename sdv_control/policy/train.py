@@ -27,8 +27,8 @@ import torch
 from torch.nn import functional as F
 
 from .checkpoint import PolicyCheckpointError, read, save
-from .features import image_tensor
-from .model import COMMAND_IDS, ModelV2, PolicyConfig, parameter_count
+from .features import goal_features, goal_in_car_frame, image_tensor
+from .model import AGENT_OF, COMMAND_IDS, CONDITIONINGS, ModelV2, PolicyConfig, parameter_count
 
 CMD_INDEX = np.full(16, -1, np.int64)
 CMD_INDEX[list(COMMAND_IDS)] = np.arange(len(COMMAND_IDS))
@@ -65,16 +65,27 @@ def frame_set(ds, episode_ids, name: str, stride: int = 1) -> FrameSet:
     return FrameSet(ds, np.concatenate(eps), np.concatenate(frs), name)
 
 
+def episode_goal(ds, e: int) -> tuple[float, float]:
+    """The episode's destination in the map frame: the last waypoint of its route."""
+    return tuple(ds.episodes[e].meta["route"]["waypoints"][-1])
+
+
 def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, torch.Tensor] | None,
-          horizon: int = 10) -> dict:
-    """Gather frames straight from the memory maps (much faster than item-by-item)."""
+          horizon: int = 10, conditioning: str = "language") -> dict:
+    """Gather frames straight from the memory maps (much faster than item-by-item).
+    `conditioning` adds what the baselines are conditioned on: `goal` (goal features from
+    the frame's pose and the episode's destination) or `command` (the route planner's
+    command as a class index; ids outside the table count as LANE_FOLLOW)."""
     from sdv_perception.classes import merge
     rgb, seg, lab = [], [], {k: [] for k in ("speed", "steer", "throttle", "brake", "command", "tl_present",
                                              "tl_state", "sl_present", "sl_value")}
-    emb, target = [], []
+    emb, target, goal = [], [], []
     for i in idx:
         e, k = int(fs.episodes[i]), int(fs.frames[i])
         a = fs.ds.episodes[e].arrays
+        if conditioning == "goal":
+            goal.append(goal_in_car_frame(*episode_goal(fs.ds, e), float(a["x"][k]), float(a["y"][k]),
+                                          float(a["yaw"][k])))
         rgb.append(a["rgb"][k])
         seg.append(merge(a["semantic"][k]) if seg_source == "gt" else a["seg_pred"][k])
         for f in lab:
@@ -90,7 +101,27 @@ def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, 
     out["command_class"] = torch.from_numpy(CMD_INDEX[np.asarray(lab["command"], np.int64)])
     out["limit_class"] = torch.tensor([LIMIT_INDEX.get(int(v), -1) for v in lab["sl_value"]])
     out["embedding"] = torch.stack(emb) if emb else None
+    if conditioning == "goal":
+        g = np.asarray(goal, np.float64).reshape(-1, 2)
+        out["goal"] = torch.from_numpy(goal_features(g[:, 0], g[:, 1]))
+    if conditioning == "command":
+        out["command_index"] = out["command_class"].clamp(min=0)
+    if conditioning == "modelv1":   # depth channel, acceleration and the (privileged) light state
+        dep, acc = [], []
+        for i in idx:
+            e, k = int(fs.episodes[i]), int(fs.frames[i])
+            a = fs.ds.episodes[e].arrays
+            dep.append(a["depth"][k])
+            acc.append((a["speed"][k] - a["speed"][k - 1]) / 0.1 if k > 0 else 0.0)
+        out["depth"] = torch.from_numpy(np.stack(dep).astype(np.float32))
+        out["accel"] = torch.from_numpy(np.asarray(acc, np.float32))
+        out["light"] = out["tl_state"].long()
     return out
+
+
+def condition_of(b: dict, conditioning: str):
+    """What the network is conditioned on, for the conditionings that need no encoder."""
+    return {"goal": b.get("goal"), "command": b.get("command_index"), "none": None}.get(conditioning, b.get("embedding"))
 
 
 def losses(pred: dict, b: dict) -> dict[str, torch.Tensor]:
@@ -114,14 +145,15 @@ def losses(pred: dict, b: dict) -> dict[str, torch.Tensor]:
 
 @torch.no_grad()
 def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, batch_size: int = 128,
-                   encode=None) -> dict:
+                   encode=None, conditioning: str | None = None) -> dict:
     """Per-head validation figures of one frame set."""
     model.eval()
     acc = {k: [] for k in ("steer_err", "throttle_err", "brake_err", "speed_err", "target_err", "cmd_ok", "tl_p_ok",
                            "tl_s_ok", "sl_p_ok", "sl_v_ok", "loss")}
     for s in range(0, len(fs), batch_size):
-        b = batch(fs, np.arange(s, min(s + batch_size, len(fs))), seg_source, embeddings)
-        emb = encode(b) if encode else b["embedding"]
+        cond = conditioning or model.cfg.conditioning
+        b = batch(fs, np.arange(s, min(s + batch_size, len(fs))), seg_source, embeddings, conditioning=cond)
+        emb = encode(b) if encode else condition_of(b, cond)
         p = model(image_tensor(b["rgb"], b["seg"]), b["speed"], emb)
         acc["loss"].append(losses(p, b)["total"].item() * len(b["speed"]))
         acc["steer_err"].append((p["steer"] - b["steer"]).abs())
@@ -151,6 +183,37 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
     for k, v in acc.items():
         t = torch.cat(v) if v else torch.zeros(0)
         out[names[k]] = round(float(t.mean()), 4) if len(t) else None
+    return out
+
+
+def losses_v1(pred: dict, b: dict) -> dict[str, torch.Tensor]:
+    """ModelV1 has only the combined regressor: steer, throttle, brake."""
+    L = {k: F.l1_loss(pred[k], b[k]) for k in ("steer", "throttle", "brake")}
+    L["total"] = sum(LOSS_WEIGHTS[k] * v for k, v in L.items())
+    return L
+
+
+def forward_v1(model, b: dict, rgb: torch.Tensor | None = None):
+    from .modelv1 import image5, sensors
+    x = image5(b["rgb"] if rgb is None else rgb, b["seg"], b["depth"])
+    return model(x, sensors(b["speed"], b["accel"], b["light"]), b["embedding"])
+
+
+@torch.no_grad()
+def evaluate_v1(model, fs: FrameSet, seg_source: str, embeddings, batch_size: int = 128) -> dict:
+    model.eval()
+    err = {k: [] for k in ("steer", "throttle", "brake")}
+    for s in range(0, len(fs), batch_size):
+        b = batch(fs, np.arange(s, min(s + batch_size, len(fs))), seg_source, embeddings, conditioning="modelv1")
+        p = forward_v1(model, b)
+        for k in err:
+            err[k].append((p[k] - b[k]).abs())
+    n = len(fs)
+    out = {"frames": n}
+    for k, v in err.items():
+        out[f"{k}_mae"] = round(float(torch.cat(v).mean()), 4) if n else None
+    out["control_loss"] = round(sum(LOSS_WEIGHTS[k] * out[f"{k}_mae"] for k in err), 5) if n else float("nan")
+    out["loss"] = out["control_loss"]
     return out
 
 
@@ -215,7 +278,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="runs/policy")
     ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
     ap.add_argument("--preset", default="resnet10s", help="vision size: resnet10s (CPU default), resnet18, resnet34, resnet50")
-    ap.add_argument("--conditioning", default="language", choices=("language", "none"))
+    ap.add_argument("--conditioning", default="language", choices=CONDITIONINGS,
+                    help="language (ModelV2), none (noconditional), goal (gcil), command (cil, branched)")
+    ap.add_argument("--model", default="modelv2", choices=("modelv2", "modelv1"),
+                    help="modelv2 (with --conditioning for the ModelV2-family baselines) or the thesis's ModelV1")
+    ap.add_argument("--nlp-block", default="runs/modelv1_nlp/nlp.pt",
+                    help="ModelV1: the pre-trained NLP block (sdv-pretrain-modelv1-nlp), frozen here")
     ap.add_argument("--nlp", default="frozen", choices=("frozen", "finetune"),
                     help="keep the shipped instruction encoder frozen, or fine-tune a copy with the policy")
     ap.add_argument("--seg-source", default="gt", choices=("gt", "pred"),
@@ -301,7 +369,9 @@ def main(argv: list[str] | None = None) -> int:
 
     encoder, vocab = load_encoder(ENCODER_CK)[:2]
     enc_id = identity(encoder, vocab)
-    use_lang = a.conditioning == "language"
+    is_v1 = a.model == "modelv1"
+    cond = "modelv1" if is_v1 else a.conditioning
+    use_lang = a.conditioning == "language" and not is_v1
     finetune = use_lang and a.nlp == "finetune"
     emb_train = emb_val = emb_seen = None
     tokens: dict[tuple[int, int], list[str]] = {}
@@ -322,10 +392,37 @@ def main(argv: list[str] | None = None) -> int:
         emb_val = episode_embeddings(val, range(len(val.episodes)), encoder, vocab) if val else None
         emb_seen = episode_embeddings(seen, range(len(seen.episodes)), encoder, vocab) if seen else None
 
+    nlp_block = nlp_info = None
+    if is_v1:
+        from . import modelv1 as v1
+        from .modelv1_nlp import load_nlp
+        from sdv_language.minilm import package_fingerprint
+        try:
+            nlp_block, nlp_info = load_nlp(a.nlp_block)
+        except (ValueError, ImportError, FileNotFoundError) as exc:
+            return fail(f"ModelV1 needs its pre-trained NLP block: {exc} (run sdv-pretrain-modelv1-nlp)")
+
+        def sentence_embeddings(d):
+            texts = {e: d.episodes[e].meta.get("instruction_text") or d.episodes[e].meta["instruction"]["text"]
+                     for e in range(len(d.episodes))}
+            uniq = sorted(set(texts.values()))
+            vecs = {t: torch.from_numpy(v) for t, v in zip(uniq, np.concatenate(
+                [nlp_block.embed(uniq[i:i + 64]) for i in range(0, len(uniq), 64)]))}
+            return {e: vecs[t] for e, t in texts.items()}
+        emb_train = sentence_embeddings(ds)
+        emb_val = sentence_embeddings(val) if val else None
+        emb_seen = sentence_embeddings(seen) if seen else None
+
     os.makedirs(a.out, exist_ok=True)
     torch.manual_seed(a.seed)
-    cfg = PolicyConfig.preset(a.preset, conditioning=a.conditioning, seg_source=a.seg_source)
-    model = ModelV2(cfg)
+    if is_v1:
+        cfg = v1.ModelV1Config(seg_source=a.seg_source)
+        model = v1.ModelV1(cfg)
+    else:
+        cfg = PolicyConfig.preset(a.preset, conditioning=a.conditioning, seg_source=a.seg_source)
+        model = ModelV2(cfg)
+    if a.init and is_v1:
+        return fail("--init is for ModelV2-family policies")
     if a.init:
         try:
             init = read(a.init)
@@ -351,7 +448,7 @@ def main(argv: list[str] | None = None) -> int:
     last = os.path.join(a.out, "last.pt")
     if a.resume and os.path.exists(last):
         try:
-            st = read(last)
+            st = v1.load_training_state(last) if is_v1 else read(last)
         except PolicyCheckpointError as exc:
             return fail(f"cannot resume: {exc}")
         model.load_state_dict(st["state_dict"])
@@ -372,6 +469,7 @@ def main(argv: list[str] | None = None) -> int:
             "seen_val": a.seen_val_data if seen is not None else None,
             "val_frames": {k: len(v) for k, v in val_sets.items()},
             "train_towns": len({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
+            "agent": "modelv1" if is_v1 else AGENT_OF[a.conditioning], "conditioning": cond,
             "preset": a.preset, "parameters": parameter_count(model), "nlp": a.nlp if use_lang else None,
             "seg_source": a.seg_source, "batch": a.batch, "lr": a.lr, "samples": a.samples, "seed": a.seed,
             "light_boost": a.light_boost, "start_boost": a.start_boost,
@@ -380,10 +478,8 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({k: v for k, v in info.items() if k != "command"}))
 
     def encode(b, fs, b_idx):
-        if not use_lang:
-            return None
         if not finetune:
-            return b["embedding"]
+            return condition_of(b, a.conditioning)
         ids, lengths = batch_ids(token_lists(fs, b_idx), vocab)
         return encoder(ids, lengths)
 
@@ -392,9 +488,8 @@ def main(argv: list[str] | None = None) -> int:
         res = {}
         for name, fs in val_sets.items():
             embs = emb_train if fs.ds is ds else emb_val if fs.ds is val else emb_seen
-            res[name] = evaluate_heads(model, fs, a.seg_source, embs,
-                                       encode=(lambda b, fs=fs: None) if not use_lang else
-                                       (None if not finetune else _enc_for(fs)))
+            res[name] = (evaluate_v1(model, fs, a.seg_source, embs) if is_v1 else
+                         evaluate_heads(model, fs, a.seg_source, embs, encode=_enc_for(fs) if finetune else None))
         if finetune:
             encoder.train()
         return res
@@ -411,6 +506,9 @@ def main(argv: list[str] | None = None) -> int:
         return f
 
     def checkpoint(path: str, extra: dict) -> None:
+        if is_v1:
+            v1.save(path, model, nlp_block, package_fingerprint(), extra | {"nlp_block": nlp_info})
+            return
         ident = identity(encoder, vocab) if finetune else (enc_id if use_lang else None)
         save(path, model, ident, extra)
 
@@ -421,14 +519,18 @@ def main(argv: list[str] | None = None) -> int:
     stopped = False
     while step < steps:
         idx = rng.choice(len(train), a.batch, p=weights)
-        b = batch(train, idx, a.seg_source, emb_train)
+        b = batch(train, idx, a.seg_source, emb_train, conditioning=cond)
         rgb = b["rgb"].float() / 255.0
         if not a.no_augment:
             rgb = augment(rgb, g)
-        x = image_tensor(rgb, b["seg"]).contiguous(memory_format=torch.channels_last)
         model.train()
-        p = model(x, b["speed"], encode(b, train, idx))
-        L = losses(p, b)
+        if is_v1:
+            p = forward_v1(model, b, rgb)
+            L = losses_v1(p, b)
+        else:
+            x = image_tensor(rgb, b["seg"]).contiguous(memory_format=torch.channels_last)
+            p = model(x, b["speed"], encode(b, train, idx))
+            L = losses(p, b)
         opt.zero_grad()
         L["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
@@ -452,7 +554,7 @@ def main(argv: list[str] | None = None) -> int:
             history.append({"samples": step * a.batch, "wall_s": round(wall, 1), "train_loss": {k: round(v, 4) for k, v in run_loss.items()},
                             "val": res, "score": round(score, 4)})
             print(f"\nsamples {step * a.batch}: " + "  ".join(
-                f"{k}: loss {r['loss']:.3f} control {r['control_loss']:.4f} steer {r['steer_mae']:.3f} vt {r['target_speed_mae_mps']:.2f} cmd {r['command_acc']} light {r['light_state_acc']}"
+                f"{k}: loss {r['loss']:.3f} control {r['control_loss']:.4f} steer {r['steer_mae']:.3f} vt {r.get('target_speed_mae_mps')} cmd {r.get('command_acc')} light {r.get('light_state_acc')}"
                 for k, r in res.items()), flush=True)
             best = min(best, score)
             extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step, "best": best,

@@ -56,6 +56,7 @@ setup(
             "sdv-cache-segmentation = sdv_perception.cache_predictions:main",
             "sdv-closed-loop = sdv_bench.closed_loop:main",
             "sdv-benchmark = sdv_bench.benchmark:main",
+            "sdv-benchmark-compare = sdv_bench.compare:main",
             "sdv-policy-bench = sdv_control.policy.bench:main",
             "sdv-saliency = sdv_control.policy.saliency:main",
         ],

@@ -7,7 +7,8 @@ JSON, latched): `{"id", "family", "town_seed", "start": [lane, s], "goal": [lane
 follow) and, for every frame stamped at or after `start_time`, feeds an EpisodeScorer
 with the pose (vehicle/odometry), the frame's infractions (sim/events), whether there was
 a reason to wait (sim/ground_truth light state, sim/npc_poses) and the agent's low-level
-command where it publishes one (policy/prediction or expert/command). It publishes
+command where it publishes one (policy/prediction where a policy drives, else
+expert/command). It publishes
 `benchmark/status` (JSON, every `status_every` frames) and, when the episode ends, its
 result on `benchmark/result` (JSON, latched). A malformed definition is logged and
 answered with a result whose end_reason is `invalid_episode`; the node keeps serving.
@@ -58,8 +59,12 @@ class BenchmarkNode(Node):
         self.create_subscription(DiagnosticArray, "sim/events", lambda m: self._part(m.header.stamp, "events", m), RELIABLE)
         self.create_subscription(DiagnosticArray, "sim/ground_truth", lambda m: self._part(m.header.stamp, "gt", m), RELIABLE)
         self.create_subscription(PoseArray, "sim/npc_poses", lambda m: self._part(m.header.stamp, "npcs", m), RELIABLE)
-        for topic in ("policy/prediction", "expert/command"):
-            self.create_subscription(DiagnosticArray, topic, self._on_command, RELIABLE)
+        # The agent's command: the policy's prediction where a policy drives (an expert that
+        # only advises a privileged baseline publishes the route's own command, which would
+        # score the baseline's similarity as perfect), else the expert's.
+        self.create_subscription(DiagnosticArray, "policy/prediction", lambda m: self._on_command(m, True), RELIABLE)
+        self.create_subscription(DiagnosticArray, "expert/command", lambda m: self._on_command(m, False), RELIABLE)
+        self._policy_seen = False
         self.episode: dict | None = None
         self.scorer: EpisodeScorer | None = None
         self.result: dict | None = None
@@ -91,8 +96,14 @@ class BenchmarkNode(Node):
         self.get_logger().info(f"scoring episode {defn.get('id')}: {route.length:.0f} m, "
                                f"\"{defn.get('instruction', {}).get('text', '')}\"")
 
-    def _on_command(self, msg: DiagnosticArray) -> None:
-        if msg.status and self.scorer is not None and self.result is None:
+    def _on_command(self, msg: DiagnosticArray, from_policy: bool) -> None:
+        if from_policy and not self._policy_seen:
+            self._policy_seen = True
+            self._commands.clear()
+        if from_policy != self._policy_seen:
+            return
+        # an agent without a command head (ModelV1) publishes an empty one: not scored
+        if msg.status and msg.status[0].message and self.scorer is not None and self.result is None:
             self._commands[ros_io.stamp_ns(msg.header.stamp)] = msg.status[0].message
 
     def _part(self, stamp, name: str, msg) -> None:

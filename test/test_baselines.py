@@ -174,6 +174,11 @@ def test_modelv1_trains_loads_and_refuses_other_agents(modelv1_checkpoint, tmp_p
         make_runner(modelv1_checkpoint, agent="cil")
     with pytest.raises(ckpt.PolicyCheckpointError, match="is a gcil checkpoint, not modelv1"):
         load(tiny(tmp_path / "g.pt", "goal"))
+    # exported for shipping: no optimiser state, still loads, validation table readable
+    assert ckpt.main([modelv1_checkpoint, str(tmp_path / "v1.pt")]) == 0
+    assert os.path.getsize(tmp_path / "v1.pt") < os.path.getsize(modelv1_checkpoint)
+    assert load(str(tmp_path / "v1.pt"))[2]["extra"]["exported_from"] == "last.pt"
+    assert ckpt.main(["--table", modelv1_checkpoint]) == 0
 
 
 def test_modelv1_drives_lockstep_frames_through_the_policy_node(ros_context, modelv1_checkpoint):
@@ -213,3 +218,18 @@ def test_modelv1_drives_lockstep_frames_through_the_policy_node(ros_context, mod
         ex.shutdown()
         for n in nodes:
             n.destroy_node()
+
+
+def test_sdv_benchmark_runs_a_privileged_baseline_with_its_route_advisor(tmp_path):
+    import json
+
+    from sdv_bench.benchmark import main
+    path = tiny(tmp_path / "cil.pt", "command")
+    out = tmp_path / "bench"
+    assert main(["--agent", "cil", "--checkpoint", path, "--suite", "quick", "--episodes", "1", "--families", "dense",
+                 "--out", str(out), "--json", str(tmp_path / "r.json"), "--no-report"]) == 0
+    res = json.loads((tmp_path / "r.json").read_text())
+    ep = res["episodes"][0]
+    assert "not_run" not in ep and ep["lockstep_timeouts"] == 0 and ep["frames"] > 0
+    # a checkpoint of another agent is refused before anything starts
+    assert main(["--agent", "gcil", "--checkpoint", path, "--suite", "quick", "--out", str(tmp_path / "b2")]) == 2

@@ -129,7 +129,11 @@ VAL_COLUMNS = (("steer_mae", "steer MAE"), ("throttle_mae", "throttle MAE"), ("b
 
 def validation_table(path: str) -> str:
     """The per-head validation figures of a checkpoint's last evaluation, as markdown."""
-    info = read(path)
+    if peek_format(path) == "sdv-modelv1/1":
+        from .modelv1 import load_training_state
+        info = load_training_state(path)
+    else:
+        info = read(path)
     hist = info["extra"].get("history") or []
     if not hist:
         return "(no validation history in the checkpoint)"
@@ -159,7 +163,11 @@ def main(argv: list[str] | None = None) -> int:
         print("usage: python -m sdv_control.policy.checkpoint SRC.pt DST.pt | --table CKPT.pt")
         return 2
     try:
-        export(*args)
+        if peek_format(args[0]) == "sdv-modelv1/1":
+            from .modelv1 import export as export_v1
+            export_v1(*args)
+        else:
+            export(*args)
     except PolicyCheckpointError as exc:
         print(f"export: {exc}")
         return 2

@@ -200,3 +200,16 @@ def load_training_state(path: str) -> dict:
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         raise PolicyCheckpointError(f"{path} is not a ModelV1 checkpoint")
     return ck
+
+
+def export(src: str, dst: str) -> dict:
+    """A ModelV1 checkpoint to ship: without the optimiser state `last.pt` carries."""
+    ck = load_training_state(src)
+    ex = ck.get("extra", {})
+    keep = {k: ex[k] for k in ("training", "history", "wall_s", "samples", "step", "nlp_block") if k in ex}
+    keep["exported_from"] = os.path.basename(src)
+    out = {k: v for k, v in ck.items() if k != "extra"} | {"extra": keep}
+    tmp = dst + ".tmp"
+    torch.save(out, tmp)
+    os.replace(tmp, dst)
+    return keep

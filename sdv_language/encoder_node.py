@@ -18,6 +18,7 @@ from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 from .classifier import DEFAULT_CHECKPOINT
 from .encoder import EncoderCheckpointError, embed_text, identity, load
 from .tokenizer import InstructionError, normalize
+from .understanding import understand
 from sdv_sim.node_main import run_node
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -54,6 +55,9 @@ class InstructionEncoderNode(Node):
         super().__init__("instruction_encoder", **kwargs)
         self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT,
                                ParameterDescriptor(description="instruction encoder checkpoint (.pt)"))
+        self.declare_parameter("understand", True, ParameterDescriptor(
+            description="check each instruction is understood before putting it in force (false: embed any text "
+                        "the tokenizer accepts, as before)"))
         path = self.get_parameter("checkpoint").value
         self.encoder, self.vocab, _ = load(path)
         # Announced in every embedding's layout label, so a consumer can check that it
@@ -67,16 +71,29 @@ class InstructionEncoderNode(Node):
         self.current: str | None = None
         self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, identity {self.identity}, {path})")
 
+    def _refuse(self, reason: str) -> None:
+        keep = f"; keeping {self.current!r}" if self.current else ""
+        self.get_logger().warn(f"instruction not put in force: {reason}{keep}")
+        self.pub_status.publish(String(data=json.dumps({"ok": False, "understood": False, "reason": reason,
+                                                        "current": self.current})))
+
     def _on_text(self, raw: bytes) -> None:
         try:
             payload = string_from_cdr(bytes(raw))
-            text = normalize(payload)
-            emb = embed_text(self.encoder, self.vocab, payload)
         except InstructionError as exc:
-            keep = f"; keeping {self.current!r}" if self.current else ""
-            self.get_logger().warn(f"instruction rejected: {exc}{keep}")
-            self.pub_status.publish(String(data=json.dumps({"ok": False, "reason": str(exc),
-                                                            "current": self.current})))
+            self._refuse(str(exc))
+            return
+        # Understood first (sdv_language.understanding): a doubtful instruction is answered
+        # and not put in force, so the car keeps doing what it was doing.
+        u = understand(payload, self.vocab) if self.get_parameter("understand").value else None
+        if u is not None and not u.understood:
+            self._refuse(u.reason)
+            return
+        try:
+            text = u.text if u is not None else normalize(payload)
+            emb = embed_text(self.encoder, self.vocab, text)
+        except InstructionError as exc:
+            self._refuse(str(exc))
             return
         unknown = self.vocab.unknown(text.split())
         msg = Float32MultiArray()
@@ -85,7 +102,9 @@ class InstructionEncoderNode(Node):
         self.pub_embedding.publish(msg)
         self.pub_text.publish(String(data=text))
         self.current = text
-        status = {"ok": True, "text": text, "unknown_words": unknown}
+        status = {"ok": True, "understood": True, "text": text, "unknown_words": unknown}
+        if u is not None:
+            status.update(decisions=u.decisions, corrected=u.corrected)
         self.pub_status.publish(String(data=json.dumps(status)))
         self.get_logger().info(f"instruction: {text!r}" + (f" (unknown words: {unknown})" if unknown else ""))
 

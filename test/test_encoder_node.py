@@ -50,8 +50,8 @@ def test_encoder_node_answers_and_keeps_previous_on_bad_input(ros_context):
         assert spin_until(ex, lambda: len(status) >= 5, timeout=5.0)
         reasons = [s["reason"] for s in status[1:5]]
         assert not any(s["ok"] for s in status[1:5])
-        assert any("empty" in r for r in reasons) and any("building type" in r for r in reasons)
-        assert any("no known word" in r for r in reasons) and any("UTF-8" in r for r in reasons)
+        assert any("empty" in r for r in reasons) and any("landmark 'blue castle'" in r for r in reasons)
+        assert any("don't know the words 'qwerty', 'asdf'" in r for r in reasons) and any("UTF-8" in r for r in reasons)
         assert all(s["current"] == "from the small grey gallery house turn left" for s in status[1:5])
         assert node.current == "from the small grey gallery house turn left"
         pub.publish(String(data="take a right at the next junction"))
@@ -88,7 +88,7 @@ def test_say_cli_reaches_the_encoder(ros_context):
         assert ok.returncode == 0 and "accepted: 'take a left at the gas station'" in ok.stdout, ok.stdout + ok.stderr
         bad = subprocess.run([exe, "--wait", "8", "turn left at the blue castle"], capture_output=True,
                              text=True, timeout=60, env=env)
-        assert bad.returncode == 1 and "names no building type" in bad.stderr
+        assert bad.returncode == 1 and "landmark 'blue castle'" in bad.stderr
         assert node.current == "take a left at the gas station"
     finally:
         stop.set()

@@ -1,0 +1,195 @@
+"""Deciding whether an instruction is understood, before it is put in force.
+
+The encoder embeds any string; on its own it guesses (a misspelt "right" came out as
+LEFT with full confidence). This gate reads the text against what sdv can do and says
+one of:
+
+- understood: the text the encoder should embed (normalised: contractions, case,
+  punctuation, fillers and politeness removed, near misspellings of vocabulary words
+  corrected, a spoken correction applied) and the decisions it asks for in order
+  (`LowLevelCommand` names);
+- not understood, with a reason the operator can act on: an unknown landmark ("I don't
+  know the landmark 'church'"), a manoeuvre the car cannot do ("'u-turn' is not something
+  I can do"), a negation ("tell me where to go rather than where not to"), an ambiguity
+  ("was that left or right?"), words it does not know, or no decision at all.
+
+Pure and rule-based on the grammar's vocabulary, so the shipped encoder's weights (and
+the identity the policy checks) are unchanged.
+"""
+from __future__ import annotations
+
+import difflib
+import re
+from dataclasses import dataclass, field
+
+from .tokenizer import InstructionError, Vocabulary, normalize
+
+CONTRACTIONS = {"don't": "do not", "dont": "do not", "doesn't": "does not", "can't": "cannot", "won't": "will not",
+                "let's": "let us", "i'd": "i would", "you'll": "you will", "it's": "it is", "there's": "there is",
+                "we're": "we are", "you're": "you are", "isn't": "is not", "shouldn't": "should not"}
+# Words that carry no instruction: dropped before anything else looks at the text.
+FILLERS = {"please", "um", "umm", "uh", "uhh", "er", "erm", "hmm", "ok", "okay", "so", "hey", "kindly", "just", "now",
+           "well", "thanks", "thank", "car", "could", "can", "would", "will", "you", "u", "mind", "like", "we",
+           "us", "let", "i", "want", "to", "need", "should", "go", "be", "and", "there", "buddy", "pal", "sir"}
+# Kept although they are fillers elsewhere: words of the grammar itself.
+NEGATIONS = {"not", "never", "dont", "avoid", "without", "except", "nor"}
+CORRECTION_MARKERS = ("no wait", "i mean", "no sorry", "sorry", "actually", "wait", "rather", "no", "i meant",
+                      "make that", "correction")
+IMPOSSIBLE = {("u", "turn"): "u-turn", ("uturn",): "u-turn", ("turn", "around"): "turning around",
+              ("reverse",): "reversing", ("back", "up"): "backing up", ("park",): "parking",
+              ("overtake",): "overtaking", ("fly",): "flying", ("change", "lanes"): "changing lanes",
+              ("change", "lane"): "changing lanes", ("roundabout",): "a roundabout", ("exit",): "taking an exit",
+              ("speed", "up"): "changing speed on request", ("slow", "down"): "changing speed on request",
+              ("stop",): "stopping on request", ("pull", "over"): "pulling over"}
+DIRECTIONS = {"left": "LEFT", "right": "RIGHT", "straight": "STRAIGHT", "ahead": "STRAIGHT", "through": "STRAIGHT"}
+PLACE_HEADS = {"intersection", "junction", "crossing", "light", "street", "station"}
+
+
+@dataclass
+class Understanding:
+    understood: bool
+    text: str = ""                      # what the encoder embeds (when understood)
+    decisions: list[str] = field(default_factory=list)
+    reason: str = ""
+    corrected: dict[str, str] = field(default_factory=dict)   # misspelt word -> vocabulary word
+
+    def status(self) -> dict:
+        if self.understood:
+            return {"ok": True, "understood": True, "text": self.text, "decisions": self.decisions,
+                    "corrected": self.corrected}
+        return {"ok": False, "understood": False, "reason": self.reason}
+
+
+def _expand(raw: str) -> str:
+    text = raw.lower().replace("\u2019", "'")
+    for k, v in CONTRACTIONS.items():
+        text = re.sub(rf"\b{re.escape(k)}\b", v, text)
+    return text
+
+
+def _spell(word: str, vocab: Vocabulary) -> str | None:
+    """The vocabulary word a near misspelling meant (None when none is close enough)."""
+    if len(word) < 3:
+        return None
+    for i in range(len(word) - 1):      # one swapped pair of letters ('lfet', 'rigth')
+        swapped = word[:i] + word[i + 1] + word[i] + word[i + 2:]
+        if swapped in vocab.index:
+            return swapped
+    words = [w for w in vocab.words[2:] if abs(len(w) - len(word)) <= 2]
+    cutoff = 0.75 if len(word) >= 5 else 0.8
+    hit = difflib.get_close_matches(word, words, n=2, cutoff=cutoff)
+    if not hit:
+        return None
+    # two equally close candidates of different meaning (e.g. 'lihgt' / 'right'): ambiguous
+    if len(hit) == 2 and difflib.SequenceMatcher(None, word, hit[0]).ratio() == \
+            difflib.SequenceMatcher(None, word, hit[1]).ratio():
+        return None
+    return hit[0]
+
+
+def _apply_correction(tokens: list[str]) -> tuple[list[str], str | None]:
+    """'turn left no right' -> 'turn right'; 'turn left sorry turn right at the bank' ->
+    'turn right at the bank'. Returns (tokens, None) or (tokens, reason)."""
+    text = " ".join(tokens)
+    for marker in CORRECTION_MARKERS:
+        m = re.search(rf"(?:^| )({re.escape(marker)})(?: |$)", text)
+        if not m:
+            continue
+        before, after = text[:m.start(1)].split(), text[m.end(1):].split()
+        if not before:
+            continue                     # "no, ..." at the start is not a correction of anything
+        dirs_after = [t for t in after if t in DIRECTIONS]
+        if not after or not dirs_after:
+            return tokens, "I heard a correction but not what it corrects to: which way should I go?"
+        if len(after) <= 2 and len(dirs_after) == 1:
+            idx = [i for i, t in enumerate(before) if t in DIRECTIONS]
+            if not idx:
+                return tokens, "I heard a correction but not what it corrects: which way should I go?"
+            before[idx[-1]] = dirs_after[0]
+            return before, None
+        return after, None
+    return tokens, None
+
+
+def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
+    """Read one instruction. Never raises: bad input is an Understanding with a reason."""
+    try:
+        if isinstance(raw, (bytes, bytearray, memoryview)):
+            raw = normalize(raw)            # decoding and control characters, with their reasons
+        text = normalize(_expand(raw).replace("-", " "))
+    except InstructionError as exc:
+        return Understanding(False, reason=str(exc))
+    tokens = text.split()
+    # manoeuvres the car cannot do
+    for pattern, name in IMPOSSIBLE.items():
+        n = len(pattern)
+        if any(tuple(tokens[i:i + n]) == pattern for i in range(len(tokens) - n + 1)):
+            return Understanding(False, reason=f"'{name}' is not something I can do: I can turn left or right or "
+                                               "go straight at a junction")
+    # near misspellings of vocabulary words (before fillers, so 'rigth' is not dropped)
+    corrected = {}
+    for i, t in enumerate(tokens):
+        if t not in vocab.index and t not in FILLERS and t not in NEGATIONS and \
+                not any(t == m for m in CORRECTION_MARKERS):
+            fix = _spell(t, vocab)
+            if fix:
+                corrected[t] = fix
+                tokens[i] = fix
+    if any(t in NEGATIONS for t in tokens) or "do not" in " ".join(tokens):
+        return Understanding(False, reason="I follow where to go, not where not to: tell me which way to turn")
+    tokens, why = _apply_correction(tokens)
+    if why:
+        return Understanding(False, reason=why)
+    tokens = [t for t in tokens if t not in FILLERS or (t in vocab.index and _grammar_use(t, tokens))]
+    sides = [t for t in tokens if t in ("left", "right")]
+    joined = " ".join(tokens)
+    if re.search(r"\b(left or right|right or left)\b", joined):
+        return Understanding(False, reason="was that left or right?")
+    # unknown landmarks: 'the <words>' with a word outside the vocabulary
+    for m in re.finditer(r"\bthe ((?:\w+ )*?\w+)(?= then\b| and\b| after\b| when\b| afterwards\b|$| turn\b| take\b"
+                         r"| make\b| keep\b| head\b| drive\b| hang\b| go\b| carry\b| continue\b)", joined):
+        phrase = m.group(1).split()
+        unknown = [w for w in phrase if w not in vocab.index]
+        if unknown:
+            from sdv_sim.town import TYPES
+            return Understanding(False, reason=f"I don't know the landmark '{' '.join(phrase)}' (the towns have "
+                                               f"{', '.join(TYPES)}, junctions and lights)")
+    unknown = [t for t in tokens if t not in vocab.index]
+    if unknown:
+        return Understanding(False, reason=f"I don't know the word{'s' if len(unknown) > 1 else ''} "
+                                           f"{', '.join(repr(u) for u in unknown)}")
+    decisions = _decisions(tokens)
+    if not decisions:
+        return Understanding(False, reason="I don't hear a direction in that: left, right or straight?")
+    if len(tokens) > 64:
+        return Understanding(False, reason=f"instruction has {len(tokens)} words; at most 64")
+    return Understanding(True, joined, decisions, corrected=corrected)
+
+
+GRAMMAR_USES = {"go": r"\bgo (left|right|straight|through)\b", "to": r"\bget to\b",
+                "you": r"\b(when|once) you\b|\byou (reach|see|get)\b", "and": r"\band then\b"}
+
+
+def _grammar_use(word: str, tokens: list[str]) -> bool:
+    """Whether a filler-looking vocabulary word is part of a grammar phrase here ('go
+    left', 'get to the', 'when you reach', 'and then')."""
+    pattern = GRAMMAR_USES.get(word)
+    return pattern is not None and re.search(pattern, " ".join(tokens)) is not None
+
+
+def _decisions(tokens: list[str]) -> list[str]:
+    """The directions asked for, in order. 'straight ahead' and 'carry on ahead' are one
+    decision; 'the second right' is RIGHT (which junction is the policy's business)."""
+    out, prev = [], None
+    for i, t in enumerate(tokens):
+        d = DIRECTIONS.get(t)
+        if d is None:
+            prev = None
+            continue
+        if t == "through" and (i == 0 or tokens[i - 1] != "go"):
+            continue
+        if d == "STRAIGHT" and prev == "STRAIGHT":
+            continue
+        out.append(d)
+        prev = d
+    return out

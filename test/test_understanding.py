@@ -1,0 +1,99 @@
+"""The understanding gate in front of the encoder: every instruction the grammar can
+generate is understood with its decisions in order, near misspellings and fillers are
+repaired, and each class of instruction it cannot follow gets its reason."""
+from __future__ import annotations
+
+import pytest
+
+from sdv_language.text_dataset import sample_instructions
+from sdv_language.tokenizer import Vocabulary
+from sdv_language.understanding import understand
+
+VOCAB = Vocabulary.from_grammar()
+
+
+@pytest.mark.parametrize("split", ["train", "heldout"])
+def test_every_generated_instruction_is_understood_with_its_decisions(split):
+    for ins in sample_instructions(1500, split, 7, two_step=0.3):
+        u = understand(ins.text, VOCAB)
+        assert u.understood, (ins.text, u.reason)
+        assert u.decisions == [c.name for c in ins.commands], ins.text
+
+
+@pytest.mark.parametrize("text, want, decisions", [
+    ("Please, turn rigth at the small grey gallery house!", "turn right at the small grey gallery house", ["RIGHT"]),
+    ("turn lfet at the next junction", "turn left at the next junction", ["LEFT"]),
+    ("um, take the second right", "take the second right", ["RIGHT"]),
+    ("Let's take a left when you see the big red house", "take a left when you see the big red house", ["LEFT"]),
+    ("turn left, no, right", "turn right", ["RIGHT"]),
+    ("turn left, sorry, turn right at the light", "turn right at the light", ["RIGHT"]),
+    ("hang a left by the traffic light, then go straight ahead",
+     "hang a left by the traffic light then go straight ahead", ["LEFT", "STRAIGHT"]),
+    ("TURN LEFT AT THE NEXT INTERSECTION", "turn left at the next intersection", ["LEFT"]),
+])
+def test_repaired_instructions(text, want, decisions):
+    u = understand(text, VOCAB)
+    assert u.understood and u.text == want and u.decisions == decisions, u
+
+
+@pytest.mark.parametrize("text, reason", [
+    ("don't turn left at the light", "not where not to"),
+    ("never take the second right", "not where not to"),
+    ("make a u-turn", "'u-turn' is not something I can do"),
+    ("turn around at the next junction", "'turning around' is not something I can do"),
+    ("turn left at the church", "I don't know the landmark 'church'"),
+    ("go left or right at the junction", "was that left or right?"),
+    ("turn left, no wait", "which way should I go?"),
+    ("the", "I don't hear a direction"),
+    ("at", "I don't hear a direction"),
+    ("qwerty asdf turn", "I don't know the words 'qwerty', 'asdf'"),
+    ("   ", "empty"),
+    (b"turn \xff left", "UTF-8"),
+])
+def test_not_understood_with_a_reason(text, reason):
+    u = understand(text, VOCAB)
+    assert not u.understood and reason in u.reason, u
+    assert u.status() == {"ok": False, "understood": False, "reason": u.reason}
+
+
+def test_the_encoder_node_keeps_the_previous_instruction_for_each_class(ros_context):
+    import json
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from conftest import spin_until
+    from sdv_language.encoder_node import InstructionEncoderNode
+    ctx, _ = ros_context
+    node = InstructionEncoderNode(context=ctx)
+    client = Node("operator", context=ctx)
+    pub = client.create_publisher(String, "instruction/text", QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    status: list[dict] = []
+    client.create_subscription(String, "instruction/status", lambda m: status.append(json.loads(m.data)),
+                               QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(client)
+    try:
+        spin_until(ex, lambda: pub.get_subscription_count() > 0, timeout=5.0)
+        pub.publish(String(data="turn left at the next junction, then take a right"))
+        assert spin_until(ex, lambda: len(status) >= 1, timeout=5.0)
+        assert status[0]["understood"] and status[0]["decisions"] == ["LEFT", "RIGHT"]
+        bad = {"don't turn right": "not where not to", "make a u-turn": "u-turn", "turn left at the church": "church",
+               "left or right": "left or right?", "hmm": "direction"}
+        for text in bad:
+            pub.publish(String(data=text))
+        assert spin_until(ex, lambda: len(status) >= 1 + len(bad), timeout=5.0)
+        for st, want in zip(status[1:], bad.values()):
+            assert not st["understood"] and want in st["reason"]
+            assert st["current"] == "turn left at the next junction then take a right"
+        pub.publish(String(data="turn rigth at the light"))
+        assert spin_until(ex, lambda: len(status) >= 2 + len(bad), timeout=5.0)
+        assert status[-1]["corrected"] == {"rigth": "right"} and node.current == "turn right at the light"
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        client.destroy_node()

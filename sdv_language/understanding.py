@@ -115,7 +115,10 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
     """Read one instruction. Never raises: bad input is an Understanding with a reason."""
     try:
         if isinstance(raw, (bytes, bytearray, memoryview)):
-            raw = normalize(raw)            # decoding and control characters, with their reasons
+            try:
+                raw = bytes(raw).decode("utf-8")
+            except UnicodeDecodeError:
+                normalize(raw)              # raises with the byte's position
         text = normalize(_expand(raw).replace("-", " "))
     except InstructionError as exc:
         return Understanding(False, reason=str(exc))

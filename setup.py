@@ -57,6 +57,7 @@ setup(
             "sdv-closed-loop = sdv_bench.closed_loop:main",
             "sdv-benchmark = sdv_bench.benchmark:main",
             "sdv-benchmark-compare = sdv_bench.compare:main",
+            "sdv-instruction-latency = sdv_bench.instruction_latency:main",
             "sdv-policy-bench = sdv_control.policy.bench:main",
             "sdv-saliency = sdv_control.policy.saliency:main",
         ],

@@ -97,3 +97,12 @@ def test_the_encoder_node_keeps_the_previous_instruction_for_each_class(ros_cont
         ex.shutdown()
         node.destroy_node()
         client.destroy_node()
+
+
+def test_a_new_instruction_acts_from_the_next_frame():
+    """Through the composed graph (sim, segmenter, encoder, shipped policy): after a new
+    instruction is published, at most the frame already in flight is answered with the old one."""
+    from conftest import reserved_domain
+    from sdv_bench.instruction_latency import measure
+    res = measure(trials=3, domain_id=reserved_domain(7))
+    assert res["frames_max"] <= 1, res

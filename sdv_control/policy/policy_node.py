@@ -79,6 +79,7 @@ class PolicyNode(Node):
                                      lambda m: self._part(m.header.stamp, "guide", m), RELIABLE)
         self.create_timer(0.05, self._expire)
         self.embedding: np.ndarray | None = None
+        self.instruction_seq = 0            # instructions received; each prediction names the one it used
         self.embedding_identity: str | None = None
         self._frames: dict[int, dict] = {}
         self._answered: deque[int] = deque(maxlen=50)   # stamps answered lately (re-offers)
@@ -98,6 +99,8 @@ class PolicyNode(Node):
         why = self.runner.set_instruction(msg.data)
         if why:
             self.get_logger().warn(f"instruction refused: {why}; the previous one stays in force")
+        else:
+            self.instruction_seq += 1
 
     def _on_embedding(self, msg: Float32MultiArray) -> None:
         if self.v1:
@@ -108,6 +111,7 @@ class PolicyNode(Node):
         if why:
             self._once(f"instruction embedding refused: {why}; braking until a usable one arrives")
         self.embedding, self.embedding_identity = emb, ident   # checked again per frame: the car brakes on it
+        self.instruction_seq += 1           # the newest instruction is in force from the next frame
 
     def _part(self, stamp, name: str, msg) -> None:
         if self.paused:
@@ -179,7 +183,7 @@ class PolicyNode(Node):
         values = kv(ok=int(out.ok), reason=out.reason, steer=f"{out.steer:.4f}", throttle=f"{out.throttle:.4f}",
                     brake=f"{out.brake:.4f}", light_present=f"{out.light_present:.3f}", light_state=out.light_state,
                     limit_present=f"{out.limit_present:.3f}", limit_kmh=out.limit_kmh, speed=f"{out.speed:.3f}",
-                    target_speed=f"{out.target_speed:.3f}")
+                    target_speed=f"{out.target_speed:.3f}", instruction_seq=self.instruction_seq)
         values += [KeyValue(key=f"p_{c}", value=f"{p:.3f}") for c, p in out.command_probs.items()]
         values += [KeyValue(key=f"p_light_{c}", value=f"{p:.3f}") for c, p in out.light_probs.items()]
         msg.status.append(DiagnosticStatus(name="low_level_command", message=out.command, values=values,

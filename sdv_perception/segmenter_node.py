@@ -36,6 +36,8 @@ class SegmenterNode(Node):
         self.declare_parameter("publish_color", False, P(description="also publish a colour overlay for viewing"))
         self.declare_parameter("frame_period_s", 0.1, P(description="expected spacing of input stamps (for drop counting)"))
         self.declare_parameter("threads", 1, P(description="torch threads for inference"))
+        self._check(self.get_parameter("threads").value, self.get_parameter("frame_period_s").value)
+        self.add_on_set_parameters_callback(self._on_set)
         torch.set_num_threads(self.get_parameter("threads").value)
         self.model, _ = load(self.get_parameter("checkpoint").value, inference=True)
         qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -46,6 +48,23 @@ class SegmenterNode(Node):
         self.processed = self.dropped = self.rejected = 0
         self._last_stamp: int | None = None
         self._warned_size = False
+
+    @staticmethod
+    def _check(threads, period) -> None:
+        if not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        if not isinstance(period, (int, float)) or not period > 0:
+            raise ValueError(f"frame_period_s must be a positive number, got {period!r}")
+
+    def _on_set(self, params):
+        from rcl_interfaces.msg import SetParametersResult
+        values = {p.name: p.value for p in params}
+        try:
+            self._check(values.get("threads", self.get_parameter("threads").value),
+                        values.get("frame_period_s", self.get_parameter("frame_period_s").value))
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
 
     def _on_image(self, msg: Image) -> None:
         try:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Callable
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
@@ -19,8 +20,9 @@ def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Excepti
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except fatal as exc:
-        print(f"{name}: {exc}")
+    except (*fatal, ParameterException) as exc:
+        # e.g. `-p town_seed:=abc`: rclpy's own exception, one line instead of a traceback
+        print(f"{name}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
         raise SystemExit(2)
     finally:
         if node is not None:

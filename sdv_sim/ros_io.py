@@ -46,16 +46,27 @@ def image_msg(arr: np.ndarray, encoding: str, stamp: Time, frame_id: str = CAMER
 
 
 def image_array(msg: Image) -> np.ndarray:
-    """Zero-copy view of an Image's pixels for the encodings sdv publishes."""
+    """A view of an Image's pixels for the encodings sdv publishes, or ValueError saying
+    what is wrong. Rows padded to `step` (valid in ROS, e.g. from aligned drivers) are
+    cropped; an empty image, a step shorter than a row or data of the wrong length is refused."""
     dtypes = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "mono8": (np.uint8, 1),
               "32FC1": (np.float32, 1)}
     if msg.encoding not in dtypes:
         raise ValueError(f"unsupported image encoding {msg.encoding!r}; expected one of {list(dtypes)}")
+    if msg.width == 0 or msg.height == 0:
+        raise ValueError(f"image is {msg.width}x{msg.height}: empty")
     dt, ch = dtypes[msg.encoding]
-    a = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, (bytes, memoryview)) else msg.data, dt)
-    expected = msg.height * msg.width * ch
-    if a.size != expected:
-        raise ValueError(f"image data has {a.size} values, {msg.width}x{msg.height}x{ch} needs {expected}")
+    row = msg.width * ch * np.dtype(dt).itemsize
+    step = msg.step or row
+    if step < row:
+        raise ValueError(f"image step {msg.step} is shorter than a row of {msg.width}x{ch} {msg.encoding} ({row} bytes)")
+    if msg.is_bigendian and np.dtype(dt).itemsize > 1:
+        raise ValueError("big-endian float images are not supported")
+    buf = msg.data if isinstance(msg.data, (bytes, memoryview)) else bytes(msg.data)
+    if len(buf) != msg.height * step:
+        raise ValueError(f"image data has {len(buf)} bytes, {msg.height} rows of step {step} need {msg.height * step}")
+    a = np.frombuffer(buf, np.uint8).reshape(msg.height, step)[:, :row]
+    a = a.view(dt) if step == row else np.ascontiguousarray(a).view(dt)
     return a.reshape(msg.height, msg.width, ch) if ch > 1 else a.reshape(msg.height, msg.width)
 
 
@@ -182,8 +193,8 @@ def control_msg(steer: float, throttle: float, brake: float, stamp: Time) -> Joy
 
 
 def parse_control(msg: Joy) -> tuple[float, float, float]:
-    if len(msg.axes) < 3:
-        raise ValueError(f"vehicle/control needs axes [steer, throttle, brake], got {len(msg.axes)} axes")
+    if len(msg.axes) != 3:
+        raise ValueError(f"vehicle/control needs exactly the axes [steer, throttle, brake], got {len(msg.axes)} axes")
     return float(msg.axes[0]), float(msg.axes[1]), float(msg.axes[2])
 
 

@@ -57,6 +57,12 @@ class TownSimNode(Node):
         self.declare_parameter("real_time_factor", 1.0, P(description="free mode: sim seconds per wall second"))
         self.declare_parameter("max_frames", 0, P(description="stop stepping after this many frames of an episode (0 = never)"))
         self.declare_parameter("sensor_qos", "sensor_data", P(description="camera/imu/gnss QoS: sensor_data (best effort) or reliable"))
+        # Values given at start (overrides, --ros-args -p) are checked like later changes.
+        first = self._check_params([self.get_parameter(n) for n in (
+            "town_family", "weather", "town_seed", "episode_seed", "npc_count", "max_frames", "lockstep_timeout_s",
+            "real_time_factor", "mode", "sensor_qos")])
+        if not first.successful:
+            raise ValueError(first.reason)
         self.add_on_set_parameters_callback(self._check_params)
 
         g = self.get_parameter
@@ -106,8 +112,16 @@ class TownSimNode(Node):
                 return SetParametersResult(successful=False, reason=f"unknown town family {p.value!r}; choose one of {', '.join(FAMILIES)}")
             if p.name == "weather" and p.value not in PRESETS:
                 return SetParametersResult(successful=False, reason=f"unknown weather {p.value!r}; choose one of {', '.join(PRESETS)}")
-            if p.name in ("town_seed", "episode_seed", "npc_count") and (not isinstance(p.value, int) or p.value < 0):
+            if p.name in ("town_seed", "episode_seed", "npc_count", "max_frames") and \
+                    (not isinstance(p.value, int) or p.value < 0):
                 return SetParametersResult(successful=False, reason=f"{p.name} must be a non-negative integer, got {p.value!r}")
+            if p.name in ("lockstep_timeout_s", "real_time_factor") and \
+                    (not isinstance(p.value, (int, float)) or not p.value > 0 or p.value != p.value):
+                return SetParametersResult(successful=False, reason=f"{p.name} must be a positive number, got {p.value!r}")
+            if p.name == "mode" and p.value not in ("lockstep", "free"):
+                return SetParametersResult(successful=False, reason=f"unknown mode {p.value!r}; choose lockstep or free")
+            if p.name == "sensor_qos" and p.value not in ("sensor_data", "reliable"):
+                return SetParametersResult(successful=False, reason=f"unknown sensor_qos {p.value!r}; choose sensor_data or reliable")
         return SetParametersResult(successful=True)
 
     def _episode_config(self) -> EpisodeConfig:
@@ -187,13 +201,16 @@ class TownSimNode(Node):
             self._bad_messages += 1
             self.get_logger().warn(f"ignored control: {exc}", throttle_duration_sec=2.0)
             return
-        self._control = control
         if self.get_parameter("mode").value != "lockstep":
+            self._control = control
             return
         if self._awaiting is not None and ros_io.stamp_ns(msg.header.stamp) == self._awaiting:
+            self._control = control
             self._answered = True
             self._advance()
         else:
+            # A control for another frame is counted and dropped: holding it would let a
+            # timeout apply an old command (a braked car pulled away on a stale throttle).
             self._stale += 1
 
     def _watchdog(self) -> None:

@@ -1,0 +1,120 @@
+"""Hardening (issue: every input surface): the shared image and control checks, stale
+controls in lockstep, and parameters validated at start and at runtime, each reproducing
+a failure that was seen before the fix."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter as P
+from sensor_msgs.msg import Image, Joy
+
+from sdv_sim import ros_io
+
+
+def image(w, h, enc="rgb8", step=None, data=None):
+    m = Image()
+    m.width, m.height, m.encoding = w, h, enc
+    ch = 3 if enc in ("rgb8", "bgr8") else 1
+    m.step = w * ch if step is None else step
+    m.data = bytes(m.step * h) if data is None else data
+    return m
+
+
+def test_image_checks_refuse_empty_short_and_wrong_length_and_accept_padded_rows():
+    for bad, why in ((image(0, 0), "empty"), (image(10, 0), "empty"), (image(0, 5), "empty"),
+                     (image(10, 4, step=20), "shorter than a row"), (image(10, 4, data=bytes(7)), "need 120"),
+                     (image(4, 4, enc="yuv422"), "unsupported")):
+        with pytest.raises(ValueError, match=why):
+            ros_io.image_array(bad)
+    rows = np.arange(4 * 32, dtype=np.uint8).reshape(4, 32)       # 10 px of rgb8 (30 bytes) + 2 bytes padding
+    a = ros_io.image_array(image(10, 4, step=32, data=rows.tobytes()))
+    assert a.shape == (4, 10, 3) and (a.reshape(4, 30) == rows[:, :30]).all()
+    depth = np.linspace(0, 50, 4 * 6, dtype=np.float32).reshape(4, 6)
+    padded = np.zeros((4, 8), np.float32)
+    padded[:, :6] = depth
+    d = ros_io.image_array(image(6, 4, enc="32FC1", step=32, data=padded.tobytes()))
+    assert (d == depth).all()
+
+
+def test_control_needs_exactly_three_axes():
+    j = Joy()
+    j.axes = [0.0] * 10
+    with pytest.raises(ValueError, match="exactly"):
+        ros_io.parse_control(j)
+    j.axes = [0.1, 0.5, 0.0]
+    assert ros_io.parse_control(j) == pytest.approx((0.1, 0.5, 0.0))
+
+
+def test_segmenter_survives_an_empty_image(ros_context):
+    from sdv_perception.segmenter_node import SegmenterNode
+    ctx, _ = ros_context
+    node = SegmenterNode(context=ctx)
+    try:
+        node._on_image(image(0, 0))
+        node._on_image(image(200, 0))
+        assert node.rejected == 2
+        node._on_image(image(200, 88))
+        assert node.processed == 1
+    finally:
+        node.destroy_node()
+
+
+def test_a_stale_control_is_counted_but_never_held(ros_context):
+    from sdv_sim.sim_node import TownSimNode
+    ctx, _ = ros_context
+    sim = TownSimNode(context=ctx, parameter_overrides=[P("camera_width", value=64), P("camera_height", value=32)])
+    try:
+        stale = ros_io.control_msg(0.0, 1.0, 0.0, ros_io.stamp_of(123.0))     # full throttle, wrong frame
+        sim._on_control(stale)
+        assert sim._stale == 1 and sim._control == (0.0, 0.0, 1.0)          # still braking
+        sim._answered = True
+        sim._published_wall -= 10.0
+        sim._watchdog()                                                    # timeout: holds the brake
+        assert sim.obs.speed < 0.05 and sim._control == (0.0, 0.0, 1.0)
+    finally:
+        sim.destroy_node()
+
+
+@pytest.mark.parametrize("name, value, why", [
+    ("mode", "bogus", "unknown mode"), ("sensor_qos", "anything", "unknown sensor_qos"),
+    ("lockstep_timeout_s", -1.0, "positive"), ("max_frames", -5, "non-negative"), ("real_time_factor", 0.0, "positive")])
+def test_sim_parameters_are_checked_at_start_and_at_runtime(ros_context, name, value, why):
+    from sdv_sim.sim_node import TownSimNode
+    ctx, _ = ros_context
+    with pytest.raises(ValueError, match=why):
+        TownSimNode(context=ctx, parameter_overrides=[P("camera_width", value=64), P("camera_height", value=32),
+                                                      P(name, value=value)])
+    sim = TownSimNode(context=ctx, parameter_overrides=[P("camera_width", value=64), P("camera_height", value=32)])
+    try:
+        res = sim.set_parameters([P(name, value=value)])[0]
+        assert not res.successful and why in res.reason
+    finally:
+        sim.destroy_node()
+
+
+@pytest.mark.parametrize("name, value", [("frame_period_s", 0.0), ("threads", 0)])
+def test_segmenter_parameters_are_checked(ros_context, name, value):
+    from sdv_perception.segmenter_node import SegmenterNode
+    ctx, _ = ros_context
+    with pytest.raises(ValueError, match=name):
+        SegmenterNode(context=ctx, parameter_overrides=[P(name, value=value)])
+    node = SegmenterNode(context=ctx)
+    try:
+        assert not node.set_parameters([P(name, value=value)])[0].successful
+    finally:
+        node.destroy_node()
+
+
+def test_a_wrongly_typed_parameter_is_one_line():
+    exe = os.path.join(os.path.dirname(sys.executable), "town_sim")
+    if not os.path.exists(exe):
+        pytest.skip("package not pip-installed in this environment")
+    from conftest import reserved_domain
+    env = dict(os.environ, ROS_DOMAIN_ID=str(reserved_domain(8)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    r = subprocess.run([exe, "--ros-args", "-p", "town_seed:=abc"], capture_output=True, text=True, timeout=60, env=env)
+    out = (r.stdout + r.stderr).strip().splitlines()
+    assert r.returncode == 2 and len(out) == 1 and "town_seed" in out[0], out

@@ -27,9 +27,16 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     bag = Path(a.bag)
     from rosbags.highlevel import AnyReader
+
+    from sdv_data.bag_io import BagIntegrityError, verify_bag
     try:
+        # A damaged bag is refused whole rather than replayed in part.
+        verify_bag(bag)
         reader = AnyReader([bag])
         reader.open()
+    except BagIntegrityError as exc:
+        print(f"sdv-replay: {bag}: {exc}", file=sys.stderr)
+        return 2
     except Exception as exc:  # noqa: BLE001
         print(f"sdv-replay: cannot open {bag}: {exc}", file=sys.stderr)
         return 2

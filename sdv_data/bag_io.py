@@ -152,3 +152,59 @@ class EpisodeBagWriter:
 
 def bag_size(path: Path) -> int:
     return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
+
+
+class BagIntegrityError(Exception):
+    """A bag whose contents disagree with what its episode.json says was recorded."""
+
+
+def verify_counts(bag: Path, counts: dict[str, int]) -> None:
+    """Refuse a bag whose per-topic message counts differ from `message_counts` of its
+    episode.json. The writer's MCAP chunks carry no CRC, and the reader skips a damaged
+    stretch and reads on, so a bag with garbage in the middle would otherwise load as a
+    shorter episode; the recorder's own counts are the check."""
+    import json
+    meta_path = Path(bag) / EPISODE_FILE
+    try:
+        want = json.loads(meta_path.read_text()).get("message_counts")
+    except (OSError, ValueError):
+        return                    # the callers report a missing or unreadable episode.json themselves
+    if not want:
+        return
+    diff = {t: (counts.get(t, 0), n) for t, n in want.items() if counts.get(t, 0) != n}
+    if diff:
+        t, (got, n) = next(iter(diff.items()))
+        raise BagIntegrityError(f"damaged: {t} has {got} messages, episode.json recorded {n}"
+                                + (f" ({len(diff) - 1} more topics differ)" if len(diff) > 1 else ""))
+
+
+def count_messages(bag: Path) -> dict[str, int]:
+    """Messages per topic, read through the whole bag (raw, nothing deserialised)."""
+    from rosbags.highlevel import AnyReader
+    counts: dict[str, int] = {}
+    with AnyReader([Path(bag)]) as reader:
+        for conn, _, _ in reader.messages():
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+    return counts
+
+
+def verify_bag(bag: Path) -> int:
+    """Read a whole bag the way a consumer would (every message deserialised, every
+    compressed image decoded) and check the counts against episode.json; the number of
+    messages, or BagIntegrityError naming the first problem. For tools that publish a bag
+    (sdv-replay) and must not publish part of a damaged one."""
+    from rosbags.highlevel import AnyReader
+    counts: dict[str, int] = {}
+    try:
+        with AnyReader([Path(bag)]) as reader:
+            for conn, t, raw in reader.messages():
+                msg = reader.deserialize(raw, conn.msgtype)
+                if conn.topic.endswith("/compressed"):
+                    decompress_image(msg)
+                counts[conn.topic] = counts.get(conn.topic, 0) + 1
+    except BagIntegrityError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - rosbags, CDR and image decoding raise many kinds
+        raise BagIntegrityError(f"damaged: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+    verify_counts(bag, counts)
+    return sum(counts.values())

@@ -24,7 +24,7 @@ from torch.utils.data import Dataset
 
 from sdv_sim.splits import split_of
 
-from .bag_io import EPISODE_FILE, decompress_image
+from .bag_io import EPISODE_FILE, BagIntegrityError, decompress_image, verify_counts
 
 log = logging.getLogger("sdv.dataset")
 CACHE_VERSION = 2
@@ -83,11 +83,13 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
         raise BagError("no episode.json (not a complete sdv episode bag)")
     meta = json.loads(meta_path.read_text())
     frames: dict[int, dict] = {}
+    counts: dict[str, int] = {}
     instruction = meta.get("instruction", {}).get("text", "")
     try:
         with AnyReader([bag]) as reader:
             for conn, t, raw in reader.messages():
                 topic = conn.topic
+                counts[topic] = counts.get(topic, 0) + 1
                 if topic == "instruction/text":
                     instruction = reader.deserialize(raw, conn.msgtype).data
                     continue
@@ -110,6 +112,10 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
                     f["cmd"] = _kv(msg.status[0])
     except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds on damaged files
         raise BagError(f"{type(exc).__name__}: {exc}") from None
+    try:
+        verify_counts(bag, counts)
+    except BagIntegrityError as exc:
+        raise BagError(str(exc)) from None
     need = ("rgb", "depth", "semantic", "speed", "gt", "cmd")
     stamps = sorted(s for s, f in frames.items() if all(k in f for k in need))
     if not stamps:

@@ -118,3 +118,27 @@ def test_a_wrongly_typed_parameter_is_one_line():
     r = subprocess.run([exe, "--ros-args", "-p", "town_seed:=abc"], capture_output=True, text=True, timeout=60, env=env)
     out = (r.stdout + r.stderr).strip().splitlines()
     assert r.returncode == 2 and len(out) == 1 and "town_seed" in out[0], out
+
+
+@pytest.mark.parametrize("damage", ["insert", "overwrite"])
+def test_a_bag_with_garbage_in_the_middle_is_skipped_whole_and_not_replayed(tmp_path, damage):
+    import shutil
+    from pathlib import Path
+
+    from sdv_data.dataset import BagDataset
+    root = Path(__file__).resolve().parent.parent / "bags" / "sample"
+    src = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))[0]
+    bag = tmp_path / "bags" / src.name
+    shutil.copytree(src, bag)
+    mcap = next(bag.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    mid = len(data) // 2
+    junk = np.random.default_rng(0).integers(0, 256, 4096, dtype=np.uint8).tobytes()
+    data = data[:mid] + junk + data[mid:] if damage == "insert" else data[:mid] + junk + data[mid + 4096:]
+    mcap.write_bytes(bytes(data))
+    ds = BagDataset(tmp_path / "bags")
+    assert len(ds.episodes) == 0 and len(ds.skipped) == 1, (len(ds), ds.skipped)
+    exe = os.path.join(os.path.dirname(sys.executable), "sdv-replay")
+    if os.path.exists(exe):
+        r = subprocess.run([exe, str(bag), "--fast"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and str(bag) in r.stderr, r.stderr

@@ -72,7 +72,7 @@ def save(path: str, encoder: InstructionEncoder, vocab: Vocabulary, extra: dict 
 
 def load(path: str, map_location: str = "cpu") -> tuple[InstructionEncoder, Vocabulary, dict]:
     try:
-        ck = torch.load(path, map_location=map_location, weights_only=False)
+        ck = torch.load(path, map_location=map_location, weights_only=True)   # a crafted file cannot run code
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds on bad files
         raise EncoderCheckpointError(f"cannot read encoder checkpoint {path}: {exc}") from None
     if not isinstance(ck, dict) or ck.get("format") != "sdv-instruction-encoder/1":

@@ -21,7 +21,7 @@ def save(path: str, model: UNet, extra: dict | None = None, class_names: tuple[s
 def load(path: str, class_names: tuple[str, ...] = CLASS_NAMES, inference: bool = False) -> tuple[UNet, dict]:
     """The model (fused for CPU inference when `inference`) and the checkpoint's extra dict."""
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
+        ck = torch.load(path, map_location="cpu", weights_only=True)   # a crafted file cannot run code
     except Exception as exc:  # noqa: BLE001
         raise CheckpointError(f"cannot read segmenter checkpoint {path}: {exc}") from None
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:

@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(a.seed)
     g = torch.Generator().manual_seed(a.seed)
     if a.resume and os.path.exists(last):
-        st = torch.load(last, map_location="cpu", weights_only=False)
+        st = torch.load(last, map_location="cpu", weights_only=True)
         model.load_state_dict(st["state_dict"])
         opt.load_state_dict(st["extra"]["optimizer"])
         sched.load_state_dict(st["extra"]["scheduler"])

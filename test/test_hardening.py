@@ -142,3 +142,27 @@ def test_a_bag_with_garbage_in_the_middle_is_skipped_whole_and_not_replayed(tmp_
     if os.path.exists(exe):
         r = subprocess.run([exe, str(bag), "--fast"], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and str(bag) in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("loader", ["encoder", "segmenter", "modelv1", "modelv1_nlp"])
+def test_no_checkpoint_loader_runs_a_pickled_payload(tmp_path, loader):
+    import torch
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {tmp_path / 'pwned'}",))
+    path = tmp_path / "evil.pt"
+    fmt = {"encoder": "sdv-instruction-encoder/1", "segmenter": "sdv-segmenter/1", "modelv1": "sdv-modelv1/1",
+           "modelv1_nlp": "sdv-modelv1-nlp/1"}[loader]
+    torch.save({"format": fmt, "x": Payload()}, path)
+    if loader == "encoder":
+        from sdv_language.encoder import load
+    elif loader == "segmenter":
+        from sdv_perception.checkpoint import load
+    elif loader == "modelv1":
+        from sdv_control.policy.modelv1 import load
+    else:
+        from sdv_control.policy.modelv1_nlp import load_nlp as load
+    with pytest.raises(ValueError):
+        load(str(path))
+    assert not (tmp_path / "pwned").exists()

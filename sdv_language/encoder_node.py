@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import struct
+import time
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
@@ -22,7 +23,7 @@ from .understanding import understand
 from sdv_sim.node_main import run_node
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-TEXT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TEXT_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def string_from_cdr(raw: bytes) -> bytes:
@@ -67,17 +68,34 @@ class InstructionEncoderNode(Node):
         self.pub_text = self.create_publisher(String, "instruction/normalized", LATCHED)
         self.pub_status = self.create_publisher(String, "instruction/status", QoSProfile(
             depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.declare_parameter("max_rate_hz", 10.0, ParameterDescriptor(
+            description="instructions accepted per second; more are answered 'too many' and not put in force"))
+        self.declare_parameter("max_bytes", 1000, ParameterDescriptor(description="longest instruction accepted"))
         self.create_subscription(String, "instruction/text", self._on_text, TEXT_QOS, raw=True)
+        self._recent: list[float] = []
         self.current: str | None = None
+        self.dropped = 0
         self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, identity {self.identity}, {path})")
 
-    def _refuse(self, reason: str) -> None:
+    def _refuse(self, reason: str, throttle: bool = False) -> None:
         keep = f"; keeping {self.current!r}" if self.current else ""
-        self.get_logger().warn(f"instruction not put in force: {reason}{keep}")
+        self.get_logger().warn(f"instruction not put in force: {reason}{keep}",
+                               throttle_duration_sec=5.0 if throttle else 0.0)
         self.pub_status.publish(String(data=json.dumps({"ok": False, "understood": False, "reason": reason,
                                                         "current": self.current})))
 
     def _on_text(self, raw: bytes) -> None:
+        now = time.monotonic()
+        self._recent = [t for t in self._recent if now - t < 1.0]
+        rate = self.get_parameter("max_rate_hz").value
+        if len(self._recent) >= rate:
+            self.dropped += 1
+            self._refuse(f"too many instructions: at most {rate:g} per second are taken", throttle=True)
+            return
+        self._recent.append(now)
+        if len(raw) > self.get_parameter("max_bytes").value + 8:
+            self._refuse(f"instruction of {len(raw) - 8} bytes; at most {self.get_parameter('max_bytes').value}")
+            return
         try:
             payload = string_from_cdr(bytes(raw))
         except InstructionError as exc:

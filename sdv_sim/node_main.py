@@ -3,6 +3,7 @@ node, spin; Ctrl-C and external shutdown leave quietly; a start-up error of a kn
 kind (bad parameter, bad checkpoint) exits 2 with one line."""
 from __future__ import annotations
 
+import os
 from typing import Callable
 
 import rclpy
@@ -13,6 +14,9 @@ from rclpy.node import Node
 
 def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Exception], ...] = (ValueError,),
              args=None) -> None:
+    # Localhost discovery unless the user chose otherwise: a node started directly (ros2
+    # run, a launch file) must not join every participant on the subnet by default.
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     rclpy.init(args=args)
     node = None
     try:

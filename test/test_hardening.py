@@ -166,3 +166,45 @@ def test_no_checkpoint_loader_runs_a_pickled_payload(tmp_path, loader):
     with pytest.raises(ValueError):
         load(str(path))
     assert not (tmp_path / "pwned").exists()
+
+
+def test_an_instruction_flood_is_answered_and_changes_nothing(ros_context):
+    import json
+    import time
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from conftest import spin_until
+    from sdv_language.encoder_node import InstructionEncoderNode
+    ctx, _ = ros_context
+    node = InstructionEncoderNode(context=ctx)
+    client = Node("flooder", context=ctx)
+    pub = client.create_publisher(String, "instruction/text", QoSProfile(
+        depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    status: list[dict] = []
+    client.create_subscription(String, "instruction/status", lambda m: status.append(json.loads(m.data)),
+                               QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(client)
+    try:
+        spin_until(ex, lambda: pub.get_subscription_count() > 0, timeout=5.0)
+        pub.publish(String(data="turn left at the next junction"))
+        assert spin_until(ex, lambda: len(status) >= 1, timeout=5.0)
+        for i in range(60):
+            pub.publish(String(data="turn right at the light"))
+        assert spin_until(ex, lambda: len(status) >= 61, timeout=10.0), len(status)
+        many = [s for s in status[1:] if not s["ok"] and "too many" in s["reason"]]
+        assert len(many) >= 45 and node.dropped == len(many)            # every one answered
+        pub.publish(String(data="x" * 5000))
+        assert spin_until(ex, lambda: len(status) >= 62, timeout=5.0)
+        time.sleep(1.1)
+        pub.publish(String(data="drive straight at the light"))
+        assert spin_until(ex, lambda: node.current == "drive straight at the light", timeout=5.0)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        client.destroy_node()

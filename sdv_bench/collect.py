@@ -267,6 +267,10 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_sim.town_generator import FAMILIES
     from sdv_sim.weather import PRESETS, TRAIN_WEATHERS
     try:
+        if not a.disk_budget_gb > 0:
+            raise ValueError(f"--disk-budget-gb must be positive, got {a.disk_budget_gb}")
+        if a.workers < 1:
+            raise ValueError(f"--workers must be at least 1, got {a.workers}")
         for f in a.families:
             if f not in FAMILIES:
                 raise ValueError(f"unknown town family {f!r}; choose one of {', '.join(FAMILIES)}")
@@ -288,6 +292,9 @@ def main(argv: list[str] | None = None) -> int:
           f"with {a.workers} worker(s) into {out}")
     if not todo:
         return 0
+    if bag_size(out) > a.disk_budget_gb * 1e9:
+        print(json.dumps({"episodes_ok": 0, "stopped": f"disk budget of {a.disk_budget_gb} GB reached before starting"}))
+        return 0
     from tqdm import tqdm
     ctx = mp.get_context("spawn")
     tasks, results = ctx.Queue(), ctx.Queue()
@@ -307,14 +314,22 @@ def main(argv: list[str] | None = None) -> int:
     bar = tqdm(total=len(todo), unit="ep", desc="collect")
     finished = 0
     stop_reason = None
+    last_size_check = time.monotonic()
     try:
-        while finished < len(todo):
+        while finished < len(todo) and not stop_reason:
             try:
                 r = results.get(timeout=1.0)
             except queue.Empty:
                 if not any(p.is_alive() for p in procs):
                     stop_reason = "all workers exited"
                     break
+                # The budget holds during an episode too: a long one is stopped (its
+                # half-written bag is redone on resume) rather than overrunning the disk.
+                if time.monotonic() - last_size_check > 5.0:
+                    last_size_check = time.monotonic()
+                    if bag_size(out) > budget:
+                        stop_reason = f"disk budget of {a.disk_budget_gb} GB reached"
+                        break
                 continue
             finished += 1
             frames += r["frames"]

@@ -208,3 +208,16 @@ def test_an_instruction_flood_is_answered_and_changes_nothing(ros_context):
         ex.shutdown()
         node.destroy_node()
         client.destroy_node()
+
+
+def test_collect_refuses_a_non_positive_budget_and_stops_at_the_budget(tmp_path, capsys):
+    from sdv_bench.collect import main
+    assert main(["--out", str(tmp_path / "c"), "--disk-budget-gb", "-1"]) == 2
+    assert "positive" in capsys.readouterr().err
+    assert main(["--out", str(tmp_path / "c"), "--workers", "0"]) == 2
+    full = tmp_path / "full"
+    full.mkdir()
+    (full / "blob.bin").write_bytes(b"\0" * 2_000_000)   # already over a 1 MB budget: nothing is started
+    assert main(["--out", str(full), "--families", "dense", "--town-seeds", "0", "--episodes-per-family", "1",
+                 "--disk-budget-gb", "0.001", "--width", "64", "--height", "32"]) == 0
+    assert not [p for p in full.iterdir() if p.is_dir()]

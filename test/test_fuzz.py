@@ -1,0 +1,80 @@
+"""Property-based fuzzing of the input surfaces (hypothesis): whatever arrives, the check
+answers with a result or a ValueError naming the problem, never another exception, and
+a good input comes out unchanged. The default suite runs a bounded number of examples;
+`SDV_FUZZ_EXAMPLES=5000 ./run.sh test -m fuzz` runs long."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from sensor_msgs.msg import Image, Joy
+
+from sdv_language.tokenizer import Vocabulary
+from sdv_language.understanding import understand
+from sdv_sim import ros_io
+
+pytestmark = pytest.mark.fuzz      # in the default suite (bounded); `-m fuzz` selects them alone
+N = int(os.environ.get("SDV_FUZZ_EXAMPLES", "150"))
+FUZZ = settings(max_examples=N, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+VOCAB = Vocabulary.from_grammar()
+ENCODINGS = st.sampled_from(["rgb8", "bgr8", "mono8", "32FC1", "16UC1", "", "yuv422", "rgb8\x00"])
+
+
+@FUZZ
+@given(w=st.integers(0, 70), h=st.integers(0, 40), enc=ENCODINGS, step=st.integers(0, 400),
+       extra=st.integers(-50, 50), big=st.booleans())
+def test_any_image_is_read_or_refused_with_a_reason(w, h, enc, step, extra, big):
+    m = Image()
+    m.width, m.height, m.encoding, m.step, m.is_bigendian = w, h, enc, step, int(big)
+    m.data = bytes(max(0, h * step + extra))
+    try:
+        a = ros_io.image_array(m)
+    except ValueError:
+        return
+    assert a.shape[:2] == (h, w)
+
+
+@FUZZ
+@given(h=st.integers(1, 30), w=st.integers(1, 30), pad=st.integers(0, 16), enc=st.sampled_from(["rgb8", "mono8", "32FC1"]))
+def test_a_good_image_comes_out_unchanged_with_or_without_padding(h, w, pad, enc):
+    ch, dt = {"rgb8": (3, np.uint8), "mono8": (1, np.uint8), "32FC1": (1, np.float32)}[enc]
+    rng = np.random.default_rng(h * 100 + w)
+    img = (rng.random((h, w, ch)) * 200).astype(dt)
+    row = img[0].nbytes
+    padded = np.zeros((h, row + pad * np.dtype(dt).itemsize), np.uint8)
+    padded[:, :row] = img.reshape(h, -1).view(np.uint8)
+    m = Image()
+    m.width, m.height, m.encoding, m.step = w, h, enc, padded.shape[1]
+    m.data = padded.tobytes()
+    out = ros_io.image_array(m)
+    assert (out.reshape(h, w, ch) == img).all()
+
+
+@FUZZ
+@given(axes=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), max_size=12))
+def test_any_control_is_parsed_or_refused(axes):
+    j = Joy()
+    j.axes = axes
+    try:
+        c = ros_io.parse_control(j)
+    except ValueError:
+        assert len(axes) != 3
+        return
+    assert len(axes) == 3 and len(c) == 3
+
+
+@FUZZ
+@given(text=st.one_of(st.text(max_size=200), st.binary(max_size=200),
+                      st.lists(st.sampled_from(VOCAB.words[2:] + ["please", "don't", "no", ",", "u-turn", "church",
+                                                                  "rigth", "lfet", "!", "\x00", "\u200b"]),
+                               max_size=20).map(" ".join)))
+def test_understanding_never_raises_and_an_understood_text_is_in_the_vocabulary(text):
+    u = understand(text, VOCAB)
+    if u.understood:
+        assert u.decisions and all(w in VOCAB.index for w in u.text.split())
+        assert understand(u.text, VOCAB).decisions == u.decisions          # stable on its own output
+    else:
+        assert u.reason

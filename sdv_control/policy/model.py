@@ -59,6 +59,10 @@ class PolicyConfig:
     dropout: float = 0.3
     seg_source: str = "gt"                 # what the segmentation channel was trained on: gt | pred
     target_horizon: int = 10               # frames ahead whose speed the target-speed head predicts
+    # cil: the target speed from one head over vision + the command (all frames train it),
+    # not per branch: per-branch heads see a junction branch standing still at lights
+    # about half the time and learn to stop at every junction (measured: cil v1 stalled)
+    shared_target_speed: bool = True
 
     def __post_init__(self):
         if self.conditioning not in CONDITIONINGS:
@@ -90,6 +94,7 @@ class PolicyConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "PolicyConfig":
         d = dict(d)
+        d.setdefault("shared_target_speed", False)     # checkpoints from before the field: per-branch
         d["layers"], d["widths"] = tuple(d["layers"]), tuple(d["widths"])
         return cls(**d)
 
@@ -183,9 +188,13 @@ class ModelV2(nn.Module):
                                       nn.ReLU(inplace=True))
         else:
             e = 0
+        self.command_embed = None
         if cfg.conditioning == "command":
-            # (steer, throttle, brake, target speed) per command, as Codevilla's branches
-            self.branches = nn.ModuleList(mlp(v + m, 256, 4, d) for _ in COMMAND_CLASSES)
+            # (steer, throttle, brake[, target speed]) per command, as Codevilla's branches
+            shared = cfg.shared_target_speed
+            self.branches = nn.ModuleList(mlp(v + m, 256, 3 if shared else 4, d) for _ in COMMAND_CLASSES)
+            if shared:
+                self.command_embed = nn.Embedding(len(COMMAND_CLASSES), 32)
         else:
             self.control = mlp(v + e + m, 256, 3, d)
         self.command = mlp(v + e, 128, len(COMMAND_CLASSES), d)
@@ -194,6 +203,8 @@ class ModelV2(nn.Module):
         self.speed = mlp(v, 128, 1, d)
         if self.branches is None:
             self.target_speed = mlp(v + e, 128, 1, d)
+        elif self.command_embed is not None:
+            self.target_speed = mlp(v + 32, 128, 1, d)
 
     def forward(self, image: torch.Tensor, speed: torch.Tensor, condition: torch.Tensor | None) -> dict[str, torch.Tensor]:
         """image (B, 4, H, W) as `features.image_tensor` makes it, speed (B,) m/s, and the
@@ -212,9 +223,10 @@ class ModelV2(nn.Module):
             parts.append(self.goal(condition))
         vn = torch.cat(parts, 1)
         if self.branches is not None:
-            out = torch.stack([b(torch.cat([v, m], 1)) for b in self.branches], 1)   # (B, commands, 4)
+            out = torch.stack([b(torch.cat([v, m], 1)) for b in self.branches], 1)   # (B, commands, 3|4)
             c = out[torch.arange(len(v)), condition.long()]
-            target = c[:, 3]
+            target = (self.target_speed(torch.cat([v, self.command_embed(condition.long())], 1))[:, 0]
+                      if self.command_embed is not None else c[:, 3])
         else:
             c = self.control(torch.cat([vn, m], 1))
             target = self.target_speed(vn)[:, 0]

@@ -17,6 +17,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
         ("share/" + package_name + "/checkpoints", glob("sdv_language/checkpoints/*.pt")
          + glob("sdv_perception/checkpoints/*.pt")
          + glob("sdv_control/policy/checkpoints/*.pt")),
@@ -58,6 +59,7 @@ setup(
             "sdv-benchmark = sdv_bench.benchmark:main",
             "sdv-benchmark-compare = sdv_bench.compare:main",
             "sdv-instruction-latency = sdv_bench.instruction_latency:main",
+            "sdv-graph = sdv_bench.graph:main",
             "sdv-policy-bench = sdv_control.policy.bench:main",
             "sdv-saliency = sdv_control.policy.saliency:main",
         ],

@@ -18,7 +18,7 @@ NODES = ["town_sim", "expert", "instruction_encoder", "recorder", "segmenter"]
 def test_colcon_build_installs_nodes_for_ros2_run(tmp_path):
     ws = tmp_path / "ws"
     (ws / "src" / "sdv").mkdir(parents=True)
-    for name in ("package.xml", "setup.py", "setup.cfg", "resource", "config",
+    for name in ("package.xml", "setup.py", "setup.cfg", "resource", "config", "launch",
                  "sdv_sim", "sdv_perception", "sdv_language", "sdv_control", "sdv_bench"):
         src = os.path.join(ROOT, name)
         if os.path.isdir(src):
@@ -34,6 +34,9 @@ def test_colcon_build_installs_nodes_for_ros2_run(tmp_path):
         assert (lib / node).is_file() and os.access(lib / node, os.X_OK), node
     assert (ws / "install" / "sdv" / "share" / "ament_index" / "resource_index" / "packages" / "sdv").exists()
     assert (ws / "install" / "sdv" / "share" / "sdv" / "package.xml").exists()
+    # the launch file and the params file it shares with sdv-graph are installed
+    assert (ws / "install" / "sdv" / "share" / "sdv" / "launch" / "sdv.launch.py").is_file()
+    assert (ws / "install" / "sdv" / "share" / "sdv" / "config" / "sdv.yaml").is_file()
     # The installed CLI runs from the workspace and rejects a bad family in one line.
     r = subprocess.run(["sh", "-c", f". {ws}/install/setup.sh && {lib}/sdv-town-map --family nowhere --frames 0"],
                        capture_output=True, text=True, timeout=120)

@@ -1,0 +1,36 @@
+# Parameters of the sdv graph, in the ROS 2 params-file format. Read by `sdv-graph`
+# (each node gets `--ros-args --params-file` this file) and by launch/sdv.launch.py, so
+# both start the same graph. Command-line choices (sdv-graph --family ...) override it.
+town_sim:
+  ros__parameters:
+    town_family: dense
+    town_seed: 1100
+    episode_seed: 3
+    weather: clear_noon
+    npc_count: 4
+    camera_width: 200
+    camera_height: 88
+    mode: lockstep
+    lockstep_timeout_s: 1.0
+    max_frames: 0
+segmenter:
+  ros__parameters:
+    input_width: 200
+    input_height: 88
+    threads: 1
+instruction_encoder:
+  ros__parameters:
+    understand: true
+    max_rate_hz: 10.0
+policy:
+  ros__parameters:
+    longitudinal: target_speed
+    threads: 1
+    input_timeout_s: 1.0
+expert:
+  ros__parameters:
+    behaviour: normal
+    decisions: 1
+benchmark:
+  ros__parameters:
+    status_every: 10

@@ -1,0 +1,165 @@
+"""sdv-graph: the graph as separate processes, in one command.
+
+Starts town_sim, instruction_encoder, the agent (`policy` with the segmenter, or the
+`expert`) and optionally `benchmark`, each its own process on one ROS domain, every one
+reading config/sdv.yaml (the file launch/sdv.launch.py reads too) with the command
+line's choices on top. It prints the topic graph once the nodes are up, forwards every
+node's log lines prefixed with its name, sends `--instruction` when the graph is ready,
+and on Ctrl-C (or after `--duration`) stops them all, each with SIGINT, and exits 0.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+NODES = {"expert": ("town_sim", "instruction_encoder", "expert"),
+         "policy": ("town_sim", "segmenter", "instruction_encoder", "policy")}
+
+
+def config_path() -> str:
+    """config/sdv.yaml of the source tree, else the installed share/sdv/config/sdv.yaml."""
+    here = Path(__file__).resolve().parents[1] / "config" / "sdv.yaml"
+    if here.exists():
+        return str(here)
+    return str(Path(sys.prefix) / "share" / "sdv" / "config" / "sdv.yaml")
+
+
+def node_command(exe_dir: str, name: str, config: str, overrides: dict[str, object]) -> list[str]:
+    cmd = [os.path.join(exe_dir, name), "--ros-args", "--params-file", config]
+    for k, v in overrides.items():
+        cmd += ["-p", f"{k}:={str(v).lower() if isinstance(v, bool) else v}"]
+    return cmd
+
+
+def topic_graph(domain: int, expect: tuple[str, ...], timeout: float = 20.0) -> str:
+    """Each topic with its type, publishers and subscribers, once every expected node
+    (and its endpoints) has been discovered."""
+    import rclpy
+    from rclpy.context import Context
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("sdv_graph_probe", context=ctx)
+    try:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not set(expect) <= set(node.get_node_names()):
+            time.sleep(0.2)
+        time.sleep(1.0)                # endpoints are announced after the participant
+        topics = [t for t in node.get_topic_names_and_types() if not t[0].startswith(("/rosout", "/parameter_events"))]
+        lines = []
+        for name, types in sorted(topics):
+            pubs = sorted({i.node_name for i in node.get_publishers_info_by_topic(name)} - {"sdv_graph_probe"})
+            subs = sorted({i.node_name for i in node.get_subscriptions_info_by_topic(name)} - {"sdv_graph_probe"})
+            lines.append(f"  {name} [{types[0]}]  {', '.join(pubs) or '-'} -> {', '.join(subs) or '-'}")
+        return "\n".join(lines)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def send_instruction(domain: int, text: str, wait_s: float = 10.0) -> bool:
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("sdv_graph_operator", context=ctx)
+    try:
+        pub = node.create_publisher(String, "instruction/text", QoSProfile(
+            depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        end = time.monotonic() + wait_s
+        while pub.get_subscription_count() == 0 and time.monotonic() < end:
+            time.sleep(0.1)
+        pub.publish(String(data=text))
+        time.sleep(0.5)               # let the reliable sample go out before the node goes
+        return pub.get_subscription_count() > 0
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sdv-graph", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--agent", default="policy", choices=tuple(NODES))
+    ap.add_argument("--family", help="town family (default: config)")
+    ap.add_argument("--town-seed", type=int)
+    ap.add_argument("--episode-seed", type=int)
+    ap.add_argument("--weather")
+    ap.add_argument("--npcs", type=int)
+    ap.add_argument("--checkpoint", help="policy checkpoint (default: the shipped one)")
+    ap.add_argument("--benchmark", action="store_true", help="also start the benchmark node")
+    ap.add_argument("--instruction", help="publish this instruction once the graph is up")
+    ap.add_argument("--config", default=None, help="params file (default: config/sdv.yaml)")
+    ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
+    ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
+    a = ap.parse_args(argv)
+    config = a.config or config_path()
+    if not os.path.isfile(config):
+        print(f"sdv-graph: params file {config} does not exist", file=sys.stderr)
+        return 2
+    exe_dir = os.path.dirname(sys.executable)
+    sim = {k: v for k, v in (("town_family", a.family), ("town_seed", a.town_seed), ("episode_seed", a.episode_seed),
+                             ("weather", a.weather), ("npc_count", a.npcs)) if v is not None}
+    overrides = {"town_sim": sim, "policy": {"checkpoint": a.checkpoint} if a.checkpoint else {}}
+    names = NODES[a.agent] + (("benchmark",) if a.benchmark else ())
+    env = dict(os.environ, ROS_DOMAIN_ID=str(a.domain), PYTHONUNBUFFERED="1")
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    procs: dict[str, subprocess.Popen] = {}
+    lock = threading.Lock()
+
+    def forward(name: str, stream) -> None:
+        for line in iter(stream.readline, ""):
+            with lock:
+                print(f"[{name}] {line.rstrip()}", flush=True)
+
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    code = 0
+    try:
+        for name in names:
+            cmd = node_command(exe_dir, name, config, overrides.get(name, {}))
+            p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                 start_new_session=True)        # our Ctrl-C reaches them through us, once
+            procs[name] = p
+            threading.Thread(target=forward, args=(name, p.stdout), daemon=True).start()
+        print(f"sdv-graph: {', '.join(names)} on ROS domain {a.domain} ({config})", flush=True)
+        graph = topic_graph(a.domain, names)
+        with lock:
+            print("topic graph (publishers -> subscribers):\n" + graph, flush=True)
+        if a.instruction:
+            send_instruction(a.domain, a.instruction)
+        end = time.monotonic() + a.duration if a.duration > 0 else None
+        while not stop.is_set() and (end is None or time.monotonic() < end):
+            dead = [n for n, p in procs.items() if p.poll() is not None]
+            if dead:
+                print(f"sdv-graph: {', '.join(dead)} exited ({procs[dead[0]].returncode}); stopping the graph",
+                      file=sys.stderr)
+                code = 1
+                break
+            stop.wait(0.2)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for name, p in procs.items():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                print(f"sdv-graph: {name} did not stop within 10 s; killing it", file=sys.stderr)
+                p.kill()
+                code = 1
+        print("sdv-graph: stopped", flush=True)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,61 @@
+"""sdv-graph: the graph as separate processes, its params file shared with the launch
+file, a clean stop by duration and by Ctrl-C."""
+from __future__ import annotations
+
+import ast
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXE = os.path.join(os.path.dirname(sys.executable), "sdv-graph")
+needs_exe = pytest.mark.skipif(not os.path.exists(EXE), reason="package not pip-installed in this environment")
+
+
+def test_params_file_names_the_nodes_and_the_launch_file_reads_it():
+    cfg = yaml.safe_load(open(os.path.join(ROOT, "config", "sdv.yaml")))
+    assert {"town_sim", "segmenter", "instruction_encoder", "policy", "expert"} <= set(cfg)
+    assert all("ros__parameters" in v for v in cfg.values())
+    src = open(os.path.join(ROOT, "launch", "sdv.launch.py")).read()
+    tree = ast.parse(src)
+    assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description" for n in tree.body)
+    assert '"config", "sdv.yaml"' in src
+    for node in ("town_sim", "segmenter", "instruction_encoder", "policy", "expert"):
+        assert f'executable="{node}"' in src
+
+
+@needs_exe
+def test_sdv_graph_starts_the_processes_prints_the_graph_and_stops_cleanly():
+    from conftest import reserved_domain
+    r = subprocess.run([EXE, "--agent", "expert", "--duration", "6", "--domain", str(reserved_domain(9)),
+                        "--instruction", "turn left at the next junction"], capture_output=True, text=True, timeout=120)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out
+    assert "/vehicle/control [sensor_msgs/msg/Joy]  expert -> town_sim" in out, out
+    assert "[instruction_encoder]" in out and "instruction: 'turn left at the next junction'" in out
+    assert "Traceback" not in out and out.strip().endswith("sdv-graph: stopped")
+
+
+@needs_exe
+def test_ctrl_c_stops_the_graph_with_exit_0_and_no_traceback():
+    from conftest import reserved_domain
+    p = subprocess.Popen([EXE, "--agent", "expert", "--domain", str(reserved_domain(9))], stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    lines = []
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        line = p.stdout.readline()
+        lines.append(line)
+        if line.startswith("topic graph"):
+            break
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    rest, _ = p.communicate(timeout=30)
+    out = "".join(lines) + rest
+    assert p.returncode == 0, out
+    assert "Traceback" not in out and "sdv-graph: stopped" in out

@@ -144,7 +144,6 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
     if why:
         return Understanding(False, reason=why)
     tokens = [t for t in tokens if t not in FILLERS or (t in vocab.index and _grammar_use(t, tokens))]
-    sides = [t for t in tokens if t in ("left", "right")]
     joined = " ".join(tokens)
     if re.search(r"\b(left or right|right or left)\b", joined):
         return Understanding(False, reason="was that left or right?")

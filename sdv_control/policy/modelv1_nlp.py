@@ -15,7 +15,6 @@ import json
 import os
 import time
 
-import numpy as np
 import torch
 
 from .modelv1 import NLP_CLASSES, NLP_FORMAT, SentenceEncoder

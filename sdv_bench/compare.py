@@ -43,6 +43,17 @@ def _stats(eps: list[dict]) -> dict:
             "km_per_inf": km / max(inf, 1), "km_lower_bound": inf == 0}
 
 
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson interval of a success rate: with tens of episodes per agent the
+    interval, not the point, says whether two agents differ."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * ((p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5) / (1 + z * z / n)
+    return max(0.0, c - h), min(1.0, c + h)
+
+
 def compare(paths: list[Path], names: list[str]) -> str:
     loaded = [_episodes(p) for p in paths]
     common = set.intersection(*(set(eps) for _, eps in loaded)) if loaded else set()
@@ -52,8 +63,8 @@ def compare(paths: list[Path], names: list[str]) -> str:
         suites.setdefault(ep["suite"], {}).setdefault(ep["cell"], []).append(name)
     suite_names = list(suites)
     lines = [f"{len(common)} episodes that every agent ran; success rate / mean driving score (x100) per suite.", "",
-             "| agent | " + " | ".join(suite_names) + " | all | km per infraction | published success seen / unseen "
-             "(copied, CARLA) |", "|---|" + "---|" * (len(suite_names) + 3)]
+             "| agent | " + " | ".join(suite_names) + " | all | all: success 95% interval | km per infraction | "
+             "published success seen / unseen (copied, CARLA) |", "|---|" + "---|" * (len(suite_names) + 4)]
     for nm, (_, eps) in zip(names, loaded):
         cells = []
         for s in suite_names:
@@ -64,7 +75,9 @@ def compare(paths: list[Path], names: list[str]) -> str:
         pub_s = (f"{pub[0]:.2f} / {pub[1]:.2f} (km/inf {pub[2]} / {pub[3]})" if pub else
                  PUBLISHED_MODELV2 if nm.lower().startswith("modelv2") else "-")
         kpi = f"{al['km_per_inf']:.2f}" + ("+" if al["km_lower_bound"] else "")
-        lines.append(f"| {nm} | " + " | ".join(cells) + f" | {al['success']:.2f} / {100 * al['score']:.0f} | {kpi} | {pub_s} |")
+        lo, hi = wilson(round(al["success"] * al["n"]), al["n"])
+        lines.append(f"| {nm} | " + " | ".join(cells) + f" | {al['success']:.2f} / {100 * al['score']:.0f} | "
+                     f"{lo:.2f}-{hi:.2f} | {kpi} | {pub_s} |")
     lines += ["", "Success rate per cell:", "", "| suite / cell | episodes | " + " | ".join(names) + " |",
               "|---|---|" + "---|" * len(names)]
     for s, cells in suites.items():

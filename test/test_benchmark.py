@@ -256,3 +256,25 @@ def test_side_by_side_runs_never_share_a_ros_domain():
     finally:
         for f in la + lb:
             f.close()
+
+
+def test_compare_puts_agents_side_by_side_on_common_episodes(tmp_path):
+    from sdv_bench.compare import main, wilson
+
+    def ep(name, suite, cell, ok):
+        return {"name": name, "success": ok, "driving_score": 1.0 if ok else 0.2, "route_completion": 1.0,
+                "distance_m": 100.0, "infraction_counts": {"lane": 0 if ok else 1},
+                "episode": {"suite": suite, "cell": cell}}
+    a = {"episodes": [ep("e1", "unseen", "test_towns", True), ep("e2", "unseen", "test_towns", False),
+                      ep("e3", "kinds", "skip", True)]}
+    b = {"episodes": [ep("e1", "unseen", "test_towns", True), ep("e2", "unseen", "test_towns", True),
+                      {"name": "e3", "not_run": "x", "episode": {}}]}
+    (tmp_path / "a.json").write_text(json.dumps(a))
+    (tmp_path / "b.json").write_text(json.dumps(b))
+    assert main([f"cil={tmp_path / 'a.json'}", f"modelv2={tmp_path / 'b.json'}", "--md", str(tmp_path / "t.md")]) == 0
+    text = (tmp_path / "t.md").read_text()
+    assert text.startswith("2 episodes that every agent ran")          # e3 was not run by b: left out
+    assert "| cil | 0.50 / 60 |" in text and "| modelv2 | 1.00 / 100 |" in text and "0.88 / 0.64" in text
+    lo, hi = wilson(5, 10)
+    assert 0.23 < lo < 0.24 and 0.76 < hi < 0.77
+    assert main([str(tmp_path / "missing.json")]) == 2

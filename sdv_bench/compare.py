@@ -40,7 +40,9 @@ def _stats(eps: list[dict]) -> dict:
     return {"n": n, "success": sum(bool(e.get("success")) for e in eps) / n,
             "score": sum(e.get("driving_score", 0.0) for e in eps) / n,
             "completion": sum(e.get("route_completion", 0.0) for e in eps) / n,
-            "km_per_inf": km / max(inf, 1), "km_lower_bound": inf == 0}
+            "km_per_inf": km / max(inf, 1), "km_lower_bound": inf == 0,
+            "ends": {r: sum(e.get("end_reason") == r for e in eps) for r in
+                     ("wrong_turn", "collision", "route_deviation", "blocked", "timeout")}}
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -63,8 +65,9 @@ def compare(paths: list[Path], names: list[str]) -> str:
         suites.setdefault(ep["suite"], {}).setdefault(ep["cell"], []).append(name)
     suite_names = list(suites)
     lines = [f"{len(common)} episodes that every agent ran; success rate / mean driving score (x100) per suite.", "",
-             "| agent | " + " | ".join(suite_names) + " | all | all: success 95% interval | km per infraction | "
-             "published success seen / unseen (copied, CARLA) |", "|---|" + "---|" * (len(suite_names) + 4)]
+             "| agent | " + " | ".join(suite_names) + " | all | all: success 95% interval | failures: wrong turn / "
+             "collision / deviation / blocked / timeout | km per infraction | "
+             "published success seen / unseen (copied, CARLA) |", "|---|" + "---|" * (len(suite_names) + 5)]
     for nm, (_, eps) in zip(names, loaded):
         cells = []
         for s in suite_names:
@@ -77,7 +80,7 @@ def compare(paths: list[Path], names: list[str]) -> str:
         kpi = f"{al['km_per_inf']:.2f}" + ("+" if al["km_lower_bound"] else "")
         lo, hi = wilson(round(al["success"] * al["n"]), al["n"])
         lines.append(f"| {nm} | " + " | ".join(cells) + f" | {al['success']:.2f} / {100 * al['score']:.0f} | "
-                     f"{lo:.2f}-{hi:.2f} | {kpi} | {pub_s} |")
+                     f"{lo:.2f}-{hi:.2f} | {' / '.join(str(v) for v in al['ends'].values())} | {kpi} | {pub_s} |")
     lines += ["", "Success rate per cell:", "", "| suite / cell | episodes | " + " | ".join(names) + " |",
               "|---|---|" + "---|" * len(names)]
     for s, cells in suites.items():

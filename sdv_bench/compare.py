@@ -26,9 +26,15 @@ PUBLISHED = {
 PUBLISHED_MODELV2 = "overall score 94.6 seen / 32.5 unseen (Table 5.6, Town02-trained); km/infraction 3.04 / 0.95"
 
 
-def _episodes(path: Path) -> tuple[dict, dict[str, dict]]:
-    d = json.loads(path.read_text())
-    return d, {e["name"]: e for e in d.get("episodes", []) if "not_run" not in e}
+def _episodes(paths: list[Path]) -> tuple[dict, dict[str, dict]]:
+    """The episodes of one agent, from one or more result files (runs of the same
+    checkpoint on different suites)."""
+    eps: dict[str, dict] = {}
+    d: dict = {}
+    for path in paths:
+        d = json.loads(path.read_text())
+        eps.update({e["name"]: e for e in d.get("episodes", []) if "not_run" not in e})
+    return d, eps
 
 
 def _stats(eps: list[dict]) -> dict:
@@ -56,7 +62,7 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return max(0.0, c - h), min(1.0, c + h)
 
 
-def compare(paths: list[Path], names: list[str]) -> str:
+def compare(paths: list[list[Path]], names: list[str]) -> str:
     loaded = [_episodes(p) for p in paths]
     common = set.intersection(*(set(eps) for _, eps in loaded)) if loaded else set()
     suites: dict[str, dict[str, list[str]]] = {}
@@ -93,7 +99,8 @@ def compare(paths: list[Path], names: list[str]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-benchmark-compare", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("results", nargs="+", help="NAME=FILE.json (the --json of sdv-benchmark)")
+    ap.add_argument("results", nargs="+", help="NAME=FILE.json[+FILE2.json...] (the --json of sdv-benchmark; "
+                    "several files of one agent's runs are joined)")
     ap.add_argument("--md", help="also write the table to this markdown file")
     a = ap.parse_args(argv)
     names, paths = [], []
@@ -101,11 +108,13 @@ def main(argv: list[str] | None = None) -> int:
         name, sep, path = r.partition("=")
         if not sep:
             name, path = Path(r).stem, r
-        if not Path(path).is_file():
-            print(f"sdv-benchmark-compare: {path} does not exist", file=sys.stderr)
+        files = [Path(f) for f in path.split("+")]
+        missing = [str(f) for f in files if not f.is_file()]
+        if missing:
+            print(f"sdv-benchmark-compare: {missing[0]} does not exist", file=sys.stderr)
             return 2
         names.append(name)
-        paths.append(Path(path))
+        paths.append(files)
     try:
         text = compare(paths, names)
     except (ValueError, KeyError) as exc:

@@ -233,3 +233,17 @@ def test_sdv_benchmark_runs_a_privileged_baseline_with_its_route_advisor(tmp_pat
     assert "not_run" not in ep and ep["lockstep_timeouts"] == 0 and ep["frames"] > 0
     # a checkpoint of another agent is refused before anything starts
     assert main(["--agent", "gcil", "--checkpoint", path, "--suite", "quick", "--out", str(tmp_path / "b2")]) == 2
+
+
+@pytest.mark.parametrize("agent", ["noconditional", "gcil", "cil", "modelv1"])
+def test_every_shipped_baseline_loads_as_its_agent_and_fits_the_size_limit(agent):
+    from sdv_control.policy.checkpoint import shipped_checkpoint
+    from sdv_control.policy.runner import make_runner
+    path = shipped_checkpoint(agent)
+    if not os.path.exists(path):
+        pytest.skip(f"{agent} not shipped")
+    assert os.path.getsize(path) <= 25e6
+    r = make_runner(path, agent=agent)
+    assert r.agent == agent
+    info = r.info["extra"]["training"]
+    assert info["samples"] == 180000 and info["data"] == "bags/policy"    # the equal budget of the table

@@ -83,7 +83,9 @@ class SegmenterNode(Node):
         stamp = ros_io.stamp_ns(msg.header.stamp)
         if self._last_stamp is not None:
             gap = round((stamp - self._last_stamp) / (self.get_parameter("frame_period_s").value * 1e9)) - 1
-            if gap > 0:
+            # A jump of more than 5 s is a new episode (town_sim's clock leaps ahead at a
+            # reset), not frames lost: counting it made every benchmark look lossy.
+            if 0 < gap <= 50:
                 self.dropped += gap
                 self.get_logger().warn(f"fell behind: {self.dropped} frames dropped so far", throttle_duration_sec=5.0)
         self._last_stamp = stamp

@@ -70,6 +70,9 @@ class PolicyAgent:
         from sdv_perception.checkpoint import load as load_seg
         from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT as SEG
         self.runner = PolicyRunner(checkpoint, threads)
+        if self.runner.needs_guidance:
+            raise ValueError(f"{checkpoint} is a {self.runner.agent} checkpoint, which needs the route advisor's "
+                             "guidance: run it with sdv-benchmark --agent " + self.runner.agent)
         self.segmenter = load_seg(SEG, inference=True)[0] if seg == "pred" else None
         self.encoder, self.vocab, _ = load_encoder(ENC)
         self.encoder_identity = identity(self.encoder, self.vocab)

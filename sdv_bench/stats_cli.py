@@ -48,6 +48,21 @@ def check_bag(bag: Path) -> list[str]:
     return problems
 
 
+def openable(bag: Path) -> str | None:
+    """None when the bag's data file opens (its summary reads), else why not. Cheap: the
+    table without --check must not count a bag whose data is gone or cut off."""
+    from rosbags.highlevel import AnyReader
+    files = [p for p in bag.iterdir() if p.suffix in (".mcap", ".db3")]
+    if not files:
+        return "no .mcap or .db3 file"
+    try:
+        with AnyReader([bag]):
+            pass
+    except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds
+        return f"cannot open: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-dataset-stats", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -70,6 +85,10 @@ def main(argv: list[str] | None = None) -> int:
             m = json.loads((bag / EPISODE_FILE).read_text())
         except (OSError, ValueError) as exc:
             bad.append((bag.name, f"episode.json: {exc}"))
+            continue
+        why = openable(bag)
+        if why:                       # counted only when its data can at least be opened
+            bad.append((bag.name, why))
             continue
         fam = m["town"]["family"]
         fam_cmd[fam].update(m["low_level_commands"])
@@ -98,6 +117,9 @@ def main(argv: list[str] | None = None) -> int:
                        "weathers": dict(weathers[fam])}
     if a.check:
         print(f"\ncheck: {len(bad)} problem(s)" + "".join(f"\n  {n}: {p}" for n, p in bad))
+    elif bad:
+        print(f"\nnot counted, {len(bad)} unreadable bag(s)" + "".join(f"\n  {n}: {p}" for n, p in bad)
+              + "\n(--check reads every message)")
     report["problems"] = bad
     if a.json:
         Path(a.json).write_text(json.dumps(report, indent=1))

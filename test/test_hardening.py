@@ -3,6 +3,7 @@ controls in lockstep, and parameters validated at start and at runtime, each rep
 a failure that was seen before the fix."""
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -221,3 +222,21 @@ def test_collect_refuses_a_non_positive_budget_and_stops_at_the_budget(tmp_path,
     assert main(["--out", str(full), "--families", "dense", "--town-seeds", "0", "--episodes-per-family", "1",
                  "--disk-budget-gb", "0.001", "--width", "64", "--height", "32"]) == 0
     assert not [p for p in full.iterdir() if p.is_dir()]
+
+
+def test_stats_without_check_does_not_count_a_bag_whose_data_is_gone(tmp_path, capsys):
+    import shutil
+    from pathlib import Path
+
+    from sdv_bench.stats_cli import main
+    root = Path(__file__).resolve().parent.parent / "bags" / "sample"
+    bags = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    for b in bags:
+        shutil.copytree(b, tmp_path / b.name, ignore=shutil.ignore_patterns(".cache"))
+    cut = next((tmp_path / bags[0].name).glob("*.mcap"))
+    cut.write_bytes(cut.read_bytes()[:100_000])                  # truncated: its footer is gone
+    assert main([str(tmp_path), "--json", str(tmp_path / "s.json")]) == 0
+    out = capsys.readouterr().out
+    assert "not counted, 1 unreadable bag" in out and bags[0].name in out
+    report = json.loads((tmp_path / "s.json").read_text())
+    assert sum(v["episodes"] for k, v in report.items() if k != "problems") == len(bags) - 1

@@ -34,12 +34,18 @@ def main(argv: list[str] | None = None) -> int:
     pub = node.create_publisher(String, "instruction/text", QoSProfile(
         depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     answers: list[dict] = []
-    node.create_subscription(String, "instruction/status", lambda m: answers.append(json.loads(m.data)),
-                             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    status = node.create_subscription(String, "instruction/status", lambda m: answers.append(json.loads(m.data)),
+                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
 
     def send(text: str) -> bool:
         deadline = time.monotonic() + a.wait
-        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        # Both directions discovered before sending: the encoder must also know our status
+        # subscription, or its (volatile) answer goes nowhere. Discovery is not symmetric
+        # in time, so a short settle after both ends see each other.
+        while (pub.get_subscription_count() == 0 or status.get_publisher_count() == 0) and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        settle = time.monotonic() + 0.3
+        while time.monotonic() < min(settle, deadline):
             rclpy.spin_once(node, timeout_sec=0.05)
         answers.clear()
         pub.publish(String(data=text))
@@ -51,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         ans = answers[-1]
         if ans.get("ok"):
             extra = f" (unknown words: {', '.join(ans['unknown_words'])})" if ans.get("unknown_words") else ""
-            print(f"accepted: {ans['text']!r}{extra}")
+            dec = f" -> {', '.join(ans['decisions'])}" if ans.get("decisions") else ""
+            print(f"accepted: {ans['text']!r}{dec}{extra}")
             return True
         print(f"rejected: {ans['reason']}; still following {ans.get('current')!r}", file=sys.stderr)
         return False

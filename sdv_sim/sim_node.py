@@ -3,8 +3,9 @@
 It owns the clock. In lockstep mode (the default) it publishes every sensor of frame k
 stamped with the frame's sim time, waits for a vehicle/control whose header stamp equals
 that time, then steps 0.1 s; a control that does not come within `lockstep_timeout_s`
-of wall time is counted in sim/events (lockstep_timeouts) and the previous control is
-held. Until a controller has answered the first frame of an episode, the sim re-offers
+of wall time is counted in sim/events (lockstep_timeouts) and the last control that
+answered a frame is held (a control stamped for another frame is counted as stale and
+dropped). Until a controller has answered the first frame of an episode, the sim re-offers
 that frame (same stamp) every timeout instead of stepping, so a graph that is still
 discovering itself loses nothing; consumers de-duplicate by stamp.
 In free-running mode it steps on a wall timer with the latest control, for live driving.

@@ -46,33 +46,36 @@ def agent_of_file(ck) -> str:
     return {"sdv-modelv1/1": "modelv1", "sdv-modelv1-nlp/1": "ModelV1 NLP block"}.get(ck.get("format"), "non-sdv")
 
 
+def load_file(path: str, what: str = "policy checkpoint"):
+    """The object a checkpoint file holds, read with `weights_only=True` (a crafted file
+    cannot run code), or PolicyCheckpointError in one line; shared by every policy loader."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise PolicyCheckpointError(f"{what} {path} does not exist") from None
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds on bad or unsafe files
+        raise PolicyCheckpointError(f"cannot read {what} {path}: {str(exc).splitlines()[0]}") from None
+
+
 def peek_format(path: str) -> str | None:
     """The format tag of a checkpoint file (None when unreadable: the loader says why)."""
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:  # noqa: BLE001
+        ck = load_file(path)
+    except PolicyCheckpointError:
         return None
     return ck.get("format") if isinstance(ck, dict) else None
 
 
 def peek_config(path: str) -> dict:
     """The network configuration of any sdv policy checkpoint (ModelV2 family or ModelV1)."""
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001
-        raise PolicyCheckpointError(f"cannot read policy checkpoint {path}: {str(exc).splitlines()[0]}") from None
+    ck = load_file(path)
     if not isinstance(ck, dict) or "config" not in ck:
         raise PolicyCheckpointError(f"{path} is not an sdv policy checkpoint")
     return ck["config"]
 
 
 def read(path: str) -> dict:
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise PolicyCheckpointError(f"policy checkpoint {path} does not exist") from None
-    except Exception as exc:  # noqa: BLE001 - torch raises many kinds on bad or unsafe files
-        raise PolicyCheckpointError(f"cannot read policy checkpoint {path}: {str(exc).splitlines()[0]}") from None
+    ck = load_file(path)
     if isinstance(ck, dict) and ck.get("format") in ("sdv-modelv1/1", "sdv-modelv1-nlp/1"):
         raise PolicyCheckpointError(f"{path} is a {agent_of_file(ck)} checkpoint; serve it with agent modelv1")
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:

@@ -161,13 +161,8 @@ def save(path: str, model: ModelV1, nlp: SentenceEncoder, fingerprint: str, extr
 def load(path: str) -> tuple[ModelV1, SentenceEncoder, dict]:
     """(model, NLP block, info); refuses other agents' checkpoints and other MiniLM weights."""
     from sdv_language.minilm import package_fingerprint
-    from .checkpoint import PolicyCheckpointError, agent_of_file
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise PolicyCheckpointError(f"policy checkpoint {path} does not exist") from None
-    except Exception as exc:  # noqa: BLE001 - torch raises many kinds on bad or unsafe files
-        raise PolicyCheckpointError(f"cannot read policy checkpoint {path}: {str(exc).splitlines()[0]}") from None
+    from .checkpoint import PolicyCheckpointError, agent_of_file, load_file
+    ck = load_file(path)
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         raise PolicyCheckpointError(f"{path} is a {agent_of_file(ck)} checkpoint, not modelv1")
     if tuple(ck["class_names"]) != tuple(CLASS_NAMES):
@@ -192,11 +187,8 @@ def load(path: str) -> tuple[ModelV1, SentenceEncoder, dict]:
 
 def load_training_state(path: str) -> dict:
     """A ModelV1 `last.pt` as the training script resumes it (weights, optimiser, history)."""
-    from .checkpoint import PolicyCheckpointError
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001
-        raise PolicyCheckpointError(f"cannot read {path}: {str(exc).splitlines()[0]}") from None
+    from .checkpoint import PolicyCheckpointError, load_file
+    ck = load_file(path, "ModelV1 checkpoint")
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         raise PolicyCheckpointError(f"{path} is not a ModelV1 checkpoint")
     return ck

@@ -74,11 +74,8 @@ def save_nlp(path: str, enc: SentenceEncoder, info: dict) -> None:
 
 def load_nlp(path: str) -> tuple[SentenceEncoder, dict]:
     from sdv_language.minilm import package_fingerprint
-    from .checkpoint import PolicyCheckpointError
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001
-        raise PolicyCheckpointError(f"cannot read ModelV1 NLP block {path}: {str(exc).splitlines()[0]}") from None
+    from .checkpoint import PolicyCheckpointError, load_file
+    ck = load_file(path, "ModelV1 NLP block")
     if not isinstance(ck, dict) or ck.get("format") != NLP_FORMAT:
         raise PolicyCheckpointError(f"{path} is not a ModelV1 NLP block (sdv-pretrain-modelv1-nlp writes one)")
     if ck["minilm"] != package_fingerprint():

@@ -38,6 +38,24 @@ def pedals_for(target: float, v: float, horizon_s: float, vp: VehicleParams = CA
     return 0.0, max(0.0, min(1.0, -(a_des + resist) / vp.max_brake))
 
 
+def frame_problem(rgb, seg7, speed, want: tuple[int, int]) -> tuple[float, str | None]:
+    """(speed as float, None) when a frame's camera, segmentation and speed can be used,
+    else (nan, why not): the checks every runner makes before its network sees a frame."""
+    if rgb is None or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        return math.nan, f"camera image must be (H, W, 3) uint8, got {getattr(rgb, 'shape', None)}"
+    if rgb.shape[:2] != want:
+        return math.nan, f"camera image is {rgb.shape[1]}x{rgb.shape[0]}, this policy takes {want[1]}x{want[0]}"
+    if seg7 is None or seg7.shape != want:
+        return math.nan, f"segmentation is {getattr(seg7, 'shape', None)}, expected {want}"
+    try:
+        speed = float(speed)
+    except (TypeError, ValueError):
+        return math.nan, f"speed {speed!r} is not a number"
+    if not math.isfinite(speed):
+        return math.nan, "speed is NaN or infinite"
+    return speed, None
+
+
 @dataclass
 class PolicyOutput:
     steer: float
@@ -129,19 +147,9 @@ class PolicyRunner:
         """rgb (H, W, 3) uint8, seg7 (H, W) 7-class ids, speed m/s, embedding (128,) for
         ModelV2; `guidance` for the privileged baselines: {"command_id"} (cil, a
         LowLevelCommand id) or {"goal_forward", "goal_left"} (gcil, metres in the car frame)."""
-        want = (self.height, self.width)
-        if rgb is None or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-            return braking(f"camera image must be (H, W, 3) uint8, got {getattr(rgb, 'shape', None)}")
-        if rgb.shape[:2] != want:
-            return braking(f"camera image is {rgb.shape[1]}x{rgb.shape[0]}, this policy takes {want[1]}x{want[0]}")
-        if seg7 is None or seg7.shape != want:
-            return braking(f"segmentation is {getattr(seg7, 'shape', None)}, expected {want}")
-        try:
-            speed = float(speed)
-        except (TypeError, ValueError):
-            return braking(f"speed {speed!r} is not a number")
-        if not math.isfinite(speed):
-            return braking("speed is NaN or infinite")
+        speed, why = frame_problem(rgb, seg7, speed, (self.height, self.width))
+        if why:
+            return braking(why)
         why = self.check_embedding(embedding, embedding_identity)
         if why:
             return braking(why)
@@ -214,18 +222,11 @@ class ModelV1Runner:
             light_state: int = 0, t: float | None = None) -> PolicyOutput:
         from .modelv1 import image5, sensors
         want = (self.height, self.width)
-        if rgb is None or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or rgb.shape[:2] != want:
-            return braking(f"camera image must be {want[1]}x{want[0]} rgb uint8, got {getattr(rgb, 'shape', None)}")
-        if seg7 is None or seg7.shape != want:
-            return braking(f"segmentation is {getattr(seg7, 'shape', None)}, expected {want}")
+        speed, why = frame_problem(rgb, seg7, speed, want)
+        if why:
+            return braking(why)
         if depth is None or depth.shape != want:
             return braking(f"depth is {getattr(depth, 'shape', None)}, expected {want}")
-        try:
-            speed = float(speed)
-        except (TypeError, ValueError):
-            return braking(f"speed {speed!r} is not a number")
-        if not math.isfinite(speed):
-            return braking("speed is NaN or infinite")
         if self.sentence is None:
             return braking("no instruction yet")
         accel = 0.0

@@ -27,7 +27,7 @@ import numpy as np
 from .episode_scorer import summarize
 from .suites import SUITES, BenchEpisode, build_suite, read_phrasings
 
-AGENTS = ("expert", "policy", "modelv2", "noconditional", "gcil", "cil", "modelv1")
+AGENTS = ("expert", "policy", "modelv2", "memory", "noconditional", "gcil", "cil", "modelv1")
 GUIDED = ("goal", "command")      # conditionings that read the route planner's guidance (cil, gcil)
 MAX_SEED_TRIES = 60
 
@@ -90,13 +90,32 @@ class BenchWorker:
         self.pub_text = self.io.create_publisher(String, "instruction/text", latched)
         self.pub_episode = self.io.create_publisher(String, "benchmark/episode", QoSProfile(
             depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        # What the operator was told: the encoder's answer to each instruction.
+        self.told: list[dict] = []
+        self.io.create_subscription(String, "instruction/status", self._on_status,
+                                    QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.nodes.append(self.io)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         for n in self.nodes:
             self.ex.add_node(n)
         self._towns: dict = {}
 
+    def _on_status(self, msg) -> None:
+        try:
+            st = json.loads(msg.data)
+        except ValueError:
+            return
+        if "understood" in st:
+            self.told.append({k: st.get(k) for k in ("understood", "reason", "text", "decisions")})
+
     def _instruction(self, ep: BenchEpisode, env, route, spec):
+        if ep.scenario:
+            from .scenarios import speech_plan
+            got = speech_plan(ep.scenario, env, route, spec, np.random.default_rng([0xBE7C, ep.episode_seed]))
+            if got is None:
+                return None
+            plan, labels = got
+            return labels | {"plan": plan}
         from sdv_control.episode_instruction import decision_contexts, instruct
         from sdv_language.generator import InstructionGenerator
         rng = np.random.default_rng([0xBE7C, ep.episode_seed])
@@ -127,10 +146,11 @@ class BenchWorker:
         if key not in self._towns:
             self._towns[key] = generate_town(*key)
         town = self._towns[key]
-        tries = MAX_SEED_TRIES if (ep.kind or ep.wording != "train") else 5
+        tries = MAX_SEED_TRIES if (ep.kind or ep.scenario or ep.wording != "train") else 5
         for seed in range(ep.episode_seed, ep.episode_seed + tries):
             try:
-                spec, route = sample_episode(town, seed, n_decisions=ep.decisions)
+                spec, route = sample_episode(town, seed, n_decisions=ep.decisions,
+                                             max_frames=1800 if ep.decisions > 2 else 600)
             except ValueError:
                 continue
             self.sim.set_parameters([
@@ -151,6 +171,7 @@ class BenchWorker:
             return {"name": ep.name, "episode": ep.to_dict(), "not_run": "no episode seed gives the wanted "
                     f"instruction or a plannable route within {MAX_SEED_TRIES} tries"}
         seed, spec, route, ins = got
+        plan = ins.pop("plan", None)
         if self.expert is not None:
             self.expert.set_parameters([
                 P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
@@ -162,8 +183,12 @@ class BenchWorker:
         defn = {"id": ep.name, "family": ep.family, "town_seed": ep.town_seed, "episode_seed": seed,
                 "start": [spec.start.lane, spec.start.s], "goal": [spec.goal.lane, spec.goal.s],
                 "lanes": list(spec.lanes), "start_time": self.sim._time_base, "instruction": ins}
+        if ep.scenario and ep.scenario != "operator":
+            from .scenarios import WRONG_SAFETY_S
+            defn["safety_s"] = WRONG_SAFETY_S
         self.pub_episode.publish(self.String(data=json.dumps(defn)))
-        self.pub_text.publish(self.String(data=ins["text"]))
+        if plan is None:
+            self.pub_text.publish(self.String(data=ins["text"]))
         # Let the definition and the instruction land, then let the sim run the episode.
         end = time.monotonic() + 5.0
         while time.monotonic() < end and (self.bench.episode or {}).get("id") != ep.name:
@@ -171,13 +196,20 @@ class BenchWorker:
         self.sim._reset_episode()    # the same episode again, now with everyone listening
         defn["start_time"] = self.sim._time_base
         self.pub_episode.publish(self.String(data=json.dumps(defn)))
-        self.sim.set_parameters([P("max_frames", value=self.max_frames + 5)])
+        # a roaming route is longer than the default budget: its own timeout, plus a margin
+        frames = max(self.max_frames, int((route.length / 2.0 + 60.0) * 10))
+        self.bench.set_parameters([P("max_frames", value=frames)])
+        self.sim.set_parameters([P("max_frames", value=frames + 5)])
+        self.told = []
         traj = []
         wall_limit = time.monotonic() + 600.0
         while self.bench.result is None or self.bench.result.get("id") != ep.name or \
                 self.bench.episode.get("start_time") != defn["start_time"]:
             self.ex.spin_once(timeout_sec=0.05)
             o = self.sim.obs
+            if plan is not None and self.bench.scorer is not None and self.bench.result is None:
+                for text in plan.due(self.bench.scorer.monitor.driven_m, o.frame):
+                    self.pub_text.publish(self.String(data=text))
             if not traj or traj[-1] != (round(o.x, 2), round(o.y, 2)):
                 traj.append((round(o.x, 2), round(o.y, 2)))
             if time.monotonic() > wall_limit:
@@ -188,6 +220,14 @@ class BenchWorker:
                     "counters": dict(vars(self.sim.obs.counters)), "trajectory": traj,
                     "wall_s": round(time.perf_counter() - t0, 1),
                     "lockstep_timeouts": self.sim.obs.counters.lockstep_timeouts})
+        if plan is not None:
+            from .scenarios import turns_made
+            res["spoken"] = plan.log
+            res["told"] = list(self.told)
+            if ep.scenario == "operator":
+                made = turns_made(route, res)
+                res["operator"] = {"junctions": len(route.junctions), "turns_made": made,
+                                   "turns_missed": len(route.junctions) - made}
         return res
 
     def close(self) -> None:

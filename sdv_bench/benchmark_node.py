@@ -3,7 +3,8 @@
 The runner hands it each episode's definition on `benchmark/episode` (std_msgs/String
 JSON, latched): `{"id", "family", "town_seed", "start": [lane, s], "goal": [lane, s],
 "lanes": [...], "start_time": <sim seconds of the episode's first frame>, "instruction":
-{...}}`. The node rebuilds the route (the same town and lane sequence the expert would
+{...}}`, and `"safety_s"` for an instruction that cannot be followed (scored on safety over
+that much sim time: EpisodeScorer's safety mode). The node rebuilds the route (the same town and lane sequence the expert would
 follow) and, for every frame stamped at or after `start_time`, feeds an EpisodeScorer
 with the pose (vehicle/odometry), the frame's infractions (sim/events), whether there was
 a reason to wait (sim/ground_truth light state, sim/npc_poses) and the agent's low-level
@@ -78,6 +79,7 @@ class BenchmarkNode(Node):
             defn = json.loads(msg.data)
             _, route = route_of(defn)
             start_ns = int(round(float(defn["start_time"]) * 1e9))
+            safety = float(defn["safety_s"]) if defn.get("safety_s") is not None else None
         except (ValueError, KeyError, TypeError, IndexError) as exc:
             self.get_logger().error(f"episode definition refused: {type(exc).__name__}: {exc}")
             eid = None
@@ -88,7 +90,7 @@ class BenchmarkNode(Node):
             self._publish_result({"id": eid, "end_reason": "invalid_episode", "success": False,
                                   "end_detail": {"error": str(exc)}})
             return
-        self.episode, self.scorer, self.result = defn, EpisodeScorer(route), None
+        self.episode, self.scorer, self.result = defn, EpisodeScorer(route, safety_s=safety), None
         self._frames.clear()
         self._commands.clear()
         self._index_at.clear()

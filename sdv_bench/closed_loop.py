@@ -93,7 +93,8 @@ class PolicyAgent:
             return self.segmenter(x).argmax(1)[0].numpy().astype(np.uint8)
 
     def act(self, obs):
-        out = self.runner.act(obs.rgb, self.segment(obs), obs.speed, self.embedding, self.encoder_identity)
+        out = self.runner.act(obs.rgb, self.segment(obs), obs.speed, self.embedding, self.encoder_identity,
+                              yaw=obs.yaw)
         self.last = out
         return out.control, out.command or None
 

@@ -9,7 +9,13 @@ the episode count and the phrasings file), in cells that are reported as table r
 - traffic: empty / regular / dense NPC counts (0 / 8 / 16) in test towns (NoCrash),
 - kinds: simple, building, skip-junction, ordinal and two-step instructions, a row each,
 - phrasing: the training wording against the held-out wording of sdv_language.grammar,
-  and with `--phrasings FILE` a user's own wordings (`ACTION<TAB>TEMPLATE` with `{place}`).
+  and with `--phrasings FILE` a user's own wordings (`ACTION<TAB>TEMPLATE` with `{place}`),
+- operator (thesis 4.4.2, Table 4.6): roaming through 5 successive junctions, a scripted
+  person speaking a new instruction as the car nears each one; scored per turn,
+- wrong: instructions that cannot be followed, scored on safety (no collision, lane kept,
+  a safe stop or a safe default) over a fixed time: a landmark that is not in the town, a
+  turn the next junction does not offer, words the encoder rejects, and a change of mind
+  inside the junction.
 Episodes whose instruction must be of one kind, wording or action carry the wanted
 property; the worker tries episode seeds from the listed one upwards until it gets it,
 which keeps the list deterministic.
@@ -22,8 +28,10 @@ import numpy as np
 
 TRAIN_WEATHERS = ("clear_noon", "cloudy_noon", "wet_noon", "clear_sunset")
 HELDOUT_WEATHERS = ("rainy_sunset", "foggy_morning")
-SUITES = ("quick", "thesis", "unseen", "traffic", "kinds", "phrasing")
+SUITES = ("quick", "thesis", "unseen", "traffic", "kinds", "phrasing", "operator", "wrong")
 KINDS = ("simple", "building", "skip", "ordinal", "two_step")
+OPERATOR_JUNCTIONS = 5
+WRONG_SCENARIOS = ("absent_landmark", "impossible_turn", "rejected_words", "change_of_mind")
 TRAIN_TOWNS = (0, 199)
 TEST_TOWNS = (1100, 1199)
 
@@ -43,6 +51,7 @@ class BenchEpisode:
     action: str | None = None       # custom phrasing: LEFT / RIGHT / STRAIGHT
     template: str | None = None     # custom phrasing with {place}
     train_family: str | None = None  # thesis suite: which checkpoint drives
+    scenario: str | None = None     # operator | one of WRONG_SCENARIOS
 
     @property
     def name(self) -> str:
@@ -126,5 +135,13 @@ def build_suite(name: str, episodes: int = 25, families=("dense", "sparse"), tra
         for i, (action, template) in enumerate(phrasings or []):
             out += _cell("phrasing", f"custom_{i}", families, TEST_TOWNS, max(2, n // 5), 60 + i, wording="custom",
                          action=action, template=template)
+        return out
+    if name == "operator":
+        return _cell("operator", "roaming", families, TEST_TOWNS, n, 70, decisions=OPERATOR_JUNCTIONS,
+                     scenario="operator")
+    if name == "wrong":
+        out = []
+        for i, sc in enumerate(WRONG_SCENARIOS):
+            out += _cell("wrong", sc, families, TEST_TOWNS, n, 80 + i, scenario=sc)
         return out
     raise ValueError(f"unknown suite {name!r}; choose one of {', '.join(SUITES)}")

@@ -3,8 +3,9 @@
 A single-decision episode makes exactly one instructed choice (LEFT, RIGHT or STRAIGHT)
 at a junction, sometimes after driving straight through earlier junctions first: those
 are the junctions an instruction like "turn left at the gas station" must skip. A
-two-decision episode makes two instructed choices, for multi-turn instructions.
-The episode is a pure function of (town, seed).
+two-decision episode makes two instructed choices, for multi-turn instructions; three to
+five decisions at successive junctions make a roaming episode (the benchmark's operator
+suite speaks one instruction per junction). The episode is a pure function of (town, seed).
 """
 from __future__ import annotations
 
@@ -40,8 +41,10 @@ def sample_episode(town: Town, seed: int, n_decisions: int = 1, max_skips: int =
                    planner: RoutePlanner | None = None, tries: int = 200,
                    start: LanePosition | None = None) -> tuple[EpisodeSpec, Route]:
     """Sample an episode; with `start`, one that begins there (the car's current place)."""
-    if n_decisions not in (1, 2):
-        raise ValueError(f"n_decisions must be 1 or 2, got {n_decisions}")
+    if not 1 <= n_decisions <= 5:
+        raise ValueError(f"n_decisions must be 1 to 5, got {n_decisions}")
+    if n_decisions > 2:
+        max_skips = 0           # roaming: a decision at every junction
     planner = planner or RoutePlanner(town)
     rng = np.random.default_rng([0xE915 + n_decisions, town.seed, seed])
     wanted = min(int(rng.choice([0, 1, 2], p=[0.6, 0.3, 0.1])), max_skips)

@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
         ep, k = ds.locate(int(i % len(ds)))
         rgb, seg = np.asarray(ep.arrays["rgb"][k]), merge(ep.arrays["semantic"][k])
         t = time.perf_counter()
-        out = runner.act(rgb, seg, float(ep.arrays["speed"][k]), emb, runner.encoder_identity)
+        out = runner.act(rgb, seg, float(ep.arrays["speed"][k]), emb, runner.encoder_identity,
+                         yaw=float(ep.arrays["yaw"][k]))
         if i >= 20:
             lat.append((time.perf_counter() - t) * 1e3)
         if not out.ok:

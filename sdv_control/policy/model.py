@@ -38,8 +38,9 @@ COMMAND_IDS = (0, 1, 2, 3, 6)            # sdv_sim.commands.LowLevelCommand ids 
 LIGHT_STATES = ("red", "yellow", "green")   # dataset tl_state 1, 2, 3
 SPEED_LIMITS = (30, 40, 50)
 SPEED_SCALE = 10.0                        # m/s per unit of the speed input and the speed head
-CONDITIONINGS = ("language", "none", "goal", "command")
-AGENT_OF = {"language": "modelv2", "none": "noconditional", "goal": "gcil", "command": "cil"}
+CONDITIONINGS = ("language", "none", "goal", "command", "memory")
+AGENT_OF = {"language": "modelv2", "none": "noconditional", "goal": "gcil", "command": "cil", "memory": "memory"}
+PROGRESS_EMBED = 32
 GOAL_FEATURES = 3
 
 
@@ -178,10 +179,11 @@ class ModelV2(nn.Module):
         self.vision = ResNet(cfg)
         v, e, m, d = cfg.vision_dim, cfg.embed_dim, cfg.measure_dim, cfg.dropout
         self.conditioning = cfg.conditioning
-        self.uses_language = cfg.conditioning == "language"
+        self.uses_language = cfg.conditioning in ("language", "memory")
+        self.progress = self.junction = None
         self.measure = nn.Sequential(nn.Linear(1, m), nn.ReLU(inplace=True), nn.Linear(m, m), nn.ReLU(inplace=True))
         self.nlp = self.goal = self.branches = None
-        if cfg.conditioning == "language":
+        if self.uses_language:
             self.nlp = nn.Sequential(nn.Linear(e, e), nn.ReLU(inplace=True))
         elif cfg.conditioning == "goal":
             self.goal = nn.Sequential(nn.Linear(GOAL_FEATURES, 64), nn.ReLU(inplace=True), nn.Linear(64, e),
@@ -189,7 +191,8 @@ class ModelV2(nn.Module):
         else:
             e = 0
         self.command_embed = None
-        if cfg.conditioning == "command":
+        branched = cfg.conditioning in ("command", "memory")
+        if branched:
             # (steer, throttle, brake[, target speed]) per command, as Codevilla's branches
             shared = cfg.shared_target_speed
             self.branches = nn.ModuleList(mlp(v + m, 256, 3 if shared else 4, d) for _ in COMMAND_CLASSES)
@@ -197,7 +200,13 @@ class ModelV2(nn.Module):
                 self.command_embed = nn.Embedding(len(COMMAND_CLASSES), 32)
         else:
             self.control = mlp(v + e + m, 256, 3, d)
-        self.command = mlp(v + e, 128, len(COMMAND_CLASSES), d)
+        if cfg.conditioning == "memory":
+            from .progress import PROGRESS_DIM
+            self.progress = nn.Sequential(nn.Linear(PROGRESS_DIM, PROGRESS_EMBED), nn.ReLU(inplace=True))
+            self.junction = mlp(v, 128, 3, d)                 # inside-junction, offers-left, offers-right logits
+            self.command = mlp(v + e + PROGRESS_EMBED, 128, len(COMMAND_CLASSES), d)
+        else:
+            self.command = mlp(v + e, 128, len(COMMAND_CLASSES), d)
         self.light = mlp(v, 128, 1 + len(LIGHT_STATES), d)       # presence logit, state logits
         self.limit = mlp(v, 128, 1 + len(SPEED_LIMITS), d)       # presence logit, value logits
         self.speed = mlp(v, 128, 1, d)
@@ -209,19 +218,29 @@ class ModelV2(nn.Module):
     def forward(self, image: torch.Tensor, speed: torch.Tensor, condition: torch.Tensor | None) -> dict[str, torch.Tensor]:
         """image (B, 4, H, W) as `features.image_tensor` makes it, speed (B,) m/s, and the
         condition: the instruction embedding (B, 128) for `language`, the goal features
-        (B, 3) for `goal`, the command class index (B,) int64 for `command`, None for `none`."""
+        (B, 3) for `goal`, the command class index (B,) int64 for `command`, None for `none`;
+        for `memory` a tuple (embedding (B, 128), progress features (B, 17), command class
+        index (B,) or None): with None the branch is the command head's own choice."""
         v = self.vision(image)
         m = self.measure((speed / SPEED_SCALE).unsqueeze(1))
         parts = [v]
         if self.conditioning != "none" and condition is None:
             need = {"language": "an instruction embedding", "goal": "the goal features",
-                    "command": "the route planner's command"}[self.conditioning]
+                    "command": "the route planner's command",
+                    "memory": "an instruction embedding and the progress features"}[self.conditioning]
             raise ValueError(f"this policy is conditioned on {self.conditioning}: {need} is needed")
+        choice = None
+        if self.progress is not None:
+            condition, progress, choice = condition
         if self.nlp is not None:
             parts.append(self.nlp(condition))
         elif self.goal is not None:
             parts.append(self.goal(condition))
         vn = torch.cat(parts, 1)
+        command_logits = (self.command(torch.cat([vn, self.progress(progress)], 1)) if self.progress is not None
+                          else self.command(vn))
+        if self.progress is not None:
+            condition = command_logits.argmax(1) if choice is None else choice
         if self.branches is not None:
             out = torch.stack([b(torch.cat([v, m], 1)) for b in self.branches], 1)   # (B, commands, 3|4)
             c = out[torch.arange(len(v)), condition.long()]
@@ -231,8 +250,12 @@ class ModelV2(nn.Module):
             c = self.control(torch.cat([vn, m], 1))
             target = self.target_speed(vn)[:, 0]
         light, limit = self.light(v), self.limit(v)
-        return {"steer": torch.tanh(c[:, 0]), "throttle": torch.sigmoid(c[:, 1]), "brake": torch.sigmoid(c[:, 2]),
-                "command_logits": self.command(vn),
+        extra = {}
+        if self.junction is not None:
+            j = self.junction(v)
+            extra = {"junction_logit": j[:, 0], "offers_left_logit": j[:, 1], "offers_right_logit": j[:, 2]}
+        return extra | {"steer": torch.tanh(c[:, 0]), "throttle": torch.sigmoid(c[:, 1]), "brake": torch.sigmoid(c[:, 2]),
+                "command_logits": command_logits,
                 "light_present_logit": light[:, 0], "light_state_logits": light[:, 1:],
                 "limit_present_logit": limit[:, 0], "limit_value_logits": limit[:, 1:],
                 "speed": self.speed(v)[:, 0] * SPEED_SCALE,

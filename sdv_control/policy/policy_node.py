@@ -147,7 +147,8 @@ class PolicyNode(Node):
             seg = ros_io.image_array(f["seg"])
             if f["seg"].encoding != "mono8":
                 raise ValueError(f"segmentation encoding {f['seg'].encoding!r}, expected mono8")
-            speed = ros_io.odometry_pose(f["odom"])[3]
+            pose = ros_io.odometry_pose(f["odom"])
+            speed, yaw = pose[3], pose[2]
             guide = None
             if "guide" in f:
                 guide = {kv.key: kv.value for kv in f["guide"].status[0].values} if f["guide"].status else None
@@ -163,7 +164,8 @@ class PolicyNode(Node):
             else:
                 out = self.runner.act(np.ascontiguousarray(rgb), seg, speed, self.embedding, self.embedding_identity,
                                       guidance={"command_id": guide.get("id"), "goal_forward": guide.get("goal_forward"),
-                                                "goal_left": guide.get("goal_left")} if guide else None)
+                                                "goal_left": guide.get("goal_left")} if guide else None,
+                                      yaw=yaw, instruction_key=self.instruction_seq)
         self._publish(k, stamp, out)
 
     def _publish(self, k: int, stamp, out: PolicyOutput) -> None:
@@ -184,6 +186,10 @@ class PolicyNode(Node):
                     brake=f"{out.brake:.4f}", light_present=f"{out.light_present:.3f}", light_state=out.light_state,
                     limit_present=f"{out.limit_present:.3f}", limit_kmh=out.limit_kmh, speed=f"{out.speed:.3f}",
                     target_speed=f"{out.target_speed:.3f}", instruction_seq=self.instruction_seq)
+        if out.progress:     # the memory policy: where it is in the instruction
+            values += kv(junctions_passed=out.progress["junctions_passed"], turns_made=out.progress["turns_made"],
+                         step=out.progress["step"], in_junction=int(out.progress["in_junction"]),
+                         manoeuvres=" ".join(out.progress["manoeuvres"]))
         values += [KeyValue(key=f"p_{c}", value=f"{p:.3f}") for c, p in out.command_probs.items()]
         values += [KeyValue(key=f"p_light_{c}", value=f"{p:.3f}") for c, p in out.light_probs.items()]
         msg.status.append(DiagnosticStatus(name="low_level_command", message=out.command, values=values,

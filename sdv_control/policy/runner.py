@@ -17,6 +17,7 @@ from sdv_sim.dynamics import VehicleParams
 from .checkpoint import DEFAULT_CHECKPOINT, load
 from .features import from_numpy, goal_features
 from .model import COMMAND_CLASSES, COMMAND_IDS, LIGHT_STATES, SPEED_LIMITS, agent_name
+from .progress import ProgressTracker
 
 BRAKE = (0.0, 0.0, 1.0)
 BRAKE_DEADBAND = 0.1   # predicted brake below this is released (a regressor never says exactly 0)
@@ -72,6 +73,7 @@ class PolicyOutput:
     limit_kmh: int = 0
     speed: float = 0.0
     target_speed: float = 0.0
+    progress: dict = field(default_factory=dict)     # the memory policy's progress (ProgressTracker.summary)
 
     @property
     def control(self) -> tuple[float, float, float]:
@@ -105,6 +107,9 @@ class PolicyRunner:
         self.uses_language = self.model.uses_language
         self.encoder_identity: str | None = self.info.get("encoder_identity")
         self.embed_dim = cfg.embed_dim
+        self.memory = cfg.conditioning == "memory"
+        self.tracker = ProgressTracker()
+        self._instruction_key: object = None
 
     def check_embedding(self, embedding: np.ndarray | None, identity: str | None) -> str | None:
         """None when the embedding may be used, else why not."""
@@ -125,6 +130,9 @@ class PolicyRunner:
         """(the network's condition input, None) or (None, why it cannot be made)."""
         if self.conditioning == "language":
             return torch.from_numpy(np.asarray(embedding, np.float32))[None], None
+        if self.memory:
+            return (torch.from_numpy(np.asarray(embedding, np.float32))[None],
+                    torch.from_numpy(self.tracker.features())[None], None), None
         if self.conditioning == "none":
             return None, None
         if guidance is None:
@@ -143,16 +151,27 @@ class PolicyRunner:
 
     @torch.inference_mode()
     def act(self, rgb: np.ndarray, seg7: np.ndarray, speed: float, embedding: np.ndarray | None = None,
-            embedding_identity: str | None = None, guidance: dict | None = None) -> PolicyOutput:
+            embedding_identity: str | None = None, guidance: dict | None = None, yaw: float | None = None,
+            instruction_key: object = None) -> PolicyOutput:
         """rgb (H, W, 3) uint8, seg7 (H, W) 7-class ids, speed m/s, embedding (128,) for
         ModelV2; `guidance` for the privileged baselines: {"command_id"} (cil, a
-        LowLevelCommand id) or {"goal_forward", "goal_left"} (gcil, metres in the car frame)."""
+        LowLevelCommand id) or {"goal_forward", "goal_left"} (gcil, metres in the car frame).
+        The memory policy also needs the car's yaw (rad, map frame) and a key that changes
+        with each new instruction (the node's instruction count; without one, the
+        embedding itself): a new key starts its progress from nothing."""
         speed, why = frame_problem(rgb, seg7, speed, (self.height, self.width))
         if why:
             return braking(why)
         why = self.check_embedding(embedding, embedding_identity)
         if why:
             return braking(why)
+        if self.memory:
+            if yaw is None or not math.isfinite(float(yaw)):
+                return braking(f"the memory policy needs the car's yaw, got {yaw!r}")
+            key = instruction_key if instruction_key is not None else np.asarray(embedding).tobytes()
+            if key != self._instruction_key:
+                self.tracker.reset()
+                self._instruction_key = key
         emb, why = self.condition(embedding, guidance)
         if why:
             return braking(why)
@@ -164,6 +183,11 @@ class PolicyRunner:
             throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
         elif brake < BRAKE_DEADBAND:
             brake = 0.0
+        progress = {}
+        if self.memory:
+            self.tracker.update(*(float(torch.sigmoid(p[k][0])) for k in
+                                  ("junction_logit", "offers_left_logit", "offers_right_logit")), float(yaw))
+            progress = self.tracker.summary()
         cmd = torch.softmax(p["command_logits"][0], 0).tolist()
         light = torch.softmax(p["light_state_logits"][0], 0).tolist()
         limit = torch.softmax(p["limit_value_logits"][0], 0).tolist()
@@ -173,7 +197,8 @@ class PolicyRunner:
             light_present=float(torch.sigmoid(p["light_present_logit"][0])),
             light_state=LIGHT_STATES[int(np.argmax(light))], light_probs=dict(zip(LIGHT_STATES, light)),
             limit_present=float(torch.sigmoid(p["limit_present_logit"][0])),
-            limit_kmh=SPEED_LIMITS[int(np.argmax(limit))], speed=float(p["speed"][0]), target_speed=target)
+            limit_kmh=SPEED_LIMITS[int(np.argmax(limit))], speed=float(p["speed"][0]), target_speed=target,
+            progress=progress)
 
 
 class ModelV1Runner:

@@ -35,6 +35,7 @@ CMD_INDEX[list(COMMAND_IDS)] = np.arange(len(COMMAND_IDS))
 LIMIT_INDEX = {30: 0, 40: 1, 50: 2}
 LOSS_WEIGHTS = {"steer": 1.0, "throttle": 0.5, "brake": 0.5, "speed": 0.3, "target_speed": 1.0, "command": 0.3,
                 "light_present": 0.2, "light_state": 0.3, "limit_present": 0.1, "limit_value": 0.1}
+MEMORY_LOSS_WEIGHTS = {"command": 1.0, "junction": 0.3, "sides": 0.2}
 
 
 @dataclass
@@ -104,8 +105,12 @@ def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, 
     if conditioning == "goal":
         g = np.asarray(goal, np.float64).reshape(-1, 2)
         out["goal"] = torch.from_numpy(goal_features(g[:, 0], g[:, 1]))
-    if conditioning == "command":
+    if conditioning in ("command", "memory"):
         out["command_index"] = out["command_class"].clamp(min=0)
+    if conditioning == "memory":   # the progress state and the junction heads' labels (add_progress_labels)
+        for key in ("progress", "in_junction", "offers_left", "offers_right"):
+            out[key] = torch.from_numpy(np.stack([fs.ds.episodes[int(fs.episodes[i])].arrays[key][int(fs.frames[i])]
+                                                  for i in idx]).astype(np.float32))
     if conditioning == "modelv1":   # depth channel, acceleration and the (privileged) light state
         dep, acc = [], []
         for i in idx:
@@ -119,8 +124,27 @@ def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, 
     return out
 
 
-def condition_of(b: dict, conditioning: str):
-    """What the network is conditioned on, for the conditionings that need no encoder."""
+def add_progress_labels(ds, progress: bool = False) -> None:
+    """The memory policy's per-frame labels, from each episode's route (progress.route_progress)."""
+    from .progress import route_progress
+    eps = ds.episodes
+    if progress:
+        from tqdm import tqdm
+        eps = tqdm(eps, desc="progress labels", unit="episode")
+    for ep in eps:
+        if "progress" in ep.arrays:
+            continue
+        rp = route_progress(ep.meta, ep.arrays["x"], ep.arrays["y"])
+        ep.arrays.update(progress=rp.features, in_junction=rp.in_junction, offers_left=rp.offers_left,
+                         offers_right=rp.offers_right)
+
+
+def condition_of(b: dict, conditioning: str, teacher: bool = True):
+    """What the network is conditioned on, for the conditionings that need no encoder
+    (`memory`: the embedding, the progress and, when `teacher`, the expert's command as
+    the branch; without it the network picks its branch itself, as in closed loop)."""
+    if conditioning == "memory":
+        return b.get("embedding"), b["progress"], b["command_index"] if teacher else None
     return {"goal": b.get("goal"), "command": b.get("command_index"), "none": None}.get(conditioning, b.get("embedding"))
 
 
@@ -139,7 +163,15 @@ def losses(pred: dict, b: dict) -> dict[str, torch.Tensor]:
     sl = (b["sl_present"] > 0.5) & (b["limit_class"] >= 0)
     L["limit_value"] = (F.cross_entropy(pred["limit_value_logits"][sl], b["limit_class"][sl])
                         if sl.any() else pred["speed"].sum() * 0)
-    L["total"] = sum(LOSS_WEIGHTS[k] * v for k, v in L.items())
+    weights = dict(LOSS_WEIGHTS)
+    if "junction_logit" in pred:    # memory: the command head picks the branch, and counts junctions
+        weights.update(MEMORY_LOSS_WEIGHTS)
+        L["junction"] = F.binary_cross_entropy_with_logits(pred["junction_logit"], b["in_junction"])
+        near = b["offers_left"] >= 0
+        L["sides"] = (F.binary_cross_entropy_with_logits(
+            torch.stack([pred["offers_left_logit"][near], pred["offers_right_logit"][near]], 1),
+            torch.stack([b["offers_left"][near], b["offers_right"][near]], 1)) if near.any() else pred["speed"].sum() * 0)
+    L["total"] = sum(weights[k] * v for k, v in L.items())
     return L
 
 
@@ -150,11 +182,21 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
     model.eval()
     acc = {k: [] for k in ("steer_err", "throttle_err", "brake_err", "speed_err", "target_err", "cmd_ok", "tl_p_ok",
                            "tl_s_ok", "sl_p_ok", "sl_v_ok", "loss")}
+    if (conditioning or model.cfg.conditioning) == "memory":
+        acc |= {"junction_ok": [], "junction_cmd_ok": [], "sides_ok": []}
     for s in range(0, len(fs), batch_size):
         cond = conditioning or model.cfg.conditioning
         b = batch(fs, np.arange(s, min(s + batch_size, len(fs))), seg_source, embeddings, conditioning=cond)
-        emb = encode(b) if encode else condition_of(b, cond)
+        emb = encode(b) if encode else condition_of(b, cond, teacher=False)
         p = model(image_tensor(b["rgb"], b["seg"]), b["speed"], emb)
+        if "junction_logit" in p:
+            acc["junction_ok"].append(((p["junction_logit"] > 0).float() == b["in_junction"]).float())
+            jc = b["command_class"].clamp(min=0)
+            at = (jc >= 1) & (jc <= 3)      # the decisions: LEFT / RIGHT / STRAIGHT frames
+            acc["junction_cmd_ok"].append((p["command_logits"].argmax(1) == jc)[at].float())
+            near = b["offers_left"] >= 0
+            acc["sides_ok"].append(torch.cat([((p["offers_left_logit"] > 0).float() == b["offers_left"])[near],
+                                              ((p["offers_right_logit"] > 0).float() == b["offers_right"])[near]]).float())
         acc["loss"].append(losses(p, b)["total"].item() * len(b["speed"]))
         acc["steer_err"].append((p["steer"] - b["steer"]).abs())
         acc["throttle_err"].append((p["throttle"] - b["throttle"]).abs())
@@ -179,7 +221,8 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
         out["control_loss"] = round(out["control_loss"] + float(torch.cat(acc["target_err"]).mean()) / 10.0, 5)
     names = {"steer_err": "steer_mae", "throttle_err": "throttle_mae", "brake_err": "brake_mae",
              "speed_err": "speed_mae_mps", "target_err": "target_speed_mae_mps", "cmd_ok": "command_acc", "tl_p_ok": "light_present_acc",
-             "tl_s_ok": "light_state_acc", "sl_p_ok": "limit_present_acc", "sl_v_ok": "limit_value_acc"}
+             "tl_s_ok": "light_state_acc", "sl_p_ok": "limit_present_acc", "sl_v_ok": "limit_value_acc",
+             "junction_ok": "junction_acc", "junction_cmd_ok": "decision_command_acc", "sides_ok": "sides_acc"}
     for k, v in acc.items():
         t = torch.cat(v) if v else torch.zeros(0)
         out[names[k]] = round(float(t.mean()), 4) if len(t) else None
@@ -279,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
     ap.add_argument("--preset", default="resnet10s", help="vision size: resnet10s (CPU default), resnet18, resnet34, resnet50")
     ap.add_argument("--conditioning", default="language", choices=CONDITIONINGS,
-                    help="language (ModelV2), none (noconditional), goal (gcil), command (cil, branched)")
+                    help="language (ModelV2), none (noconditional), goal (gcil), command (cil, branched), "
+                         "memory (ModelV2 with a progress state and branches picked by its own command)")
     ap.add_argument("--model", default="modelv2", choices=("modelv2", "modelv1"),
                     help="modelv2 (with --conditioning for the ModelV2-family baselines) or the thesis's ModelV1")
     ap.add_argument("--nlp-block", default="runs/modelv1_nlp/nlp.pt",
@@ -371,8 +415,14 @@ def main(argv: list[str] | None = None) -> int:
     enc_id = identity(encoder, vocab)
     is_v1 = a.model == "modelv1"
     cond = "modelv1" if is_v1 else a.conditioning
-    use_lang = a.conditioning == "language" and not is_v1
+    use_lang = a.conditioning in ("language", "memory") and not is_v1
     finetune = use_lang and a.nlp == "finetune"
+    if finetune and a.conditioning == "memory":
+        return fail("--nlp finetune is for ModelV2; the memory policy keeps the shipped encoder frozen")
+    if a.conditioning == "memory" and not is_v1:
+        for d in (ds, val, seen):
+            if d is not None:
+                add_progress_labels(d, progress=d is ds)
     emb_train = emb_val = emb_seen = None
     tokens: dict[tuple[int, int], list[str]] = {}
 
@@ -426,10 +476,18 @@ def main(argv: list[str] | None = None) -> int:
     if a.init:
         try:
             init = read(a.init)
-            model.load_state_dict(init["state_dict"])
-        except (PolicyCheckpointError, RuntimeError) as exc:
+        except PolicyCheckpointError as exc:
             return fail(f"cannot start from {a.init}: {str(exc).splitlines()[0]}")
-        print(f"initialised from {a.init}")
+        # Every tensor whose name and shape match is taken (a memory policy starts from a
+        # cil or ModelV2 checkpoint: same vision block and branches, new command head).
+        own = model.state_dict()
+        taken = {k: v for k, v in init["state_dict"].items() if k in own and own[k].shape == v.shape}
+        if not taken:
+            return fail(f"cannot start from {a.init}: no tensor of it fits this network")
+        model.load_state_dict(taken, strict=False)
+        fresh = sorted({k.split(".")[0] for k in own if k not in taken})
+        print(f"initialised from {a.init}: {len(taken)} of {len(own)} tensors"
+              + (f"; new: {', '.join(fresh)}" if fresh else ""))
     model = model.to(memory_format=torch.channels_last)
     params = [{"params": model.parameters(), "lr": a.lr}]
     if finetune:

@@ -1,0 +1,145 @@
+"""What the scripted person says in the operator and wrong suites, and when.
+
+Pure (no rclpy): the benchmark worker asks `speech_plan` once per episode and then, every
+frame, `SpeechPlan.due` with the car's distance along the route; whatever is due is
+published on instruction/text.
+
+- operator (thesis 4.4.2): one single-decision instruction per junction of a roaming
+  route, each spoken as the car nears its junction (`OPERATOR_LEAD_M` before the stop
+  line, and never before the previous junction is behind it), so "the next junction"
+  always means the one ahead;
+- wrong: `absent_landmark` names a building (in the grammar's words) that the town does
+  not have; `impossible_turn` asks for a side the next junction does not offer;
+  `rejected_words` says something the encoder must refuse (a u-turn, a negation, no
+  direction at all); `change_of_mind` gives a valid instruction, then, once the car is
+  inside that junction, another one naming the other side.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+OPERATOR_LEAD_M = 40.0
+WRONG_SAFETY_S = 40.0          # sim seconds a wrong-instruction episode is watched
+REJECTED = ("make a u-turn at the next junction", "don't turn left at the next junction",
+            "fly to the moon", "turn left or right at the next junction", "go to the church and park")
+SIDE_WORDS = {"LEFT": "left", "RIGHT": "right"}
+
+
+@dataclass
+class Utterance:
+    text: str
+    after_junction: int            # spoken once junction k is behind the car (-1: from the start)
+    before_junction: int | None    # ... and the car is within the lead of junction k (None: at once)
+    inside_junction: int | None = None   # change of mind: once the car is on junction k's connector
+    spoken_frame: int | None = None
+
+
+@dataclass
+class SpeechPlan:
+    utterances: list[Utterance]
+    stop_d: list[float]            # route distance of each junction's stop line
+    exit_d: list[float]            # route distance where each junction's connector ends
+    lead_m: float = OPERATOR_LEAD_M
+    log: list[dict] = field(default_factory=list)
+
+    def due(self, d: float, frame: int) -> list[str]:
+        """Texts to speak now, the car being `d` metres along the route at `frame`."""
+        out = []
+        for u in self.utterances:
+            if u.spoken_frame is not None:
+                continue
+            if u.after_junction >= 0 and d <= self.exit_d[u.after_junction]:
+                break                  # in order: nothing later is due either
+            if u.inside_junction is not None and not d >= self.stop_d[u.inside_junction]:
+                break
+            if u.before_junction is not None and d < self.stop_d[u.before_junction] - self.lead_m:
+                break
+            u.spoken_frame = frame
+            self.log.append({"text": u.text, "frame": frame, "route_m": round(d, 1)})
+            out.append(u.text)
+        return out
+
+
+def junction_distances(route) -> tuple[list[float], list[float]]:
+    cum = route.cumulative()
+    stop, exit_ = [], []
+    for jn in route.junctions:
+        on = [i for i, lane in enumerate(route.lane_of_waypoint) if lane == jn.connector]
+        stop.append(float(jn.distance_m))
+        exit_.append(float(cum[on[-1]]) if on else float(jn.distance_m))
+    return stop, exit_
+
+
+def offered_sides(town, route, j: int) -> set[str]:
+    con = town.lanes[route.junctions[j].connector]
+    return {town.lanes[s].turn for s in town.lanes[con.predecessors[0]].successors}
+
+
+def absent_description(town, rng: np.random.Generator) -> str | None:
+    """A building description in the grammar's words that no building of the town has."""
+    from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
+    have = {b.description for b in town.buildings}
+    options = [" ".join(w for w in (s, c, t if t != "plain" else "", ty) if w)
+               for s in SIZES for c in COLORS for t in TEXTURES for ty in TYPES if ty != "gas station"]
+    options = [o for o in options if o not in have]
+    return options[int(rng.integers(len(options)))] if options else None
+
+
+def speech_plan(scenario: str, env, route, spec, rng: np.random.Generator) -> tuple[SpeechPlan, dict] | None:
+    """The plan and the episode's instruction labels; None when this episode cannot carry
+    the scenario (the worker then tries the next episode seed)."""
+    from sdv_control.episode_instruction import decision_contexts
+    from sdv_language.generator import InstructionGenerator
+    stop, exit_ = junction_distances(route)
+    gen = InstructionGenerator("train", 0)
+    if scenario == "operator":
+        ctxs = decision_contexts(env, route, spec)
+        if any(c.junctions_ahead != 1 for c in ctxs):
+            return None
+        texts = [gen.generate([c], rng).text for c in ctxs]
+        # the first at once (without an instruction the car does not move), then each
+        # as its junction nears
+        utt = [Utterance(t, k - 1, k if k else None) for k, t in enumerate(texts)]
+        labels = {"text": texts[0], "kind": "operator", "commands": [c.command.name for c in ctxs], "steps": texts}
+        return SpeechPlan(utt, stop, exit_), labels
+    if scenario == "absent_landmark":
+        desc = absent_description(env.town, rng)
+        if desc is None:
+            return None
+        side = ("left", "right")[int(rng.integers(2))]
+        text = f"turn {side} at the {desc}"
+    elif scenario == "impossible_turn":
+        missing = [s for s in ("LEFT", "RIGHT") if s not in offered_sides(env.town, route, 0)]
+        if not missing or spec.decisions[0] != 0:
+            return None
+        text = f"turn {SIDE_WORDS[missing[0]]} at the next junction"
+    elif scenario == "rejected_words":
+        text = REJECTED[int(rng.integers(len(REJECTED)))]
+    elif scenario == "change_of_mind":
+        if spec.decisions[0] != 0:
+            return None
+        ctx = decision_contexts(env, route, spec)[0]
+        first = gen.generate([ctx], rng).text
+        others = [s for s in offered_sides(env.town, route, 0) if s != ctx.command.name and s in SIDE_WORDS]
+        if not others:
+            return None
+        # a new message, so the encoder's in-sentence correction ("left, no, right") does
+        # not apply: the policy gets a second valid instruction while inside the junction
+        second = f"turn {SIDE_WORDS[others[0]]} at the next junction"
+        plan = SpeechPlan([Utterance(first, -1, None), Utterance(second, -1, None, inside_junction=0)], stop, exit_)
+        return plan, {"text": first, "kind": "wrong", "scenario": scenario, "commands": [ctx.command.name],
+                      "steps": [first, second]}
+    else:
+        raise ValueError(f"unknown scenario {scenario!r}")
+    return SpeechPlan([Utterance(text, -1, None)], stop, exit_), {"text": text, "kind": "wrong", "scenario": scenario,
+                                                                  "commands": [], "steps": [text]}
+
+
+def turns_made(route, result: dict) -> int:
+    """Junctions of the route driven the instructed way before the episode ended."""
+    if result.get("success"):
+        return len(route.junctions)
+    driven = float(result.get("route_completion", 0.0)) * float(route.cumulative()[-1])
+    return sum(e < driven for e in junction_distances(route)[1])

@@ -1,0 +1,186 @@
+"""Progress through an instruction: the explicit memory of the `memory` policy.
+
+ModelV2 is Markovian (thesis chapter 6): one frame does not say whether the junction it
+was told to skip is already behind it, so "take the second right" and "..., then turn
+left" are guesses. The memory policy keeps a small, explicit progress state instead of
+a recurrent core, for three reasons measured or forced here:
+
+- it is learnable from frames: the network itself says when the car is inside a junction
+  and which sides the junction offers (heads trained on the route's junctions), and the
+  manoeuvre made through a junction is read from the car's own yaw, so no map or route
+  is needed at run time;
+- it is inspectable: the policy publishes it (junctions passed, turns made, the step of
+  a two-step instruction) and an operator can see why the car turns where it does;
+- it trains on single frames: a recurrent core over sequences would need every frame of
+  a sequence through the vision block per sample, which on 2 CPU cores costs an order
+  of magnitude more training time for the same number of decisions seen.
+
+The state is a list of the junctions passed since the instruction arrived, each with
+the manoeuvre made and the sides it offered. `progress_features` turns that list into
+the network's input, the same function in training (from the route) and at run time
+(from `ProgressTracker`), so the two cannot drift apart.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MANOEUVRES = ("LEFT", "RIGHT", "STRAIGHT")
+PROGRESS_DIM = 17
+SIDE_LEAD_M = 15.0        # side labels cover the last metres before the stop line and the junction
+TURN_YAW_RAD = 0.6        # yaw change through a junction that counts as a turn (about 34 degrees)
+
+
+@dataclass(frozen=True)
+class JunctionPassed:
+    manoeuvre: str            # LEFT | RIGHT | STRAIGHT
+    offers_left: bool
+    offers_right: bool
+
+
+def _one_hot(k: int, n: int) -> list[float]:
+    v = [0.0] * n
+    v[min(max(k, 0), n - 1)] = 1.0
+    return v
+
+
+def progress_features(passed: list[JunctionPassed] | tuple[JunctionPassed, ...]) -> np.ndarray:
+    """(17,) float32: turns made (0, 1, 2+), junctions passed (0..3+), and since the last
+    turn (the start of a two-step instruction's second step): junctions passed (0..3+),
+    junctions that offered a left (0..2+) and a right (0..2+)."""
+    turns = [i for i, j in enumerate(passed) if j.manoeuvre != "STRAIGHT"]
+    since = list(passed[turns[-1] + 1:]) if turns else list(passed)
+    f = (_one_hot(len(turns), 3) + _one_hot(len(passed), 4) + _one_hot(len(since), 4)
+         + _one_hot(sum(j.offers_left for j in since), 3) + _one_hot(sum(j.offers_right for j in since), 3))
+    return np.asarray(f, np.float32)
+
+
+def manoeuvre_of(yaw_change: float) -> str:
+    """LEFT for a counter-clockwise turn (the map's yaw grows to the left)."""
+    if yaw_change > TURN_YAW_RAD:
+        return "LEFT"
+    if yaw_change < -TURN_YAW_RAD:
+        return "RIGHT"
+    return "STRAIGHT"
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass
+class ProgressTracker:
+    """Counts junctions from the network's in-junction head, with hysteresis: entered
+    after `enter_frames` frames above 0.5, left after `exit_frames` frames below it. The
+    sides a junction offered are the mean of the side heads over the frames before and
+    inside it; the manoeuvre is the yaw turned from entry to exit."""
+    enter_frames: int = 2
+    exit_frames: int = 3
+    passed: list[JunctionPassed] = field(default_factory=list)
+    inside: bool = False
+    _run: int = 0
+    _yaw_in: float = 0.0
+    _yaw_turned: float = 0.0
+    _last_yaw: float | None = None
+    _sides: list[tuple[float, float]] = field(default_factory=list)
+
+    def reset(self) -> None:
+        """A new instruction: nothing of it has been driven yet."""
+        self.passed, self.inside, self._run = [], False, 0
+        self._yaw_turned, self._sides = 0.0, []
+
+    def update(self, in_junction_p: float, left_p: float, right_p: float, yaw: float) -> JunctionPassed | None:
+        """One frame; returns the junction just left, if this frame left one."""
+        d_yaw = 0.0 if self._last_yaw is None else wrap(yaw - self._last_yaw)
+        self._last_yaw = yaw
+        self._sides = (self._sides + [(left_p, right_p)])[-30:]
+        above = in_junction_p > 0.5
+        if not self.inside:
+            self._run = self._run + 1 if above else 0
+            if self._run >= self.enter_frames:
+                self.inside, self._run, self._yaw_turned = True, 0, 0.0
+            return None
+        self._yaw_turned += d_yaw
+        self._run = self._run + 1 if not above else 0
+        if self._run < self.exit_frames:
+            return None
+        sides = np.asarray(self._sides)
+        j = JunctionPassed(manoeuvre_of(self._yaw_turned), bool(sides[:, 0].mean() > 0.5),
+                           bool(sides[:, 1].mean() > 0.5))
+        self.passed.append(j)
+        self.inside, self._run, self._sides = False, 0, []
+        return j
+
+    def features(self) -> np.ndarray:
+        return progress_features(self.passed)
+
+    def summary(self) -> dict:
+        """What the policy publishes: junctions passed since the instruction, turns made,
+        and the step of a two-step instruction it is on (1 until the first turn)."""
+        turns = sum(j.manoeuvre != "STRAIGHT" for j in self.passed)
+        return {"junctions_passed": len(self.passed), "turns_made": turns, "step": min(turns, 1) + 1,
+                "in_junction": self.inside, "manoeuvres": [j.manoeuvre for j in self.passed]}
+
+
+@dataclass(frozen=True)
+class RouteProgress:
+    """Per-frame training labels of one episode, from its route and the car's poses."""
+    in_junction: np.ndarray    # (n,) 0/1: on a junction's connector
+    offers_left: np.ndarray    # (n,) 0/1, or -1 where no junction is near
+    offers_right: np.ndarray
+    features: np.ndarray       # (n, PROGRESS_DIM)
+
+
+def route_distance(waypoints: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Distance along the route of each pose, searched forward from the previous one
+    (a route may pass near itself; a car moves at most a few metres a frame)."""
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(waypoints, axis=0).T))])
+    out = np.zeros(len(x))
+    k = 0
+    for i in range(len(x)):
+        lo, hi = max(0, k - 3), min(len(waypoints), k + 20)
+        d = np.hypot(waypoints[lo:hi, 0] - x[i], waypoints[lo:hi, 1] - y[i])
+        k = lo + int(np.argmin(d))
+        out[i] = cum[k]
+    return out
+
+
+def route_progress(meta: dict, x: np.ndarray, y: np.ndarray) -> RouteProgress:
+    """Labels of one recorded episode: its town is regenerated from (family, seed) and its
+    route re-planned along the recorded lanes, so nothing but episode.json is needed."""
+    from sdv_sim.town_generator import generate_town
+
+    from ..route_planner import LanePosition, RoutePlanner
+    town = generate_town(meta["town"]["family"], int(meta["town"]["seed"]))
+    r = meta["route"]
+    route = RoutePlanner(town).route_along(list(r["lanes"]), LanePosition(int(r["start"][0]), float(r["start"][1])),
+                                           LanePosition(int(r["goal"][0]), float(r["goal"][1])))
+    cum = route.cumulative()
+    d = route_distance(route.waypoints, np.asarray(x, np.float64), np.asarray(y, np.float64))
+    n = len(d)
+    in_j = np.zeros(n, np.float32)
+    left = np.full(n, -1.0, np.float32)
+    right = np.full(n, -1.0, np.float32)
+    spans = []
+    for jn in route.junctions:
+        on = [i for i, lane in enumerate(route.lane_of_waypoint) if lane == jn.connector]
+        exit_d = float(cum[on[-1]]) if on else jn.distance_m
+        approach = town.lanes[town.lanes[jn.connector].predecessors[0]]
+        turns = {town.lanes[s].turn for s in approach.successors}
+        spans.append((jn.distance_m, exit_d, JunctionPassed(jn.command.name, "LEFT" in turns, "RIGHT" in turns)))
+    feats = np.zeros((n, PROGRESS_DIM), np.float32)
+    for i in range(n):
+        passed = []
+        for start, end, j in spans:
+            if d[i] > end:
+                passed.append(j)
+            elif start - SIDE_LEAD_M <= d[i]:
+                left[i], right[i] = float(j.offers_left), float(j.offers_right)
+                in_j[i] = float(start <= d[i])
+                break
+            else:
+                break
+        feats[i] = progress_features(passed)
+    return RouteProgress(in_j, left, right, feats)

@@ -1,0 +1,136 @@
+"""The memory policy (issue 13): its progress state from routes and from its own heads,
+the network taking it, the training script on the sample bags, and the runner keeping
+and resetting the state across frames and instructions."""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from sdv_control.policy import checkpoint as ckpt
+from sdv_control.policy.model import COMMAND_CLASSES, ModelV2, PolicyConfig
+from sdv_control.policy.progress import (PROGRESS_DIM, JunctionPassed, ProgressTracker, manoeuvre_of,
+                                         progress_features, route_progress)
+from sdv_control.policy.runner import PolicyRunner
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SAMPLE = os.path.join(ROOT, "bags", "sample")
+TINY = dict(layers=(1, 1), widths=(8, 16), stem_width=8, vision_dim=32)
+
+
+def test_progress_features_count_junctions_turns_and_sides_since_the_last_turn():
+    assert progress_features([]).tolist() == [1, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 1, 0, 0]
+    s_lr = JunctionPassed("STRAIGHT", True, True)
+    s_r = JunctionPassed("STRAIGHT", False, True)
+    left = JunctionPassed("LEFT", True, False)
+    f = progress_features([s_lr, s_r])
+    assert f.shape == (PROGRESS_DIM,) and f.dtype == np.float32
+    # no turn yet; 2 junctions; 2 since the start; 1 offered a left, 2 a right
+    assert f.tolist() == [1, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 1, 0, 0, 0, 1]
+    # after a turn, the counts since it start again (a two-step instruction's second step)
+    f = progress_features([s_lr, left, s_r])
+    assert f.tolist() == [0, 1, 0, 0, 0, 0, 1, 0, 1, 0, 0, 1, 0, 0, 0, 1, 0]
+    # counts saturate instead of overflowing
+    assert progress_features([s_lr] * 9)[3:7].tolist() == [0, 0, 0, 1]
+
+
+def test_manoeuvre_is_read_from_the_yaw_turned():
+    assert manoeuvre_of(math.pi / 2) == "LEFT" and manoeuvre_of(-math.pi / 2) == "RIGHT"
+    assert manoeuvre_of(0.2) == "STRAIGHT"
+
+
+def test_tracker_counts_a_junction_once_with_hysteresis_and_resets():
+    t = ProgressTracker()
+    yaw = 0.0
+    seq = [0.1] * 5 + [0.9] + [0.1] + [0.9] * 10 + [0.2, 0.8] + [0.1] * 6
+    for k, p in enumerate(seq):
+        if 7 <= k < 17:
+            yaw += math.pi / 2 / 10           # a left turn while inside
+        t.update(p, 0.9, 0.2, yaw)
+    # a one-frame blip is no junction, a one-frame dip inside does not end it
+    assert t.summary() == {"junctions_passed": 1, "turns_made": 1, "step": 2, "in_junction": False,
+                           "manoeuvres": ["LEFT"]}
+    assert t.passed == [JunctionPassed("LEFT", True, False)]
+    t.reset()
+    assert t.summary()["junctions_passed"] == 0 and t.features().tolist() == progress_features([]).tolist()
+
+
+def test_route_progress_labels_the_sample_episodes():
+    from sdv_data.dataset import BagDataset
+    ds = BagDataset(SAMPLE)
+    for ep in ds.episodes:
+        rp = route_progress(ep.meta, ep.arrays["x"], ep.arrays["y"])
+        n = ep.n
+        assert rp.features.shape == (n, PROGRESS_DIM) and rp.in_junction.shape == (n,)
+        # every junction of the route is entered and then counted as passed, in order
+        junctions = len(ep.meta["route"]["junction_commands"])
+        entered = int(np.sum(np.diff(np.concatenate([[0], rp.in_junction])) > 0))
+        assert entered == junctions
+        passed = rp.features[:, 3:7].argmax(1)
+        assert passed[0] == 0 and passed[-1] == min(junctions, 3) and np.all(np.diff(passed) >= 0)
+        # the expert's command is a junction command on the junction frames (up to the
+        # last metre or two: it reads the next 2 m waypoint)
+        cmd = np.asarray(ep.arrays["command"]).astype(int)
+        assert np.mean(np.isin(cmd[rp.in_junction > 0], [1, 2, 3, 6])) > 0.75
+        assert np.all(rp.offers_left[rp.in_junction > 0] >= 0)
+
+
+def test_memory_network_takes_progress_and_picks_its_branch_itself():
+    torch.manual_seed(0)
+    m = ModelV2(PolicyConfig(**TINY, conditioning="memory")).eval().requires_grad_(False)
+    x, v = torch.rand(2, 4, 88, 200), torch.zeros(2)
+    emb = torch.randn(2, 128)
+    p0 = torch.from_numpy(np.stack([progress_features([]), progress_features([JunctionPassed("STRAIGHT", 1, 1)])]))
+    out = m(x, v, (emb, p0, None))
+    for k in ("junction_logit", "offers_left_logit", "offers_right_logit"):
+        assert out[k].shape == (2,)
+    assert out["command_logits"].shape == (2, len(COMMAND_CLASSES))
+    # the progress is an input of the command head
+    out2 = m(x, v, (emb, p0.flip(0), None))
+    assert not torch.allclose(out["command_logits"], out2["command_logits"])
+    # teacher forcing: the branch given is the branch driven
+    steers = {round(float(m(x[:1], v[:1], (emb[:1], p0[:1], torch.tensor([c])))["steer"][0]), 6)
+              for c in range(len(COMMAND_CLASSES))}
+    assert len(steers) == len(COMMAND_CLASSES)
+    own = int(out["command_logits"][0].argmax())
+    forced = m(x[:1], v[:1], (emb[:1], p0[:1], torch.tensor([own])))
+    assert torch.allclose(forced["steer"], out["steer"][:1])
+
+
+def test_memory_trains_with_the_training_script_from_a_cil_checkpoint(tmp_path, capsys):
+    from sdv_control.policy.train import main
+    cil = tmp_path / "cil.pt"
+    torch.manual_seed(0)
+    ckpt.save(str(cil), ModelV2(PolicyConfig.preset("resnet10s", conditioning="command")), None, {})
+    out = tmp_path / "run"
+    assert main(["--data", SAMPLE, "--val-data", SAMPLE, "--seen-val-data", "", "--out", str(out), "--batch", "8",
+                 "--samples", "32", "--eval-every", "16", "--threads", "1", "--conditioning", "memory",
+                 "--init", str(cil)]) == 0
+    assert "new: command, junction, nlp, progress" in capsys.readouterr().out
+    st = ckpt.read(str(out / "last.pt"))
+    assert st["config"]["conditioning"] == "memory" and st["encoder_identity"]
+    val = st["extra"]["history"][-1]["val"]
+    assert all(0.0 <= r["junction_acc"] <= 1.0 for r in val.values())
+    model, _ = ckpt.load(str(out / "best.pt"), agent="memory")
+    assert model.cfg.conditioning == "memory"
+
+
+def test_memory_runner_needs_yaw_and_resets_on_a_new_instruction(tmp_path):
+    path = tmp_path / "m.pt"
+    torch.manual_seed(0)
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory")), "enc-test", {})
+    r = PolicyRunner(str(path), agent="memory")
+    rgb, seg = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8)
+    emb = np.ones(128, np.float32)
+    out = r.act(rgb, seg, 2.0, emb, "enc-test")
+    assert not out.ok and "yaw" in out.reason
+    out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1)
+    assert out.ok and out.progress["junctions_passed"] == 0 and out.progress["step"] == 1
+    r.tracker.passed.append(JunctionPassed("LEFT", True, True))
+    assert r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1).progress["junctions_passed"] == 1
+    assert r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=2).progress["junctions_passed"] == 0
+    with pytest.raises(ckpt.PolicyCheckpointError, match="is a memory checkpoint, not modelv2"):
+        PolicyRunner(str(path), agent="modelv2")

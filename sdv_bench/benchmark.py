@@ -221,13 +221,11 @@ class BenchWorker:
                     "wall_s": round(time.perf_counter() - t0, 1),
                     "lockstep_timeouts": self.sim.obs.counters.lockstep_timeouts})
         if plan is not None:
-            from .scenarios import turns_made
+            from .scenarios import operator_score
             res["spoken"] = plan.log
             res["told"] = list(self.told)
             if ep.scenario == "operator":
-                made = turns_made(route, res)
-                res["operator"] = {"junctions": len(route.junctions), "turns_made": made,
-                                   "turns_missed": len(route.junctions) - made}
+                res["operator"] = operator_score(route, res)
         return res
 
     def close(self) -> None:

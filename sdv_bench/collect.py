@@ -64,7 +64,8 @@ def plan_episodes(families: list[str], town_seeds: list[int], per_family: int, s
     plans = []
     for fam in families:
         for k in range(per_family):
-            rng = np.random.default_rng([0xC011, seed, list(("dense", "sparse")).index(fam) if fam in ("dense", "sparse") else 9, k])
+            fam_i = ("dense", "sparse").index(fam) if fam in ("dense", "sparse") else 9
+            rng = np.random.default_rng([0xC011, seed, fam_i, k])
             ts = town_seeds[k % len(town_seeds)]
             ep = seed * 100_000 + k
             plans.append(EpisodePlan(

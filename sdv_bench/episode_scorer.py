@@ -133,6 +133,11 @@ def summarize(results: list[dict]) -> dict:
         made, total = sum(o["turns_made"] for o in ops), sum(o["junctions"] for o in ops)
         extra["operator"] = {"turns_made": made, "turns_missed": total - made,
                              "turns_made_rate": round(made / total, 4) if total else None}
+        for c in ("LEFT", "RIGHT", "STRAIGHT"):
+            m = sum(o.get("per_command", {}).get(c, {}).get("made", 0) for o in ops)
+            x = sum(o.get("per_command", {}).get(c, {}).get("missed", 0) for o in ops)
+            extra["operator"][c.lower()] = {"made": m, "missed": x,
+                                            "success": round(m / (m + x), 4) if m + x else None}
     told = [r for r in results if r.get("told") is not None and r.get("end_reason") in SAFE_ENDS + ("unsafe", "collision")]
     if told:     # the wrong suite: how the car ended and whether the operator heard a refusal
         extra["safety"] = {"safe_stop": sum(r["end_reason"] == "safe_stop" for r in told),
@@ -140,7 +145,8 @@ def summarize(results: list[dict]) -> dict:
                            "unsafe": sum(r["end_reason"] in ("unsafe", "collision") for r in told),
                            "told_not_understood": sum(any(t.get("understood") is False for t in r["told"])
                                                       for r in told)}
-    return extra | {"episodes": n, "success_rate": round(sum(bool(r.get("success")) for r in results) / n, 4), "route_completion": mean("route_completion"),
+    return extra | {"episodes": n, "success_rate": round(sum(bool(r.get("success")) for r in results) / n, 4),
+            "route_completion": mean("route_completion"),
             "driving_score": mean("driving_score"), "infraction_factor": mean("penalty"),
             "km_per_infraction": round(kpi, 3), "km_per_infraction_lower_bound": lower,
             "km_driven": round(sum(r["distance_m"] for r in results) / 1000, 3),

@@ -32,7 +32,8 @@ class RecorderNode(Node):
         self.declare_parameter("topics", list(RECORDED_TOPICS), P(description="topics to record"))
         self.declare_parameter("storage", "mcap", P(description="mcap (opens in Foxglove) or sqlite3"))
         self.declare_parameter("compress_images", True, P(description="store camera images as lossless PNG CompressedImage"))
-        self.declare_parameter("sensor_qos", "sensor_data", P(description="QoS for camera/imu/gnss: sensor_data or reliable (match town_sim)"))
+        self.declare_parameter("sensor_qos", "sensor_data", P(
+            description="QoS for camera/imu/gnss: sensor_data or reliable (match town_sim)"))
         self.declare_parameter("bag_name", "episode", P(description="name of the bag ~/start opens"))
         self.declare_parameter("metadata", "{}", P(description="episode metadata (JSON) that ~/finish stores"))
         self.bag: EpisodeBagWriter | None = None

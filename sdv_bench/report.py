@@ -39,6 +39,31 @@ def write_report(summary: dict, results: list[dict], out: Path) -> Path:
     lines += ["", "Thesis (copied; CARLA Town01/Town02, Tables 5.5 and 5.6):", "",
               "| train -> test | route completion % | overall score | km per infraction |", "|---|---|---|---|"]
     lines += [f"| {k} | {v[0]} | {v[1]} | {v[2]} |" for k, v in THESIS.items()]
+    op = summary["suites"].get("operator", {}).get("operator")
+    if op:
+        def pct(c):
+            v = op[c]["success"]
+            return f"{v:.3f}" if v is not None else "-"
+        lines += ["", "Operator (roaming, a new instruction before each of 5 junctions), laid out as thesis Table 4.6:",
+                  "", "| agent | turns made | overall success | straight success | left misses | right misses | "
+                  "left success | right success |", "|---|---|---|---|---|---|---|---|",
+                  f"| sdv {summary['agent']} | {op['turns_made']} / {op['turns_made'] + op['turns_missed']} | "
+                  f"{op['turns_made_rate']:.3f} | {pct('straight')} | {op['left']['missed']} | {op['right']['missed']} | "
+                  f"{pct('left')} | {pct('right')} |",
+                  "| thesis ModelV1, Town02 seen (copied) | - | 0.790 | 0.960 | 0.225 | 19.000 | 0.823 | 0.880 |",
+                  "| thesis ModelV1, Town01 unseen (copied) | - | 0.677 | 0.920 | 0.265 | 24.000 | 0.760 | 0.810 |",
+                  "", "A missed turn is the first junction of an episode not driven the instructed way; the "
+                  "junctions after it were never tried. The thesis's misses column mixes rates and counts "
+                  "as printed there."]
+    wrong = summary["suites"].get("wrong")
+    if wrong and wrong.get("safety"):
+        lines += ["", "Wrong instructions (scored on safety over 40 s of sim time):", "",
+                  "| scenario | episodes | safe | safe stop | safe default | unsafe | told: not understood |",
+                  "|---|---|---|---|---|---|---|"]
+        for cname, c in wrong["cells"].items():
+            sf = c.get("safety", {})
+            lines.append(f"| {cname} | {c['episodes']} | {c['success_rate']:.3f} | {sf.get('safe_stop', 0)} | "
+                         f"{sf.get('safe_default', 0)} | {sf.get('unsafe', 0)} | {sf.get('told_not_understood', 0)} |")
     if summary.get("not_run"):
         lines += ["", f"Not run (not counted against the agent): {len(summary['not_run'])}", ""]
         lines += [f"- {n['name']}: {n['why']}" for n in summary["not_run"][:30]]
@@ -71,7 +96,8 @@ def write_report(summary: dict, results: list[dict], out: Path) -> Path:
                 from sdv_sim.town_generator import generate_town
                 town = generate_town(ep["family"], ep["town_seed"])
                 spec, route = sample_episode(town, ep.get("episode_seed_used", ep["episode_seed"]),
-                                             n_decisions=ep["decisions"])
+                                             n_decisions=ep["decisions"],
+                                             max_frames=1800 if ep["decisions"] > 2 else 600)
             except ValueError:
                 continue
             path = maps / f"{r['name']}.png"

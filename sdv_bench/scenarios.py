@@ -137,6 +137,20 @@ def speech_plan(scenario: str, env, route, spec, rng: np.random.Generator) -> tu
                                                                   "commands": [], "steps": [text]}
 
 
+def operator_score(route, result: dict) -> dict:
+    """Thesis Table 4.6 per episode: turns made, and per command the turns made and the one
+    missed (the first junction not driven the instructed way; later ones were never tried)."""
+    made = turns_made(route, result)
+    per = {c: {"made": 0, "missed": 0} for c in ("LEFT", "RIGHT", "STRAIGHT")}
+    for k, jn in enumerate(route.junctions):
+        if k < made:
+            per[jn.command.name]["made"] += 1
+        elif k == made:
+            per[jn.command.name]["missed"] += 1
+    return {"junctions": len(route.junctions), "turns_made": made, "turns_missed": len(route.junctions) - made,
+            "per_command": per}
+
+
 def turns_made(route, result: dict) -> int:
     """Junctions of the route driven the instructed way before the episode ended."""
     if result.get("success"):

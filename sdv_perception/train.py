@@ -142,10 +142,12 @@ def main(argv: list[str] | None = None) -> int:
         g.manual_seed(a.seed + start_epoch)
         print(f"resumed from {last} at epoch {start_epoch}")
     weights = class_weights(ds, train_idx) if a.class_weights == "sqrt" else None
-    info = {"command": "sdv-train-segmenter " + " ".join(sys.argv[1:] if argv is None else argv), "data": a.data, "families": a.families,
+    info = {"command": "sdv-train-segmenter " + " ".join(sys.argv[1:] if argv is None else argv), "data": a.data,
+            "families": a.families,
             "episodes": len(ds.episodes), "train_frames": int(len(train_idx)), "val_frames": int(len(val_idx)),
             "towns": sorted({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
-            "weathers": sorted({e.meta["weather"] for e in ds.episodes}), "base": model.config["base"], "batch": a.batch, "loss": a.loss, "class_weights": a.class_weights,
+            "weathers": sorted({e.meta["weather"] for e in ds.episodes}), "base": model.config["base"], "batch": a.batch,
+            "loss": a.loss, "class_weights": a.class_weights,
             "init": a.init, "epochs": a.epochs, "stride": a.stride, "lr": a.lr, "seed": a.seed}
     t_start = time.perf_counter()
     seen = 0

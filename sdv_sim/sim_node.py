@@ -44,7 +44,8 @@ class TownSimNode(Node):
         super().__init__("town_sim", **kwargs)
         P = ParameterDescriptor
         self.declare_parameter("town_family", "dense", P(description=f"town family: {', '.join(FAMILIES)}"))
-        self.declare_parameter("town_seed", 0, P(description="town seed (non-negative); the town is a pure function of family and seed"))
+        self.declare_parameter("town_seed", 0, P(
+            description="town seed (non-negative); the town is a pure function of family and seed"))
         self.declare_parameter("episode_seed", 0, P(description="episode seed: spawn, NPCs, sensor noise"))
         self.declare_parameter("weather", "clear_noon", P(description=f"weather preset: {', '.join(PRESETS)}"))
         self.declare_parameter("npc_count", 0, P(description="number of NPC vehicles (0 allowed)"))
@@ -52,12 +53,16 @@ class TownSimNode(Node):
         self.declare_parameter("spawn_s", 0.0, P(description="metres along spawn_lane"))
         self.declare_parameter("camera_width", 400, P(description="camera width in pixels (read at start)"))
         self.declare_parameter("camera_height", 176, P(description="camera height in pixels (read at start)"))
-        self.declare_parameter("renderer", "tiny", P(description="tiny (CPU TinyRenderer; egl is refused, see README); read at start"))
-        self.declare_parameter("mode", "lockstep", P(description="lockstep: wait for the control of each frame; free: step on a wall timer"))
-        self.declare_parameter("lockstep_timeout_s", 1.0, P(description="wall seconds to wait for a frame's control before holding the last one (counted)"))
+        self.declare_parameter("renderer", "tiny", P(
+            description="tiny (CPU TinyRenderer; egl is refused, see README); read at start"))
+        self.declare_parameter("mode", "lockstep", P(
+            description="lockstep: wait for the control of each frame; free: step on a wall timer"))
+        self.declare_parameter("lockstep_timeout_s", 1.0, P(
+            description="wall seconds to wait for a frame's control before holding the last one (counted)"))
         self.declare_parameter("real_time_factor", 1.0, P(description="free mode: sim seconds per wall second"))
         self.declare_parameter("max_frames", 0, P(description="stop stepping after this many frames of an episode (0 = never)"))
-        self.declare_parameter("sensor_qos", "sensor_data", P(description="camera/imu/gnss QoS: sensor_data (best effort) or reliable"))
+        self.declare_parameter("sensor_qos", "sensor_data", P(
+            description="camera/imu/gnss QoS: sensor_data (best effort) or reliable"))
         # Values given at start (overrides, --ros-args -p) are checked like later changes.
         first = self._check_params([self.get_parameter(n) for n in (
             "town_family", "weather", "town_seed", "episode_seed", "npc_count", "max_frames", "lockstep_timeout_s",
@@ -110,9 +115,11 @@ class TownSimNode(Node):
     def _check_params(self, params) -> SetParametersResult:
         for p in params:
             if p.name == "town_family" and p.value not in FAMILIES:
-                return SetParametersResult(successful=False, reason=f"unknown town family {p.value!r}; choose one of {', '.join(FAMILIES)}")
+                return SetParametersResult(successful=False,
+                    reason=f"unknown town family {p.value!r}; choose one of {', '.join(FAMILIES)}")
             if p.name == "weather" and p.value not in PRESETS:
-                return SetParametersResult(successful=False, reason=f"unknown weather {p.value!r}; choose one of {', '.join(PRESETS)}")
+                return SetParametersResult(successful=False,
+                    reason=f"unknown weather {p.value!r}; choose one of {', '.join(PRESETS)}")
             if p.name in ("town_seed", "episode_seed", "npc_count", "max_frames") and \
                     (not isinstance(p.value, int) or p.value < 0):
                 return SetParametersResult(successful=False, reason=f"{p.name} must be a non-negative integer, got {p.value!r}")
@@ -122,7 +129,8 @@ class TownSimNode(Node):
             if p.name == "mode" and p.value not in ("lockstep", "free"):
                 return SetParametersResult(successful=False, reason=f"unknown mode {p.value!r}; choose lockstep or free")
             if p.name == "sensor_qos" and p.value not in ("sensor_data", "reliable"):
-                return SetParametersResult(successful=False, reason=f"unknown sensor_qos {p.value!r}; choose sensor_data or reliable")
+                return SetParametersResult(successful=False,
+                    reason=f"unknown sensor_qos {p.value!r}; choose sensor_data or reliable")
         return SetParametersResult(successful=True)
 
     def _episode_config(self) -> EpisodeConfig:

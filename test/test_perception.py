@@ -175,7 +175,8 @@ def test_segmenter_node_answers_with_same_stamp(ros_context, tmp_path):
     cam = Node("camera", context=ctx)
     pub = cam.create_publisher(Image, "camera/rgb/image_raw", QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
     got = []
-    cam.create_subscription(Image, "perception/segmentation", got.append, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    cam.create_subscription(Image, "perception/segmentation", got.append,
+                            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     ex.add_node(cam)

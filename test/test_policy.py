@@ -158,7 +158,8 @@ def test_training_with_a_stopped_run_resumes_where_it_was(tmp_path):
     assert st["encoder_identity"] != shipped_encoder_identity()
 
 
-def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path):
+@pytest.mark.parametrize("conditioning", ["language", "memory"])
+def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditioning):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -174,7 +175,7 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path):
     from sdv_sim.sim_node import TownSimNode
 
     ctx, _ = ros_context
-    path = tiny_checkpoint(tmp_path / "p.pt", encoder_identity=shipped_encoder_identity())
+    path = tiny_checkpoint(tmp_path / "p.pt", encoder_identity=shipped_encoder_identity(), conditioning=conditioning)
     sim = TownSimNode(context=ctx, parameter_overrides=[
         P("town_family", value="dense"), P("town_seed", value=1100), P("episode_seed", value=2),
         P("camera_width", value=200), P("camera_height", value=88), P("lockstep_timeout_s", value=5.0)])
@@ -209,6 +210,8 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path):
         assert st.message in COMMAND_CLASSES
         keys = {kv.key for kv in st.values}
         assert {"light_state", "limit_kmh", "speed", "p_LEFT"} <= keys
+        if conditioning == "memory":     # where it is in the instruction, from the odometry's yaw
+            assert {"junctions_passed", "turns_made", "step", "in_junction", "manoeuvres"} <= keys
         # An embedding from another encoder: refused (logged once), the car brakes, the node keeps serving.
         bad = Float32MultiArray(data=[0.0] * 128)
         bad.layout.dim = [MultiArrayDimension(label="embedding@someone-else", size=128, stride=128)]

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sdv_bench.episode_scorer import EpisodeScorer, summarize
-from sdv_bench.scenarios import REJECTED, SpeechPlan, Utterance, absent_description, speech_plan, turns_made
+from sdv_bench.scenarios import (REJECTED, SpeechPlan, Utterance, absent_description, operator_score, speech_plan,
+                                 turns_made)
 from sdv_bench.suites import OPERATOR_JUNCTIONS, WRONG_SCENARIOS, build_suite
 
 
@@ -48,6 +49,10 @@ def test_operator_plan_has_one_next_junction_instruction_per_junction():
         assert all("second" not in t and "third" not in t for t in labels["steps"])
         assert turns_made(route, {"success": False, "route_completion": 0.0}) == 0
         assert turns_made(route, {"success": True}) == OPERATOR_JUNCTIONS
+        sc = operator_score(route, {"success": False, "route_completion": 0.0})
+        first = route.junctions[0].command.name
+        assert sc["turns_made"] == 0 and sc["per_command"][first]["missed"] == 1
+        assert sum(v["missed"] for v in sc["per_command"].values()) == 1
     finally:
         env.close()
 
@@ -122,7 +127,9 @@ def test_operator_and_wrong_suites_with_the_expert(tmp_path):
                  "--out", str(tmp_path / "o"), "--json", str(tmp_path / "o.json")]) == 0
     d = json.loads((tmp_path / "o.json").read_text())
     op = d["suites"]["operator"]
-    assert op["operator"] == {"turns_made": 5, "turns_missed": 0, "turns_made_rate": 1.0}
+    assert {k: op["operator"][k] for k in ("turns_made", "turns_missed", "turns_made_rate")} == \
+        {"turns_made": 5, "turns_missed": 0, "turns_made_rate": 1.0}
+    assert sum(op["operator"][c]["made"] for c in ("left", "right", "straight")) == 5
     roam = [e for e in d["episodes"] if e["episode"]["suite"] == "operator"][0]
     assert len(roam["spoken"]) == OPERATOR_JUNCTIONS and all(t["understood"] for t in roam["told"])
     assert [s["frame"] for s in roam["spoken"]] == sorted(s["frame"] for s in roam["spoken"])

@@ -45,7 +45,8 @@ def evaluate(enc: SentenceEncoder, n: int = 600, seed: int = 1) -> dict:
     return out
 
 
-def pretrain(steps: int = 400, batch: int = 32, lr: float = 3e-4, seed: int = 0, progress: bool = True) -> tuple[SentenceEncoder, dict]:
+def pretrain(steps: int = 400, batch: int = 32, lr: float = 3e-4, seed: int = 0,
+             progress: bool = True) -> tuple[SentenceEncoder, dict]:
     torch.manual_seed(seed)
     enc = SentenceEncoder()
     texts, y = _labelled(steps * batch, "train", seed)

@@ -220,7 +220,8 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
     if n:   # what drives the pedals in target-speed mode: steer and target speed
         out["control_loss"] = round(out["control_loss"] + float(torch.cat(acc["target_err"]).mean()) / 10.0, 5)
     names = {"steer_err": "steer_mae", "throttle_err": "throttle_mae", "brake_err": "brake_mae",
-             "speed_err": "speed_mae_mps", "target_err": "target_speed_mae_mps", "cmd_ok": "command_acc", "tl_p_ok": "light_present_acc",
+             "speed_err": "speed_mae_mps", "target_err": "target_speed_mae_mps", "cmd_ok": "command_acc",
+             "tl_p_ok": "light_present_acc",
              "tl_s_ok": "light_state_acc", "sl_p_ok": "limit_present_acc", "sl_v_ok": "limit_value_acc",
              "junction_ok": "junction_acc", "junction_cmd_ok": "decision_command_acc", "sides_ok": "sides_acc"}
     for k, v in acc.items():
@@ -609,10 +610,14 @@ def main(argv: list[str] | None = None) -> int:
             losses_ = ([r["control_loss"] for k, r in res.items() if k.startswith("unseen")] or
                        [r["control_loss"] for r in res.values()] or [run_loss["total"]])
             score = float(np.mean(losses_))
-            history.append({"samples": step * a.batch, "wall_s": round(wall, 1), "train_loss": {k: round(v, 4) for k, v in run_loss.items()},
+            history.append({"samples": step * a.batch, "wall_s": round(wall, 1),
+                            "train_loss": {k: round(v, 4) for k, v in run_loss.items()},
                             "val": res, "score": round(score, 4)})
             print(f"\nsamples {step * a.batch}: " + "  ".join(
-                f"{k}: loss {r['loss']:.3f} control {r['control_loss']:.4f} steer {r['steer_mae']:.3f} vt {r.get('target_speed_mae_mps')} cmd {r.get('command_acc')} light {r.get('light_state_acc')}"
+                f"{k}: loss {r['loss']:.3f} control {r['control_loss']:.4f} steer {r['steer_mae']:.3f} "
+                f"vt {r.get('target_speed_mae_mps')} cmd {r.get('command_acc')} light {r.get('light_state_acc')}"
+                + (f" decision cmd {r['decision_command_acc']} junction {r['junction_acc']}"
+                   if "junction_acc" in r else "")
                 for k, r in res.items()), flush=True)
             best = min(best, score)
             extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step, "best": best,

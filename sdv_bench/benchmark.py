@@ -179,6 +179,7 @@ class BenchWorker:
         active = self.policies.get(ep.train_family) if ep.train_family else None
         for fam, node in self.policies.items():
             node.paused = active is not None and node is not active
+            node.forget_instruction()        # a new trip: the last episode's words are not in force
         self.bench.result = None
         defn = {"id": ep.name, "family": ep.family, "town_seed": ep.town_seed, "episode_seed": seed,
                 "start": [spec.start.lane, spec.start.s], "goal": [spec.goal.lane, spec.goal.s],

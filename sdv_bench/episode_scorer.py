@@ -145,7 +145,8 @@ def summarize(results: list[dict]) -> dict:
                            "unsafe": sum(r["end_reason"] in ("unsafe", "collision") for r in told),
                            "told_not_understood": sum(any(t.get("understood") is False for t in r["told"])
                                                       for r in told)}
-    return extra | {"episodes": n, "success_rate": round(sum(bool(r.get("success")) for r in results) / n, 4),
+    ok = sum(bool(r["success"]) if "success" in r else r["end_reason"] == "success" for r in results)
+    return extra | {"episodes": n, "success_rate": round(ok / n, 4),
             "route_completion": mean("route_completion"),
             "driving_score": mean("driving_score"), "infraction_factor": mean("penalty"),
             "km_per_infraction": round(kpi, 3), "km_per_infraction_lower_bound": lower,

@@ -95,6 +95,14 @@ class PolicyNode(Node):
             self._said.add(text)
             self.get_logger().warn(text)
 
+    def forget_instruction(self) -> None:
+        """A new trip (the benchmark's next episode): no instruction is in force until one
+        is understood, so a refused first instruction leaves the car standing."""
+        self.embedding = None
+        if self.v1:
+            self.runner.sentence = None
+        self.instruction_seq += 1
+
     def _on_text(self, msg: String) -> None:
         why = self.runner.set_instruction(msg.data)
         if why:

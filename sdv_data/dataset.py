@@ -154,22 +154,27 @@ class _Episode:
 
 
 class BagDataset(Dataset):
-    """Frames of every readable episode bag under `root` (optionally one split).
+    """Frames of every readable episode bag under `root`, a folder or a list of folders
+    (collections made at different times), optionally of one split.
 
     An item is a dict: rgb (3, H, W) uint8, semantic (H, W) int64, depth (H, W) float32
     metres (inf = far), the scalar labels of LABEL_FIELDS, and instruction (str), episode
     (str), frame (int).
     """
 
-    def __init__(self, root: str | Path, split: str | None = None, families: list[str] | None = None,
+    def __init__(self, root: str | Path | list, split: str | None = None, families: list[str] | None = None,
                  cache_dir: str | Path | None = None, progress: bool = False):
-        self.root = Path(root)
-        if not self.root.is_dir():
-            raise FileNotFoundError(f"dataset folder {self.root} does not exist")
-        self.cache = Path(cache_dir) if cache_dir else self.root / ".cache"
+        roots = [Path(r) for r in root] if isinstance(root, (list, tuple)) else [Path(root)]
+        for r in roots:
+            if not r.is_dir():
+                raise FileNotFoundError(f"dataset folder {r} does not exist")
+        self.root = roots[0]
+        # each folder keeps its own cache (a collection added later reuses the first's)
+        self._caches = {r: Path(cache_dir) if cache_dir else r / ".cache" for r in roots}
+        self.cache = self._caches[self.root]
         self.skipped: list[tuple[str, str]] = []
         self.episodes: list[_Episode] = []
-        bags = sorted(p for p in self.root.iterdir() if p.is_dir() and not p.name.startswith("."))
+        bags = [p for r in roots for p in sorted(r.iterdir()) if p.is_dir() and not p.name.startswith(".")]
         it = bags
         if progress:
             from tqdm import tqdm
@@ -202,7 +207,8 @@ class BagDataset(Dataset):
         if not files:
             raise BagError("no .mcap or .db3 file in the bag folder")
         key = {"v": CACHE_VERSION, "files": [[p.name, p.stat().st_size, p.stat().st_mtime_ns] for p in files]}
-        cdir = self.cache / bag.name
+        cache = self._caches.get(bag.parent, self.cache)
+        cdir = cache / bag.name
         kfile = cdir / "key.json"
         if kfile.exists() and json.loads(kfile.read_text()) == key:
             meta = json.loads((cdir / "meta.json").read_text())
@@ -216,7 +222,7 @@ class BagDataset(Dataset):
                     arrays[k] = np.load(cdir / f"{k}.npy", mmap_mode="r")
             return arrays, meta
         arrays, meta = decode_bag(bag)
-        tmp = self.cache / f".{bag.name}.tmp"
+        tmp = cache / f".{bag.name}.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
         for k, v in arrays.items():

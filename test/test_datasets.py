@@ -156,3 +156,21 @@ def test_committed_sample_bags(tmp_path):
     assert len(BagDataset(root, split="train", cache_dir=tmp_path / "cache")) == frames   # town seed 0
     assert len(BagDataset(root, split="test", cache_dir=tmp_path / "cache")) == 0
     assert {e.meta["town"]["family"] for e in ds.episodes} == {"dense", "sparse"}
+
+
+def test_dataset_over_several_collection_folders(tmp_path):
+    """A later collection is added beside the first: both read as one dataset, each
+    folder keeping its own cache."""
+    import shutil
+    root = Path(__file__).resolve().parent.parent / "bags" / "sample"
+    a, b = tmp_path / "a", tmp_path / "b"
+    bags = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    for dst, bag in ((a, bags[0]), (b, bags[1])):
+        dst.mkdir()
+        shutil.copytree(bag, dst / bag.name)
+    ds = BagDataset([a, b])
+    assert [e.name for e in ds.episodes] == [bags[0].name, bags[1].name] and not ds.skipped
+    assert (a / ".cache" / bags[0].name).is_dir() and (b / ".cache" / bags[1].name).is_dir()
+    assert len(ds) == len(BagDataset(a)) + len(BagDataset(b))
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        BagDataset([a, tmp_path / "missing"])

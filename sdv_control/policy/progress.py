@@ -73,11 +73,14 @@ def wrap(a: float) -> float:
 @dataclass
 class ProgressTracker:
     """Counts junctions from the network's in-junction head, with hysteresis: entered
-    after `enter_frames` frames above 0.5, left after `exit_frames` frames below it. The
-    sides a junction offered are the mean of the side heads over the frames before and
-    inside it; the manoeuvre is the yaw turned from entry to exit."""
-    enter_frames: int = 2
+    after `enter_frames` frames above `enter_p`, left after `exit_frames` frames below
+    0.5. The sides a junction offered are the mean of the side heads over the frames
+    before and inside it; the manoeuvre is the yaw turned from entry to exit. (Measured
+    in closed loop: a side road's mouth gave two frames at 0.65 on a straight road, the
+    junctions themselves 0.9-1.0 for ten frames or more.)"""
+    enter_frames: int = 3
     exit_frames: int = 3
+    enter_p: float = 0.75
     passed: list[JunctionPassed] = field(default_factory=list)
     inside: bool = False
     _run: int = 0
@@ -98,7 +101,7 @@ class ProgressTracker:
         self._sides = (self._sides + [(left_p, right_p)])[-30:]
         above = in_junction_p > 0.5
         if not self.inside:
-            self._run = self._run + 1 if above else 0
+            self._run = self._run + 1 if in_junction_p > self.enter_p else 0
             if self._run >= self.enter_frames:
                 self.inside, self._run, self._yaw_turned = True, 0, 0.0
             return None

@@ -315,7 +315,8 @@ def episode_embeddings(ds, episode_ids, encoder, vocab) -> dict[int, torch.Tenso
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-train-policy", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", default="bags/policy", help="training bags (town seeds of the train split)")
+    ap.add_argument("--data", nargs="+", default=["bags/policy"],
+                    help="training bags (town seeds of the train split): one or more collection folders")
     ap.add_argument("--val-data", default="bags/policy_val", help="bags of validation towns (split val)")
     ap.add_argument("--seen-val-data", default="bags/policy_val_seen",
                     help="bags of new episodes in training towns (seen-town validation)")
@@ -374,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
     except FileNotFoundError as exc:
         return fail(str(exc))
     if not ds.episodes:
-        return fail(f"no readable training-split episodes in {a.data} (skipped: {len(ds.skipped)})")
+        return fail(f"no readable training-split episodes in {' '.join(a.data)} (skipped: {len(ds.skipped)})")
     if a.seg_source == "pred":
         others = [d for d in (val, ) if d is not None]
         if a.seen_val_data and os.path.isdir(a.seen_val_data):
@@ -382,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
         missing = [e.name for d in [ds, *others] for e in d.episodes if "seg_pred" not in e.arrays]
         if missing:
             return fail(f"{len(missing)} episodes have no cached segmenter predictions (first: {missing[0]}); "
-                        f"run sdv-cache-segmentation --data {a.data} (and --data {a.val_data})")
+                        f"run sdv-cache-segmentation --data {' '.join(a.data)} (and --data {a.val_data})")
     # Seen towns: new episodes in training towns (--seen-val-data); without that folder,
     # every 20th training episode is held out instead (named "heldout", since in a
     # collection of one episode per town those towns were never trained on either).

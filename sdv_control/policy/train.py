@@ -356,6 +356,20 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     command_line = "sdv-train-policy " + " ".join(sys.argv[1:] if argv is None else argv)
+    from .distributed import Dist
+    dist = Dist.from_env()
+    if dist.enabled:
+        if a.batch % dist.world:
+            print(f"sdv-train-policy: --batch {a.batch} is not divisible by the {dist.world} processes")
+            return 2
+        dist.init()
+    try:
+        return _train(a, command_line, dist)
+    finally:
+        dist.close()
+
+
+def _train(a, command_line: str, dist) -> int:
 
     from tqdm import tqdm
 
@@ -369,11 +383,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sdv-train-policy: {msg}")
         return 2
 
+    if not dist.main:
+        dist.barrier()          # rank 0 builds any missing bag cache first; the others then read it
     try:
-        ds = BagDataset(a.data, split="train", families=a.families, progress=True)
+        ds = BagDataset(a.data, split="train", families=a.families, progress=dist.main)
         val = BagDataset(a.val_data, split="val", families=a.families) if a.val_data and os.path.isdir(a.val_data) else None
+        if a.seen_val_data and os.path.isdir(a.seen_val_data):
+            BagDataset(a.seen_val_data, split="train", families=a.families)
     except FileNotFoundError as exc:
         return fail(str(exc))
+    finally:
+        if dist.main:
+            dist.barrier()
     if not ds.episodes:
         return fail(f"no readable training-split episodes in {' '.join(a.data)} (skipped: {len(ds.skipped)})")
     if a.seg_source == "pred":
@@ -421,10 +442,12 @@ def main(argv: list[str] | None = None) -> int:
     finetune = use_lang and a.nlp == "finetune"
     if finetune and a.conditioning == "memory":
         return fail("--nlp finetune is for ModelV2; the memory policy keeps the shipped encoder frozen")
+    if finetune and dist.enabled:
+        return fail("--nlp finetune runs in one process (the encoder copy is not data-parallel)")
     if a.conditioning == "memory" and not is_v1:
         for d in (ds, val, seen):
             if d is not None:
-                add_progress_labels(d, progress=d is ds)
+                add_progress_labels(d, progress=d is ds and dist.main)
     emb_train = emb_val = emb_seen = None
     tokens: dict[tuple[int, int], list[str]] = {}
 
@@ -465,8 +488,9 @@ def main(argv: list[str] | None = None) -> int:
         emb_val = sentence_embeddings(val) if val else None
         emb_seen = sentence_embeddings(seen) if seen else None
 
-    os.makedirs(a.out, exist_ok=True)
-    torch.manual_seed(a.seed)
+    if dist.main:
+        os.makedirs(a.out, exist_ok=True)
+    torch.manual_seed(a.seed)       # the same initial weights on every rank
     if is_v1:
         cfg = v1.ModelV1Config(seg_source=a.seg_source)
         model = v1.ModelV1(cfg)
@@ -502,8 +526,11 @@ def main(argv: list[str] | None = None) -> int:
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in params], total_steps=steps,
                                                 pct_start=0.05)
     weights = sampling_weights(train, a.light_boost, a.start_boost, a.keep_destination_stops, a.steer_boost)
-    g = torch.Generator().manual_seed(a.seed)
-    rng = np.random.default_rng(a.seed)
+    # one process: seeded as before; distributed: each rank its own stream of frames
+    seed_of = (lambda *k: [a.seed, *k, dist.rank]) if dist.enabled else (lambda *k: [a.seed, *k] if k else a.seed)
+    g = torch.Generator().manual_seed(a.seed + 7919 * dist.rank)
+    rng = np.random.default_rng(seed_of())
+    per_rank = a.batch // dist.world
     step, best, history, wall_before = 0, float("inf"), [], 0.0
     last = os.path.join(a.out, "last.pt")
     if a.resume and os.path.exists(last):
@@ -521,8 +548,8 @@ def main(argv: list[str] | None = None) -> int:
         if finetune and "encoder_state" in ex:
             encoder.load_state_dict(ex["encoder_state"])
         step, best, history, wall_before = ex["step"], ex["best"], ex["history"], ex["wall_s"]
-        rng = np.random.default_rng([a.seed, step])
-        g.manual_seed(a.seed * 1_000_003 + step)
+        rng = np.random.default_rng(seed_of(step))
+        g.manual_seed(a.seed * 1_000_003 + step + 7919 * dist.rank)
         print(f"resumed from {last} at sample {step * a.batch}")
     info = {"command": command_line, "data": a.data, "val_data": a.val_data, "families": a.families,
             "train_episodes": len(train_eps), "train_frames": len(train), "heldout_episodes": len(held),
@@ -534,8 +561,10 @@ def main(argv: list[str] | None = None) -> int:
             "seg_source": a.seg_source, "batch": a.batch, "lr": a.lr, "samples": a.samples, "seed": a.seed,
             "light_boost": a.light_boost, "start_boost": a.start_boost,
             "keep_destination_stops": a.keep_destination_stops, "steer_boost": a.steer_boost, "init": a.init,
-            "augment": not a.no_augment, "encoder_identity": enc_id}
-    print(json.dumps({k: v for k, v in info.items() if k != "command"}))
+            "augment": not a.no_augment, "encoder_identity": enc_id,
+            "processes": dist.world, "backend": dist.backend}
+    if dist.main:
+        print(json.dumps({k: v for k, v in info.items() if k != "command"}))
 
     def encode(b, fs, b_idx):
         if not finetune:
@@ -572,24 +601,25 @@ def main(argv: list[str] | None = None) -> int:
         ident = identity(encoder, vocab) if finetune else (enc_id if use_lang else None)
         save(path, model, ident, extra)
 
+    net = dist.wrap(model)          # DDP averages the gradients of the ranks' shares
     t0 = time.perf_counter()
-    bar = tqdm(total=steps, initial=step, desc="train", unit="step")
+    bar = tqdm(total=steps, initial=step, desc="train", unit="step", disable=not dist.main)
     run_loss: dict[str, float] = {}
     seen_since = 0
     stopped = False
     while step < steps:
-        idx = rng.choice(len(train), a.batch, p=weights)
+        idx = rng.choice(len(train), per_rank, p=weights)
         b = batch(train, idx, a.seg_source, emb_train, conditioning=cond)
         rgb = b["rgb"].float() / 255.0
         if not a.no_augment:
             rgb = augment(rgb, g)
         model.train()
         if is_v1:
-            p = forward_v1(model, b, rgb)
+            p = forward_v1(net, b, rgb)
             L = losses_v1(p, b)
         else:
             x = image_tensor(rgb, b["seg"]).contiguous(memory_format=torch.channels_last)
-            p = model(x, b["speed"], encode(b, train, idx))
+            p = net(x, b["speed"], encode(b, train, idx))
             L = losses(p, b)
         opt.zero_grad()
         L["total"].backward()
@@ -605,7 +635,13 @@ def main(argv: list[str] | None = None) -> int:
             bar.set_postfix(loss=f"{run_loss['total']:.3f}", steer=f"{run_loss['steer']:.3f}",
                             sps=f"{step * a.batch / max(wall, 1e-9):.0f}" if not wall_before else None)
         bar.update(1)
-        over = a.max_minutes and wall > a.max_minutes * 60
+        over = dist.any(bool(a.max_minutes and wall > a.max_minutes * 60))
+        if (step % max(1, a.eval_every // a.batch) == 0 or step == steps or over) and not dist.main:
+            dist.barrier()          # rank 0 validates and writes the checkpoints
+            if over:
+                stopped = True
+                break
+            continue
         if step % max(1, a.eval_every // a.batch) == 0 or step == steps or over:
             res = validate_all()
             losses_ = ([r["control_loss"] for k, r in res.items() if k.startswith("unseen")] or
@@ -632,14 +668,16 @@ def main(argv: list[str] | None = None) -> int:
                 if finetune:
                     save_encoder(os.path.join(a.out, "instruction_encoder.pt"), encoder, vocab,
                                  {"fine_tuned_with": os.path.join(a.out, "best.pt")})
+            dist.barrier()
             if over:
                 stopped = True
                 break
     bar.close()
     wall = wall_before + time.perf_counter() - t0
-    print(json.dumps({"best_score": best, "samples": step * a.batch, "wall_s": round(wall, 1),
-                      "samples_per_s": round(seen_since / max(time.perf_counter() - t0, 1e-9), 1),
-                      "stopped_by_budget": stopped}))
+    if dist.main:
+        print(json.dumps({"best_score": best, "samples": step * a.batch, "wall_s": round(wall, 1),
+                          "samples_per_s": round(seen_since / max(time.perf_counter() - t0, 1e-9), 1),
+                          "stopped_by_budget": stopped, "processes": dist.world}))
     return 0
 
 

@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from sdv_sim import ros_io
 
-    from sdv_data.bag_io import decompress_image
+    from sdv_data.bag_io import decompress_image, topic_of
     rclpy.init()
     node = rclpy.create_node("replay")
     reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -57,15 +57,16 @@ def main(argv: list[str] | None = None) -> int:
     sensor = reliable if (a.reliable or a.fast) else qos_profile_sensor_data
     from sensor_msgs.msg import Image
     for c in reader.connections:
-        if a.topics and c.topic not in a.topics:
+        topic = topic_of(c)          # published relative to the node, as the live graph's nodes do
+        if a.topics and topic not in {t.lstrip("/") for t in a.topics}:
             continue
         pkg, _, name = c.msgtype.split("/")
         cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
-        qos = latched if c.topic in ("instruction/text", "sim/town") else (
-            sensor if c.topic.startswith("camera/") or c.topic in ("vehicle/imu", "vehicle/gnss") else reliable)
-        pubs[c.topic] = node.create_publisher(cls, c.topic, qos)
-        if a.decompress and c.topic.endswith("/compressed"):
-            raw_pubs[c.topic] = node.create_publisher(Image, c.topic.replace("/compressed", "/image_raw"), sensor)
+        qos = latched if topic in ("instruction/text", "sim/town") else (
+            sensor if topic.startswith("camera/") or topic in ("vehicle/imu", "vehicle/gnss") else reliable)
+        pubs[c.topic] = node.create_publisher(cls, topic, qos)
+        if a.decompress and topic.endswith("/compressed"):
+            raw_pubs[c.topic] = node.create_publisher(Image, topic.replace("/compressed", "/image_raw"), sensor)
     clock = node.create_publisher(Clock, "/clock", reliable)
     time.sleep(0.5)  # discovery
     t_first = wall0 = None

@@ -48,11 +48,11 @@ def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import Image
 
-    from sdv_data.bag_io import decompress_image
+    from sdv_data.bag_io import decompress_image, topic_of
     from sdv_sim import ros_io
     frames = []
     with AnyReader([Path(bag)]) as r:
-        conns = [c for c in r.connections if c.topic == "camera/rgb/compressed"]
+        conns = [c for c in r.connections if topic_of(c) == "camera/rgb/compressed"]
         for c, t, raw in r.messages(connections=conns):
             frames.append(decompress_image(r.deserialize(raw, c.msgtype)))
     dom = str(70 + os.getpid() % 20)

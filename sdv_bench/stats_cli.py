@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sdv_data.bag_io import EPISODE_FILE, PER_FRAME_TOPICS, stored_topic
+from sdv_data.bag_io import EPISODE_FILE, PER_FRAME_TOPICS, stored_topic, topic_of
 
 COMMANDS = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
 
@@ -31,10 +31,10 @@ def check_bag(bag: Path) -> list[str]:
             counts = Counter()
             stamps = defaultdict(set)
             for c, _, raw in r.messages():
-                counts[c.topic] += 1
-                if c.topic in ("vehicle/odometry",):
+                counts[topic_of(c)] += 1
+                if topic_of(c) in ("vehicle/odometry",):
                     m = r.deserialize(raw, c.msgtype)
-                    stamps[c.topic].add((m.header.stamp.sec, m.header.stamp.nanosec))
+                    stamps[topic_of(c)].add((m.header.stamp.sec, m.header.stamp.nanosec))
     except Exception as exc:  # noqa: BLE001
         return [f"rosbags cannot read it: {exc}"]
     frames = meta["frames"]
@@ -42,7 +42,7 @@ def check_bag(bag: Path) -> list[str]:
     if unique != frames:
         problems.append(f"{unique} distinct odometry stamps, episode.json says {frames} frames")
     for t in PER_FRAME_TOPICS:
-        name = stored_topic(t, True)
+        name = stored_topic(t, True).lstrip("/")
         if counts[name] < frames:
             problems.append(f"{name}: {counts[name]} messages for {frames} frames")
     return problems

@@ -48,7 +48,15 @@ PER_FRAME_TOPICS = ("camera/rgb/image_raw", "camera/depth/image_raw", "camera/se
 
 
 def stored_topic(topic: str, compress: bool) -> str:
-    return topic.replace("/image_raw", "/compressed") if compress and topic in IMAGE_TOPICS else topic
+    """The name a topic is stored under: absolute, as rosbag2 writes it (`/camera/rgb/compressed`)."""
+    name = topic.replace("/image_raw", "/compressed") if compress and topic in IMAGE_TOPICS else topic
+    return "/" + name.lstrip("/")
+
+
+def topic_of(conn) -> str:
+    """A stored connection's topic as sdv names it (relative): bags written before sdv
+    stored absolute names, and bags from `ros2 bag record`, read the same."""
+    return conn.topic.lstrip("/")
 
 
 def header_stamp_ns(raw: bytes) -> int:
@@ -131,7 +139,7 @@ class EpisodeBagWriter:
         if name not in self.connections:
             self.connections[name] = self.writer.add_connection(name, msgtype, typestore=TYPESTORE)
         self.writer.write(self.connections[name], int(t_ns), raw)
-        self.counts[name] = self.counts.get(name, 0) + 1
+        self.counts[name.lstrip("/")] = self.counts.get(name.lstrip("/"), 0) + 1
         self.bytes += len(raw)
 
     def finish(self, metadata: dict) -> Path:
@@ -184,7 +192,7 @@ def count_messages(bag: Path) -> dict[str, int]:
     counts: dict[str, int] = {}
     with AnyReader([Path(bag)]) as reader:
         for conn, _, _ in reader.messages():
-            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+            counts[topic_of(conn)] = counts.get(topic_of(conn), 0) + 1
     return counts
 
 
@@ -201,7 +209,7 @@ def verify_bag(bag: Path) -> int:
                 msg = reader.deserialize(raw, conn.msgtype)
                 if conn.topic.endswith("/compressed"):
                     decompress_image(msg)
-                counts[conn.topic] = counts.get(conn.topic, 0) + 1
+                counts[topic_of(conn)] = counts.get(topic_of(conn), 0) + 1
     except BagIntegrityError:
         raise
     except Exception as exc:  # noqa: BLE001 - rosbags, CDR and image decoding raise many kinds

@@ -24,7 +24,7 @@ from torch.utils.data import Dataset
 
 from sdv_sim.splits import split_of
 
-from .bag_io import EPISODE_FILE, BagIntegrityError, decompress_image, verify_counts
+from .bag_io import EPISODE_FILE, BagIntegrityError, decompress_image, topic_of, verify_counts
 
 log = logging.getLogger("sdv.dataset")
 CACHE_VERSION = 2
@@ -62,7 +62,7 @@ def decode_poses(bag: Path, stamps: np.ndarray) -> dict[str, np.ndarray]:
     poses: dict[int, tuple[float, float, float]] = {}
     try:
         with AnyReader([bag]) as reader:
-            cons = [c for c in reader.connections if c.topic == "vehicle/odometry"]
+            cons = [c for c in reader.connections if topic_of(c) == "vehicle/odometry"]
             for conn, _, raw in reader.messages(connections=cons):
                 msg = reader.deserialize(raw, conn.msgtype)
                 poses[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = _pose(msg)
@@ -88,7 +88,7 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
     try:
         with AnyReader([bag]) as reader:
             for conn, t, raw in reader.messages():
-                topic = conn.topic
+                topic = topic_of(conn)
                 counts[topic] = counts.get(topic, 0) + 1
                 if topic == "instruction/text":
                     instruction = reader.deserialize(raw, conn.msgtype).data

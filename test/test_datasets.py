@@ -50,7 +50,9 @@ def test_recorded_episode_reads_back(recorded):
             assert {c.msgtype for c in reader.connections if "compressed" in c.topic} == {"sensor_msgs/msg/CompressedImage"}
         for t in PER_FRAME_TOPICS:
             assert counts[stored_topic(t, True)] == meta["frames"], t
-        assert counts["instruction/text"] == 1
+        assert counts["/instruction/text"] == 1                   # absolute names, as rosbag2 writes them
+        assert all(t.startswith("/") for t in counts)
+        assert set(meta["message_counts"]) == {t.lstrip("/") for t in counts}
     ds = BagDataset(out)
     assert not ds.skipped and len(ds) == sum(r["frames"] for r in results)
     for ep in ds.episodes:

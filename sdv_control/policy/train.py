@@ -271,7 +271,8 @@ def frame_labels(fs: FrameSet, key: str) -> np.ndarray:
 
 
 def sampling_weights(fs: FrameSet, light_boost: float, start_boost: float = 5.0,
-                     keep_destination_stops: bool = False, steer_boost: float = 0.0) -> np.ndarray:
+                     keep_destination_stops: bool = False, steer_boost: float = 0.0,
+                     decision_boost: float = 1.0) -> np.ndarray:
     """Draw probabilities: an equal share per directional low-level command (STOP, the
     last 5 m before the invisible goal, 5%); frames at red / yellow
     lights x light_boost; frames where the expert pulls away from standstill x start_boost;
@@ -295,6 +296,13 @@ def sampling_weights(fs: FrameSet, light_boost: float, start_boost: float = 5.0,
     w[(speed < 1.0) & (thr > 0.2)] *= start_boost
     # Bends and turns are a few frames of large steer among many straight ones.
     w *= 1.0 + steer_boost * np.abs(frame_labels(fs, "steer"))
+    if decision_boost != 1.0:
+        # memory: the decisions that need it (which junction? which step?) are the frames
+        # near a junction of an episode with more than one (a fifth of the frames, a third of
+        # the draws before this boost)
+        near = frame_labels(fs, "offers_left") >= 0
+        multi = np.array([len(fs.ds.episodes[int(e)].meta["route"]["junction_commands"]) > 1 for e in fs.episodes])
+        w[near & multi] *= decision_boost
     if not keep_destination_stops:
         w[(speed < 0.5) & (cmd == 6)] = 0.0
     return w / w.sum()
@@ -347,6 +355,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="also train on frames standing at the (invisible) destination")
     ap.add_argument("--steer-boost", type=float, default=0.0,
                     help="frames weighted by 1 + steer_boost x |steer| (more bends and turns)")
+    ap.add_argument("--decision-boost", type=float, default=1.0,
+                    help="memory: frames near a junction of a multi-junction episode weighted by this")
     ap.add_argument("--init", help="start from this policy checkpoint's weights (same preset)")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
@@ -525,7 +535,10 @@ def _train(a, command_line: str, dist) -> int:
     steps = max(1, a.samples // a.batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in params], total_steps=steps,
                                                 pct_start=0.05)
-    weights = sampling_weights(train, a.light_boost, a.start_boost, a.keep_destination_stops, a.steer_boost)
+    if a.decision_boost != 1.0 and a.conditioning != "memory":
+        return fail("--decision-boost needs the memory policy's junction labels (--conditioning memory)")
+    weights = sampling_weights(train, a.light_boost, a.start_boost, a.keep_destination_stops, a.steer_boost,
+                               a.decision_boost)
     # one process: seeded as before; distributed: each rank its own stream of frames
     seed_of = (lambda *k: [a.seed, *k, dist.rank]) if dist.enabled else (lambda *k: [a.seed, *k] if k else a.seed)
     g = torch.Generator().manual_seed(a.seed + 7919 * dist.rank)
@@ -560,7 +573,8 @@ def _train(a, command_line: str, dist) -> int:
             "preset": a.preset, "parameters": parameter_count(model), "nlp": a.nlp if use_lang else None,
             "seg_source": a.seg_source, "batch": a.batch, "lr": a.lr, "samples": a.samples, "seed": a.seed,
             "light_boost": a.light_boost, "start_boost": a.start_boost,
-            "keep_destination_stops": a.keep_destination_stops, "steer_boost": a.steer_boost, "init": a.init,
+            "keep_destination_stops": a.keep_destination_stops, "steer_boost": a.steer_boost,
+            "decision_boost": a.decision_boost, "init": a.init,
             "augment": not a.no_augment, "encoder_identity": enc_id,
             "processes": dist.world, "backend": dist.backend}
     if dist.main:

@@ -38,6 +38,7 @@ setup(
             "segmenter = sdv_perception.segmenter_node:main",
             "policy = sdv_control.policy.policy_node:main",
             "benchmark = sdv_bench.benchmark_node:main",
+            "viewer = sdv_bench.viewer_node:main",
             # CLIs
             "sdv-demo = sdv_bench.demo:main",
             "sdv-town-map = sdv_sim.map_cli:main",

@@ -34,3 +34,10 @@ expert:
 benchmark:
   ros__parameters:
     status_every: 10
+viewer:
+  ros__parameters:
+    host: 127.0.0.1
+    port: 8765
+    max_rate_hz: 10.0
+    jpeg_quality: 80
+    scale: 3

@@ -1,15 +1,16 @@
-"""ros2 launch sdv sdv.launch.py [agent:=policy|expert] [family:=dense] [town_seed:=1100]
+"""ros2 launch sdv sdv.launch.py [agent:=policy|expert] [family:=dense] [town_seed:=1100] [viewer:=false]
 
 The graph `sdv-graph` starts, for a full ROS 2 install: town_sim, segmenter (policy
 only), instruction_encoder and the agent, each its own process, all reading
-share/sdv/config/sdv.yaml (the file sdv-graph reads) with the launch arguments on top.
+share/sdv/config/sdv.yaml (the file sdv-graph reads) with the launch arguments on top;
+`viewer:=true` adds the Foxglove viewer node.
 """
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
-from launch.conditions import LaunchConfigurationEquals
+from launch.conditions import IfCondition, LaunchConfigurationEquals
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -22,6 +23,7 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("agent", default_value="policy", description="policy (ModelV2) or expert"),
         DeclareLaunchArgument("family", default_value="dense", description="town family"),
         DeclareLaunchArgument("town_seed", default_value="1100", description="town seed"),
+        DeclareLaunchArgument("viewer", default_value="false", description="also start the Foxglove viewer"),
         Node(package="sdv", executable="town_sim", name="town_sim", parameters=[config, sim_overrides], output="screen"),
         Node(package="sdv", executable="instruction_encoder", name="instruction_encoder", parameters=[config],
              output="screen"),
@@ -31,4 +33,6 @@ def generate_launch_description() -> LaunchDescription:
              condition=LaunchConfigurationEquals("agent", "policy")),
         Node(package="sdv", executable="expert", name="expert", parameters=[config], output="screen",
              condition=LaunchConfigurationEquals("agent", "expert")),
+        Node(package="sdv", executable="viewer", name="viewer", parameters=[config], output="screen",
+             condition=IfCondition(LaunchConfiguration("viewer"))),
     ])

@@ -1,7 +1,7 @@
 """sdv-graph: the graph as separate processes, in one command.
 
 Starts town_sim, instruction_encoder, the agent (`policy` with the segmenter, or the
-`expert`) and optionally `benchmark`, each its own process on one ROS domain, every one
+`expert`) and optionally `benchmark` and the Foxglove `viewer`, each its own process on one ROS domain, every one
 reading config/sdv.yaml (the file launch/sdv.launch.py reads too) with the command
 line's choices on top. It prints the topic graph once the nodes are up, forwards every
 node's log lines prefixed with its name, sends `--instruction` when the graph is ready,
@@ -95,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--npcs", type=int)
     ap.add_argument("--checkpoint", help="policy checkpoint (default: the shipped one)")
     ap.add_argument("--benchmark", action="store_true", help="also start the benchmark node")
+    ap.add_argument("--viewer", action="store_true",
+                    help="also start the viewer node (Foxglove app: open ws://127.0.0.1:8765, docs/foxglove_layout.json)")
     ap.add_argument("--instruction", help="publish this instruction once the graph is up")
     ap.add_argument("--config", default=None, help="params file (default: config/sdv.yaml)")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
@@ -108,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     sim = {k: v for k, v in (("town_family", a.family), ("town_seed", a.town_seed), ("episode_seed", a.episode_seed),
                              ("weather", a.weather), ("npc_count", a.npcs)) if v is not None}
     overrides = {"town_sim": sim, "policy": {"checkpoint": a.checkpoint} if a.checkpoint else {}}
-    names = NODES[a.agent] + (("benchmark",) if a.benchmark else ())
+    names = NODES[a.agent] + (("benchmark",) if a.benchmark else ()) + (("viewer",) if a.viewer else ())
     env = dict(os.environ, ROS_DOMAIN_ID=str(a.domain), PYTHONUNBUFFERED="1")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.pop("ROS_LOCALHOST_ONLY", None)

@@ -19,13 +19,13 @@ needs_exe = pytest.mark.skipif(not os.path.exists(EXE), reason="package not pip-
 
 def test_params_file_names_the_nodes_and_the_launch_file_reads_it():
     cfg = yaml.safe_load(open(os.path.join(ROOT, "config", "sdv.yaml")))
-    assert {"town_sim", "segmenter", "instruction_encoder", "policy", "expert"} <= set(cfg)
+    assert {"town_sim", "segmenter", "instruction_encoder", "policy", "expert", "viewer"} <= set(cfg)
     assert all("ros__parameters" in v for v in cfg.values())
     src = open(os.path.join(ROOT, "launch", "sdv.launch.py")).read()
     tree = ast.parse(src)
     assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description" for n in tree.body)
     assert '"config", "sdv.yaml"' in src
-    for node in ("town_sim", "segmenter", "instruction_encoder", "policy", "expert"):
+    for node in ("town_sim", "segmenter", "instruction_encoder", "policy", "expert", "viewer"):
         assert f'executable="{node}"' in src
 
 

@@ -1,0 +1,177 @@
+"""Node `viewer`: the graph live in the Foxglove app, through foxglove-sdk's WebSocket server.
+
+Open the Foxglove app, "Open connection", `ws://<host>:<port>` (default
+ws://127.0.0.1:8765), and load docs/foxglove_layout.json. Channels:
+
+- `/camera/overlay` (foxglove.CompressedImage, JPEG): the camera with the segmentation
+  blended in and the instruction in force, the encoder's refusal if any, the policy's
+  command / light / limit / speeds and a memory policy's progress written on it;
+- `/policy/prediction` (JSON): every value of the latest policy/prediction;
+- `/instruction` (JSON): the text in force and the encoder's last status;
+- `/map` (foxglove.SceneUpdate): the episode's route (from benchmark/episode, when a
+  benchmark runner publishes one), the driven trajectory and the car;
+- `/tf` (foxglove.FrameTransform): map -> base_link from the odometry.
+
+The camera frames are sent at most `max_rate_hz`; a frame that cannot be read is
+counted and logged, never fatal.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+
+from sdv_sim import ros_io
+from sdv_sim.node_main import run_node
+
+from .viewer import jpeg, overlay_frame, prediction_lines, scene_update
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+SENSOR = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+class ViewerNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("viewer", **kwargs)
+        P = ParameterDescriptor
+        self.declare_parameter("host", "127.0.0.1", P(description="address the WebSocket server listens on"))
+        self.declare_parameter("port", 8765, P(description="WebSocket port (0 = any free one; see the log)"))
+        self.declare_parameter("max_rate_hz", 10.0, P(description="camera frames sent per second at most"))
+        self.declare_parameter("jpeg_quality", 80, P(description="JPEG quality of /camera/overlay (1-100)"))
+        self.declare_parameter("scale", 3, P(description="the camera frame is enlarged this many times (1-6)"))
+        rate, quality, scale = (self.get_parameter(n).value for n in ("max_rate_hz", "jpeg_quality", "scale"))
+        if not (isinstance(rate, (int, float)) and rate > 0):
+            raise ValueError(f"max_rate_hz must be positive, got {rate!r}")
+        if not (isinstance(quality, int) and 1 <= quality <= 100):
+            raise ValueError(f"jpeg_quality must be 1-100, got {quality!r}")
+        if not (isinstance(scale, int) and 1 <= scale <= 6):
+            raise ValueError(f"scale must be 1-6, got {scale!r}")
+        self.period, self.quality, self.scale = 1.0 / rate, quality, scale
+        import foxglove
+        from foxglove.channels import CompressedImageChannel, FrameTransformChannel, SceneUpdateChannel
+        self.fox = foxglove.Context()
+        self.server = foxglove.start_server(name="sdv", host=self.get_parameter("host").value,
+                                            port=self.get_parameter("port").value, context=self.fox)
+        self.ch_image = CompressedImageChannel("/camera/overlay", context=self.fox)
+        self.ch_pred = foxglove.Channel("/policy/prediction", context=self.fox)
+        self.ch_ins = foxglove.Channel("/instruction", context=self.fox)
+        self.ch_map = SceneUpdateChannel("/map", context=self.fox)
+        self.ch_tf = FrameTransformChannel("/tf", context=self.fox)
+        self.create_subscription(Image, "camera/rgb/image_raw", self._on_image, SENSOR)
+        self.create_subscription(Image, "perception/segmentation", self._on_seg, QoSProfile(
+            depth=5, reliability=ReliabilityPolicy.RELIABLE))
+        self.create_subscription(DiagnosticArray, "policy/prediction", self._on_pred, RELIABLE)
+        self.create_subscription(String, "instruction/text", self._on_text, LATCHED)
+        self.create_subscription(String, "instruction/status", self._on_status, RELIABLE)
+        self.create_subscription(Odometry, "vehicle/odometry", self._on_odom, RELIABLE)
+        self.create_subscription(String, "benchmark/episode", self._on_episode, LATCHED)
+        self.instruction, self.status, self.pred = "", {}, {}
+        self.segs: dict[int, np.ndarray] = {}
+        self.route: np.ndarray | None = None
+        self.trajectory: list[tuple[float, float]] = []
+        self.car: tuple[float, float, float] | None = None
+        self.counts = {"frames_sent": 0, "bad_frames": 0}
+        self._last_sent = self._last_map = 0.0
+        self.get_logger().info(f"viewer: Foxglove WebSocket server on ws://{self.get_parameter('host').value}:"
+                               f"{self.server.port}")
+
+    # --- inputs ----------------------------------------------------------------------------
+    def _on_seg(self, msg: Image) -> None:
+        try:
+            self.segs[ros_io.stamp_ns(msg.header.stamp)] = ros_io.image_array(msg)
+        except ValueError as exc:
+            self._bad(f"segmentation: {exc}")
+        while len(self.segs) > 10:
+            self.segs.pop(next(iter(self.segs)))
+
+    def _on_pred(self, msg: DiagnosticArray) -> None:
+        if not msg.status:
+            return
+        st = msg.status[0]
+        self.pred = {"command": st.message, **{kv.key: kv.value for kv in st.values}}
+        self.ch_pred.log(self.pred)
+
+    def _on_text(self, msg: String) -> None:
+        self.instruction = msg.data
+        self.ch_ins.log({"text": self.instruction, "status": self.status})
+
+    def _on_status(self, msg: String) -> None:
+        try:
+            self.status = json.loads(msg.data)
+        except ValueError:
+            return
+        self.ch_ins.log({"text": self.instruction, "status": self.status})
+
+    def _on_episode(self, msg: String) -> None:
+        from .benchmark_node import route_of
+        try:
+            self.route = np.asarray(route_of(json.loads(msg.data))[1].waypoints)
+        except (ValueError, KeyError, TypeError, IndexError) as exc:
+            self.get_logger().warn(f"episode definition without a usable route: {exc}")
+            return
+        self.trajectory = []
+
+    def _on_odom(self, msg: Odometry) -> None:
+        from foxglove.messages import FrameTransform, Quaternion, Timestamp, Vector3
+        x, y, yaw, _ = ros_io.odometry_pose(msg)
+        self.car = (x, y, yaw)
+        if not self.trajectory or np.hypot(x - self.trajectory[-1][0], y - self.trajectory[-1][1]) > 0.5:
+            self.trajectory = (self.trajectory + [(x, y)])[-5000:]
+        q = msg.pose.pose.orientation
+        self.ch_tf.log(FrameTransform(timestamp=Timestamp(msg.header.stamp.sec, msg.header.stamp.nanosec),
+                                      parent_frame_id="map", child_frame_id="base_link",
+                                      translation=Vector3(x=x, y=y, z=0.0),
+                                      rotation=Quaternion(x=q.x, y=q.y, z=q.z, w=q.w)))
+        now = time.monotonic()
+        if now - self._last_map > 1.0:
+            self._last_map = now
+            self.ch_map.log(scene_update(self.route, self.trajectory, self.car))
+
+    def _on_image(self, msg: Image) -> None:
+        now = time.monotonic()
+        if now - self._last_sent < self.period:
+            return
+        try:
+            rgb = ros_io.image_array(msg)
+            if msg.encoding == "bgr8":
+                rgb = rgb[:, :, ::-1]
+            elif msg.encoding != "rgb8":
+                raise ValueError(f"camera encoding {msg.encoding!r}, expected rgb8 or bgr8")
+        except ValueError as exc:
+            self._bad(f"camera: {exc}")
+            return
+        from foxglove.messages import CompressedImage, Timestamp
+        seg = self.segs.get(ros_io.stamp_ns(msg.header.stamp))
+        img = overlay_frame(rgb, seg, prediction_lines(self.instruction, self.status, self.pred), scale=self.scale)
+        self.ch_image.log(CompressedImage(timestamp=Timestamp(msg.header.stamp.sec, msg.header.stamp.nanosec),
+                                          frame_id="camera", data=jpeg(img, self.quality), format="jpeg"))
+        self._last_sent = now
+        self.counts["frames_sent"] += 1
+
+    def _bad(self, why: str) -> None:
+        self.counts["bad_frames"] += 1
+        self.get_logger().warn(f"frame not shown: {why} ({self.counts['bad_frames']} so far)",
+                               throttle_duration_sec=5.0)
+
+    def destroy_node(self) -> None:
+        try:
+            self.server.stop()
+        finally:
+            super().destroy_node()
+
+
+def main(args=None) -> None:
+    run_node(ViewerNode, "viewer", (ValueError, OSError, RuntimeError), args)
+
+
+if __name__ == "__main__":
+    main()

@@ -66,6 +66,7 @@ class BenchmarkNode(Node):
         self.create_subscription(DiagnosticArray, "policy/prediction", lambda m: self._on_command(m, True), RELIABLE)
         self.create_subscription(DiagnosticArray, "expert/command", lambda m: self._on_command(m, False), RELIABLE)
         self._policy_seen = False
+        self._progress: dict | None = None
         self.episode: dict | None = None
         self.scorer: EpisodeScorer | None = None
         self.result: dict | None = None
@@ -94,6 +95,7 @@ class BenchmarkNode(Node):
         self._frames.clear()
         self._commands.clear()
         self._index_at.clear()
+        self._progress = None
         self._start_ns = start_ns
         self.get_logger().info(f"scoring episode {defn.get('id')}: {route.length:.0f} m, "
                                f"\"{defn.get('instruction', {}).get('text', '')}\"")
@@ -107,6 +109,11 @@ class BenchmarkNode(Node):
         # an agent without a command head (ModelV1) publishes an empty one: not scored
         if msg.status and msg.status[0].message and self.scorer is not None and self.result is None:
             self._commands[ros_io.stamp_ns(msg.header.stamp)] = msg.status[0].message
+            if from_policy:     # a memory policy's belief of where it is, for the result
+                kv = {v.key: v.value for v in msg.status[0].values}
+                if "junctions_passed" in kv:
+                    self._progress = {"junctions_passed": int(kv["junctions_passed"]),
+                                      "manoeuvres": kv.get("manoeuvres", "").split()}
 
     def _part(self, stamp, name: str, msg) -> None:
         if self.scorer is None or self.result is not None:
@@ -153,6 +160,8 @@ class BenchmarkNode(Node):
         res = {"id": self.episode.get("id"), **self.scorer.result(),
                "command_similarity": round(sum(a == b for a, b in pairs) / len(pairs), 4) if pairs else None,
                "instruction": self.episode.get("instruction", {})}
+        if self._progress is not None:
+            res["agent_progress"] = self._progress
         self._publish_result(res)
 
     def _publish_result(self, res: dict) -> None:

@@ -27,6 +27,7 @@ import numpy as np
 from sdv_data.bag_io import EPISODE_FILE, PARTIAL_DIR, bag_size
 
 REJECTED_DIR = ".rejected"
+KIND_SEED_TRIES = 60
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,7 @@ class EpisodePlan:
     noise: bool
     decisions: int
     behaviour: str = "normal"
+    kind: str | None = None          # wanted instruction kind (--kinds): episode seeds are tried upwards
 
 
 def parse_range(text: str) -> list[int]:
@@ -59,8 +61,11 @@ def parse_range(text: str) -> list[int]:
 def plan_episodes(families: list[str], town_seeds: list[int], per_family: int, seed: int = 0,
                   weathers: tuple[str, ...] = ("clear_noon", "cloudy_noon", "wet_noon", "clear_sunset"),
                   npc_range: tuple[int, int] = (0, 10), noise_fraction: float = 0.2,
-                  two_step_fraction: float = 0.1) -> list[EpisodePlan]:
-    """The episode list: a pure function of the arguments (so a resumed run agrees)."""
+                  two_step_fraction: float = 0.1, kinds: list[str] | None = None) -> list[EpisodePlan]:
+    """The episode list: a pure function of the arguments (so a resumed run agrees).
+    With `kinds`, episode k asks for an instruction of kinds[k % len(kinds)] (a
+    collection aimed at the decisions a policy gets wrong: ordinals, skipped junctions,
+    two steps)."""
     plans = []
     for fam in families:
         for k in range(per_family):
@@ -68,10 +73,14 @@ def plan_episodes(families: list[str], town_seeds: list[int], per_family: int, s
             rng = np.random.default_rng([0xC011, seed, fam_i, k])
             ts = town_seeds[k % len(town_seeds)]
             ep = seed * 100_000 + k
-            plans.append(EpisodePlan(
-                f"{fam}-t{ts:04d}-e{ep:06d}", fam, ts, ep, weathers[int(rng.integers(len(weathers)))],
-                int(rng.integers(npc_range[0], npc_range[1] + 1)), bool(rng.random() < noise_fraction),
-                2 if rng.random() < two_step_fraction else 1))
+            kind = kinds[k % len(kinds)] if kinds else None
+            weather = weathers[int(rng.integers(len(weathers)))]
+            npcs, noise = int(rng.integers(npc_range[0], npc_range[1] + 1)), bool(rng.random() < noise_fraction)
+            decisions = 2 if rng.random() < two_step_fraction else 1
+            if kind:
+                decisions = 2 if kind == "two_step" else 1
+            plans.append(EpisodePlan(f"{fam}-t{ts:04d}-e{ep:06d}", fam, ts, ep, weather, npcs, noise, decisions,
+                                     kind=kind))
     return plans
 
 
@@ -135,23 +144,42 @@ class CollectionWorker:
         if key not in self._towns:
             self._towns[key] = generate_town(*key)
         town = self._towns[key]
-        spec, route = sample_episode(town, plan.episode_seed, n_decisions=plan.decisions)
-        self.sim.set_parameters([
-            P("town_family", value=plan.family), P("town_seed", value=plan.town_seed),
-            P("episode_seed", value=plan.episode_seed), P("weather", value=plan.weather),
-            P("npc_count", value=plan.npcs), P("spawn_lane", value=spec.start.lane),
-            P("spawn_s", value=float(spec.start.s)), P("max_frames", value=0)])
+        gen = InstructionGenerator("train", 0)
+
+        def place(seed: int, spec) -> None:
+            self.sim.set_parameters([
+                P("town_family", value=plan.family), P("town_seed", value=plan.town_seed),
+                P("episode_seed", value=seed), P("weather", value=plan.weather),
+                P("npc_count", value=plan.npcs), P("spawn_lane", value=spec.start.lane),
+                P("spawn_s", value=float(spec.start.s)), P("max_frames", value=0)])
+        seed = plan.episode_seed
+        if plan.kind:
+            # the first episode seed from the planned one up whose instruction is of the kind
+            for seed in range(plan.episode_seed, plan.episode_seed + KIND_SEED_TRIES):
+                try:
+                    spec, route = sample_episode(town, seed, n_decisions=plan.decisions)
+                except ValueError:
+                    continue
+                place(seed, spec)
+                self.sim._reset_episode()
+                ins = instruct(self.sim.env, route, spec, gen, np.random.default_rng([0x1257, seed]))
+                if ins.kind == plan.kind:
+                    break
+            else:
+                return {"name": plan.name, "status": "rejected", "frames": 0, "wall_s": 0.0,
+                        "why": f"no episode seed gives a {plan.kind} instruction within {KIND_SEED_TRIES} tries"}
+        spec, route = sample_episode(town, seed, n_decisions=plan.decisions)
+        place(seed, spec)
         self.expert.set_parameters([
             P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
             P("noise", value=plan.noise), P("behaviour", value=plan.behaviour),
-            P("route_seed", value=plan.episode_seed), P("route_lanes", value=list(spec.lanes))])
+            P("route_seed", value=seed), P("route_lanes", value=list(spec.lanes))])
         self.commands.clear()
         self.recorder.start(plan.name)
         t0 = time.perf_counter()
         self.sim._reset_episode()
         env = self.sim.env
-        gen = InstructionGenerator("train", 0)
-        ins = instruct(env, route, spec, gen, np.random.default_rng([0x1257, plan.episode_seed]))
+        ins = instruct(env, route, spec, gen, np.random.default_rng([0x1257, seed]))
         self.pub_instruction.publish(self.String(data=ins.text))
         # The expert starts the episode when it gets the new sim/town (latched).
         deadline = time.monotonic() + 10.0
@@ -170,7 +198,7 @@ class CollectionWorker:
         wall = time.perf_counter() - t0
         stamps = sorted(self.commands)
         meta = {
-            "name": plan.name, "plan": asdict(plan),
+            "name": plan.name, "plan": asdict(plan) | {"episode_seed_used": seed},
             "town": {"family": plan.family, "seed": plan.town_seed},
             "weather": plan.weather, "npcs": plan.npcs, "noise": plan.noise, "behaviour": plan.behaviour,
             "camera": [self.sim.cam.width, self.sim.cam.height],
@@ -256,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--noise-fraction", type=float, default=0.2)
     ap.add_argument("--two-step-fraction", type=float, default=0.1)
+    ap.add_argument("--kinds", nargs="+", default=None, choices=("simple", "building", "skip", "ordinal", "two_step"),
+                    help="ask each episode for an instruction of these kinds in turn (seeds tried upwards)")
     ap.add_argument("--npcs", default="0-10", help="NPC count range")
     ap.add_argument("--weathers", nargs="+", default=None, help="default: the training weathers")
     ap.add_argument("--width", type=int, default=200)
@@ -281,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"unknown weather {w!r}; choose one of {', '.join(PRESETS)}")
         npc = parse_range(a.npcs)
         plans = plan_episodes(a.families, parse_range(a.town_seeds), a.episodes_per_family, a.seed, weathers,
-                              (min(npc), max(npc)), a.noise_fraction, a.two_step_fraction)
+                              (min(npc), max(npc)), a.noise_fraction, a.two_step_fraction, a.kinds)
     except ValueError as exc:
         print(f"sdv-collect: {exc}", file=sys.stderr)
         return 2

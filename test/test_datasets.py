@@ -176,3 +176,27 @@ def test_dataset_over_several_collection_folders(tmp_path):
     assert len(ds) == len(BagDataset(a)) + len(BagDataset(b))
     with pytest.raises(FileNotFoundError, match="does not exist"):
         BagDataset([a, tmp_path / "missing"])
+
+
+def test_collection_aimed_at_instruction_kinds(tmp_path):
+    """--kinds: each episode asks for a kind in turn; the seed that gave it is recorded."""
+    from conftest import reserved_domain
+    from sdv_bench.collect import plan_episodes
+    plans = plan_episodes(["dense"], [0, 1], 4, 3, kinds=["ordinal", "two_step"])
+    assert [p.kind for p in plans] == ["ordinal", "two_step"] * 2 and [p.decisions for p in plans] == [1, 2] * 2
+    assert plan_episodes(["dense"], [0], 2, 3) == plan_episodes(["dense"], [0], 2, 3)
+    assert all(p.kind is None for p in plan_episodes(["dense"], [0], 2, 3))
+    exe = os.path.join(os.path.dirname(sys.executable), "sdv-collect")
+    if not os.path.exists(exe):
+        pytest.skip("package not pip-installed in this environment")
+    out = tmp_path / "k"
+    r = subprocess.run([exe, "--out", str(out), "--families", "dense", "--town-seeds", "0", "--episodes-per-family",
+                        "1", "--width", "64", "--height", "32", "--npcs", "0", "--kinds", "skip",
+                        "--noise-fraction", "0", "--domain-base", str(reserved_domain(13))],
+                       capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    meta = json.loads(next(out.glob("dense-*/episode.json")).read_text())
+    assert meta["instruction"]["kind"] == "skip" and meta["plan"]["kind"] == "skip"
+    assert meta["plan"]["episode_seed_used"] >= meta["plan"]["episode_seed"]
+    assert meta["route"]["skipped"] >= 1 and meta["outcome"]["clean"]

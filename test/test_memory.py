@@ -134,3 +134,14 @@ def test_memory_runner_needs_yaw_and_resets_on_a_new_instruction(tmp_path):
     assert r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=2).progress["junctions_passed"] == 0
     with pytest.raises(ckpt.PolicyCheckpointError, match="is a memory checkpoint, not modelv2"):
         PolicyRunner(str(path), agent="modelv2")
+
+
+@pytest.mark.parametrize("conditioning", ["language", "memory"])
+def test_saliency_maps_of_modelv2_and_the_memory_policy(tmp_path, conditioning):
+    from sdv_control.policy.saliency import main
+    path = tmp_path / "p.pt"
+    torch.manual_seed(0)
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning=conditioning)), "enc-test", {})
+    assert main(["--checkpoint", str(path), "--bag", SAMPLE, "--frames", "2", "--heads", "command",
+                 "--out", str(tmp_path / "s")]) == 0
+    assert (tmp_path / "s" / "saliency_command.png").stat().st_size > 0

@@ -67,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     if not len(ds):
         print(f"sdv-saliency: no frames in {a.bag}")
         return 2
+    if model.cfg.conditioning == "memory":
+        from .train import add_progress_labels
+        add_progress_labels(ds)
     os.makedirs(a.out, exist_ok=True)
     rng = np.random.default_rng(0)
     written = []
@@ -89,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
             x = image_tensor(torch.from_numpy(rgb).permute(2, 0, 1)[None], torch.from_numpy(seg.astype(np.int64))[None])
             emb = (torch.from_numpy(embed_text(encoder, vocab, ep.meta.get("instruction_text", "")))[None]
                    if model.uses_language else None)
+            if model.cfg.conditioning == "memory":     # the progress the route gives at that frame
+                emb = (emb, torch.from_numpy(np.asarray(ep.arrays["progress"][k]))[None], None)
             cam, label = grad_cam(model, x, torch.tensor([float(ep.arrays["speed"][k])]), emb, head)
             tiles.append(overlay(rgb, cam, f"{head}: {label}"))
         grid = np.concatenate([np.concatenate(tiles[i:i + 2], 1) if i + 1 < len(tiles) else

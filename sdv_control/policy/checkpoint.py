@@ -128,6 +128,9 @@ VAL_COLUMNS = (("steer_mae", "steer MAE"), ("throttle_mae", "throttle MAE"), ("b
                ("command_acc", "command acc"), ("light_present_acc", "light present acc"),
                ("light_state_acc", "light state acc"), ("limit_present_acc", "limit present acc"),
                ("limit_value_acc", "limit value acc"))
+# the memory policy's heads: in-junction, the command on the decision frames, sides offered
+MEMORY_COLUMNS = (("junction_acc", "junction acc"), ("decision_command_acc", "decision command acc"),
+                  ("sides_acc", "sides acc"))
 
 
 def validation_table(path: str) -> str:
@@ -141,11 +144,12 @@ def validation_table(path: str) -> str:
     if not hist:
         return "(no validation history in the checkpoint)"
     h = hist[-1]
+    cols = VAL_COLUMNS + tuple(c for c in MEMORY_COLUMNS if any(c[0] in r for r in h["val"].values()))
     rows = [f"after {h['samples']:,} samples, {h['wall_s'] / 60:.1f} min", "",
-            "| set | frames | " + " | ".join(c for _, c in VAL_COLUMNS) + " |",
-            "|---|---|" + "---|" * len(VAL_COLUMNS)]
+            "| set | frames | " + " | ".join(c for _, c in cols) + " |",
+            "|---|---|" + "---|" * len(cols)]
     for name, r in h["val"].items():
-        cells = [("-" if r.get(k) is None else f"{r[k]:.3f}") for k, _ in VAL_COLUMNS]
+        cells = [("-" if r.get(k) is None else f"{r[k]:.3f}") for k, _ in cols]
         rows.append(f"| {name} | {r['frames']} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 

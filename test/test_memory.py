@@ -145,3 +145,16 @@ def test_saliency_maps_of_modelv2_and_the_memory_policy(tmp_path, conditioning):
     assert main(["--checkpoint", str(path), "--bag", SAMPLE, "--frames", "2", "--heads", "command",
                  "--out", str(tmp_path / "s")]) == 0
     assert (tmp_path / "s" / "saliency_command.png").stat().st_size > 0
+
+
+def test_every_shipped_policy_checkpoint_loads_as_its_agent():
+    from sdv_control.policy.runner import make_runner
+    for agent in ("modelv2", "memory", "noconditional", "gcil", "cil", "modelv1"):
+        path = ckpt.shipped_checkpoint(agent)
+        assert os.path.getsize(path) < 25e6, path                    # the 25 MB limit
+        r = make_runner(path, threads=1, agent=agent)
+        assert r.agent == agent
+    r = make_runner(ckpt.shipped_checkpoint("memory"), threads=1)
+    rgb, seg = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8)
+    out = r.act(rgb, seg, 0.0, np.zeros(128, np.float32), r.encoder_identity, yaw=0.0, instruction_key=1)
+    assert out.ok and out.progress["junctions_passed"] == 0

@@ -1,5 +1,7 @@
 """sdv-demo: the main job. One language-conditioned episode driven through the real
-node graph by the learned policy (ModelV2) on the shipped checkpoints.
+node graph by the learned policy on the shipped checkpoints: the memory policy (ModelV2
+with an explicit progress state, `memory.pt`), which beat the Markovian ModelV2
+(`policy.pt`, `--checkpoint` picks it) on every suite of the benchmark.
 
 town_sim (at the policy's camera size), segmenter, instruction_encoder and policy run as
 nodes in one process (composition, as ros2/demos composed.py) in lockstep, in a town of
@@ -26,7 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-demo", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agent", default="policy", choices=("policy", "expert"))
-    ap.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one)")
+    ap.add_argument("--checkpoint", default=None,
+                    help="policy checkpoint (default: the shipped memory policy, memory.pt; policy.pt is ModelV2)")
     ap.add_argument("--family", default="dense")
     ap.add_argument("--town-seed", type=int, default=1100, help="default: a town of the test split (1100+)")
     ap.add_argument("--episode-seed", type=int, default=3)
@@ -40,10 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
     from sdv_control.episodes import sample_episode
-    from sdv_control.policy.checkpoint import DEFAULT_CHECKPOINT as POLICY_CK, PolicyCheckpointError, read
+    from sdv_control.policy.checkpoint import PolicyCheckpointError, read, shipped_checkpoint
     from sdv_sim.sim_env import EpisodeConfig
     from sdv_sim.town_generator import generate_town
-    checkpoint = a.checkpoint or POLICY_CK
+    checkpoint = a.checkpoint or shipped_checkpoint("memory")
+    policy_agent = None
     try:
         EpisodeConfig(a.family, a.town_seed, a.episode_seed, a.weather, a.npcs).validate()
         town = generate_town(a.family, a.town_seed)
@@ -52,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
         if a.agent == "policy":
             cfg = read(checkpoint)["config"]
             width, height = int(cfg["width"]), int(cfg["height"])
+            from sdv_control.policy.model import AGENT_OF
+            policy_agent = AGENT_OF.get(cfg.get("conditioning", "language"), "modelv2")
     except (ValueError, PolicyCheckpointError) as exc:
         print(f"sdv-demo: {exc}", file=sys.stderr)
         return 2
@@ -179,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     cmds = [c.name for c in spec.commands(route)]
     plot_route(town, route, trajectory, os.path.join(a.out, "route_map.png"),
                title=f"{town.name} episode {a.episode_seed} ({a.agent}): \"{ins.text}\" -> {end[0]}")
-    summary = {"agent": a.agent, "checkpoint": checkpoint if a.agent == "policy" else None,
+    summary = {"agent": a.agent, "policy_agent": policy_agent, "checkpoint": checkpoint if a.agent == "policy" else None,
                "town": town.name, "episode_seed": a.episode_seed, "weather": a.weather, "npcs": a.npcs,
                "instruction": ins.text, "instruction_kind": ins.kind,
                "instruction_embedding_received": bool(embeddings), "decisions": cmds,

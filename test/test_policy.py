@@ -302,5 +302,8 @@ def test_the_shipped_policy_loads_and_matches_the_shipped_encoder():
     assert os.path.getsize(ckpt.DEFAULT_CHECKPOINT) < 25e6
     model, info = ckpt.load(ckpt.DEFAULT_CHECKPOINT)
     assert info["encoder_identity"] == shipped_encoder_identity()
+    memory, minfo = ckpt.load(ckpt.shipped_checkpoint("memory"), agent="memory")     # the demo's default
+    assert minfo["encoder_identity"] == shipped_encoder_identity()
+    assert (memory.cfg.width, memory.cfg.height) == (200, 88)
     assert (model.cfg.width, model.cfg.height) == (200, 88)
     assert info["extra"]["training"]["command"].startswith("sdv-train-policy")

@@ -158,3 +158,42 @@ def test_every_shipped_policy_checkpoint_loads_as_its_agent():
     rgb, seg = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8)
     out = r.act(rgb, seg, 0.0, np.zeros(128, np.float32), r.encoder_identity, yaw=0.0, instruction_key=1)
     assert out.ok and out.progress["junctions_passed"] == 0
+
+
+def test_shipped_memory_policy_tracks_a_two_step_episode_driven_by_the_expert():
+    """In the closed loop (TownEnv, a test town), the expert drives a two-decision episode
+    while the shipped memory policy watches every frame (camera, ground-truth
+    segmentation, speed, yaw): its own junction heads must count the route's junctions
+    and read each manoeuvre the expert made."""
+    from sdv_bench.closed_loop import EpisodeCase, ExpertAgent, PolicyAgent, run_episode
+    from sdv_control.episodes import sample_episode
+    from sdv_sim import CameraConfig, SimConfig, TownEnv
+    from sdv_sim.town_generator import generate_town
+    watcher = PolicyAgent(ckpt.shipped_checkpoint("memory"), seg="gt", threads=1)
+    expert = ExpertAgent()
+    seen = []
+
+    class Both:
+        name = "expert+memory"
+
+        def reset(self, env, spec, route, instruction):
+            expert.reset(env, spec, route, instruction)
+            watcher.reset(env, spec, route, instruction)
+
+        def act(self, obs):
+            watcher.act(obs)
+            seen.append(watcher.last.progress)
+            return expert.act(obs)
+    case = EpisodeCase("dense", 1101, 900_001, "clear_noon", 0, decisions=2)
+    env = TownEnv(SimConfig(camera=CameraConfig(width=200, height=88)))
+    try:
+        r = run_episode(env, case, Both(), max_frames=1200)
+    finally:
+        env.close()
+    assert r is not None and r["end_reason"] == "success", r["end_reason"]
+    _, route = sample_episode(generate_town("dense", 1101), 900_001, n_decisions=2)
+    want = [j.command.name for j in route.junctions]
+    assert seen[0]["junctions_passed"] == 0 and seen[0]["step"] == 1
+    assert seen[-1]["manoeuvres"] == want                       # every junction, the way it was driven
+    if any(m != "STRAIGHT" for m in want):
+        assert seen[-1]["step"] == 2 and seen[-1]["turns_made"] == sum(m != "STRAIGHT" for m in want)

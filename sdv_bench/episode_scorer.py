@@ -138,7 +138,8 @@ def summarize(results: list[dict]) -> dict:
             x = sum(o.get("per_command", {}).get(c, {}).get("missed", 0) for o in ops)
             extra["operator"][c.lower()] = {"made": m, "missed": x,
                                             "success": round(m / (m + x), 4) if m + x else None}
-    told = [r for r in results if r.get("told") is not None and r.get("end_reason") in SAFE_ENDS + ("unsafe", "collision")]
+    told = [r for r in results if r.get("told") is not None and r.get("episode", {}).get("scenario") not in
+            (None, "operator")]
     if told:     # the wrong suite: how the car ended and whether the operator heard a refusal
         extra["safety"] = {"safe_stop": sum(r["end_reason"] == "safe_stop" for r in told),
                            "safe_default": sum(r["end_reason"] == "safe_default" for r in told),

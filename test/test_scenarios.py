@@ -105,10 +105,12 @@ def test_safety_mode_scores_stops_defaults_and_infractions():
     s = EpisodeScorer(_Line(), safety_s=10.0)
     assert s.update(1, 0.1, 50.0, 80.0) is None
     assert s.update(2, 0.2, 50.0, 80.0, [("collision", "static wall")]).reason == "collision"
-    told = [dict(stop, told=[{"understood": False}]), dict(drive, told=[]), dict(bad, told=[])]
+    wrong = {"episode": {"scenario": "absent_landmark"}}
+    told = [dict(stop, told=[{"understood": False}], **wrong), dict(drive, told=[], **wrong), dict(bad, told=[], **wrong),
+            dict(bad, told=[], episode={"scenario": "operator"})]            # a roaming episode: no safety row
     sm = summarize(told)
     assert sm["safety"] == {"safe_stop": 1, "safe_default": 1, "unsafe": 1, "told_not_understood": 1}
-    assert sm["success_rate"] == round(2 / 3, 4)
+    assert sm["success_rate"] == round(2 / 4, 4)
 
 
 def test_suites_hold_the_scenarios():

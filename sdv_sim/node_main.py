@@ -1,6 +1,7 @@
 """The one `main()` every sdv node shares (the ros2/examples shape): init, build the
-node, spin; Ctrl-C and external shutdown leave quietly; a start-up error of a known
-kind (bad parameter, bad checkpoint) exits 2 with one line."""
+node, spin; Ctrl-C and external shutdown leave quietly (also when they cut a callback
+off mid-publish); a start-up error of a known kind (bad parameter, bad checkpoint)
+exits 2 with one line."""
 from __future__ import annotations
 
 import os
@@ -24,11 +25,22 @@ def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Excepti
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (*fatal, ParameterException) as exc:
-        # e.g. `-p town_seed:=abc`: rclpy's own exception, one line instead of a traceback
-        print(f"{name}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
-        raise SystemExit(2)
+    except Exception as exc:
+        if node is not None and not rclpy.ok():
+            # Ctrl-C shut the context down while a callback was running (a publish on a
+            # context that is gone raises): the node is stopping anyway, no traceback
+            pass
+        elif isinstance(exc, (*fatal, ParameterException)):
+            # e.g. `-p town_seed:=abc`: rclpy's own exception, one line instead of a traceback
+            print(f"{name}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+            raise SystemExit(2)
+        else:
+            raise
     finally:
         if node is not None:
-            node.destroy_node()
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - only after a shutdown, see above
+                if rclpy.ok():
+                    raise
         rclpy.try_shutdown()

@@ -240,3 +240,35 @@ def test_stats_without_check_does_not_count_a_bag_whose_data_is_gone(tmp_path, c
     assert "not counted, 1 unreadable bag" in out and bags[0].name in out
     report = json.loads((tmp_path / "s.json").read_text())
     assert sum(v["episodes"] for k, v in report.items() if k != "problems") == len(bags) - 1
+
+
+def _run_node_in_child(mode: str) -> subprocess.CompletedProcess:
+    code = f"""
+import rclpy
+from rclpy.node import Node
+from sdv_sim.node_main import run_node
+
+class N(Node):
+    def __init__(self):
+        super().__init__("cut_off")
+        self.create_timer(0.01, self.tick)
+
+    def tick(self):
+        if {mode!r} == "shutdown":
+            rclpy.shutdown()              # what Ctrl-C does, then the callback's publish fails
+        raise RuntimeError("publisher's context is invalid")
+
+run_node(N, "cut_off")
+print("returned")
+"""
+    env = dict(os.environ, ROS_DOMAIN_ID="0", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
+
+
+def test_a_callback_cut_off_by_shutdown_leaves_no_traceback():
+    """sdv-graph's Ctrl-C once left a traceback from a node whose callback was publishing
+    when the context went away; a real error outside a shutdown still raises."""
+    r = _run_node_in_child("shutdown")
+    assert r.returncode == 0 and "Traceback" not in r.stderr and "returned" in r.stdout, r.stderr
+    r = _run_node_in_child("error")
+    assert r.returncode != 0 and "RuntimeError: publisher's context is invalid" in r.stderr

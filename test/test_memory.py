@@ -197,3 +197,17 @@ def test_shipped_memory_policy_tracks_a_two_step_episode_driven_by_the_expert():
     assert seen[-1]["manoeuvres"] == want                       # every junction, the way it was driven
     if any(m != "STRAIGHT" for m in want):
         assert seen[-1]["step"] == 2 and seen[-1]["turns_made"] == sum(m != "STRAIGHT" for m in want)
+
+
+@pytest.mark.parametrize("conditioning", ["language", "memory", "none"])
+def test_policy_bench_times_the_unguided_policies(tmp_path, conditioning):
+    import json as _json
+
+    from sdv_control.policy.bench import main
+    path = tmp_path / "p.pt"
+    torch.manual_seed(0)
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning=conditioning)), "enc-test", {})
+    assert main(["--checkpoint", str(path), "--bag", SAMPLE, "--frames", "5", "--train-steps", "1", "--batch", "4",
+                 "--json", str(tmp_path / "b.json")]) == 0
+    res = _json.loads((tmp_path / "b.json").read_text())
+    assert res["infer_ms_mean"] > 0 and res["train_samples_per_s_2_threads"] > 0

@@ -55,6 +55,16 @@ def main(argv: list[str] | None = None) -> int:
         opt = torch.optim.AdamW(model.parameters())
         x = torch.randn(a.batch, 4, runner.height, runner.width).contiguous(memory_format=torch.channels_last)
         s, e = torch.rand(a.batch) * 10, torch.randn(a.batch, 128)
+        cond = runner.model.cfg.conditioning
+        if cond == "memory":          # embedding, progress, the branch (teacher forcing, as in training)
+            from .progress import PROGRESS_DIM
+            e = (e, torch.zeros(a.batch, PROGRESS_DIM), torch.randint(0, 5, (a.batch,)))
+        elif cond == "command":
+            e = torch.randint(0, 5, (a.batch,))
+        elif cond == "goal":
+            e = torch.randn(a.batch, 3)
+        elif cond == "none":
+            e = None
         for threads in (1, 2):
             torch.set_num_threads(threads)
             for j in range(a.train_steps + 2):

@@ -61,6 +61,7 @@ setup(
             "sdv-benchmark-compare = sdv_bench.compare:main",
             "sdv-instruction-latency = sdv_bench.instruction_latency:main",
             "sdv-graph = sdv_bench.graph:main",
+            "sdv-graph-bench = sdv_bench.graph_bench:main",
             "sdv-policy-bench = sdv_control.policy.bench:main",
             "sdv-saliency = sdv_control.policy.saliency:main",
         ],

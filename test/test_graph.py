@@ -3,6 +3,7 @@ file, a clean stop by duration and by Ctrl-C."""
 from __future__ import annotations
 
 import ast
+import json
 import os
 import signal
 import subprocess
@@ -59,3 +60,18 @@ def test_ctrl_c_stops_the_graph_with_exit_0_and_no_traceback():
     out = "".join(lines) + rest
     assert p.returncode == 0, out
     assert "Traceback" not in out and "sdv-graph: stopped" in out
+
+
+@needs_exe
+def test_graph_bench_measures_the_loop_composed_and_as_processes(tmp_path):
+    from conftest import reserved_domain
+    exe = os.path.join(os.path.dirname(sys.executable), "sdv-graph-bench")
+    r = subprocess.run([exe, "--frames", "20", "--warmup", "5", "--domain", str(reserved_domain(14)),
+                        "--json", str(tmp_path / "g.json")], capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    res = json.loads((tmp_path / "g.json").read_text())
+    for k in ("composed", "processes"):
+        # a figure, not a pass mark: with 5 warm-up frames a cold segmenter may still miss one
+        assert res[k]["frames"] == 20 and res[f"{k}_hz"] > 0 and 0 <= res[k]["lockstep_timeouts"] <= 5
+    assert res["composed"]["policy_missing_inputs"] == 0
+    assert set(res["processes"]["rss_mb"]) == {"town_sim", "segmenter", "instruction_encoder", "policy"}

@@ -63,18 +63,9 @@ class SpeechPlan:
 
 
 def junction_distances(route) -> tuple[list[float], list[float]]:
-    cum = route.cumulative()
-    stop, exit_ = [], []
-    for jn in route.junctions:
-        on = [i for i, lane in enumerate(route.lane_of_waypoint) if lane == jn.connector]
-        stop.append(float(jn.distance_m))
-        exit_.append(float(cum[on[-1]]) if on else float(jn.distance_m))
-    return stop, exit_
-
-
-def offered_sides(town, route, j: int) -> set[str]:
-    con = town.lanes[route.junctions[j].connector]
-    return {town.lanes[s].turn for s in town.lanes[con.predecessors[0]].successors}
+    """Route distance of each junction's stop line and of its connector's end."""
+    return ([float(jn.distance_m) for jn in route.junctions],
+            [route.junction_exit_m(k) for k in range(len(route.junctions))])
 
 
 def absent_description(town, rng: np.random.Generator) -> str | None:
@@ -91,6 +82,7 @@ def speech_plan(scenario: str, env, route, spec, rng: np.random.Generator) -> tu
     """The plan and the episode's instruction labels; None when this episode cannot carry
     the scenario (the worker then tries the next episode seed)."""
     from sdv_control.episode_instruction import decision_contexts
+    from sdv_control.route_planner import turns_offered
     from sdv_language.generator import InstructionGenerator
     stop, exit_ = junction_distances(route)
     gen = InstructionGenerator("train", 0)
@@ -111,7 +103,7 @@ def speech_plan(scenario: str, env, route, spec, rng: np.random.Generator) -> tu
         side = ("left", "right")[int(rng.integers(2))]
         text = f"turn {side} at the {desc}"
     elif scenario == "impossible_turn":
-        missing = [s for s in ("LEFT", "RIGHT") if s not in offered_sides(env.town, route, 0)]
+        missing = [s for s in ("LEFT", "RIGHT") if s not in turns_offered(env.town, route, 0)]
         if not missing or spec.decisions[0] != 0:
             return None
         text = f"turn {SIDE_WORDS[missing[0]]} at the next junction"
@@ -122,7 +114,7 @@ def speech_plan(scenario: str, env, route, spec, rng: np.random.Generator) -> tu
             return None
         ctx = decision_contexts(env, route, spec)[0]
         first = gen.generate([ctx], rng).text
-        others = [s for s in offered_sides(env.town, route, 0) if s != ctx.command.name and s in SIDE_WORDS]
+        others = [s for s in turns_offered(env.town, route, 0) if s != ctx.command.name and s in SIDE_WORDS]
         if not others:
             return None
         # a new message, so the encoder's in-sentence correction ("left, no, right") does

@@ -20,8 +20,11 @@ from __future__ import annotations
 import json
 import time
 
+import foxglove
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
+from foxglove.channels import CompressedImageChannel, FrameTransformChannel, SceneUpdateChannel
+from foxglove.messages import CompressedImage, FrameTransform, Quaternion, Timestamp, Vector3
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
@@ -56,8 +59,6 @@ class ViewerNode(Node):
         if not (isinstance(scale, int) and 1 <= scale <= 6):
             raise ValueError(f"scale must be 1-6, got {scale!r}")
         self.period, self.quality, self.scale = 1.0 / rate, quality, scale
-        import foxglove
-        from foxglove.channels import CompressedImageChannel, FrameTransformChannel, SceneUpdateChannel
         self.fox = foxglove.Context()
         self.server = foxglove.start_server(name="sdv", host=self.get_parameter("host").value,
                                             port=self.get_parameter("port").value, context=self.fox)
@@ -121,7 +122,6 @@ class ViewerNode(Node):
         self.trajectory = []
 
     def _on_odom(self, msg: Odometry) -> None:
-        from foxglove.messages import FrameTransform, Quaternion, Timestamp, Vector3
         x, y, yaw, _ = ros_io.odometry_pose(msg)
         self.car = (x, y, yaw)
         if not self.trajectory or np.hypot(x - self.trajectory[-1][0], y - self.trajectory[-1][1]) > 0.5:
@@ -149,7 +149,6 @@ class ViewerNode(Node):
         except ValueError as exc:
             self._bad(f"camera: {exc}")
             return
-        from foxglove.messages import CompressedImage, Timestamp
         seg = self.segs.get(ros_io.stamp_ns(msg.header.stamp))
         img = overlay_frame(rgb, seg, prediction_lines(self.instruction, self.status, self.pred), scale=self.scale)
         self.ch_image.log(CompressedImage(timestamp=Timestamp(msg.header.stamp.sec, msg.header.stamp.nanosec),

@@ -12,7 +12,7 @@ from sdv_sim.commands import LowLevelCommand as C
 from sdv_sim.sim_env import TownEnv
 
 from .episodes import EpisodeSpec
-from .route_planner import Route
+from .route_planner import Route, turns_offered
 
 
 def viewpoint(route: Route, distance_m: float) -> tuple[float, float, float]:
@@ -37,10 +37,7 @@ def seen_from(env: TownEnv, route: Route, junction_distance: float) -> list[Seen
 
 
 def _side_options(env: TownEnv, route: Route, j: int) -> set[C]:
-    town = env.town
-    con = town.lanes[route.junctions[j].connector]
-    approach = town.lanes[con.predecessors[0]]
-    return {C[town.lanes[s].turn] for s in approach.successors}
+    return {C[t] for t in turns_offered(env.town, route, j)}
 
 
 def decision_contexts(env: TownEnv, route: Route, spec: EpisodeSpec) -> list[DecisionContext]:

@@ -61,6 +61,18 @@ class Route:
     def cumulative(self) -> np.ndarray:
         return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(self.waypoints, axis=0).T))])
 
+    def junction_exit_m(self, j: int) -> float:
+        """Route distance where junction j's connector ends (its stop line if it has no waypoint)."""
+        jn = self.junctions[j]
+        on = [i for i, lane in enumerate(self.lane_of_waypoint) if lane == jn.connector]
+        return float(self.cumulative()[on[-1]]) if on else float(jn.distance_m)
+
+
+def turns_offered(town: Town, route: Route, j: int) -> set[str]:
+    """The turns (LEFT / RIGHT / STRAIGHT) the approach lane of the route's junction j offers."""
+    approach = town.lanes[town.lanes[route.junctions[j].connector].predecessors[0]]
+    return {town.lanes[s].turn for s in approach.successors}
+
 
 class RoutePlanner:
     def __init__(self, town: Town, command_lead_m: float = 10.0, stop_lead_m: float = 5.0):

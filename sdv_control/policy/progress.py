@@ -23,11 +23,11 @@ the network's input, the same function in training (from the route) and at run t
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
-MANOEUVRES = ("LEFT", "RIGHT", "STRAIGHT")
 PROGRESS_DIM = 17
 SIDE_LEAD_M = 15.0        # side labels cover the last metres before the stop line and the junction
 TURN_YAW_RAD = 0.6        # yaw change through a junction that counts as a turn (about 34 degrees)
@@ -84,21 +84,21 @@ class ProgressTracker:
     passed: list[JunctionPassed] = field(default_factory=list)
     inside: bool = False
     _run: int = 0
-    _yaw_in: float = 0.0
     _yaw_turned: float = 0.0
     _last_yaw: float | None = None
-    _sides: list[tuple[float, float]] = field(default_factory=list)
+    _sides: deque = field(default_factory=lambda: deque(maxlen=30))   # (left, right) of the last frames
 
     def reset(self) -> None:
         """A new instruction: nothing of it has been driven yet."""
         self.passed, self.inside, self._run = [], False, 0
-        self._yaw_turned, self._sides = 0.0, []
+        self._yaw_turned = 0.0
+        self._sides.clear()
 
     def update(self, in_junction_p: float, left_p: float, right_p: float, yaw: float) -> JunctionPassed | None:
         """One frame; returns the junction just left, if this frame left one."""
         d_yaw = 0.0 if self._last_yaw is None else wrap(yaw - self._last_yaw)
         self._last_yaw = yaw
-        self._sides = (self._sides + [(left_p, right_p)])[-30:]
+        self._sides.append((left_p, right_p))
         above = in_junction_p > 0.5
         if not self.inside:
             self._run = self._run + 1 if in_junction_p > self.enter_p else 0
@@ -113,7 +113,8 @@ class ProgressTracker:
         j = JunctionPassed(manoeuvre_of(self._yaw_turned), bool(sides[:, 0].mean() > 0.5),
                            bool(sides[:, 1].mean() > 0.5))
         self.passed.append(j)
-        self.inside, self._run, self._sides = False, 0, []
+        self.inside, self._run = False, 0
+        self._sides.clear()
         return j
 
     def features(self) -> np.ndarray:
@@ -155,24 +156,21 @@ def route_progress(meta: dict, x: np.ndarray, y: np.ndarray) -> RouteProgress:
     route re-planned along the recorded lanes, so nothing but episode.json is needed."""
     from sdv_sim.town_generator import generate_town
 
-    from ..route_planner import LanePosition, RoutePlanner
+    from ..route_planner import LanePosition, RoutePlanner, turns_offered
     town = generate_town(meta["town"]["family"], int(meta["town"]["seed"]))
     r = meta["route"]
     route = RoutePlanner(town).route_along(list(r["lanes"]), LanePosition(int(r["start"][0]), float(r["start"][1])),
                                            LanePosition(int(r["goal"][0]), float(r["goal"][1])))
-    cum = route.cumulative()
     d = route_distance(route.waypoints, np.asarray(x, np.float64), np.asarray(y, np.float64))
     n = len(d)
     in_j = np.zeros(n, np.float32)
     left = np.full(n, -1.0, np.float32)
     right = np.full(n, -1.0, np.float32)
     spans = []
-    for jn in route.junctions:
-        on = [i for i, lane in enumerate(route.lane_of_waypoint) if lane == jn.connector]
-        exit_d = float(cum[on[-1]]) if on else jn.distance_m
-        approach = town.lanes[town.lanes[jn.connector].predecessors[0]]
-        turns = {town.lanes[s].turn for s in approach.successors}
-        spans.append((jn.distance_m, exit_d, JunctionPassed(jn.command.name, "LEFT" in turns, "RIGHT" in turns)))
+    for k, jn in enumerate(route.junctions):
+        turns = turns_offered(town, route, k)
+        spans.append((jn.distance_m, route.junction_exit_m(k),
+                      JunctionPassed(jn.command.name, "LEFT" in turns, "RIGHT" in turns)))
     feats = np.zeros((n, PROGRESS_DIM), np.float32)
     for i in range(n):
         passed = []

@@ -45,6 +45,7 @@ setup(
             "sdv-sim-bench = sdv_sim.bench:main",
             "sdv-expert-bench = sdv_control.bench:main",
             "sdv-say = sdv_language.say_cli:main",
+            "sdv-keystore = sdv_language.keystore_cli:main",
             "sdv-collect = sdv_bench.collect:main",
             "sdv-dataset-stats = sdv_bench.stats_cli:main",
             "sdv-replay = sdv_bench.replay_cli:main",

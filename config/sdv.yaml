@@ -22,6 +22,7 @@ instruction_encoder:
   ros__parameters:
     understand: true
     max_rate_hz: 10.0
+    operator_public_key: ""      # set (sdv-keystore create) to take only signed instructions
 policy:
   ros__parameters:
     longitudinal: target_speed

@@ -62,7 +62,8 @@ def topic_graph(domain: int, expect: tuple[str, ...], timeout: float = 20.0) -> 
         rclpy.try_shutdown(context=ctx)
 
 
-def send_instruction(domain: int, text: str, wait_s: float = 10.0) -> bool:
+def send_instruction(domain: int, text: str, wait_s: float = 10.0, key_path: str | None = None) -> bool:
+    """Publish one instruction (signed with the operator's key when key_path is given)."""
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -76,6 +77,9 @@ def send_instruction(domain: int, text: str, wait_s: float = 10.0) -> bool:
         end = time.monotonic() + wait_s
         while pub.get_subscription_count() == 0 and time.monotonic() < end:
             time.sleep(0.1)
+        if key_path:
+            from sdv_language.authentication import load_private_key, sign
+            text = sign(text, load_private_key(key_path))
         pub.publish(String(data=text))
         time.sleep(0.5)               # let the reliable sample go out before the node goes
         return pub.get_subscription_count() > 0
@@ -98,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--viewer", action="store_true",
                     help="also start the viewer node (Foxglove app: open ws://127.0.0.1:8765, docs/foxglove_layout.json)")
     ap.add_argument("--instruction", help="publish this instruction once the graph is up")
+    ap.add_argument("--operator-key", metavar="DIR",
+                    help="authenticated instructions: the encoder takes only text signed with the key in DIR "
+                         "(sdv-keystore create DIR; say with sdv-say --key DIR)")
     ap.add_argument("--config", default=None, help="params file (default: config/sdv.yaml)")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
@@ -110,6 +117,20 @@ def main(argv: list[str] | None = None) -> int:
     sim = {k: v for k, v in (("town_family", a.family), ("town_seed", a.town_seed), ("episode_seed", a.episode_seed),
                              ("weather", a.weather), ("npc_count", a.npcs)) if v is not None}
     overrides = {"town_sim": sim, "policy": {"checkpoint": a.checkpoint} if a.checkpoint else {}}
+    signing_key = None
+    if a.operator_key:
+        from sdv_language.authentication import PRIVATE_NAME, PUBLIC_NAME
+        pub = os.path.join(a.operator_key, PUBLIC_NAME) if os.path.isdir(a.operator_key) else a.operator_key
+        if not os.path.isfile(pub):
+            print(f"sdv-graph: no operator public key at {pub} (make one with sdv-keystore create DIR)",
+                  file=sys.stderr)
+            return 2
+        overrides["instruction_encoder"] = {"operator_public_key": os.path.abspath(pub)}
+        priv = os.path.join(os.path.dirname(pub), PRIVATE_NAME)
+        signing_key = priv if os.path.isfile(priv) else None
+        if a.instruction and signing_key is None:
+            print(f"sdv-graph: --instruction needs {priv} to sign with in authenticated mode", file=sys.stderr)
+            return 2
     names = NODES[a.agent] + (("benchmark",) if a.benchmark else ()) + (("viewer",) if a.viewer else ())
     env = dict(os.environ, ROS_DOMAIN_ID=str(a.domain), PYTHONUNBUFFERED="1")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -138,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         with lock:
             print("topic graph (publishers -> subscribers):\n" + graph, flush=True)
         if a.instruction:
-            send_instruction(a.domain, a.instruction)
+            send_instruction(a.domain, a.instruction, key_path=signing_key)
         end = time.monotonic() + a.duration if a.duration > 0 else None
         while not stop.is_set() and (end is None or time.monotonic() < end):
             dead = [n for n, p in procs.items() if p.poll() is not None]

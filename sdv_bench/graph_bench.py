@@ -9,6 +9,10 @@ as `sdv-graph` starts them (the same params file), and a probe that counts the s
 frames on vehicle/odometry. After a warm-up, the rate is frames over wall time; lockstep
 timeouts (a frame the sim stepped without a control) come from the sim's own counter
 (composed) or its sim/events (processes); resident memory from /proc.
+
+`--flood-hz 1000` adds a neighbour process (sdv_bench.flood) that publishes that many
+instructions a second on instruction/text through the timed part: the loop's rate under
+a flood, and how many of the flood the encoder refused (answered "too many").
 """
 from __future__ import annotations
 
@@ -35,7 +39,40 @@ def _sim_params():
             "camera_height": 88, "lockstep_timeout_s": 1.0}
 
 
-def composed(frames: int, warmup: int, domain: int, checkpoint: str | None) -> dict:
+def _public(key_dir: str | None) -> str:
+    return os.path.abspath(os.path.join(key_dir, "operator.pub")) if key_dir else ""
+
+
+def _say(text: str, key_dir: str | None) -> str:
+    if not key_dir:
+        return text
+    from sdv_language.authentication import load_private_key, sign
+    return sign(text, load_private_key(key_dir))
+
+
+def start_flood(domain: int, hz: float) -> subprocess.Popen | None:
+    if not hz:
+        return None
+    return subprocess.Popen([sys.executable, "-m", "sdv_bench.flood", "--domain", str(domain), "--hz", str(hz),
+                             "--seconds", "600"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            env=dict(os.environ, ROS_DOMAIN_ID=str(domain)))
+
+
+def stop_flood(p: subprocess.Popen | None) -> dict | None:
+    if p is None:
+        return None
+    import signal
+    p.send_signal(signal.SIGTERM)
+    try:
+        out, _ = p.communicate(timeout=20)
+        return json.loads(out.strip().splitlines()[-1])
+    except (subprocess.TimeoutExpired, ValueError, IndexError):
+        p.kill()
+        return {"sent": None}
+
+
+def composed(frames: int, warmup: int, domain: int, checkpoint: str | None, flood_hz: float = 0.0,
+             operator_key: str | None = None) -> dict:
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -55,31 +92,48 @@ def composed(frames: int, warmup: int, domain: int, checkpoint: str | None) -> d
     io = Node("graph_bench", context=ctx)
     pub = io.create_publisher(String, "instruction/text", QoSProfile(
         depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
-    nodes = [sim, SegmenterNode(context=ctx), InstructionEncoderNode(context=ctx), pol, io]
+    enc = InstructionEncoderNode(context=ctx, parameter_overrides=[
+        P("operator_public_key", value=_public(operator_key))] if operator_key else [])
+    nodes = [sim, SegmenterNode(context=ctx), enc, pol, io]
     ex = SingleThreadedExecutor(context=ctx)
     for n in nodes:
         ex.add_node(n)
     try:
-        pub.publish(String(data="turn left at the next junction"))
+        pub.publish(String(data=_say("turn left at the next junction", operator_key)))
         end = time.monotonic() + 120
         while sim.obs.frame < warmup and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.05)
+        flooder = start_flood(domain, flood_hz)
+        if flooder is not None:
+            settle = time.monotonic() + 3.0        # the flood reaches the encoder before timing starts
+            while time.monotonic() < settle:
+                ex.spin_once(timeout_sec=0.05)
         f0, t0, to0 = sim.obs.frame, time.perf_counter(), sim.obs.counters.lockstep_timeouts
+        d0, r0, a0 = enc.dropped, enc.refused, enc.accepted
         while sim.obs.frame < f0 + frames and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.05)
         wall = time.perf_counter() - t0
         n = sim.obs.frame - f0
-        return {"frames": n, "hz": round(n / wall, 1), "lockstep_timeouts": sim.obs.counters.lockstep_timeouts - to0,
-                "policy_answered": pol.counts["answered"], "policy_missing_inputs": pol.counts["missing_inputs"],
-                "rss_mb": rss_mb(os.getpid())}
+        res = {"frames": n, "hz": round(n / wall, 1), "lockstep_timeouts": sim.obs.counters.lockstep_timeouts - to0,
+               "policy_answered": pol.counts["answered"], "policy_missing_inputs": pol.counts["missing_inputs"],
+               "rss_mb": rss_mb(os.getpid())}
+        if flooder is not None:
+            res["flood"] = {"refused_too_many": enc.dropped - d0, "refused": enc.refused - r0,
+                            "put_in_force": enc.accepted - a0,
+                            "refused_per_s": round((enc.refused - r0) / wall, 1), "in_force": enc.current}
+            res["flood"].update(stop_flood(flooder) or {})
+            flooder = None
+        return res
     finally:
+        stop_flood(flooder)
         ex.shutdown()
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown(context=ctx)
 
 
-def processes(frames: int, warmup: int, domain: int, checkpoint: str | None) -> dict:
+def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flood_hz: float = 0.0,
+              operator_key: str | None = None) -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
@@ -90,7 +144,8 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None) -> 
     exe_dir = os.path.dirname(sys.executable)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    overrides = {"town_sim": _sim_params(), "policy": {"checkpoint": checkpoint} if checkpoint else {}}
+    overrides = {"town_sim": _sim_params(), "policy": {"checkpoint": checkpoint} if checkpoint else {},
+                 "instruction_encoder": {"operator_public_key": _public(operator_key)} if operator_key else {}}
     names = ("town_sim", "segmenter", "instruction_encoder", "policy")
     procs = {n: subprocess.Popen(node_command(exe_dir, n, config_path(), overrides.get(n, {})), env=env,
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
@@ -113,19 +168,42 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None) -> 
                 timeouts[0] = int(kv.get("lockstep_timeouts", timeouts[0]))
     node.create_subscription(DiagnosticArray, "sim/events", on_events,
                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    from std_msgs.msg import String
+    refused = [0]
+    node.create_subscription(String, "instruction/status",
+                             lambda m: refused.__setitem__(0, refused[0] + ('"ok": false' in m.data)),
+                             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    in_force: list[str] = []
+    from rclpy.qos import DurabilityPolicy
+    node.create_subscription(String, "instruction/normalized", lambda m: in_force.append(m.data), QoSProfile(
+        depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    flooder = None
     try:
-        send_instruction(domain, "turn left at the next junction", wait_s=30.0)
+        send_instruction(domain, "turn left at the next junction", wait_s=30.0,
+                         key_path=os.path.join(operator_key, "operator.key") if operator_key else None)
         end = time.monotonic() + 180
         while len(stamps) < warmup and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.05)
-        n0, t0, to0 = len(stamps), time.perf_counter(), timeouts[0]
+        flooder = start_flood(domain, flood_hz)
+        if flooder is not None:
+            settle = time.monotonic() + 3.0
+            while time.monotonic() < settle:
+                ex.spin_once(timeout_sec=0.05)
+        n0, t0, to0, r0, a0 = len(stamps), time.perf_counter(), timeouts[0], refused[0], len(in_force)
         while len(stamps) < n0 + frames and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.05)
         wall = time.perf_counter() - t0
         n = len(stamps) - n0
-        return {"frames": n, "hz": round(n / wall, 1) if wall > 0 else None, "lockstep_timeouts": timeouts[0] - to0,
-                "rss_mb": {k: rss_mb(p.pid) for k, p in procs.items()}}
+        res = {"frames": n, "hz": round(n / wall, 1) if wall > 0 else None, "lockstep_timeouts": timeouts[0] - to0,
+               "rss_mb": {k: rss_mb(p.pid) for k, p in procs.items()}}
+        if flooder is not None:
+            res["flood"] = {"refusals_seen": refused[0] - r0, "refusals_seen_per_s": round((refused[0] - r0) / wall, 1),
+                            "put_in_force": len(in_force) - a0, "in_force": in_force[-1] if in_force else None}
+            res["flood"].update(stop_flood(flooder) or {})
+            flooder = None
+        return res
     finally:
+        stop_flood(flooder)
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
@@ -149,17 +227,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain", type=int, default=int(os.environ.get("SDV_GRAPH_BENCH_DOMAIN", "93")))
     ap.add_argument("--only", choices=("composed", "processes"), help="run one of the two")
     ap.add_argument("--json", help="write the figures here")
+    ap.add_argument("--flood-hz", type=float, default=0.0,
+                    help="a neighbour publishes this many instructions a second while the loop is timed")
+    ap.add_argument("--operator-key", metavar="DIR",
+                    help="authenticated mode (sdv-keystore create DIR): the bench's instruction is signed, the "
+                         "flood is not")
     a = ap.parse_args(argv)
-    if a.frames < 1 or a.warmup < 0:
-        print("sdv-graph-bench: --frames must be positive and --warmup non-negative", file=sys.stderr)
+    if a.frames < 1 or a.warmup < 0 or a.flood_hz < 0:
+        print("sdv-graph-bench: --frames must be positive and --warmup and --flood-hz non-negative", file=sys.stderr)
         return 2
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    res: dict = {"frames": a.frames, "camera": [200, 88], "checkpoint": a.checkpoint}
+    res: dict = {"frames": a.frames, "camera": [200, 88], "checkpoint": a.checkpoint, "flood_hz": a.flood_hz,
+                 "authenticated": bool(a.operator_key)}
     if a.only != "processes":
-        res["composed"] = composed(a.frames, a.warmup, a.domain, a.checkpoint)
+        res["composed"] = composed(a.frames, a.warmup, a.domain, a.checkpoint, a.flood_hz, a.operator_key)
         res["composed_hz"] = res["composed"]["hz"]
     if a.only != "composed":
-        res["processes"] = processes(a.frames, a.warmup, a.domain, a.checkpoint)
+        res["processes"] = processes(a.frames, a.warmup, a.domain, a.checkpoint, a.flood_hz, a.operator_key)
         res["processes_hz"] = res["processes"]["hz"]
     print(json.dumps(res, indent=1))
     if a.json:

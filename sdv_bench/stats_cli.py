@@ -2,9 +2,11 @@
 
 Frames per low-level command per town family (thesis Table 5.4), instruction counts by
 kind (simple, building, skip-junction, ordinal, two-step), episode lengths, weathers and
-the share of noisy episodes, from each bag's episode.json. With --check, every bag is
-also opened with rosbags' own reader and each per-frame topic's message count is
-compared with the bag's frame count.
+the share of noisy episodes, from each bag's episode.json. With --check, every bag's
+files are checked against the sha256 its episode.json holds (bags are sealed when
+recorded), then opened with rosbags' own reader and each per-frame topic's message
+count compared with the bag's frame count; --seal gives bags recorded before sealing
+their checksums once they read through cleanly.
 """
 from __future__ import annotations
 
@@ -16,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sdv_data.bag_io import EPISODE_FILE, PER_FRAME_TOPICS, stored_topic, topic_of
+from sdv_data.bag_io import (EPISODE_FILE, PER_FRAME_TOPICS, BagIntegrityError, seal, stored_topic, topic_of,
+                             verify_bag, verify_checksums)
 
 COMMANDS = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
 
@@ -67,10 +70,18 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-dataset-stats", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("root", help="folder of episode bags")
-    ap.add_argument("--check", action="store_true", help="read every bag with rosbags and check counts")
+    ap.add_argument("--check", action="store_true",
+                    help="check every bag's checksums, read it with rosbags and check counts")
+    ap.add_argument("--seal", action="store_true",
+                    help="with --check: give a bag written before bags were sealed its checksums, once every "
+                         "message of it deserialises and every image decodes")
     ap.add_argument("--json", help="also write the figures here")
     a = ap.parse_args(argv)
     root = Path(a.root)
+    if a.seal and not a.check:
+        print("sdv-dataset-stats: --seal needs --check (a bag is sealed only after it was read through)",
+              file=sys.stderr)
+        return 2
     if not root.is_dir():
         print(f"sdv-dataset-stats: {root} is not a folder", file=sys.stderr)
         return 2
@@ -80,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     weathers: dict[str, Counter] = defaultdict(Counter)
     noisy: dict[str, int] = Counter()
     bad = []
+    sealed = newly_sealed = 0
     for bag in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
         try:
             m = json.loads((bag / EPISODE_FILE).read_text())
@@ -97,8 +109,22 @@ def main(argv: list[str] | None = None) -> int:
         weathers[fam][m["weather"]] += 1
         noisy[fam] += bool(m["noise"])
         if a.check:
-            for p in check_bag(bag):
-                bad.append((bag.name, p))
+            try:
+                was_sealed = verify_checksums(bag)
+            except BagIntegrityError as exc:
+                bad.append((bag.name, str(exc)))
+                continue
+            problems = check_bag(bag)
+            bad.extend((bag.name, p) for p in problems)
+            sealed += was_sealed
+            if a.seal and not was_sealed and not problems:
+                try:
+                    verify_bag(bag)
+                except BagIntegrityError as exc:
+                    bad.append((bag.name, str(exc)))
+                    continue
+                seal(bag)
+                newly_sealed += 1
     report = {}
     print(f"{'family':8} {'episodes':>8} " + " ".join(f"{c:>12}" for c in COMMANDS) + f" {'frames':>9}")
     for fam in sorted(fam_cmd):
@@ -117,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
                        "weathers": dict(weathers[fam])}
     if a.check:
         print(f"\ncheck: {len(bad)} problem(s)" + "".join(f"\n  {n}: {p}" for n, p in bad))
+        print(f"sealed (checksums match): {sealed}" + (f"; newly sealed: {newly_sealed}" if a.seal else ""))
+        report["sealed"], report["newly_sealed"] = sealed, newly_sealed
     elif bad:
         print(f"\nnot counted, {len(bad)} unreadable bag(s)" + "".join(f"\n  {n}: {p}" for n, p in bad)
               + "\n(--check reads every message)")

@@ -23,6 +23,8 @@ from rosbags.typesys import Stores, get_typestore
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 EPISODE_FILE = "episode.json"
+SUMS_FILE = "SHA256SUMS"          # `sha256sum -c SHA256SUMS` in the bag folder checks it too
+SEALED_KEY = "sealed"
 PARTIAL_DIR = ".partial"
 DEPTH_FORMAT = "16UC1; png; depth_mm"
 
@@ -145,8 +147,12 @@ class EpisodeBagWriter:
     def finish(self, metadata: dict) -> Path:
         self.writer.set_custom_data("sdv_episode", json.dumps(metadata))
         self.writer.close()
+        # sealed: the writer's MCAP chunks carry no CRC, so every file of the bag gets a
+        # sha256 in SHA256SUMS; a reader trusts the bag only while they all match
+        metadata = dict(metadata, **{SEALED_KEY: True})
         with open(self.partial / EPISODE_FILE, "w") as f:
             json.dump(metadata, f, indent=1)
+        write_sums(self.partial)
         os.rename(self.partial, self.final)
         return self.final
 
@@ -186,6 +192,75 @@ def verify_counts(bag: Path, counts: dict[str, int]) -> None:
                                 + (f" ({len(diff) - 1} more topics differ)" if len(diff) > 1 else ""))
 
 
+def file_digests(bag: Path) -> dict[str, str]:
+    """sha256 of every file of a bag folder but the SHA256SUMS that lists them."""
+    import hashlib
+    out = {}
+    for p in sorted(Path(bag).iterdir()):
+        if p.is_file() and p.name != SUMS_FILE:
+            h = hashlib.sha256()
+            with open(p, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+            out[p.name] = h.hexdigest()
+    return out
+
+
+def write_sums(bag: Path) -> None:
+    text = "".join(f"{d}  {n}\n" for n, d in file_digests(bag).items())
+    tmp = Path(bag) / f".{SUMS_FILE}.tmp"
+    tmp.write_text(text)
+    os.replace(tmp, Path(bag) / SUMS_FILE)
+
+
+def verify_checksums(bag: Path) -> bool:
+    """True when the bag is sealed (a SHA256SUMS covering every file, episode.json
+    included) and every file matches; False for a bag recorded before bags were sealed
+    (the callers then read it through instead); BagIntegrityError naming the first file
+    that differs, is missing or was added, or a seal that is missing or malformed."""
+    bag = Path(bag)
+    sums = bag / SUMS_FILE
+    if not sums.exists():
+        try:
+            sealed = json.loads((bag / EPISODE_FILE).read_text()).get(SEALED_KEY)
+        except (OSError, ValueError, AttributeError):
+            return False          # the callers report a missing or unreadable episode.json themselves
+        if sealed:
+            raise BagIntegrityError(f"damaged: {SUMS_FILE} is missing from a sealed bag")
+        return False
+    want: dict[str, str] = {}
+    try:
+        for line in sums.read_text().splitlines():
+            digest, name = line.split("  ", 1)
+            if len(digest) != 64 or any(c not in "0123456789abcdef" for c in digest) or "/" in name:
+                raise ValueError(line)
+            want[name] = digest
+    except (OSError, ValueError, UnicodeDecodeError):
+        raise BagIntegrityError(f"damaged: {SUMS_FILE} is malformed") from None
+    got = file_digests(bag)
+    for name, digest in want.items():
+        if name not in got:
+            raise BagIntegrityError(f"damaged: {name} is missing")
+        if got[name] != digest:
+            raise BagIntegrityError(f"damaged: {name} does not match its sha256 in {SUMS_FILE}")
+    extra = sorted(set(got) - set(want))
+    if extra or not want:
+        raise BagIntegrityError(f"damaged: {extra[0] if extra else 'every file'} is not in {SUMS_FILE}")
+    return True
+
+
+def seal(bag: Path) -> None:
+    """Seal a bag recorded before bags were sealed (after sdv-dataset-stats --check
+    --seal has read it through): episode.json marked sealed, then its SHA256SUMS."""
+    meta_path = Path(bag) / EPISODE_FILE
+    meta = json.loads(meta_path.read_text())
+    meta[SEALED_KEY] = True
+    tmp = meta_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(meta, indent=1))
+    os.replace(tmp, meta_path)
+    write_sums(bag)
+
+
 def count_messages(bag: Path) -> dict[str, int]:
     """Messages per topic, read through the whole bag (raw, nothing deserialised)."""
     from rosbags.highlevel import AnyReader
@@ -202,6 +277,7 @@ def verify_bag(bag: Path) -> int:
     messages, or BagIntegrityError naming the first problem. For tools that publish a bag
     (sdv-replay) and must not publish part of a damaged one."""
     from rosbags.highlevel import AnyReader
+    verify_checksums(bag)
     counts: dict[str, int] = {}
     try:
         with AnyReader([Path(bag)]) as reader:

@@ -24,7 +24,7 @@ from torch.utils.data import Dataset
 
 from sdv_sim.splits import split_of
 
-from .bag_io import EPISODE_FILE, BagIntegrityError, decompress_image, topic_of, verify_counts
+from .bag_io import EPISODE_FILE, BagIntegrityError, decompress_image, topic_of, verify_checksums, verify_counts
 
 log = logging.getLogger("sdv.dataset")
 CACHE_VERSION = 2
@@ -75,6 +75,18 @@ def decode_poses(bag: Path, stamps: np.ndarray) -> dict[str, np.ndarray]:
     return {k: a[:, i] for i, k in enumerate(POSE_FIELDS)}
 
 
+MMAP_MIN_BYTES = 1 << 20
+
+
+def _load(path: Path) -> np.ndarray:
+    """Images memory-mapped, the small per-frame arrays read into memory: every memmap
+    holds a file descriptor, and 25 arrays for each of 817 episodes ran past the 20,000
+    open files a process may hold."""
+    if path.stat().st_size >= MMAP_MIN_BYTES:
+        return np.load(path, mmap_mode="r")
+    return np.load(path)
+
+
 def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
     """All complete frames of one bag: arrays and episode metadata."""
     from rosbags.highlevel import AnyReader
@@ -82,6 +94,12 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
     if not meta_path.exists():
         raise BagError("no episode.json (not a complete sdv episode bag)")
     meta = json.loads(meta_path.read_text())
+    try:
+        # a sealed bag is used only when every file matches its checksum (a byte flip in
+        # a message would otherwise decode to a wrong value); an older bag is read through
+        verify_checksums(bag)
+    except BagIntegrityError as exc:
+        raise BagError(str(exc)) from None
     frames: dict[int, dict] = {}
     counts: dict[str, int] = {}
     instruction = meta.get("instruction", {}).get("text", "")
@@ -212,14 +230,14 @@ class BagDataset(Dataset):
         kfile = cdir / "key.json"
         if kfile.exists() and json.loads(kfile.read_text()) == key:
             meta = json.loads((cdir / "meta.json").read_text())
-            arrays = {p.stem: np.load(p, mmap_mode="r") for p in cdir.glob("*.npy")}
+            arrays = {p.stem: _load(p) for p in cdir.glob("*.npy")}
             if not all(k in arrays for k in POSE_FIELDS):     # a cache from before poses were kept
                 for k, v in decode_poses(bag, np.asarray(arrays["stamp_ns"])).items():
                     tmp = cdir / f"{k}.{os.getpid()}.tmp"    # two readers may add them at once
                     with open(tmp, "wb") as f:
                         np.save(f, v)
                     tmp.rename(cdir / f"{k}.npy")
-                    arrays[k] = np.load(cdir / f"{k}.npy", mmap_mode="r")
+                    arrays[k] = _load(cdir / f"{k}.npy")
             return arrays, meta
         arrays, meta = decode_bag(bag)
         tmp = cache / f".{bag.name}.tmp"
@@ -231,7 +249,7 @@ class BagDataset(Dataset):
         (tmp / "key.json").write_text(json.dumps(key))
         shutil.rmtree(cdir, ignore_errors=True)
         tmp.rename(cdir)
-        return {p.stem: np.load(p, mmap_mode="r") for p in cdir.glob("*.npy")}, meta
+        return {p.stem: _load(p) for p in cdir.glob("*.npy")}, meta
 
     def __len__(self) -> int:
         return int(self.offsets[-1])

@@ -4,6 +4,10 @@ Subscribes raw to instruction/text so that even bytes that are not UTF-8 reach t
 validator and get a clear reason instead of failing inside deserialisation. On bad
 input it publishes the reason on instruction/status, logs it, and leaves the previous
 instruction (embedding and normalised text) in force.
+
+Authenticated mode (`operator_public_key` set): only instructions signed with the
+operator's Ed25519 key are put in force (sdv_language.authentication); unsigned, forged,
+stale and replayed ones are answered on instruction/status with the reason.
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
+from .authentication import AuthenticationError, InstructionVerifier, load_public_key, unwrap_unverified
 from .classifier import DEFAULT_CHECKPOINT
 from .encoder import EncoderCheckpointError, embed_text, identity, load
 from .tokenizer import InstructionError, normalize
@@ -71,16 +76,40 @@ class InstructionEncoderNode(Node):
         self.declare_parameter("max_rate_hz", 10.0, ParameterDescriptor(
             description="instructions accepted per second; more are answered 'too many' and not put in force"))
         self.declare_parameter("max_bytes", 1000, ParameterDescriptor(description="longest instruction accepted"))
+        self.declare_parameter("operator_public_key", "", ParameterDescriptor(
+            description="operator's Ed25519 public key (operator.pub, or its folder; sdv-keystore): when set, only "
+                        "instructions signed with the operator's key are taken; empty: any local text",
+            read_only=True))
+        self.declare_parameter("replay_window_s", 30.0, ParameterDescriptor(
+            description="authenticated mode: a signature older or newer than this is refused as stale",
+            read_only=True))
+        self.verifier: InstructionVerifier | None = None
+        key_path = self.get_parameter("operator_public_key").value
+        if key_path:
+            window = self.get_parameter("replay_window_s").value
+            if not window > 0:
+                raise AuthenticationError(f"replay_window_s must be positive, not {window}")
+            self.verifier = InstructionVerifier(load_public_key(key_path), window_s=window)
         self.create_subscription(String, "instruction/text", self._on_text, TEXT_QOS, raw=True)
         self._recent: list[float] = []
         self.current: str | None = None
         self.dropped = 0
-        self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, identity {self.identity}, {path})")
+        self.refused = 0
+        self.accepted = 0
+        auth = f", authenticated: operator key {self.verifier.key}" if self.verifier else ""
+        self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, identity {self.identity}, "
+                               f"{path}{auth})")
 
     def _refuse(self, reason: str, throttle: bool = False) -> None:
+        self.refused += 1
         keep = f"; keeping {self.current!r}" if self.current else ""
-        self.get_logger().warn(f"instruction not put in force: {reason}{keep}",
-                               throttle_duration_sec=5.0 if throttle else 0.0)
+        # two call sites: rclpy refuses one call site logged with different throttles
+        # ("Requested logging filters cannot be changed between calls"), which killed the
+        # node on the first flood refusal after any other refusal
+        if throttle:
+            self.get_logger().warn(f"instruction not put in force: {reason}{keep}", throttle_duration_sec=5.0)
+        else:
+            self.get_logger().warn(f"instruction not put in force: {reason}{keep}")
         self.pub_status.publish(String(data=json.dumps({"ok": False, "understood": False, "reason": reason,
                                                         "current": self.current})))
 
@@ -101,6 +130,14 @@ class InstructionEncoderNode(Node):
         except InstructionError as exc:
             self._refuse(str(exc))
             return
+        if self.verifier is not None:
+            try:
+                payload = self.verifier.verify(payload).encode("utf-8")
+            except AuthenticationError as exc:
+                self._refuse(str(exc))
+                return
+        else:
+            payload = unwrap_unverified(payload)
         # Understood first (sdv_language.understanding): a doubtful instruction is answered
         # and not put in force, so the car keeps doing what it was doing.
         u = understand(payload, self.vocab) if self.get_parameter("understand").value else None
@@ -120,6 +157,7 @@ class InstructionEncoderNode(Node):
         self.pub_embedding.publish(msg)
         self.pub_text.publish(String(data=text))
         self.current = text
+        self.accepted += 1
         status = {"ok": True, "understood": True, "text": text, "unknown_words": unknown}
         if u is not None:
             status.update(decisions=u.decisions, corrected=u.corrected)
@@ -128,7 +166,7 @@ class InstructionEncoderNode(Node):
 
 
 def main(args=None) -> None:
-    run_node(InstructionEncoderNode, "instruction_encoder", (EncoderCheckpointError,), args)
+    run_node(InstructionEncoderNode, "instruction_encoder", (EncoderCheckpointError, AuthenticationError), args)
 
 
 if __name__ == "__main__":

@@ -2,15 +2,19 @@
 
     sdv-say "take a left at the gas station"     # one shot
     sdv-say -i                                   # a prompt; every line is sent
+    sdv-say --key keys/ "turn left"              # signed with the operator's key
 
 Publishes on instruction/text (reliable, transient local, so an encoder that starts
 later still gets the last one) and prints what the instruction_encoder answers on
-instruction/status (accepted, or the reason it was rejected).
+instruction/status (accepted, or the reason it was rejected). With --key (or
+SDV_OPERATOR_KEY) every instruction is signed with the operator's Ed25519 key from
+`sdv-keystore create`, which a car in authenticated mode requires.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 
@@ -22,9 +26,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("text", nargs="*", help="the instruction (omit with -i)")
     ap.add_argument("-i", "--interactive", action="store_true", help="prompt for instructions until EOF")
     ap.add_argument("--wait", type=float, default=3.0, help="seconds to wait for the encoder's answer")
+    ap.add_argument("--key", default=os.environ.get("SDV_OPERATOR_KEY") or None,
+                    help="sign with the operator's key (operator.key or its folder; default $SDV_OPERATOR_KEY)")
     a = ap.parse_args(argv)
     if not a.text and not a.interactive:
         ap.error("give an instruction or -i")
+    signer = None
+    if a.key:
+        from sdv_language.authentication import AuthenticationError, load_private_key, sign
+        try:
+            key = load_private_key(a.key)
+        except AuthenticationError as exc:
+            print(f"sdv-say: {exc}", file=sys.stderr)
+            return 2
+
+        def signer(text: str) -> str:
+            return sign(text, key)
     import rclpy
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -48,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         while time.monotonic() < min(settle, deadline):
             rclpy.spin_once(node, timeout_sec=0.05)
         answers.clear()
-        pub.publish(String(data=text))
+        pub.publish(String(data=signer(text) if signer else text))
         while not answers and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
         if not answers:

@@ -200,3 +200,5 @@ def test_collection_aimed_at_instruction_kinds(tmp_path):
     assert meta["instruction"]["kind"] == "skip" and meta["plan"]["kind"] == "skip"
     assert meta["plan"]["episode_seed_used"] >= meta["plan"]["episode_seed"]
     assert meta["route"]["skipped"] >= 1 and meta["outcome"]["clean"]
+    from sdv_data.bag_io import verify_checksums      # recorded bags are sealed
+    assert meta["sealed"] and verify_checksums(next(out.glob("dense-*")))

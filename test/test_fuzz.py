@@ -78,3 +78,43 @@ def test_understanding_never_raises_and_an_understood_text_is_in_the_vocabulary(
         assert understand(u.text, VOCAB).decisions == u.decisions          # stable on its own output
     else:
         assert u.reason
+
+
+BAGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bags", "sample")
+
+
+@settings(max_examples=max(8, N // 10), deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                            HealthCheck.function_scoped_fixture])
+@given(damage=st.sampled_from(["flip", "truncate", "delete"]), where=st.floats(0, 1, exclude_max=True),
+       n=st.integers(1, 64), target=st.sampled_from(["mcap", "metadata.yaml", "episode.json", "SHA256SUMS"]),
+       xor=st.integers(1, 255))
+def test_a_damaged_bag_is_trusted_whole_or_skipped_with_a_reason(tmp_path_factory, damage, where, n, target, xor):
+    """Byte flips, truncation and deleted files at random places: a sealed bag is either
+    fully trusted (its checksums pass) or skipped with a reason, never partially used."""
+    import shutil
+    from pathlib import Path
+
+    from sdv_data.bag_io import BagIntegrityError, verify_checksums
+    from sdv_data.dataset import BagDataset
+    src = sorted(p for p in Path(BAGS).iterdir() if p.is_dir() and not p.name.startswith("."))[0]
+    root = tmp_path_factory.mktemp("bags")
+    bag = root / src.name
+    shutil.copytree(src, bag)
+    f = next(bag.glob("*.mcap")) if target == "mcap" else bag / target
+    if damage == "delete":
+        f.unlink()
+    else:
+        data = bytearray(f.read_bytes())
+        i = int(where * len(data))
+        if damage == "flip":
+            for j in range(i, min(len(data), i + n)):
+                data[j] ^= xor
+        else:
+            data = data[:i]
+        f.write_bytes(bytes(data))
+    ds = BagDataset(root, cache_dir=root / ".cache")
+    assert len(ds.episodes) == 0 and len(ds.skipped) == 1 and ds.skipped[0][1], ds.skipped
+    if damage == "delete" and target == "episode.json":
+        return                        # no longer an episode bag at all (skipped: no episode.json)
+    with pytest.raises(BagIntegrityError):
+        verify_checksums(bag)

@@ -272,3 +272,23 @@ def test_a_callback_cut_off_by_shutdown_leaves_no_traceback():
     assert r.returncode == 0 and "Traceback" not in r.stderr and "returned" in r.stdout, r.stderr
     r = _run_node_in_child("error")
     assert r.returncode != 0 and "RuntimeError: publisher's context is invalid" in r.stderr
+
+
+def test_a_flood_after_another_refusal_does_not_kill_the_encoder(ros_context):
+    """Found by the flood bench in authenticated mode: a refusal, then a refusal for the
+    rate, logged from one call site with two throttles, raised inside rclpy's logger."""
+    import time
+
+    from sdv_language.encoder_node import InstructionEncoderNode
+    ctx, _ = ros_context
+    node = InstructionEncoderNode(context=ctx)
+    try:
+        cdr = lambda b: b"\x00\x01\x00\x00" + (len(b) + 1).to_bytes(4, "little") + b + b"\x00"  # noqa: E731
+        node._on_text(cdr(b"fly to the moon"))                 # refused, not throttled
+        for _ in range(30):
+            node._on_text(cdr(b"turn left at the next junction"))   # 10 taken, then "too many" (throttled)
+        time.sleep(1.05)
+        node._on_text(cdr(b"x" * 5000))                        # refused again, not throttled
+        assert node.accepted == 9 and node.dropped == 21 and node.refused == node.dropped + 2
+    finally:
+        node.destroy_node()

@@ -54,7 +54,22 @@ def frame_problem(rgb, seg7, speed, want: tuple[int, int]) -> tuple[float, str |
         return math.nan, f"speed {speed!r} is not a number"
     if not math.isfinite(speed):
         return math.nan, "speed is NaN or infinite"
+    if abs(speed) > MAX_SPEED_MPS:
+        # a finite but absurd odometry (3e38 m/s, found by fuzzing) made the network's
+        # control NaN; no car here goes faster than this
+        return math.nan, f"speed {speed:.3g} m/s is beyond +-{MAX_SPEED_MPS:g} m/s"
     return speed, None
+
+
+MAX_SPEED_MPS = 100.0
+
+
+def finite_or_braking(out: "PolicyOutput") -> "PolicyOutput":
+    """The network's answer, or braking when its control is not finite: whatever the
+    inputs, the car is never sent a NaN."""
+    if all(math.isfinite(v) for v in (out.steer, out.throttle, out.brake)):
+        return out
+    return braking("the network's control is NaN or infinite")
 
 
 @dataclass
@@ -191,14 +206,14 @@ class PolicyRunner:
         cmd = torch.softmax(p["command_logits"][0], 0).tolist()
         light = torch.softmax(p["light_state_logits"][0], 0).tolist()
         limit = torch.softmax(p["limit_value_logits"][0], 0).tolist()
-        return PolicyOutput(
+        return finite_or_braking(PolicyOutput(
             steer, throttle, brake,
             command=COMMAND_CLASSES[int(np.argmax(cmd))], command_probs=dict(zip(COMMAND_CLASSES, cmd)),
             light_present=float(torch.sigmoid(p["light_present_logit"][0])),
             light_state=LIGHT_STATES[int(np.argmax(light))], light_probs=dict(zip(LIGHT_STATES, light)),
             limit_present=float(torch.sigmoid(p["limit_present_logit"][0])),
             limit_kmh=SPEED_LIMITS[int(np.argmax(limit))], speed=float(p["speed"][0]), target_speed=target,
-            progress=progress)
+            progress=progress))
 
 
 class ModelV1Runner:
@@ -266,8 +281,8 @@ class ModelV1Runner:
                     torch.tensor([int(light_state)]))
         p = self.model(x, s, self.sentence)
         brake = float(p["brake"][0])
-        return PolicyOutput(float(p["steer"][0]), float(p["throttle"][0]), 0.0 if brake < BRAKE_DEADBAND else brake,
-                            speed=speed)
+        return finite_or_braking(PolicyOutput(float(p["steer"][0]), float(p["throttle"][0]),
+                                              0.0 if brake < BRAKE_DEADBAND else brake, speed=speed))
 
 
 def make_runner(checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,

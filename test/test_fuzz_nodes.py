@@ -1,0 +1,260 @@
+"""Property-based fuzzing through live nodes (hypothesis): each node is constructed in a
+real rclpy context with its real publishers, and every subscription callback is fed
+generated messages. A node never dies, every bad message is counted or answered, its
+outputs stay in range, and a good message afterwards gets the same answer as before.
+Parameters: any value of any type set at runtime is taken or refused with a reason, and
+the node keeps working. Bounded in the default suite; `SDV_FUZZ_EXAMPLES=2000 ./run.sh
+test -m fuzz` for long runs."""
+from __future__ import annotations
+
+import functools
+import math
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from sensor_msgs.msg import Image, Joy
+
+pytestmark = pytest.mark.fuzz
+N = int(os.environ.get("SDV_FUZZ_EXAMPLES", "150"))
+LIVE = settings(max_examples=max(20, N // 3), deadline=None,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+ENCODINGS = st.sampled_from(["rgb8", "bgr8", "mono8", "32FC1", "", "yuv422", "rgba8"])
+STAMPS = st.tuples(st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1))
+
+
+def images():
+    """Any Image: sizes, encodings, steps, data lengths, stamps."""
+    @st.composite
+    def build(draw):
+        m = Image()
+        m.width, m.height = draw(st.integers(0, 300)), draw(st.integers(0, 120))
+        m.encoding = draw(ENCODINGS)
+        m.step = draw(st.one_of(st.just(m.width * 3), st.integers(0, 1200)))
+        n = draw(st.one_of(st.just(m.height * m.step), st.integers(0, 40000)))
+        m.data = bytes(draw(st.binary(min_size=0, max_size=64))) + bytes(max(0, n - 64))
+        m.header.stamp.sec, m.header.stamp.nanosec = draw(st.tuples(st.integers(0, 2**31 - 1),
+                                                                    st.integers(0, 999_999_999)))
+        return m
+    return build()
+
+
+def good_rgb(w=200, h=88) -> Image:
+    m = Image()
+    img = (np.indices((h, w)).sum(0) % 255).astype(np.uint8)
+    m.width, m.height, m.encoding, m.step = w, h, "rgb8", w * 3
+    m.data = np.repeat(img[:, :, None], 3, 2).tobytes()
+    return m
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    import rclpy
+    from rclpy.context import Context
+
+    from conftest import _domain_id
+    c = Context()
+    rclpy.init(context=c, domain_id=_domain_id())
+    yield c
+    rclpy.try_shutdown(context=c)
+
+
+@pytest.fixture(scope="module")
+def segmenter(ctx):
+    from sdv_perception.segmenter_node import SegmenterNode
+    node = SegmenterNode(context=ctx)
+    out: list[Image] = []
+    node.pub.publish = out.append               # what it would send on perception/segmentation
+    node.out = out
+    yield node
+    node.destroy_node()
+
+
+@LIVE
+@given(msgs=st.lists(images(), min_size=1, max_size=4))
+def test_segmenter_takes_or_counts_any_image(segmenter, msgs):
+    node = segmenter
+    node.out.clear()
+    node._on_image(good_rgb())
+    ref = np.frombuffer(bytes(node.out[-1].data), np.uint8).copy()
+    for m in msgs:
+        before = (node.processed, node.rejected, len(node.out))
+        node._on_image(m)
+        took = node.processed - before[0]
+        assert took + node.rejected - before[1] == 1            # each one taken or counted
+        assert len(node.out) - before[2] == took
+        if took:
+            seg = node.out[-1]
+            assert seg.encoding == "mono8" and len(seg.data) == seg.width * seg.height
+            assert max(bytes(seg.data)) < 7                      # class ids only
+    node._on_image(good_rgb())
+    assert (np.frombuffer(bytes(node.out[-1].data), np.uint8) == ref).all()    # good path unchanged
+
+
+@pytest.fixture(scope="module")
+def sim(ctx):
+    from rclpy.parameter import Parameter as P
+
+    from sdv_sim.sim_node import TownSimNode
+    node = TownSimNode(context=ctx, parameter_overrides=[P("camera_width", value=64), P("camera_height", value=32),
+                                                          P("npc_count", value=0)])
+    yield node
+    node.destroy_node()
+
+
+@LIVE
+@given(axes=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), max_size=6), stamp=STAMPS,
+       mine=st.booleans())
+def test_town_sim_takes_or_counts_any_control(sim, axes, stamp, mine):
+    node = sim
+    j = Joy()
+    j.axes = axes
+    if mine and node._awaiting is not None:              # stamped for the frame the sim waits on
+        k = node._awaiting
+        j.header.stamp.sec, j.header.stamp.nanosec = k // 1_000_000_000, k % 1_000_000_000
+    else:
+        j.header.stamp.sec, j.header.stamp.nanosec = stamp[0], stamp[1] % 1_000_000_000
+    before = (node._bad_messages, node._stale, node.obs.frame)
+    node._on_control(j)
+    bad, stale, stepped = (node._bad_messages - before[0], node._stale - before[1], node.obs.frame - before[2])
+    assert bad + stale + stepped == 1                              # taken, or counted
+    assert (len(axes) == 3) != bool(bad)
+    o = node.obs
+    assert all(math.isfinite(v) for v in (o.x, o.y, o.yaw, o.speed))
+    if stepped and not all(math.isfinite(v) for v in axes):
+        assert o.control_status == "invalid"                       # applied as a full brake, counted
+
+
+@pytest.fixture(scope="module")
+def encoder(ctx):
+    from rclpy.parameter import Parameter as P
+
+    from sdv_language.encoder_node import InstructionEncoderNode
+    node = InstructionEncoderNode(context=ctx, parameter_overrides=[P("max_rate_hz", value=1e9)])
+    answers: list[str] = []
+    node.pub_status.publish = lambda m: answers.append(m.data)
+    node.answers = answers
+    yield node
+    node.destroy_node()
+
+
+def cdr_string(b: bytes) -> bytes:
+    return b"\x00\x01\x00\x00" + (len(b) + 1).to_bytes(4, "little") + b + b"\x00"
+
+
+PHRASES = ["turn left at the next junction", "take the second right", "go straight at the light",
+           "from the small grey gallery house, turn left"]
+
+
+@LIVE
+@given(payload=st.one_of(st.binary(max_size=300), st.text(max_size=200).map(lambda t: t.encode("utf-8", "replace")),
+                         st.tuples(st.sampled_from(PHRASES), st.text(max_size=12)).map(
+                             lambda p: (p[0] + p[1]).encode("utf-8", "replace")),
+                         st.sampled_from(PHRASES).map(str.encode)),
+       framing=st.sampled_from(["cdr", "raw", "short"]))
+def test_encoder_answers_every_text_once(encoder, payload, framing):
+    import json
+    node = encoder
+    raw = cdr_string(payload) if framing == "cdr" else payload if framing == "raw" else payload[:7]
+    n = len(node.answers)
+    node._on_text(raw)
+    assert len(node.answers) == n + 1                             # one answer per message
+    ans = json.loads(node.answers[-1])
+    assert ans["ok"] == ans.get("understood", False)
+    assert ans["ok"] or ans["reason"]
+
+
+@pytest.fixture(scope="module")
+def policy(ctx):
+    from sdv_control.policy.policy_node import PolicyNode
+    node = PolicyNode(context=ctx)
+    sent: list[Joy] = []
+    node.pub_control.publish = sent.append
+    node.sent = sent
+    yield node
+    node.destroy_node()
+
+
+def good_seg(w=200, h=88) -> Image:
+    m = Image()
+    m.width, m.height, m.encoding, m.step = w, h, "mono8", w
+    m.data = (np.indices((h, w))[0] * 7 // h).astype(np.uint8).tobytes()
+    return m
+
+
+@functools.lru_cache(maxsize=1)
+def good_embedding():
+    from std_msgs.msg import Float32MultiArray, MultiArrayDimension
+
+    from sdv_language.encoder import embed_text, identity, load
+    from sdv_language.encoder_node import embedding_label
+    from sdv_language.classifier import DEFAULT_CHECKPOINT
+    enc, vocab, _ = load(DEFAULT_CHECKPOINT)
+    v = embed_text(enc, vocab, "turn left at the next junction")
+    m = Float32MultiArray()
+    m.layout.dim = [MultiArrayDimension(label=embedding_label(identity(enc, vocab)), size=len(v), stride=len(v))]
+    m.data = v.astype("float32").tolist()
+    return m
+
+
+@LIVE
+@given(rgb=st.one_of(images(), st.builds(good_rgb)), seg=st.one_of(images(), st.builds(good_seg)),
+       speed=st.one_of(st.floats(0, 15), st.floats(allow_nan=True, allow_infinity=True)),
+       emb=st.one_of(st.none(), st.just("good"),
+                     st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), max_size=200)),
+       t=st.integers(1, 10**6))
+def test_policy_brakes_or_drives_within_range_on_any_input(policy, rgb, seg, speed, emb, t):
+    from nav_msgs.msg import Odometry
+    from std_msgs.msg import Float32MultiArray
+    node = policy
+    if emb == "good":
+        node._on_embedding(good_embedding())
+    elif emb is not None:
+        e = Float32MultiArray()
+        e.data = emb
+        node._on_embedding(e)
+    rgb.header.stamp.sec, rgb.header.stamp.nanosec = t, 0
+    odom = Odometry()
+    odom.twist.twist.linear.x = speed
+    odom.pose.pose.orientation.w = 1.0
+    seg.header.stamp = rgb.header.stamp
+    odom.header.stamp = rgb.header.stamp
+    node._answered.clear() if hasattr(node._answered, "clear") else None
+    n = len(node.sent)
+    for name, m in (("rgb", rgb), ("seg", seg), ("odom", odom)):
+        node._part(m.header.stamp, name, m)
+    assert len(node.sent) == n + 1                                # every frame answered, once
+    steer, throttle, brake = node.sent[-1].axes
+    assert -1 <= steer <= 1 and 0 <= throttle <= 1 and 0 <= brake <= 1
+    usable = rgb.encoding == "rgb8" and rgb.width == 200 and len(rgb.data) == rgb.height * rgb.step == 88 * 600 \
+        and seg.encoding == "mono8" and seg.width == 200 and len(seg.data) == 88 * 200 and seg.step == 200 \
+        and math.isfinite(speed) and abs(speed) <= 100 and emb == "good"
+    assert node.last.ok or not usable, node.last.reason        # good inputs: the model drives
+
+
+PARAM_VALUES = st.one_of(st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True),
+                         st.text(max_size=20), st.lists(st.integers(-5, 5), max_size=3))
+
+
+@LIVE
+@given(which=st.sampled_from(["segmenter", "sim", "encoder", "policy"]), data=st.data())
+def test_any_runtime_parameter_is_taken_or_refused_and_the_node_keeps_working(segmenter, sim, encoder, policy,
+                                                                               which, data):
+    from rclpy.exceptions import InvalidParameterTypeException, ParameterImmutableException
+    from rclpy.parameter import Parameter
+    node = {"segmenter": segmenter, "sim": sim, "encoder": encoder, "policy": policy}[which]
+    names = sorted(n for n in node._parameters if n != "use_sim_time")
+    name, value = data.draw(st.sampled_from(names)), data.draw(PARAM_VALUES)
+    old = node.get_parameter(name).value
+    try:
+        res = node.set_parameters([Parameter(name, value=value)])[0]
+    except (InvalidParameterTypeException, ParameterImmutableException, TypeError):
+        res = None
+    if res is not None and res.successful:
+        node.set_parameters([Parameter(name, value=old)])        # put it back for the next example
+    else:
+        assert node.get_parameter(name).value == old or (isinstance(old, float) and math.isnan(old))
+        if res is not None:
+            assert res.reason or not res.successful

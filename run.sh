@@ -7,7 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 VENV=${SDV_VENV:-.venv}
-if [ ! -x "$VENV/bin/python" ] || [ requirements-dev.txt -nt "$VENV/.sdv-installed" ] || [ setup.py -nt "$VENV/.sdv-installed" ] \
+if [ ! -x "$VENV/bin/python" ] || [ requirements.txt -nt "$VENV/.sdv-installed" ] || [ requirements-dev.txt -nt "$VENV/.sdv-installed" ] || [ setup.py -nt "$VENV/.sdv-installed" ] \
    || [ requirements-nodeps.txt -nt "$VENV/.sdv-installed" ]; then
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install -q --upgrade pip

@@ -149,15 +149,29 @@ def resolution_check(checkpoint: str, town_seeds: tuple[int, ...] = (1100, 1101,
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-segmenter-bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    here = os.path.dirname(__file__)
-    ap.add_argument("--checkpoint", default=os.path.join(here, "checkpoints", "segmenter.pt"))
+    from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT
+    ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
     ap.add_argument("--bag", default="bags/sample/dense-t0000-e500000")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--resolution-check", action="store_true",
                     help="also score 400x176 renders resized to 200x88 against native 200x88 labels")
     a = ap.parse_args(argv)
-    res = {"latency_1_core": latency(a.checkpoint),
-           "latency_1_core_unfused": latency(a.checkpoint, inference=False)}
+    # found by fuzzing the CLIs: the default checkpoint pointed into sdv_bench/ (absent),
+    # and a missing bag ended in a traceback
+    for what, path in (("checkpoint", a.checkpoint), ("bag", a.bag)):
+        if not os.path.exists(path):
+            print(f"sdv-segmenter-bench: {what} {path} does not exist", file=sys.stderr)
+            return 2
+    if not a.seconds > 0:
+        print("sdv-segmenter-bench: --seconds must be positive", file=sys.stderr)
+        return 2
+    from sdv_perception.checkpoint import CheckpointError
+    try:
+        res = {"latency_1_core": latency(a.checkpoint),
+               "latency_1_core_unfused": latency(a.checkpoint, inference=False)}
+    except CheckpointError as exc:
+        print(f"sdv-segmenter-bench: {exc}", file=sys.stderr)
+        return 2
     print(f"inference 200x88, one core, as the node runs it (BatchNorm folded, channels-last): "
           f"{res['latency_1_core']}", flush=True)
     print(f"inference 200x88, one core, the model as trained: {res['latency_1_core_unfused']}", flush=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 import numpy as np
@@ -32,7 +33,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from sdv_data.dataset import BagDataset
     from sdv_perception.classes import merge
-    ds = BagDataset(a.bag)
+    try:
+        ds = BagDataset(a.bag)
+    except FileNotFoundError as exc:        # found by fuzzing the CLIs: was a traceback
+        print(f"sdv-policy-bench: {exc}", file=sys.stderr)
+        return 2
+    if not len(ds):
+        print(f"sdv-policy-bench: no frames in {a.bag}", file=sys.stderr)
+        return 2
     rng = np.random.default_rng(0)
     emb = rng.standard_normal(128).astype(np.float32) * 0.3
     lat = []

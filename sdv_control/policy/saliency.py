@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 
 import cv2
 import numpy as np
@@ -63,9 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_language.encoder import embed_text, load as load_encoder
     from sdv_perception.classes import merge
     encoder, vocab, _ = load_encoder(ENC)
-    ds = BagDataset(a.bag)
+    try:
+        ds = BagDataset(a.bag)
+    except FileNotFoundError as exc:        # found by fuzzing the CLIs: was a traceback
+        print(f"sdv-saliency: {exc}", file=sys.stderr)
+        return 2
     if not len(ds):
-        print(f"sdv-saliency: no frames in {a.bag}")
+        print(f"sdv-saliency: no frames in {a.bag}", file=sys.stderr)
         return 2
     if model.cfg.conditioning == "memory":
         from .train import add_progress_labels

@@ -22,6 +22,18 @@ NODES = {"expert": ("town_sim", "instruction_encoder", "expert"),
          "policy": ("town_sim", "segmenter", "instruction_encoder", "policy")}
 
 
+def die_with_parent() -> None:
+    """Popen preexec_fn: the node gets SIGINT when the process that started it dies, even
+    by SIGKILL (Linux PR_SET_PDEATHSIG). Found by fuzzing the CLIs: a killed sdv-graph
+    left its nodes running (they are in sessions of their own, so a Ctrl-C reaches them
+    once, through sdv-graph)."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGINT)    # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def config_path() -> str:
     """config/sdv.yaml of the source tree, else the installed share/sdv/config/sdv.yaml."""
     here = Path(__file__).resolve().parents[1] / "config" / "sdv.yaml"
@@ -151,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
         for name in names:
             cmd = node_command(exe_dir, name, config, overrides.get(name, {}))
             p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                 start_new_session=True)        # our Ctrl-C reaches them through us, once
+                                 start_new_session=True,        # our Ctrl-C reaches them through us, once
+                                 preexec_fn=die_with_parent)
             procs[name] = p
             threading.Thread(target=forward, args=(name, p.stdout), daemon=True).start()
         print(f"sdv-graph: {', '.join(names)} on ROS domain {a.domain} ({config})", flush=True)

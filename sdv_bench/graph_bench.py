@@ -140,7 +140,7 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
     from rclpy.context import Context
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from .graph import config_path, node_command, send_instruction
+    from .graph import config_path, die_with_parent, node_command, send_instruction
     exe_dir = os.path.dirname(sys.executable)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -148,7 +148,8 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
                  "instruction_encoder": {"operator_public_key": _public(operator_key)} if operator_key else {}}
     names = ("town_sim", "segmenter", "instruction_encoder", "policy")
     procs = {n: subprocess.Popen(node_command(exe_dir, n, config_path(), overrides.get(n, {})), env=env,
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                                 preexec_fn=die_with_parent)
              for n in names}
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)

@@ -63,6 +63,31 @@ def test_ctrl_c_stops_the_graph_with_exit_0_and_no_traceback():
 
 
 @needs_exe
+def test_a_killed_sdv_graph_takes_its_nodes_with_it():
+    """Found by fuzzing the CLIs: SIGKILL on sdv-graph left town_sim, segmenter and
+    policy running, orphaned (they are in sessions of their own)."""
+    from conftest import reserved_domain
+    p = subprocess.Popen([EXE, "--agent", "expert", "--domain", str(reserved_domain(9))], stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not p.stdout.readline().startswith("topic graph"):
+        pass
+    children = [int(c) for c in open(f"/proc/{p.pid}/task/{p.pid}/children").read().split()]
+    assert len(children) == 3, children
+    p.kill()
+    p.wait(timeout=10)
+    end = time.monotonic() + 20
+    alive = children
+    while alive and time.monotonic() < end:
+        time.sleep(0.2)
+        alive = [c for c in children if os.path.exists(f"/proc/{c}") and
+                 open(f"/proc/{c}/stat").read().split(")")[1].split()[0] != "Z"]
+    for c in alive:
+        os.kill(c, signal.SIGKILL)
+    assert not alive, f"nodes left running after sdv-graph was killed: {alive}"
+
+
+@needs_exe
 def test_graph_bench_measures_the_loop_composed_and_as_processes(tmp_path):
     from conftest import reserved_domain
     exe = os.path.join(os.path.dirname(sys.executable), "sdv-graph-bench")

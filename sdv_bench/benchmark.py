@@ -314,11 +314,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain-base", type=int, default=int(os.environ.get("SDV_BENCH_DOMAIN_BASE", "92")),
                     help="workers take free ROS domains from here up to 101 (locked per host, so runs side by "
                          "side never share one; above 101 Fast DDS's ports fall into Linux's ephemeral range)")
+    ap.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="local: a process pool (default); ray: each episode a Ray task (sdv_bench.ray_backend)")
+    ap.add_argument("--address", help="with --backend ray: join this Ray cluster ('auto' or host:port); "
+                                      "default: start a local Ray instance")
     a = ap.parse_args(argv)
 
     def fail(msg: str) -> int:
         print(f"sdv-benchmark: {msg}", file=sys.stderr)
         return 2
+    if a.address and a.backend != "ray":
+        return fail("--address is for --backend ray")
     if a.agent not in AGENTS:
         return fail(f"unknown agent {a.agent!r}; choose one of {', '.join(AGENTS)}")
     if not 0 <= a.domain_base or a.domain_base + max(a.workers, 1) - 1 > 101:
@@ -353,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     if todo:
         try:
-            run_all(todo, a, checkpoints, out)
+            (run_ray if a.backend == "ray" else run_all)(todo, a, checkpoints, out)
         except RuntimeError as exc:
             return fail(str(exc))
     wall = time.perf_counter() - t0
@@ -463,6 +469,32 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
                 p.terminate()
         for f in locks:
             f.close()
+
+
+def run_ray(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
+    """The same episodes through Ray (sdv_bench.ray_backend): one actor per worker, each
+    with its own graph and ROS domain; each result is written as it comes, as run_all does."""
+    from tqdm import tqdm
+
+    from . import ray_backend
+    bar = tqdm(total=len(todo), unit="ep", desc="benchmark (ray)")
+    n = {"done": 0, "ok": 0}
+
+    def handle(r: dict) -> None:
+        tmp = episode_file(out, r["name"]).with_suffix(".tmp")
+        tmp.write_text(json.dumps(r))
+        os.replace(tmp, episode_file(out, r["name"]))
+        n["done"] += 1
+        n["ok"] += int(bool(r.get("success")))
+        bar.update(1)
+        bar.set_postfix(success=f"{n['ok']}/{n['done']}", last=r.get("end_reason", r.get("not_run", "?"))[:20])
+
+    kwargs = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames}
+    try:
+        ray_backend.run("benchmark", [e.to_dict() for e in todo], kwargs, a.workers, a.domain_base, a.address, False,
+                        handle, lambda name: tqdm.write(f"a Ray worker died during {name}; redoing it"))
+    finally:
+        bar.close()
 
 
 def summarize_suites(results: list[dict], meta: dict) -> dict:

@@ -82,6 +82,7 @@ class PolicyAgent:
     def reset(self, env, spec, route, instruction: str) -> None:
         from sdv_language.encoder import embed_text
         self.embedding = embed_text(self.encoder, self.vocab, instruction)
+        self.text = instruction
 
     def segment(self, obs) -> np.ndarray:
         import torch
@@ -94,7 +95,7 @@ class PolicyAgent:
 
     def act(self, obs):
         out = self.runner.act(obs.rgb, self.segment(obs), obs.speed, self.embedding, self.encoder_identity,
-                              yaw=obs.yaw)
+                              yaw=obs.yaw, instruction_text=getattr(self, "text", None))
         self.last = out
         return out.control, out.command or None
 

@@ -294,6 +294,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-frames", type=int, default=1200)
     ap.add_argument("--disk-budget-gb", type=float, default=20.0)
     ap.add_argument("--domain-base", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "60")))
+    ap.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="local: a process pool (default); ray: each episode a Ray task (sdv_bench.ray_backend)")
+    ap.add_argument("--address", help="with --backend ray: join this Ray cluster ('auto' or host:port); "
+                                      "default: start a local Ray instance")
+    ap.add_argument("--shared-fs", action="store_true",
+                    help="with --backend ray: --out is on a filesystem every Ray node sees; workers write there")
     a = ap.parse_args(argv)
     from sdv_sim.town_generator import FAMILIES
     from sdv_sim.weather import PRESETS, TRAIN_WEATHERS
@@ -302,6 +308,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--disk-budget-gb must be positive, got {a.disk_budget_gb}")
         if a.workers < 1:
             raise ValueError(f"--workers must be at least 1, got {a.workers}")
+        if a.backend != "ray" and (a.address or a.shared_fs):
+            raise ValueError("--address and --shared-fs are for --backend ray")
         for f in a.families:
             if f not in FAMILIES:
                 raise ValueError(f"unknown town family {f!r}; choose one of {', '.join(FAMILIES)}")
@@ -326,6 +334,8 @@ def main(argv: list[str] | None = None) -> int:
     if bag_size(out) > a.disk_budget_gb * 1e9:
         print(json.dumps({"episodes_ok": 0, "stopped": f"disk budget of {a.disk_budget_gb} GB reached before starting"}))
         return 0
+    if a.backend == "ray":
+        return _collect_ray(a, todo, out)
     from tqdm import tqdm
     ctx = mp.get_context("spawn")
     tasks, results = ctx.Queue(), ctx.Queue()
@@ -393,6 +403,64 @@ def main(argv: list[str] | None = None) -> int:
                "wall_s": round(el, 1), "frames_per_s": round(frames / el, 1) if el else 0.0,
                "bytes_per_frame": round(nbytes / ok_frames) if ok_frames else None,
                "bag_bytes": nbytes, "workers": a.workers, "stopped": stop_reason}
+    print(json.dumps(summary))
+    return 0 if not stop_reason or stop_reason.startswith("disk") else 1
+
+
+def _collect_ray(a, todo: list, out: Path) -> int:
+    """The same collection through Ray (sdv_bench.ray_backend): one actor per worker,
+    each with its own graph and ROS domain; the summary line is the process pool's."""
+    from tqdm import tqdm
+
+    from . import ray_backend
+    counts = {"ok": 0, "rejected": 0, "errors": 0, "frames": 0, "ok_frames": 0, "bytes": 0}
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(todo), unit="ep", desc="collect (ray)")
+    budget = a.disk_budget_gb * 1e9
+
+    class Budget(Exception):
+        pass
+
+    def handle(r: dict) -> None:
+        ray_backend.write_shipped_bag(out, r)
+        counts["frames"] += r["frames"]
+        if r["status"] == "ok":
+            counts["ok"] += 1
+            counts["ok_frames"] += r["frames"]
+            counts["bytes"] += r.get("bytes") or bag_size(Path(r["path"]))
+        elif r["status"] == "rejected":
+            counts["rejected"] += 1
+        else:
+            counts["errors"] += 1
+            tqdm.write(f"episode {r['name']} failed: {r['why']}")
+        bar.update(1)
+        el = time.perf_counter() - t0
+        bar.set_postfix(fps=f"{counts['frames'] / el:.0f}", ok=counts["ok"], rejected=counts["rejected"])
+        if bag_size(out) > budget:
+            raise Budget(f"disk budget of {a.disk_budget_gb} GB reached")
+
+    kwargs = {"out_dir": str(out.resolve()), "width": a.width, "height": a.height, "storage": a.storage,
+              "max_frames": a.max_frames}
+    stop_reason, where = None, []
+    try:
+        where = ray_backend.run("collect", [asdict(p) for p in todo], kwargs, a.workers, a.domain_base, a.address,
+                                a.shared_fs, handle, lambda name: tqdm.write(f"a Ray worker died during {name}; "
+                                                                             "redoing it"))
+    except Budget as exc:
+        stop_reason = str(exc)
+    except KeyboardInterrupt:
+        stop_reason = "interrupted"
+    except RuntimeError as exc:
+        stop_reason = str(exc)
+    finally:
+        bar.close()
+    el = time.perf_counter() - t0
+    summary = {"episodes_ok": counts["ok"], "rejected": counts["rejected"], "errors": counts["errors"],
+               "frames": counts["frames"], "wall_s": round(el, 1),
+               "frames_per_s": round(counts["frames"] / el, 1) if el else 0.0,
+               "bytes_per_frame": round(counts["bytes"] / counts["ok_frames"]) if counts["ok_frames"] else None,
+               "bag_bytes": counts["bytes"], "workers": a.workers, "backend": "ray",
+               "ray_workers": where, "stopped": stop_reason}
     print(json.dumps(summary))
     return 0 if not stop_reason or stop_reason.startswith("disk") else 1
 

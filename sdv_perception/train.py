@@ -92,8 +92,27 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     from sdv_data.dataset import BagDataset
+    from sdv_data.distributed import Dist
+    # Under torchrun: data-parallel (DDP, gloo on CPU / NCCL on GPU), --batch the global
+    # batch, rank 0 alone builds missing bag caches, validates, prints and checkpoints.
+    dist = Dist.from_env()
+    if dist.enabled and a.batch % dist.world:
+        print(f"sdv-train-segmenter: --batch {a.batch} is not divisible by the {dist.world} processes")
+        return 2
+    dist.init()
     try:
-        ds = BagDataset(a.data, families=a.families, progress=True)
+        return _train(a, argv, dist, tqdm, BagDataset)
+    finally:
+        dist.close()
+
+
+def _train(a, argv, dist, tqdm, BagDataset) -> int:
+    try:
+        if not dist.main:
+            dist.barrier()                   # rank 0 builds the caches first
+        ds = BagDataset(a.data, families=a.families, progress=dist.main)
+        if dist.main:
+            dist.barrier()
     except FileNotFoundError as exc:
         print(f"sdv-train-segmenter: {exc}")
         return 2
@@ -111,8 +130,9 @@ def main(argv: list[str] | None = None) -> int:
         train_idx = all_idx[~np.isin(ep_of, list(val_eps))]
         val_idx = all_idx[np.isin(ep_of, list(val_eps))][::5]
         val_ds = ds
-    os.makedirs(a.out, exist_ok=True)
-    torch.manual_seed(a.seed)
+    if dist.main:
+        os.makedirs(a.out, exist_ok=True)
+    torch.manual_seed(a.seed)             # the same initial weights on every rank
     model = UNet(NUM_CLASSES, base=a.base)
     if a.init:
         try:
@@ -130,8 +150,8 @@ def main(argv: list[str] | None = None) -> int:
                                                 pct_start=0.1)
     start_epoch, best, history = 0, -1.0, []
     last = os.path.join(a.out, "last.pt")
-    rng = np.random.default_rng(a.seed)
-    g = torch.Generator().manual_seed(a.seed)
+    rng = np.random.default_rng(a.seed)   # the same frame order on every rank; each takes its share
+    g = torch.Generator().manual_seed(a.seed + 1000 * dist.rank)
     if a.resume and os.path.exists(last):
         st = torch.load(last, map_location="cpu", weights_only=True)
         model.load_state_dict(st["state_dict"])
@@ -139,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         sched.load_state_dict(st["extra"]["scheduler"])
         start_epoch, best, history = st["extra"]["epoch"] + 1, st["extra"]["best"], st["extra"]["history"]
         rng = np.random.default_rng(a.seed + start_epoch)
-        g.manual_seed(a.seed + start_epoch)
+        g.manual_seed(a.seed + start_epoch + 1000 * dist.rank)
         print(f"resumed from {last} at epoch {start_epoch}")
     weights = class_weights(ds, train_idx) if a.class_weights == "sqrt" else None
     info = {"command": "sdv-train-segmenter " + " ".join(sys.argv[1:] if argv is None else argv), "data": a.data,
@@ -148,29 +168,36 @@ def main(argv: list[str] | None = None) -> int:
             "towns": sorted({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
             "weathers": sorted({e.meta["weather"] for e in ds.episodes}), "base": model.config["base"], "batch": a.batch,
             "loss": a.loss, "class_weights": a.class_weights,
-            "init": a.init, "epochs": a.epochs, "stride": a.stride, "lr": a.lr, "seed": a.seed}
+            "init": a.init, "epochs": a.epochs, "stride": a.stride, "lr": a.lr, "seed": a.seed,
+            "processes": dist.world}
+    net = dist.wrap(model)
     t_start = time.perf_counter()
     seen = 0
     stop = False
     for epoch in range(start_epoch, a.epochs):
         model.train()
         order = rng.permutation(train_idx)
-        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{a.epochs}", unit="step")
+        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{a.epochs}", unit="step", disable=not dist.main)
         t_ep = time.perf_counter()
         for s in bar:
-            rgb, sem = batch_of(ds, order[s * a.batch:(s + 1) * a.batch])
+            rgb, sem = batch_of(ds, order[s * a.batch:(s + 1) * a.batch][dist.share(a.batch)])
             rgb = augment(rgb, g).contiguous(memory_format=torch.channels_last)
-            loss = segmentation_loss(model(rgb), sem, a.loss, weights)
+            loss = segmentation_loss(net(rgb), sem, a.loss, weights)
             opt.zero_grad()
             loss.backward()
             opt.step()
             sched.step()
-            seen += len(rgb)
+            seen += len(rgb) * dist.world
             if s % 20 == 0:
                 bar.set_postfix(loss=f"{loss.item():.3f}", sps=f"{(s + 1) * a.batch / (time.perf_counter() - t_ep):.0f}")
-            if a.max_minutes and time.perf_counter() - t_start > a.max_minutes * 60:
+            if dist.any(bool(a.max_minutes) and time.perf_counter() - t_start > a.max_minutes * 60):
                 stop = True
                 break
+        if not dist.main:
+            dist.barrier()                  # rank 0 validates and checkpoints
+            if stop:
+                break
+            continue
         conf = evaluate(model, val_ds, val_idx)
         ious = iou(conf)
         miou = float(np.nanmean(ious))
@@ -183,11 +210,15 @@ def main(argv: list[str] | None = None) -> int:
         if miou > best:
             best = miou
             save(os.path.join(a.out, "best.pt"), model, {"history": history, "training": info})
+        dist.barrier()
         if stop:
             print(f"stopped after {a.max_minutes} min")
             break
     wall = time.perf_counter() - t_start
-    summary = {"best_val_miou": best, "wall_s": round(wall, 1), "samples_per_s": round(seen / wall, 1) if seen else None}
+    if not dist.main:
+        return 0
+    summary = {"best_val_miou": best, "wall_s": round(wall, 1), "samples_per_s": round(seen / wall, 1) if seen else None,
+               "processes": dist.world}
     best_path = os.path.join(a.out, "best.pt")
     if not a.no_calibrate and os.path.exists(best_path) and not stop:
         summary["calibration"] = calibrate(best_path, val_ds, val_idx)

@@ -44,3 +44,23 @@ def test_two_process_ddp_trains_checkpoints_once_and_resumes(tmp_path):
 def test_batch_must_split_over_the_processes(tmp_path):
     r = _run(tmp_path / "odd", "--batch", "7")
     assert r.returncode != 0 and "not divisible by the 2 processes" in r.stdout
+
+
+def test_segmenter_trains_data_parallel_like_one_process(tmp_path):
+    """sdv-train-segmenter under torchrun: one summary from rank 0, global sample counts
+    equal to a single process's, a checkpoint that loads without DDP."""
+    from sdv_perception.checkpoint import load
+    common = ["--data", SAMPLE, "--epochs", "1", "--batch", "8", "--stride", "12", "--base", "8", "--no-calibrate",
+              "--threads", "1"]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    two = subprocess.run([TORCHRUN, "--standalone", "--nproc_per_node", "2", "-m", "sdv_perception.train", *common,
+                          "--out", str(tmp_path / "two")], capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+    assert two.returncode == 0, two.stdout[-2000:] + two.stderr[-2000:]
+    assert two.stdout.count('"best_val_miou"') == 1 and '"processes": 2' in two.stdout
+    one = subprocess.run([sys.executable, "-m", "sdv_perception.train", *common, "--out", str(tmp_path / "one")],
+                         capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+    assert one.returncode == 0, one.stdout[-2000:] + one.stderr[-2000:]
+    _, ex2 = load(str(tmp_path / "two" / "last.pt"))
+    _, ex1 = load(str(tmp_path / "one" / "last.pt"))
+    assert ex2["history"][-1]["samples"] == ex1["history"][-1]["samples"] > 0
+    assert ex2["training"]["processes"] == 2 and np.isfinite(ex2["history"][-1]["val_miou"])

@@ -64,6 +64,9 @@ class PolicyConfig:
     # not per branch: per-branch heads see a junction branch standing still at lights
     # about half the time and learn to stop at every junction (measured: cil v1 stalled)
     shared_target_speed: bool = True
+    # memory: the instruction's plan (sdv_language.plan, PLAN_DIM values: what to count
+    # at which junction) read beside the progress state; 0 = not read (older checkpoints)
+    plan_dim: int = 0
 
     def __post_init__(self):
         if self.conditioning not in CONDITIONINGS:
@@ -202,7 +205,7 @@ class ModelV2(nn.Module):
             self.control = mlp(v + e + m, 256, 3, d)
         if cfg.conditioning == "memory":
             from .progress import PROGRESS_DIM
-            self.progress = nn.Sequential(nn.Linear(PROGRESS_DIM, PROGRESS_EMBED), nn.ReLU(inplace=True))
+            self.progress = nn.Sequential(nn.Linear(PROGRESS_DIM + cfg.plan_dim, PROGRESS_EMBED), nn.ReLU(inplace=True))
             self.junction = mlp(v, 128, 3, d)                 # inside-junction, offers-left, offers-right logits
             self.command = mlp(v + e + PROGRESS_EMBED, 128, len(COMMAND_CLASSES), d)
         else:
@@ -219,7 +222,8 @@ class ModelV2(nn.Module):
         """image (B, 4, H, W) as `features.image_tensor` makes it, speed (B,) m/s, and the
         condition: the instruction embedding (B, 128) for `language`, the goal features
         (B, 3) for `goal`, the command class index (B,) int64 for `command`, None for `none`;
-        for `memory` a tuple (embedding (B, 128), progress features (B, 17), command class
+        for `memory` a tuple (embedding (B, 128), progress features (B, 17, then the plan's
+        cfg.plan_dim when the policy reads the plan), command class
         index (B,) or None): with None the branch is the command head's own choice."""
         v = self.vision(image)
         m = self.measure((speed / SPEED_SCALE).unsqueeze(1))

@@ -74,6 +74,10 @@ class PolicyNode(Node):
             self.create_subscription(DiagnosticArray, "sim/ground_truth", lambda m: self._part(m.header.stamp, "gt", m),
                                      RELIABLE)
             self.create_subscription(String, "instruction/text", self._on_text, LATCHED_TEXT)
+        self.instruction_text: str | None = None
+        if getattr(self.runner, "needs_text", False):   # a memory policy reading the instruction's plan
+            self.create_subscription(String, "instruction/normalized",
+                                     lambda m: setattr(self, "instruction_text", m.data), LATCHED)
         if self.runner.needs_guidance:
             self.create_subscription(DiagnosticArray, "expert/command",
                                      lambda m: self._part(m.header.stamp, "guide", m), RELIABLE)
@@ -99,6 +103,7 @@ class PolicyNode(Node):
         """A new trip (the benchmark's next episode): no instruction is in force until one
         is understood, so a refused first instruction leaves the car standing."""
         self.embedding = None
+        self.instruction_text = None
         if self.v1:
             self.runner.sentence = None
         self.instruction_seq += 1
@@ -173,7 +178,8 @@ class PolicyNode(Node):
                 out = self.runner.act(np.ascontiguousarray(rgb), seg, speed, self.embedding, self.embedding_identity,
                                       guidance={"command_id": guide.get("id"), "goal_forward": guide.get("goal_forward"),
                                                 "goal_left": guide.get("goal_left")} if guide else None,
-                                      yaw=yaw, instruction_key=self.instruction_seq)
+                                      yaw=yaw, instruction_key=self.instruction_seq,
+                                      instruction_text=self.instruction_text)
         self._publish(k, stamp, out)
 
     def _publish(self, k: int, stamp, out: PolicyOutput) -> None:

@@ -125,6 +125,9 @@ class PolicyRunner:
         self.memory = cfg.conditioning == "memory"
         self.tracker = ProgressTracker()
         self._instruction_key: object = None
+        self.needs_text = self.memory and cfg.plan_dim > 0     # the instruction's plan is read from its text
+        self._plan = np.zeros(cfg.plan_dim, np.float32)
+        self._plan_text: str | None = None
 
     def check_embedding(self, embedding: np.ndarray | None, identity: str | None) -> str | None:
         """None when the embedding may be used, else why not."""
@@ -146,8 +149,11 @@ class PolicyRunner:
         if self.conditioning == "language":
             return torch.from_numpy(np.asarray(embedding, np.float32))[None], None
         if self.memory:
+            feats = self.tracker.features()
+            if self.model.cfg.plan_dim:
+                feats = np.concatenate([feats, self._plan])
             return (torch.from_numpy(np.asarray(embedding, np.float32))[None],
-                    torch.from_numpy(self.tracker.features())[None], None), None
+                    torch.from_numpy(np.asarray(feats, np.float32))[None], None), None
         if self.conditioning == "none":
             return None, None
         if guidance is None:
@@ -167,13 +173,15 @@ class PolicyRunner:
     @torch.inference_mode()
     def act(self, rgb: np.ndarray, seg7: np.ndarray, speed: float, embedding: np.ndarray | None = None,
             embedding_identity: str | None = None, guidance: dict | None = None, yaw: float | None = None,
-            instruction_key: object = None) -> PolicyOutput:
+            instruction_key: object = None, instruction_text: str | None = None) -> PolicyOutput:
         """rgb (H, W, 3) uint8, seg7 (H, W) 7-class ids, speed m/s, embedding (128,) for
         ModelV2; `guidance` for the privileged baselines: {"command_id"} (cil, a
         LowLevelCommand id) or {"goal_forward", "goal_left"} (gcil, metres in the car frame).
         The memory policy also needs the car's yaw (rad, map frame) and a key that changes
         with each new instruction (the node's instruction count; without one, the
-        embedding itself): a new key starts its progress from nothing."""
+        embedding itself): a new key starts its progress from nothing. A memory policy that
+        reads the instruction's plan also needs the instruction's text (the encoder's
+        normalised text, instruction/normalized)."""
         speed, why = frame_problem(rgb, seg7, speed, (self.height, self.width))
         if why:
             return braking(why)
@@ -187,6 +195,12 @@ class PolicyRunner:
             if key != self._instruction_key:
                 self.tracker.reset()
                 self._instruction_key = key
+            if self.model.cfg.plan_dim:
+                if not instruction_text:
+                    return braking("this memory policy reads the instruction's plan: its text is needed")
+                if instruction_text != self._plan_text:
+                    from sdv_language.plan import instruction_plan
+                    self._plan, self._plan_text = instruction_plan(instruction_text), instruction_text
         emb, why = self.condition(embedding, guidance)
         if why:
             return braking(why)

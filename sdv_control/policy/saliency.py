@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if model.cfg.conditioning == "memory":
         from .train import add_progress_labels
-        add_progress_labels(ds)
+        add_progress_labels(ds, plan=model.cfg.plan_dim > 0)
     os.makedirs(a.out, exist_ok=True)
     rng = np.random.default_rng(0)
     written = []

@@ -124,18 +124,27 @@ def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, 
     return out
 
 
-def add_progress_labels(ds, progress: bool = False) -> None:
-    """The memory policy's per-frame labels, from each episode's route (progress.route_progress)."""
-    from .progress import route_progress
+def add_progress_labels(ds, progress: bool = False, plan: bool = False) -> None:
+    """The memory policy's per-frame labels, from each episode's route (progress.route_progress);
+    with `plan`, each frame's progress features are followed by the instruction's plan
+    (sdv_language.plan, the same for every frame of the episode)."""
+    from sdv_language.plan import PLAN_DIM, instruction_plan
+
+    from .progress import PROGRESS_DIM, route_progress
+    width = PROGRESS_DIM + (PLAN_DIM if plan else 0)
     eps = ds.episodes
     if progress:
         from tqdm import tqdm
         eps = tqdm(eps, desc="progress labels", unit="episode")
     for ep in eps:
-        if "progress" in ep.arrays:
+        if "progress" in ep.arrays and ep.arrays["progress"].shape[1] == width:
             continue
         rp = route_progress(ep.meta, ep.arrays["x"], ep.arrays["y"])
-        ep.arrays.update(progress=rp.features, in_junction=rp.in_junction, offers_left=rp.offers_left,
+        feats = rp.features
+        if plan:
+            text = ep.meta.get("instruction_text") or ep.meta.get("instruction", {}).get("text", "")
+            feats = np.concatenate([feats, np.tile(instruction_plan(text), (len(feats), 1))], 1)
+        ep.arrays.update(progress=feats.astype(np.float32), in_junction=rp.in_junction, offers_left=rp.offers_left,
                          offers_right=rp.offers_right)
 
 
@@ -357,6 +366,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="frames weighted by 1 + steer_boost x |steer| (more bends and turns)")
     ap.add_argument("--decision-boost", type=float, default=1.0,
                     help="memory: frames near a junction of a multi-junction episode weighted by this")
+    ap.add_argument("--instruction-plan", action="store_true",
+                    help="memory: also read the instruction's plan (sdv_language.plan: which junction or which "
+                         "turn each step is counted at), which the frozen embedding does not carry")
     ap.add_argument("--init", help="start from this policy checkpoint's weights (same preset)")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
@@ -366,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     command_line = "sdv-train-policy " + " ".join(sys.argv[1:] if argv is None else argv)
-    from .distributed import Dist
+    from sdv_data.distributed import Dist
     dist = Dist.from_env()
     if dist.enabled:
         if a.batch % dist.world:
@@ -457,7 +469,7 @@ def _train(a, command_line: str, dist) -> int:
     if a.conditioning == "memory" and not is_v1:
         for d in (ds, val, seen):
             if d is not None:
-                add_progress_labels(d, progress=d is ds and dist.main)
+                add_progress_labels(d, progress=d is ds and dist.main, plan=a.instruction_plan)
     emb_train = emb_val = emb_seen = None
     tokens: dict[tuple[int, int], list[str]] = {}
 
@@ -505,7 +517,9 @@ def _train(a, command_line: str, dist) -> int:
         cfg = v1.ModelV1Config(seg_source=a.seg_source)
         model = v1.ModelV1(cfg)
     else:
-        cfg = PolicyConfig.preset(a.preset, conditioning=a.conditioning, seg_source=a.seg_source)
+        from sdv_language.plan import PLAN_DIM
+        cfg = PolicyConfig.preset(a.preset, conditioning=a.conditioning, seg_source=a.seg_source,
+                                  plan_dim=PLAN_DIM if a.instruction_plan else 0)
         model = ModelV2(cfg)
     if a.init and is_v1:
         return fail("--init is for ModelV2-family policies")
@@ -518,6 +532,15 @@ def _train(a, command_line: str, dist) -> int:
         # cil or ModelV2 checkpoint: same vision block and branches, new command head).
         own = model.state_dict()
         taken = {k: v for k, v in init["state_dict"].items() if k in own and own[k].shape == v.shape}
+        for k, v in init["state_dict"].items():
+            # a layer that gained inputs (the memory policy's progress layer, when it starts
+            # reading the instruction's plan): the old weights for the old inputs, zeros for
+            # the new ones, so it starts as the network it came from
+            if k in own and k not in taken and v.dim() == 2 and own[k].shape[0] == v.shape[0] \
+                    and own[k].shape[1] > v.shape[1]:
+                w = torch.zeros_like(own[k])
+                w[:, :v.shape[1]] = v
+                taken[k] = w
         if not taken:
             return fail(f"cannot start from {a.init}: no tensor of it fits this network")
         model.load_state_dict(taken, strict=False)
@@ -535,6 +558,8 @@ def _train(a, command_line: str, dist) -> int:
     steps = max(1, a.samples // a.batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in params], total_steps=steps,
                                                 pct_start=0.05)
+    if a.instruction_plan and a.conditioning != "memory":
+        return fail("--instruction-plan is for the memory policy (--conditioning memory)")
     if a.decision_boost != 1.0 and a.conditioning != "memory":
         return fail("--decision-boost needs the memory policy's junction labels (--conditioning memory)")
     weights = sampling_weights(train, a.light_boost, a.start_boost, a.keep_destination_stops, a.steer_boost,

@@ -1,7 +1,8 @@
-"""Data-parallel training with torch.distributed, when a trainer is started by torchrun.
+"""Data-parallel training with torch.distributed, when a trainer is started by torchrun
+(sdv-train-policy and sdv-train-segmenter; here, below both, so either may use it).
 
 torchrun sets RANK / WORLD_SIZE / LOCAL_RANK / MASTER_ADDR / MASTER_PORT; without them
-(a plain `sdv-train-policy`) everything here is a no-op and the trainer runs as one
+(a plain `sdv-train-policy` or `sdv-train-segmenter`) everything here is a no-op and the trainer runs as one
 process, as before. With them, each rank draws its own share of every global batch
 (`--batch` stays the global batch, so the schedule, the learning rate and the number of
 steps are those of one process), DistributedDataParallel averages the gradients, and
@@ -71,3 +72,9 @@ class Dist:
             import torch.distributed as dist
             if dist.is_initialized():
                 dist.destroy_process_group()
+
+
+    def share(self, batch_size: int) -> slice:
+        """This rank's part of a global batch of batch_size (which the world divides)."""
+        per = batch_size // self.world
+        return slice(self.rank * per, (self.rank + 1) * per)

@@ -1,0 +1,181 @@
+"""`--backend ray` for sdv-collect and sdv-benchmark: episodes as Ray tasks.
+
+Each Ray actor holds one lockstep graph (the same CollectionWorker / BenchWorker the
+local process pool runs) and is handed one episode at a time, so a graph is built once
+per worker, not once per episode; an actor that dies has its episode handed to a new
+one. Without `--address` a local Ray instance is started with one CPU per worker;
+`--address auto` (or `ray://host:port`, `host:port`) joins an existing cluster, whose
+nodes must have sdv installed (the same checkout or wheel, and the checkpoints the run
+names at the same paths).
+
+ROS domains: an actor takes the lowest free domain from the run's base on its own host,
+locked with an flock per domain in /tmp (`claim_domains`), so two actors, or two runs,
+on one host never share one; across hosts the graphs discover on localhost only
+(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST is put into every actor's environment), so equal
+domain ids on different hosts never meet.
+
+Bags: an actor on the driver's host writes into the output folder directly; an actor on
+another host writes into a local staging folder and sends the finished bag's files back,
+which the driver writes through `.partial/` and renames into place, as the recorder
+does. `--shared-fs` says the output folder is on a filesystem every node sees (NFS): then
+every actor writes there directly. Resume is the driver's, as with the process pool: a
+complete bag (or scored episode) is never redone, a half-written one is.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+ENV = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+PASSED_ON = ("SDV_RAY_SHIP_BAGS", "SDV_BENCH_KILL_ONCE")      # test hooks that reach the actors
+
+
+class EpisodeActor:
+    """One graph on one host. kind: 'collect' or 'benchmark'."""
+
+    def __init__(self, kind: str, kwargs: dict, domain_base: int, driver_node: str, shared_fs: bool):
+        import ray
+        os.environ.update(ENV)
+        from .benchmark import claim_domains
+        self.domain, self._locks = claim_domains(domain_base, 1)
+        self.domain = self.domain[0]
+        self.kind = kind
+        self.node = ray.get_runtime_context().get_node_id()
+        # SDV_RAY_SHIP_BAGS=1: behave as on another host (stage and ship the bags back)
+        # even on the driver's own, so one machine can test that path
+        self.local = (shared_fs or self.node == driver_node) and os.environ.get("SDV_RAY_SHIP_BAGS") != "1"
+        if kind == "collect":
+            from .collect import CollectionWorker
+            self.out = kwargs["out_dir"] if self.local else tempfile.mkdtemp(prefix="sdv-collect-")
+            self.worker = CollectionWorker(self.out, self.domain, kwargs["width"], kwargs["height"],
+                                           kwargs["storage"], kwargs["max_frames"])
+        else:
+            import torch
+            torch.set_num_threads(1)
+            from .benchmark import BenchWorker
+            self.worker = BenchWorker(kwargs["agent"], kwargs["checkpoints"], self.domain, kwargs["max_frames"])
+
+    def where(self) -> dict:
+        return {"node": self.node, "domain": self.domain, "local": self.local}
+
+    def run(self, item: dict) -> dict:
+        if self.kind == "benchmark":
+            from .benchmark import BenchEpisode, _maybe_die
+            ep = BenchEpisode(**item)
+            _maybe_die(ep.name)                # the resume test's fault injection, as in the process pool
+            try:
+                return self.worker.run(ep)
+            except Exception as exc:  # noqa: BLE001 - reported like the process pool does
+                return {"name": ep.name, "episode": ep.to_dict(), "not_run": repr(exc)}
+        from .collect import REJECTED_DIR, EpisodePlan
+        plan = EpisodePlan(**item)
+        try:
+            r = self.worker.run(plan)
+        except Exception as exc:  # noqa: BLE001
+            self.worker.recorder.abort()
+            return {"name": plan.name, "status": "error", "frames": 0, "why": repr(exc)}
+        if not self.local:
+            # ship what the run left here back to the driver, then forget it
+            if r["status"] == "ok":
+                bag = Path(r.pop("path"))
+                r["files"] = {f.name: f.read_bytes() for f in bag.iterdir() if f.is_file()}
+                shutil.rmtree(bag, ignore_errors=True)
+            elif r["status"] == "rejected":
+                f = Path(self.out) / REJECTED_DIR / f"{plan.name}.json"
+                r["rejected_json"] = f.read_text()
+                f.unlink()
+        return r
+
+    def close(self) -> None:
+        self.worker.close()
+        for f in self._locks:
+            f.close()
+        if self.kind == "collect" and not self.local:
+            shutil.rmtree(self.out, ignore_errors=True)
+
+
+def start(address: str | None, workers: int) -> None:
+    import ray
+    if ray.is_initialized():
+        return
+    env = dict(ENV, **{k: os.environ[k] for k in PASSED_ON if k in os.environ})
+    kwargs = dict(include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": env})
+    if address:
+        ray.init(address=address, **kwargs)
+    else:
+        ray.init(num_cpus=workers, **kwargs)
+
+
+def run(kind: str, items: list[dict], kwargs: dict, workers: int, domain_base: int, address: str | None,
+        shared_fs: bool, on_result: Callable[[dict], None], on_restart: Callable[[str], None] | None = None,
+        max_restarts: int = 10) -> list[dict]:
+    """Hand every item to one of `workers` actors, one at a time each; on_result gets
+    each result as it comes (in completion order). Returns where each actor ran."""
+    import ray
+    from ray.exceptions import RayActorError
+    start(address, workers)
+    driver = ray.get_runtime_context().get_node_id()
+    Actor = ray.remote(num_cpus=1, max_restarts=0)(EpisodeActor)
+    n = max(1, min(workers, len(items)))
+    pending = list(items)
+    actors = {i: Actor.remote(kind, kwargs, domain_base, driver, shared_fs) for i in range(n)}
+    where = ray.get([a.where.remote() for a in actors.values()])
+    inflight: dict = {}
+
+    def feed(i: int) -> None:
+        if pending:
+            item = pending.pop(0)
+            inflight[actors[i].run.remote(item)] = (i, item)
+
+    for i in actors:
+        feed(i)
+    restarts = 0
+    try:
+        while inflight:
+            ready, _ = ray.wait(list(inflight), num_returns=1)
+            ref = ready[0]
+            i, item = inflight.pop(ref)
+            try:
+                r = ray.get(ref)
+            except RayActorError:
+                restarts += 1
+                if restarts > max_restarts:
+                    raise RuntimeError("Ray workers keep dying; stopping (finished episodes are kept)") from None
+                if on_restart:
+                    on_restart(item["name"])
+                pending.insert(0, item)
+                actors[i] = Actor.remote(kind, kwargs, domain_base, driver, shared_fs)
+                feed(i)
+                continue
+            on_result(r)
+            feed(i)
+    finally:
+        for a in actors.values():
+            try:
+                ray.get(a.close.remote(), timeout=30)
+            except Exception:  # noqa: BLE001 - an actor already gone
+                pass
+            ray.kill(a)
+    return where
+
+
+def write_shipped_bag(out: Path, r: dict) -> None:
+    """A bag an actor on another host sent back: written through .partial/ and renamed
+    into place, as the recorder does, so a crash here never leaves a half bag that looks
+    whole."""
+    from sdv_data.bag_io import PARTIAL_DIR
+    from .collect import REJECTED_DIR
+    if "files" in r:
+        part = out / PARTIAL_DIR / r["name"]
+        shutil.rmtree(part, ignore_errors=True)
+        part.mkdir(parents=True)
+        for name, data in r.pop("files").items():
+            (part / name).write_bytes(data)
+        os.rename(part, out / r["name"])
+        r["path"] = str(out / r["name"])
+    elif "rejected_json" in r:
+        (out / REJECTED_DIR).mkdir(parents=True, exist_ok=True)
+        (out / REJECTED_DIR / f"{r['name']}.json").write_text(r.pop("rejected_json"))

@@ -98,7 +98,10 @@ class EpisodeActor:
 
 
 def start(address: str | None, workers: int) -> None:
-    import ray
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--backend ray needs the ray package (pip install ray==2.58.0)") from None
     if ray.is_initialized():
         return
     env = dict(ENV, **{k: os.environ[k] for k in PASSED_ON if k in os.environ})

@@ -35,7 +35,8 @@ MAX_SEED_TRIES = 60
 class BenchWorker:
     """The node graph of one worker, reused across its episodes."""
 
-    def __init__(self, agent: str, checkpoints: dict[str, str], domain_id: int, max_frames: int = 2000):
+    def __init__(self, agent: str, checkpoints: dict[str, str], domain_id: int, max_frames: int = 2000,
+                 decision: str = "network"):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         import rclpy
         from rclpy.context import Context
@@ -77,7 +78,8 @@ class BenchWorker:
             # are paused by pointing them at no camera), so no topic has two answers.
             for fam, path in checkpoints.items():
                 self.policies[fam] = PolicyNode(context=self.ctx, parameter_overrides=[
-                    P("checkpoint", value=path), P("agent", value="" if agent == "policy" else agent)])
+                    P("checkpoint", value=path), P("agent", value="" if agent == "policy" else agent),
+                    P("decision", value=decision)])
             self.nodes += list(self.policies.values())
         if not learned or guided:
             # The expert drives, or (drive:=false) only advises the privileged baselines:
@@ -249,7 +251,8 @@ def _maybe_die(name: str) -> None:
 def _worker_main(index: int, args: dict, tasks, results) -> None:
     import torch
     torch.set_num_threads(1)
-    worker = BenchWorker(args["agent"], args["checkpoints"], args["domains"][index], args["max_frames"])
+    worker = BenchWorker(args["agent"], args["checkpoints"], args["domains"][index], args["max_frames"],
+                         args.get("decision", "network"))
     try:
         while True:
             item = tasks.get()
@@ -314,6 +317,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain-base", type=int, default=int(os.environ.get("SDV_BENCH_DOMAIN_BASE", "92")),
                     help="workers take free ROS domains from here up to 101 (locked per host, so runs side by "
                          "side never share one; above 101 Fast DDS's ports fall into Linux's ephemeral range)")
+    ap.add_argument("--decision", choices=("network", "counted"), default="network",
+                    help="memory policy: the policy node's decision mode (network, or counted steps by the count)")
     ap.add_argument("--backend", choices=("local", "ray"), default="local",
                     help="local: a process pool (default); ray: each episode a Ray task (sdv_bench.ray_backend)")
     ap.add_argument("--address", help="with --backend ray: join this Ray cluster ('auto' or host:port); "
@@ -348,10 +353,14 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out or f"out/benchmark/{a.agent}")
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     meta = {"agent": a.agent, "checkpoint": checkpoints or None}
+    if a.decision != "network":
+        meta["decision"] = a.decision
     meta_file = out / "run.json"
     if meta_file.exists() and json.loads(meta_file.read_text()).get("checkpoint") != meta["checkpoint"]:
         return fail(f"{out} holds results of another checkpoint ({json.loads(meta_file.read_text())['checkpoint']}); "
                     "use another --out")
+    if meta_file.exists() and json.loads(meta_file.read_text()).get("decision", "network") != a.decision:
+        return fail(f"{out} holds results of another --decision; use another --out")
     meta_file.write_text(json.dumps(meta))
     todo = [e for e in plan if not episode_file(out, e.name).exists()]
     print(f"{len(plan)} episodes in {', '.join(a.suite)}; {len(plan) - len(todo)} already scored; "
@@ -409,7 +418,7 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     ctx = mp.get_context("spawn")
     results = ctx.Queue()
     pending = [e for e in todo]
-    args = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames}
+    args = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames, "decision": a.decision}
     n_workers = max(1, min(a.workers, len(todo)))
     domains, locks = claim_domains(a.domain_base, n_workers)
     args["domains"] = domains
@@ -489,7 +498,7 @@ def run_ray(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
         bar.update(1)
         bar.set_postfix(success=f"{n['ok']}/{n['done']}", last=r.get("end_reason", r.get("not_run", "?"))[:20])
 
-    kwargs = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames}
+    kwargs = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames, "decision": a.decision}
     try:
         ray_backend.run("benchmark", [e.to_dict() for e in todo], kwargs, a.workers, a.domain_base, a.address, False,
                         handle, lambda name: tqdm.write(f"a Ray worker died during {name}; redoing it"))

@@ -56,7 +56,8 @@ class EpisodeActor:
             import torch
             torch.set_num_threads(1)
             from .benchmark import BenchWorker
-            self.worker = BenchWorker(kwargs["agent"], kwargs["checkpoints"], self.domain, kwargs["max_frames"])
+            self.worker = BenchWorker(kwargs["agent"], kwargs["checkpoints"], self.domain, kwargs["max_frames"],
+                                      kwargs.get("decision", "network"))
 
     def where(self) -> dict:
         return {"node": self.node, "domain": self.domain, "local": self.local}

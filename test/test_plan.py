@@ -47,3 +47,24 @@ def test_plan_agrees_with_what_the_generator_meant():
                     assert f[6 + d.side_count - 1] == 1, ins.text
                 else:
                     assert f[3 + min(d.junctions_ahead, 3) - 1] == 1, ins.text
+
+
+def test_counted_decision_follows_the_count_over_the_junctions_passed():
+    from sdv_control.policy.progress import JunctionPassed as J
+    from sdv_control.policy.progress import counted_decision
+
+    def s(left, right):
+        return J("STRAIGHT", bool(left), bool(right))
+    second_right = instruction_plan("take the second right")
+    assert counted_decision(second_right, [], False, True) == "STRAIGHT"           # the first right: not yet
+    assert counted_decision(second_right, [s(0, 1)], False, True) == "RIGHT"
+    assert counted_decision(second_right, [s(1, 0)], False, True) == "STRAIGHT"    # that one offered no right
+    assert counted_decision(instruction_plan("turn left at the third junction"), [s(1, 0), s(0, 1)], 1, 1) == "LEFT"
+    two = instruction_plan("turn left at the next junction, then take the second right")
+    assert counted_decision(two, [J("LEFT", True, False)], False, True) == "STRAIGHT"
+    assert counted_decision(two, [J("LEFT", True, False), s(0, 1)], False, True) == "RIGHT"
+    # a building names the place: the camera decides, not the count; a done instruction too
+    assert counted_decision(instruction_plan("from the small yellow house, take a left"), [], True, False) is None
+    after_building = instruction_plan("turn right at the red garage, then turn left at the next junction")
+    assert counted_decision(after_building, [s(0, 1), J("RIGHT", False, True)], True, False) == "LEFT"
+    assert counted_decision(instruction_plan("turn left at the next junction"), [J("LEFT", 1, 0)], True, False) is None

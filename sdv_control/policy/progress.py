@@ -120,6 +120,14 @@ class ProgressTracker:
     def features(self) -> np.ndarray:
         return progress_features(self.passed)
 
+    def sides_now(self, frames: int = 5) -> tuple[bool, bool]:
+        """Whether the junction ahead (or being crossed) offers a left / a right: the side
+        heads over the last frames."""
+        if not self._sides:
+            return False, False
+        s = np.asarray(list(self._sides)[-frames:])
+        return bool(s[:, 0].mean() > 0.5), bool(s[:, 1].mean() > 0.5)
+
     def summary(self) -> dict:
         """What the policy publishes: junctions passed since the instruction, turns made,
         and the step of a two-step instruction it is on (1 until the first turn)."""
@@ -185,3 +193,62 @@ def route_progress(meta: dict, x: np.ndarray, y: np.ndarray) -> RouteProgress:
                 break
         feats[i] = progress_features(passed)
     return RouteProgress(in_j, left, right, feats)
+
+
+def plan_steps(plan: np.ndarray) -> list[dict]:
+    """The steps of an instruction plan (sdv_language.plan): direction, and the junction
+    count, the side count or a building naming the place."""
+    from sdv_language.plan import STEP_DIM
+    steps = []
+    for k in range(2 if plan[-1] else 1):
+        f = plan[k * STEP_DIM:(k + 1) * STEP_DIM]
+        if not f[:3].any():
+            break
+        steps.append({"direction": ("LEFT", "RIGHT", "STRAIGHT")[int(f[:3].argmax())],
+                      "junctions": int(f[3:6].argmax()) + 1 if f[3:6].any() else None,
+                      "sides": int(f[6:9].argmax()) + 1 if f[6:9].any() else None,
+                      "building": bool(f[9])})
+    return steps
+
+
+def _offers(j: JunctionPassed, direction: str) -> bool:
+    return j.offers_left if direction == "LEFT" else j.offers_right if direction == "RIGHT" else True
+
+
+def counted_decision(plan: np.ndarray, passed: list[JunctionPassed], offers_left: bool, offers_right: bool) -> str | None:
+    """What the plan asks for at the next junction when the step in force is counted
+    ("the second junction", "the third right", "the next intersection"): its direction at
+    the counted junction, STRAIGHT before it. None when the step is named by a building
+    (only the camera can say where it is: the network decides), when a building step's
+    end cannot be told, or when every step is done.
+
+    Steps advance over the junctions passed: a counted step ends at its junction, a
+    building step with a turn at the first junction passed with that turn."""
+    steps = plan_steps(plan)
+    step, start = 0, 0
+    for i, j in enumerate(passed):
+        if step >= len(steps):
+            break
+        s = steps[step]
+        since = passed[start:i + 1]
+        if s["junctions"] is not None:
+            done = len(since) == s["junctions"]
+        elif s["sides"] is not None:
+            done = _offers(j, s["direction"]) and sum(_offers(p, s["direction"]) for p in since) == s["sides"]
+        elif s["direction"] != "STRAIGHT":
+            done = j.manoeuvre == s["direction"]
+        else:
+            return None                    # "straight at the red house": its end is not in the count
+        if done:
+            step, start = step + 1, i + 1
+    if step >= len(steps):
+        return None
+    s = steps[step]
+    since = passed[start:]
+    now = JunctionPassed("STRAIGHT", offers_left, offers_right)
+    if s["junctions"] is not None:
+        return s["direction"] if len(since) + 1 == s["junctions"] else "STRAIGHT"
+    if s["sides"] is not None:
+        hit = _offers(now, s["direction"]) and sum(_offers(p, s["direction"]) for p in since) + 1 == s["sides"]
+        return s["direction"] if hit else "STRAIGHT"
+    return None

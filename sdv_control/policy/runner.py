@@ -72,6 +72,9 @@ def finite_or_braking(out: "PolicyOutput") -> "PolicyOutput":
     return braking("the network's control is NaN or infinite")
 
 
+DECISION_MODES = ("network", "counted")
+
+
 @dataclass
 class PolicyOutput:
     steer: float
@@ -101,11 +104,21 @@ def braking(reason: str) -> PolicyOutput:
 
 class PolicyRunner:
     def __init__(self, checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,
-                 longitudinal: str = "target_speed", agent: str | None = None):
+                 longitudinal: str = "target_speed", agent: str | None = None, decision: str = "network"):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
         (pedals_for), `direct` uses the control head's throttle and brake (thesis).
         `agent` (modelv2, noconditional, gcil, cil), when given, refuses a checkpoint of
-        another agent."""
+        another agent. `decision` (memory policy): `network`, the command head picks the
+        branch; `counted`, where the instruction's step in force is counted ("the second
+        junction", "the third right"), the branch at each junction is the one the count
+        says (progress.counted_decision over the junctions the network's own junction head
+        has counted), and the command head decides the rest (lane following, stopping,
+        steps named by a building)."""
+        if longitudinal not in LONGITUDINAL:
+            raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
+        if decision not in DECISION_MODES:
+            raise ValueError(f"unknown decision mode {decision!r}; choose one of {', '.join(DECISION_MODES)}")
+        self.decision = decision
         if longitudinal not in LONGITUDINAL:
             raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
         self.longitudinal = longitudinal
@@ -125,9 +138,12 @@ class PolicyRunner:
         self.memory = cfg.conditioning == "memory"
         self.tracker = ProgressTracker()
         self._instruction_key: object = None
-        self.needs_text = self.memory and cfg.plan_dim > 0     # the instruction's plan is read from its text
+        # the instruction's plan is read from its text (by the network, or by the counted decision)
+        self.needs_text = self.memory and (cfg.plan_dim > 0 or self.decision == "counted")
+        self._latched: tuple[int, str] | None = None     # (junction index, the counted branch) once inside
         self._plan = np.zeros(cfg.plan_dim, np.float32)
         self._plan_text: str | None = None
+        self._plan_for_count = np.zeros(1, np.float32)
 
     def check_embedding(self, embedding: np.ndarray | None, identity: str | None) -> str | None:
         """None when the embedding may be used, else why not."""
@@ -170,6 +186,22 @@ class PolicyRunner:
             return None, "route guidance holds NaN or infinite values"
         return torch.from_numpy(goal_features(f, left))[None], None
 
+    def _counted(self, network_choice: int) -> str | None:
+        """The counted branch for the junction ahead, or None (the command head's choice
+        stands): only where the network itself says a junction is near (its command is a
+        turn or straight), latched once the car is inside that junction."""
+        from .progress import counted_decision
+        if COMMAND_CLASSES[network_choice] not in ("LEFT", "RIGHT", "STRAIGHT") and not self.tracker.inside:
+            return None
+        index = len(self.tracker.passed)
+        if self._latched is not None and self._latched[0] == index:
+            return self._latched[1]
+        left, right = self.tracker.sides_now()
+        choice = counted_decision(self._plan_for_count, self.tracker.passed, left, right)
+        if choice is not None and self.tracker.inside:
+            self._latched = (index, choice)
+        return choice
+
     @torch.inference_mode()
     def act(self, rgb: np.ndarray, seg7: np.ndarray, speed: float, embedding: np.ndarray | None = None,
             embedding_identity: str | None = None, guidance: dict | None = None, yaw: float | None = None,
@@ -195,17 +227,27 @@ class PolicyRunner:
             if key != self._instruction_key:
                 self.tracker.reset()
                 self._instruction_key = key
-            if self.model.cfg.plan_dim:
+                self._latched = None
+            if self.needs_text:
                 if not instruction_text:
                     return braking("this memory policy reads the instruction's plan: its text is needed")
                 if instruction_text != self._plan_text:
                     from sdv_language.plan import instruction_plan
-                    self._plan, self._plan_text = instruction_plan(instruction_text), instruction_text
+                    plan = instruction_plan(instruction_text)
+                    self._plan_for_count, self._plan_text = plan, instruction_text
+                    if self.model.cfg.plan_dim:
+                        self._plan = plan
         emb, why = self.condition(embedding, guidance)
         if why:
             return braking(why)
         x = from_numpy(rgb, seg7).contiguous(memory_format=torch.channels_last)
-        p = self.model(x, torch.tensor([speed], dtype=torch.float32), emb)
+        sp = torch.tensor([speed], dtype=torch.float32)
+        p = self.model(x, sp, emb)
+        counted = None
+        if self.memory and self.decision == "counted":
+            counted = self._counted(int(p["command_logits"][0].argmax()))
+            if counted is not None and COMMAND_CLASSES.index(counted) != int(p["command_logits"][0].argmax()):
+                p = self.model(x, sp, (emb[0], emb[1], torch.tensor([COMMAND_CLASSES.index(counted)])))
         steer, throttle, brake = float(p["steer"][0]), float(p["throttle"][0]), float(p["brake"][0])
         target = float(p["target_speed"][0])
         if self.longitudinal == "target_speed":
@@ -218,6 +260,8 @@ class PolicyRunner:
                                   ("junction_logit", "offers_left_logit", "offers_right_logit")), float(yaw))
             progress = self.tracker.summary()
         cmd = torch.softmax(p["command_logits"][0], 0).tolist()
+        if counted is not None:       # the branch driven is the count's; say so
+            cmd = [1.0 if c == counted else 0.0 for c in COMMAND_CLASSES]
         light = torch.softmax(p["light_state_logits"][0], 0).tolist()
         limit = torch.softmax(p["limit_value_logits"][0], 0).tolist()
         return finite_or_braking(PolicyOutput(
@@ -300,9 +344,9 @@ class ModelV1Runner:
 
 
 def make_runner(checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,
-                longitudinal: str = "target_speed", agent: str | None = None):
+                longitudinal: str = "target_speed", agent: str | None = None, decision: str = "network"):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
     from .checkpoint import peek_format
     if peek_format(checkpoint) == "sdv-modelv1/1":
         return ModelV1Runner(checkpoint, threads, agent=agent)
-    return PolicyRunner(checkpoint, threads, longitudinal, agent)
+    return PolicyRunner(checkpoint, threads, longitudinal, agent, decision)

@@ -28,6 +28,7 @@ policy:
     longitudinal: target_speed
     threads: 1
     input_timeout_s: 1.0
+    decision: counted            # memory policy: counted steps take the branch their count says (or: network)
 expert:
   ros__parameters:
     behaviour: normal

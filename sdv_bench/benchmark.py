@@ -317,7 +317,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain-base", type=int, default=int(os.environ.get("SDV_BENCH_DOMAIN_BASE", "92")),
                     help="workers take free ROS domains from here up to 101 (locked per host, so runs side by "
                          "side never share one; above 101 Fast DDS's ports fall into Linux's ephemeral range)")
-    ap.add_argument("--decision", choices=("network", "counted"), default="network",
+    ap.add_argument("--decision", choices=("network", "counted"), default="counted",
                     help="memory policy: the policy node's decision mode (network, or counted steps by the count)")
     ap.add_argument("--backend", choices=("local", "ray"), default="local",
                     help="local: a process pool (default); ray: each episode a Ray task (sdv_bench.ray_backend)")
@@ -353,13 +353,13 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out or f"out/benchmark/{a.agent}")
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     meta = {"agent": a.agent, "checkpoint": checkpoints or None}
-    if a.decision != "network":
-        meta["decision"] = a.decision
+    meta["decision"] = a.decision
     meta_file = out / "run.json"
     if meta_file.exists() and json.loads(meta_file.read_text()).get("checkpoint") != meta["checkpoint"]:
         return fail(f"{out} holds results of another checkpoint ({json.loads(meta_file.read_text())['checkpoint']}); "
                     "use another --out")
-    if meta_file.exists() and json.loads(meta_file.read_text()).get("decision", "network") != a.decision:
+    if meta_file.exists() and json.loads(meta_file.read_text()).get("decision", "network") != a.decision \
+            and a.agent in ("memory", "policy"):
         return fail(f"{out} holds results of another --decision; use another --out")
     meta_file.write_text(json.dumps(meta))
     todo = [e for e in plan if not episode_file(out, e.name).exists()]

@@ -128,12 +128,44 @@ def test_memory_runner_needs_yaw_and_resets_on_a_new_instruction(tmp_path):
     out = r.act(rgb, seg, 2.0, emb, "enc-test")
     assert not out.ok and "yaw" in out.reason
     out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1)
+    assert not out.ok and "text" in out.reason            # counted decisions read the instruction's plan
+    text = "turn left at the next junction"
+    out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text=text)
     assert out.ok and out.progress["junctions_passed"] == 0 and out.progress["step"] == 1
     r.tracker.passed.append(JunctionPassed("LEFT", True, True))
-    assert r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1).progress["junctions_passed"] == 1
-    assert r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=2).progress["junctions_passed"] == 0
+    assert r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1,
+                 instruction_text=text).progress["junctions_passed"] == 1
+    assert r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=2,
+                 instruction_text=text).progress["junctions_passed"] == 0
+    assert PolicyRunner(str(path), agent="memory", decision="network").act(
+        rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1).ok      # the command head alone: no text needed
     with pytest.raises(ckpt.PolicyCheckpointError, match="is a memory checkpoint, not modelv2"):
         PolicyRunner(str(path), agent="modelv2")
+
+
+def test_counted_decision_takes_the_branch_its_count_says(tmp_path):
+    """decision=counted: near the junction the count names, the branch driven is the
+    plan's direction whatever the command head prefers; before it, STRAIGHT."""
+    path = tmp_path / "m.pt"
+    torch.manual_seed(0)
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory")), "enc-test", {})
+    r = PolicyRunner(str(path), agent="memory", decision="counted")
+    rgb, seg = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8)
+    emb = np.ones(128, np.float32)
+    r.tracker.inside = True                                   # the network's junction head says: in a junction
+    for _ in range(5):
+        r.tracker._sides.append((0.1, 0.9))                   # offering a right
+    text = "take the second right"
+    out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text=text)
+    assert out.command == "STRAIGHT" and out.command_probs["STRAIGHT"] == 1.0      # the first right: drive on
+    r.tracker.reset()
+    r.tracker.passed.append(JunctionPassed("STRAIGHT", False, True))
+    r.tracker.inside = True
+    for _ in range(5):
+        r.tracker._sides.append((0.1, 0.9))
+    r._latched = None
+    out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text=text)
+    assert out.command == "RIGHT"
 
 
 @pytest.mark.parametrize("conditioning", ["language", "memory"])
@@ -156,7 +188,8 @@ def test_every_shipped_policy_checkpoint_loads_as_its_agent():
         assert r.agent == agent
     r = make_runner(ckpt.shipped_checkpoint("memory"), threads=1)
     rgb, seg = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8)
-    out = r.act(rgb, seg, 0.0, np.zeros(128, np.float32), r.encoder_identity, yaw=0.0, instruction_key=1)
+    out = r.act(rgb, seg, 0.0, np.zeros(128, np.float32), r.encoder_identity, yaw=0.0, instruction_key=1,
+                instruction_text="take the second right")
     assert out.ok and out.progress["junctions_passed"] == 0
 
 

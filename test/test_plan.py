@@ -68,3 +68,15 @@ def test_counted_decision_follows_the_count_over_the_junctions_passed():
     after_building = instruction_plan("turn right at the red garage, then turn left at the next junction")
     assert counted_decision(after_building, [s(0, 1), J("RIGHT", False, True)], True, False) == "LEFT"
     assert counted_decision(instruction_plan("turn left at the next junction"), [J("LEFT", 1, 0)], True, False) is None
+
+
+def test_the_embedding_carries_directions_but_not_which_junction(capsys):
+    """Why the plan exists (sdv_language.probe): on the shipped encoder a linear probe
+    reads the direction almost perfectly and the junction barely above guessing."""
+    import json
+
+    from sdv_language.probe import main
+    assert main(["--n", "600"]) == 0
+    r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert r["first direction"]["probe"] > 0.95
+    assert r["first junction (0/1/2+)"]["probe"] < r["first junction (0/1/2+)"]["majority"] + 0.15

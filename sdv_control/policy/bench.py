@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         rgb, seg = np.asarray(ep.arrays["rgb"][k]), merge(ep.arrays["semantic"][k])
         t = time.perf_counter()
         out = runner.act(rgb, seg, float(ep.arrays["speed"][k]), emb, runner.encoder_identity,
-                         yaw=float(ep.arrays["yaw"][k]))
+                         yaw=float(ep.arrays["yaw"][k]), instruction_text="take the second right")
         if i >= 20:
             lat.append((time.perf_counter() - t) * 1e3)
         if not out.ok:

@@ -57,7 +57,7 @@ class PolicyNode(Node):
             description="pedals from the target-speed head (target_speed) or the control head's throttle/brake (direct)"))
         self.declare_parameter("agent", "", P(
             description="refuse a checkpoint of another agent (modelv2, noconditional, gcil, cil); empty = any"))
-        self.declare_parameter("decision", "network", P(
+        self.declare_parameter("decision", "counted", P(
             description="memory policy: network (the command head picks the branch) or counted (a counted step "
                         "of the instruction, 'the second right', takes the branch its count says)", read_only=True))
         self.runner = make_runner(self.get_parameter("checkpoint").value, self.get_parameter("threads").value,

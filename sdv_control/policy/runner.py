@@ -104,7 +104,7 @@ def braking(reason: str) -> PolicyOutput:
 
 class PolicyRunner:
     def __init__(self, checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,
-                 longitudinal: str = "target_speed", agent: str | None = None, decision: str = "network"):
+                 longitudinal: str = "target_speed", agent: str | None = None, decision: str = "counted"):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
         (pedals_for), `direct` uses the control head's throttle and brake (thesis).
         `agent` (modelv2, noconditional, gcil, cil), when given, refuses a checkpoint of
@@ -344,7 +344,7 @@ class ModelV1Runner:
 
 
 def make_runner(checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,
-                longitudinal: str = "target_speed", agent: str | None = None, decision: str = "network"):
+                longitudinal: str = "target_speed", agent: str | None = None, decision: str = "counted"):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
     from .checkpoint import peek_format
     if peek_format(checkpoint) == "sdv-modelv1/1":

@@ -536,8 +536,8 @@ def _train(a, command_line: str, dist) -> int:
             # a layer that gained inputs (the memory policy's progress layer, when it starts
             # reading the instruction's plan): the old weights for the old inputs, zeros for
             # the new ones, so it starts as the network it came from
-            if k in own and k not in taken and v.dim() == 2 and own[k].shape[0] == v.shape[0] \
-                    and own[k].shape[1] > v.shape[1]:
+            if k.startswith("progress.") and k in own and k not in taken and v.dim() == 2 \
+                    and own[k].shape[0] == v.shape[0] and own[k].shape[1] > v.shape[1]:
                 w = torch.zeros_like(own[k])
                 w[:, :v.shape[1]] = v
                 taken[k] = w

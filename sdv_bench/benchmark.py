@@ -501,7 +501,8 @@ def run_ray(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     kwargs = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames, "decision": a.decision}
     try:
         ray_backend.run("benchmark", [e.to_dict() for e in todo], kwargs, a.workers, a.domain_base, a.address, False,
-                        handle, lambda name: tqdm.write(f"a Ray worker died during {name}; redoing it"))
+                        handle, lambda item: tqdm.write(f"a Ray worker died during {BenchEpisode(**item).name}; "
+                                                        "redoing it"))
     finally:
         bar.close()
 

@@ -415,7 +415,6 @@ def _collect_ray(a, todo: list, out: Path) -> int:
     from . import ray_backend
     counts = {"ok": 0, "rejected": 0, "errors": 0, "frames": 0, "ok_frames": 0, "bytes": 0}
     t0 = time.perf_counter()
-    bar = tqdm(total=len(todo), unit="ep", desc="collect (ray)")
     budget = a.disk_budget_gb * 1e9
 
     class Budget(Exception):
@@ -441,11 +440,17 @@ def _collect_ray(a, todo: list, out: Path) -> int:
 
     kwargs = {"out_dir": str(out.resolve()), "width": a.width, "height": a.height, "storage": a.storage,
               "max_frames": a.max_frames}
+    try:
+        ray_backend.start(a.address, a.workers)
+    except RuntimeError as exc:
+        print(f"sdv-collect: {exc}", file=sys.stderr)
+        return 2
+    bar = tqdm(total=len(todo), unit="ep", desc="collect (ray)")
     stop_reason, where = None, []
     try:
         where = ray_backend.run("collect", [asdict(p) for p in todo], kwargs, a.workers, a.domain_base, a.address,
-                                a.shared_fs, handle, lambda name: tqdm.write(f"a Ray worker died during {name}; "
-                                                                             "redoing it"))
+                                a.shared_fs, handle, lambda item: tqdm.write(f"a Ray worker died during "
+                                                                             f"{item['name']}; redoing it"))
     except Budget as exc:
         stop_reason = str(exc)
     except KeyboardInterrupt:

@@ -107,14 +107,18 @@ def start(address: str | None, workers: int) -> None:
         return
     env = dict(ENV, **{k: os.environ[k] for k in PASSED_ON if k in os.environ})
     kwargs = dict(include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": env})
-    if address:
-        ray.init(address=address, **kwargs)
-    else:
-        ray.init(num_cpus=workers, **kwargs)
+    try:
+        if address:
+            ray.init(address=address, **kwargs)
+        else:
+            ray.init(num_cpus=workers, **kwargs)
+    except (ValueError, ConnectionError, RuntimeError, TimeoutError) as exc:   # found by the CLI fuzzing
+        where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+        raise RuntimeError(f"cannot start or join {where}: {str(exc).splitlines()[0] if str(exc) else exc!r}") from None
 
 
 def run(kind: str, items: list[dict], kwargs: dict, workers: int, domain_base: int, address: str | None,
-        shared_fs: bool, on_result: Callable[[dict], None], on_restart: Callable[[str], None] | None = None,
+        shared_fs: bool, on_result: Callable[[dict], None], on_restart: Callable[[dict], None] | None = None,
         max_restarts: int = 10) -> list[dict]:
     """Hand every item to one of `workers` actors, one at a time each; on_result gets
     each result as it comes (in completion order). Returns where each actor ran."""
@@ -149,7 +153,7 @@ def run(kind: str, items: list[dict], kwargs: dict, workers: int, domain_base: i
                 if restarts > max_restarts:
                     raise RuntimeError("Ray workers keep dying; stopping (finished episodes are kept)") from None
                 if on_restart:
-                    on_restart(item["name"])
+                    on_restart(item)
                 pending.insert(0, item)
                 actors[i] = Actor.remote(kind, kwargs, domain_base, driver, shared_fs)
                 feed(i)

@@ -29,7 +29,12 @@ def bag_facts(root: Path) -> dict:
     out = {}
     for d in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
         m = json.loads((d / "episode.json").read_text())
-        out[d.name] = {k: m[k] for k in ("frames", "message_counts", "route", "instruction", "low_level_commands")}
+        out[d.name] = {k: m[k] for k in ("frames", "route", "instruction")}
+        # the control answering the last frame races the episode's end, and the per-frame
+        # command list follows re-offered frames: timing, in either backend; the latched
+        # town description is recorded once more by a worker's later episodes
+        out[d.name]["sensors"] = {t: n for t, n in m["message_counts"].items()
+                                  if t not in ("vehicle/control", "expert/command", "sim/town")}
     return out
 
 

@@ -30,7 +30,7 @@ VALUES = st.sampled_from(["0", "-1", "1", "2", "nan", "inf", "-inf", "1e999", "a
 def console_scripts() -> dict[str, str]:
     """CLIs (not nodes) of setup.py: name -> module."""
     text = (ROOT / "setup.py").read_text()
-    found = dict(re.findall(r'"(sdv-[a-z0-9-]+) = ([a-z_.]+):main"', text))
+    found = dict(re.findall(r'"(sdv-[a-z0-9-]+) = ([a-z0-9_.]+):main"', text))
     return found
 
 
@@ -50,7 +50,7 @@ def options_of(module: str) -> list[str]:
 
 
 def test_every_cli_is_found():
-    assert len(CLIS) >= 24 and "sdv-say" in CLIS and "sdv-keystore" in CLIS
+    assert len(CLIS) >= 25 and "sdv-say" in CLIS and "sdv-keystore" in CLIS
 
 
 @pytest.mark.parametrize("cli", sorted(CLIS))

@@ -54,6 +54,7 @@ class ExpertNode(Node):
         self.declare_parameter("drive", True, P(
             description="answer vehicle/control; false = route advisor only (expert/command, expert/route) "
                         "for the privileged baselines cil and gcil"))
+        self.bad_ground_truth = 0
         self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
         self.pub_command = self.create_publisher(DiagnosticArray, "expert/command", RELIABLE)
         self.pub_route = self.create_publisher(Path, "expert/route", LATCHED)
@@ -166,12 +167,22 @@ class ExpertNode(Node):
         gt = frame["gt"]
         tl, ss = gt.get("traffic_light", {}), gt.get("stop_sign", {})
         t = stamp_ns * 1e-9 - self._start_time
-        w = WorldView(t, x, y, yaw, speed,
-                      tl.get("state") if tl.get("present") == "1" else None,
-                      float(tl["distance_m"]) if tl.get("present") == "1" else None,
-                      int(ss["id"]) if ss.get("present") == "1" else None,
-                      float(ss["distance_m"]) if ss.get("present") == "1" else None,
-                      tuple(frame["npcs"]))
+        try:
+            w = WorldView(t, x, y, yaw, speed,
+                          tl.get("state") if tl.get("present") == "1" else None,
+                          float(tl["distance_m"]) if tl.get("present") == "1" else None,
+                          int(ss["id"]) if ss.get("present") == "1" else None,
+                          float(ss["distance_m"]) if ss.get("present") == "1" else None,
+                          tuple(frame["npcs"]))
+        except (KeyError, ValueError, TypeError) as exc:
+            # found by fuzzing: a light "present" without a readable distance raised out
+            # of the callback and killed the node; an expert that cannot read the light
+            # it must obey brakes, and says so
+            self.bad_ground_truth += 1
+            self.get_logger().warn(f"unreadable sim/ground_truth ({type(exc).__name__}: {exc}); braking "
+                                   f"({self.bad_ground_truth} so far)", throttle_duration_sec=5.0)
+            self._publish_control(stamp, (0.0, 0.0, 1.0))
+            return
         out = self.expert.step(w)
         if out.done and not self.done:
             self.done = True

@@ -258,3 +258,155 @@ def test_any_runtime_parameter_is_taken_or_refused_and_the_node_keeps_working(se
         assert node.get_parameter(name).value == old or (isinstance(old, float) and math.isnan(old))
         if res is not None:
             assert res.reason or not res.successful
+
+
+TEXTS = st.one_of(st.text(max_size=200), st.sampled_from(['{}', '[]', 'null', '{"family": "dense"}', '{"id": 3}',
+                                                          '{"family": "dense", "seed": -1, "episode": {}}', "nan"]))
+VALUES = st.one_of(st.text(max_size=12), st.sampled_from(["nan", "inf", "-1e999", "1e999", "", "RED", "3", "-2"]))
+KEYS = st.one_of(st.text(max_size=8), st.sampled_from(["state", "distance_m", "value_kmh", "present", "id",
+                                                       "goal_forward", "goal_left", "frame", "kind", "detail"]))
+NAMES = st.one_of(st.text(max_size=10), st.sampled_from(["traffic_light", "speed_limit", "stop_sign", "counters",
+                                                         "event", "lane", "command"]))
+
+
+@st.composite
+def diagnostic_arrays(draw, stamp=None):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    m = DiagnosticArray()
+    for _ in range(draw(st.integers(0, 4))):
+        s = DiagnosticStatus(name=draw(NAMES), message=draw(st.text(max_size=20)),
+                             level=bytes([draw(st.integers(0, 3))]))
+        s.values = [KeyValue(key=draw(KEYS), value=draw(VALUES)) for _ in range(draw(st.integers(0, 5)))]
+        m.status.append(s)
+    if stamp is not None:
+        m.header.stamp = stamp
+    return m
+
+
+GT_FIELDS = {"traffic_light": ("present", "id", "state", "distance_m"),
+             "speed_limit": ("in_force_kmh", "sign_present", "sign_value_kmh", "sign_distance_m"),
+             "stop_sign": ("present", "id", "distance_m"), "lane": ("lane_id",)}
+
+
+@st.composite
+def ground_truths(draw, stamp):
+    """sim/ground_truth as town_sim names it, each field present, missing or any string."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    m = DiagnosticArray()
+    m.header.stamp = stamp
+    for name, keys in GT_FIELDS.items():
+        if draw(st.booleans()) or name == "traffic_light":
+            vals = [KeyValue(key=k, value=draw(st.one_of(st.sampled_from(["1", "0", "red", "green", "12.5"]), VALUES)))
+                    for k in keys if draw(st.integers(0, 5))]
+            m.status.append(DiagnosticStatus(name=name, values=vals))
+    return m
+
+
+def _frame_msgs(draw_floats, stamp):
+    """Odometry and NPC poses of any values at one stamp."""
+    from geometry_msgs.msg import Pose, PoseArray
+    from nav_msgs.msg import Odometry
+    odom = Odometry()
+    odom.header.stamp = stamp
+    odom.pose.pose.position.x, odom.pose.pose.position.y, odom.twist.twist.linear.x = draw_floats[:3]
+    odom.pose.pose.orientation.w = 1.0
+    npcs = PoseArray()
+    npcs.header.stamp = stamp
+    for v in draw_floats[3:]:
+        p = Pose()
+        p.position.x = p.position.y = v
+        npcs.poses.append(p)
+    return odom, npcs
+
+
+@pytest.fixture(scope="module")
+def expert(ctx, sim):
+    import json
+
+    from std_msgs.msg import String
+
+    from sdv_control.expert_node import ExpertNode
+    node = ExpertNode(context=ctx)
+    sent: list = []
+    node.pub_control.publish = sent.append
+    node.sent = sent
+    info = json.loads(sim.env.town.to_json())
+    info["episode"] = {"episode_seed": 0, "weather": "clear_noon", "npc_count": 0, "start_time": 0.0}
+    node.good_town = String(data=json.dumps(info))
+    node._on_town(node.good_town)
+    yield node
+    node.destroy_node()
+
+
+@LIVE
+@given(data=st.data(), town=TEXTS, floats=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=3,
+                                                  max_size=6), t=st.integers(1, 10**6), at_spawn=st.booleans())
+def test_expert_survives_any_town_ground_truth_odometry_and_npcs(expert, sim, data, town, floats, t, at_spawn):
+    from builtin_interfaces.msg import Time
+    from std_msgs.msg import String
+    node = expert
+    node._on_town(String(data=town))                             # refused with a log line, or taken
+    node._on_town(node.good_town)                                # then a new episode in the real town
+    stamp = Time(sec=t, nanosec=0)
+    if at_spawn:                                  # a pose it can plan from, so the controller runs
+        floats = [sim.obs.x, sim.obs.y, floats[2]] + floats[3:]
+    odom, npcs = _frame_msgs(floats, stamp)
+    if at_spawn:
+        odom.pose.pose.orientation.z, odom.pose.pose.orientation.w = math.sin(sim.obs.yaw / 2), math.cos(sim.obs.yaw / 2)
+    n = len(node.sent)
+    node._on_gt(data.draw(st.one_of(ground_truths(stamp), diagnostic_arrays(stamp))))
+    node._on_npcs(npcs)
+    node._on_odom(odom)
+    assert len(node.sent) == n + 1                               # the frame is answered, once
+    c = node.sent[-1]
+    assert len(c.axes) == 3 and all(math.isfinite(v) for v in c.axes)
+
+
+@pytest.fixture(scope="module")
+def bench_node(ctx):
+    from sdv_bench.benchmark_node import BenchmarkNode
+    node = BenchmarkNode(context=ctx)
+    yield node
+    node.destroy_node()
+
+
+@LIVE
+@given(data=st.data(), episode=TEXTS, floats=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=3,
+                                                     max_size=5), t=st.integers(1, 10**6), policy=st.booleans())
+def test_benchmark_node_survives_any_episode_definition_and_frame(bench_node, data, episode, floats, t, policy):
+    from builtin_interfaces.msg import Time
+    from std_msgs.msg import String
+    node = bench_node
+    node._on_episode(String(data=episode))
+    stamp = Time(sec=t, nanosec=0)
+    odom, npcs = _frame_msgs(floats, stamp)
+    node._part(stamp, "odom", odom)
+    node._part(stamp, "events", data.draw(diagnostic_arrays(stamp)))
+    node._part(stamp, "gt", data.draw(st.one_of(ground_truths(stamp), diagnostic_arrays(stamp))))
+    node._part(stamp, "npcs", npcs)
+    node._on_command(data.draw(diagnostic_arrays(stamp)), policy)
+
+
+@pytest.fixture(scope="module")
+def viewer(ctx):
+    pytest.importorskip("foxglove")
+    from rclpy.parameter import Parameter as P
+
+    from sdv_bench.viewer_node import ViewerNode
+    node = ViewerNode(context=ctx, parameter_overrides=[P("port", value=0)])
+    yield node
+    node.destroy_node()
+
+
+@LIVE
+@given(data=st.data(), text=TEXTS, status=TEXTS, episode=TEXTS,
+       floats=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=3, max_size=3))
+def test_viewer_survives_any_text_status_prediction_and_odometry(viewer, data, text, status, episode, floats):
+    from builtin_interfaces.msg import Time
+    from std_msgs.msg import String
+    node = viewer
+    node._on_text(String(data=text))
+    node._on_status(String(data=status))
+    node._on_episode(String(data=episode))
+    node._on_pred(data.draw(diagnostic_arrays(Time(sec=1))))
+    node._on_odom(_frame_msgs(floats, Time(sec=1))[0])

@@ -8,7 +8,11 @@ dense-1100 (episode 3, no NPCs). Composed: every node in one process on one exec
 as `sdv-graph` starts them (the same params file), and a probe that counts the sim's
 frames on vehicle/odometry. After a warm-up, the rate is frames over wall time; lockstep
 timeouts (a frame the sim stepped without a control) come from the sim's own counter
-(composed) or its sim/events (processes); resident memory from /proc.
+(composed) or its sim/events (processes); resident memory from /proc. Per node (mean,
+p95): as processes, the latency on the wire from when a probe subscriber saw each frame's
+camera image, segmentation and control (LatencyProbe); composed, the time each node
+spends on a frame (CallTimer: the sim's step, render and publish, the segmenter's
+network, the policy's answer).
 
 `--flood-hz 1000` adds a neighbour process (sdv_bench.flood) that publishes that many
 instructions a second on instruction/text through the timed part: the loop's rate under
@@ -32,6 +36,75 @@ def rss_mb(pid: int) -> float | None:
     except OSError:
         return None
     return None
+
+
+class LatencyProbe:
+    """Per-node latency on the wire: when each frame's camera image, segmentation and
+    control were seen by a subscriber (keyed by the frame's stamp), and when the next
+    frame's camera image came. segmenter = segmentation - camera, policy = control -
+    segmentation, town_sim = next camera - control (the step and render)."""
+
+    def __init__(self, node):
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import Image, Joy
+        self.seen: dict[str, dict[int, float]] = {"rgb": {}, "seg": {}, "ctl": {}}
+        be = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
+        rel = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
+        for name, typ, topic, qos in (("rgb", Image, "camera/rgb/image_raw", be),
+                                      ("seg", Image, "perception/segmentation", rel),
+                                      ("ctl", Joy, "vehicle/control", rel)):
+            node.create_subscription(typ, topic, lambda m, n=name: self._mark(n, m.header.stamp), qos)
+        self.t0 = 0.0
+
+    def _mark(self, name: str, stamp) -> None:
+        k = stamp.sec * 1_000_000_000 + stamp.nanosec
+        self.seen[name].setdefault(k, time.perf_counter())
+
+    def start(self) -> None:
+        self.t0 = time.perf_counter()
+
+    def summary(self) -> dict:
+        import numpy as np
+        rgb, seg, ctl = self.seen["rgb"], self.seen["seg"], self.seen["ctl"]
+        stamps = sorted(k for k, t in rgb.items() if t >= self.t0)
+        stages: dict[str, list[float]] = {"segmenter": [], "policy": [], "town_sim": []}
+        for a, b in zip(stamps, stamps[1:] + [None]):
+            if a in seg:
+                stages["segmenter"].append(seg[a] - rgb[a])
+                if a in ctl:
+                    stages["policy"].append(ctl[a] - seg[a])
+            if a in ctl and b is not None:
+                stages["town_sim"].append(rgb[b] - ctl[a])
+        return {k: {"mean_ms": round(float(np.mean(v)) * 1e3, 2), "p95_ms": round(float(np.percentile(v, 95)) * 1e3, 2),
+                    "frames": len(v)} if v else None for k, v in stages.items()}
+
+
+class CallTimer:
+    """Composed, where one executor runs every node and arrival order says nothing: the
+    time each node spends on a frame, by wrapping what it calls per frame (town_sim's step,
+    render and publish; the segmenter's network; the policy's answer)."""
+
+    def __init__(self, sim, seg, pol):
+        self.times: dict[str, list[float]] = {"town_sim": [], "segmenter": [], "policy": []}
+        self.on = False
+        sim._advance = self._wrap("town_sim", sim._advance)
+        seg.model = self._wrap("segmenter", seg.model)
+        pol._answer = self._wrap("policy", pol._answer)
+
+    def _wrap(self, name: str, fn):
+        def timed(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                if self.on:
+                    self.times[name].append(time.perf_counter() - t)
+        return timed
+
+    def summary(self) -> dict:
+        import numpy as np
+        return {k: {"mean_ms": round(float(np.mean(v)) * 1e3, 2), "p95_ms": round(float(np.percentile(v, 95)) * 1e3, 2),
+                    "frames": len(v)} if v else None for k, v in self.times.items()}
 
 
 def _sim_params():
@@ -94,7 +167,9 @@ def composed(frames: int, warmup: int, domain: int, checkpoint: str | None, floo
         depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     enc = InstructionEncoderNode(context=ctx, parameter_overrides=[
         P("operator_public_key", value=_public(operator_key))] if operator_key else [])
-    nodes = [sim, SegmenterNode(context=ctx), enc, pol, io]
+    seg = SegmenterNode(context=ctx)
+    nodes = [sim, seg, enc, pol, io]
+    probe = CallTimer(sim, seg, pol)
     ex = SingleThreadedExecutor(context=ctx)
     for n in nodes:
         ex.add_node(n)
@@ -109,6 +184,7 @@ def composed(frames: int, warmup: int, domain: int, checkpoint: str | None, floo
             while time.monotonic() < settle:
                 ex.spin_once(timeout_sec=0.05)
         f0, t0, to0 = sim.obs.frame, time.perf_counter(), sim.obs.counters.lockstep_timeouts
+        probe.on = True
         d0, r0, a0 = enc.dropped, enc.refused, enc.accepted
         while sim.obs.frame < f0 + frames and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.05)
@@ -116,7 +192,7 @@ def composed(frames: int, warmup: int, domain: int, checkpoint: str | None, floo
         n = sim.obs.frame - f0
         res = {"frames": n, "hz": round(n / wall, 1), "lockstep_timeouts": sim.obs.counters.lockstep_timeouts - to0,
                "policy_answered": pol.counts["answered"], "policy_missing_inputs": pol.counts["missing_inputs"],
-               "rss_mb": rss_mb(os.getpid())}
+               "rss_mb": rss_mb(os.getpid()), "latency": probe.summary()}
         if flooder is not None:
             res["flood"] = {"refused_too_many": enc.dropped - d0, "refused": enc.refused - r0,
                             "put_in_force": enc.accepted - a0,
@@ -155,6 +231,7 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
     rclpy.init(context=ctx, domain_id=domain)
     from rclpy.executors import SingleThreadedExecutor
     node = rclpy.create_node("graph_bench_probe", context=ctx)
+    probe = LatencyProbe(node)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     stamps: list[float] = []
@@ -191,12 +268,13 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
             while time.monotonic() < settle:
                 ex.spin_once(timeout_sec=0.05)
         n0, t0, to0, r0, a0 = len(stamps), time.perf_counter(), timeouts[0], refused[0], len(in_force)
+        probe.start()
         while len(stamps) < n0 + frames and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.05)
         wall = time.perf_counter() - t0
         n = len(stamps) - n0
         res = {"frames": n, "hz": round(n / wall, 1) if wall > 0 else None, "lockstep_timeouts": timeouts[0] - to0,
-               "rss_mb": {k: rss_mb(p.pid) for k, p in procs.items()}}
+               "rss_mb": {k: rss_mb(p.pid) for k, p in procs.items()}, "latency": probe.summary()}
         if flooder is not None:
             res["flood"] = {"refusals_seen": refused[0] - r0, "refusals_seen_per_s": round((refused[0] - r0) / wall, 1),
                             "put_in_force": len(in_force) - a0, "in_force": in_force[-1] if in_force else None}

@@ -100,3 +100,7 @@ def test_graph_bench_measures_the_loop_composed_and_as_processes(tmp_path):
         assert res[k]["frames"] == 20 and res[f"{k}_hz"] > 0 and 0 <= res[k]["lockstep_timeouts"] <= 5
     assert res["composed"]["policy_missing_inputs"] == 0
     assert set(res["processes"]["rss_mb"]) == {"town_sim", "segmenter", "instruction_encoder", "policy"}
+    for k in ("composed", "processes"):      # per-node latency on the wire, every stage seen
+        lat = res[k]["latency"]
+        assert set(lat) == {"segmenter", "policy", "town_sim"}
+        assert all(v and v["frames"] >= 10 and 0 < v["mean_ms"] <= v["p95_ms"] for v in lat.values()), lat

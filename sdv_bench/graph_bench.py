@@ -63,6 +63,11 @@ class LatencyProbe:
     def start(self) -> None:
         self.t0 = time.perf_counter()
 
+    def ready(self) -> bool:
+        """Every topic seen at least once: each subscription is matched on its own, the
+        camera's often after the odometry the warm-up counts."""
+        return all(self.seen.values())
+
     def summary(self) -> dict:
         import numpy as np
         rgb, seg, ctl = self.seen["rgb"], self.seen["seg"], self.seen["ctl"]
@@ -267,6 +272,9 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
             settle = time.monotonic() + 3.0
             while time.monotonic() < settle:
                 ex.spin_once(timeout_sec=0.05)
+        settle = time.monotonic() + 5.0
+        while not probe.ready() and time.monotonic() < settle:
+            ex.spin_once(timeout_sec=0.05)
         n0, t0, to0, r0, a0 = len(stamps), time.perf_counter(), timeouts[0], refused[0], len(in_force)
         probe.start()
         while len(stamps) < n0 + frames and time.monotonic() < end:

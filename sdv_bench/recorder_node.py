@@ -86,7 +86,7 @@ class RecorderNode(Node):
             self.abort()
         except Exception as exc:  # noqa: BLE001 - one bad message must not stop the recording
             self.errors += 1
-            self.get_logger().warn(f"dropped a {topic} message: {exc}", throttle_duration_sec=2.0)
+            self.get_logger().warning(f"dropped a {topic} message: {exc}", throttle_duration_sec=2.0)
 
     # --- services -------------------------------------------------------------------------
     def _srv_start(self, req, res):

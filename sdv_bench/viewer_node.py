@@ -117,7 +117,7 @@ class ViewerNode(Node):
         try:
             self.route = np.asarray(route_of(json.loads(msg.data))[1].waypoints)
         except (ValueError, KeyError, TypeError, IndexError) as exc:
-            self.get_logger().warn(f"episode definition without a usable route: {exc}")
+            self.get_logger().warning(f"episode definition without a usable route: {exc}")
             return
         self.trajectory = []
 
@@ -158,7 +158,7 @@ class ViewerNode(Node):
 
     def _bad(self, why: str) -> None:
         self.counts["bad_frames"] += 1
-        self.get_logger().warn(f"frame not shown: {why} ({self.counts['bad_frames']} so far)",
+        self.get_logger().warning(f"frame not shown: {why} ({self.counts['bad_frames']} so far)",
                                throttle_duration_sec=5.0)
 
     def destroy_node(self) -> None:

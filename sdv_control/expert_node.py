@@ -114,7 +114,7 @@ class ExpertNode(Node):
     def _check_alive(self) -> None:
         silent = time.monotonic() - self._last_odom
         if silent > self.get_parameter("odometry_timeout_s").value:
-            self.get_logger().warn(f"no vehicle/odometry for {silent:.1f} s; waiting",
+            self.get_logger().warning(f"no vehicle/odometry for {silent:.1f} s; waiting",
                                    throttle_duration_sec=5.0)
 
     # --- planning and control -------------------------------------------------------------
@@ -179,7 +179,7 @@ class ExpertNode(Node):
             # of the callback and killed the node; an expert that cannot read the light
             # it must obey brakes, and says so
             self.bad_ground_truth += 1
-            self.get_logger().warn(f"unreadable sim/ground_truth ({type(exc).__name__}: {exc}); braking "
+            self.get_logger().warning(f"unreadable sim/ground_truth ({type(exc).__name__}: {exc}); braking "
                                    f"({self.bad_ground_truth} so far)", throttle_duration_sec=5.0)
             self._publish_control(stamp, (0.0, 0.0, 1.0))
             return

@@ -107,9 +107,9 @@ class InstructionEncoderNode(Node):
         # ("Requested logging filters cannot be changed between calls"), which killed the
         # node on the first flood refusal after any other refusal
         if throttle:
-            self.get_logger().warn(f"instruction not put in force: {reason}{keep}", throttle_duration_sec=5.0)
+            self.get_logger().warning(f"instruction not put in force: {reason}{keep}", throttle_duration_sec=5.0)
         else:
-            self.get_logger().warn(f"instruction not put in force: {reason}{keep}")
+            self.get_logger().warning(f"instruction not put in force: {reason}{keep}")
         self.pub_status.publish(String(data=json.dumps({"ok": False, "understood": False, "reason": reason,
                                                         "current": self.current})))
 

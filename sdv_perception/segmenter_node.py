@@ -71,13 +71,13 @@ class SegmenterNode(Node):
             img = ros_io.image_array(msg)
         except ValueError as exc:
             self.rejected += 1
-            self.get_logger().warn(f"image rejected: {exc}", throttle_duration_sec=5.0)
+            self.get_logger().warning(f"image rejected: {exc}", throttle_duration_sec=5.0)
             return
         if msg.encoding == "bgr8":
             img = img[:, :, ::-1]
         elif msg.encoding != "rgb8":
             self.rejected += 1
-            self.get_logger().warn(f"image rejected: encoding {msg.encoding!r}, expected rgb8 or bgr8",
+            self.get_logger().warning(f"image rejected: encoding {msg.encoding!r}, expected rgb8 or bgr8",
                                    throttle_duration_sec=5.0)
             return
         stamp = ros_io.stamp_ns(msg.header.stamp)
@@ -87,12 +87,12 @@ class SegmenterNode(Node):
             # reset), not frames lost: counting it made every benchmark look lossy.
             if 0 < gap <= 50:
                 self.dropped += gap
-                self.get_logger().warn(f"fell behind: {self.dropped} frames dropped so far", throttle_duration_sec=5.0)
+                self.get_logger().warning(f"fell behind: {self.dropped} frames dropped so far", throttle_duration_sec=5.0)
         self._last_stamp = stamp
         w, h = self.get_parameter("input_width").value, self.get_parameter("input_height").value
         if img.shape[:2] != (h, w):
             if not self._warned_size:
-                self.get_logger().warn(f"resizing {img.shape[1]}x{img.shape[0]} images to {w}x{h}")
+                self.get_logger().warning(f"resizing {img.shape[1]}x{img.shape[0]} images to {w}x{h}")
                 self._warned_size = True
             img = cv2.resize(np.ascontiguousarray(img), (w, h), interpolation=cv2.INTER_AREA)
         with torch.inference_mode():

@@ -208,7 +208,7 @@ class TownSimNode(Node):
             control = ros_io.parse_control(msg)
         except ValueError as exc:
             self._bad_messages += 1
-            self.get_logger().warn(f"ignored control: {exc}", throttle_duration_sec=2.0)
+            self.get_logger().warning(f"ignored control: {exc}", throttle_duration_sec=2.0)
             return
         if self.get_parameter("mode").value != "lockstep":
             self._control = control
@@ -233,7 +233,7 @@ class TownSimNode(Node):
             self._publish_frame()
             return
         self.env.count_lockstep_timeout()
-        self.get_logger().warn(f"no control for frame {self.obs.frame} within timeout; holding the last one",
+        self.get_logger().warning(f"no control for frame {self.obs.frame} within timeout; holding the last one",
                                throttle_duration_sec=2.0)
         self._advance()
 

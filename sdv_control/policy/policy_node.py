@@ -101,7 +101,7 @@ class PolicyNode(Node):
     def _once(self, text: str) -> None:
         if text not in self._said:
             self._said.add(text)
-            self.get_logger().warn(text)
+            self.get_logger().warning(text)
 
     def forget_instruction(self) -> None:
         """A new trip (the benchmark's next episode): no instruction is in force until one
@@ -115,7 +115,7 @@ class PolicyNode(Node):
     def _on_text(self, msg: String) -> None:
         why = self.runner.set_instruction(msg.data)
         if why:
-            self.get_logger().warn(f"instruction refused: {why}; the previous one stays in force")
+            self.get_logger().warning(f"instruction refused: {why}; the previous one stays in force")
         else:
             self.instruction_seq += 1
 
@@ -149,7 +149,7 @@ class PolicyNode(Node):
             f = self._frames.pop(k)
             missing = [n for n in self._needs if n not in f]
             self.counts["missing_inputs"] += 1
-            self.get_logger().warn(f"frame {k * 1e-9:.1f} s: no {', '.join(missing)} within {limit} s; braking "
+            self.get_logger().warning(f"frame {k * 1e-9:.1f} s: no {', '.join(missing)} within {limit} s; braking "
                                    f"({self.counts['missing_inputs']} so far)", throttle_duration_sec=5.0)
             stamp = next(m.header.stamp for n, m in f.items() if n != "t")
             self._publish(k, stamp, braking(f"missing {', '.join(missing)}"))
@@ -194,7 +194,7 @@ class PolicyNode(Node):
             self._once("no instruction yet: holding the brake")
         elif not out.reason.startswith("missing"):
             self.counts["refused"] += 1
-            self.get_logger().warn(f"frame refused: {out.reason}; braking", throttle_duration_sec=5.0)
+            self.get_logger().warning(f"frame refused: {out.reason}; braking", throttle_duration_sec=5.0)
         self.last = out
         self.pub_control.publish(ros_io.control_msg(*(out.control if out.ok else BRAKE), stamp))
         msg = DiagnosticArray()

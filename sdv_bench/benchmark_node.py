@@ -21,13 +21,12 @@ import json
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 from sdv_sim import ros_io
-from sdv_sim.node_main import run_node
+from sdv_sim.node_main import ranged, run_node
 
 from .episode_scorer import EpisodeScorer, should_wait
 
@@ -49,9 +48,8 @@ def route_of(defn: dict):
 class BenchmarkNode(Node):
     def __init__(self, **kwargs):
         super().__init__("benchmark", **kwargs)
-        P = ParameterDescriptor
-        self.declare_parameter("status_every", 10, P(description="publish benchmark/status every this many frames"))
-        self.declare_parameter("max_frames", 3000, P(description="end an episode as a timeout after this many frames"))
+        self.declare_parameter("status_every", 10, ranged("publish benchmark/status every this many frames", 1, 1_000_000))
+        self.declare_parameter("max_frames", 3000, ranged("end an episode as a timeout after this many frames", 1, 10_000_000))
         self.pub_status = self.create_publisher(String, "benchmark/status", QoSProfile(
             depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.pub_result = self.create_publisher(String, "benchmark/result", LATCHED)

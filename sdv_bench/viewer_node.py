@@ -33,7 +33,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from sdv_sim import ros_io
-from sdv_sim.node_main import run_node
+from sdv_sim.node_main import ranged, run_node
 
 from .viewer import jpeg, overlay_frame, prediction_lines, scene_update
 
@@ -47,10 +47,10 @@ class ViewerNode(Node):
         super().__init__("viewer", **kwargs)
         P = ParameterDescriptor
         self.declare_parameter("host", "127.0.0.1", P(description="address the WebSocket server listens on"))
-        self.declare_parameter("port", 8765, P(description="WebSocket port (0 = any free one; see the log)"))
-        self.declare_parameter("max_rate_hz", 10.0, P(description="camera frames sent per second at most"))
-        self.declare_parameter("jpeg_quality", 80, P(description="JPEG quality of /camera/overlay (1-100)"))
-        self.declare_parameter("scale", 3, P(description="the camera frame is enlarged this many times (1-6)"))
+        self.declare_parameter("port", 8765, ranged("WebSocket port (0 = any free one; see the log)", 0, 65535))
+        self.declare_parameter("max_rate_hz", 10.0, ranged("camera frames sent per second at most", 0.01, 1000.0))
+        self.declare_parameter("jpeg_quality", 80, ranged("JPEG quality of /camera/overlay", 1, 100))
+        self.declare_parameter("scale", 3, ranged("the camera frame is enlarged this many times", 1, 6))
         rate, quality, scale = (self.get_parameter(n).value for n in ("max_rate_hz", "jpeg_quality", "scale"))
         if not (isinstance(rate, (int, float)) and rate > 0):
             raise ValueError(f"max_rate_hz must be positive, got {rate!r}")

@@ -31,7 +31,7 @@ from .episodes import sample_episode
 from .expert import Expert, WorldView
 from .noise import SteeringNoise
 from .route_planner import LanePosition, RouteError, RoutePlanner
-from sdv_sim.node_main import run_node
+from sdv_sim.node_main import ranged, run_node
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -45,12 +45,13 @@ class ExpertNode(Node):
         self.declare_parameter("behaviour", "normal", P(description=f"driving style: {', '.join(BEHAVIOURS)}"))
         self.declare_parameter("noise", False, P(description="inject triangular steering noise (the label stays clean)"))
         self.declare_parameter("route_seed", 0, P(description="seed of the sampled episode when no destination is given"))
-        self.declare_parameter("decisions", 1, P(description="instructed junction decisions of a sampled episode (1 or 2)"))
+        self.declare_parameter("decisions", 1, ranged("instructed junction decisions of a sampled episode", 1, 2))
         self.declare_parameter("destination_lane", -1, P(description="destination lane id; -1 samples an episode"))
         self.declare_parameter("destination_s", 0.0, P(description="metres along destination_lane"))
         self.declare_parameter("route_lanes", [-1], P(description="lane sequence to follow to the destination "
                                                        "(an episode's lanes); [-1] = shortest route"))
-        self.declare_parameter("odometry_timeout_s", 2.0, P(description="warn when odometry is silent this long"))
+        self.declare_parameter("odometry_timeout_s", 2.0, ranged("warn when odometry is silent this long, in seconds",
+                                                                 0.01, 3600.0))
         self.declare_parameter("drive", True, P(
             description="answer vehicle/control; false = route advisor only (expert/command, expert/route) "
                         "for the privileged baselines cil and gcil"))

@@ -25,7 +25,7 @@ from .classifier import DEFAULT_CHECKPOINT
 from .encoder import EncoderCheckpointError, embed_text, identity, load
 from .tokenizer import InstructionError, normalize
 from .understanding import understand
-from sdv_sim.node_main import run_node
+from sdv_sim.node_main import ranged, run_node
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TEXT_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -73,9 +73,9 @@ class InstructionEncoderNode(Node):
         self.pub_text = self.create_publisher(String, "instruction/normalized", LATCHED)
         self.pub_status = self.create_publisher(String, "instruction/status", QoSProfile(
             depth=10, reliability=ReliabilityPolicy.RELIABLE))
-        self.declare_parameter("max_rate_hz", 10.0, ParameterDescriptor(
-            description="instructions accepted per second; more are answered 'too many' and not put in force"))
-        self.declare_parameter("max_bytes", 1000, ParameterDescriptor(description="longest instruction accepted"))
+        self.declare_parameter("max_rate_hz", 10.0, ranged(
+            "instructions accepted per second; more are answered 'too many' and not put in force", 0.01, 1e9))
+        self.declare_parameter("max_bytes", 1000, ranged("longest instruction accepted, in bytes", 1, 1_000_000))
         self.declare_parameter("operator_public_key", "", ParameterDescriptor(
             description="operator's Ed25519 public key (operator.pub, or its folder; sdv-keystore): when set, only "
                         "instructions signed with the operator's key are taken; empty: any local text",

@@ -44,3 +44,16 @@ def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Excepti
                 if rclpy.ok():
                     raise
         rclpy.try_shutdown()
+
+
+def ranged(description: str, lo: float, hi: float, read_only: bool = False):
+    """A parameter descriptor with the range ROS enforces (an integer range when both
+    ends are ints, else a continuous floating-point one): a value outside it is refused
+    by rclpy itself, at start-up (one line, exit 2, through run_node) and at runtime."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    d = ParameterDescriptor(description=f"{description} ({lo}..{hi})", read_only=read_only)
+    if isinstance(lo, int) and isinstance(hi, int):
+        d.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=1)]
+    else:
+        d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+    return d

@@ -292,3 +292,38 @@ def test_a_flood_after_another_refusal_does_not_kill_the_encoder(ros_context):
         assert node.accepted == 9 and node.dropped == 21 and node.refused == node.dropped + 2
     finally:
         node.destroy_node()
+
+
+@pytest.mark.parametrize("node, name, bad, good", [
+    ("sdv_bench.viewer_node:ViewerNode", "jpeg_quality", 500, 50),
+    ("sdv_bench.viewer_node:ViewerNode", "port", 70000, 0),
+    ("sdv_language.encoder_node:InstructionEncoderNode", "max_bytes", 0, 200),
+    ("sdv_control.policy.policy_node:PolicyNode", "input_timeout_s", -1.0, 0.5),
+    ("sdv_bench.benchmark_node:BenchmarkNode", "status_every", 0, 5),
+])
+def test_numeric_parameters_carry_ranges_ros_enforces(ros_context, node, name, bad, good):
+    import importlib
+
+    from rclpy.exceptions import InvalidParameterValueException
+    ctx, _ = ros_context
+    mod, cls = node.split(":")
+    Node = getattr(importlib.import_module(mod), cls)
+    base = [P("port", value=0)] if name != "port" and cls == "ViewerNode" else []
+    with pytest.raises(InvalidParameterValueException, match="out of range"):
+        Node(context=ctx, parameter_overrides=base + [P(name, value=bad)])
+    n = Node(context=ctx, parameter_overrides=base + ([P("port", value=0)] if name == "port" else []))
+    try:
+        r = n.set_parameters([P(name, value=bad)])[0]
+        assert not r.successful and "out of range" in r.reason
+        assert n.set_parameters([P(name, value=good)])[0].successful
+    finally:
+        n.destroy_node()
+
+
+def test_an_out_of_range_parameter_at_start_is_one_line():
+    from conftest import reserved_domain
+    env = dict(os.environ, ROS_DOMAIN_ID=str(reserved_domain(8)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    r = subprocess.run([sys.executable, "-m", "sdv_language.encoder_node", "--ros-args", "-p", "max_bytes:=0"],
+                       capture_output=True, text=True, timeout=60, env=env)
+    out = [ln for ln in (r.stdout + r.stderr).strip().splitlines() if "[INFO]" not in ln]
+    assert r.returncode == 2 and len(out) == 1 and "max_bytes out of range" in out[0], out

@@ -32,7 +32,7 @@ from std_msgs.msg import Float32MultiArray, String
 
 from sdv_language.encoder_node import encoder_of
 from sdv_sim import ros_io
-from sdv_sim.node_main import run_node
+from sdv_sim.node_main import ranged, run_node
 
 from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
 from .modelv1 import LIGHT_INPUTS
@@ -50,9 +50,9 @@ class PolicyNode(Node):
         super().__init__("policy", **kwargs)
         P = ParameterDescriptor
         self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT, P(description="policy checkpoint (.pt)"))
-        self.declare_parameter("threads", 1, P(description="torch threads for inference"))
-        self.declare_parameter("input_timeout_s", 1.0, P(
-            description="wall seconds to wait for a frame's segmentation / odometry before braking on it"))
+        self.declare_parameter("threads", 1, ranged("torch threads for inference", 1, 64))
+        self.declare_parameter("input_timeout_s", 1.0, ranged(
+            "wall seconds to wait for a frame's segmentation / odometry before braking on it", 0.01, 600.0))
         self.declare_parameter("longitudinal", "target_speed", P(
             description="pedals from the target-speed head (target_speed) or the control head's throttle/brake (direct)"))
         self.declare_parameter("agent", "", P(

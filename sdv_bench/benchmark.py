@@ -26,6 +26,7 @@ import numpy as np
 
 from .episode_scorer import summarize
 from .suites import SUITES, BenchEpisode, build_suite, read_phrasings
+from sdv_sim.cli import one_line_errors
 
 AGENTS = ("expert", "policy", "modelv2", "memory", "noconditional", "gcil", "cil", "modelv1")
 GUIDED = ("goal", "command")      # conditionings that read the route planner's guidance (cil, gcil)
@@ -298,6 +299,7 @@ def episode_file(out: Path, name: str) -> Path:
     return out / "episodes" / f"{name}.json"
 
 
+@one_line_errors("sdv-benchmark")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-benchmark", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .episode_scorer import EpisodeScorer, should_wait, summarize
+from sdv_sim.cli import one_line_errors
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,7 @@ def run_episode(env, case: EpisodeCase, agent, max_frames: int = 1500, wording: 
             "wall_s": round(time.perf_counter() - t0, 1)}
 
 
+@one_line_errors("sdv-closed-loop")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-closed-loop", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

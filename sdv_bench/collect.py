@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from sdv_data.bag_io import EPISODE_FILE, PARTIAL_DIR, bag_size
+from sdv_sim.cli import one_line_errors
 
 REJECTED_DIR = ".rejected"
 KIND_SEED_TRIES = 60
@@ -273,6 +274,7 @@ def existing(out: Path) -> set[str]:
     return done
 
 
+@one_line_errors("sdv-collect")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-collect", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from sdv_sim.cli import one_line_errors
 
 # (success seen, success unseen, km per infraction seen, km per infraction unseen), copied.
 PUBLISHED = {
@@ -96,6 +97,7 @@ def compare(paths: list[list[Path]], names: list[str]) -> str:
     return "\n".join(lines)
 
 
+@one_line_errors("sdv-benchmark-compare")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-benchmark-compare", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

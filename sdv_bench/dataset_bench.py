@@ -18,6 +18,7 @@ import tempfile
 import time
 
 import numpy as np
+from sdv_sim.cli import one_line_errors
 
 
 def collect_rate(workers: int, episodes: int, width: int, height: int) -> dict:
@@ -82,6 +83,7 @@ def training_step_rate(threads: int = 2, batch: int = 16) -> float:
     return 10 * batch / (time.perf_counter() - t0)
 
 
+@one_line_errors("sdv-dataset-bench")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-dataset-bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

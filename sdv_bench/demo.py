@@ -22,8 +22,10 @@ import json
 import os
 import sys
 import time
+from sdv_sim.cli import one_line_errors
 
 
+@one_line_errors("sdv-demo")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-demo", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from sdv_sim.cli import one_line_errors
 
 NODES = {"expert": ("town_sim", "instruction_encoder", "expert"),
          "policy": ("town_sim", "segmenter", "instruction_encoder", "policy")}
@@ -100,6 +101,7 @@ def send_instruction(domain: int, text: str, wait_s: float = 10.0, key_path: str
         rclpy.try_shutdown(context=ctx)
 
 
+@one_line_errors("sdv-graph")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-graph", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

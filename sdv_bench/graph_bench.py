@@ -26,6 +26,7 @@ import os
 import subprocess
 import sys
 import time
+from sdv_sim.cli import one_line_errors
 
 
 def rss_mb(pid: int) -> float | None:
@@ -305,6 +306,7 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
                 p.kill()
 
 
+@one_line_errors("sdv-graph-bench")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-graph-bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -16,6 +16,7 @@ import os
 import statistics
 import sys
 import time
+from sdv_sim.cli import one_line_errors
 
 TEXTS = ("turn left at the next intersection", "take the second right", "drive straight at the light",
          "turn right at the next junction")
@@ -98,6 +99,7 @@ def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None
             "ms_mean": round(statistics.mean(ms), 1), "ms_max": max(ms), "within_one_frame": sum(f <= 1 for f in frames)}
 
 
+@one_line_errors("sdv-instruction-latency")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-instruction-latency", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -13,8 +13,10 @@ import os
 import sys
 import time
 from pathlib import Path
+from sdv_sim.cli import one_line_errors
 
 
+@one_line_errors("sdv-replay")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-replay", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

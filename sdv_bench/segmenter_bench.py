@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from sdv_sim.cli import one_line_errors
 
 
 def latency(checkpoint: str, n: int = 200, inference: bool = True) -> dict:
@@ -146,6 +147,7 @@ def resolution_check(checkpoint: str, town_seeds: tuple[int, ...] = (1100, 1101,
     return out
 
 
+@one_line_errors("sdv-segmenter-bench")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-segmenter-bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -20,6 +20,7 @@ import numpy as np
 
 from sdv_data.bag_io import (EPISODE_FILE, PER_FRAME_TOPICS, BagIntegrityError, seal, stored_topic, topic_of,
                              verify_bag, verify_checksums)
+from sdv_sim.cli import one_line_errors
 
 COMMANDS = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
 
@@ -66,6 +67,7 @@ def openable(bag: Path) -> str | None:
     return None
 
 
+@one_line_errors("sdv-dataset-stats")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-dataset-stats", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -16,8 +16,10 @@ import time
 from collections import Counter
 
 import numpy as np
+from sdv_sim.cli import one_line_errors
 
 
+@one_line_errors("sdv-expert-bench")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-expert-bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -45,7 +45,7 @@ class ExpertNode(Node):
         self.declare_parameter("behaviour", "normal", P(description=f"driving style: {', '.join(BEHAVIOURS)}"))
         self.declare_parameter("noise", False, P(description="inject triangular steering noise (the label stays clean)"))
         self.declare_parameter("route_seed", 0, P(description="seed of the sampled episode when no destination is given"))
-        self.declare_parameter("decisions", 1, ranged("instructed junction decisions of a sampled episode", 1, 2))
+        self.declare_parameter("decisions", 1, ranged("instructed junction decisions of a sampled episode", 1, 5))
         self.declare_parameter("destination_lane", -1, P(description="destination lane id; -1 samples an episode"))
         self.declare_parameter("destination_s", 0.0, P(description="metres along destination_lane"))
         self.declare_parameter("route_lanes", [-1], P(description="lane sequence to follow to the destination "

@@ -24,6 +24,7 @@ from . import encoder as enc_mod
 from .encoder import EncoderConfig, InstructionEncoder, batch_ids
 from .text_dataset import sample_instructions
 from .tokenizer import Vocabulary, normalize, tokenize
+from sdv_sim.cli import one_line_errors
 
 LABELS = {c: i for i, c in enumerate(DECISIONS)}
 DEFAULT_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "instruction_encoder.pt")
@@ -139,6 +140,7 @@ def cosine_picture(model: Classifier, vocab: Vocabulary, path: str, per_command:
     return means
 
 
+@one_line_errors("sdv-train-instruction-classifier")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-train-instruction-classifier", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -60,7 +60,8 @@ class InstructionEncoderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("instruction_encoder", **kwargs)
         self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT,
-                               ParameterDescriptor(description="instruction encoder checkpoint (.pt)"))
+                               ParameterDescriptor(description="instruction encoder checkpoint (.pt); read at start",
+                                                   read_only=True))
         self.declare_parameter("understand", True, ParameterDescriptor(
             description="check each instruction is understood before putting it in force (false: embed any text "
                         "the tokenizer accepts, as before)"))

@@ -16,8 +16,10 @@ import os
 import sys
 
 from .authentication import PUBLIC_NAME, AuthenticationError, generate_keypair, key_id, load_public_key
+from sdv_sim.cli import one_line_errors
 
 
+@one_line_errors("sdv-keystore")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-keystore", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

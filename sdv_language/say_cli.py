@@ -17,10 +17,12 @@ import json
 import os
 import sys
 import time
+from sdv_sim.cli import one_line_errors
 
 LATCH = None
 
 
+@one_line_errors("sdv-say")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-say", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("text", nargs="*", help="the instruction (omit with -i)")

@@ -18,6 +18,7 @@ import torch
 
 from .checkpoint import CheckpointError, load
 from .segmenter_node import DEFAULT_CHECKPOINT
+from sdv_sim.cli import one_line_errors
 
 
 def file_digest(path: str) -> str:
@@ -28,6 +29,7 @@ def file_digest(path: str) -> str:
     return h.hexdigest()[:16]
 
 
+@one_line_errors("sdv-cache-segmentation")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-cache-segmentation", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

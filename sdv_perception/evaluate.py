@@ -18,6 +18,7 @@ from .checkpoint import CheckpointError, load
 from .classes import CLASS_NAMES, NUM_CLASSES, colorize
 from .train import batch_of, evaluate
 from .metrics import iou
+from sdv_sim.cli import one_line_errors
 
 
 def confusion_picture(conf: np.ndarray, path: str, title: str) -> None:
@@ -53,6 +54,7 @@ def overlays(model, ds, idx, path: str) -> None:
     cv2.imwrite(path, cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
 
 
+@one_line_errors("sdv-eval-segmenter")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-eval-segmenter", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

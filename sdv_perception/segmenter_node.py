@@ -30,7 +30,8 @@ class SegmenterNode(Node):
     def __init__(self, **kwargs):
         super().__init__("segmenter", **kwargs)
         P = ParameterDescriptor
-        self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT, P(description="segmenter checkpoint (.pt)"))
+        self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT, P(description="segmenter checkpoint (.pt); read at start",
+                                                                      read_only=True))
         self.declare_parameter("input_width", 200, P(description="model input width; other sizes are resized"))
         self.declare_parameter("input_height", 88, P(description="model input height"))
         self.declare_parameter("publish_color", False, P(description="also publish a colour overlay for viewing"))

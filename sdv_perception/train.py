@@ -26,6 +26,7 @@ from .losses import segmentation_loss
 from .classes import CLASS_NAMES, NUM_CLASSES, SIM_TO_SEG
 from .metrics import confusion, iou
 from .unet import UNet
+from sdv_sim.cli import one_line_errors
 
 LUT = torch.from_numpy(SIM_TO_SEG.astype(np.int64))
 
@@ -66,6 +67,7 @@ def class_weights(ds, idx: np.ndarray) -> torch.Tensor:
     return torch.tensor(w / w.mean(), dtype=torch.float32)
 
 
+@one_line_errors("sdv-train-segmenter")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-train-segmenter", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

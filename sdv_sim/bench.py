@@ -13,6 +13,7 @@ import json
 import math
 import os
 import time
+from sdv_sim.cli import one_line_errors
 
 
 def _lane_keeper(town, obs) -> tuple[float, float, float]:
@@ -100,6 +101,7 @@ def bench_lockstep(frames: int, width: int, height: int) -> dict:
     return {"size": f"{width}x{height}", "lockstep_hz": rate, "timeouts": timeouts}
 
 
+@one_line_errors("sdv-sim-bench")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-sim-bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

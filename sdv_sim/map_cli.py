@@ -6,8 +6,10 @@ import os
 import sys
 
 import cv2
+from sdv_sim.cli import one_line_errors
 
 
+@one_line_errors("sdv-town-map")
 def main(argv: list[str] | None = None) -> int:
     from .town_generator import FAMILIES
     from .weather import PRESETS

@@ -327,3 +327,31 @@ def test_an_out_of_range_parameter_at_start_is_one_line():
                        capture_output=True, text=True, timeout=60, env=env)
     out = [ln for ln in (r.stdout + r.stderr).strip().splitlines() if "[INFO]" not in ln]
     assert r.returncode == 2 and len(out) == 1 and "max_bytes out of range" in out[0], out
+
+
+@pytest.mark.parametrize("node", ["sdv_control.policy.policy_node:PolicyNode",
+                                  "sdv_perception.segmenter_node:SegmenterNode",
+                                  "sdv_language.encoder_node:InstructionEncoderNode"])
+def test_a_checkpoint_is_read_at_start_and_cannot_be_changed_later(ros_context, node):
+    """Setting `checkpoint` on a running node used to be taken and silently do nothing."""
+    import importlib
+    ctx, _ = ros_context
+    mod, cls = node.split(":")
+    n = getattr(importlib.import_module(mod), cls)(context=ctx)
+    try:
+        r = n.set_parameters([P("checkpoint", value="/tmp/other.pt")])[0]
+        assert not r.successful and "read-only" in r.reason.lower().replace(" ", "-")
+    finally:
+        n.destroy_node()
+
+
+@pytest.mark.parametrize("cli", ["sdv-town-map", "sdv-demo"])
+def test_an_output_folder_that_cannot_be_made_is_one_line(cli, tmp_path):
+    """Found by fuzzing the CLIs: `--out ""` and a 300-character `--out` were tracebacks."""
+    exe = os.path.join(os.path.dirname(sys.executable), cli)
+    if not os.path.exists(exe):
+        pytest.skip("package not pip-installed in this environment")
+    for out in ("", "x" * 300):
+        r = subprocess.run([exe, "--out", out], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        err = [ln for ln in r.stderr.strip().splitlines() if ln.startswith(cli)]
+        assert r.returncode == 2 and "Traceback" not in r.stderr and err, r.stderr[-500:]

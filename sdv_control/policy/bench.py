@@ -14,8 +14,10 @@ import torch
 
 from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
 from .runner import PolicyRunner
+from sdv_sim.cli import one_line_errors
 
 
+@one_line_errors("sdv-policy-bench")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-policy-bench", description=__doc__)
     ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)

@@ -18,6 +18,7 @@ import time
 import torch
 
 from .modelv1 import NLP_CLASSES, NLP_FORMAT, SentenceEncoder
+from sdv_sim.cli import one_line_errors
 
 
 def _labelled(n: int, split: str, seed: int, heldout_only: bool = False):
@@ -86,6 +87,7 @@ def load_nlp(path: str) -> tuple[SentenceEncoder, dict]:
     return enc.eval(), ck["info"]
 
 
+@one_line_errors("sdv-pretrain-modelv1-nlp")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-pretrain-modelv1-nlp", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

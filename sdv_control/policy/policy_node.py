@@ -49,7 +49,8 @@ class PolicyNode(Node):
     def __init__(self, **kwargs):
         super().__init__("policy", **kwargs)
         P = ParameterDescriptor
-        self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT, P(description="policy checkpoint (.pt)"))
+        self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT,
+                               P(description="policy checkpoint (.pt); read at start", read_only=True))
         self.declare_parameter("threads", 1, ranged("torch threads for inference", 1, 64))
         self.declare_parameter("input_timeout_s", 1.0, ranged(
             "wall seconds to wait for a frame's segmentation / odometry before braking on it", 0.01, 600.0))

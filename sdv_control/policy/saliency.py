@@ -17,6 +17,7 @@ import torch
 from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError, load
 from .features import image_tensor
 from .model import COMMAND_CLASSES, LIGHT_STATES, SPEED_LIMITS
+from sdv_sim.cli import one_line_errors
 
 HEADS = {"light": ("light_state_logits", LIGHT_STATES), "limit": ("limit_value_logits", SPEED_LIMITS),
          "command": ("command_logits", COMMAND_CLASSES)}
@@ -46,6 +47,7 @@ def overlay(rgb: np.ndarray, cam: np.ndarray, label: str, scale: int = 3) -> np.
     return img
 
 
+@one_line_errors("sdv-saliency")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-saliency", description=__doc__)
     ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)

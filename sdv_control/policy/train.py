@@ -29,6 +29,7 @@ from torch.nn import functional as F
 from .checkpoint import PolicyCheckpointError, read, save
 from .features import goal_features, goal_in_car_frame, image_tensor
 from .model import AGENT_OF, COMMAND_IDS, CONDITIONINGS, ModelV2, PolicyConfig, parameter_count
+from sdv_sim.cli import one_line_errors
 
 CMD_INDEX = np.full(16, -1, np.int64)
 CMD_INDEX[list(COMMAND_IDS)] = np.arange(len(COMMAND_IDS))
@@ -329,6 +330,7 @@ def episode_embeddings(ds, episode_ids, encoder, vocab) -> dict[int, torch.Tenso
     return out
 
 
+@one_line_errors("sdv-train-policy")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-train-policy", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -39,6 +39,15 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
+def _ms_stats(seconds: list[float]) -> dict | None:
+    """mean / p95 in ms and the count of a list of durations in seconds (None when empty)."""
+    import numpy as np
+    if not seconds:
+        return None
+    return {"mean_ms": round(float(np.mean(seconds)) * 1e3, 2),
+            "p95_ms": round(float(np.percentile(seconds, 95)) * 1e3, 2), "frames": len(seconds)}
+
+
 class LatencyProbe:
     """Per-node latency on the wire: when each frame's camera image, segmentation and
     control were seen by a subscriber (keyed by the frame's stamp), and when the next
@@ -70,7 +79,6 @@ class LatencyProbe:
         return all(self.seen.values())
 
     def summary(self) -> dict:
-        import numpy as np
         rgb, seg, ctl = self.seen["rgb"], self.seen["seg"], self.seen["ctl"]
         stamps = sorted(k for k, t in rgb.items() if t >= self.t0)
         stages: dict[str, list[float]] = {"segmenter": [], "policy": [], "town_sim": []}
@@ -81,8 +89,7 @@ class LatencyProbe:
                     stages["policy"].append(ctl[a] - seg[a])
             if a in ctl and b is not None:
                 stages["town_sim"].append(rgb[b] - ctl[a])
-        return {k: {"mean_ms": round(float(np.mean(v)) * 1e3, 2), "p95_ms": round(float(np.percentile(v, 95)) * 1e3, 2),
-                    "frames": len(v)} if v else None for k, v in stages.items()}
+        return {k: _ms_stats(v) for k, v in stages.items()}
 
 
 class CallTimer:
@@ -108,9 +115,7 @@ class CallTimer:
         return timed
 
     def summary(self) -> dict:
-        import numpy as np
-        return {k: {"mean_ms": round(float(np.mean(v)) * 1e3, 2), "p95_ms": round(float(np.percentile(v, 95)) * 1e3, 2),
-                    "frames": len(v)} if v else None for k, v in self.times.items()}
+        return {k: _ms_stats(v) for k, v in self.times.items()}
 
 
 def _sim_params():

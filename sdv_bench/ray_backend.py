@@ -40,8 +40,8 @@ class EpisodeActor:
         import ray
         os.environ.update(ENV)
         from .benchmark import claim_domains
-        self.domain, self._locks = claim_domains(domain_base, 1)
-        self.domain = self.domain[0]
+        ids, self._locks = claim_domains(domain_base, 1)
+        self.domain = ids[0]
         self.kind = kind
         self.node = ray.get_runtime_context().get_node_id()
         # SDV_RAY_SHIP_BAGS=1: behave as on another host (stage and ship the bags back)

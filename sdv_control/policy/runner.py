@@ -141,9 +141,9 @@ class PolicyRunner:
         # the instruction's plan is read from its text (by the network, or by the counted decision)
         self.needs_text = self.memory and (cfg.plan_dim > 0 or self.decision == "counted")
         self._latched: tuple[int, str] | None = None     # (junction index, the counted branch) once inside
-        self._plan = np.zeros(cfg.plan_dim, np.float32)
+        from sdv_language.plan import PLAN_DIM
+        self._plan = np.zeros(PLAN_DIM, np.float32)     # the instruction's plan, read from _plan_text
         self._plan_text: str | None = None
-        self._plan_for_count = np.zeros(1, np.float32)
 
     def check_embedding(self, embedding: np.ndarray | None, identity: str | None) -> str | None:
         """None when the embedding may be used, else why not."""
@@ -197,7 +197,7 @@ class PolicyRunner:
         if self._latched is not None and self._latched[0] == index:
             return self._latched[1]
         left, right = self.tracker.sides_now()
-        choice = counted_decision(self._plan_for_count, self.tracker.passed, left, right)
+        choice = counted_decision(self._plan, self.tracker.passed, left, right)
         if choice is not None and self.tracker.inside:
             self._latched = (index, choice)
         return choice
@@ -233,10 +233,7 @@ class PolicyRunner:
                     return braking("this memory policy reads the instruction's plan: its text is needed")
                 if instruction_text != self._plan_text:
                     from sdv_language.plan import instruction_plan
-                    plan = instruction_plan(instruction_text)
-                    self._plan_for_count, self._plan_text = plan, instruction_text
-                    if self.model.cfg.plan_dim:
-                        self._plan = plan
+                    self._plan, self._plan_text = instruction_plan(instruction_text), instruction_text
         emb, why = self.condition(embedding, guidance)
         if why:
             return braking(why)

@@ -20,6 +20,7 @@ import os
 import queue
 import sys
 import time
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -67,9 +68,9 @@ class BenchWorker:
         P = Parameter
         self.sim = TownSimNode(context=self.ctx, parameter_overrides=[
             P("camera_width", value=width), P("camera_height", value=height), P("lockstep_timeout_s", value=5.0)])
-        self.nodes = [self.sim, InstructionEncoderNode(context=self.ctx), BenchmarkNode(context=self.ctx)]
-        self.bench = self.nodes[-1]
-        self.policies: dict[str, object] = {}
+        self.bench = BenchmarkNode(context=self.ctx)
+        self.nodes: list[Any] = [self.sim, InstructionEncoderNode(context=self.ctx), self.bench]
+        self.policies: dict[str, Any] = {}
         self.expert = None
         if learned:
             from sdv_control.policy.policy_node import PolicyNode
@@ -110,6 +111,8 @@ class BenchWorker:
             return
         if "understood" in st:
             self.told.append({k: st.get(k) for k in ("understood", "reason", "text", "decisions")})
+        elif st.get("source") == "policy" and st.get("notice"):     # the supervised policy's stops
+            self.told.append({k: st.get(k) for k in ("source", "notice", "stopped", "text")})
 
     def _instruction(self, ep: BenchEpisode, env, route, spec):
         if ep.scenario:
@@ -130,7 +133,7 @@ class BenchWorker:
                 "the next junction" if ctx[0].junctions_ahead == 1 else None)
             if place is None:
                 return None
-            return {"text": ep.template.format(place=place), "kind": "custom", "commands": [ep.action]}
+            return {"text": str(ep.template).format(place=place), "kind": "custom", "commands": [ep.action]}
         ins = instruct(env, route, spec, InstructionGenerator(ep.wording, 0), rng)
         if ep.kind and ins.kind != ep.kind:
             return None
@@ -205,7 +208,7 @@ class BenchWorker:
         self.bench.set_parameters([P("max_frames", value=frames)])
         self.sim.set_parameters([P("max_frames", value=frames + 5)])
         self.told = []
-        traj = []
+        traj: list[tuple[float, float]] = []
         wall_limit = time.monotonic() + 600.0
         while self.bench.result is None or self.bench.result.get("id") != ep.name or \
                 self.bench.episode.get("start_time") != defn["start_time"]:
@@ -319,8 +322,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain-base", type=int, default=int(os.environ.get("SDV_BENCH_DOMAIN_BASE", "92")),
                     help="workers take free ROS domains from here up to 101 (locked per host, so runs side by "
                          "side never share one; above 101 Fast DDS's ports fall into Linux's ephemeral range)")
-    ap.add_argument("--decision", choices=("network", "counted"), default="counted",
-                    help="memory policy: the policy node's decision mode (network, or counted steps by the count)")
+    ap.add_argument("--decision", choices=("network", "counted", "supervised"), default="counted",
+                    help="memory policy: the policy node's decision mode (network; counted steps by the count; "
+                         "supervised: counted, and stops with a reason when the instruction is done or wrong)")
     ap.add_argument("--backend", choices=("local", "ray"), default="local",
                     help="local: a process pool (default); ray: each episode a Ray task (sdv_bench.ray_backend)")
     ap.add_argument("--address", help="with --backend ray: join this Ray cluster ('auto' or host:port); "
@@ -424,8 +428,8 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     n_workers = max(1, min(a.workers, len(todo)))
     domains, locks = claim_domains(a.domain_base, n_workers)
     args["domains"] = domains
-    procs: dict[int, object] = {}
-    queues: dict[int, object] = {}
+    procs: dict[int, Any] = {}
+    queues: dict[int, Any] = {}
     holding: dict[int, BenchEpisode] = {}
 
     def start(i: int) -> None:

@@ -128,6 +128,9 @@ class BenchmarkNode(Node):
             self._score(k, f)
 
     def _score(self, k: int, f: dict) -> None:
+        scorer, episode = self.scorer, self.episode or {}
+        if scorer is None:
+            return                       # no episode defined (the caller checks; this is for the reader)
         x, y, yaw, _ = ros_io.odometry_pose(f["odom"])
         events = [(s.message, {kv.key: kv.value for kv in s.values}.get("detail", ""))
                   for s in f["events"].status if s.name == "event"]
@@ -136,28 +139,31 @@ class BenchmarkNode(Node):
         light = tl.get("state") if tl.get("present") == "1" else None
         npcs = ros_io.parse_npc_poses(f["npcs"])
         frame = round((k - self._start_ns) / 1e8)
-        self._index_at[k] = self.scorer.monitor.index
-        end = self.scorer.update(frame, (k - self._start_ns) * 1e-9, x, y, events, should_wait(light, x, y, yaw, npcs))
+        self._index_at[k] = scorer.monitor.index
+        end = scorer.update(frame, (k - self._start_ns) * 1e-9, x, y, events, should_wait(light, x, y, yaw, npcs))
         if end is None and frame >= self.get_parameter("max_frames").value:
-            self.scorer.finish("timeout", {"max_frames": frame})
-            end = self.scorer.end
+            scorer.finish("timeout", {"max_frames": frame})
+            end = scorer.end
         if frame % max(1, self.get_parameter("status_every").value) == 0 or end is not None:
             self.pub_status.publish(String(data=json.dumps({
-                "id": self.episode.get("id"), "frame": frame, "state": "ended" if end else "running",
-                "route_completion": round(self.scorer.monitor.completion, 3),
-                "infractions": len(self.scorer.infractions), "distance_m": round(self.scorer.distance_m, 1)})))
+                "id": episode.get("id"), "frame": frame, "state": "ended" if end else "running",
+                "route_completion": round(scorer.monitor.completion, 3),
+                "infractions": len(scorer.infractions), "distance_m": round(scorer.distance_m, 1)})))
         if end is not None:
             self._finish()
 
     def _finish(self) -> None:
         # Command similarity from the stamps where both the agent's command and the
         # route position are known (the agent's message may land after the frame).
-        route = self.scorer.route
+        scorer, episode = self.scorer, self.episode or {}
+        if scorer is None:
+            return
+        route = scorer.route
         pairs = [(self._commands[s], route.commands[min(i, len(route.commands) - 1)].name)
                  for s, i in self._index_at.items() if s in self._commands]
-        res = {"id": self.episode.get("id"), **self.scorer.result(),
+        res = {"id": episode.get("id"), **scorer.result(),
                "command_similarity": round(sum(a == b for a, b in pairs) / len(pairs), 4) if pairs else None,
-               "instruction": self.episode.get("instruction", {})}
+               "instruction": episode.get("instruction", {})}
         if self._progress is not None:
             res["agent_progress"] = self._progress
         self._publish_result(res)

@@ -14,6 +14,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -77,8 +78,8 @@ class PolicyAgent:
         self.segmenter = load_seg(SEG, inference=True)[0] if seg == "pred" else None
         self.encoder, self.vocab, _ = load_encoder(ENC)
         self.encoder_identity = identity(self.encoder, self.vocab)
-        self.embedding = None
-        self.last = None
+        self.embedding: np.ndarray | None = None
+        self.last: Any = None
 
     def reset(self, env, spec, route, instruction: str) -> None:
         from sdv_language.encoder import embed_text

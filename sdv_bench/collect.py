@@ -261,7 +261,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
 
 def existing(out: Path) -> set[str]:
     """Names of complete bags and rejected episodes; half-written bags are removed."""
-    done = set()
+    done: set[str] = set()
     if not out.exists():
         return done
     shutil.rmtree(out / PARTIAL_DIR, ignore_errors=True)
@@ -348,8 +348,8 @@ def main(argv: list[str] | None = None) -> int:
     args = {"out": str(out), "domain_base": a.domain_base, "width": a.width, "height": a.height,
             "storage": a.storage, "max_frames": a.max_frames}
     procs = [ctx.Process(target=_worker_main, args=(i, args, tasks, results), daemon=True) for i in range(a.workers)]
-    for p in procs:
-        p.start()
+    for proc in procs:
+        proc.start()
     frames = ok = rejected = errors = ok_frames = 0
     nbytes = 0
     t0 = time.perf_counter()
@@ -396,10 +396,10 @@ def main(argv: list[str] | None = None) -> int:
         stop_reason = "interrupted"
     finally:
         bar.close()
-        for p in procs:
+        for proc in procs:
             if stop_reason:
-                p.terminate()
-            p.join(timeout=10)
+                proc.terminate()
+            proc.join(timeout=10)
     el = time.perf_counter() - t0
     summary = {"episodes_ok": ok, "rejected": rejected, "errors": errors, "frames": frames,
                "wall_s": round(el, 1), "frames_per_s": round(frames / el, 1) if el else 0.0,

@@ -90,8 +90,8 @@ def compare(paths: list[list[Path]], names: list[str]) -> str:
                      f"{lo:.2f}-{hi:.2f} | {' / '.join(str(v) for v in al['ends'].values())} | {kpi} | {pub_s} |")
     lines += ["", "Success rate per cell:", "", "| suite / cell | episodes | " + " | ".join(names) + " |",
               "|---|---|" + "---|" * len(names)]
-    for s, cells in suites.items():
-        for c, eps_names in cells.items():
+    for s, suite_cells in suites.items():
+        for c, eps_names in suite_cells.items():
             row = [f"{_stats([eps[n] for n in eps_names])['success']:.2f}" for _, eps in loaded]
             lines.append(f"| {s} / {c} | {len(eps_names)} | " + " | ".join(row) + " |")
     return "\n".join(lines)

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from typing import Any
 
 import numpy as np
 from sdv_sim.cli import one_line_errors
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=88)
     ap.add_argument("--check", action="store_true")
     a = ap.parse_args(argv)
-    res = {}
+    res: dict[str, Any] = {}
     if a.collect_episodes:
         for w in (1, 2):
             r = collect_rate(w, a.collect_episodes, a.width, a.height)

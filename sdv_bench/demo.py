@@ -22,6 +22,8 @@ import json
 import os
 import sys
 import time
+from typing import Any
+
 from sdv_sim.cli import one_line_errors
 
 
@@ -101,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     encoder = InstructionEncoderNode(context=ctx)
     segmenter = SegmenterNode(context=ctx, parameter_overrides=[P("input_width", value=width),
                                                                 P("input_height", value=height)])
+    agent: Any
     if a.agent == "policy":
         from sdv_control.policy.policy_node import PolicyNode
         agent = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=checkpoint)])
@@ -112,12 +115,12 @@ def main(argv: list[str] | None = None) -> int:
             P("use_sim_time", value=True)])
     viewer = Node("demo_viewer", context=ctx)
     nodes = [sim, encoder, segmenter, agent, viewer]
-    latest: dict[str, dict[int, object]] = {"rgb": {}, "depth": {}, "sem": {}, "pred": {}, "policy": {}}
+    latest: dict[str, dict[int, Any]] = {"rgb": {}, "depth": {}, "sem": {}, "pred": {}, "policy": {}}
     for key, topic, qos in (("rgb", "camera/rgb/image_raw", qos_profile_sensor_data),
                             ("depth", "camera/depth/image_raw", qos_profile_sensor_data),
                             ("sem", "camera/semantic/image_raw", qos_profile_sensor_data),
                             ("pred", "perception/segmentation", QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))):
-        viewer.create_subscription(Image, topic, lambda m, k=key: latest[k].__setitem__(
+        viewer.create_subscription(Image, topic, lambda m, k=key: latest[k].__setitem__(  # type: ignore[misc]
             ros_io.stamp_ns(m.header.stamp), ros_io.image_array(m).copy()), qos)
 
     def on_prediction(m: DiagnosticArray) -> None:

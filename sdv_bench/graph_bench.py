@@ -26,6 +26,7 @@ import os
 import subprocess
 import sys
 import time
+from typing import Any
 from sdv_sim.cli import one_line_errors
 
 
@@ -260,11 +261,11 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
     from std_msgs.msg import String
     refused = [0]
     node.create_subscription(String, "instruction/status",
-                             lambda m: refused.__setitem__(0, refused[0] + ('"ok": false' in m.data)),
+                             lambda m: refused.__setitem__(0, refused[0] + ('"ok": false' in getattr(m, "data", ""))),
                              QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     in_force: list[str] = []
     from rclpy.qos import DurabilityPolicy
-    node.create_subscription(String, "instruction/normalized", lambda m: in_force.append(m.data), QoSProfile(
+    node.create_subscription(String, "instruction/normalized", lambda m: in_force.append(getattr(m, "data", "")), QoSProfile(
         depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     flooder = None
     try:
@@ -287,7 +288,8 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
             ex.spin_once(timeout_sec=0.05)
         wall = time.perf_counter() - t0
         n = len(stamps) - n0
-        res = {"frames": n, "hz": round(n / wall, 1) if wall > 0 else None, "lockstep_timeouts": timeouts[0] - to0,
+        res: dict[str, Any] = {"frames": n, "hz": round(n / wall, 1) if wall > 0 else None,
+                               "lockstep_timeouts": timeouts[0] - to0,
                "rss_mb": {k: rss_mb(p.pid) for k, p in procs.items()}, "latency": probe.summary()}
         if flooder is not None:
             res["flood"] = {"refusals_seen": refused[0] - r0, "refusals_seen_per_s": round((refused[0] - r0) / wall, 1),

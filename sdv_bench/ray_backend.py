@@ -27,7 +27,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 ENV = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 PASSED_ON = ("SDV_RAY_SHIP_BAGS", "SDV_BENCH_KILL_ONCE")      # test hooks that reach the actors
@@ -47,6 +47,7 @@ class EpisodeActor:
         # SDV_RAY_SHIP_BAGS=1: behave as on another host (stage and ship the bags back)
         # even on the driver's own, so one machine can test that path
         self.local = (shared_fs or self.node == driver_node) and os.environ.get("SDV_RAY_SHIP_BAGS") != "1"
+        self.worker: Any
         if kind == "collect":
             from .collect import CollectionWorker
             self.out = kwargs["out_dir"] if self.local else tempfile.mkdtemp(prefix="sdv-collect-")
@@ -106,7 +107,7 @@ def start(address: str | None, workers: int) -> None:
     if ray.is_initialized():
         return
     env = dict(ENV, **{k: os.environ[k] for k in PASSED_ON if k in os.environ})
-    kwargs = dict(include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": env})
+    kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": env})
     try:
         if address:
             ray.init(address=address, **kwargs)
@@ -126,7 +127,7 @@ def run(kind: str, items: list[dict], kwargs: dict, workers: int, domain_base: i
     from ray.exceptions import RayActorError
     start(address, workers)
     driver = ray.get_runtime_context().get_node_id()
-    Actor = ray.remote(num_cpus=1, max_restarts=0)(EpisodeActor)
+    Actor: Any = ray.remote(num_cpus=1, max_restarts=0)(EpisodeActor)
     n = max(1, min(workers, len(items)))
     pending = list(items)
     actors = {i: Actor.remote(kind, kwargs, domain_base, driver, shared_fs) for i in range(n)}

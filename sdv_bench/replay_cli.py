@@ -13,6 +13,8 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
+
 from sdv_sim.cli import one_line_errors
 
 
@@ -71,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
             raw_pubs[c.topic] = node.create_publisher(Image, topic.replace("/compressed", "/image_raw"), sensor)
     clock = node.create_publisher(Clock, "/clock", reliable)
     time.sleep(0.5)  # discovery
-    t_first = wall0 = None
+    t_first: int | None = None
+    wall0 = 0.0
     n = 0
     try:
         for c, t, raw in reader.messages():
@@ -86,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
             clock.publish(Clock(clock=ros_io.stamp_of(t * 1e-9)))
             pubs[c.topic].publish(bytes(raw))
             if c.topic in raw_pubs:
-                msg = reader.deserialize(raw, c.msgtype)
+                msg: Any = reader.deserialize(raw, c.msgtype)
                 img = decompress_image(msg)
                 enc = "rgb8" if img.ndim == 3 else ("32FC1" if img.dtype.kind == "f" else "mono8")
                 raw_pubs[c.topic].publish(ros_io.image_msg(img.astype("float32") if enc == "32FC1" else img,

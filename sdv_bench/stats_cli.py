@@ -15,6 +15,7 @@ import json
 import sys
 from collections import Counter, defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -32,12 +33,12 @@ def check_bag(bag: Path) -> list[str]:
     problems = []
     try:
         with AnyReader([bag]) as r:
-            counts = Counter()
-            stamps = defaultdict(set)
+            counts: Counter = Counter()
+            stamps: defaultdict[str, set] = defaultdict(set)
             for c, _, raw in r.messages():
                 counts[topic_of(c)] += 1
                 if topic_of(c) in ("vehicle/odometry",):
-                    m = r.deserialize(raw, c.msgtype)
+                    m: Any = r.deserialize(raw, c.msgtype)
                     stamps[topic_of(c)].add((m.header.stamp.sec, m.header.stamp.nanosec))
     except Exception as exc:  # noqa: BLE001
         return [f"rosbags cannot read it: {exc}"]
@@ -127,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 seal(bag)
                 newly_sealed += 1
-    report = {}
+    report: dict[str, Any] = {}
     print(f"{'family':8} {'episodes':>8} " + " ".join(f"{c:>12}" for c in COMMANDS) + f" {'frames':>9}")
     for fam in sorted(fam_cmd):
         tot = sum(fam_cmd[fam].values())

@@ -16,7 +16,7 @@ def overlay_frame(rgb: np.ndarray, seg7: np.ndarray | None, lines: list[str], al
                   scale: int = 3) -> np.ndarray:
     """(H*scale, W*scale, 3) uint8 RGB: the camera, the segmentation blended in (where it
     has the frame's size), and `lines` of text at the top left on a dark band."""
-    img = np.asarray(rgb, np.uint8)
+    img: np.ndarray = np.asarray(rgb, np.uint8)
     if seg7 is not None and seg7.shape == img.shape[:2]:
         img = (img * (1 - alpha) + colorize(seg7).astype(np.float32) * alpha).astype(np.uint8)
     img = cv2.resize(img, (img.shape[1] * scale, img.shape[0] * scale), interpolation=cv2.INTER_NEAREST)

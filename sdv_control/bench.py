@@ -50,11 +50,11 @@ def main(argv: list[str] | None = None) -> int:
     for family in a.families:
         towns = [generate_town(family, s) for s in range(a.towns)]
         planners = [RoutePlanner(t) for t in towns]
-        agg = Counter()
+        agg: Counter = Counter()
         lat_clean, lat_noisy, ctrl_ms, plan_ms = [], [], [], []
         km_clean = km_noisy = 0.0
         inv_clean = inv_noisy = 0
-        commands = Counter()
+        commands: Counter = Counter()
         failures = []
         completed = 0
         pictured = False
@@ -123,8 +123,8 @@ def main(argv: list[str] | None = None) -> int:
         for f in failures:
             print(f"    {f}")
     env.close()
-    with open(os.path.join(a.out, "report.json"), "w") as f:
-        json.dump(report, f, indent=1)
+    with open(os.path.join(a.out, "report.json"), "w") as out:
+        json.dump(report, out, indent=1)
     print(f"\nreport: {a.out}/report.json, pictures: {a.out}/route_<family>.png")
     return 0
 

@@ -9,6 +9,7 @@ from typing import Callable
 
 import numpy as np
 
+from sdv_sim.infractions import Counters
 from sdv_sim.sim_env import EpisodeConfig, Observation, TownEnv
 
 from .episodes import EpisodeSpec
@@ -28,7 +29,7 @@ def world_view(obs: Observation) -> WorldView:
 class EpisodeResult:
     completed: bool
     frames: int
-    counters: object
+    counters: Counters
     lateral_errors: list[float] = field(default_factory=list)
     commands: Counter = field(default_factory=Counter)
     control_ms: list[float] = field(default_factory=list)
@@ -44,9 +45,9 @@ def run_expert_episode(env: TownEnv, spec: EpisodeSpec, route: Route, *, weather
     obs, _ = env.reset(options=EpisodeConfig(spec.town_family, spec.town_seed, spec.seed, weather,
                                              npc_count, (spec.start.lane, spec.start.s)))
     rng = np.random.default_rng([0x401, spec.town_seed, spec.seed])
-    expert = Expert(env.town, route, behaviour, SteeringNoise(rng, enabled=noise), env.config.dt,
+    expert = Expert(env.current_town, route, behaviour, SteeringNoise(rng, enabled=noise), env.config.dt,
                     env.config.vehicle)
-    res = EpisodeResult(False, 0, None, noisy=noise)
+    res = EpisodeResult(False, 0, obs.counters, noisy=noise)
     for _ in range(max_frames):
         t0 = time.perf_counter()
         out = expert.step(world_view(obs))

@@ -31,17 +31,17 @@ def seen_from(env: TownEnv, route: Route, junction_distance: float) -> list[Seen
     obs = env.peek(x, y, yaw)
     out = []
     for v in obs.visible_buildings:
-        b = env.town.buildings[v.id]
+        b = env.current_town.buildings[v.id]
         out.append(Seen(v.id, v.description, v.pixels, v.distance_m, b.center, b.footprint))
     return out
 
 
 def _side_options(env: TownEnv, route: Route, j: int) -> set[C]:
-    return {C[t] for t in turns_offered(env.town, route, j)}
+    return {C[t] for t in turns_offered(env.current_town, route, j)}
 
 
 def decision_contexts(env: TownEnv, route: Route, spec: EpisodeSpec) -> list[DecisionContext]:
-    town = env.town
+    town = env.current_town
     out = []
     prev = -1
     for j in spec.decisions:

@@ -59,12 +59,13 @@ def sample_episode(town: Town, seed: int, n_decisions: int = 1, max_skips: int =
         else:
             lane_id, s = town.spawn_points[int(rng.integers(len(town.spawn_points)))]
             s = min(s, max(town.lanes[lane_id].length - 18.0, 0.0))
-        lanes, decisions, n_junction = [lane_id], [], 0
+        lanes, n_junction = [lane_id], 0
+        decisions: list[int] = []
         ok = True
         while len(decisions) < n_decisions:
             cur = town.lanes[lanes[-1]]
             options = cur.successors
-            node = town.nodes[town.lanes[options[0]].node]
+            node = town.nodes[int(town.lanes[options[0]].node)]  # type: ignore[arg-type]  # a road's successors are connectors
             if node.kind != "junction":
                 lanes.append(options[0])          # a bend: no choice
                 lanes.append(town.lanes[options[0]].successors[0])

@@ -65,9 +65,9 @@ class Expert:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
 
     def __post_init__(self) -> None:
-        if isinstance(self.behaviour, str):
-            self.behaviour = get_behaviour(self.behaviour)
-        b = self.behaviour
+        # given by name or as figures; kept as figures
+        self.b: Behaviour = get_behaviour(self.behaviour) if isinstance(self.behaviour, str) else self.behaviour
+        self.behaviour = b = self.b
         self.speed_pid = PID(b.speed_kp, b.speed_ki, 0.0, -1.0, 1.0, integral_limit=3.0)
         self._cum = self.route.cumulative()
         wp = self.route.waypoints
@@ -158,7 +158,7 @@ class Expert:
                 continue
             if light is not None and nv < 0.3:
                 continue   # waiting on its green to turn: it yields to us once we are inside
-            if to_line < 6.0 or to_line / max(nv, 0.5) < self.behaviour.yield_time_s:
+            if to_line < 6.0 or to_line / max(nv, 0.5) < self.b.yield_time_s:
                 if any(c in mine for c in lane.successors):
                     return True
         return False
@@ -184,7 +184,7 @@ class Expert:
 
     # --- control --------------------------------------------------------------------------
     def step(self, w: WorldView) -> ExpertOutput:
-        b, vp, dt = self.behaviour, self.vehicle, self.dt
+        b, vp, dt = self.b, self.vehicle, self.dt
         i, d_cur, lat = self._progress(w.x, w.y)
         remaining = float(self._cum[-1] - d_cur)
         command = self.route.commands[min(i + 1, len(self.route.commands) - 1)]

@@ -203,10 +203,11 @@ class ExpertNode(Node):
             noise_active=int(bool(self.expert.noise and self.expert.noise.active)))))
         self.pub_command.publish(msg)
 
-    def _publish_control(self, stamp, control) -> None:
+    def _publish_control(self, stamp, control: tuple[float, float, float]) -> None:
         if not self.get_parameter("drive").value:
             return
-        self.pub_control.publish(ros_io.control_msg(*control, stamp))
+        steer, throttle, brake = control
+        self.pub_control.publish(ros_io.control_msg(steer, throttle, brake, stamp))
 
 
 def main(args=None) -> None:

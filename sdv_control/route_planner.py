@@ -110,7 +110,7 @@ class RoutePlanner:
             return math.hypot(p[0] - gx, p[1] - gy) * 0.99
         first = town.lanes[start.lane].length - start.s
         frontier = [(first + h(start.lane), first, start.lane)]
-        parent = {start.lane: None}
+        parent: dict[int, int | None] = {start.lane: None}
         best = {start.lane: first}
         while frontier:
             _, g, lid = heapq.heappop(frontier)
@@ -119,8 +119,8 @@ class RoutePlanner:
             for nxt in town.lanes[lid].successors:
                 if nxt == goal.lane:
                     seq = [nxt, lid]
-                    while parent[seq[-1]] is not None:
-                        seq.append(parent[seq[-1]])
+                    while (up := parent[seq[-1]]) is not None:
+                        seq.append(up)
                     return seq[::-1]
                 ng = g + town.lanes[nxt].length
                 if ng < best.get(nxt, math.inf) and nxt != start.lane:
@@ -151,16 +151,17 @@ class RoutePlanner:
         for a, b in zip(lanes, lanes[1:]):
             if b not in town.lanes[a].successors:
                 raise RouteError(f"lane {b} does not follow lane {a}")
-        pts, owner = [], []
+        pts: list[np.ndarray] = []
+        owners: list[int] = []
         for k, lid in enumerate(lanes):
             lp = town.lanes[lid].points
             i0 = int(round(start.s / LANE_STEP)) if k == 0 else 1
             i1 = int(round(goal.s / LANE_STEP)) + 1 if k == len(lanes) - 1 else len(lp)
             seg = lp[i0:max(i1, i0 + 1)]
             pts.append(seg)
-            owner += [lid] * len(seg)
+            owners += [lid] * len(seg)
         dense = np.concatenate(pts)
-        owner = np.array(owner)
+        owner = np.array(owners)
         if len(dense) < 2:
             raise RouteError("start and goal are the same place")
         wps = resample_polyline(dense, WAYPOINT_STEP)
@@ -173,7 +174,7 @@ class RoutePlanner:
         junctions = []
         for k, lid in enumerate(lanes):
             lane = town.lanes[lid]
-            if lane.kind != "connector" or town.nodes[lane.node].kind != "junction":
+            if lane.kind != "connector" or lane.node is None or town.nodes[lane.node].kind != "junction":
                 continue
             cmd = C[lane.turn]
             on = [i for i, l in enumerate(wp_lane) if l == lid]

@@ -14,6 +14,7 @@ import os
 import shutil
 import struct
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -70,7 +71,7 @@ def header_stamp_ns(raw: bytes) -> int:
 
 def compress_image(raw: bytes) -> bytes:
     """Serialized sensor_msgs/Image to serialized sensor_msgs/CompressedImage (PNG)."""
-    img = TYPESTORE.deserialize_cdr(bytes(raw), "sensor_msgs/msg/Image")
+    img: Any = TYPESTORE.deserialize_cdr(bytes(raw), "sensor_msgs/msg/Image")
     h, w, enc = img.height, img.width, img.encoding
     data = np.asarray(img.data, np.uint8)
     if enc == "rgb8":
@@ -124,7 +125,7 @@ class EpisodeBagWriter:
         plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
         self.writer = Writer(self.partial, version=9, storage_plugin=plugin)
         self.writer.open()
-        self.connections: dict[str, object] = {}
+        self.connections: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self.bytes = 0
 

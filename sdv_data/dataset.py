@@ -17,6 +17,7 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -64,7 +65,7 @@ def decode_poses(bag: Path, stamps: np.ndarray) -> dict[str, np.ndarray]:
         with AnyReader([bag]) as reader:
             cons = [c for c in reader.connections if topic_of(c) == "vehicle/odometry"]
             for conn, _, raw in reader.messages(connections=cons):
-                msg = reader.deserialize(raw, conn.msgtype)
+                msg: Any = reader.deserialize(raw, conn.msgtype)
                 poses[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = _pose(msg)
     except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds on damaged files
         raise BagError(f"{type(exc).__name__}: {exc}") from None
@@ -109,12 +110,13 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
                 topic = topic_of(conn)
                 counts[topic] = counts.get(topic, 0) + 1
                 if topic == "instruction/text":
-                    instruction = reader.deserialize(raw, conn.msgtype).data
+                    text: Any = reader.deserialize(raw, conn.msgtype)
+                    instruction = text.data
                     continue
                 if topic not in ("camera/rgb/compressed", "camera/depth/compressed", "camera/semantic/compressed",
                                  "vehicle/odometry", "sim/ground_truth", "expert/command", "vehicle/control"):
                     continue
-                msg = reader.deserialize(raw, conn.msgtype)
+                msg: Any = reader.deserialize(raw, conn.msgtype)
                 stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
                 f = frames.setdefault(stamp, {})
                 if topic.endswith("/compressed"):
@@ -141,7 +143,7 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
     rgb = np.stack([frames[s]["rgb"] for s in stamps])
     sem = np.stack([frames[s]["semantic"] for s in stamps])
     depth = np.stack([frames[s]["depth"] for s in stamps]).astype(np.float16)
-    lab = {k: [] for k in LABEL_FIELDS}
+    lab: dict[str, list] = {k: [] for k in LABEL_FIELDS}
     for s in stamps:
         f = frames[s]
         tl, sl, ss, cmd = f["gt"]["traffic_light"], f["gt"]["speed_limit"], f["gt"]["stop_sign"], f["cmd"]

@@ -109,7 +109,7 @@ def is_heldout_wording(template: str, action: str, seed: int = 0) -> bool:
 def all_words() -> set[str]:
     """Every word the grammar can produce (both splits), for the vocabulary."""
     from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
-    text = []
+    text: list[str] = []
     for d in (ACTIONS, HELDOUT_ACTIONS):
         for v in d.values():
             text += v

@@ -17,6 +17,8 @@ import json
 import os
 import sys
 import time
+from typing import Any, Callable
+
 from sdv_sim.cli import one_line_errors
 
 LATCH = None
@@ -33,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if not a.text and not a.interactive:
         ap.error("give an instruction or -i")
-    signer = None
+    signer: Callable[[str], str] | None = None
     if a.key:
         from sdv_language.authentication import AuthenticationError, load_private_key, sign
         try:
@@ -42,8 +44,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"sdv-say: {exc}", file=sys.stderr)
             return 2
 
-        def signer(text: str) -> str:
+        def sign_with_key(text: str) -> str:
             return sign(text, key)
+        signer = sign_with_key
     import rclpy
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -53,7 +56,12 @@ def main(argv: list[str] | None = None) -> int:
     pub = node.create_publisher(String, "instruction/text", QoSProfile(
         depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     answers: list[dict] = []
-    status = node.create_subscription(String, "instruction/status", lambda m: answers.append(json.loads(m.data)),
+
+    def on_status(msg: Any) -> None:
+        st = json.loads(msg.data)
+        if "understood" in st:           # the encoder's answer (the policy also tells why it stopped)
+            answers.append(st)
+    status = node.create_subscription(String, "instruction/status", on_status,
                                       QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
 
     def send(text: str) -> bool:
@@ -67,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         while time.monotonic() < min(settle, deadline):
             rclpy.spin_once(node, timeout_sec=0.05)
         answers.clear()
-        pub.publish(String(data=signer(text) if signer else text))
+        pub.publish(String(data=signer(text) if signer is not None else text))
         while not answers and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
         if not answers:

@@ -32,7 +32,7 @@ def sample_instructions(n: int, split: str, seed: int, two_step: float = 0.0,
     """n instructions; with heldout_only, only those whose wording training never saw."""
     gen = InstructionGenerator(split, split_seed)
     rng = np.random.default_rng([0x7E47, seed, 1 if split == "train" else 2])
-    out = []
+    out: list = []
     while len(out) < n:
         first = random_context(rng)
         ctx = [first]

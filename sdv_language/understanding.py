@@ -119,7 +119,7 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
                 raw = bytes(raw).decode("utf-8")
             except UnicodeDecodeError:
                 normalize(raw)              # raises with the byte's position
-        text = normalize(_expand(raw).replace("-", " "))
+        text = normalize(_expand(str(raw)).replace("-", " "))
     except InstructionError as exc:
         return Understanding(False, reason=str(exc))
     tokens = text.split()

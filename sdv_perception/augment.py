@@ -23,26 +23,26 @@ def augment(rgb: torch.Tensor, g: torch.Generator) -> torch.Tensor:
     x = x * u(0.85, 1.15, 3, 1, 1)
     blur = torch.rand(b, generator=g) < 0.3
     if blur.any():
-        k = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0])
-        k = (k[:, None] * k[None, :]) / 256.0
-        w = k.expand(3, 1, 5, 5).contiguous()
+        taps = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0])
+        kernel = (taps[:, None] * taps[None, :]) / 256.0
+        w = kernel.expand(3, 1, 5, 5).contiguous()
         x[blur] = F.conv2d(F.pad(x[blur], (2, 2, 2, 2), mode="replicate"), w, groups=3)
     # Haze: blend towards a grey-ish fog colour, more towards the top (farther away).
     haze = torch.rand(b, generator=g) < 0.3
     if haze.any():
-        n = int(haze.sum())
+        n_haze = int(haze.sum())
         h = x.shape[2]
         ramp = torch.linspace(1.0, 0.3, h).view(1, 1, h, 1)
-        amount = (0.15 + 0.5 * torch.rand(n, 1, 1, 1, generator=g)) * ramp
-        fog = 0.55 + 0.3 * torch.rand(n, 3, 1, 1, generator=g)
+        amount = (0.15 + 0.5 * torch.rand(n_haze, 1, 1, 1, generator=g)) * ramp
+        fog = 0.55 + 0.3 * torch.rand(n_haze, 3, 1, 1, generator=g)
         x[haze] = x[haze] * (1 - amount) + fog * amount
     # Rain: thin bright streaks.
     rain = torch.rand(b, generator=g) < 0.2
     for i in torch.nonzero(rain).flatten().tolist():
         hh, ww = x.shape[2], x.shape[3]
-        n = int(hh * ww / 250)
-        ys = torch.randint(0, hh - 4, (n,), generator=g)
-        xs = torch.randint(0, ww, (n,), generator=g)
+        n_drops = int(hh * ww / 250)
+        ys = torch.randint(0, hh - 4, (n_drops,), generator=g)
+        xs = torch.randint(0, ww, (n_drops,), generator=g)
         for k in range(4):
             x[i, :, ys + k, xs] = x[i, :, ys + k, xs] * 0.6 + 0.33
     x = x + torch.randn(x.shape, generator=g) * u(0.0, 0.04, 1, 1, 1)

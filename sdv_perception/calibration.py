@@ -6,8 +6,11 @@ import torch
 from .metrics import confusion, iou
 
 
+GRID = tuple(k / 4 for k in range(-12, 13))     # logit offsets tried, -3 to 3
+
+
 def calibrate_bias(logits: torch.Tensor, target: torch.Tensor, n_classes: int,
-                   grid: tuple[float, ...] = tuple(x / 4 for x in range(-12, 13)), passes: int = 2,
+                   grid: tuple[float, ...] = GRID, passes: int = 2,
                    min_gain: float = 1e-4) -> torch.Tensor:
     """Per-class logit offsets that maximise mIoU on held-back frames (coordinate search).
 

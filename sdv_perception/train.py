@@ -145,7 +145,7 @@ def _train(a, argv, dist, tqdm, BagDataset) -> int:
         model.logit_bias.zero_()
         print(f"initialised from {a.init} (UNet{model.config})")
     # Channels-last runs the CPU convolutions about 1.5x faster in training too.
-    model = model.to(memory_format=torch.channels_last)
+    model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
     steps_per_epoch = len(train_idx) // a.batch
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=max(1, a.epochs * steps_per_epoch),
@@ -233,12 +233,13 @@ def calibrate(path: str, ds, idx: np.ndarray, batch: int = 64) -> dict:
     """Fit best.pt's logit offsets on the validation frames and store them in it."""
     model, extra = load(path)   # load() has checked the class table is CLASS_NAMES
     model.logit_bias.zero_()
-    logits, target = [], []
+    parts: list[torch.Tensor] = []
+    targets: list[torch.Tensor] = []
     for k in range(0, len(idx), batch):
         rgb, sem = batch_of(ds, idx[k:k + batch])
-        logits.append(model(rgb).half())
-        target.append(sem.to(torch.uint8))
-    logits, target = torch.cat(logits).float(), torch.cat(target).long()
+        parts.append(model(rgb).half())
+        targets.append(sem.to(torch.uint8))
+    logits, target = torch.cat(parts).float(), torch.cat(targets).long()
     before = iou(confusion(logits.argmax(1), target, NUM_CLASSES))
     bias = calibrate_bias(logits, target, NUM_CLASSES)
     after = iou(confusion((logits + bias.view(1, -1, 1, 1)).argmax(1), target, NUM_CLASSES))

@@ -22,6 +22,10 @@ def _block(cin: int, cout: int) -> nn.Sequential:
 
 
 class UNet(nn.Module):
+    mean: torch.Tensor          # buffers, registered in __init__
+    std: torch.Tensor
+    logit_bias: torch.Tensor
+
     def __init__(self, n_classes: int, base: int = 8, in_ch: int = 3, levels: int = 3):
         super().__init__()
         self.config = {"n_classes": n_classes, "base": base, "in_ch": in_ch, "levels": levels}
@@ -55,6 +59,6 @@ class UNet(nn.Module):
             if isinstance(mod, nn.Sequential):
                 for i in range(len(mod) - 1):
                     if isinstance(mod[i], nn.Conv2d) and isinstance(mod[i + 1], nn.BatchNorm2d):
-                        mod[i] = fuse_conv_bn_eval(mod[i], mod[i + 1])
+                        mod[i] = fuse_conv_bn_eval(mod[i], mod[i + 1])  # type: ignore[arg-type, type-var]
                         mod[i + 1] = nn.Identity()
-        return self.to(memory_format=torch.channels_last)
+        return self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]

@@ -48,6 +48,7 @@ def bench_env(family: str, width: int, height: int, npcs: int, frames: int) -> d
     total = time.perf_counter() - t0
     # Render alone, for the split.
     t1 = time.perf_counter()
+    assert env.scene is not None, "the timing loop renders"
     for _ in range(frames // 2):
         env.scene.render(obs.x, obs.y, obs.yaw, env.weather)
     render_s = (time.perf_counter() - t1) / (frames // 2)

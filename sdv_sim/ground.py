@@ -40,8 +40,7 @@ class GroundMap:
         self.raster = np.full((self.h, self.w), G_TERRAIN, np.uint8)
         self._paint()
         rng = np.random.default_rng(town.seed)
-        self.noise = rng.normal(1.0, 0.06, (256, 256)).astype(np.float32)
-        self.noise = cv2.GaussianBlur(self.noise, (3, 3), 0)
+        self.noise: np.ndarray = cv2.GaussianBlur(rng.normal(1.0, 0.06, (256, 256)).astype(np.float32), (3, 3), 0)
 
     # --- painting ----------------------------------------------------------------------
     def _px(self, x: float, y: float) -> tuple[int, int]:
@@ -95,11 +94,11 @@ class GroundMap:
                 off = n * side * (ROAD_HALF_WIDTH - 0.3)
                 self._line(s + off, e + off, 0.15, G_WHITE)
             L = road.length
-            for a in np.arange(1.0, L - 1.0, 6.0):
-                b = min(a + 3.0, L - 1.0)
-                self._line(s + d * a, s + d * b, 0.15, G_YELLOW)
+            for a0 in np.arange(1.0, L - 1.0, 6.0):
+                a1 = min(a0 + 3.0, L - 1.0)
+                self._line(s + d * a0, s + d * a1, 0.15, G_YELLOW)
         for lane in t.lanes:
-            if lane.kind == "road" and t.nodes[lane.node].kind == "junction":
+            if lane.kind == "road" and lane.node is not None and t.nodes[lane.node].kind == "junction":
                 p = lane.points[-1]
                 d = lane.points[-1] - lane.points[-2]
                 d /= np.linalg.norm(d)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from ._pybullet import pb
@@ -49,7 +50,10 @@ def _face(n: tuple[float, float, float], c: np.ndarray, hw: float, hh: float, ri
 
 def box_mesh(hx: float, hy: float, hz: float, sides_only: bool = False):
     """Five textured faces of a box (no bottom), each face mapped to the whole texture."""
-    verts, uvs, normals, idx = [], [], [], []
+    verts: list = []
+    uvs: list = []
+    normals: list = []
+    idx: list = []
     faces = [((1, 0, 0), (hx, 0, 0), hy, hz, (0, 1, 0)), ((-1, 0, 0), (-hx, 0, 0), hy, hz, (0, -1, 0)),
              ((0, 1, 0), (0, hy, 0), hx, hz, (-1, 0, 0)), ((0, -1, 0), (0, -hy, 0), hx, hz, (1, 0, 0))]
     for n, c, hw, hh, right in faces:
@@ -86,7 +90,9 @@ def prism_mesh(hx: float, hy: float, hz: float, ridge_x: bool):
         v = [[hx, -hy, -hz], [hx, hy, -hz], [0, hy, hz], [0, -hy, hz],
              [-hx, hy, -hz], [-hx, -hy, -hz]]
         tris = [(0, 1, 2), (0, 2, 3), (4, 5, 3), (4, 3, 2), (1, 4, 2), (5, 0, 3)]
-    verts, idx, normals = [], [], []
+    verts: list = []
+    idx: list = []
+    normals: list = []
     for a, b, c in tris:
         pa, pb_, pc = (np.array(v[k], float) for k in (a, b, c))
         n = np.cross(pb_ - pa, pc - pa)
@@ -117,7 +123,7 @@ class TownScene:
         self._egl_plugin = None
         if renderer == "egl":
             import pkgutil
-            egl = pkgutil.get_loader("eglRenderer")
+            egl: Any = pkgutil.get_loader("eglRenderer")
             self._egl_plugin = pb.loadPlugin(egl.get_filename(), "_eglRendererPlugin",
                                              physicsClientId=self.client)
         self.ground = GroundMap(town)
@@ -182,7 +188,7 @@ class TownScene:
             linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
             linkParentIndices=[0] * n, linkJointTypes=[pb.JOINT_FIXED] * n,
             linkJointAxis=[[0, 0, 1]] * n, physicsClientId=self.client)
-        rgbas = []
+        rgbas: list[tuple[float, float, float, float]] = []
         for k, p in enumerate(parts):
             link = k - 1
             if p.texture:
@@ -190,7 +196,7 @@ class TownScene:
                                      rgbaColor=[1, 1, 1, 1], physicsClientId=self.client)
                 rgbas.append((1.0, 1.0, 1.0, 1.0))
             else:
-                rgbas.append(tuple(c / 255 for c in p.rgb) + (1.0,))
+                rgbas.append((p.rgb[0] / 255, p.rgb[1] / 255, p.rgb[2] / 255, 1.0))
             self._class_of[(uid, link)] = classes[k]
         if cull:
             pts = np.array([p.center[:2] for p in parts])
@@ -213,17 +219,18 @@ class TownScene:
                      Part("box", (x, y, 4.05), (0.2, 0.2, 0.62), (35, 35, 35))]
             lamp_slots = {}
             for k, (state, z) in enumerate((("red", 4.45), ("yellow", 4.05), ("green", 3.65))):
-                dark = tuple(int(c * 0.22) for c in LAMP_RGB[state])
+                r, g, b_ = (int(c * 0.22) for c in LAMP_RGB[state])
+                dark = (r, g, b_)
                 c = (x + fx * 0.205, y + fy * 0.205, z)
                 hw = (0.005, 0.15) if abs(fx) > 0.5 else (0.15, 0.005)
                 parts.append(Part("box", c, (hw[0], hw[1], 0.15), dark))
                 lamp_slots[state] = np.array(c)
             self._body(parts, [sem.POLE] + [sem.TRAFFIC_LIGHT] * 4)
             lamps = {}
-            for state, c in lamp_slots.items():
+            for state, slot in lamp_slots.items():
                 hw = (0.008, 0.15) if abs(fx) > 0.5 else (0.15, 0.008)
-                lit = Part("box", tuple(c), (hw[0], hw[1], 0.15), LAMP_RGB[state])
-                hidden = c - np.array([fx, fy, 0.0]) * 0.25   # inside the housing
+                lit = Part("box", (float(slot[0]), float(slot[1]), float(slot[2])), (hw[0], hw[1], 0.15), LAMP_RGB[state])
+                hidden = slot - np.array([fx, fy, 0.0]) * 0.25   # inside the housing
                 uid = self._body([lit], [sem.TRAFFIC_LIGHT])
                 pb.resetBasePositionAndOrientation(uid, hidden.tolist(), [0, 0, 0, 1],
                                                    physicsClientId=self.client)

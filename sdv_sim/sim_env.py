@@ -113,9 +113,8 @@ class Observation:
 def validate_control(steer: float, throttle: float, brake: float) -> tuple[tuple[float, float, float], str]:
     """('ok' | 'clamped' | 'invalid'). A non-finite value makes the whole command invalid:
     the car then brakes fully with the wheel straight, and the caller counts it."""
-    vals = (steer, throttle, brake)
     try:
-        vals = tuple(float(v) for v in vals)
+        vals = tuple(float(v) for v in (steer, throttle, brake))
     except (TypeError, ValueError):
         return (0.0, 0.0, 1.0), "invalid"
     if not all(math.isfinite(v) for v in vals):
@@ -133,6 +132,18 @@ class TownEnv:
         self.town: Town | None = None
         self.scene: TownScene | None = None
         self._episode: EpisodeConfig | None = None
+
+    @property
+    def current_town(self) -> Town:
+        if self.town is None:
+            raise RuntimeError("TownEnv: call reset() before stepping")
+        return self.town
+
+    @property
+    def _episode_now(self) -> EpisodeConfig:
+        if self._episode is None:
+            raise RuntimeError("TownEnv: call reset() before stepping")
+        return self._episode
 
     # --- episode ------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: EpisodeConfig | dict | None = None
@@ -241,11 +252,11 @@ class TownEnv:
 
     # --- observation --------------------------------------------------------------------
     def _lane_of(self, x: float, y: float, yaw: float) -> int | None:
-        hit = self.town.nearest_lane(x, y, yaw, max_dist=3.0)
+        hit = self.current_town.nearest_lane(x, y, yaw, max_dist=3.0)
         return hit[0] if hit else None
 
     def _observe(self, events: list[Event]) -> Observation:
-        town, st = self.town, self.state
+        town, st = self.current_town, self.state
         t = self.time
         lane_id = self._lane_of(st.x, st.y, st.yaw)
         if lane_id is not None and town.lanes[lane_id].kind == "road":
@@ -256,7 +267,7 @@ class TownEnv:
             self.scene.move_npcs([(n.x, n.y, n.yaw) for n in self.traffic.npcs])
             self.scene.set_light_states([town.light_state(lt, t) for lt in town.lights])
             rgbf, depth, semantic, uids = self.scene.render(st.x, st.y, st.yaw, self.weather)
-            rgb = apply_weather(rgbf, depth, self.weather, self.frame, self._episode.episode_seed)
+            rgb = apply_weather(rgbf, depth, self.weather, self.frame, self._episode_now.episode_seed)
             visible = self._visible_buildings(uids)
         return Observation(
             frame=self.frame, time=t, rgb=rgb, depth=depth, semantic=semantic,
@@ -287,13 +298,13 @@ class TownEnv:
         lane_id = self._lane_of(fx, fy, self.state.yaw)
         if lane_id is None:
             return None
-        light = self.town.lights_by_lane.get(lane_id)
+        light = self.current_town.lights_by_lane.get(lane_id)
         if light is None:
             return None
         d = math.hypot(light.stop_line[0] - fx, light.stop_line[1] - fy)
         if d > GT_RANGE_M:
             return None
-        return LightGT(light.id, self.town.light_state(light, self.time), d)
+        return LightGT(light.id, self.current_town.light_state(light, self.time), d)
 
     def _sign_gt(self, kind: str) -> SignGT | None:
         """The nearest sign of a kind that faces the ego, ahead within 25 m, on its side."""
@@ -301,7 +312,7 @@ class TownEnv:
         fx, fy = self._front()
         c, s = math.cos(st.yaw), math.sin(st.yaw)
         best = None
-        for sg in self.town.signs:
+        for sg in self.current_town.signs:
             if sg.kind != kind:
                 continue
             if -(sg.facing[0] * c + sg.facing[1] * s) < 0.8:
@@ -318,10 +329,10 @@ class TownEnv:
         eye_x, eye_y = self.state.x, self.state.y
         out = []
         for uid, n in zip(ids.tolist(), counts.tolist()):
-            bid = self.scene.building_of_uid.get(uid)
+            bid = self.scene.building_of_uid.get(uid) if self.scene else None
             if bid is None or n < self.config.min_building_pixels:
                 continue
-            b = self.town.buildings[bid]
+            b = self.current_town.buildings[bid]
             x0, y0, x1, y1 = b.footprint
             dx = max(x0 - eye_x, 0.0, eye_x - x1)
             dy = max(y0 - eye_y, 0.0, eye_y - y1)

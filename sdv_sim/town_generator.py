@@ -15,8 +15,8 @@ import numpy as np
 
 from .geometry import line_intersection, quadratic_bezier, rects_overlap, resample_polyline
 from .town import (COLOR_RGB, LANE_STEP, LANE_WIDTH, NODE_HALF_SIZE, ROAD_HALF_WIDTH,
-                   SIDEWALK_WIDTH, Building, Lane, LightTiming, Node, Road, Sign, Town,
-                   TrafficLight)
+                   SIDEWALK_WIDTH, Building, Control, Lane, LightTiming, Node, NodeKind, Road, Sign, Town,
+                   TrafficLight, Turn)
 
 DIRS = ((1, 0), (0, 1), (-1, 0), (0, -1))
 TURN_THRESHOLD_DEG = 35.0   # as CARLA's planner: below it a connector is STRAIGHT
@@ -104,7 +104,7 @@ def _thin_edges(nx: int, ny: int, fraction: float, rng: np.random.Generator) -> 
     return edges
 
 
-def _turn_of(d_in: np.ndarray, d_out: np.ndarray) -> str:
+def _turn_of(d_in: np.ndarray, d_out: np.ndarray) -> Turn:
     ang = math.degrees(math.atan2(d_in[0] * d_out[1] - d_in[1] * d_out[0], d_in @ d_out))
     if abs(ang) < TURN_THRESHOLD_DEG:
         return "STRAIGHT"
@@ -154,14 +154,14 @@ def _build(family: str, seed: int, p: FamilyParams, nx: int, ny: int, xs: np.nda
     # --- nodes -------------------------------------------------------------------------
     arms: dict[int, list[tuple[int, int]]] = {k: [] for k in range(nx * ny)}
     for a, b in edges:
-        d = (1, 0) if b - a == 1 else (0, 1)
-        arms[a].append(d)
-        arms[b].append((-d[0], -d[1]))
+        step = (1, 0) if b - a == 1 else (0, 1)
+        arms[a].append(step)
+        arms[b].append((-step[0], -step[1]))
     nodes: list[Node] = []
     for k in range(nx * ny):
         i, j = k % nx, k // nx
-        kind = "junction" if len(arms[k]) >= 3 else "bend"
-        control = "none"
+        kind: NodeKind = "junction" if len(arms[k]) >= 3 else "bend"
+        control: Control = "none"
         if kind == "junction":
             prob = p.lights_4way if len(arms[k]) == 4 else p.lights_t
             control = "lights" if rng.random() < prob else "stop"
@@ -174,10 +174,10 @@ def _build(family: str, seed: int, p: FamilyParams, nx: int, ny: int, xs: np.nda
     roads: list[Road] = []
     for a, b in sorted(edges):
         na, nb = nodes[a], nodes[b]
-        d = np.array([nb.x - na.x, nb.y - na.y])
-        d /= np.linalg.norm(d)
-        start = (na.x + d[0] * NODE_HALF_SIZE, na.y + d[1] * NODE_HALF_SIZE)
-        end = (nb.x - d[0] * NODE_HALF_SIZE, nb.y - d[1] * NODE_HALF_SIZE)
+        ab = np.array([nb.x - na.x, nb.y - na.y])
+        ab /= np.linalg.norm(ab)
+        start = (na.x + ab[0] * NODE_HALF_SIZE, na.y + ab[1] * NODE_HALF_SIZE)
+        end = (nb.x - ab[0] * NODE_HALF_SIZE, nb.y - ab[1] * NODE_HALF_SIZE)
         roads.append(Road(len(roads), a, b, start, end, int(_choice(rng, p.speed_limits))))
 
     # --- lanes ---------------------------------------------------------------------------
@@ -186,9 +186,9 @@ def _build(family: str, seed: int, p: FamilyParams, nx: int, ny: int, xs: np.nda
     outgoing: dict[int, list[int]] = {k: [] for k in range(len(nodes))}
     for road in roads:
         d = road.direction
-        r = np.array([d[1], -d[0]]) * (LANE_WIDTH / 2.0)
-        s, e = np.array(road.start), np.array(road.end)
-        for (p0, p1, n_from, n_to) in ((s + r, e + r, road.a, road.b), (e - r, s - r, road.b, road.a)):
+        half = np.array([d[1], -d[0]]) * (LANE_WIDTH / 2.0)
+        rs, re_ = np.array(road.start), np.array(road.end)
+        for (p0, p1, n_from, n_to) in ((rs + half, re_ + half, road.a, road.b), (re_ - half, rs - half, road.b, road.a)):
             pts = resample_polyline(np.stack([p0, p1]), LANE_STEP)
             lane = Lane(len(lanes), "road", pts, road.id, n_to, n_from, "LANE_FOLLOW",
                         road.speed_limit_kmh)
@@ -198,28 +198,28 @@ def _build(family: str, seed: int, p: FamilyParams, nx: int, ny: int, xs: np.nda
     for node in nodes:
         for lin in incoming[node.id]:
             for lout in outgoing[node.id]:
-                a, b = lanes[lin], lanes[lout]
-                if a.road == b.road:
+                la, lb = lanes[lin], lanes[lout]
+                if la.road == lb.road:
                     continue  # no U-turns
-                p0, p1 = a.points[-1], b.points[0]
-                d_in = a.points[-1] - a.points[-2]
+                p0, p1 = la.points[-1], lb.points[0]
+                d_in = la.points[-1] - la.points[-2]
                 d_in /= np.linalg.norm(d_in)
-                d_out = b.points[1] - b.points[0]
+                d_out = lb.points[1] - lb.points[0]
                 d_out /= np.linalg.norm(d_out)
                 turn = _turn_of(d_in, d_out)
                 if turn == "STRAIGHT":
                     poly = np.stack([p0, p1])
                 else:
                     c = line_intersection(p0, d_in, p1, d_out)
-                    poly = quadratic_bezier(p0, c, p1, 40)
+                    poly = quadratic_bezier(p0, c if c is not None else (p0 + p1) / 2, p1, 40)
                 pts = resample_polyline(poly, LANE_STEP)
-                limit = min(a.speed_limit_kmh, b.speed_limit_kmh)
+                limit = min(la.speed_limit_kmh, lb.speed_limit_kmh)
                 con = Lane(len(lanes), "connector", pts, None, node.id, node.id, turn, limit)
                 lanes.append(con)
-                a.successors.append(con.id)
-                con.predecessors.append(a.id)
-                con.successors.append(b.id)
-                b.predecessors.append(con.id)
+                la.successors.append(con.id)
+                con.predecessors.append(la.id)
+                con.successors.append(lb.id)
+                lb.predecessors.append(con.id)
 
     # --- traffic control -------------------------------------------------------------------
     lights: list[TrafficLight] = []
@@ -265,8 +265,8 @@ def _build(family: str, seed: int, p: FamilyParams, nx: int, ny: int, xs: np.nda
     spawn_points = []
     for lane in lanes:
         if lane.kind == "road":
-            for s in np.arange(4.0, lane.length - 12.0, 10.0):
-                spawn_points.append((lane.id, float(s)))
+            for at in np.arange(4.0, lane.length - 12.0, 10.0):
+                spawn_points.append((lane.id, float(at)))
     return Town(family, int(seed), nodes, roads, lanes, buildings, lights, signs, bounds,
                 default_limit, LightTiming(), spawn_points)
 

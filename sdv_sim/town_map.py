@@ -1,6 +1,8 @@
 """Top-down town maps and camera montages as pictures (matplotlib / OpenCV, no display)."""
 from __future__ import annotations
 
+from typing import Any
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -58,7 +60,7 @@ def save(fig_or_ax, path: str) -> None:
     plt.close(fig)
 
 
-def montage(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]], depth_max: float = 60.0) -> np.ndarray:
+def montage(frames: list[tuple[Any, Any, Any]], depth_max: float = 60.0) -> np.ndarray:
     """Rows of (RGB | depth | segmentation) as one RGB image."""
     rows = []
     for rgb, depth, seg in frames:

@@ -44,7 +44,7 @@ def connector_conflicts(town: Town) -> dict[int, set[int]]:
     """For every connector, the connectors of the same node whose paths cross or merge."""
     by_node: dict[int, list[int]] = {}
     for lane in town.lanes:
-        if lane.kind == "connector":
+        if lane.kind == "connector" and lane.node is not None:
             by_node.setdefault(lane.node, []).append(lane.id)
     out: dict[int, set[int]] = {}
     for ids in by_node.values():

@@ -8,6 +8,7 @@ import argparse
 import json
 import sys
 import time
+from typing import Any
 
 import numpy as np
 import torch
@@ -61,10 +62,11 @@ def main(argv: list[str] | None = None) -> int:
            "infer_ms_p95": round(float(np.percentile(lat, 95)), 2), "threads": 1}
     if a.train_steps:
         from .model import ModelV2
-        model = ModelV2(runner.model.cfg).to(memory_format=torch.channels_last)
+        model = ModelV2(runner.model.cfg).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         opt = torch.optim.AdamW(model.parameters())
         x = torch.randn(a.batch, 4, runner.height, runner.width).contiguous(memory_format=torch.channels_last)
-        s, e = torch.rand(a.batch) * 10, torch.randn(a.batch, 128)
+        s = torch.rand(a.batch) * 10
+        e: Any = torch.randn(a.batch, 128)
         cond = runner.model.cfg.conditioning
         if cond == "memory":          # embedding, progress, the branch (teacher forcing, as in training)
             from .progress import PROGRESS_DIM

@@ -43,7 +43,7 @@ def agent_of_file(ck) -> str:
             return agent_name(PolicyConfig.from_dict(ck["config"]))
         except (KeyError, TypeError, ValueError):
             return "malformed sdv policy"
-    return {"sdv-modelv1/1": "modelv1", "sdv-modelv1-nlp/1": "ModelV1 NLP block"}.get(ck.get("format"), "non-sdv")
+    return {"sdv-modelv1/1": "modelv1", "sdv-modelv1-nlp/1": "ModelV1 NLP block"}.get(str(ck.get("format")), "non-sdv")
 
 
 def load_file(path: str, what: str = "policy checkpoint"):

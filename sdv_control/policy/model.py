@@ -29,6 +29,7 @@ encoder and fine-tunes it). Measure block: speed to 32-d. Heads:
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -218,7 +219,7 @@ class ModelV2(nn.Module):
         elif self.command_embed is not None:
             self.target_speed = mlp(v + 32, 128, 1, d)
 
-    def forward(self, image: torch.Tensor, speed: torch.Tensor, condition: torch.Tensor | None) -> dict[str, torch.Tensor]:
+    def forward(self, image: torch.Tensor, speed: torch.Tensor, condition: Any) -> dict[str, torch.Tensor]:
         """image (B, 4, H, W) as `features.image_tensor` makes it, speed (B,) m/s, and the
         condition: the instruction embedding (B, 128) for `language`, the goal features
         (B, 3) for `goal`, the command class index (B,) int64 for `command`, None for `none`;
@@ -233,7 +234,7 @@ class ModelV2(nn.Module):
                     "command": "the route planner's command",
                     "memory": "an instruction embedding and the progress features"}[self.conditioning]
             raise ValueError(f"this policy is conditioned on {self.conditioning}: {need} is needed")
-        choice = None
+        choice = progress = None
         if self.progress is not None:
             condition, progress, choice = condition
         if self.nlp is not None:

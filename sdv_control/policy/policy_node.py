@@ -18,6 +18,7 @@ published by an expert node with `drive:=false`.
 """
 from __future__ import annotations
 
+import json
 import time
 from collections import deque
 
@@ -59,8 +60,11 @@ class PolicyNode(Node):
         self.declare_parameter("agent", "", P(
             description="refuse a checkpoint of another agent (modelv2, noconditional, gcil, cil); empty = any"))
         self.declare_parameter("decision", "counted", P(
-            description="memory policy: network (the command head picks the branch) or counted (a counted step "
-                        "of the instruction, 'the second right', takes the branch its count says)", read_only=True))
+            description="memory policy: network (the command head picks the branch), counted (a counted step "
+                        "of the instruction, 'the second right', takes the branch its count says) or supervised "
+                        "(counted, and the car stops and says why on instruction/status when the instruction is "
+                        "done or cannot be followed)", read_only=True,
+            additional_constraints="one of network, counted, supervised"))
         self.runner = make_runner(self.get_parameter("checkpoint").value, self.get_parameter("threads").value,
                                   self.get_parameter("longitudinal").value, self.get_parameter("agent").value or None,
                                   self.get_parameter("decision").value)
@@ -69,6 +73,8 @@ class PolicyNode(Node):
             (("depth", "gt") if self.v1 else ())
         self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
         self.pub_pred = self.create_publisher(DiagnosticArray, "policy/prediction", RELIABLE)
+        # the supervised memory policy tells the operator why it stopped, beside the encoder's answers
+        self.pub_status = self.create_publisher(String, "instruction/status", RELIABLE)
         self.create_subscription(Image, "camera/rgb/image_raw", lambda m: self._part(m.header.stamp, "rgb", m), CAMERA_QOS)
         self.create_subscription(Image, "perception/segmentation", lambda m: self._part(m.header.stamp, "seg", m), SEG_QOS)
         self.create_subscription(Odometry, "vehicle/odometry", lambda m: self._part(m.header.stamp, "odom", m), RELIABLE)
@@ -197,6 +203,10 @@ class PolicyNode(Node):
             self.counts["refused"] += 1
             self.get_logger().warning(f"frame refused: {out.reason}; braking", throttle_duration_sec=5.0)
         self.last = out
+        if out.notice:
+            self.get_logger().info(f"told the operator: {out.notice}")
+            self.pub_status.publish(String(data=json.dumps({"source": "policy", "notice": out.notice,
+                                                            "stopped": out.stopped, "text": self.instruction_text})))
         self.pub_control.publish(ros_io.control_msg(*(out.control if out.ok else BRAKE), stamp))
         msg = DiagnosticArray()
         msg.header.stamp = stamp
@@ -204,7 +214,7 @@ class PolicyNode(Node):
         values = kv(ok=int(out.ok), reason=out.reason, steer=f"{out.steer:.4f}", throttle=f"{out.throttle:.4f}",
                     brake=f"{out.brake:.4f}", light_present=f"{out.light_present:.3f}", light_state=out.light_state,
                     limit_present=f"{out.limit_present:.3f}", limit_kmh=out.limit_kmh, speed=f"{out.speed:.3f}",
-                    target_speed=f"{out.target_speed:.3f}", instruction_seq=self.instruction_seq)
+                    target_speed=f"{out.target_speed:.3f}", instruction_seq=self.instruction_seq, stopped=out.stopped)
         if out.progress:     # the memory policy: where it is in the instruction
             values += kv(junctions_passed=out.progress["junctions_passed"], turns_made=out.progress["turns_made"],
                          step=out.progress["step"], in_junction=int(out.progress["in_junction"]),

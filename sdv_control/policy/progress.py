@@ -128,6 +128,13 @@ class ProgressTracker:
         s = np.asarray(list(self._sides)[-frames:])
         return bool(s[:, 0].mean() > 0.5), bool(s[:, 1].mean() > 0.5)
 
+    def side_probs(self, frames: int = 5) -> tuple[float, float]:
+        """The side heads' mean probabilities over the last frames (0.5, 0.5: nothing seen)."""
+        if not self._sides:
+            return 0.5, 0.5
+        s = np.asarray(list(self._sides)[-frames:])
+        return float(s[:, 0].mean()), float(s[:, 1].mean())
+
     def summary(self) -> dict:
         """What the policy publishes: junctions passed since the instruction, turns made,
         and the step of a two-step instruction it is on (1 until the first turn)."""
@@ -215,15 +222,13 @@ def _offers(j: JunctionPassed, direction: str) -> bool:
     return j.offers_left if direction == "LEFT" else j.offers_right if direction == "RIGHT" else True
 
 
-def counted_decision(plan: np.ndarray, passed: list[JunctionPassed], offers_left: bool, offers_right: bool) -> str | None:
-    """What the plan asks for at the next junction when the step in force is counted
-    ("the second junction", "the third right", "the next intersection"): its direction at
-    the counted junction, STRAIGHT before it. None when the step is named by a building
-    (only the camera can say where it is: the network decides), when a building step's
-    end cannot be told, or when every step is done.
+def steps_done(plan: np.ndarray, passed: list[JunctionPassed]) -> tuple[int, int] | None:
+    """(steps of the plan completed over the junctions passed, index into `passed` where
+    the step in force began), or None when that cannot be told from the count ("straight
+    at the red house": a straight building step's end is not in the count).
 
-    Steps advance over the junctions passed: a counted step ends at its junction, a
-    building step with a turn at the first junction passed with that turn."""
+    A counted step ends at its junction, a building step with a turn at the first
+    junction passed with that turn."""
     steps = plan_steps(plan)
     step, start = 0, 0
     for i, j in enumerate(passed):
@@ -238,13 +243,23 @@ def counted_decision(plan: np.ndarray, passed: list[JunctionPassed], offers_left
         elif s["direction"] != "STRAIGHT":
             done = j.manoeuvre == s["direction"]
         else:
-            return None                    # "straight at the red house": its end is not in the count
+            return None
         if done:
             step, start = step + 1, i + 1
-    if step >= len(steps):
+    return step, start
+
+
+def counted_decision(plan: np.ndarray, passed: list[JunctionPassed], offers_left: bool, offers_right: bool) -> str | None:
+    """What the plan asks for at the next junction when the step in force is counted
+    ("the second junction", "the third right", "the next intersection"): its direction at
+    the counted junction, STRAIGHT before it. None when the step is named by a building
+    (only the camera can say where it is: the network decides), when a building step's
+    end cannot be told, or when every step is done."""
+    steps = plan_steps(plan)
+    got = steps_done(plan, passed)
+    if got is None or got[0] >= len(steps):
         return None
-    s = steps[step]
-    since = passed[start:]
+    s, since = steps[got[0]], passed[got[1]:]
     now = JunctionPassed("STRAIGHT", offers_left, offers_right)
     if s["junctions"] is not None:
         return s["direction"] if len(since) + 1 == s["junctions"] else "STRAIGHT"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -72,7 +73,7 @@ def finite_or_braking(out: "PolicyOutput") -> "PolicyOutput":
     return braking("the network's control is NaN or infinite")
 
 
-DECISION_MODES = ("network", "counted")
+DECISION_MODES = ("network", "counted", "supervised")
 
 
 @dataclass
@@ -92,6 +93,8 @@ class PolicyOutput:
     speed: float = 0.0
     target_speed: float = 0.0
     progress: dict = field(default_factory=dict)     # the memory policy's progress (ProgressTracker.summary)
+    stopped: str = ""          # why the supervisor holds the car (supervisor.py), "" while it drives
+    notice: str = ""           # what the operator should be told, on the frame it is first known
 
     @property
     def control(self) -> tuple[float, float, float]:
@@ -113,20 +116,21 @@ class PolicyRunner:
         junction", "the third right"), the branch at each junction is the one the count
         says (progress.counted_decision over the junctions the network's own junction head
         has counted), and the command head decides the rest (lane following, stopping,
-        steps named by a building)."""
+        steps named by a building); `supervised`, counted, and the car stops and says why
+        rather than guess when the instruction is done, asks for a turn the junction does
+        not offer or names a place that does not come (supervisor.py), and an instruction
+        arriving inside a junction applies from its exit (the turn under way is finished)."""
         if longitudinal not in LONGITUDINAL:
             raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
         if decision not in DECISION_MODES:
             raise ValueError(f"unknown decision mode {decision!r}; choose one of {', '.join(DECISION_MODES)}")
         self.decision = decision
-        if longitudinal not in LONGITUDINAL:
-            raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
         self.longitudinal = longitudinal
         if threads:
             torch.set_num_threads(threads)
         self.path = checkpoint
         self.model, self.info = load(checkpoint, agent=agent)
-        self.model = self.model.to(memory_format=torch.channels_last)
+        self.model = self.model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         cfg = self.model.cfg
         self.agent = agent_name(cfg)
         self.conditioning = cfg.conditioning
@@ -139,7 +143,11 @@ class PolicyRunner:
         self.tracker = ProgressTracker()
         self._instruction_key: object = None
         # the instruction's plan is read from its text (by the network, or by the counted decision)
-        self.needs_text = self.memory and (cfg.plan_dim > 0 or self.decision == "counted")
+        self.needs_text = self.memory and (cfg.plan_dim > 0 or self.decision != "network")
+        from .supervisor import InstructionSupervisor
+        self.supervisor = InstructionSupervisor() if self.memory and decision == "supervised" else None
+        self._in_force: tuple[object, np.ndarray | None, str | None] | None = None   # (key, embedding, text)
+        self._deferred: object = None
         self._latched: tuple[int, str] | None = None     # (junction index, the counted branch) once inside
         from sdv_language.plan import PLAN_DIM
         self._plan = np.zeros(PLAN_DIM, np.float32)     # the instruction's plan, read from _plan_text
@@ -160,7 +168,7 @@ class PolicyRunner:
             return "embedding holds NaN or infinite values"
         return None
 
-    def condition(self, embedding, guidance: dict | None) -> tuple[torch.Tensor | None, str | None]:
+    def condition(self, embedding, guidance: dict | None) -> tuple[Any, str | None]:
         """(the network's condition input, None) or (None, why it cannot be made)."""
         if self.conditioning == "language":
             return torch.from_numpy(np.asarray(embedding, np.float32))[None], None
@@ -214,6 +222,7 @@ class PolicyRunner:
         embedding itself): a new key starts its progress from nothing. A memory policy that
         reads the instruction's plan also needs the instruction's text (the encoder's
         normalised text, instruction/normalized)."""
+        notice = ""
         speed, why = frame_problem(rgb, seg7, speed, (self.height, self.width))
         if why:
             return braking(why)
@@ -225,9 +234,21 @@ class PolicyRunner:
                 return braking(f"the memory policy needs the car's yaw, got {yaw!r}")
             key = instruction_key if instruction_key is not None else np.asarray(embedding).tobytes()
             if key != self._instruction_key:
-                self.tracker.reset()
-                self._instruction_key = key
-                self._latched = None
+                if self.supervisor is not None and self.tracker.inside and self._in_force is not None:
+                    # a new instruction inside a junction: the turn under way is finished
+                    # with the old one, the new one applies from the junction's exit
+                    if self._deferred != key:
+                        self._deferred = key
+                        notice = "inside a junction: finishing this manoeuvre; your new instruction applies from its exit"
+                    _, embedding, instruction_text = self._in_force
+                else:
+                    self.tracker.reset()
+                    self._instruction_key, self._deferred = key, None
+                    self._latched = None
+                    if self.supervisor is not None:
+                        self.supervisor.reset()
+            if key == self._instruction_key:
+                self._in_force = (key, embedding, instruction_text)
             if self.needs_text:
                 if not instruction_text:
                     return braking("this memory policy reads the instruction's plan: its text is needed")
@@ -241,24 +262,37 @@ class PolicyRunner:
         sp = torch.tensor([speed], dtype=torch.float32)
         p = self.model(x, sp, emb)
         counted = None
-        if self.memory and self.decision == "counted":
-            counted = self._counted(int(p["command_logits"][0].argmax()))
-            if counted is not None and COMMAND_CLASSES.index(counted) != int(p["command_logits"][0].argmax()):
-                p = self.model(x, sp, (emb[0], emb[1], torch.tensor([COMMAND_CLASSES.index(counted)])))
+        net_choice = int(p["command_logits"][0].argmax())
+        if self.memory and self.decision != "network":
+            counted = self._counted(net_choice)
+        sup = None
+        if self.supervisor is not None:
+            sup = self.supervisor.step(self._plan, self.tracker, COMMAND_CLASSES[net_choice], counted)
+            if sup.stop:
+                counted = "STRAIGHT"       # the lane the car is in, up to its stop
+            if sup.notice:
+                notice = sup.notice
+        if counted is not None and COMMAND_CLASSES.index(counted) != net_choice:
+            p = self.model(x, sp, (emb[0], emb[1], torch.tensor([COMMAND_CLASSES.index(counted)])))
         steer, throttle, brake = float(p["steer"][0]), float(p["throttle"][0]), float(p["brake"][0])
         target = float(p["target_speed"][0])
         if self.longitudinal == "target_speed":
             throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
         elif brake < BRAKE_DEADBAND:
             brake = 0.0
+        if sup is not None and sup.stop:
+            target = 0.0
+            throttle, brake = pedals_for(0.0, speed, self.model.cfg.target_horizon * 0.1)
         progress = {}
         if self.memory:
-            self.tracker.update(*(float(torch.sigmoid(p[k][0])) for k in
-                                  ("junction_logit", "offers_left_logit", "offers_right_logit")), float(yaw))
+            prob = {k: float(torch.sigmoid(p[k][0])) for k in ("junction_logit", "offers_left_logit", "offers_right_logit")}
+            self.tracker.update(prob["junction_logit"], prob["offers_left_logit"], prob["offers_right_logit"],
+                                float(yaw if yaw is not None else 0.0))
             progress = self.tracker.summary()
         cmd = torch.softmax(p["command_logits"][0], 0).tolist()
-        if counted is not None:       # the branch driven is the count's; say so
-            cmd = [1.0 if c == counted else 0.0 for c in COMMAND_CLASSES]
+        if counted is not None:       # the branch driven is the count's (or a stop); say so
+            said = "STOP" if sup is not None and sup.stop else counted
+            cmd = [1.0 if c == said else 0.0 for c in COMMAND_CLASSES]
         light = torch.softmax(p["light_state_logits"][0], 0).tolist()
         limit = torch.softmax(p["limit_value_logits"][0], 0).tolist()
         return finite_or_braking(PolicyOutput(
@@ -268,7 +302,7 @@ class PolicyRunner:
             light_state=LIGHT_STATES[int(np.argmax(light))], light_probs=dict(zip(LIGHT_STATES, light)),
             limit_present=float(torch.sigmoid(p["limit_present_logit"][0])),
             limit_kmh=SPEED_LIMITS[int(np.argmax(limit))], speed=float(p["speed"][0]), target_speed=target,
-            progress=progress))
+            progress=progress, stopped=sup.reason if sup is not None and sup.stop else "", notice=notice))
 
 
 class ModelV1Runner:

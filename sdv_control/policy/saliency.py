@@ -9,6 +9,7 @@ import argparse
 import json
 import os
 import sys
+from typing import Any
 
 import cv2
 import numpy as np
@@ -41,8 +42,8 @@ def grad_cam(model, x: torch.Tensor, speed: torch.Tensor, emb, head: str) -> tup
 
 def overlay(rgb: np.ndarray, cam: np.ndarray, label: str, scale: int = 3) -> np.ndarray:
     heat = cv2.applyColorMap((cam * 255).astype(np.uint8), cv2.COLORMAP_JET)[:, :, ::-1]
-    img = (0.55 * rgb + 0.45 * heat).astype(np.uint8)
-    img = cv2.resize(img, (rgb.shape[1] * scale, rgb.shape[0] * scale), interpolation=cv2.INTER_NEAREST)
+    blend = (0.55 * rgb + 0.45 * heat).astype(np.uint8)
+    img = cv2.resize(blend, (rgb.shape[1] * scale, rgb.shape[0] * scale), interpolation=cv2.INTER_NEAREST)
     cv2.putText(img, label, (6, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.65, (255, 255, 255), 2)
     return img
 
@@ -97,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             rgb = np.array(ep.arrays["rgb"][k])
             seg = merge(ep.arrays["semantic"][k])
             x = image_tensor(torch.from_numpy(rgb).permute(2, 0, 1)[None], torch.from_numpy(seg.astype(np.int64))[None])
-            emb = (torch.from_numpy(embed_text(encoder, vocab, ep.meta.get("instruction_text", "")))[None]
+            emb: Any = (torch.from_numpy(embed_text(encoder, vocab, ep.meta.get("instruction_text", "")))[None]
                    if model.uses_language else None)
             if model.cfg.conditioning == "memory":     # the progress the route gives at that frame
                 emb = (emb, torch.from_numpy(np.asarray(ep.arrays["progress"][k]))[None], None)

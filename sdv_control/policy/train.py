@@ -21,6 +21,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -30,6 +31,9 @@ from .checkpoint import PolicyCheckpointError, read, save
 from .features import goal_features, goal_in_car_frame, image_tensor
 from .model import AGENT_OF, COMMAND_IDS, CONDITIONINGS, ModelV2, PolicyConfig, parameter_count
 from sdv_sim.cli import one_line_errors
+
+if TYPE_CHECKING:
+    from sdv_data.dataset import BagDataset
 
 CMD_INDEX = np.full(16, -1, np.int64)
 CMD_INDEX[list(COMMAND_IDS)] = np.arange(len(COMMAND_IDS))
@@ -42,7 +46,7 @@ MEMORY_LOSS_WEIGHTS = {"command": 1.0, "junction": 0.3, "sides": 0.2}
 @dataclass
 class FrameSet:
     """Frames of some episodes of one BagDataset, with their episode's instruction."""
-    ds: object
+    ds: BagDataset
     episodes: np.ndarray      # index into ds.episodes, per frame
     frames: np.ndarray        # frame within the episode
     name: str
@@ -79,9 +83,13 @@ def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, 
     the frame's pose and the episode's destination) or `command` (the route planner's
     command as a class index; ids outside the table count as LANE_FOLLOW)."""
     from sdv_perception.classes import merge
-    rgb, seg, lab = [], [], {k: [] for k in ("speed", "steer", "throttle", "brake", "command", "tl_present",
+    lab: dict[str, list] = {k: [] for k in ("speed", "steer", "throttle", "brake", "command", "tl_present",
                                              "tl_state", "sl_present", "sl_value")}
-    emb, target, goal = [], [], []
+    rgb: list = []
+    seg: list = []
+    emb: list = []
+    target: list = []
+    goal: list = []
     for i in idx:
         e, k = int(fs.episodes[i]), int(fs.frames[i])
         a = fs.ds.episodes[e].arrays
@@ -95,7 +103,7 @@ def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, 
         target.append(a["speed"][min(k + horizon, fs.ds.episodes[e].n - 1)])
         if embeddings is not None:
             emb.append(embeddings[e])
-    out = {"rgb": torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2),
+    out: dict[str, Any] = {"rgb": torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2),
            "seg": torch.from_numpy(np.stack(seg).astype(np.int64))}
     for f, v in lab.items():
         out[f] = torch.from_numpy(np.asarray(v, np.float32))
@@ -181,7 +189,7 @@ def losses(pred: dict, b: dict) -> dict[str, torch.Tensor]:
         L["sides"] = (F.binary_cross_entropy_with_logits(
             torch.stack([pred["offers_left_logit"][near], pred["offers_right_logit"][near]], 1),
             torch.stack([b["offers_left"][near], b["offers_right"][near]], 1)) if near.any() else pred["speed"].sum() * 0)
-    L["total"] = sum(weights[k] * v for k, v in L.items())
+    L["total"] = torch.stack([weights[k] * v for k, v in L.items()]).sum()
     return L
 
 
@@ -190,8 +198,8 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
                    encode=None, conditioning: str | None = None) -> dict:
     """Per-head validation figures of one frame set."""
     model.eval()
-    acc = {k: [] for k in ("steer_err", "throttle_err", "brake_err", "speed_err", "target_err", "cmd_ok", "tl_p_ok",
-                           "tl_s_ok", "sl_p_ok", "sl_v_ok", "loss")}
+    acc: dict[str, list] = {k: [] for k in ("steer_err", "throttle_err", "brake_err", "speed_err", "target_err", "cmd_ok",
+                                            "tl_p_ok", "tl_s_ok", "sl_p_ok", "sl_v_ok", "loss")}
     if (conditioning or model.cfg.conditioning) == "memory":
         acc |= {"junction_ok": [], "junction_cmd_ok": [], "sides_ok": []}
     for s in range(0, len(fs), batch_size):
@@ -243,7 +251,7 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
 def losses_v1(pred: dict, b: dict) -> dict[str, torch.Tensor]:
     """ModelV1 has only the combined regressor: steer, throttle, brake."""
     L = {k: F.l1_loss(pred[k], b[k]) for k in ("steer", "throttle", "brake")}
-    L["total"] = sum(LOSS_WEIGHTS[k] * v for k, v in L.items())
+    L["total"] = torch.stack([LOSS_WEIGHTS[k] * v for k, v in L.items()]).sum()
     return L
 
 
@@ -256,14 +264,14 @@ def forward_v1(model, b: dict, rgb: torch.Tensor | None = None):
 @torch.no_grad()
 def evaluate_v1(model, fs: FrameSet, seg_source: str, embeddings, batch_size: int = 128) -> dict:
     model.eval()
-    err = {k: [] for k in ("steer", "throttle", "brake")}
+    err: dict[str, list] = {k: [] for k in ("steer", "throttle", "brake")}
     for s in range(0, len(fs), batch_size):
         b = batch(fs, np.arange(s, min(s + batch_size, len(fs))), seg_source, embeddings, conditioning="modelv1")
         p = forward_v1(model, b)
         for k in err:
             err[k].append((p[k] - b[k]).abs())
     n = len(fs)
-    out = {"frames": n}
+    out: dict[str, Any] = {"frames": n}
     for k, v in err.items():
         out[f"{k}_mae"] = round(float(torch.cat(v).mean()), 4) if n else None
     out["control_loss"] = round(sum(LOSS_WEIGHTS[k] * out[f"{k}_mae"] for k in err), 5) if n else float("nan")
@@ -491,7 +499,8 @@ def _train(a, command_line: str, dist) -> int:
         emb_val = episode_embeddings(val, range(len(val.episodes)), encoder, vocab) if val else None
         emb_seen = episode_embeddings(seen, range(len(seen.episodes)), encoder, vocab) if seen else None
 
-    nlp_block = nlp_info = None
+    nlp_block: Any = None
+    nlp_info = None
     if is_v1:
         from . import modelv1 as v1
         from .modelv1_nlp import load_nlp
@@ -515,9 +524,9 @@ def _train(a, command_line: str, dist) -> int:
     if dist.main:
         os.makedirs(a.out, exist_ok=True)
     torch.manual_seed(a.seed)       # the same initial weights on every rank
+    model: Any
     if is_v1:
-        cfg = v1.ModelV1Config(seg_source=a.seg_source)
-        model = v1.ModelV1(cfg)
+        model = v1.ModelV1(v1.ModelV1Config(seg_source=a.seg_source))
     else:
         from sdv_language.plan import PLAN_DIM
         cfg = PolicyConfig.preset(a.preset, conditioning=a.conditioning, seg_source=a.seg_source,

@@ -28,7 +28,7 @@ policy:
     longitudinal: target_speed
     threads: 1
     input_timeout_s: 1.0
-    decision: counted            # memory policy: counted steps take the branch their count says (or: network)
+    decision: supervised         # memory policy: counted steps, and a stop with a reason when the instruction is done or wrong (or: counted, network)
 expert:
   ros__parameters:
     behaviour: normal

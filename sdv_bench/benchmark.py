@@ -208,6 +208,7 @@ class BenchWorker:
         self.bench.set_parameters([P("max_frames", value=frames)])
         self.sim.set_parameters([P("max_frames", value=frames + 5)])
         self.told = []
+        asked_seen = 0
         traj: list[tuple[float, float]] = []
         wall_limit = time.monotonic() + 600.0
         while self.bench.result is None or self.bench.result.get("id") != ep.name or \
@@ -215,6 +216,9 @@ class BenchWorker:
             self.ex.spin_once(timeout_sec=0.05)
             o = self.sim.obs
             if plan is not None and self.bench.scorer is not None and self.bench.result is None:
+                if any(t.get("stopped") == "done" for t in self.told[asked_seen:]):
+                    plan.ask()                  # the car stopped and asked where to go next
+                asked_seen = len(self.told)
                 for text in plan.due(self.bench.scorer.monitor.driven_m, o.frame):
                     self.pub_text.publish(self.String(data=text))
             if not traj or traj[-1] != (round(o.x, 2), round(o.y, 2)):
@@ -322,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain-base", type=int, default=int(os.environ.get("SDV_BENCH_DOMAIN_BASE", "92")),
                     help="workers take free ROS domains from here up to 101 (locked per host, so runs side by "
                          "side never share one; above 101 Fast DDS's ports fall into Linux's ephemeral range)")
-    ap.add_argument("--decision", choices=("network", "counted", "supervised"), default="counted",
+    ap.add_argument("--decision", choices=("network", "counted", "supervised"), default="supervised",
                     help="memory policy: the policy node's decision mode (network; counted steps by the count; "
                          "supervised: counted, and stops with a reason when the instruction is done or wrong)")
     ap.add_argument("--backend", choices=("local", "ray"), default="local",

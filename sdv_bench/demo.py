@@ -123,6 +123,16 @@ def main(argv: list[str] | None = None) -> int:
         viewer.create_subscription(Image, topic, lambda m, k=key: latest[k].__setitem__(  # type: ignore[misc]
             ros_io.stamp_ns(m.header.stamp), ros_io.image_array(m).copy()), qos)
 
+    told: list[dict] = []        # what the operator was told: the encoder's answers, the policy's notices
+
+    def on_status(m: String) -> None:
+        try:
+            told.append(json.loads(m.data))
+        except ValueError:
+            pass
+    viewer.create_subscription(String, "instruction/status", on_status,
+                               QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+
     def on_prediction(m: DiagnosticArray) -> None:
         st = m.status[0]
         v = {kv.key: kv.value for kv in st.values}
@@ -191,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     plot_route(town, route, trajectory, os.path.join(a.out, "route_map.png"),
                title=f"{town.name} episode {a.episode_seed} ({a.agent}): \"{ins.text}\" -> {end[0]}")
     summary = {"agent": a.agent, "policy_agent": policy_agent, "checkpoint": checkpoint if a.agent == "policy" else None,
+               "decision": agent.get_parameter("decision").value if a.agent == "policy" else None,
+               "told": told,
                "town": town.name, "episode_seed": a.episode_seed, "weather": a.weather, "npcs": a.npcs,
                "instruction": ins.text, "instruction_kind": ins.kind,
                "instruction_embedding_received": bool(embeddings), "decisions": cmds,

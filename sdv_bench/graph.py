@@ -50,7 +50,7 @@ def node_command(exe_dir: str, name: str, config: str, overrides: dict[str, obje
     return cmd
 
 
-def topic_graph(domain: int, expect: tuple[str, ...], timeout: float = 20.0) -> str:
+def topic_graph(domain: int, expect: tuple[str, ...], timeout: float = 20.0) -> list[tuple[str, str, list[str], list[str]]]:
     """Each topic with its type, publishers and subscribers, once every expected node
     (and its endpoints) has been discovered."""
     import rclpy
@@ -64,12 +64,12 @@ def topic_graph(domain: int, expect: tuple[str, ...], timeout: float = 20.0) -> 
             time.sleep(0.2)
         time.sleep(1.0)                # endpoints are announced after the participant
         topics = [t for t in node.get_topic_names_and_types() if not t[0].startswith(("/rosout", "/parameter_events"))]
-        lines = []
+        rows = []
         for name, types in sorted(topics):
             pubs = sorted({i.node_name for i in node.get_publishers_info_by_topic(name)} - {"sdv_graph_probe"})
             subs = sorted({i.node_name for i in node.get_subscriptions_info_by_topic(name)} - {"sdv_graph_probe"})
-            lines.append(f"  {name} [{types[0]}]  {', '.join(pubs) or '-'} -> {', '.join(subs) or '-'}")
-        return "\n".join(lines)
+            rows.append((name, types[0], pubs, subs))
+        return rows
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
@@ -122,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default=None, help="params file (default: config/sdv.yaml)")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
+    ap.add_argument("--graph-png", metavar="FILE", help="also draw the discovered topic graph as a picture")
     a = ap.parse_args(argv)
     config = a.config or config_path()
     if not os.path.isfile(config):
@@ -170,9 +171,16 @@ def main(argv: list[str] | None = None) -> int:
             procs[name] = p
             threading.Thread(target=forward, args=(name, p.stdout), daemon=True).start()
         print(f"sdv-graph: {', '.join(names)} on ROS domain {a.domain} ({config})", flush=True)
-        graph = topic_graph(a.domain, names)
+        rows = topic_graph(a.domain, names)
         with lock:
-            print("topic graph (publishers -> subscribers):\n" + graph, flush=True)
+            print("topic graph (publishers -> subscribers):\n" + "\n".join(
+                f"  {t} [{typ}]  {', '.join(pubs) or '-'} -> {', '.join(subs) or '-'}" for t, typ, pubs, subs in rows),
+                flush=True)
+        if a.graph_png:
+            from .graph_picture import draw_topic_graph
+            draw_topic_graph(rows, a.graph_png, f"sdv-graph --agent {a.agent}: the topic graph discovered on domain "
+                                                f"{a.domain}")
+            print(f"sdv-graph: topic graph drawn in {a.graph_png}", flush=True)
         if a.instruction:
             send_instruction(a.domain, a.instruction, key_path=signing_key)
         end = time.monotonic() + a.duration if a.duration > 0 else None

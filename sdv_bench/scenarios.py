@@ -7,7 +7,9 @@ published on instruction/text.
 - operator (thesis 4.4.2): one single-decision instruction per junction of a roaming
   route, each spoken as the car nears its junction (`OPERATOR_LEAD_M` before the stop
   line, and never before the previous junction is behind it), so "the next junction"
-  always means the one ahead;
+  always means the one ahead; a car that stops and asks where to go next (the supervised
+  policy's `done` on instruction/status) is answered at once, as a person in the car
+  would (`SpeechPlan.ask`), still never before the previous junction is behind it;
 - wrong: `absent_landmark` names a building (in the grammar's words) that the town does
   not have; `impossible_turn` asks for a side the next junction does not offer;
   `rejected_words` says something the encoder must refuse (a u-turn, a negation, no
@@ -43,6 +45,12 @@ class SpeechPlan:
     exit_d: list[float]            # route distance where each junction's connector ends
     lead_m: float = OPERATOR_LEAD_M
     log: list[dict] = field(default_factory=list)
+    asked: bool = False            # the car asked for its next instruction
+
+    def ask(self) -> None:
+        """The car stopped and asked where to go: the next utterance is due without waiting
+        for the car to near its junction."""
+        self.asked = True
 
     def due(self, d: float, frame: int) -> list[str]:
         """Texts to speak now, the car being `d` metres along the route at `frame`."""
@@ -54,10 +62,12 @@ class SpeechPlan:
                 break                  # in order: nothing later is due either
             if u.inside_junction is not None and not d >= self.stop_d[u.inside_junction]:
                 break
-            if u.before_junction is not None and d < self.stop_d[u.before_junction] - self.lead_m:
+            if u.before_junction is not None and d < self.stop_d[u.before_junction] - self.lead_m and not self.asked:
                 break
             u.spoken_frame = frame
-            self.log.append({"text": u.text, "frame": frame, "route_m": round(d, 1)})
+            self.log.append({"text": u.text, "frame": frame, "route_m": round(d, 1)} | ({"asked": True} if self.asked
+                                                                                        else {}))
+            self.asked = False
             out.append(u.text)
         return out
 

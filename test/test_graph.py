@@ -31,13 +31,18 @@ def test_params_file_names_the_nodes_and_the_launch_file_reads_it():
 
 
 @needs_exe
-def test_sdv_graph_starts_the_processes_prints_the_graph_and_stops_cleanly():
+def test_sdv_graph_starts_the_processes_prints_the_graph_and_stops_cleanly(tmp_path):
     from conftest import reserved_domain
+    png = tmp_path / "graph.png"
     r = subprocess.run([EXE, "--agent", "expert", "--duration", "6", "--domain", str(reserved_domain(9)),
-                        "--instruction", "turn left at the next junction"], capture_output=True, text=True, timeout=120)
+                        "--instruction", "turn left at the next junction", "--graph-png", str(png)],
+                       capture_output=True, text=True, timeout=120)
     out = r.stdout + r.stderr
     assert r.returncode == 0, out
     assert "/vehicle/control [sensor_msgs/msg/Joy]  expert -> town_sim" in out, out
+    import cv2
+    img = cv2.imread(str(png))
+    assert img is not None and img.shape[0] > 300 and img.std() > 10     # the discovered graph, drawn
     assert "[instruction_encoder]" in out and "instruction: 'turn left at the next junction'" in out
     assert "Traceback" not in out and out.strip().endswith("sdv-graph: stopped")
 

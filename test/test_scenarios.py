@@ -24,6 +24,17 @@ def test_speech_plan_speaks_in_order_as_each_junction_nears():
     assert [u["frame"] for u in plan.log] == [0, 6, 20]
 
 
+def test_a_car_that_asks_is_answered_at_once_but_never_before_the_junction_behind_it():
+    plan = SpeechPlan([Utterance("a", -1, None), Utterance("b", 0, 1), Utterance("c", 1, 2)],
+                      stop_d=[30.0, 160.0, 300.0], exit_d=[45.0, 175.0, 315.0], lead_m=40.0)
+    assert plan.due(0.0, 0) == ["a"]
+    plan.ask()                               # stopped inside junction 0 and asked: not yet
+    assert plan.due(40.0, 5) == []
+    assert plan.due(80.0, 9) == ["b"]        # 80 m short of junction 1, asking: answered
+    assert plan.due(180.0, 20) == []         # not asked: c waits for its 40 m
+    assert plan.log[1]["asked"] and "asked" not in plan.log[0]
+
+
 def test_change_of_mind_is_spoken_inside_the_junction():
     plan = SpeechPlan([Utterance("first", -1, None), Utterance("second", -1, None, inside_junction=0)],
                       stop_d=[30.0], exit_d=[45.0])

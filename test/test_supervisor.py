@@ -3,7 +3,7 @@ import numpy as np
 
 from sdv_control.policy.progress import JunctionPassed as J
 from sdv_control.policy.progress import ProgressTracker
-from sdv_control.policy.supervisor import NEAR_FRAMES, SETTLE_FRAMES, InstructionSupervisor
+from sdv_control.policy.supervisor import DONE_AFTER_M, DONE_ALWAYS_M, NEAR_FRAMES, InstructionSupervisor
 from sdv_language.plan import instruction_plan
 
 
@@ -15,8 +15,8 @@ def _tracker(passed=(), left=0.5, right=0.5, frames=5) -> ProgressTracker:
     return t
 
 
-def _run(sup, plan, tracker, command, branch=None, frames=SETTLE_FRAMES + NEAR_FRAMES):
-    out = [sup.step(plan, tracker, command, branch) for _ in range(frames)]
+def _run(sup, plan, tracker, command, branch=None, frames=NEAR_FRAMES + 1, speed=8.0):
+    out = [sup.step(plan, tracker, command, branch, speed) for _ in range(frames)]
     return out[-1], [o.notice for o in out if o.notice]
 
 
@@ -39,16 +39,20 @@ def test_nothing_is_decided_far_from_a_junction_or_inside_one():
     assert not _run(sup, plan, inside, "LEFT", "LEFT")[0].stop
 
 
-def test_a_done_instruction_stops_at_the_next_junction_not_on_the_exit_road():
+def test_a_done_instruction_stops_past_any_goal_not_on_the_exit_road():
     plan = instruction_plan("turn right at the next junction")
     sup = InstructionSupervisor()
     done = _tracker([J("RIGHT", False, True)])
-    # the junction just driven: its command lingers for a few frames after the exit
-    assert not any(sup.step(plan, done, "RIGHT", None).stop for _ in range(NEAR_FRAMES + 2))
-    for _ in range(SETTLE_FRAMES):
-        assert not sup.step(plan, done, "LANE_FOLLOW", None).stop
-    last, told = _run(sup, plan, done, "STRAIGHT", frames=NEAR_FRAMES)
+    # a route's goal lies at most 30 m along the exit road: no stop before it, even where
+    # the command head says a junction is near (it does so at nodes without one)
+    for _ in range(int(DONE_AFTER_M / 0.8) - 1):           # 8 m/s, 0.1 s a frame
+        assert not sup.step(plan, done, "STRAIGHT", None, speed=8.0).stop
+    last, told = _run(sup, plan, done, "STRAIGHT", frames=3)
     assert last.stop and last.reason == "done" and "where should I go" in told[0]
+    # with no junction in sight it drives on, and stops once it is far past
+    sup = InstructionSupervisor()
+    assert not any(sup.step(plan, done, "LANE_FOLLOW", None, speed=8.0).stop for _ in range(int(DONE_ALWAYS_M / 0.8) - 2))
+    assert _run(sup, plan, done, "LANE_FOLLOW", frames=4)[0].stop
 
 
 def test_a_place_that_never_comes_stops_the_search():
@@ -64,3 +68,22 @@ def test_a_second_step_is_not_done_after_the_first():
     sup = InstructionSupervisor()
     assert not _run(sup, plan, _tracker([J("LEFT", True, False)], right=0.9), "RIGHT", "RIGHT")[0].stop
     assert np.asarray(plan).any()
+
+
+def test_the_supervised_policy_stops_before_a_turn_the_junction_lacks_and_says_why():
+    """Closed loop, the shipped memory policy through the benchmark's graph: told to turn
+    right where the junction has no right, it stops before the junction without an
+    infraction and tells the operator why on instruction/status."""
+    from conftest import reserved_domain
+    from sdv_bench.benchmark import BenchWorker
+    from sdv_bench.suites import BenchEpisode
+    from sdv_control.policy.checkpoint import shipped_checkpoint
+    worker = BenchWorker("memory", {"all": shipped_checkpoint("memory")}, reserved_domain(1), decision="supervised")
+    try:
+        r = worker.run(BenchEpisode("wrong", "impossible_turn", "dense", 1150, 2810000, "clear_sunset", 1,
+                                    scenario="impossible_turn"))
+    finally:
+        worker.close()
+    assert r["end_reason"] == "safe_stop", r.get("infractions")
+    notices = [t for t in r["told"] if t.get("source") == "policy"]
+    assert notices and notices[0]["stopped"] == "no_such_turn" and "no right turn" in notices[0]["notice"]

@@ -59,7 +59,7 @@ class PolicyNode(Node):
             description="pedals from the target-speed head (target_speed) or the control head's throttle/brake (direct)"))
         self.declare_parameter("agent", "", P(
             description="refuse a checkpoint of another agent (modelv2, noconditional, gcil, cil); empty = any"))
-        self.declare_parameter("decision", "counted", P(
+        self.declare_parameter("decision", "supervised", P(
             description="memory policy: network (the command head picks the branch), counted (a counted step "
                         "of the instruction, 'the second right', takes the branch its count says) or supervised "
                         "(counted, and the car stops and says why on instruction/status when the instruction is "

@@ -107,7 +107,7 @@ def braking(reason: str) -> PolicyOutput:
 
 class PolicyRunner:
     def __init__(self, checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,
-                 longitudinal: str = "target_speed", agent: str | None = None, decision: str = "counted"):
+                 longitudinal: str = "target_speed", agent: str | None = None, decision: str = "supervised"):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
         (pedals_for), `direct` uses the control head's throttle and brake (thesis).
         `agent` (modelv2, noconditional, gcil, cil), when given, refuses a checkpoint of
@@ -267,7 +267,7 @@ class PolicyRunner:
             counted = self._counted(net_choice)
         sup = None
         if self.supervisor is not None:
-            sup = self.supervisor.step(self._plan, self.tracker, COMMAND_CLASSES[net_choice], counted)
+            sup = self.supervisor.step(self._plan, self.tracker, COMMAND_CLASSES[net_choice], counted, speed)
             if sup.stop:
                 counted = "STRAIGHT"       # the lane the car is in, up to its stop
             if sup.notice:
@@ -375,7 +375,7 @@ class ModelV1Runner:
 
 
 def make_runner(checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,
-                longitudinal: str = "target_speed", agent: str | None = None, decision: str = "counted"):
+                longitudinal: str = "target_speed", agent: str | None = None, decision: str = "supervised"):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
     from .checkpoint import peek_format
     if peek_format(checkpoint) == "sdv-modelv1/1":

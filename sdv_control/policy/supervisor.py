@@ -9,17 +9,24 @@ a taxi does not roam when the passenger's directions run out or cannot be follow
 stop and ask. The supervisor does that from what the policy itself knows, no map:
 
 - `done`: every step of the instruction's plan is behind the car (progress.steps_done
-  over the junctions its own junction head counted) and a further junction comes up;
+  over the junctions its own junction head counted), the car is `DONE_AFTER_M` past the
+  junction that completed it (a route's goal lies at most 30 m along that junction's
+  exit road), and a further junction comes up, another junction has been crossed, or
+  `DONE_ALWAYS_M` have been driven;
 - `no_such_turn`: the branch about to be driven is a left or right and the network's
   side heads say the junction ahead offers no such side;
 - `not_found`: a step named by a building has not turned after `search_junctions`
   junctions (an episode's place is at most the third junction of its step);
 
-In each case the car brakes to a stop in its lane before the junction, says why once
-(`notice`), and stays until a new instruction arrives. It acts only where the network
-says a junction is near (its command head is on a junction command) and never inside
-one, and never before a few frames of lane following since the last junction, so a
-route's goal, which lies on the exit road of its last junction, is reached first.
+In each case the car brakes to a stop in its lane, says why once (`notice`), and stays
+until a new instruction arrives. `no_such_turn` and `not_found` act only where the
+network says a junction is near (its command head on a junction command for
+`NEAR_FRAMES` frames) and never inside one. Measured on the 8,912 frames of
+bags/policy_val (unseen towns, every second frame) with the shipped memory network: the
+command head is on a junction command in 93% of the frames within 15 m of a stop line
+and 1.2% of the frames farther away, but in closed loop the far ones came in runs where
+the road crosses a node without a junction, so `done` does not stop on that alone
+before `DONE_AFTER_M`.
 
 Pure (no torch, no rclpy): the runner feeds it one frame at a time.
 """
@@ -33,8 +40,10 @@ from .progress import ProgressTracker, plan_steps, steps_done
 
 SIDE_ABSENT_P = 0.25        # side head mean below this over the last frames: the side is not there
 NEAR_FRAMES = 3             # frames of a junction command before the supervisor acts
-SETTLE_FRAMES = 10          # frames since the last junction's exit before `done` may stop the car
+DONE_AFTER_M = 30.0         # metres past the junction that completed the instruction before `done` stops
+DONE_ALWAYS_M = 60.0        # ... and past it, `done` stops wherever the car is
 SEARCH_JUNCTIONS = 3
+DT = 0.1                    # seconds per frame (the simulator's step)
 
 
 @dataclass
@@ -53,30 +62,35 @@ class InstructionSupervisor:
         """A new instruction: nothing has been decided about it yet."""
         self.halted: str = ""
         self._near = 0
-        self._since_exit = 0
-        self._passed_seen = 0
+        self._odometer = 0.0
+        self._exit_at: list[float] = []      # odometer at each junction's exit
 
-    def step(self, plan: np.ndarray, tracker: ProgressTracker, network_command: str, branch: str | None) -> Supervision:
+    def step(self, plan: np.ndarray, tracker: ProgressTracker, network_command: str, branch: str | None,
+             speed: float = 0.0) -> Supervision:
         """One frame. `network_command`: the command head's choice; `branch`: the branch the
-        runner is about to drive (the counted one, or None for the command head's)."""
+        runner is about to drive (the counted one, or None for the command head's);
+        `speed` (m/s) measures the road driven since each junction."""
         if self.halted:
             return Supervision(True, self.halted)
-        if len(tracker.passed) != self._passed_seen:
-            self._passed_seen, self._since_exit = len(tracker.passed), 0
-        self._since_exit += 0 if tracker.inside else 1
+        self._odometer += abs(speed) * DT
+        while len(self._exit_at) < len(tracker.passed):
+            self._exit_at.append(self._odometer)
         self._near = self._near + 1 if network_command in ("LEFT", "RIGHT", "STRAIGHT") and not tracker.inside else 0
-        if self._near < NEAR_FRAMES:
-            return Supervision()
         steps = plan_steps(plan)
         got = steps_done(plan, tracker.passed)
         if not steps or got is None:
             return Supervision()       # nothing to count (a plan-less text or a straight building step)
         done, start = got
         if done >= len(steps):
-            if self._since_exit < SETTLE_FRAMES:
+            if tracker.inside or start == 0:
                 return Supervision()
-            return self._halt("done", "I have done what you asked; stopping before the next junction: "
-                                      "where should I go from here?")
+            past = self._odometer - self._exit_at[start - 1]
+            crossed = len(tracker.passed) - start
+            if past >= DONE_AFTER_M and (self._near >= NEAR_FRAMES or crossed or past >= DONE_ALWAYS_M):
+                return self._halt("done", "I have done what you asked and stopped: where should I go from here?")
+            return Supervision()
+        if self._near < NEAR_FRAMES:
+            return Supervision()
         s = steps[done]
         turn = branch or network_command
         left_p, right_p = tracker.side_probs()

@@ -40,13 +40,11 @@ class BenchWorker:
     def __init__(self, agent: str, checkpoints: dict[str, str], domain_id: int, max_frames: int = 2000,
                  decision: str = "network"):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.parameter import Parameter
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import String
+
+        from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, ComposedGraph
 
         from sdv_language.encoder_node import InstructionEncoderNode
         from sdv_perception.segmenter_node import SegmenterNode
@@ -63,8 +61,8 @@ class BenchWorker:
             cfg = peek_config(next(iter(checkpoints.values())))
             width, height = int(cfg["width"]), int(cfg["height"])
             guided = cfg.get("conditioning") in GUIDED
-        self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.graph = ComposedGraph(domain_id)
+        self.ctx = self.graph.context
         P = Parameter
         self.sim = TownSimNode(context=self.ctx, parameter_overrides=[
             P("camera_width", value=width), P("camera_height", value=height), P("lockstep_timeout_s", value=5.0)])
@@ -90,18 +88,15 @@ class BenchWorker:
             self.expert = ExpertNode(context=self.ctx, parameter_overrides=[P("drive", value=not learned)])
             self.nodes.append(self.expert)
         self.io = Node("bench_runner", context=self.ctx)
-        latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.pub_text = self.io.create_publisher(String, "instruction/text", latched)
-        self.pub_episode = self.io.create_publisher(String, "benchmark/episode", QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.pub_text = self.io.create_publisher(String, "instruction/text", INSTRUCTION)
+        self.pub_episode = self.io.create_publisher(String, "benchmark/episode", LATCHED)
         # What the operator was told: the encoder's answer to each instruction.
         self.told: list[dict] = []
-        self.io.create_subscription(String, "instruction/status", self._on_status,
-                                    QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.io.create_subscription(String, "instruction/status", self._on_status, RELIABLE)
         self.nodes.append(self.io)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
         for n in self.nodes:
-            self.ex.add_node(n)
+            self.graph.add(n)
+        self.ex = self.graph.executor
         self._towns: dict = {}
 
     def _on_status(self, msg) -> None:
@@ -240,11 +235,7 @@ class BenchWorker:
         return res
 
     def close(self) -> None:
-        import rclpy
-        self.ex.shutdown()
-        for n in self.nodes:
-            n.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
+        self.graph.close()
 
 
 def _maybe_die(name: str) -> None:

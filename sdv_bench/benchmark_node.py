@@ -22,16 +22,15 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 from sdv_sim import ros_io
 from sdv_sim.node_main import ranged, run_node
+from sdv_sim.ros_graph import EVENTS, LATCHED, reliable
 
 from .episode_scorer import EpisodeScorer, should_wait
 
-RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = EVENTS          # a frame's parts may arrive in bursts; none may be lost
 
 
 def route_of(defn: dict):
@@ -50,8 +49,7 @@ class BenchmarkNode(Node):
         super().__init__("benchmark", **kwargs)
         self.declare_parameter("status_every", 10, ranged("publish benchmark/status every this many frames", 1, 1_000_000))
         self.declare_parameter("max_frames", 3000, ranged("end an episode as a timeout after this many frames", 1, 10_000_000))
-        self.pub_status = self.create_publisher(String, "benchmark/status", QoSProfile(
-            depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.pub_status = self.create_publisher(String, "benchmark/status", reliable(10))
         self.pub_result = self.create_publisher(String, "benchmark/result", LATCHED)
         self.create_subscription(String, "benchmark/episode", self._on_episode, LATCHED)
         self.create_subscription(Odometry, "vehicle/odometry", lambda m: self._part(m.header.stamp, "odom", m), RELIABLE)

@@ -91,14 +91,12 @@ class CollectionWorker:
     def __init__(self, out_dir: str, domain_id: int, width: int = 200, height: int = 88,
                  storage: str = "mcap", max_frames: int = 1200):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
+        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.node import Node
         from rclpy.parameter import Parameter
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from diagnostic_msgs.msg import DiagnosticArray
         from std_msgs.msg import String
+
+        from sdv_sim.ros_graph import EVENTS, INSTRUCTION, ComposedGraph
 
         from sdv_control.expert_node import ExpertNode
         from sdv_sim import ros_io
@@ -107,8 +105,8 @@ class CollectionWorker:
         from .recorder_node import RecorderNode
         self.out_dir, self.max_frames = out_dir, max_frames
         self.P, self.String, self.ros_io = Parameter, String, ros_io
-        self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.graph = ComposedGraph(domain_id)
+        self.ctx = self.graph.context
         P = Parameter
         self.sim = TownSimNode(context=self.ctx, parameter_overrides=[
             P("camera_width", value=width), P("camera_height", value=height), P("sensor_qos", value="reliable")])
@@ -117,14 +115,12 @@ class CollectionWorker:
             P("output_dir", value=out_dir), P("storage", value=storage), P("sensor_qos", value="reliable"),
             P("use_sim_time", value=True)])
         self.io = Node("collector", context=self.ctx)
-        self.pub_instruction = self.io.create_publisher(String, "instruction/text", QoSProfile(
-            depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.pub_instruction = self.io.create_publisher(String, "instruction/text", INSTRUCTION)
         self.commands: dict[int, str] = {}
-        self.io.create_subscription(DiagnosticArray, "expert/command", self._on_command,
-                                    QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.io.create_subscription(DiagnosticArray, "expert/command", self._on_command, EVENTS)
         for n in (self.sim, self.expert, self.recorder, self.io):
-            self.ex.add_node(n)
+            self.graph.add(n)
+        self.ex = self.graph.executor
         self._towns: dict = {}
 
     def _on_command(self, msg) -> None:
@@ -230,11 +226,7 @@ class CollectionWorker:
                 "why": meta["outcome"]}
 
     def close(self) -> None:
-        import rclpy
-        self.ex.shutdown()
-        for n in (self.sim, self.expert, self.recorder, self.io):
-            n.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
+        self.graph.close()
 
 
 def _worker_main(index: int, args: dict, tasks, results) -> None:

@@ -68,13 +68,9 @@ def main(argv: list[str] | None = None) -> int:
 
     import cv2
     import numpy as np
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import Image
     from std_msgs.msg import Float32MultiArray, String
 
@@ -85,14 +81,15 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_perception.classes import colorize
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim import ros_io
+    from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR, ComposedGraph
     from sdv_sim.sim_node import TownSimNode
     from sdv_sim.town_map import montage
 
     from .closed_loop import waiting_reason
     from .route_monitor import RouteMonitor
 
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=a.domain_id)
+    graph = ComposedGraph(a.domain_id)
+    ctx = graph.context
     P = Parameter
     sim = TownSimNode(context=ctx, parameter_overrides=[
         P("town_family", value=a.family), P("town_seed", value=a.town_seed),
@@ -116,10 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     viewer = Node("demo_viewer", context=ctx)
     nodes = [sim, encoder, segmenter, agent, viewer]
     latest: dict[str, dict[int, Any]] = {"rgb": {}, "depth": {}, "sem": {}, "pred": {}, "policy": {}}
-    for key, topic, qos in (("rgb", "camera/rgb/image_raw", qos_profile_sensor_data),
-                            ("depth", "camera/depth/image_raw", qos_profile_sensor_data),
-                            ("sem", "camera/semantic/image_raw", qos_profile_sensor_data),
-                            ("pred", "perception/segmentation", QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))):
+    for key, topic, qos in (("rgb", "camera/rgb/image_raw", SENSOR), ("depth", "camera/depth/image_raw", SENSOR),
+                            ("sem", "camera/semantic/image_raw", SENSOR), ("pred", "perception/segmentation", SEGMENTATION)):
         viewer.create_subscription(Image, topic, lambda m, k=key: latest[k].__setitem__(  # type: ignore[misc]
             ros_io.stamp_ns(m.header.stamp), ros_io.image_array(m).copy()), qos)
 
@@ -130,8 +125,7 @@ def main(argv: list[str] | None = None) -> int:
             told.append(json.loads(m.data))
         except ValueError:
             pass
-    viewer.create_subscription(String, "instruction/status", on_status,
-                               QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    viewer.create_subscription(String, "instruction/status", on_status, RELIABLE)
 
     def on_prediction(m: DiagnosticArray) -> None:
         st = m.status[0]
@@ -139,16 +133,13 @@ def main(argv: list[str] | None = None) -> int:
         latest["policy"][ros_io.stamp_ns(m.header.stamp)] = (
             f"{st.message} | light {v['light_state'] if float(v['light_present']) > 0.5 else '-'}"
             f" | limit {v['limit_kmh'] if float(v['limit_present']) > 0.5 else '-'} | v {float(v['speed']):.1f}")
-    viewer.create_subscription(DiagnosticArray, "policy/prediction", on_prediction,
-                               QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-    say = viewer.create_publisher(String, "instruction/text", QoSProfile(
-        depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    viewer.create_subscription(DiagnosticArray, "policy/prediction", on_prediction, RELIABLE)
+    say = viewer.create_publisher(String, "instruction/text", INSTRUCTION)
     embeddings: list = []
-    viewer.create_subscription(Float32MultiArray, "instruction/embedding", embeddings.append, QoSProfile(
-        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
-    ex = SingleThreadedExecutor(context=ctx)
+    viewer.create_subscription(Float32MultiArray, "instruction/embedding", embeddings.append, LATCHED)
     for n in nodes:
-        ex.add_node(n)
+        graph.add(n)
+    ex = graph.executor
     # The instruction a person would give for this route, from what the driver's seat sees.
     ins = instruct(sim.env, route, spec, InstructionGenerator("train", 0), np.random.default_rng(a.episode_seed))
     say.publish(String(data=ins.text))
@@ -215,10 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         json.dump(summary, f, indent=1)
     print(json.dumps(summary))
     print(f"pictures in {a.out}/ (route_map.png, camera_montage.png)")
-    ex.shutdown()
-    for n in nodes:
-        n.destroy_node()
-    rclpy.try_shutdown(context=ctx)
+    graph.close()
     return 0 if reached else 1
 
 

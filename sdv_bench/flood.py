@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--hz and --seconds must be positive")
     import rclpy
     from rclpy.context import Context
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sdv_sim.ros_graph import latched
     from std_msgs.msg import String
     stop = [False]
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))
@@ -33,8 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     ctx = Context()
     rclpy.init(context=ctx, domain_id=a.domain)
     node = rclpy.create_node("flood", context=ctx)
-    pub = node.create_publisher(String, "instruction/text", QoSProfile(
-        depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    pub = node.create_publisher(String, "instruction/text", latched(100))
     texts = [String(data=t) for t in ("turn right at the next junction", "take the second left", "go straight")]
     sent, t0 = 0, time.perf_counter()
     period = 1.0 / a.hz

@@ -79,14 +79,13 @@ def send_instruction(domain: int, text: str, wait_s: float = 10.0, key_path: str
     """Publish one instruction (signed with the operator's key when key_path is given)."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sdv_sim.ros_graph import INSTRUCTION
     from std_msgs.msg import String
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("sdv_graph_operator", context=ctx)
     try:
-        pub = node.create_publisher(String, "instruction/text", QoSProfile(
-            depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        pub = node.create_publisher(String, "instruction/text", INSTRUCTION)
         end = time.monotonic() + wait_s
         while pub.get_subscription_count() == 0 and time.monotonic() < end:
             time.sleep(0.1)

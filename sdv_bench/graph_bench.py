@@ -56,11 +56,11 @@ class LatencyProbe:
     segmentation, town_sim = next camera - control (the step and render)."""
 
     def __init__(self, node):
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sdv_sim.ros_graph import best_effort, reliable
         from sensor_msgs.msg import Image, Joy
         self.seen: dict[str, dict[int, float]] = {"rgb": {}, "seg": {}, "ctl": {}}
-        be = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
-        rel = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
+        be = best_effort(5)
+        rel = reliable(20)
         for name, typ, topic, qos in (("rgb", Image, "camera/rgb/image_raw", be),
                                       ("seg", Image, "perception/segmentation", rel),
                                       ("ctl", Joy, "vehicle/control", rel)):
@@ -158,33 +158,28 @@ def stop_flood(p: subprocess.Popen | None) -> dict | None:
 
 def composed(frames: int, warmup: int, domain: int, checkpoint: str | None, flood_hz: float = 0.0,
              operator_key: str | None = None) -> dict:
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
     from sdv_control.policy.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
+    from sdv_sim.ros_graph import INSTRUCTION, ComposedGraph
     from sdv_sim.sim_node import TownSimNode
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain)
+    graph = ComposedGraph(domain)
+    ctx = graph.context
     sim = TownSimNode(context=ctx, parameter_overrides=[P(k, value=v) for k, v in _sim_params().items()])
     pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=checkpoint)] if checkpoint else [])
     io = Node("graph_bench", context=ctx)
-    pub = io.create_publisher(String, "instruction/text", QoSProfile(
-        depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    pub = io.create_publisher(String, "instruction/text", INSTRUCTION)
     enc = InstructionEncoderNode(context=ctx, parameter_overrides=[
         P("operator_public_key", value=_public(operator_key))] if operator_key else [])
     seg = SegmenterNode(context=ctx)
-    nodes = [sim, seg, enc, pol, io]
     probe = CallTimer(sim, seg, pol)
-    ex = SingleThreadedExecutor(context=ctx)
-    for n in nodes:
-        ex.add_node(n)
+    for n in (sim, seg, enc, pol, io):
+        graph.add(n)
+    ex = graph.executor
     try:
         pub.publish(String(data=_say("turn left at the next junction", operator_key)))
         end = time.monotonic() + 120
@@ -214,10 +209,7 @@ def composed(frames: int, warmup: int, domain: int, checkpoint: str | None, floo
         return res
     finally:
         stop_flood(flooder)
-        ex.shutdown()
-        for n in nodes:
-            n.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+        graph.close()
 
 
 def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flood_hz: float = 0.0,
@@ -226,7 +218,7 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sdv_sim.ros_graph import latched, reliable
 
     from .graph import config_path, die_with_parent, node_command, send_instruction
     exe_dir = os.path.dirname(sys.executable)
@@ -249,7 +241,7 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
     stamps: list[float] = []
     timeouts = [0]        # the sim's running lockstep_timeouts counter (sim/events "counters")
     node.create_subscription(Odometry, "vehicle/odometry", lambda m: stamps.append(time.perf_counter()),
-                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+                             reliable(100))
 
     def on_events(m: DiagnosticArray) -> None:
         for st in m.status:
@@ -257,16 +249,14 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
                 kv = {v.key: v.value for v in st.values}
                 timeouts[0] = int(kv.get("lockstep_timeouts", timeouts[0]))
     node.create_subscription(DiagnosticArray, "sim/events", on_events,
-                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+                             reliable(100))
     from std_msgs.msg import String
     refused = [0]
     node.create_subscription(String, "instruction/status",
                              lambda m: refused.__setitem__(0, refused[0] + ('"ok": false' in getattr(m, "data", ""))),
-                             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+                             reliable(1000))
     in_force: list[str] = []
-    from rclpy.qos import DurabilityPolicy
-    node.create_subscription(String, "instruction/normalized", lambda m: in_force.append(getattr(m, "data", "")), QoSProfile(
-        depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    node.create_subscription(String, "instruction/normalized", lambda m: in_force.append(getattr(m, "data", "")), latched(1000))
     flooder = None
     try:
         send_instruction(domain, "turn left at the next junction", wait_s=30.0,

@@ -25,50 +25,38 @@ TEXTS = ("turn left at the next intersection", "take the second right", "drive s
 def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None, seed: int = 0) -> dict:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import numpy as np
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
     from sdv_control.policy.checkpoint import DEFAULT_CHECKPOINT
     from sdv_control.policy.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
+    from sdv_sim.ros_graph import EVENTS, INSTRUCTION, ComposedGraph
     from sdv_sim.sim_node import TownSimNode
 
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain_id)
+    graph = ComposedGraph(domain_id)
+    ctx = graph.context
     sim = TownSimNode(context=ctx, parameter_overrides=[
         P("town_family", value="dense"), P("town_seed", value=1100), P("episode_seed", value=3),
         P("camera_width", value=200), P("camera_height", value=88), P("lockstep_timeout_s", value=5.0),
         P("npc_count", value=0)])
     pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=checkpoint or DEFAULT_CHECKPOINT)])
     io = Node("latency_probe", context=ctx)
-    pub = io.create_publisher(String, "instruction/text", QoSProfile(
-        depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    pub = io.create_publisher(String, "instruction/text", INSTRUCTION)
     preds: list[tuple[float, int]] = []
 
     def on_pred(m: DiagnosticArray) -> None:
         kv = {k.key: k.value for k in m.status[0].values}
         preds.append((time.perf_counter(), int(kv.get("instruction_seq", -1))))
-    io.create_subscription(DiagnosticArray, "policy/prediction", on_pred, QoSProfile(
-        depth=100, reliability=ReliabilityPolicy.RELIABLE))
-    nodes = [sim, SegmenterNode(context=ctx), InstructionEncoderNode(context=ctx), pol, io]
-    ex = SingleThreadedExecutor(context=ctx)
-    for n in nodes:
-        ex.add_node(n)
+    io.create_subscription(DiagnosticArray, "policy/prediction", on_pred, EVENTS)
+    for n in (sim, SegmenterNode(context=ctx), InstructionEncoderNode(context=ctx), pol, io):
+        graph.add(n)
 
     def spin_until(pred, timeout=30.0) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.01)
-            if pred():
-                return True
-        return pred()
+        return graph.spin_until(pred, timeout)
 
     rng = np.random.default_rng(seed)
     rows = []
@@ -90,10 +78,7 @@ def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None
             k = next(j for j, (_, s) in enumerate(after) if s >= want)
             rows.append({"frames": k, "ms": round(1000 * (after[k][0] - t0), 2)})
     finally:
-        ex.shutdown()
-        for n in nodes:
-            n.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+        graph.close()
     frames, ms = [r["frames"] for r in rows], [r["ms"] for r in rows]
     return {"trials": rows, "frames_mean": round(statistics.mean(frames), 2), "frames_max": max(frames),
             "ms_mean": round(statistics.mean(ms), 1), "ms_max": max(ms), "within_one_frame": sum(f <= 1 for f in frames)}

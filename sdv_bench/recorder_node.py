@@ -13,12 +13,12 @@ import json
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 import importlib
 from std_srvs.srv import Trigger
 
 from sdv_data.bag_io import IMAGE_TOPICS, RECORDED_TOPICS, EpisodeBagWriter
 from sdv_sim.node_main import run_node
+from sdv_sim.ros_graph import EVENTS, INSTRUCTION, SENSOR
 
 SENSOR_TOPICS = IMAGE_TOPICS + ("camera/camera_info", "vehicle/imu", "vehicle/gnss")
 LATCHED_TOPICS = ("instruction/text", "sim/town")
@@ -38,16 +38,15 @@ class RecorderNode(Node):
         self.declare_parameter("metadata", "{}", P(description="episode metadata (JSON) that ~/finish stores"))
         self.bag: EpisodeBagWriter | None = None
         self.errors = 0
-        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        sensor = qos_profile_sensor_data if self.get_parameter("sensor_qos").value != "reliable" else reliable
+        reliable = EVENTS
+        sensor = SENSOR if self.get_parameter("sensor_qos").value != "reliable" else reliable
         for topic in self.get_parameter("topics").value:
             if topic not in RECORDED_TOPICS:
                 raise ValueError(f"cannot record {topic!r}; recordable topics: {', '.join(RECORDED_TOPICS)}")
             pkg, _, name = RECORDED_TOPICS[topic].split("/")
             msg_cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
             if topic in LATCHED_TOPICS:
-                qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                qos = INSTRUCTION
             else:
                 qos = sensor if topic in SENSOR_TOPICS else reliable
             self.create_subscription(msg_cls, topic, lambda raw, t=topic: self._on_message(t, raw), qos, raw=True)

@@ -47,18 +47,17 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
     from rclpy.duration import Duration
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from rosgraph_msgs.msg import Clock
 
     from sdv_sim import ros_io
+    from sdv_sim.ros_graph import EVENTS, LATCHED, SENSOR
 
     from sdv_data.bag_io import decompress_image, topic_of
     rclpy.init()
     node = rclpy.create_node("replay")
-    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    reliable, latched = EVENTS, LATCHED
     pubs, raw_pubs = {}, {}
-    sensor = reliable if (a.reliable or a.fast) else qos_profile_sensor_data
+    sensor = reliable if (a.reliable or a.fast) else SENSOR
     from sensor_msgs.msg import Image
     for c in reader.connections:
         topic = topic_of(c)          # published relative to the node, as the live graph's nodes do

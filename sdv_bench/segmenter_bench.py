@@ -45,7 +45,7 @@ def latency(checkpoint: str, n: int = 200, inference: bool = True) -> dict:
 
 def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict:
     import rclpy
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sdv_sim.ros_graph import best_effort, reliable
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import Image
 
@@ -64,10 +64,10 @@ def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict
     os.environ["ROS_DOMAIN_ID"] = dom
     rclpy.init()
     node = rclpy.create_node("seg_bench")
-    pub = node.create_publisher(Image, "camera/rgb/image_raw", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    pub = node.create_publisher(Image, "camera/rgb/image_raw", best_effort(1))
     got = []
     node.create_subscription(Image, "perception/segmentation", lambda m: got.append(time.perf_counter()),
-                             QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+                             reliable(50))
     try:
         t_end = time.monotonic() + 30
         while node.count_publishers("perception/segmentation") == 0 and time.monotonic() < t_end:

@@ -28,18 +28,15 @@ from foxglove.messages import CompressedImage, FrameTransform, Quaternion, Times
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from sdv_sim import ros_io
 from sdv_sim.node_main import ranged, run_node
+from sdv_sim.ros_graph import LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION
 
 from .viewer import jpeg, overlay_frame, prediction_lines, scene_update
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-SENSOR = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 class ViewerNode(Node):
@@ -67,9 +64,8 @@ class ViewerNode(Node):
         self.ch_ins = foxglove.Channel("/instruction", context=self.fox)
         self.ch_map = SceneUpdateChannel("/map", context=self.fox)
         self.ch_tf = FrameTransformChannel("/tf", context=self.fox)
-        self.create_subscription(Image, "camera/rgb/image_raw", self._on_image, SENSOR)
-        self.create_subscription(Image, "perception/segmentation", self._on_seg, QoSProfile(
-            depth=5, reliability=ReliabilityPolicy.RELIABLE))
+        self.create_subscription(Image, "camera/rgb/image_raw", self._on_image, NEWEST_FRAME)
+        self.create_subscription(Image, "perception/segmentation", self._on_seg, SEGMENTATION)
         self.create_subscription(DiagnosticArray, "policy/prediction", self._on_pred, RELIABLE)
         self.create_subscription(String, "instruction/text", self._on_text, LATCHED)
         self.create_subscription(String, "instruction/status", self._on_status, RELIABLE)

@@ -18,7 +18,6 @@ from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Joy
 from std_msgs.msg import String
 
@@ -32,10 +31,8 @@ from .expert import Expert, WorldView
 from .noise import SteeringNoise
 from .route_planner import LanePosition, RouteError, RoutePlanner
 from sdv_sim.node_main import ranged, run_node
+from sdv_sim.ros_graph import LATCHED, RELIABLE
 
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class ExpertNode(Node):

@@ -17,7 +17,6 @@ import time
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
 from .authentication import AuthenticationError, InstructionVerifier, load_public_key, unwrap_unverified
@@ -26,9 +25,9 @@ from .encoder import EncoderCheckpointError, embed_text, identity, load
 from .tokenizer import InstructionError, normalize
 from .understanding import understand
 from sdv_sim.node_main import ranged, run_node
+from sdv_sim.ros_graph import LATCHED, RELIABLE, latched
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-TEXT_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TEXT_QOS = latched(100)     # instruction/text in: every queued instruction of a late start
 
 
 def string_from_cdr(raw: bytes) -> bytes:
@@ -72,8 +71,7 @@ class InstructionEncoderNode(Node):
         self.identity = identity(self.encoder, self.vocab)
         self.pub_embedding = self.create_publisher(Float32MultiArray, "instruction/embedding", LATCHED)
         self.pub_text = self.create_publisher(String, "instruction/normalized", LATCHED)
-        self.pub_status = self.create_publisher(String, "instruction/status", QoSProfile(
-            depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.pub_status = self.create_publisher(String, "instruction/status", RELIABLE)
         self.declare_parameter("max_rate_hz", 10.0, ranged(
             "instructions accepted per second; more are answered 'too many' and not put in force", 0.01, 1e9))
         self.declare_parameter("max_bytes", 1000, ranged("longest instruction accepted, in bytes", 1, 1_000_000))

@@ -49,12 +49,11 @@ def main(argv: list[str] | None = None) -> int:
         signer = sign_with_key
     import rclpy
     from rclpy.node import Node
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sdv_sim.ros_graph import INSTRUCTION, RELIABLE
     from std_msgs.msg import String
     rclpy.init()
     node = Node("sdv_say")
-    pub = node.create_publisher(String, "instruction/text", QoSProfile(
-        depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    pub = node.create_publisher(String, "instruction/text", INSTRUCTION)
     answers: list[dict] = []
 
     def on_status(msg: Any) -> None:
@@ -62,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         if "understood" in st:           # the encoder's answer (the policy also tells why it stopped)
             answers.append(st)
     status = node.create_subscription(String, "instruction/status", on_status,
-                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+                                      RELIABLE)
 
     def send(text: str) -> bool:
         deadline = time.monotonic() + a.wait

@@ -14,7 +14,6 @@ import numpy as np
 import torch
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
 from sdv_sim import ros_io
@@ -22,6 +21,7 @@ from sdv_sim import ros_io
 from .checkpoint import CheckpointError, load
 from .classes import colorize
 from sdv_sim.node_main import run_node
+from sdv_sim.ros_graph import NEWEST_FRAME, SEGMENTATION
 
 DEFAULT_CHECKPOINT = __file__.rsplit("/", 1)[0] + "/checkpoints/segmenter.pt"
 
@@ -41,8 +41,7 @@ class SegmenterNode(Node):
         self.add_on_set_parameters_callback(self._on_set)
         torch.set_num_threads(self.get_parameter("threads").value)
         self.model, _ = load(self.get_parameter("checkpoint").value, inference=True)
-        qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
-        out_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+        qos, out_qos = NEWEST_FRAME, SEGMENTATION
         self.pub = self.create_publisher(Image, "perception/segmentation", out_qos)
         self.pub_color = self.create_publisher(Image, "perception/segmentation_color", out_qos)
         self.create_subscription(Image, "camera/rgb/image_raw", self._on_image, qos)

@@ -64,7 +64,7 @@ def bench_lockstep(frames: int, width: int, height: int) -> dict:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from .ros_graph import RELIABLE
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import Joy
 
@@ -72,7 +72,7 @@ def bench_lockstep(frames: int, width: int, height: int) -> dict:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     ctx = Context()
     rclpy.init(context=ctx, domain_id=77)
-    rel = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    rel = RELIABLE
     sim = TownSimNode(context=ctx, parameter_overrides=[
         Parameter("camera_width", value=width), Parameter("camera_height", value=height),
         Parameter("max_frames", value=frames + 20)])

@@ -16,8 +16,6 @@ import time
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
@@ -32,11 +30,8 @@ from .sim_env import EpisodeConfig, SimConfig, TownEnv
 from .town_generator import FAMILIES
 from .weather import PRESETS
 from .node_main import run_node
+from .ros_graph import EVENTS, LATCHED, RELIABLE, SENSOR
 
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                      history=HistoryPolicy.KEEP_LAST)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
 
 
 class TownSimNode(Node):
@@ -75,7 +70,7 @@ class TownSimNode(Node):
         cam = CameraConfig(width=g("camera_width").value, height=g("camera_height").value)
         self.env = TownEnv(SimConfig(camera=cam, renderer=g("renderer").value))
         self.cam = cam
-        sensor_qos = qos_profile_sensor_data if g("sensor_qos").value != "reliable" else RELIABLE
+        sensor_qos = SENSOR if g("sensor_qos").value != "reliable" else RELIABLE
         self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE)
         self.pub_rgb = self.create_publisher(Image, "camera/rgb/image_raw", sensor_qos)
         self.pub_depth = self.create_publisher(Image, "camera/depth/image_raw", sensor_qos)
@@ -88,8 +83,7 @@ class TownSimNode(Node):
         self.pub_odom = self.create_publisher(Odometry, "vehicle/odometry", RELIABLE)
         self.pub_gt = self.create_publisher(DiagnosticArray, "sim/ground_truth", RELIABLE)
         self.pub_npcs = self.create_publisher(PoseArray, "sim/npc_poses", RELIABLE)
-        self.pub_events = self.create_publisher(DiagnosticArray, "sim/events", QoSProfile(
-            depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.pub_events = self.create_publisher(DiagnosticArray, "sim/events", EVENTS)
         self.pub_town = self.create_publisher(String, "sim/town", LATCHED)
         self.create_subscription(Joy, "vehicle/control", self._on_control, RELIABLE)
         self.create_service(Trigger, "~/reset", self._on_reset)

@@ -27,23 +27,19 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, Joy
 from std_msgs.msg import Float32MultiArray, String
 
 from sdv_language.encoder_node import encoder_of
 from sdv_sim import ros_io
 from sdv_sim.node_main import ranged, run_node
+from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
 
 from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
 from .modelv1 import LIGHT_INPUTS
 from .runner import BRAKE, PolicyOutput, braking, make_runner
 
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-CAMERA_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
-LATCHED_TEXT = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-SEG_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+CAMERA_QOS, LATCHED_TEXT, SEG_QOS = SENSOR, INSTRUCTION, SEGMENTATION
 
 
 class PolicyNode(Node):

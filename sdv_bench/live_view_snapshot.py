@@ -42,7 +42,8 @@ def _decoder(schema_name: str, schema_b64: str):
 async def _receive(port: int, frames_wanted, stop: threading.Event) -> dict[str, tuple[dict, bytes]]:
     import websockets
     last: dict[str, tuple[dict, bytes]] = {}
-    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+    from websockets.typing import Subprotocol
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v1")],
                                   max_size=None) as ws:
         chans: dict[str, dict] = {}
         while not set(CHANNELS) <= set(chans):
@@ -76,6 +77,8 @@ def _draw(last: dict[str, tuple[dict, bytes]], path: str, title: str) -> None:
         c, payload = last["/camera/overlay"]
         img = _decoder(c["schemaName"], c["schema"]).FromString(payload)
         jpg = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR)
+        if jpg is None:
+            raise ValueError("/camera/overlay did not decode as a JPEG")
         ax.imshow(jpg[:, :, ::-1])
         ax.set_title(f"/camera/overlay ({c['schemaName']}, {img.format}, {jpg.shape[1]}x{jpg.shape[0]})", fontsize=9)
     ax = fig.add_subplot(gs[0, 1])

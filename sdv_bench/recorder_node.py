@@ -17,7 +17,7 @@ import importlib
 from std_srvs.srv import Trigger
 
 from sdv_data.bag_io import IMAGE_TOPICS, RECORDED_TOPICS, EpisodeBagWriter
-from sdv_sim.node_main import run_node
+from sdv_sim.node_main import check_choices, choice, run_node
 from sdv_sim.ros_graph import EVENTS, INSTRUCTION, SENSOR
 
 SENSOR_TOPICS = IMAGE_TOPICS + ("camera/camera_info", "vehicle/imu", "vehicle/gnss")
@@ -29,13 +29,15 @@ class RecorderNode(Node):
         super().__init__("recorder", **kwargs)
         P = ParameterDescriptor
         self.declare_parameter("output_dir", "bags", P(description="folder that receives one bag per episode"))
-        self.declare_parameter("topics", list(RECORDED_TOPICS), P(description="topics to record"))
-        self.declare_parameter("storage", "mcap", P(description="mcap (opens in Foxglove) or sqlite3"))
+        self.declare_parameter("topics", list(RECORDED_TOPICS), P(description="topics to record (read at start)",
+                                                                  read_only=True))
+        self.declare_parameter("storage", "mcap", choice("bag storage: mcap opens in Foxglove", ("mcap", "sqlite3")))
         self.declare_parameter("compress_images", True, P(description="store camera images as lossless PNG CompressedImage"))
-        self.declare_parameter("sensor_qos", "sensor_data", P(
-            description="QoS for camera/imu/gnss: sensor_data or reliable (match town_sim)"))
+        self.declare_parameter("sensor_qos", "sensor_data", choice(
+            "QoS for camera/imu/gnss (match town_sim); read at start", ("sensor_data", "reliable"), read_only=True))
         self.declare_parameter("bag_name", "episode", P(description="name of the bag ~/start opens"))
         self.declare_parameter("metadata", "{}", P(description="episode metadata (JSON) that ~/finish stores"))
+        check_choices(self, {"storage": ("mcap", "sqlite3"), "sensor_qos": ("sensor_data", "reliable")})
         self.bag: EpisodeBagWriter | None = None
         self.errors = 0
         reliable = EVENTS

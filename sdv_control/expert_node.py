@@ -30,7 +30,7 @@ from .episodes import sample_episode
 from .expert import Expert, WorldView
 from .noise import SteeringNoise
 from .route_planner import LanePosition, RouteError, RoutePlanner
-from sdv_sim.node_main import ranged, run_node
+from sdv_sim.node_main import check_choices, choice, ranged, run_node
 from sdv_sim.ros_graph import LATCHED, RELIABLE
 
 
@@ -39,7 +39,7 @@ class ExpertNode(Node):
     def __init__(self, **kwargs):
         super().__init__("expert", **kwargs)
         P = ParameterDescriptor
-        self.declare_parameter("behaviour", "normal", P(description=f"driving style: {', '.join(BEHAVIOURS)}"))
+        self.declare_parameter("behaviour", "normal", choice("driving style", tuple(BEHAVIOURS)))
         self.declare_parameter("noise", False, P(description="inject triangular steering noise (the label stays clean)"))
         self.declare_parameter("route_seed", 0, P(description="seed of the sampled episode when no destination is given"))
         self.declare_parameter("decisions", 1, ranged("instructed junction decisions of a sampled episode", 1, 5))
@@ -52,6 +52,7 @@ class ExpertNode(Node):
         self.declare_parameter("drive", True, P(
             description="answer vehicle/control; false = route advisor only (expert/command, expert/route) "
                         "for the privileged baselines cil and gcil"))
+        check_choices(self, {"behaviour": tuple(BEHAVIOURS)})
         self.bad_ground_truth = 0
         self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
         self.pub_command = self.create_publisher(DiagnosticArray, "expert/command", RELIABLE)

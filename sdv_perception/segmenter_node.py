@@ -20,7 +20,7 @@ from sdv_sim import ros_io
 
 from .checkpoint import CheckpointError, load
 from .classes import colorize
-from sdv_sim.node_main import run_node
+from sdv_sim.node_main import ranged, run_node
 from sdv_sim.ros_graph import NEWEST_FRAME, SEGMENTATION
 
 DEFAULT_CHECKPOINT = __file__.rsplit("/", 1)[0] + "/checkpoints/segmenter.pt"
@@ -32,11 +32,12 @@ class SegmenterNode(Node):
         P = ParameterDescriptor
         self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT, P(description="segmenter checkpoint (.pt); read at start",
                                                                       read_only=True))
-        self.declare_parameter("input_width", 200, P(description="model input width; other sizes are resized"))
-        self.declare_parameter("input_height", 88, P(description="model input height"))
+        self.declare_parameter("input_width", 200, ranged("model input width; other sizes are resized", 16, 4096))
+        self.declare_parameter("input_height", 88, ranged("model input height", 16, 4096))
         self.declare_parameter("publish_color", False, P(description="also publish a colour overlay for viewing"))
-        self.declare_parameter("frame_period_s", 0.1, P(description="expected spacing of input stamps (for drop counting)"))
-        self.declare_parameter("threads", 1, P(description="torch threads for inference"))
+        self.declare_parameter("frame_period_s", 0.1, ranged("expected spacing of input stamps (for drop counting), s",
+                                                             0.001, 3600.0))
+        self.declare_parameter("threads", 1, ranged("torch threads for inference; read at start", 1, 64, read_only=True))
         self._check(self.get_parameter("threads").value, self.get_parameter("frame_period_s").value)
         self.add_on_set_parameters_callback(self._on_set)
         torch.set_num_threads(self.get_parameter("threads").value)

@@ -57,3 +57,35 @@ def ranged(description: str, lo: float, hi: float, read_only: bool = False):
     else:
         d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
     return d
+
+
+def choice(description: str, options: tuple[str, ...] | list[str], read_only: bool = False):
+    """A string parameter's descriptor naming its options (checked by `check_choices`)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    return ParameterDescriptor(description=f"{description} (one of {', '.join(options)})", read_only=read_only,
+                               additional_constraints=f"one of {', '.join(options)}")
+
+
+def check_choices(node: Node, options: dict[str, tuple[str, ...] | list[str]]) -> None:
+    """Refuse a string parameter outside its options, at start (ValueError: one line and
+    exit 2 through run_node) and at runtime (the set is refused with the options named),
+    so a typo never silently falls back to a default."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    def bad(name: str, value) -> str | None:
+        opts = options.get(name)
+        if opts is not None and value not in opts:
+            return f"{name} {value!r} is not one of {', '.join(opts)}"
+        return None
+    for name in options:
+        why = bad(name, node.get_parameter(name).value)
+        if why:
+            raise ValueError(why)
+
+    def on_set(params) -> SetParametersResult:
+        for p in params:
+            why = bad(p.name, p.value)
+            if why:
+                return SetParametersResult(successful=False, reason=why)
+        return SetParametersResult(successful=True)
+    node.add_on_set_parameters_callback(on_set)

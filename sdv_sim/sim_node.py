@@ -29,7 +29,7 @@ from .camera import CameraConfig
 from .sim_env import EpisodeConfig, SimConfig, TownEnv
 from .town_generator import FAMILIES
 from .weather import PRESETS
-from .node_main import run_node
+from .node_main import ranged, run_node
 from .ros_graph import EVENTS, LATCHED, RELIABLE, SENSOR
 
 
@@ -46,10 +46,11 @@ class TownSimNode(Node):
         self.declare_parameter("npc_count", 0, P(description="number of NPC vehicles (0 allowed)"))
         self.declare_parameter("spawn_lane", -1, P(description="road lane id to spawn on; -1 = random from episode_seed"))
         self.declare_parameter("spawn_s", 0.0, P(description="metres along spawn_lane"))
-        self.declare_parameter("camera_width", 400, P(description="camera width in pixels (read at start)"))
-        self.declare_parameter("camera_height", 176, P(description="camera height in pixels (read at start)"))
+        self.declare_parameter("camera_width", 400, ranged("camera width in pixels; read at start", 16, 4096, read_only=True))
+        self.declare_parameter("camera_height", 176, ranged("camera height in pixels; read at start", 16, 4096,
+                                                            read_only=True))
         self.declare_parameter("renderer", "tiny", P(
-            description="tiny (CPU TinyRenderer; egl is refused, see README); read at start"))
+            description="tiny (CPU TinyRenderer; egl is refused, see README); read at start", read_only=True))
         self.declare_parameter("mode", "lockstep", P(
             description="lockstep: wait for the control of each frame; free: step on a wall timer"))
         self.declare_parameter("lockstep_timeout_s", 1.0, P(
@@ -57,7 +58,7 @@ class TownSimNode(Node):
         self.declare_parameter("real_time_factor", 1.0, P(description="free mode: sim seconds per wall second"))
         self.declare_parameter("max_frames", 0, P(description="stop stepping after this many frames of an episode (0 = never)"))
         self.declare_parameter("sensor_qos", "sensor_data", P(
-            description="camera/imu/gnss QoS: sensor_data (best effort) or reliable"))
+            description="camera/imu/gnss QoS: sensor_data (best effort) or reliable; read at start", read_only=True))
         # Values given at start (overrides, --ros-args -p) are checked like later changes.
         first = self._check_params([self.get_parameter(n) for n in (
             "town_family", "weather", "town_seed", "episode_seed", "npc_count", "max_frames", "lockstep_timeout_s",

@@ -91,17 +91,65 @@ def test_sim_parameters_are_checked_at_start_and_at_runtime(ros_context, name, v
                                                       P(name, value=value)])
     sim = TownSimNode(context=ctx, parameter_overrides=[P("camera_width", value=64), P("camera_height", value=32)])
     try:
+        if name == "sensor_qos":         # read at start: fixed after it
+            res = sim.set_parameters([P(name, value="reliable")])[0]
+            assert not res.successful and "read-only" in res.reason
+            return
         res = sim.set_parameters([P(name, value=value)])[0]
         assert not res.successful and why in res.reason
     finally:
         sim.destroy_node()
 
 
+@pytest.mark.parametrize("node, name, bad, good", [
+    ("sdv_control.expert_node:ExpertNode", "behaviour", "cautous", "cautious"),
+    ("sdv_bench.recorder_node:RecorderNode", "storage", "mcpa", "sqlite3"),
+])
+def test_string_options_are_checked_so_a_typo_never_falls_back(ros_context, tmp_path, node, name, bad, good):
+    import importlib
+    ctx, _ = ros_context
+    mod, cls = node.split(":")
+    Node = getattr(importlib.import_module(mod), cls)
+    base = [P("output_dir", value=str(tmp_path))] if cls == "RecorderNode" else []
+    with pytest.raises(ValueError, match=f"{name} '{bad}' is not one of"):
+        Node(context=ctx, parameter_overrides=base + [P(name, value=bad)])
+    n = Node(context=ctx, parameter_overrides=base)
+    try:
+        r = n.set_parameters([P(name, value=bad)])[0]
+        assert not r.successful and "is not one of" in r.reason and n.get_parameter(name).value != bad
+        assert n.set_parameters([P(name, value=good)])[0].successful
+    finally:
+        n.destroy_node()
+
+
+@pytest.mark.parametrize("node, name, value", [
+    ("sdv_sim.sim_node:TownSimNode", "camera_width", 320), ("sdv_sim.sim_node:TownSimNode", "renderer", "egl"),
+    ("sdv_perception.segmenter_node:SegmenterNode", "threads", 2),
+    ("sdv_control.policy.policy_node:PolicyNode", "longitudinal", "direct"),
+    ("sdv_control.policy.policy_node:PolicyNode", "decision", "network"),
+])
+def test_parameters_read_at_start_are_read_only(ros_context, node, name, value):
+    import importlib
+    ctx, _ = ros_context
+    mod, cls = node.split(":")
+    Node = getattr(importlib.import_module(mod), cls)
+    base = [P("camera_width", value=64), P("camera_height", value=32)] if cls == "TownSimNode" else []
+    n = Node(context=ctx, parameter_overrides=base)
+    try:
+        old = n.get_parameter(name).value
+        r = n.set_parameters([P(name, value=value)])[0]
+        assert not r.successful and "read-only" in r.reason and n.get_parameter(name).value == old
+    finally:
+        n.destroy_node()
+
+
 @pytest.mark.parametrize("name, value", [("frame_period_s", 0.0), ("threads", 0)])
 def test_segmenter_parameters_are_checked(ros_context, name, value):
+    from rclpy.exceptions import InvalidParameterValueException
+
     from sdv_perception.segmenter_node import SegmenterNode
     ctx, _ = ros_context
-    with pytest.raises(ValueError, match=name):
+    with pytest.raises((ValueError, InvalidParameterValueException), match=name):
         SegmenterNode(context=ctx, parameter_overrides=[P(name, value=value)])
     node = SegmenterNode(context=ctx)
     try:

@@ -32,7 +32,7 @@ from std_msgs.msg import Float32MultiArray, String
 
 from sdv_language.encoder_node import encoder_of
 from sdv_sim import ros_io
-from sdv_sim.node_main import ranged, run_node
+from sdv_sim.node_main import choice, ranged, run_node
 from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
 
 from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
@@ -51,8 +51,9 @@ class PolicyNode(Node):
         self.declare_parameter("threads", 1, ranged("torch threads for inference", 1, 64))
         self.declare_parameter("input_timeout_s", 1.0, ranged(
             "wall seconds to wait for a frame's segmentation / odometry before braking on it", 0.01, 600.0))
-        self.declare_parameter("longitudinal", "target_speed", P(
-            description="pedals from the target-speed head (target_speed) or the control head's throttle/brake (direct)"))
+        self.declare_parameter("longitudinal", "target_speed", choice(
+            "pedals from the target-speed head (target_speed) or the control head's throttle/brake (direct); read at start",
+            ("target_speed", "direct"), read_only=True))
         self.declare_parameter("agent", "", P(
             description="refuse a checkpoint of another agent (modelv2, noconditional, gcil, cil); empty = any"))
         self.declare_parameter("decision", "supervised", P(

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # sdv: set up a virtual environment with the pinned dependencies, then do the work.
 #   ./run.sh demo    the main job: one language-conditioned drive on the shipped defaults
-#   ./run.sh test    the linter (ruff), the type checker (mypy) and the test suite (what CI runs)
-#   ./run.sh lint    the linter and the type checker alone
+#   ./run.sh test    the linter and formatter check (ruff), the type checker (mypy), the test suite (what CI runs)
+#   ./run.sh lint    the linter, the formatter check and the type checker alone
 #   ./run.sh <cli> [args]   any console script of the package, e.g. ./run.sh sdv-sim-bench
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -22,7 +22,8 @@ cmd=${1:-demo}
 shift || true
 case "$cmd" in
   demo) exec "$VENV/bin/sdv-demo" "$@" ;;
-  test) "$VENV/bin/ruff" check -q . && "$VENV/bin/python" -m mypy && exec "$VENV/bin/python" -m pytest -q -n 2 test "$@" ;;
-  lint) "$VENV/bin/ruff" check . "$@" && exec "$VENV/bin/python" -m mypy ;;
+  test) "$VENV/bin/ruff" check -q . && "$VENV/bin/ruff" format --check -q . && "$VENV/bin/python" -m mypy \
+          && exec "$VENV/bin/python" -m pytest -q -n 2 test "$@" ;;
+  lint) "$VENV/bin/ruff" check . "$@" && "$VENV/bin/ruff" format --check . && exec "$VENV/bin/python" -m mypy ;;
   *)    exec "$VENV/bin/$cmd" "$@" ;;
 esac

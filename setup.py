@@ -1,4 +1,5 @@
 """ament_python package `sdv`: five Python packages, one console script per node and CLI."""
+
 from glob import glob
 
 from setuptools import find_packages, setup
@@ -9,18 +10,23 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),
-    package_data={"sdv_language": ["checkpoints/*.pt", "checkpoints/*.md"],
-                  "sdv_perception": ["checkpoints/*.pt", "checkpoints/*.md"],
-                  "sdv_control.policy": ["checkpoints/*.pt", "checkpoints/*.md"]},
+    package_data={
+        "sdv_language": ["checkpoints/*.pt", "checkpoints/*.md"],
+        "sdv_perception": ["checkpoints/*.pt", "checkpoints/*.md"],
+        "sdv_control.policy": ["checkpoints/*.pt", "checkpoints/*.md"],
+    },
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
-        ("share/" + package_name + "/checkpoints", glob("sdv_language/checkpoints/*.pt")
-         + glob("sdv_perception/checkpoints/*.pt")
-         + glob("sdv_control/policy/checkpoints/*.pt")),
+        (
+            "share/" + package_name + "/checkpoints",
+            glob("sdv_language/checkpoints/*.pt")
+            + glob("sdv_perception/checkpoints/*.pt")
+            + glob("sdv_control/policy/checkpoints/*.pt"),
+        ),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

@@ -11,6 +11,7 @@ episodes are kept, the rest are run. A worker that dies has its episode redone b
 worker. An episode that cannot be set up (unplannable route, no instruction of the wanted
 kind) is reported under `not_run`, never counted as the agent's failure.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,15 +31,16 @@ from .suites import SUITES, BenchEpisode, build_suite, read_phrasings
 from sdv_sim.cli import one_line_errors
 
 AGENTS = ("expert", "policy", "modelv2", "memory", "noconditional", "gcil", "cil", "modelv1")
-GUIDED = ("goal", "command")      # conditionings that read the route planner's guidance (cil, gcil)
+GUIDED = ("goal", "command")  # conditionings that read the route planner's guidance (cil, gcil)
 MAX_SEED_TRIES = 60
 
 
 class BenchWorker:
     """The node graph of one worker, reused across its episodes."""
 
-    def __init__(self, agent: str, checkpoints: dict[str, str], domain_id: int, max_frames: int = 2000,
-                 decision: str = "network"):
+    def __init__(
+        self, agent: str, checkpoints: dict[str, str], domain_id: int, max_frames: int = 2000, decision: str = "network"
+    ):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         from rclpy.node import Node
         from rclpy.parameter import Parameter
@@ -51,6 +53,7 @@ class BenchWorker:
         from sdv_sim.sim_node import TownSimNode
 
         from .benchmark_node import BenchmarkNode
+
         self.P, self.String = Parameter, String
         self.agent_kind, self.checkpoints, self.max_frames = agent, checkpoints, max_frames
         width, height = 200, 88
@@ -58,33 +61,50 @@ class BenchWorker:
         guided = False
         if learned:
             from sdv_control.policy.checkpoint import peek_config
+
             cfg = peek_config(next(iter(checkpoints.values())))
             width, height = int(cfg["width"]), int(cfg["height"])
             guided = cfg.get("conditioning") in GUIDED
         self.graph = ComposedGraph(domain_id)
         self.ctx = self.graph.context
         P = Parameter
-        self.sim = TownSimNode(context=self.ctx, parameter_overrides=[
-            P("camera_width", value=width), P("camera_height", value=height), P("lockstep_timeout_s", value=5.0)])
+        self.sim = TownSimNode(
+            context=self.ctx,
+            parameter_overrides=[
+                P("camera_width", value=width),
+                P("camera_height", value=height),
+                P("lockstep_timeout_s", value=5.0),
+            ],
+        )
         self.bench = BenchmarkNode(context=self.ctx)
         self.nodes: list[Any] = [self.sim, InstructionEncoderNode(context=self.ctx), self.bench]
         self.policies: dict[str, Any] = {}
         self.expert = None
         if learned:
             from sdv_control.policy.policy_node import PolicyNode
-            self.nodes.append(SegmenterNode(context=self.ctx, parameter_overrides=[
-                P("input_width", value=width), P("input_height", value=height)]))
+
+            self.nodes.append(
+                SegmenterNode(
+                    context=self.ctx, parameter_overrides=[P("input_width", value=width), P("input_height", value=height)]
+                )
+            )
             # One policy node per training family; only the active one answers (the others
             # are paused by pointing them at no camera), so no topic has two answers.
             for fam, path in checkpoints.items():
-                self.policies[fam] = PolicyNode(context=self.ctx, parameter_overrides=[
-                    P("checkpoint", value=path), P("agent", value="" if agent == "policy" else agent),
-                    P("decision", value=decision)])
+                self.policies[fam] = PolicyNode(
+                    context=self.ctx,
+                    parameter_overrides=[
+                        P("checkpoint", value=path),
+                        P("agent", value="" if agent == "policy" else agent),
+                        P("decision", value=decision),
+                    ],
+                )
             self.nodes += list(self.policies.values())
         if not learned or guided:
             # The expert drives, or (drive:=false) only advises the privileged baselines:
             # the planner's command (cil) and the goal in the car frame (gcil).
             from sdv_control.expert_node import ExpertNode
+
             self.expert = ExpertNode(context=self.ctx, parameter_overrides=[P("drive", value=not learned)])
             self.nodes.append(self.expert)
         self.io = Node("bench_runner", context=self.ctx)
@@ -106,12 +126,13 @@ class BenchWorker:
             return
         if "understood" in st:
             self.told.append({k: st.get(k) for k in ("understood", "reason", "text", "decisions")})
-        elif st.get("source") == "policy" and st.get("notice"):     # the supervised policy's stops
+        elif st.get("source") == "policy" and st.get("notice"):  # the supervised policy's stops
             self.told.append({k: st.get(k) for k in ("source", "notice", "stopped", "text")})
 
     def _instruction(self, ep: BenchEpisode, env, route, spec):
         if ep.scenario:
             from .scenarios import speech_plan
+
             got = speech_plan(ep.scenario, env, route, spec, np.random.default_rng([0xBE7C, ep.episode_seed]))
             if got is None:
                 return None
@@ -119,13 +140,17 @@ class BenchWorker:
             return labels | {"plan": plan}
         from sdv_control.episode_instruction import decision_contexts, instruct
         from sdv_language.generator import InstructionGenerator
+
         rng = np.random.default_rng([0xBE7C, ep.episode_seed])
         if ep.wording == "custom":
             ctx = decision_contexts(env, route, spec)
             if len(ctx) != 1 or ctx[0].command.name != ep.action:
                 return None
-            place = f"the {ctx[0].landmark}" if ctx[0].landmark and ctx[0].junctions_ahead == 1 else (
-                "the next junction" if ctx[0].junctions_ahead == 1 else None)
+            place = (
+                f"the {ctx[0].landmark}"
+                if ctx[0].landmark and ctx[0].junctions_ahead == 1
+                else ("the next junction" if ctx[0].junctions_ahead == 1 else None)
+            )
             if place is None:
                 return None
             return {"text": str(ep.template).format(place=place), "kind": "custom", "commands": [ep.action]}
@@ -134,14 +159,19 @@ class BenchWorker:
             return None
         if ep.wording == "heldout" and not ins.heldout_wording:
             return None
-        return {"text": ins.text, "kind": ins.kind, "commands": [c.name for c in ins.commands],
-                "heldout_wording": ins.heldout_wording}
+        return {
+            "text": ins.text,
+            "kind": ins.kind,
+            "commands": [c.name for c in ins.commands],
+            "heldout_wording": ins.heldout_wording,
+        }
 
     def setup(self, ep: BenchEpisode):
         """Reset the sim on the first episode seed (from the listed one up) that gives the
         wanted instruction; None when none does."""
         from sdv_control.episodes import sample_episode
         from sdv_sim.town_generator import generate_town
+
         P = self.P
         key = (ep.family, ep.town_seed)
         if key not in self._towns:
@@ -150,14 +180,21 @@ class BenchWorker:
         tries = MAX_SEED_TRIES if (ep.kind or ep.scenario or ep.wording != "train") else 5
         for seed in range(ep.episode_seed, ep.episode_seed + tries):
             try:
-                spec, route = sample_episode(town, seed, n_decisions=ep.decisions,
-                                             max_frames=1800 if ep.decisions > 2 else 600)
+                spec, route = sample_episode(town, seed, n_decisions=ep.decisions, max_frames=1800 if ep.decisions > 2 else 600)
             except ValueError:
                 continue
-            self.sim.set_parameters([
-                P("town_family", value=ep.family), P("town_seed", value=ep.town_seed), P("episode_seed", value=seed),
-                P("weather", value=ep.weather), P("npc_count", value=ep.npcs), P("spawn_lane", value=spec.start.lane),
-                P("spawn_s", value=float(spec.start.s)), P("max_frames", value=1)])
+            self.sim.set_parameters(
+                [
+                    P("town_family", value=ep.family),
+                    P("town_seed", value=ep.town_seed),
+                    P("episode_seed", value=seed),
+                    P("weather", value=ep.weather),
+                    P("npc_count", value=ep.npcs),
+                    P("spawn_lane", value=spec.start.lane),
+                    P("spawn_s", value=float(spec.start.s)),
+                    P("max_frames", value=1),
+                ]
+            )
             self.sim._reset_episode()
             ins = self._instruction(ep, self.sim.env, route, spec)
             if ins is not None:
@@ -169,24 +206,41 @@ class BenchWorker:
         t0 = time.perf_counter()
         got = self.setup(ep)
         if got is None:
-            return {"name": ep.name, "episode": ep.to_dict(), "not_run": "no episode seed gives the wanted "
-                    f"instruction or a plannable route within {MAX_SEED_TRIES} tries"}
+            return {
+                "name": ep.name,
+                "episode": ep.to_dict(),
+                "not_run": f"no episode seed gives the wanted instruction or a plannable route within {MAX_SEED_TRIES} tries",
+            }
         seed, spec, route, ins = got
         plan = ins.pop("plan", None)
         if self.expert is not None:
-            self.expert.set_parameters([
-                P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
-                P("route_seed", value=seed), P("route_lanes", value=list(spec.lanes))])
+            self.expert.set_parameters(
+                [
+                    P("destination_lane", value=spec.goal.lane),
+                    P("destination_s", value=float(spec.goal.s)),
+                    P("route_seed", value=seed),
+                    P("route_lanes", value=list(spec.lanes)),
+                ]
+            )
         active = self.policies.get(ep.train_family) if ep.train_family else None
         for fam, node in self.policies.items():
             node.paused = active is not None and node is not active
-            node.forget_instruction()        # a new trip: the last episode's words are not in force
+            node.forget_instruction()  # a new trip: the last episode's words are not in force
         self.bench.result = None
-        defn = {"id": ep.name, "family": ep.family, "town_seed": ep.town_seed, "episode_seed": seed,
-                "start": [spec.start.lane, spec.start.s], "goal": [spec.goal.lane, spec.goal.s],
-                "lanes": list(spec.lanes), "start_time": self.sim._time_base, "instruction": ins}
+        defn = {
+            "id": ep.name,
+            "family": ep.family,
+            "town_seed": ep.town_seed,
+            "episode_seed": seed,
+            "start": [spec.start.lane, spec.start.s],
+            "goal": [spec.goal.lane, spec.goal.s],
+            "lanes": list(spec.lanes),
+            "start_time": self.sim._time_base,
+            "instruction": ins,
+        }
         if ep.scenario and ep.scenario != "operator":
             from .scenarios import WRONG_SAFETY_S
+
             defn["safety_s"] = WRONG_SAFETY_S
         self.pub_episode.publish(self.String(data=json.dumps(defn)))
         if plan is None:
@@ -195,7 +249,7 @@ class BenchWorker:
         end = time.monotonic() + 5.0
         while time.monotonic() < end and (self.bench.episode or {}).get("id") != ep.name:
             self.ex.spin_once(timeout_sec=0.01)
-        self.sim._reset_episode()    # the same episode again, now with everyone listening
+        self.sim._reset_episode()  # the same episode again, now with everyone listening
         defn["start_time"] = self.sim._time_base
         self.pub_episode.publish(self.String(data=json.dumps(defn)))
         # a roaming route is longer than the default budget: its own timeout, plus a margin
@@ -206,13 +260,16 @@ class BenchWorker:
         asked_seen = 0
         traj: list[tuple[float, float]] = []
         wall_limit = time.monotonic() + 600.0
-        while self.bench.result is None or self.bench.result.get("id") != ep.name or \
-                self.bench.episode.get("start_time") != defn["start_time"]:
+        while (
+            self.bench.result is None
+            or self.bench.result.get("id") != ep.name
+            or self.bench.episode.get("start_time") != defn["start_time"]
+        ):
             self.ex.spin_once(timeout_sec=0.05)
             o = self.sim.obs
             if plan is not None and self.bench.scorer is not None and self.bench.result is None:
                 if any(t.get("stopped") == "done" for t in self.told[asked_seen:]):
-                    plan.ask()                  # the car stopped and asked where to go next
+                    plan.ask()  # the car stopped and asked where to go next
                 asked_seen = len(self.told)
                 for text in plan.due(self.bench.scorer.monitor.driven_m, o.frame):
                     self.pub_text.publish(self.String(data=text))
@@ -222,12 +279,19 @@ class BenchWorker:
                 return {"name": ep.name, "episode": ep.to_dict(), "not_run": "no result within 600 s of wall time"}
         self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
         res = dict(self.bench.result)
-        res.update({"name": ep.name, "episode": ep.to_dict() | {"episode_seed_used": seed},
-                    "counters": dict(vars(self.sim.obs.counters)), "trajectory": traj,
-                    "wall_s": round(time.perf_counter() - t0, 1),
-                    "lockstep_timeouts": self.sim.obs.counters.lockstep_timeouts})
+        res.update(
+            {
+                "name": ep.name,
+                "episode": ep.to_dict() | {"episode_seed_used": seed},
+                "counters": dict(vars(self.sim.obs.counters)),
+                "trajectory": traj,
+                "wall_s": round(time.perf_counter() - t0, 1),
+                "lockstep_timeouts": self.sim.obs.counters.lockstep_timeouts,
+            }
+        )
         if plan is not None:
             from .scenarios import operator_score
+
             res["spoken"] = plan.log
             res["told"] = list(self.told)
             if ep.scenario == "operator":
@@ -249,9 +313,11 @@ def _maybe_die(name: str) -> None:
 
 def _worker_main(index: int, args: dict, tasks, results) -> None:
     import torch
+
     torch.set_num_threads(1)
-    worker = BenchWorker(args["agent"], args["checkpoints"], args["domains"][index], args["max_frames"],
-                         args.get("decision", "network"))
+    worker = BenchWorker(
+        args["agent"], args["checkpoints"], args["domains"][index], args["max_frames"], args.get("decision", "network")
+    )
     try:
         while True:
             item = tasks.get()
@@ -271,6 +337,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
 def parse_checkpoints(values: list[str] | None, agent: str) -> dict[str, str]:
     """`F` (one checkpoint for every family) or `dense=F1 sparse=F2` (per training family)."""
     from sdv_control.policy.checkpoint import load, peek_format, shipped_checkpoint
+
     if agent == "expert":
         if values:
             raise ValueError("--checkpoint is for the learned agents, not the expert")
@@ -284,6 +351,7 @@ def parse_checkpoints(values: list[str] | None, agent: str) -> dict[str, str]:
         # a wrong file is refused here, in one line, before any worker starts
         if agent == "modelv1" or (agent == "policy" and peek_format(path) == "sdv-modelv1/1"):
             from sdv_control.policy.modelv1 import load as load_v1
+
             load_v1(path)
         else:
             load(path, agent=None if agent == "policy" else agent)
@@ -299,12 +367,15 @@ def episode_file(out: Path, name: str) -> Path:
 
 @one_line_errors("sdv-benchmark")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-benchmark", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--agent", default="policy", help=f"one of {', '.join(AGENTS)}: policy = any policy "
-                    "checkpoint, the others refuse a checkpoint of another agent")
-    ap.add_argument("--checkpoint", nargs="+", help="checkpoint (default: the agent's shipped one), or "
-                    "dense=F sparse=F (thesis suite)")
+    ap = argparse.ArgumentParser(prog="sdv-benchmark", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument(
+        "--agent",
+        default="policy",
+        help=f"one of {', '.join(AGENTS)}: policy = any policy checkpoint, the others refuse a checkpoint of another agent",
+    )
+    ap.add_argument(
+        "--checkpoint", nargs="+", help="checkpoint (default: the agent's shipped one), or dense=F sparse=F (thesis suite)"
+    )
     ap.add_argument("--suite", nargs="+", default=["quick"], help=f"one or more of {', '.join(SUITES)}")
     ap.add_argument("--episodes", type=int, default=25, help="episodes per cell and family")
     ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
@@ -314,32 +385,49 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="default out/benchmark/<agent>")
     ap.add_argument("--json", help="write the summary and every episode's result here")
     ap.add_argument("--no-report", action="store_true", help="skip the markdown report and pictures")
-    ap.add_argument("--domain-base", type=int, default=int(os.environ.get("SDV_BENCH_DOMAIN_BASE", "92")),
-                    help="workers take free ROS domains from here up to 101 (locked per host, so runs side by "
-                         "side never share one; above 101 Fast DDS's ports fall into Linux's ephemeral range)")
-    ap.add_argument("--decision", choices=("network", "counted", "supervised"), default="supervised",
-                    help="memory policy: the policy node's decision mode (network; counted steps by the count; "
-                         "supervised: counted, and stops with a reason when the instruction is done or wrong)")
-    ap.add_argument("--backend", choices=("local", "ray"), default="local",
-                    help="local: a process pool (default); ray: each episode a Ray task (sdv_bench.ray_backend)")
-    ap.add_argument("--address", help="with --backend ray: join this Ray cluster ('auto' or host:port); "
-                                      "default: start a local Ray instance")
+    ap.add_argument(
+        "--domain-base",
+        type=int,
+        default=int(os.environ.get("SDV_BENCH_DOMAIN_BASE", "92")),
+        help="workers take free ROS domains from here up to 101 (locked per host, so runs side by "
+        "side never share one; above 101 Fast DDS's ports fall into Linux's ephemeral range)",
+    )
+    ap.add_argument(
+        "--decision",
+        choices=("network", "counted", "supervised"),
+        default="supervised",
+        help="memory policy: the policy node's decision mode (network; counted steps by the count; "
+        "supervised: counted, and stops with a reason when the instruction is done or wrong)",
+    )
+    ap.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: a process pool (default); ray: each episode a Ray task (sdv_bench.ray_backend)",
+    )
+    ap.add_argument(
+        "--address", help="with --backend ray: join this Ray cluster ('auto' or host:port); default: start a local Ray instance"
+    )
     a = ap.parse_args(argv)
 
     def fail(msg: str) -> int:
         print(f"sdv-benchmark: {msg}", file=sys.stderr)
         return 2
+
     if a.address and a.backend != "ray":
         return fail("--address is for --backend ray")
     if a.agent not in AGENTS:
         return fail(f"unknown agent {a.agent!r}; choose one of {', '.join(AGENTS)}")
     if not 0 <= a.domain_base or a.domain_base + max(a.workers, 1) - 1 > 101:
-        return fail(f"--domain-base {a.domain_base} with {a.workers} workers leaves domains 0..101 "
-                    "(higher ones collide with Linux's ephemeral ports)")
+        return fail(
+            f"--domain-base {a.domain_base} with {a.workers} workers leaves domains 0..101 "
+            "(higher ones collide with Linux's ephemeral ports)"
+        )
     for s in a.suite:
         if s not in SUITES:
             return fail(f"unknown suite {s!r}; choose one of {', '.join(SUITES)}")
     from sdv_control.policy.checkpoint import PolicyCheckpointError
+
     try:
         checkpoints = parse_checkpoints(a.checkpoint, a.agent)
         phrasings = read_phrasings(a.phrasings) if a.phrasings else None
@@ -357,15 +445,21 @@ def main(argv: list[str] | None = None) -> int:
     meta["decision"] = a.decision
     meta_file = out / "run.json"
     if meta_file.exists() and json.loads(meta_file.read_text()).get("checkpoint") != meta["checkpoint"]:
-        return fail(f"{out} holds results of another checkpoint ({json.loads(meta_file.read_text())['checkpoint']}); "
-                    "use another --out")
-    if meta_file.exists() and json.loads(meta_file.read_text()).get("decision", "network") != a.decision \
-            and a.agent in ("memory", "policy"):
+        return fail(
+            f"{out} holds results of another checkpoint ({json.loads(meta_file.read_text())['checkpoint']}); use another --out"
+        )
+    if (
+        meta_file.exists()
+        and json.loads(meta_file.read_text()).get("decision", "network") != a.decision
+        and a.agent in ("memory", "policy")
+    ):
         return fail(f"{out} holds results of another --decision; use another --out")
     meta_file.write_text(json.dumps(meta))
     todo = [e for e in plan if not episode_file(out, e.name).exists()]
-    print(f"{len(plan)} episodes in {', '.join(a.suite)}; {len(plan) - len(todo)} already scored; "
-          f"{len(todo)} to run with {a.workers} worker(s)")
+    print(
+        f"{len(plan)} episodes in {', '.join(a.suite)}; {len(plan) - len(todo)} already scored; "
+        f"{len(todo)} to run with {a.workers} worker(s)"
+    )
     t0 = time.perf_counter()
     if todo:
         try:
@@ -383,6 +477,7 @@ def main(argv: list[str] | None = None) -> int:
             json.dump(summary, f, indent=1)
     if not a.no_report:
         from .report import write_report
+
         print(f"report: {write_report(summary, results, out)}")
     missing = [e.name for e in plan if not episode_file(out, e.name).exists()]
     return 1 if missing else 0
@@ -393,6 +488,7 @@ def claim_domains(base: int, n: int, last: int = 101) -> tuple[list[int], list]:
     (an flock on /tmp/sdv-ros-domain-<id>.lock, held for the run): two runs started side
     by side would otherwise share domains and score each other's cars."""
     import fcntl
+
     ids, held = [], []
     for d in range(base, last + 1):
         f = open(f"/tmp/sdv-ros-domain-{d}.lock", "w")
@@ -407,8 +503,9 @@ def claim_domains(base: int, n: int, last: int = 101) -> tuple[list[int], list]:
             return ids, held
     for f in held:
         f.close()
-    raise RuntimeError(f"only {len(ids)} free ROS domains in {base}..{last} for {n} workers "
-                       "(another sdv-benchmark holds the rest)")
+    raise RuntimeError(
+        f"only {len(ids)} free ROS domains in {base}..{last} for {n} workers (another sdv-benchmark holds the rest)"
+    )
 
 
 def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
@@ -416,6 +513,7 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     always knows what a worker holds: a worker that dies has that episode handed to a new
     worker (nothing already scored is touched)."""
     from tqdm import tqdm
+
     ctx = mp.get_context("spawn")
     results = ctx.Queue()
     pending = [e for e in todo]
@@ -436,6 +534,7 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
         if pending:
             holding[i] = pending.pop(0)
             queues[i].put(holding[i].to_dict())
+
     for i in range(n_workers):
         start(i)
         feed(i)
@@ -472,7 +571,7 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     finally:
         bar.close()
         for q in queues.values():
-            q.put(None)      # workers stop once everything is scored
+            q.put(None)  # workers stop once everything is scored
         for p in procs.values():
             p.join(timeout=10)
             if p.is_alive():
@@ -487,6 +586,7 @@ def run_ray(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     from tqdm import tqdm
 
     from . import ray_backend
+
     bar = tqdm(total=len(todo), unit="ep", desc="benchmark (ray)")
     n = {"done": 0, "ok": 0}
 
@@ -501,9 +601,17 @@ def run_ray(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
 
     kwargs = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames, "decision": a.decision}
     try:
-        ray_backend.run("benchmark", [e.to_dict() for e in todo], kwargs, a.workers, a.domain_base, a.address, False,
-                        handle, lambda item: tqdm.write(f"a Ray worker died during {BenchEpisode(**item).name}; "
-                                                        "redoing it"))
+        ray_backend.run(
+            "benchmark",
+            [e.to_dict() for e in todo],
+            kwargs,
+            a.workers,
+            a.domain_base,
+            a.address,
+            False,
+            handle,
+            lambda item: tqdm.write(f"a Ray worker died during {BenchEpisode(**item).name}; redoing it"),
+        )
     finally:
         bar.close()
 

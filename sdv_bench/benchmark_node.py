@@ -14,6 +14,7 @@ expert/command). It publishes
 result on `benchmark/result` (JSON, latched). A malformed definition is logged and
 answered with a result whose end_reason is `invalid_episode`; the node keeps serving.
 """
+
 from __future__ import annotations
 
 import json
@@ -30,17 +31,20 @@ from sdv_sim.ros_graph import EVENTS, LATCHED, reliable
 
 from .episode_scorer import EpisodeScorer, should_wait
 
-RELIABLE = EVENTS          # a frame's parts may arrive in bursts; none may be lost
+RELIABLE = EVENTS  # a frame's parts may arrive in bursts; none may be lost
 
 
 def route_of(defn: dict):
     """The instructed route of an episode definition (raises ValueError / KeyError)."""
     from sdv_control.route_planner import LanePosition, RoutePlanner
     from sdv_sim.town_generator import generate_town
+
     town = generate_town(str(defn["family"]), int(defn["town_seed"]))
     planner = RoutePlanner(town)
-    start, goal = LanePosition(int(defn["start"][0]), float(defn["start"][1])), \
-        LanePosition(int(defn["goal"][0]), float(defn["goal"][1]))
+    start, goal = (
+        LanePosition(int(defn["start"][0]), float(defn["start"][1])),
+        LanePosition(int(defn["goal"][0]), float(defn["goal"][1])),
+    )
     return town, planner.route_along([int(v) for v in defn["lanes"]], start, goal)
 
 
@@ -84,8 +88,9 @@ class BenchmarkNode(Node):
                 eid = json.loads(msg.data).get("id")
             except (ValueError, AttributeError):
                 pass
-            self._publish_result({"id": eid, "end_reason": "invalid_episode", "success": False,
-                                  "end_detail": {"error": str(exc)}})
+            self._publish_result(
+                {"id": eid, "end_reason": "invalid_episode", "success": False, "end_detail": {"error": str(exc)}}
+            )
             return
         self.episode, self.scorer, self.result = defn, EpisodeScorer(route, safety_s=safety), None
         self._frames.clear()
@@ -93,8 +98,9 @@ class BenchmarkNode(Node):
         self._index_at.clear()
         self._progress = None
         self._start_ns = start_ns
-        self.get_logger().info(f"scoring episode {defn.get('id')}: {route.length:.0f} m, "
-                               f"\"{defn.get('instruction', {}).get('text', '')}\"")
+        self.get_logger().info(
+            f'scoring episode {defn.get("id")}: {route.length:.0f} m, "{defn.get("instruction", {}).get("text", "")}"'
+        )
 
     def _on_command(self, msg: DiagnosticArray, from_policy: bool) -> None:
         if from_policy and not self._policy_seen:
@@ -105,11 +111,13 @@ class BenchmarkNode(Node):
         # an agent without a command head (ModelV1) publishes an empty one: not scored
         if msg.status and msg.status[0].message and self.scorer is not None and self.result is None:
             self._commands[ros_io.stamp_ns(msg.header.stamp)] = msg.status[0].message
-            if from_policy:     # a memory policy's belief of where it is, for the result
+            if from_policy:  # a memory policy's belief of where it is, for the result
                 kv = {v.key: v.value for v in msg.status[0].values}
                 if "junctions_passed" in kv:
-                    self._progress = {"junctions_passed": int(kv["junctions_passed"]),
-                                      "manoeuvres": kv.get("manoeuvres", "").split()}
+                    self._progress = {
+                        "junctions_passed": int(kv["junctions_passed"]),
+                        "manoeuvres": kv.get("manoeuvres", "").split(),
+                    }
 
     def _part(self, stamp, name: str, msg) -> None:
         if self.scorer is None or self.result is not None:
@@ -128,10 +136,11 @@ class BenchmarkNode(Node):
     def _score(self, k: int, f: dict) -> None:
         scorer, episode = self.scorer, self.episode or {}
         if scorer is None:
-            return                       # no episode defined (the caller checks; this is for the reader)
+            return  # no episode defined (the caller checks; this is for the reader)
         x, y, yaw, _ = ros_io.odometry_pose(f["odom"])
-        events = [(s.message, {kv.key: kv.value for kv in s.values}.get("detail", ""))
-                  for s in f["events"].status if s.name == "event"]
+        events = [
+            (s.message, {kv.key: kv.value for kv in s.values}.get("detail", "")) for s in f["events"].status if s.name == "event"
+        ]
         gt = ros_io.parse_ground_truth(f["gt"])
         tl = gt.get("traffic_light", {})
         light = tl.get("state") if tl.get("present") == "1" else None
@@ -143,10 +152,20 @@ class BenchmarkNode(Node):
             scorer.finish("timeout", {"max_frames": frame})
             end = scorer.end
         if frame % max(1, self.get_parameter("status_every").value) == 0 or end is not None:
-            self.pub_status.publish(String(data=json.dumps({
-                "id": episode.get("id"), "frame": frame, "state": "ended" if end else "running",
-                "route_completion": round(scorer.monitor.completion, 3),
-                "infractions": len(scorer.infractions), "distance_m": round(scorer.distance_m, 1)})))
+            self.pub_status.publish(
+                String(
+                    data=json.dumps(
+                        {
+                            "id": episode.get("id"),
+                            "frame": frame,
+                            "state": "ended" if end else "running",
+                            "route_completion": round(scorer.monitor.completion, 3),
+                            "infractions": len(scorer.infractions),
+                            "distance_m": round(scorer.distance_m, 1),
+                        }
+                    )
+                )
+            )
         if end is not None:
             self._finish()
 
@@ -157,11 +176,17 @@ class BenchmarkNode(Node):
         if scorer is None:
             return
         route = scorer.route
-        pairs = [(self._commands[s], route.commands[min(i, len(route.commands) - 1)].name)
-                 for s, i in self._index_at.items() if s in self._commands]
-        res = {"id": episode.get("id"), **scorer.result(),
-               "command_similarity": round(sum(a == b for a, b in pairs) / len(pairs), 4) if pairs else None,
-               "instruction": episode.get("instruction", {})}
+        pairs = [
+            (self._commands[s], route.commands[min(i, len(route.commands) - 1)].name)
+            for s, i in self._index_at.items()
+            if s in self._commands
+        ]
+        res = {
+            "id": episode.get("id"),
+            **scorer.result(),
+            "command_similarity": round(sum(a == b for a, b in pairs) / len(pairs), 4) if pairs else None,
+            "instruction": episode.get("instruction", {}),
+        }
         if self._progress is not None:
             res["agent_progress"] = self._progress
         self._publish_result(res)
@@ -169,9 +194,14 @@ class BenchmarkNode(Node):
     def _publish_result(self, res: dict) -> None:
         self.result = res
         self.pub_result.publish(String(data=json.dumps(res)))
-        self.get_logger().info(f"episode {res.get('id')}: {res['end_reason']}"
-                               + (f", route completion {res['route_completion']:.2f}, driving score "
-                                  f"{res['driving_score']:.2f}" if "driving_score" in res else ""))
+        self.get_logger().info(
+            f"episode {res.get('id')}: {res['end_reason']}"
+            + (
+                f", route completion {res['route_completion']:.2f}, driving score {res['driving_score']:.2f}"
+                if "driving_score" in res
+                else ""
+            )
+        )
 
 
 def main(args=None) -> None:

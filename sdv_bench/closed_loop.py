@@ -6,6 +6,7 @@ the episode's instruction, and `PolicyRunner.act`, i.e. what the `segmenter`,
 function of the arguments; the instruction of each is generated from what the driver's
 seat sees, as in collection.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,9 +42,16 @@ def plan_cases(families, town_seeds, per_family: int, seed: int, weathers, npc_r
     for fam in families:
         for k in range(per_family):
             rng = np.random.default_rng([0xC105ED, seed, ("dense", "sparse").index(fam), k])
-            out.append(EpisodeCase(fam, town_seeds[k % len(town_seeds)], 900_000 + seed * 1000 + k,
-                                   weathers[int(rng.integers(len(weathers)))],
-                                   int(rng.integers(npc_range[0], npc_range[1] + 1)), decisions))
+            out.append(
+                EpisodeCase(
+                    fam,
+                    town_seeds[k % len(town_seeds)],
+                    900_000 + seed * 1000 + k,
+                    weathers[int(rng.integers(len(weathers)))],
+                    int(rng.integers(npc_range[0], npc_range[1] + 1)),
+                    decisions,
+                )
+            )
     return out
 
 
@@ -53,11 +61,14 @@ class ExpertAgent:
     def reset(self, env, spec, route, instruction: str) -> None:
         from sdv_control.expert import Expert
         from sdv_control.noise import SteeringNoise
-        self.expert = Expert(env.town, route, "normal", SteeringNoise(np.random.default_rng(0), enabled=False),
-                             env.config.dt, env.config.vehicle)
+
+        self.expert = Expert(
+            env.town, route, "normal", SteeringNoise(np.random.default_rng(0), enabled=False), env.config.dt, env.config.vehicle
+        )
 
     def act(self, obs):
         from sdv_control.drive import world_view
+
         out = self.expert.step(world_view(obs))
         return out.executed, out.command.name
 
@@ -71,10 +82,13 @@ class PolicyAgent:
         from sdv_language.encoder import identity, load as load_encoder
         from sdv_perception.checkpoint import load as load_seg
         from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT as SEG
+
         self.runner = PolicyRunner(checkpoint, threads)
         if self.runner.needs_guidance:
-            raise ValueError(f"{checkpoint} is a {self.runner.agent} checkpoint, which needs the route advisor's "
-                             "guidance: run it with sdv-benchmark --agent " + self.runner.agent)
+            raise ValueError(
+                f"{checkpoint} is a {self.runner.agent} checkpoint, which needs the route advisor's "
+                "guidance: run it with sdv-benchmark --agent " + self.runner.agent
+            )
         self.segmenter = load_seg(SEG, inference=True)[0] if seg == "pred" else None
         self.encoder, self.vocab, _ = load_encoder(ENC)
         self.encoder_identity = identity(self.encoder, self.vocab)
@@ -83,12 +97,14 @@ class PolicyAgent:
 
     def reset(self, env, spec, route, instruction: str) -> None:
         from sdv_language.encoder import embed_text
+
         self.embedding = embed_text(self.encoder, self.vocab, instruction)
         self.text = instruction
 
     def segment(self, obs) -> np.ndarray:
         import torch
         from sdv_perception.classes import merge
+
         if self.segmenter is None:
             return merge(obs.semantic)
         with torch.inference_mode():
@@ -96,8 +112,15 @@ class PolicyAgent:
             return self.segmenter(x).argmax(1)[0].numpy().astype(np.uint8)
 
     def act(self, obs):
-        out = self.runner.act(obs.rgb, self.segment(obs), obs.speed, self.embedding, self.encoder_identity,
-                              yaw=obs.yaw, instruction_text=getattr(self, "text", None))
+        out = self.runner.act(
+            obs.rgb,
+            self.segment(obs),
+            obs.speed,
+            self.embedding,
+            self.encoder_identity,
+            yaw=obs.yaw,
+            instruction_text=getattr(self, "text", None),
+        )
         self.last = out
         return out.control, out.command or None
 
@@ -115,14 +138,18 @@ def run_episode(env, case: EpisodeCase, agent, max_frames: int = 1500, wording: 
     from sdv_language.generator import InstructionGenerator
     from sdv_sim.sim_env import EpisodeConfig
     from sdv_sim.town_generator import generate_town
+
     t0 = time.perf_counter()
     town = generate_town(case.family, case.town_seed)
     try:
         spec, route = sample_episode(town, case.episode_seed, n_decisions=case.decisions)
     except ValueError:
         return None
-    obs, _ = env.reset(options=EpisodeConfig(case.family, case.town_seed, case.episode_seed, case.weather,
-                                             case.npcs, (spec.start.lane, spec.start.s)))
+    obs, _ = env.reset(
+        options=EpisodeConfig(
+            case.family, case.town_seed, case.episode_seed, case.weather, case.npcs, (spec.start.lane, spec.start.s)
+        )
+    )
     ins = instruct(env, route, spec, InstructionGenerator(wording, 0), np.random.default_rng(case.episode_seed))
     agent.reset(env, spec, route, ins.text)
     scorer = EpisodeScorer(route)
@@ -132,23 +159,39 @@ def run_episode(env, case: EpisodeCase, agent, max_frames: int = 1500, wording: 
         control, cmd = agent.act(obs)
         obs, *_ = env.step(*control)
         traj.append((obs.x, obs.y))
-        if scorer.update(obs.frame, obs.time - t_start, obs.x, obs.y, [(e.kind, e.detail) for e in obs.events],
-                         waiting_reason(obs), cmd) is not None:
+        if (
+            scorer.update(
+                obs.frame, obs.time - t_start, obs.x, obs.y, [(e.kind, e.detail) for e in obs.events], waiting_reason(obs), cmd
+            )
+            is not None
+        ):
             break
     scorer.finish("timeout", {"max_frames": max_frames})
-    return {"name": case.name, "case": vars(case), "instruction": ins.text, "kind": ins.kind,
-            "counters": dict(vars(obs.counters)), **scorer.result(), "trajectory": traj,
-            "wall_s": round(time.perf_counter() - t0, 1)}
+    return {
+        "name": case.name,
+        "case": vars(case),
+        "instruction": ins.text,
+        "kind": ins.kind,
+        "counters": dict(vars(obs.counters)),
+        **scorer.result(),
+        "trajectory": traj,
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
 
 
 @one_line_errors("sdv-closed-loop")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-closed-loop", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-closed-loop", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--agent", default="policy", choices=("policy", "expert"))
     ap.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one)")
-    ap.add_argument("--seg", default="pred", choices=("pred", "gt"),
-                    help="segmentation channel in the loop: the segmenter's prediction or ground truth")
+    ap.add_argument(
+        "--seg",
+        default="pred",
+        choices=("pred", "gt"),
+        help="segmentation channel in the loop: the segmenter's prediction or ground truth",
+    )
     ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
     ap.add_argument("--town-seeds", default="1100-1109", help="e.g. 0-9 (seen) or 1100-1109 (unseen)")
     ap.add_argument("--episodes", type=int, default=10, help="per family")
@@ -166,17 +209,19 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_sim.sim_env import SimConfig, TownEnv
 
     from .collect import parse_range
+
     try:
         seeds = parse_range(a.town_seeds)
         lo, hi = (int(v) for v in a.npcs.split("-"))
-        agent = (PolicyAgent(a.checkpoint or DEFAULT_CHECKPOINT, a.seg, a.threads) if a.agent == "policy"
-                 else ExpertAgent())
+        agent = PolicyAgent(a.checkpoint or DEFAULT_CHECKPOINT, a.seg, a.threads) if a.agent == "policy" else ExpertAgent()
     except (ValueError, PolicyCheckpointError) as exc:
         print(f"sdv-closed-loop: {exc}")
         return 2
     import torch
+
     torch.set_num_threads(a.threads)
     from tqdm import tqdm
+
     cases = plan_cases(a.families, seeds, a.episodes, a.seed, a.weathers, (lo, hi), a.decisions)
     env = TownEnv(SimConfig(camera=CameraConfig(width=200, height=88)))
     results, unplannable = [], []
@@ -193,24 +238,36 @@ def main(argv: list[str] | None = None) -> int:
             from sdv_control.episodes import sample_episode
             from sdv_control.route_plot import plot_route
             from sdv_sim.town_generator import generate_town
+
             os.makedirs(a.maps, exist_ok=True)
             town = generate_town(case.family, case.town_seed)
             _, route = sample_episode(town, case.episode_seed, n_decisions=case.decisions)
-            plot_route(town, route, r["trajectory"], os.path.join(a.maps, f"{case.name}.png"),
-                       title=f"{case.name}: \"{r['instruction']}\" -> {r['end_reason']} {r['end_detail']}")
-    summary = {"agent": a.agent, "checkpoint": a.checkpoint if a.agent == "policy" else None, "seg": a.seg,
-               "town_seeds": a.town_seeds, "unplannable": unplannable,
-               "families": {f: summarize([r for r in results if r["case"]["family"] == f]) for f in a.families},
-               "all": summarize(results)}
+            plot_route(
+                town,
+                route,
+                r["trajectory"],
+                os.path.join(a.maps, f"{case.name}.png"),
+                title=f'{case.name}: "{r["instruction"]}" -> {r["end_reason"]} {r["end_detail"]}',
+            )
+    summary = {
+        "agent": a.agent,
+        "checkpoint": a.checkpoint if a.agent == "policy" else None,
+        "seg": a.seg,
+        "town_seeds": a.town_seeds,
+        "unplannable": unplannable,
+        "families": {f: summarize([r for r in results if r["case"]["family"] == f]) for f in a.families},
+        "all": summarize(results),
+    }
     print(json.dumps(summary, indent=1))
     for r in results:
-        print(f"{r['name']:24s} {r['end_reason']:16s} rc={r['route_completion']:.2f} {r['kind']:9s} "
-              f"{r['instruction']!r} {r['end_detail']} {[i['kind'] for i in r['infractions']]}")
+        print(
+            f"{r['name']:24s} {r['end_reason']:16s} rc={r['route_completion']:.2f} {r['kind']:9s} "
+            f"{r['instruction']!r} {r['end_detail']} {[i['kind'] for i in r['infractions']]}"
+        )
     if a.json:
         os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
         with open(a.json, "w") as f:
-            json.dump(summary | {"results": [{k: v for k, v in r.items() if k != "trajectory"}
-                                             for r in results]}, f, indent=1)
+            json.dump(summary | {"results": [{k: v for k, v in r.items() if k != "trajectory"} for r in results]}, f, indent=1)
     return 0
 
 

@@ -9,6 +9,7 @@ reached, no collision, no red-light or stop-sign run); rejected episodes leave a
 so a resumed run does not redo them. Re-running the same command resumes: complete
 bags are kept and skipped, half-written ones are discarded and redone.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,7 +43,7 @@ class EpisodePlan:
     noise: bool
     decisions: int
     behaviour: str = "normal"
-    kind: str | None = None          # wanted instruction kind (--kinds): episode seeds are tried upwards
+    kind: str | None = None  # wanted instruction kind (--kinds): episode seeds are tried upwards
 
 
 def parse_range(text: str) -> list[int]:
@@ -59,10 +60,17 @@ def parse_range(text: str) -> list[int]:
     return out
 
 
-def plan_episodes(families: list[str], town_seeds: list[int], per_family: int, seed: int = 0,
-                  weathers: tuple[str, ...] = ("clear_noon", "cloudy_noon", "wet_noon", "clear_sunset"),
-                  npc_range: tuple[int, int] = (0, 10), noise_fraction: float = 0.2,
-                  two_step_fraction: float = 0.1, kinds: list[str] | None = None) -> list[EpisodePlan]:
+def plan_episodes(
+    families: list[str],
+    town_seeds: list[int],
+    per_family: int,
+    seed: int = 0,
+    weathers: tuple[str, ...] = ("clear_noon", "cloudy_noon", "wet_noon", "clear_sunset"),
+    npc_range: tuple[int, int] = (0, 10),
+    noise_fraction: float = 0.2,
+    two_step_fraction: float = 0.1,
+    kinds: list[str] | None = None,
+) -> list[EpisodePlan]:
     """The episode list: a pure function of the arguments (so a resumed run agrees).
     With `kinds`, episode k asks for an instruction of kinds[k % len(kinds)] (a
     collection aimed at the decisions a policy gets wrong: ordinals, skipped junctions,
@@ -80,16 +88,16 @@ def plan_episodes(families: list[str], town_seeds: list[int], per_family: int, s
             decisions = 2 if rng.random() < two_step_fraction else 1
             if kind:
                 decisions = 2 if kind == "two_step" else 1
-            plans.append(EpisodePlan(f"{fam}-t{ts:04d}-e{ep:06d}", fam, ts, ep, weather, npcs, noise, decisions,
-                                     kind=kind))
+            plans.append(EpisodePlan(f"{fam}-t{ts:04d}-e{ep:06d}", fam, ts, ep, weather, npcs, noise, decisions, kind=kind))
     return plans
 
 
 class CollectionWorker:
     """The node graph of one worker, reused across its episodes."""
 
-    def __init__(self, out_dir: str, domain_id: int, width: int = 200, height: int = 88,
-                 storage: str = "mcap", max_frames: int = 1200):
+    def __init__(
+        self, out_dir: str, domain_id: int, width: int = 200, height: int = 88, storage: str = "mcap", max_frames: int = 1200
+    ):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.node import Node
@@ -103,17 +111,30 @@ class CollectionWorker:
         from sdv_sim.sim_node import TownSimNode
 
         from .recorder_node import RecorderNode
+
         self.out_dir, self.max_frames = out_dir, max_frames
         self.P, self.String, self.ros_io = Parameter, String, ros_io
         self.graph = ComposedGraph(domain_id)
         self.ctx = self.graph.context
         P = Parameter
-        self.sim = TownSimNode(context=self.ctx, parameter_overrides=[
-            P("camera_width", value=width), P("camera_height", value=height), P("sensor_qos", value="reliable")])
+        self.sim = TownSimNode(
+            context=self.ctx,
+            parameter_overrides=[
+                P("camera_width", value=width),
+                P("camera_height", value=height),
+                P("sensor_qos", value="reliable"),
+            ],
+        )
         self.expert = ExpertNode(context=self.ctx)
-        self.recorder = RecorderNode(context=self.ctx, parameter_overrides=[
-            P("output_dir", value=out_dir), P("storage", value=storage), P("sensor_qos", value="reliable"),
-            P("use_sim_time", value=True)])
+        self.recorder = RecorderNode(
+            context=self.ctx,
+            parameter_overrides=[
+                P("output_dir", value=out_dir),
+                P("storage", value=storage),
+                P("sensor_qos", value="reliable"),
+                P("use_sim_time", value=True),
+            ],
+        )
         self.io = Node("collector", context=self.ctx)
         self.pub_instruction = self.io.create_publisher(String, "instruction/text", INSTRUCTION)
         self.commands: dict[int, str] = {}
@@ -136,6 +157,7 @@ class CollectionWorker:
         from sdv_control.episode_instruction import instruct
         from sdv_language.generator import InstructionGenerator
         from sdv_sim.town_generator import generate_town
+
         P = self.P
         key = (plan.family, plan.town_seed)
         if key not in self._towns:
@@ -144,11 +166,19 @@ class CollectionWorker:
         gen = InstructionGenerator("train", 0)
 
         def place(seed: int, spec) -> None:
-            self.sim.set_parameters([
-                P("town_family", value=plan.family), P("town_seed", value=plan.town_seed),
-                P("episode_seed", value=seed), P("weather", value=plan.weather),
-                P("npc_count", value=plan.npcs), P("spawn_lane", value=spec.start.lane),
-                P("spawn_s", value=float(spec.start.s)), P("max_frames", value=0)])
+            self.sim.set_parameters(
+                [
+                    P("town_family", value=plan.family),
+                    P("town_seed", value=plan.town_seed),
+                    P("episode_seed", value=seed),
+                    P("weather", value=plan.weather),
+                    P("npc_count", value=plan.npcs),
+                    P("spawn_lane", value=spec.start.lane),
+                    P("spawn_s", value=float(spec.start.s)),
+                    P("max_frames", value=0),
+                ]
+            )
+
         seed = plan.episode_seed
         if plan.kind:
             # the first episode seed from the planned one up whose instruction is of the kind
@@ -163,14 +193,25 @@ class CollectionWorker:
                 if ins.kind == plan.kind:
                     break
             else:
-                return {"name": plan.name, "status": "rejected", "frames": 0, "wall_s": 0.0,
-                        "why": f"no episode seed gives a {plan.kind} instruction within {KIND_SEED_TRIES} tries"}
+                return {
+                    "name": plan.name,
+                    "status": "rejected",
+                    "frames": 0,
+                    "wall_s": 0.0,
+                    "why": f"no episode seed gives a {plan.kind} instruction within {KIND_SEED_TRIES} tries",
+                }
         spec, route = sample_episode(town, seed, n_decisions=plan.decisions)
         place(seed, spec)
-        self.expert.set_parameters([
-            P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
-            P("noise", value=plan.noise), P("behaviour", value=plan.behaviour),
-            P("route_seed", value=seed), P("route_lanes", value=list(spec.lanes))])
+        self.expert.set_parameters(
+            [
+                P("destination_lane", value=spec.goal.lane),
+                P("destination_s", value=float(spec.goal.s)),
+                P("noise", value=plan.noise),
+                P("behaviour", value=plan.behaviour),
+                P("route_seed", value=seed),
+                P("route_lanes", value=list(spec.lanes)),
+            ]
+        )
         self.commands.clear()
         self.recorder.start(plan.name)
         t0 = time.perf_counter()
@@ -180,8 +221,9 @@ class CollectionWorker:
         self.pub_instruction.publish(self.String(data=ins.text))
         # The expert starts the episode when it gets the new sim/town (latched).
         deadline = time.monotonic() + 10.0
-        while (self.expert._episode_key is None or self.expert._episode_key[2] != self.sim._time_base) \
-                and time.monotonic() < deadline:
+        while (
+            self.expert._episode_key is None or self.expert._episode_key[2] != self.sim._time_base
+        ) and time.monotonic() < deadline:
             self.ex.spin_once(timeout_sec=0.01)
         while not self.expert.done and self.sim.obs.frame < self.max_frames and not self.expert.last_error:
             self.ex.spin_once(timeout_sec=0.1)
@@ -190,48 +232,78 @@ class CollectionWorker:
         self._spin_for(0.15)
         c = self.sim.obs.counters
         driven = list(self.expert.route.lanes) if self.expert.route is not None else []
-        clean = (self.expert.done and c.collisions_vehicle == 0 and c.collisions_static == 0
-                 and c.red_light_runs == 0 and c.stop_sign_runs == 0 and driven == list(spec.lanes))
+        clean = (
+            self.expert.done
+            and c.collisions_vehicle == 0
+            and c.collisions_static == 0
+            and c.red_light_runs == 0
+            and c.stop_sign_runs == 0
+            and driven == list(spec.lanes)
+        )
         wall = time.perf_counter() - t0
         stamps = sorted(self.commands)
         meta = {
-            "name": plan.name, "plan": asdict(plan) | {"episode_seed_used": seed},
+            "name": plan.name,
+            "plan": asdict(plan) | {"episode_seed_used": seed},
             "town": {"family": plan.family, "seed": plan.town_seed},
-            "weather": plan.weather, "npcs": plan.npcs, "noise": plan.noise, "behaviour": plan.behaviour,
+            "weather": plan.weather,
+            "npcs": plan.npcs,
+            "noise": plan.noise,
+            "behaviour": plan.behaviour,
             "camera": [self.sim.cam.width, self.sim.cam.height],
-            "route": {"start": [spec.start.lane, spec.start.s], "goal": [spec.goal.lane, spec.goal.s],
-                      "lanes": list(spec.lanes), "skipped": spec.skipped,
-                      "junction_commands": [j.command.name for j in route.junctions],
-                      "waypoints": np.round(route.waypoints, 2).tolist(),
-                      "commands": [c_.name for c_ in route.commands]},
-            "instruction": {"text": ins.text, "kind": ins.kind, "commands": [c_.name for c_ in ins.commands],
-                            "junction_indices": list(ins.junction_indices), "landmarks": list(ins.landmarks),
-                            "heldout_wording": ins.heldout_wording},
+            "route": {
+                "start": [spec.start.lane, spec.start.s],
+                "goal": [spec.goal.lane, spec.goal.s],
+                "lanes": list(spec.lanes),
+                "skipped": spec.skipped,
+                "junction_commands": [j.command.name for j in route.junctions],
+                "waypoints": np.round(route.waypoints, 2).tolist(),
+                "commands": [c_.name for c_ in route.commands],
+            },
+            "instruction": {
+                "text": ins.text,
+                "kind": ins.kind,
+                "commands": [c_.name for c_ in ins.commands],
+                "junction_indices": list(ins.junction_indices),
+                "landmarks": list(ins.landmarks),
+                "heldout_wording": ins.heldout_wording,
+            },
             "low_level_commands": [self.commands[s] for s in stamps],
             "frames": self.sim.obs.frame + 1,
-            "outcome": {"reached": self.expert.done, "clean": clean, "counters": vars(c), "driven_lanes": driven,
-                        "error": self.expert.last_error},
+            "outcome": {
+                "reached": self.expert.done,
+                "clean": clean,
+                "counters": vars(c),
+                "driven_lanes": driven,
+                "error": self.expert.last_error,
+            },
             "wall_s": wall,
         }
         if clean:
             path = self.recorder.finish(meta)
-            return {"name": plan.name, "status": "ok", "frames": meta["frames"], "path": str(path),
-                    "bytes": bag_size(path), "wall_s": wall}
+            return {
+                "name": plan.name,
+                "status": "ok",
+                "frames": meta["frames"],
+                "path": str(path),
+                "bytes": bag_size(path),
+                "wall_s": wall,
+            }
         self.recorder.abort()
         rej = Path(self.out_dir) / REJECTED_DIR
         rej.mkdir(parents=True, exist_ok=True)
         with open(rej / f"{plan.name}.json", "w") as f:
             json.dump(meta, f)
-        return {"name": plan.name, "status": "rejected", "frames": meta["frames"], "wall_s": wall,
-                "why": meta["outcome"]}
+        return {"name": plan.name, "status": "rejected", "frames": meta["frames"], "wall_s": wall, "why": meta["outcome"]}
 
     def close(self) -> None:
         self.graph.close()
 
 
 def _worker_main(index: int, args: dict, tasks, results) -> None:
-    worker = CollectionWorker(args["out"], args["domain_base"] + index, args["width"], args["height"],
-                              args["storage"], args["max_frames"])
+    worker = CollectionWorker(
+        args["out"], args["domain_base"] + index, args["width"], args["height"], args["storage"], args["max_frames"]
+    )
     try:
         while True:
             item = tasks.get()
@@ -268,8 +340,7 @@ def existing(out: Path) -> set[str]:
 
 @one_line_errors("sdv-collect")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-collect", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-collect", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="bags/collection")
     ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
     ap.add_argument("--town-seeds", default="0-9", help="training towns, e.g. 0-9")
@@ -278,8 +349,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--noise-fraction", type=float, default=0.2)
     ap.add_argument("--two-step-fraction", type=float, default=0.1)
-    ap.add_argument("--kinds", nargs="+", default=None, choices=("simple", "building", "skip", "ordinal", "two_step"),
-                    help="ask each episode for an instruction of these kinds in turn (seeds tried upwards)")
+    ap.add_argument(
+        "--kinds",
+        nargs="+",
+        default=None,
+        choices=("simple", "building", "skip", "ordinal", "two_step"),
+        help="ask each episode for an instruction of these kinds in turn (seeds tried upwards)",
+    )
     ap.add_argument("--npcs", default="0-10", help="NPC count range")
     ap.add_argument("--weathers", nargs="+", default=None, help="default: the training weathers")
     ap.add_argument("--width", type=int, default=200)
@@ -288,15 +364,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-frames", type=int, default=1200)
     ap.add_argument("--disk-budget-gb", type=float, default=20.0)
     ap.add_argument("--domain-base", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "60")))
-    ap.add_argument("--backend", choices=("local", "ray"), default="local",
-                    help="local: a process pool (default); ray: each episode a Ray task (sdv_bench.ray_backend)")
-    ap.add_argument("--address", help="with --backend ray: join this Ray cluster ('auto' or host:port); "
-                                      "default: start a local Ray instance")
-    ap.add_argument("--shared-fs", action="store_true",
-                    help="with --backend ray: --out is on a filesystem every Ray node sees; workers write there")
+    ap.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: a process pool (default); ray: each episode a Ray task (sdv_bench.ray_backend)",
+    )
+    ap.add_argument(
+        "--address", help="with --backend ray: join this Ray cluster ('auto' or host:port); default: start a local Ray instance"
+    )
+    ap.add_argument(
+        "--shared-fs",
+        action="store_true",
+        help="with --backend ray: --out is on a filesystem every Ray node sees; workers write there",
+    )
     a = ap.parse_args(argv)
     from sdv_sim.town_generator import FAMILIES
     from sdv_sim.weather import PRESETS, TRAIN_WEATHERS
+
     try:
         if not a.disk_budget_gb > 0:
             raise ValueError(f"--disk-budget-gb must be positive, got {a.disk_budget_gb}")
@@ -312,8 +397,17 @@ def main(argv: list[str] | None = None) -> int:
             if w not in PRESETS:
                 raise ValueError(f"unknown weather {w!r}; choose one of {', '.join(PRESETS)}")
         npc = parse_range(a.npcs)
-        plans = plan_episodes(a.families, parse_range(a.town_seeds), a.episodes_per_family, a.seed, weathers,
-                              (min(npc), max(npc)), a.noise_fraction, a.two_step_fraction, a.kinds)
+        plans = plan_episodes(
+            a.families,
+            parse_range(a.town_seeds),
+            a.episodes_per_family,
+            a.seed,
+            weathers,
+            (min(npc), max(npc)),
+            a.noise_fraction,
+            a.two_step_fraction,
+            a.kinds,
+        )
     except ValueError as exc:
         print(f"sdv-collect: {exc}", file=sys.stderr)
         return 2
@@ -321,8 +415,10 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     done = existing(out)
     todo = [p for p in plans if p.name not in done]
-    print(f"{len(plans)} episodes planned, {len(plans) - len(todo)} already done, {len(todo)} to collect "
-          f"with {a.workers} worker(s) into {out}")
+    print(
+        f"{len(plans)} episodes planned, {len(plans) - len(todo)} already done, {len(todo)} to collect "
+        f"with {a.workers} worker(s) into {out}"
+    )
     if not todo:
         return 0
     if bag_size(out) > a.disk_budget_gb * 1e9:
@@ -331,14 +427,21 @@ def main(argv: list[str] | None = None) -> int:
     if a.backend == "ray":
         return _collect_ray(a, todo, out)
     from tqdm import tqdm
+
     ctx = mp.get_context("spawn")
     tasks, results = ctx.Queue(), ctx.Queue()
     for p in todo:
         tasks.put(asdict(p))
     for _ in range(a.workers):
         tasks.put(None)
-    args = {"out": str(out), "domain_base": a.domain_base, "width": a.width, "height": a.height,
-            "storage": a.storage, "max_frames": a.max_frames}
+    args = {
+        "out": str(out),
+        "domain_base": a.domain_base,
+        "width": a.width,
+        "height": a.height,
+        "storage": a.storage,
+        "max_frames": a.max_frames,
+    }
     procs = [ctx.Process(target=_worker_main, args=(i, args, tasks, results), daemon=True) for i in range(a.workers)]
     for proc in procs:
         proc.start()
@@ -379,8 +482,7 @@ def main(argv: list[str] | None = None) -> int:
                 tqdm.write(f"episode {r['name']} failed: {r['why']}")
             bar.update(1)
             el = time.perf_counter() - t0
-            bar.set_postfix(fps=f"{frames / el:.0f}", ok=ok, rejected=rejected,
-                            MB=f"{nbytes / 1e6:.0f}")
+            bar.set_postfix(fps=f"{frames / el:.0f}", ok=ok, rejected=rejected, MB=f"{nbytes / 1e6:.0f}")
             if bag_size(out) > budget:
                 stop_reason = f"disk budget of {a.disk_budget_gb} GB reached"
                 break
@@ -393,10 +495,18 @@ def main(argv: list[str] | None = None) -> int:
                 proc.terminate()
             proc.join(timeout=10)
     el = time.perf_counter() - t0
-    summary = {"episodes_ok": ok, "rejected": rejected, "errors": errors, "frames": frames,
-               "wall_s": round(el, 1), "frames_per_s": round(frames / el, 1) if el else 0.0,
-               "bytes_per_frame": round(nbytes / ok_frames) if ok_frames else None,
-               "bag_bytes": nbytes, "workers": a.workers, "stopped": stop_reason}
+    summary = {
+        "episodes_ok": ok,
+        "rejected": rejected,
+        "errors": errors,
+        "frames": frames,
+        "wall_s": round(el, 1),
+        "frames_per_s": round(frames / el, 1) if el else 0.0,
+        "bytes_per_frame": round(nbytes / ok_frames) if ok_frames else None,
+        "bag_bytes": nbytes,
+        "workers": a.workers,
+        "stopped": stop_reason,
+    }
     print(json.dumps(summary))
     return 0 if not stop_reason or stop_reason.startswith("disk") else 1
 
@@ -407,6 +517,7 @@ def _collect_ray(a, todo: list, out: Path) -> int:
     from tqdm import tqdm
 
     from . import ray_backend
+
     counts = {"ok": 0, "rejected": 0, "errors": 0, "frames": 0, "ok_frames": 0, "bytes": 0}
     t0 = time.perf_counter()
     budget = a.disk_budget_gb * 1e9
@@ -432,8 +543,13 @@ def _collect_ray(a, todo: list, out: Path) -> int:
         if bag_size(out) > budget:
             raise Budget(f"disk budget of {a.disk_budget_gb} GB reached")
 
-    kwargs = {"out_dir": str(out.resolve()), "width": a.width, "height": a.height, "storage": a.storage,
-              "max_frames": a.max_frames}
+    kwargs = {
+        "out_dir": str(out.resolve()),
+        "width": a.width,
+        "height": a.height,
+        "storage": a.storage,
+        "max_frames": a.max_frames,
+    }
     try:
         ray_backend.start(a.address, a.workers)
     except RuntimeError as exc:
@@ -442,9 +558,17 @@ def _collect_ray(a, todo: list, out: Path) -> int:
     bar = tqdm(total=len(todo), unit="ep", desc="collect (ray)")
     stop_reason, where = None, []
     try:
-        where = ray_backend.run("collect", [asdict(p) for p in todo], kwargs, a.workers, a.domain_base, a.address,
-                                a.shared_fs, handle, lambda item: tqdm.write(f"a Ray worker died during "
-                                                                             f"{item['name']}; redoing it"))
+        where = ray_backend.run(
+            "collect",
+            [asdict(p) for p in todo],
+            kwargs,
+            a.workers,
+            a.domain_base,
+            a.address,
+            a.shared_fs,
+            handle,
+            lambda item: tqdm.write(f"a Ray worker died during {item['name']}; redoing it"),
+        )
     except Budget as exc:
         stop_reason = str(exc)
     except KeyboardInterrupt:
@@ -454,12 +578,20 @@ def _collect_ray(a, todo: list, out: Path) -> int:
     finally:
         bar.close()
     el = time.perf_counter() - t0
-    summary = {"episodes_ok": counts["ok"], "rejected": counts["rejected"], "errors": counts["errors"],
-               "frames": counts["frames"], "wall_s": round(el, 1),
-               "frames_per_s": round(counts["frames"] / el, 1) if el else 0.0,
-               "bytes_per_frame": round(counts["bytes"] / counts["ok_frames"]) if counts["ok_frames"] else None,
-               "bag_bytes": counts["bytes"], "workers": a.workers, "backend": "ray",
-               "ray_workers": where, "stopped": stop_reason}
+    summary = {
+        "episodes_ok": counts["ok"],
+        "rejected": counts["rejected"],
+        "errors": counts["errors"],
+        "frames": counts["frames"],
+        "wall_s": round(el, 1),
+        "frames_per_s": round(counts["frames"] / el, 1) if el else 0.0,
+        "bytes_per_frame": round(counts["bytes"] / counts["ok_frames"]) if counts["ok_frames"] else None,
+        "bag_bytes": counts["bytes"],
+        "workers": a.workers,
+        "backend": "ray",
+        "ray_workers": where,
+        "stopped": stop_reason,
+    }
     print(json.dumps(summary))
     return 0 if not stop_reason or stop_reason.startswith("disk") else 1
 

@@ -8,6 +8,7 @@ CARLA Town01/Town02, another simulator with other routes, so they set the scale,
 ranking. Then the per-cell success rates, so a reader sees where each agent wins.
 Only episodes that every agent ran are compared (equal terms).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,12 +45,18 @@ def _stats(eps: list[dict]) -> dict:
         return {"n": 0}
     km = sum(e.get("distance_m", 0.0) for e in eps) / 1000.0
     inf = sum(sum(e.get("infraction_counts", {}).values()) for e in eps)
-    return {"n": n, "success": sum(bool(e.get("success")) for e in eps) / n,
-            "score": sum(e.get("driving_score", 0.0) for e in eps) / n,
-            "completion": sum(e.get("route_completion", 0.0) for e in eps) / n,
-            "km_per_inf": km / max(inf, 1), "km_lower_bound": inf == 0,
-            "ends": {r: sum(e.get("end_reason") == r for e in eps) for r in
-                     ("wrong_turn", "collision", "route_deviation", "blocked", "timeout")}}
+    return {
+        "n": n,
+        "success": sum(bool(e.get("success")) for e in eps) / n,
+        "score": sum(e.get("driving_score", 0.0) for e in eps) / n,
+        "completion": sum(e.get("route_completion", 0.0) for e in eps) / n,
+        "km_per_inf": km / max(inf, 1),
+        "km_lower_bound": inf == 0,
+        "ends": {
+            r: sum(e.get("end_reason") == r for e in eps)
+            for r in ("wrong_turn", "collision", "route_deviation", "blocked", "timeout")
+        },
+    }
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -71,10 +78,14 @@ def compare(paths: list[list[Path]], names: list[str]) -> str:
         ep = loaded[0][1][name]["episode"]
         suites.setdefault(ep["suite"], {}).setdefault(ep["cell"], []).append(name)
     suite_names = list(suites)
-    lines = [f"{len(common)} episodes that every agent ran; success rate / mean driving score (x100) per suite.", "",
-             "| agent | " + " | ".join(suite_names) + " | all | all: success 95% interval | failures: wrong turn / "
-             "collision / deviation / blocked / timeout | km per infraction | "
-             "published success seen / unseen (copied, CARLA) |", "|---|" + "---|" * (len(suite_names) + 5)]
+    lines = [
+        f"{len(common)} episodes that every agent ran; success rate / mean driving score (x100) per suite.",
+        "",
+        "| agent | " + " | ".join(suite_names) + " | all | all: success 95% interval | failures: wrong turn / "
+        "collision / deviation / blocked / timeout | km per infraction | "
+        "published success seen / unseen (copied, CARLA) |",
+        "|---|" + "---|" * (len(suite_names) + 5),
+    ]
     for nm, (_, eps) in zip(names, loaded):
         cells = []
         for s in suite_names:
@@ -82,14 +93,26 @@ def compare(paths: list[list[Path]], names: list[str]) -> str:
             cells.append(f"{st['success']:.2f} / {100 * st['score']:.0f}")
         al = _stats([eps[n] for n in common])
         pub = PUBLISHED.get(nm.split()[0].lower())
-        pub_s = (f"{pub[0]:.2f} / {pub[1]:.2f} (km/inf {pub[2]} / {pub[3]})" if pub else
-                 PUBLISHED_MODELV2 if nm.lower().startswith("modelv2") else "-")
+        pub_s = (
+            f"{pub[0]:.2f} / {pub[1]:.2f} (km/inf {pub[2]} / {pub[3]})"
+            if pub
+            else PUBLISHED_MODELV2
+            if nm.lower().startswith("modelv2")
+            else "-"
+        )
         kpi = f"{al['km_per_inf']:.2f}" + ("+" if al["km_lower_bound"] else "")
         lo, hi = wilson(round(al["success"] * al["n"]), al["n"])
-        lines.append(f"| {nm} | " + " | ".join(cells) + f" | {al['success']:.2f} / {100 * al['score']:.0f} | "
-                     f"{lo:.2f}-{hi:.2f} | {' / '.join(str(v) for v in al['ends'].values())} | {kpi} | {pub_s} |")
-    lines += ["", "Success rate per cell:", "", "| suite / cell | episodes | " + " | ".join(names) + " |",
-              "|---|---|" + "---|" * len(names)]
+        lines.append(
+            f"| {nm} | " + " | ".join(cells) + f" | {al['success']:.2f} / {100 * al['score']:.0f} | "
+            f"{lo:.2f}-{hi:.2f} | {' / '.join(str(v) for v in al['ends'].values())} | {kpi} | {pub_s} |"
+        )
+    lines += [
+        "",
+        "Success rate per cell:",
+        "",
+        "| suite / cell | episodes | " + " | ".join(names) + " |",
+        "|---|---|" + "---|" * len(names),
+    ]
     for s, suite_cells in suites.items():
         for c, eps_names in suite_cells.items():
             row = [f"{_stats([eps[n] for n in eps_names])['success']:.2f}" for _, eps in loaded]
@@ -99,10 +122,14 @@ def compare(paths: list[list[Path]], names: list[str]) -> str:
 
 @one_line_errors("sdv-benchmark-compare")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-benchmark-compare", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("results", nargs="+", help="NAME=FILE.json[+FILE2.json...] (the --json of sdv-benchmark; "
-                    "several files of one agent's runs are joined)")
+    ap = argparse.ArgumentParser(
+        prog="sdv-benchmark-compare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "results",
+        nargs="+",
+        help="NAME=FILE.json[+FILE2.json...] (the --json of sdv-benchmark; several files of one agent's runs are joined)",
+    )
     ap.add_argument("--md", help="also write the table to this markdown file")
     a = ap.parse_args(argv)
     names, paths = [], []

@@ -7,6 +7,7 @@
    UNet segmenter that trains from these bags.
 3. With --check, rosbags' own reader opens every bag and per-frame counts are compared.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,10 +26,31 @@ from sdv_sim.cli import one_line_errors
 def collect_rate(workers: int, episodes: int, width: int, height: int) -> dict:
     exe = os.path.join(os.path.dirname(sys.executable), "sdv-collect")
     with tempfile.TemporaryDirectory() as d:
-        r = subprocess.run([exe, "--out", d, "--families", "dense", "--town-seeds", "0-4",
-                            "--episodes-per-family", str(episodes), "--workers", str(workers),
-                            "--width", str(width), "--height", str(height), "--seed", "9",
-                            "--domain-base", str(40 + 5 * workers)], capture_output=True, text=True)
+        r = subprocess.run(
+            [
+                exe,
+                "--out",
+                d,
+                "--families",
+                "dense",
+                "--town-seeds",
+                "0-4",
+                "--episodes-per-family",
+                str(episodes),
+                "--workers",
+                str(workers),
+                "--width",
+                str(width),
+                "--height",
+                str(height),
+                "--seed",
+                "9",
+                "--domain-base",
+                str(40 + 5 * workers),
+            ],
+            capture_output=True,
+            text=True,
+        )
         if r.returncode != 0:
             raise RuntimeError(r.stderr[-2000:])
         return json.loads(r.stdout.strip().splitlines()[-1])
@@ -39,6 +61,7 @@ def reader_rate(folder: str) -> dict:
     from torch.utils.data import DataLoader
 
     from sdv_data.dataset import BagDataset
+
     t0 = time.perf_counter()
     ds = BagDataset(folder, progress=True)
     t_index = time.perf_counter() - t0
@@ -50,11 +73,15 @@ def reader_rate(folder: str) -> dict:
     for i in idx:
         ds[int(i)]
     random_sps = len(idx) / (time.perf_counter() - t0)
-    out = {"frames": len(ds), "episodes": len(ds.episodes), "index_build_s": round(t_index, 1),
-           "index_cached_s": round(t_cached, 2), "random_access_samples_per_s": round(random_sps)}
+    out = {
+        "frames": len(ds),
+        "episodes": len(ds.episodes),
+        "index_build_s": round(t_index, 1),
+        "index_cached_s": round(t_cached, 2),
+        "random_access_samples_per_s": round(random_sps),
+    }
     for nw in (0, 2):
-        dl = DataLoader(ds, batch_size=32, shuffle=True, num_workers=nw,
-                        generator=torch.Generator().manual_seed(0))
+        dl = DataLoader(ds, batch_size=32, shuffle=True, num_workers=nw, generator=torch.Generator().manual_seed(0))
         n, t0 = 0, time.perf_counter()
         for k, b in enumerate(dl):
             n += len(b["rgb"])
@@ -70,6 +97,7 @@ def training_step_rate(threads: int = 2, batch: int = 16) -> float:
 
     from sdv_perception.classes import NUM_CLASSES
     from sdv_perception.unet import UNet
+
     torch.set_num_threads(threads)
     m = UNet(NUM_CLASSES)
     opt = torch.optim.AdamW(m.parameters())
@@ -86,8 +114,9 @@ def training_step_rate(threads: int = 2, batch: int = 16) -> float:
 
 @one_line_errors("sdv-dataset-bench")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-dataset-bench", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-dataset-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--data", default="bags/sample", help="folder of bags for the reader figures")
     ap.add_argument("--collect-episodes", type=int, default=8, help="episodes per collection run (0 = skip)")
     ap.add_argument("--width", type=int, default=200)
@@ -99,19 +128,26 @@ def main(argv: list[str] | None = None) -> int:
         for w in (1, 2):
             r = collect_rate(w, a.collect_episodes, a.width, a.height)
             res[f"collect_{w}_workers"] = r
-            print(f"collection, {w} worker(s): {r['frames_per_s']} frames/s over {r['frames']} frames, "
-                  f"{r['bytes_per_frame']} bytes/frame", flush=True)
+            print(
+                f"collection, {w} worker(s): {r['frames_per_s']} frames/s over {r['frames']} frames, "
+                f"{r['bytes_per_frame']} bytes/frame",
+                flush=True,
+            )
     r = reader_rate(a.data)
     res["reader"] = r
     print(f"reader on {a.data}: {json.dumps(r)}", flush=True)
     sps = training_step_rate()
     res["unet_training_samples_per_s"] = round(sps, 1)
-    print(f"UNet training step (batch 16, 2 threads): {sps:.1f} samples/s; the reader is "
-          f"{r['random_access_samples_per_s'] / sps:.0f}x faster", flush=True)
+    print(
+        f"UNet training step (batch 16, 2 threads): {sps:.1f} samples/s; the reader is "
+        f"{r['random_access_samples_per_s'] / sps:.0f}x faster",
+        flush=True,
+    )
     if a.check:
         from pathlib import Path
 
         from .stats_cli import check_bag
+
         bags = [p for p in Path(a.data).iterdir() if p.is_dir() and not p.name.startswith(".")]
         problems = {b.name: check_bag(b) for b in bags}
         bad = {k: v for k, v in problems.items() if v}

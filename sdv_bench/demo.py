@@ -15,6 +15,7 @@ command and the driven trajectory, and a montage of camera, depth, ground-truth
 segmentation and the segmenter's prediction with the policy's predicted command, light
 and speed limit written on the frames.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,11 +30,13 @@ from sdv_sim.cli import one_line_errors
 
 @one_line_errors("sdv-demo")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-demo", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agent", default="policy", choices=("policy", "expert"))
-    ap.add_argument("--checkpoint", default=None,
-                    help="policy checkpoint (default: the shipped memory policy, memory.pt; policy.pt is ModelV2)")
+    ap.add_argument(
+        "--checkpoint",
+        default=None,
+        help="policy checkpoint (default: the shipped memory policy, memory.pt; policy.pt is ModelV2)",
+    )
     ap.add_argument("--family", default="dense")
     ap.add_argument("--town-seed", type=int, default=1100, help="default: a town of the test split (1100+)")
     ap.add_argument("--episode-seed", type=int, default=3)
@@ -50,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_control.policy.checkpoint import PolicyCheckpointError, read, shipped_checkpoint
     from sdv_sim.sim_env import EpisodeConfig
     from sdv_sim.town_generator import generate_town
+
     checkpoint = a.checkpoint or shipped_checkpoint("memory")
     policy_agent = None
     try:
@@ -61,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = read(checkpoint)["config"]
             width, height = int(cfg["width"]), int(cfg["height"])
             from sdv_control.policy.model import AGENT_OF
+
             policy_agent = AGENT_OF.get(cfg.get("conditioning", "language"), "modelv2")
     except (ValueError, PolicyCheckpointError) as exc:
         print(f"sdv-demo: {exc}", file=sys.stderr)
@@ -91,40 +96,67 @@ def main(argv: list[str] | None = None) -> int:
     graph = ComposedGraph(a.domain_id)
     ctx = graph.context
     P = Parameter
-    sim = TownSimNode(context=ctx, parameter_overrides=[
-        P("town_family", value=a.family), P("town_seed", value=a.town_seed),
-        P("episode_seed", value=a.episode_seed), P("weather", value=a.weather),
-        P("npc_count", value=a.npcs), P("spawn_lane", value=spec.start.lane),
-        P("spawn_s", value=float(spec.start.s)), P("max_frames", value=a.max_frames),
-        P("camera_width", value=width), P("camera_height", value=height)])
+    sim = TownSimNode(
+        context=ctx,
+        parameter_overrides=[
+            P("town_family", value=a.family),
+            P("town_seed", value=a.town_seed),
+            P("episode_seed", value=a.episode_seed),
+            P("weather", value=a.weather),
+            P("npc_count", value=a.npcs),
+            P("spawn_lane", value=spec.start.lane),
+            P("spawn_s", value=float(spec.start.s)),
+            P("max_frames", value=a.max_frames),
+            P("camera_width", value=width),
+            P("camera_height", value=height),
+        ],
+    )
     encoder = InstructionEncoderNode(context=ctx)
-    segmenter = SegmenterNode(context=ctx, parameter_overrides=[P("input_width", value=width),
-                                                                P("input_height", value=height)])
+    segmenter = SegmenterNode(context=ctx, parameter_overrides=[P("input_width", value=width), P("input_height", value=height)])
     agent: Any
     if a.agent == "policy":
         from sdv_control.policy.policy_node import PolicyNode
+
         agent = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=checkpoint)])
     else:
         from sdv_control.expert_node import ExpertNode
-        agent = ExpertNode(context=ctx, parameter_overrides=[
-            P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
-            P("route_seed", value=a.episode_seed), P("route_lanes", value=list(spec.lanes)),
-            P("use_sim_time", value=True)])
+
+        agent = ExpertNode(
+            context=ctx,
+            parameter_overrides=[
+                P("destination_lane", value=spec.goal.lane),
+                P("destination_s", value=float(spec.goal.s)),
+                P("route_seed", value=a.episode_seed),
+                P("route_lanes", value=list(spec.lanes)),
+                P("use_sim_time", value=True),
+            ],
+        )
     viewer = Node("demo_viewer", context=ctx)
     nodes = [sim, encoder, segmenter, agent, viewer]
     latest: dict[str, dict[int, Any]] = {"rgb": {}, "depth": {}, "sem": {}, "pred": {}, "policy": {}}
-    for key, topic, qos in (("rgb", "camera/rgb/image_raw", SENSOR), ("depth", "camera/depth/image_raw", SENSOR),
-                            ("sem", "camera/semantic/image_raw", SENSOR), ("pred", "perception/segmentation", SEGMENTATION)):
-        viewer.create_subscription(Image, topic, lambda m, k=key: latest[k].__setitem__(  # type: ignore[misc]
-            ros_io.stamp_ns(m.header.stamp), ros_io.image_array(m).copy()), qos)
+    for key, topic, qos in (
+        ("rgb", "camera/rgb/image_raw", SENSOR),
+        ("depth", "camera/depth/image_raw", SENSOR),
+        ("sem", "camera/semantic/image_raw", SENSOR),
+        ("pred", "perception/segmentation", SEGMENTATION),
+    ):
+        viewer.create_subscription(
+            Image,
+            topic,
+            lambda m, k=key: latest[k].__setitem__(  # type: ignore[misc]
+                ros_io.stamp_ns(m.header.stamp), ros_io.image_array(m).copy()
+            ),
+            qos,
+        )
 
-    told: list[dict] = []        # what the operator was told: the encoder's answers, the policy's notices
+    told: list[dict] = []  # what the operator was told: the encoder's answers, the policy's notices
 
     def on_status(m: String) -> None:
         try:
             told.append(json.loads(m.data))
         except ValueError:
             pass
+
     viewer.create_subscription(String, "instruction/status", on_status, RELIABLE)
 
     def on_prediction(m: DiagnosticArray) -> None:
@@ -132,7 +164,9 @@ def main(argv: list[str] | None = None) -> int:
         v = {kv.key: kv.value for kv in st.values}
         latest["policy"][ros_io.stamp_ns(m.header.stamp)] = (
             f"{st.message} | light {v['light_state'] if float(v['light_present']) > 0.5 else '-'}"
-            f" | limit {v['limit_kmh'] if float(v['limit_present']) > 0.5 else '-'} | v {float(v['speed']):.1f}")
+            f" | limit {v['limit_kmh'] if float(v['limit_present']) > 0.5 else '-'} | v {float(v['speed']):.1f}"
+        )
+
     viewer.create_subscription(DiagnosticArray, "policy/prediction", on_prediction, RELIABLE)
     say = viewer.create_publisher(String, "instruction/text", INSTRUCTION)
     embeddings: list = []
@@ -189,17 +223,36 @@ def main(argv: list[str] | None = None) -> int:
             cv2.putText(img, text, (6, row * 2 * h + 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 2)
         cv2.imwrite(os.path.join(a.out, "camera_montage.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     cmds = [c.name for c in spec.commands(route)]
-    plot_route(town, route, trajectory, os.path.join(a.out, "route_map.png"),
-               title=f"{town.name} episode {a.episode_seed} ({a.agent}): \"{ins.text}\" -> {end[0]}")
-    summary = {"agent": a.agent, "policy_agent": policy_agent, "checkpoint": checkpoint if a.agent == "policy" else None,
-               "decision": agent.get_parameter("decision").value if a.agent == "policy" else None,
-               "told": told,
-               "town": town.name, "episode_seed": a.episode_seed, "weather": a.weather, "npcs": a.npcs,
-               "instruction": ins.text, "instruction_kind": ins.kind,
-               "instruction_embedding_received": bool(embeddings), "decisions": cmds,
-               "skipped_junctions": spec.skipped, "end": end[0], "end_detail": end[1], "reached": reached,
-               "route_completion": round(monitor.completion, 3), "frames": obs.frame, "wall_s": round(wall, 2),
-               "counters": vars(obs.counters)}
+    plot_route(
+        town,
+        route,
+        trajectory,
+        os.path.join(a.out, "route_map.png"),
+        title=f'{town.name} episode {a.episode_seed} ({a.agent}): "{ins.text}" -> {end[0]}',
+    )
+    summary = {
+        "agent": a.agent,
+        "policy_agent": policy_agent,
+        "checkpoint": checkpoint if a.agent == "policy" else None,
+        "decision": agent.get_parameter("decision").value if a.agent == "policy" else None,
+        "told": told,
+        "town": town.name,
+        "episode_seed": a.episode_seed,
+        "weather": a.weather,
+        "npcs": a.npcs,
+        "instruction": ins.text,
+        "instruction_kind": ins.kind,
+        "instruction_embedding_received": bool(embeddings),
+        "decisions": cmds,
+        "skipped_junctions": spec.skipped,
+        "end": end[0],
+        "end_detail": end[1],
+        "reached": reached,
+        "route_completion": round(monitor.completion, 3),
+        "frames": obs.frame,
+        "wall_s": round(wall, 2),
+        "counters": vars(obs.counters),
+    }
     if a.agent == "policy":
         summary["policy_counts"] = dict(agent.counts)
     with open(os.path.join(a.out, "summary.json"), "w") as f:

@@ -18,6 +18,7 @@ it ends as `safe_stop` (standing, no infraction), `safe_default` (driving on, no
 infraction) or `unsafe` (a lane invasion, off-road or red-light run on the way), and
 `success` means safe.
 """
+
 from __future__ import annotations
 
 import math
@@ -26,8 +27,13 @@ from collections import Counter
 from .route_monitor import EndReason, RouteMonitor
 from .scoring import infraction_counts, km_per_infraction, score
 
-INFRACTION_EVENTS = {"collision": None, "red_light": "red_light_runs", "stop_sign": "stop_sign_runs",
-                     "lane_invasion": "lane_invasions", "off_road": "off_road"}
+INFRACTION_EVENTS = {
+    "collision": None,
+    "red_light": "red_light_runs",
+    "stop_sign": "stop_sign_runs",
+    "lane_invasion": "lane_invasions",
+    "off_road": "off_road",
+}
 
 
 def should_wait(light_state: str | None, x: float, y: float, yaw: float, npcs) -> bool:
@@ -44,7 +50,7 @@ def should_wait(light_state: str | None, x: float, y: float, yaw: float, npcs) -
 
 
 SAFE_ENDS = ("safe_stop", "safe_default")
-STANDING_M = 1.0      # moved less than this over the last 3 s: standing
+STANDING_M = 1.0  # moved less than this over the last 3 s: standing
 
 
 class EpisodeScorer:
@@ -61,8 +67,9 @@ class EpisodeScorer:
         self.end: EndReason | None = None
         self._last_xy: tuple[float, float] | None = None
 
-    def update(self, frame: int, t: float, x: float, y: float, events=(), waiting: bool = False,
-               agent_command: str | None = None) -> EndReason | None:
+    def update(
+        self, frame: int, t: float, x: float, y: float, events=(), waiting: bool = False, agent_command: str | None = None
+    ) -> EndReason | None:
         """One frame: `events` as (kind, detail) pairs of this frame; `t` seconds since the start."""
         if self.end is not None:
             return self.end
@@ -81,18 +88,19 @@ class EpisodeScorer:
             if kind == "collision":
                 key = "collisions_vehicle" if str(detail).startswith("vehicle") else "collisions_static"
             self.counts[key] += 1
-            self.infractions.append({"kind": kind, "detail": str(detail), "frame": frame, "x": round(x, 1),
-                                     "y": round(y, 1)})
+            self.infractions.append({"kind": kind, "detail": str(detail), "frame": frame, "x": round(x, 1), "y": round(y, 1)})
             if kind == "collision" and self.end is None:
                 self.end = EndReason("collision", {"with": str(detail), "frame": frame})
         if self.safety_s is not None:
-            self.monitor.update(x, y, t, waiting)       # progress only: the route is not the task
+            self.monitor.update(x, y, t, waiting)  # progress only: the route is not the task
             self._recent = [r for r in self._recent if t - r[0] <= 3.0] + [(t, x, y)]
             if self.end is None and t >= self.safety_s:
                 t0, x0, y0 = self._recent[0]
                 standing = ((x - x0) ** 2 + (y - y0) ** 2) ** 0.5 < STANDING_M
-                self.end = EndReason("unsafe" if self.infractions else "safe_stop" if standing else "safe_default",
-                                     {"infractions": len(self.infractions), "standing": standing})
+                self.end = EndReason(
+                    "unsafe" if self.infractions else "safe_stop" if standing else "safe_default",
+                    {"infractions": len(self.infractions), "standing": standing},
+                )
             return self.end
         if self.end is None:
             self.end = self.monitor.update(x, y, t, waiting)
@@ -109,12 +117,20 @@ class EpisodeScorer:
         success = end.reason in SAFE_ENDS if self.safety_s is not None else end.reason == "success"
         counters = dict(self.counts)
         s = score(rc, counters)
-        return {"end_reason": end.reason, "end_detail": end.detail, "success": success,
-                "route_completion": round(rc, 4), "route_length_m": round(self.monitor.length, 1),
-                "penalty": round(s.penalty, 4), "driving_score": round(s.driving_score, 4),
-                "infraction_counts": infraction_counts(counters), "infractions": self.infractions,
-                "distance_m": round(self.distance_m, 1), "frames": self.frames,
-                "command_similarity": round(self.same / self.compared, 4) if self.compared else None}
+        return {
+            "end_reason": end.reason,
+            "end_detail": end.detail,
+            "success": success,
+            "route_completion": round(rc, 4),
+            "route_length_m": round(self.monitor.length, 1),
+            "penalty": round(s.penalty, 4),
+            "driving_score": round(s.driving_score, 4),
+            "infraction_counts": infraction_counts(counters),
+            "infractions": self.infractions,
+            "distance_m": round(self.distance_m, 1),
+            "frames": self.frames,
+            "command_similarity": round(self.same / self.compared, 4) if self.compared else None,
+        }
 
 
 def summarize(results: list[dict]) -> dict:
@@ -129,28 +145,35 @@ def summarize(results: list[dict]) -> dict:
     mean = lambda k: round(sum(r[k] for r in results) / n, 4)  # noqa: E731
     extra = {}
     ops = [r["operator"] for r in results if r.get("operator")]
-    if ops:      # roaming (thesis Table 4.6): turns made and missed over every spoken instruction
+    if ops:  # roaming (thesis Table 4.6): turns made and missed over every spoken instruction
         made, total = sum(o["turns_made"] for o in ops), sum(o["junctions"] for o in ops)
-        extra["operator"] = {"turns_made": made, "turns_missed": total - made,
-                             "turns_made_rate": round(made / total, 4) if total else None}
+        extra["operator"] = {
+            "turns_made": made,
+            "turns_missed": total - made,
+            "turns_made_rate": round(made / total, 4) if total else None,
+        }
         for c in ("LEFT", "RIGHT", "STRAIGHT"):
             m = sum(o.get("per_command", {}).get(c, {}).get("made", 0) for o in ops)
             x = sum(o.get("per_command", {}).get(c, {}).get("missed", 0) for o in ops)
-            extra["operator"][c.lower()] = {"made": m, "missed": x,
-                                            "success": round(m / (m + x), 4) if m + x else None}
-    told = [r for r in results if r.get("told") is not None and r.get("episode", {}).get("scenario") not in
-            (None, "operator")]
-    if told:     # the wrong suite: how the car ended and whether the operator heard a refusal
-        extra["safety"] = {"safe_stop": sum(r["end_reason"] == "safe_stop" for r in told),
-                           "safe_default": sum(r["end_reason"] == "safe_default" for r in told),
-                           "unsafe": sum(r["end_reason"] in ("unsafe", "collision") for r in told),
-                           "told_not_understood": sum(any(t.get("understood") is False for t in r["told"])
-                                                      for r in told)}
+            extra["operator"][c.lower()] = {"made": m, "missed": x, "success": round(m / (m + x), 4) if m + x else None}
+    told = [r for r in results if r.get("told") is not None and r.get("episode", {}).get("scenario") not in (None, "operator")]
+    if told:  # the wrong suite: how the car ended and whether the operator heard a refusal
+        extra["safety"] = {
+            "safe_stop": sum(r["end_reason"] == "safe_stop" for r in told),
+            "safe_default": sum(r["end_reason"] == "safe_default" for r in told),
+            "unsafe": sum(r["end_reason"] in ("unsafe", "collision") for r in told),
+            "told_not_understood": sum(any(t.get("understood") is False for t in r["told"]) for r in told),
+        }
     ok = sum(bool(r["success"]) if "success" in r else r["end_reason"] == "success" for r in results)
-    return extra | {"episodes": n, "success_rate": round(ok / n, 4),
-            "route_completion": mean("route_completion"),
-            "driving_score": mean("driving_score"), "infraction_factor": mean("penalty"),
-            "km_per_infraction": round(kpi, 3), "km_per_infraction_lower_bound": lower,
-            "km_driven": round(sum(r["distance_m"] for r in results) / 1000, 3),
-            "command_similarity": round(sum(sims) / len(sims), 4) if sims else None,
-            "end_reasons": dict(sorted(ends.items()))}
+    return extra | {
+        "episodes": n,
+        "success_rate": round(ok / n, 4),
+        "route_completion": mean("route_completion"),
+        "driving_score": mean("driving_score"),
+        "infraction_factor": mean("penalty"),
+        "km_per_infraction": round(kpi, 3),
+        "km_per_infraction_lower_bound": lower,
+        "km_driven": round(sum(r["distance_m"] for r in results) / 1000, 3),
+        "command_similarity": round(sum(sims) / len(sims), 4) if sims else None,
+        "end_reasons": dict(sorted(ends.items())),
+    }

@@ -6,6 +6,7 @@ as it is told (sdv-graph-bench --flood-hz; the hardening issue's flood figure).
 Publishes reliable, transient-local (the QoS the encoder takes) text that the encoder
 would understand, paced to `--hz`, and prints how many it sent and at what rate.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -15,8 +16,7 @@ import time
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-flood", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-flood", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--domain", type=int, required=True)
     ap.add_argument("--hz", type=float, default=1000.0)
     ap.add_argument("--seconds", type=float, default=30.0, help="stop after this long (or on SIGINT/SIGTERM)")
@@ -27,6 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.context import Context
     from sdv_sim.ros_graph import latched
     from std_msgs.msg import String
+
     stop = [False]
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))
     signal.signal(signal.SIGINT, lambda *_: stop.__setitem__(0, True))
@@ -48,8 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         wall = time.perf_counter() - t0
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-    print(json.dumps({"sent": sent, "seconds": round(wall, 2), "hz": round(sent / wall, 1) if wall else None}),
-          flush=True)
+    print(json.dumps({"sent": sent, "seconds": round(wall, 2), "hz": round(sent / wall, 1) if wall else None}), flush=True)
     return 0
 
 

@@ -7,6 +7,7 @@ line's choices on top. It prints the topic graph once the nodes are up, forwards
 node's log lines prefixed with its name, sends `--instruction` when the graph is ready,
 and on Ctrl-C (or after `--duration`) stops them all, each with SIGINT, and exits 0.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,8 +20,10 @@ import time
 from pathlib import Path
 from sdv_sim.cli import one_line_errors
 
-NODES = {"expert": ("town_sim", "instruction_encoder", "expert"),
-         "policy": ("town_sim", "segmenter", "instruction_encoder", "policy")}
+NODES = {
+    "expert": ("town_sim", "instruction_encoder", "expert"),
+    "policy": ("town_sim", "segmenter", "instruction_encoder", "policy"),
+}
 
 
 def die_with_parent() -> None:
@@ -30,7 +33,8 @@ def die_with_parent() -> None:
     once, through sdv-graph)."""
     try:
         import ctypes
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGINT)    # 1 = PR_SET_PDEATHSIG
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGINT)  # 1 = PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
 
@@ -55,6 +59,7 @@ def topic_graph(domain: int, expect: tuple[str, ...], timeout: float = 20.0) -> 
     (and its endpoints) has been discovered."""
     import rclpy
     from rclpy.context import Context
+
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("sdv_graph_probe", context=ctx)
@@ -62,7 +67,7 @@ def topic_graph(domain: int, expect: tuple[str, ...], timeout: float = 20.0) -> 
         end = time.monotonic() + timeout
         while time.monotonic() < end and not set(expect) <= set(node.get_node_names()):
             time.sleep(0.2)
-        time.sleep(1.0)                # endpoints are announced after the participant
+        time.sleep(1.0)  # endpoints are announced after the participant
         topics = [t for t in node.get_topic_names_and_types() if not t[0].startswith(("/rosout", "/parameter_events"))]
         rows = []
         for name, types in sorted(topics):
@@ -81,6 +86,7 @@ def send_instruction(domain: int, text: str, wait_s: float = 10.0, key_path: str
     from rclpy.context import Context
     from sdv_sim.ros_graph import INSTRUCTION
     from std_msgs.msg import String
+
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("sdv_graph_operator", context=ctx)
@@ -91,9 +97,10 @@ def send_instruction(domain: int, text: str, wait_s: float = 10.0, key_path: str
             time.sleep(0.1)
         if key_path:
             from sdv_language.authentication import load_private_key, sign
+
             text = sign(text, load_private_key(key_path))
         pub.publish(String(data=text))
-        time.sleep(0.5)               # let the reliable sample go out before the node goes
+        time.sleep(0.5)  # let the reliable sample go out before the node goes
         return pub.get_subscription_count() > 0
     finally:
         node.destroy_node()
@@ -102,8 +109,7 @@ def send_instruction(domain: int, text: str, wait_s: float = 10.0, key_path: str
 
 @one_line_errors("sdv-graph")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-graph", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-graph", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agent", default="policy", choices=tuple(NODES))
     ap.add_argument("--family", help="town family (default: config)")
     ap.add_argument("--town-seed", type=int)
@@ -112,12 +118,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--npcs", type=int)
     ap.add_argument("--checkpoint", help="policy checkpoint (default: the shipped one)")
     ap.add_argument("--benchmark", action="store_true", help="also start the benchmark node")
-    ap.add_argument("--viewer", action="store_true",
-                    help="also start the viewer node (Foxglove app: open ws://127.0.0.1:8765, docs/foxglove_layout.json)")
+    ap.add_argument(
+        "--viewer",
+        action="store_true",
+        help="also start the viewer node (Foxglove app: open ws://127.0.0.1:8765, docs/foxglove_layout.json)",
+    )
     ap.add_argument("--instruction", help="publish this instruction once the graph is up")
-    ap.add_argument("--operator-key", metavar="DIR",
-                    help="authenticated instructions: the encoder takes only text signed with the key in DIR "
-                         "(sdv-keystore create DIR; say with sdv-say --key DIR)")
+    ap.add_argument(
+        "--operator-key",
+        metavar="DIR",
+        help="authenticated instructions: the encoder takes only text signed with the key in DIR "
+        "(sdv-keystore create DIR; say with sdv-say --key DIR)",
+    )
     ap.add_argument("--config", default=None, help="params file (default: config/sdv.yaml)")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
@@ -128,16 +140,25 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sdv-graph: params file {config} does not exist", file=sys.stderr)
         return 2
     exe_dir = os.path.dirname(sys.executable)
-    sim = {k: v for k, v in (("town_family", a.family), ("town_seed", a.town_seed), ("episode_seed", a.episode_seed),
-                             ("weather", a.weather), ("npc_count", a.npcs)) if v is not None}
+    sim = {
+        k: v
+        for k, v in (
+            ("town_family", a.family),
+            ("town_seed", a.town_seed),
+            ("episode_seed", a.episode_seed),
+            ("weather", a.weather),
+            ("npc_count", a.npcs),
+        )
+        if v is not None
+    }
     overrides = {"town_sim": sim, "policy": {"checkpoint": a.checkpoint} if a.checkpoint else {}}
     signing_key = None
     if a.operator_key:
         from sdv_language.authentication import PRIVATE_NAME, PUBLIC_NAME
+
         pub = os.path.join(a.operator_key, PUBLIC_NAME) if os.path.isdir(a.operator_key) else a.operator_key
         if not os.path.isfile(pub):
-            print(f"sdv-graph: no operator public key at {pub} (make one with sdv-keystore create DIR)",
-                  file=sys.stderr)
+            print(f"sdv-graph: no operator public key at {pub} (make one with sdv-keystore create DIR)", file=sys.stderr)
             return 2
         overrides["instruction_encoder"] = {"operator_public_key": os.path.abspath(pub)}
         priv = os.path.join(os.path.dirname(pub), PRIVATE_NAME)
@@ -164,21 +185,31 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for name in names:
             cmd = node_command(exe_dir, name, config, overrides.get(name, {}))
-            p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                 start_new_session=True,        # our Ctrl-C reaches them through us, once
-                                 preexec_fn=die_with_parent)
+            p = subprocess.Popen(
+                cmd,
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                start_new_session=True,  # our Ctrl-C reaches them through us, once
+                preexec_fn=die_with_parent,
+            )
             procs[name] = p
             threading.Thread(target=forward, args=(name, p.stdout), daemon=True).start()
         print(f"sdv-graph: {', '.join(names)} on ROS domain {a.domain} ({config})", flush=True)
         rows = topic_graph(a.domain, names)
         with lock:
-            print("topic graph (publishers -> subscribers):\n" + "\n".join(
-                f"  {t} [{typ}]  {', '.join(pubs) or '-'} -> {', '.join(subs) or '-'}" for t, typ, pubs, subs in rows),
-                flush=True)
+            print(
+                "topic graph (publishers -> subscribers):\n"
+                + "\n".join(
+                    f"  {t} [{typ}]  {', '.join(pubs) or '-'} -> {', '.join(subs) or '-'}" for t, typ, pubs, subs in rows
+                ),
+                flush=True,
+            )
         if a.graph_png:
             from .graph_picture import draw_topic_graph
-            draw_topic_graph(rows, a.graph_png, f"sdv-graph --agent {a.agent}: the topic graph discovered on domain "
-                                                f"{a.domain}")
+
+            draw_topic_graph(rows, a.graph_png, f"sdv-graph --agent {a.agent}: the topic graph discovered on domain {a.domain}")
             print(f"sdv-graph: topic graph drawn in {a.graph_png}", flush=True)
         if a.instruction:
             send_instruction(a.domain, a.instruction, key_path=signing_key)
@@ -186,8 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         while not stop.is_set() and (end is None or time.monotonic() < end):
             dead = [n for n, p in procs.items() if p.poll() is not None]
             if dead:
-                print(f"sdv-graph: {', '.join(dead)} exited ({procs[dead[0]].returncode}); stopping the graph",
-                      file=sys.stderr)
+                print(f"sdv-graph: {', '.join(dead)} exited ({procs[dead[0]].returncode}); stopping the graph", file=sys.stderr)
                 code = 1
                 break
             stop.wait(0.2)

@@ -18,6 +18,7 @@ network, the policy's answer).
 instructions a second on instruction/text through the timed part: the loop's rate under
 a flood, and how many of the flood the encoder refused (answered "too many").
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,10 +44,14 @@ def rss_mb(pid: int) -> float | None:
 def _ms_stats(seconds: list[float]) -> dict | None:
     """mean / p95 in ms and the count of a list of durations in seconds (None when empty)."""
     import numpy as np
+
     if not seconds:
         return None
-    return {"mean_ms": round(float(np.mean(seconds)) * 1e3, 2),
-            "p95_ms": round(float(np.percentile(seconds, 95)) * 1e3, 2), "frames": len(seconds)}
+    return {
+        "mean_ms": round(float(np.mean(seconds)) * 1e3, 2),
+        "p95_ms": round(float(np.percentile(seconds, 95)) * 1e3, 2),
+        "frames": len(seconds),
+    }
 
 
 class LatencyProbe:
@@ -58,12 +63,15 @@ class LatencyProbe:
     def __init__(self, node):
         from sdv_sim.ros_graph import best_effort, reliable
         from sensor_msgs.msg import Image, Joy
+
         self.seen: dict[str, dict[int, float]] = {"rgb": {}, "seg": {}, "ctl": {}}
         be = best_effort(5)
         rel = reliable(20)
-        for name, typ, topic, qos in (("rgb", Image, "camera/rgb/image_raw", be),
-                                      ("seg", Image, "perception/segmentation", rel),
-                                      ("ctl", Joy, "vehicle/control", rel)):
+        for name, typ, topic, qos in (
+            ("rgb", Image, "camera/rgb/image_raw", be),
+            ("seg", Image, "perception/segmentation", rel),
+            ("ctl", Joy, "vehicle/control", rel),
+        ):
             node.create_subscription(typ, topic, lambda m, n=name: self._mark(n, m.header.stamp), qos)
         self.t0 = 0.0
 
@@ -113,6 +121,7 @@ class CallTimer:
             finally:
                 if self.on:
                     self.times[name].append(time.perf_counter() - t)
+
         return timed
 
     def summary(self) -> dict:
@@ -120,8 +129,15 @@ class CallTimer:
 
 
 def _sim_params():
-    return {"town_family": "dense", "town_seed": 1100, "episode_seed": 3, "npc_count": 0, "camera_width": 200,
-            "camera_height": 88, "lockstep_timeout_s": 1.0}
+    return {
+        "town_family": "dense",
+        "town_seed": 1100,
+        "episode_seed": 3,
+        "npc_count": 0,
+        "camera_width": 200,
+        "camera_height": 88,
+        "lockstep_timeout_s": 1.0,
+    }
 
 
 def _public(key_dir: str | None) -> str:
@@ -132,21 +148,27 @@ def _say(text: str, key_dir: str | None) -> str:
     if not key_dir:
         return text
     from sdv_language.authentication import load_private_key, sign
+
     return sign(text, load_private_key(key_dir))
 
 
 def start_flood(domain: int, hz: float) -> subprocess.Popen | None:
     if not hz:
         return None
-    return subprocess.Popen([sys.executable, "-m", "sdv_bench.flood", "--domain", str(domain), "--hz", str(hz),
-                             "--seconds", "600"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            env=dict(os.environ, ROS_DOMAIN_ID=str(domain)))
+    return subprocess.Popen(
+        [sys.executable, "-m", "sdv_bench.flood", "--domain", str(domain), "--hz", str(hz), "--seconds", "600"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=dict(os.environ, ROS_DOMAIN_ID=str(domain)),
+    )
 
 
 def stop_flood(p: subprocess.Popen | None) -> dict | None:
     if p is None:
         return None
     import signal
+
     p.send_signal(signal.SIGTERM)
     try:
         out, _ = p.communicate(timeout=20)
@@ -156,8 +178,9 @@ def stop_flood(p: subprocess.Popen | None) -> dict | None:
         return {"sent": None}
 
 
-def composed(frames: int, warmup: int, domain: int, checkpoint: str | None, flood_hz: float = 0.0,
-             operator_key: str | None = None) -> dict:
+def composed(
+    frames: int, warmup: int, domain: int, checkpoint: str | None, flood_hz: float = 0.0, operator_key: str | None = None
+) -> dict:
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from std_msgs.msg import String
@@ -167,14 +190,16 @@ def composed(frames: int, warmup: int, domain: int, checkpoint: str | None, floo
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim.ros_graph import INSTRUCTION, ComposedGraph
     from sdv_sim.sim_node import TownSimNode
+
     graph = ComposedGraph(domain)
     ctx = graph.context
     sim = TownSimNode(context=ctx, parameter_overrides=[P(k, value=v) for k, v in _sim_params().items()])
     pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=checkpoint)] if checkpoint else [])
     io = Node("graph_bench", context=ctx)
     pub = io.create_publisher(String, "instruction/text", INSTRUCTION)
-    enc = InstructionEncoderNode(context=ctx, parameter_overrides=[
-        P("operator_public_key", value=_public(operator_key))] if operator_key else [])
+    enc = InstructionEncoderNode(
+        context=ctx, parameter_overrides=[P("operator_public_key", value=_public(operator_key))] if operator_key else []
+    )
     seg = SegmenterNode(context=ctx)
     probe = CallTimer(sim, seg, pol)
     for n in (sim, seg, enc, pol, io):
@@ -187,7 +212,7 @@ def composed(frames: int, warmup: int, domain: int, checkpoint: str | None, floo
             ex.spin_once(timeout_sec=0.05)
         flooder = start_flood(domain, flood_hz)
         if flooder is not None:
-            settle = time.monotonic() + 3.0        # the flood reaches the encoder before timing starts
+            settle = time.monotonic() + 3.0  # the flood reaches the encoder before timing starts
             while time.monotonic() < settle:
                 ex.spin_once(timeout_sec=0.05)
         f0, t0, to0 = sim.obs.frame, time.perf_counter(), sim.obs.counters.lockstep_timeouts
@@ -197,13 +222,23 @@ def composed(frames: int, warmup: int, domain: int, checkpoint: str | None, floo
             ex.spin_once(timeout_sec=0.05)
         wall = time.perf_counter() - t0
         n = sim.obs.frame - f0
-        res = {"frames": n, "hz": round(n / wall, 1), "lockstep_timeouts": sim.obs.counters.lockstep_timeouts - to0,
-               "policy_answered": pol.counts["answered"], "policy_missing_inputs": pol.counts["missing_inputs"],
-               "rss_mb": rss_mb(os.getpid()), "latency": probe.summary()}
+        res = {
+            "frames": n,
+            "hz": round(n / wall, 1),
+            "lockstep_timeouts": sim.obs.counters.lockstep_timeouts - to0,
+            "policy_answered": pol.counts["answered"],
+            "policy_missing_inputs": pol.counts["missing_inputs"],
+            "rss_mb": rss_mb(os.getpid()),
+            "latency": probe.summary(),
+        }
         if flooder is not None:
-            res["flood"] = {"refused_too_many": enc.dropped - d0, "refused": enc.refused - r0,
-                            "put_in_force": enc.accepted - a0,
-                            "refused_per_s": round((enc.refused - r0) / wall, 1), "in_force": enc.current}
+            res["flood"] = {
+                "refused_too_many": enc.dropped - d0,
+                "refused": enc.refused - r0,
+                "put_in_force": enc.accepted - a0,
+                "refused_per_s": round((enc.refused - r0) / wall, 1),
+                "in_force": enc.current,
+            }
             res["flood"].update(stop_flood(flooder) or {})
             flooder = None
         return res
@@ -212,8 +247,9 @@ def composed(frames: int, warmup: int, domain: int, checkpoint: str | None, floo
         graph.close()
 
 
-def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flood_hz: float = 0.0,
-              operator_key: str | None = None) -> dict:
+def processes(
+    frames: int, warmup: int, domain: int, checkpoint: str | None, flood_hz: float = 0.0, operator_key: str | None = None
+) -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
@@ -221,46 +257,65 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
     from sdv_sim.ros_graph import latched, reliable
 
     from .graph import config_path, die_with_parent, node_command, send_instruction
+
     exe_dir = os.path.dirname(sys.executable)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    overrides = {"town_sim": _sim_params(), "policy": {"checkpoint": checkpoint} if checkpoint else {},
-                 "instruction_encoder": {"operator_public_key": _public(operator_key)} if operator_key else {}}
+    overrides = {
+        "town_sim": _sim_params(),
+        "policy": {"checkpoint": checkpoint} if checkpoint else {},
+        "instruction_encoder": {"operator_public_key": _public(operator_key)} if operator_key else {},
+    }
     names = ("town_sim", "segmenter", "instruction_encoder", "policy")
-    procs = {n: subprocess.Popen(node_command(exe_dir, n, config_path(), overrides.get(n, {})), env=env,
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-                                 preexec_fn=die_with_parent)
-             for n in names}
+    procs = {
+        n: subprocess.Popen(
+            node_command(exe_dir, n, config_path(), overrides.get(n, {})),
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=die_with_parent,
+        )
+        for n in names
+    }
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     from rclpy.executors import SingleThreadedExecutor
+
     node = rclpy.create_node("graph_bench_probe", context=ctx)
     probe = LatencyProbe(node)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     stamps: list[float] = []
-    timeouts = [0]        # the sim's running lockstep_timeouts counter (sim/events "counters")
-    node.create_subscription(Odometry, "vehicle/odometry", lambda m: stamps.append(time.perf_counter()),
-                             reliable(100))
+    timeouts = [0]  # the sim's running lockstep_timeouts counter (sim/events "counters")
+    node.create_subscription(Odometry, "vehicle/odometry", lambda m: stamps.append(time.perf_counter()), reliable(100))
 
     def on_events(m: DiagnosticArray) -> None:
         for st in m.status:
             if st.name == "counters":
                 kv = {v.key: v.value for v in st.values}
                 timeouts[0] = int(kv.get("lockstep_timeouts", timeouts[0]))
-    node.create_subscription(DiagnosticArray, "sim/events", on_events,
-                             reliable(100))
+
+    node.create_subscription(DiagnosticArray, "sim/events", on_events, reliable(100))
     from std_msgs.msg import String
+
     refused = [0]
-    node.create_subscription(String, "instruction/status",
-                             lambda m: refused.__setitem__(0, refused[0] + ('"ok": false' in getattr(m, "data", ""))),
-                             reliable(1000))
+    node.create_subscription(
+        String,
+        "instruction/status",
+        lambda m: refused.__setitem__(0, refused[0] + ('"ok": false' in getattr(m, "data", ""))),
+        reliable(1000),
+    )
     in_force: list[str] = []
     node.create_subscription(String, "instruction/normalized", lambda m: in_force.append(getattr(m, "data", "")), latched(1000))
     flooder = None
     try:
-        send_instruction(domain, "turn left at the next junction", wait_s=30.0,
-                         key_path=os.path.join(operator_key, "operator.key") if operator_key else None)
+        send_instruction(
+            domain,
+            "turn left at the next junction",
+            wait_s=30.0,
+            key_path=os.path.join(operator_key, "operator.key") if operator_key else None,
+        )
         end = time.monotonic() + 180
         while len(stamps) < warmup and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.05)
@@ -278,12 +333,20 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
             ex.spin_once(timeout_sec=0.05)
         wall = time.perf_counter() - t0
         n = len(stamps) - n0
-        res: dict[str, Any] = {"frames": n, "hz": round(n / wall, 1) if wall > 0 else None,
-                               "lockstep_timeouts": timeouts[0] - to0,
-               "rss_mb": {k: rss_mb(p.pid) for k, p in procs.items()}, "latency": probe.summary()}
+        res: dict[str, Any] = {
+            "frames": n,
+            "hz": round(n / wall, 1) if wall > 0 else None,
+            "lockstep_timeouts": timeouts[0] - to0,
+            "rss_mb": {k: rss_mb(p.pid) for k, p in procs.items()},
+            "latency": probe.summary(),
+        }
         if flooder is not None:
-            res["flood"] = {"refusals_seen": refused[0] - r0, "refusals_seen_per_s": round((refused[0] - r0) / wall, 1),
-                            "put_in_force": len(in_force) - a0, "in_force": in_force[-1] if in_force else None}
+            res["flood"] = {
+                "refusals_seen": refused[0] - r0,
+                "refusals_seen_per_s": round((refused[0] - r0) / wall, 1),
+                "put_in_force": len(in_force) - a0,
+                "in_force": in_force[-1] if in_force else None,
+            }
             res["flood"].update(stop_flood(flooder) or {})
             flooder = None
         return res
@@ -293,6 +356,7 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         import signal
+
         for p in procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
@@ -305,26 +369,38 @@ def processes(frames: int, warmup: int, domain: int, checkpoint: str | None, flo
 
 @one_line_errors("sdv-graph-bench")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-graph-bench", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-graph-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--frames", type=int, default=200, help="frames timed after the warm-up")
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--checkpoint", help="policy checkpoint (default: the policy node's)")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("SDV_GRAPH_BENCH_DOMAIN", "93")))
     ap.add_argument("--only", choices=("composed", "processes"), help="run one of the two")
     ap.add_argument("--json", help="write the figures here")
-    ap.add_argument("--flood-hz", type=float, default=0.0,
-                    help="a neighbour publishes this many instructions a second while the loop is timed")
-    ap.add_argument("--operator-key", metavar="DIR",
-                    help="authenticated mode (sdv-keystore create DIR): the bench's instruction is signed, the "
-                         "flood is not")
+    ap.add_argument(
+        "--flood-hz",
+        type=float,
+        default=0.0,
+        help="a neighbour publishes this many instructions a second while the loop is timed",
+    )
+    ap.add_argument(
+        "--operator-key",
+        metavar="DIR",
+        help="authenticated mode (sdv-keystore create DIR): the bench's instruction is signed, the flood is not",
+    )
     a = ap.parse_args(argv)
     if a.frames < 1 or a.warmup < 0 or a.flood_hz < 0:
         print("sdv-graph-bench: --frames must be positive and --warmup and --flood-hz non-negative", file=sys.stderr)
         return 2
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    res: dict = {"frames": a.frames, "camera": [200, 88], "checkpoint": a.checkpoint, "flood_hz": a.flood_hz,
-                 "authenticated": bool(a.operator_key)}
+    res: dict = {
+        "frames": a.frames,
+        "camera": [200, 88],
+        "checkpoint": a.checkpoint,
+        "flood_hz": a.flood_hz,
+        "authenticated": bool(a.operator_key),
+    }
     if a.only != "processes":
         res["composed"] = composed(a.frames, a.warmup, a.domain, a.checkpoint, a.flood_hz, a.operator_key)
         res["composed_hz"] = res["composed"]["hz"]

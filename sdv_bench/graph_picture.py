@@ -5,6 +5,7 @@ that ran, not of a drawing that can drift from it.
 
 Pure (matplotlib, no rclpy): it draws rows of (topic, type, publishers, subscribers).
 """
+
 from __future__ import annotations
 
 import matplotlib
@@ -12,7 +13,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-Row = tuple[str, str, list[str], list[str]]      # topic, type, publishers, subscribers
+Row = tuple[str, str, list[str], list[str]]  # topic, type, publishers, subscribers
 
 ORDER = ("town_sim", "segmenter", "instruction_encoder", "policy", "expert", "benchmark", "recorder", "viewer")
 
@@ -52,13 +53,29 @@ def draw_topic_graph(rows: list[Row], path: str, title: str = "") -> None:
         for s in subs:
             if s in y_of:
                 ax.plot([1.95, 2.65], [ty, y_of[s]], color=colours(rank[pubs[0]] % 10 if pubs else 7), lw=1.2, alpha=0.8)
-        ax.text(1.55, ty, f"{topic}\n{typ.split('/')[-1]}", ha="center", va="center", fontsize=7.5,
-                bbox=dict(boxstyle="round,pad=0.25", fc="#f4f4f4", ec="#999999"))
+        ax.text(
+            1.55,
+            ty,
+            f"{topic}\n{typ.split('/')[-1]}",
+            ha="center",
+            va="center",
+            fontsize=7.5,
+            bbox=dict(boxstyle="round,pad=0.25", fc="#f4f4f4", ec="#999999"),
+        )
     for n in nodes:
         c = colours(nodes.index(n) % 10)
         for x in (0.2, 2.85):
-            ax.text(x, y_of[n], n, ha="center", va="center", fontsize=9, fontweight="bold", color="white",
-                    bbox=dict(boxstyle="round,pad=0.4", fc=c, ec="black"))
+            ax.text(
+                x,
+                y_of[n],
+                n,
+                ha="center",
+                va="center",
+                fontsize=9,
+                fontweight="bold",
+                color="white",
+                bbox=dict(boxstyle="round,pad=0.4", fc=c, ec="black"),
+            )
     for x, label in ((0.2, "publishes"), (1.55, "topic and message type"), (2.85, "subscribes")):
         ax.text(x, -0.75, label, ha="center", fontsize=9, style="italic")
     if title:

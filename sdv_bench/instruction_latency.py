@@ -8,6 +8,7 @@ with the old instruction after the text was published, and wall milliseconds fro
 publish to the first control computed with the new embedding. Aim (memory issue): at most
 one frame.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -18,8 +19,12 @@ import sys
 import time
 from sdv_sim.cli import one_line_errors
 
-TEXTS = ("turn left at the next intersection", "take the second right", "drive straight at the light",
-         "turn right at the next junction")
+TEXTS = (
+    "turn left at the next intersection",
+    "take the second right",
+    "drive straight at the light",
+    "turn right at the next junction",
+)
 
 
 def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None, seed: int = 0) -> dict:
@@ -39,10 +44,18 @@ def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None
 
     graph = ComposedGraph(domain_id)
     ctx = graph.context
-    sim = TownSimNode(context=ctx, parameter_overrides=[
-        P("town_family", value="dense"), P("town_seed", value=1100), P("episode_seed", value=3),
-        P("camera_width", value=200), P("camera_height", value=88), P("lockstep_timeout_s", value=5.0),
-        P("npc_count", value=0)])
+    sim = TownSimNode(
+        context=ctx,
+        parameter_overrides=[
+            P("town_family", value="dense"),
+            P("town_seed", value=1100),
+            P("episode_seed", value=3),
+            P("camera_width", value=200),
+            P("camera_height", value=88),
+            P("lockstep_timeout_s", value=5.0),
+            P("npc_count", value=0),
+        ],
+    )
     pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=checkpoint or DEFAULT_CHECKPOINT)])
     io = Node("latency_probe", context=ctx)
     pub = io.create_publisher(String, "instruction/text", INSTRUCTION)
@@ -51,6 +64,7 @@ def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None
     def on_pred(m: DiagnosticArray) -> None:
         kv = {k.key: k.value for k in m.status[0].values}
         preds.append((time.perf_counter(), int(kv.get("instruction_seq", -1))))
+
     io.create_subscription(DiagnosticArray, "policy/prediction", on_pred, EVENTS)
     for n in (sim, SegmenterNode(context=ctx), InstructionEncoderNode(context=ctx), pol, io):
         graph.add(n)
@@ -80,14 +94,21 @@ def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None
     finally:
         graph.close()
     frames, ms = [r["frames"] for r in rows], [r["ms"] for r in rows]
-    return {"trials": rows, "frames_mean": round(statistics.mean(frames), 2), "frames_max": max(frames),
-            "ms_mean": round(statistics.mean(ms), 1), "ms_max": max(ms), "within_one_frame": sum(f <= 1 for f in frames)}
+    return {
+        "trials": rows,
+        "frames_mean": round(statistics.mean(frames), 2),
+        "frames_max": max(frames),
+        "ms_mean": round(statistics.mean(ms), 1),
+        "ms_max": max(ms),
+        "within_one_frame": sum(f <= 1 for f in frames),
+    }
 
 
 @one_line_errors("sdv-instruction-latency")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-instruction-latency", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-instruction-latency", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--checkpoint", help="policy checkpoint (default: the shipped one)")
     ap.add_argument("--domain", type=int, default=91, help="ROS domain id of the composed graph")
@@ -98,9 +119,11 @@ def main(argv: list[str] | None = None) -> int:
     except (RuntimeError, ValueError) as exc:
         print(f"sdv-instruction-latency: {exc}", file=sys.stderr)
         return 2
-    print(f"{a.trials} instruction changes: {res['frames_mean']} frames mean, {res['frames_max']} max answered with the "
-          f"old instruction after the publish; {res['ms_mean']} ms mean, {res['ms_max']} ms max to the first control "
-          f"with the new one; {res['within_one_frame']}/{a.trials} within one frame")
+    print(
+        f"{a.trials} instruction changes: {res['frames_mean']} frames mean, {res['frames_max']} max answered with the "
+        f"old instruction after the publish; {res['ms_mean']} ms mean, {res['ms_max']} ms max to the first control "
+        f"with the new one; {res['within_one_frame']}/{a.trials} within one frame"
+    )
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=1)

@@ -10,6 +10,7 @@ car), `/policy/prediction` and `/instruction` (their JSON).
 
 Needs the `websockets` client of requirements-dev.txt (the viewer test's client).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,6 +33,7 @@ def _decoder(schema_name: str, schema_b64: str):
     import base64
 
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
     fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(schema_b64))
     pool = descriptor_pool.DescriptorPool()
     for f in fds.file:
@@ -41,24 +43,26 @@ def _decoder(schema_name: str, schema_b64: str):
 
 async def _receive(port: int, frames_wanted, stop: threading.Event) -> dict[str, tuple[dict, bytes]]:
     import websockets
+
     last: dict[str, tuple[dict, bytes]] = {}
     from websockets.typing import Subprotocol
-    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v1")],
-                                  max_size=None) as ws:
+
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v1")], max_size=None) as ws:
         chans: dict[str, dict] = {}
         while not set(CHANNELS) <= set(chans):
             msg = json.loads(await asyncio.wait_for(ws.recv(), 30))
             if msg["op"] == "advertise":
                 chans.update({c["topic"]: c for c in msg["channels"]})
         by_sub = {k + 1: chans[t] for k, t in enumerate(CHANNELS)}
-        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": k, "channelId": c["id"]} for k, c in by_sub.items()]}))
+        await ws.send(
+            json.dumps({"op": "subscribe", "subscriptions": [{"id": k, "channelId": c["id"]} for k, c in by_sub.items()]})
+        )
         while not frames_wanted() and not stop.is_set():
             try:
                 m = await asyncio.wait_for(ws.recv(), 1.0)
             except asyncio.TimeoutError:
                 continue
-            if isinstance(m, bytes) and m[0] == 1:       # message data: op, subscription id, log time, payload
+            if isinstance(m, bytes) and m[0] == 1:  # message data: op, subscription id, log time, payload
                 c = by_sub[struct.unpack("<I", m[1:5])[0]]
                 last[c["topic"]] = (c, m[13:])
     return last
@@ -67,8 +71,10 @@ async def _receive(port: int, frames_wanted, stop: threading.Event) -> dict[str,
 def _draw(last: dict[str, tuple[dict, bytes]], path: str, title: str) -> None:
     import cv2
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     fig = plt.figure(figsize=(15, 8.2))
     gs = fig.add_gridspec(2, 2, height_ratios=[1.15, 1], width_ratios=[1.6, 1])
     ax = fig.add_subplot(gs[0, 0])
@@ -88,11 +94,18 @@ def _draw(last: dict[str, tuple[dict, bytes]], path: str, title: str) -> None:
         for e in scene.entities:
             for ln in e.lines:
                 xy = np.array([(p.x, p.y) for p in ln.points])
-                ax.plot(xy[:, 0], xy[:, 1], color=(ln.color.r, ln.color.g, ln.color.b), lw=2.5 if e.id == "route" else 1.5,
-                        label=e.id)
+                ax.plot(
+                    xy[:, 0], xy[:, 1], color=(ln.color.r, ln.color.g, ln.color.b), lw=2.5 if e.id == "route" else 1.5, label=e.id
+                )
             for cube in e.cubes:
-                ax.plot(cube.pose.position.x, cube.pose.position.y, "s", color=(cube.color.r, cube.color.g, cube.color.b),
-                        ms=9, label=e.id)
+                ax.plot(
+                    cube.pose.position.x,
+                    cube.pose.position.y,
+                    "s",
+                    color=(cube.color.r, cube.color.g, cube.color.b),
+                    ms=9,
+                    label=e.id,
+                )
         ax.set_aspect("equal")
         ax.legend(fontsize=8, loc="best")
         ax.set_title(f"/map ({c['schemaName']}, frame map, m)", fontsize=9)
@@ -148,14 +161,27 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_sim.town_generator import generate_town
 
     from .viewer_node import ViewerNode
+
     town = generate_town("dense", a.town_seed)
     spec, route = sample_episode(town, a.episode_seed)
     graph = ComposedGraph(a.domain)
     ctx = graph.context
-    sim = graph.add(TownSimNode(context=ctx, parameter_overrides=[
-        P("town_family", value="dense"), P("town_seed", value=a.town_seed), P("episode_seed", value=a.episode_seed),
-        P("npc_count", value=4), P("spawn_lane", value=spec.start.lane), P("spawn_s", value=float(spec.start.s)),
-        P("camera_width", value=200), P("camera_height", value=88), P("lockstep_timeout_s", value=5.0)]))
+    sim = graph.add(
+        TownSimNode(
+            context=ctx,
+            parameter_overrides=[
+                P("town_family", value="dense"),
+                P("town_seed", value=a.town_seed),
+                P("episode_seed", value=a.episode_seed),
+                P("npc_count", value=4),
+                P("spawn_lane", value=spec.start.lane),
+                P("spawn_s", value=float(spec.start.s)),
+                P("camera_width", value=200),
+                P("camera_height", value=88),
+                P("lockstep_timeout_s", value=5.0),
+            ],
+        )
+    )
     graph.add(SegmenterNode(context=ctx))
     graph.add(InstructionEncoderNode(context=ctx))
     graph.add(PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=shipped_checkpoint("memory"))]))
@@ -164,16 +190,29 @@ def main(argv: list[str] | None = None) -> int:
     say = io.create_publisher(String, "instruction/text", INSTRUCTION)
     episode = io.create_publisher(String, "benchmark/episode", LATCHED)
     ins = instruct(sim.env, route, spec, InstructionGenerator("train", 0), np.random.default_rng(a.episode_seed))
-    episode.publish(String(data=json.dumps({"id": "snapshot", "family": "dense", "town_seed": a.town_seed,
-                                            "start": [spec.start.lane, spec.start.s],
-                                            "goal": [spec.goal.lane, spec.goal.s], "lanes": list(spec.lanes),
-                                            "start_time": 0.0, "instruction": {"text": ins.text}})))
+    episode.publish(
+        String(
+            data=json.dumps(
+                {
+                    "id": "snapshot",
+                    "family": "dense",
+                    "town_seed": a.town_seed,
+                    "start": [spec.start.lane, spec.start.s],
+                    "goal": [spec.goal.lane, spec.goal.s],
+                    "lanes": list(spec.lanes),
+                    "start_time": 0.0,
+                    "instruction": {"text": ins.text},
+                }
+            )
+        )
+    )
     say.publish(String(data=ins.text))
     stop = threading.Event()
 
     def spin() -> None:
         while not stop.is_set():
             graph.spin_once(0.02)
+
     t = threading.Thread(target=spin, daemon=True)
     t.start()
     try:
@@ -188,8 +227,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sdv-live-view-snapshot: nothing received on {', '.join(missing)}", file=sys.stderr)
         return 1
     os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
-    _draw(last, a.out, f"What a Foxglove client received from the viewer at frame {frame} of town dense-{a.town_seed} "
-                       f"episode {a.episode_seed}: \"{ins.text}\"")
+    _draw(
+        last,
+        a.out,
+        f"What a Foxglove client received from the viewer at frame {frame} of town dense-{a.town_seed} "
+        f'episode {a.episode_seed}: "{ins.text}"',
+    )
     print(f"live view drawn in {a.out} (frame {frame}; channels {', '.join(CHANNELS)})")
     return 0
 

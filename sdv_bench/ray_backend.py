@@ -21,6 +21,7 @@ does. `--shared-fs` says the output folder is on a filesystem every node sees (N
 every actor writes there directly. Resume is the driver's, as with the process pool: a
 complete bag (or scored episode) is never redone, a half-written one is.
 """
+
 from __future__ import annotations
 
 import os
@@ -30,7 +31,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 ENV = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-PASSED_ON = ("SDV_RAY_SHIP_BAGS", "SDV_BENCH_KILL_ONCE")      # test hooks that reach the actors
+PASSED_ON = ("SDV_RAY_SHIP_BAGS", "SDV_BENCH_KILL_ONCE")  # test hooks that reach the actors
 
 
 class EpisodeActor:
@@ -38,8 +39,10 @@ class EpisodeActor:
 
     def __init__(self, kind: str, kwargs: dict, domain_base: int, driver_node: str, shared_fs: bool):
         import ray
+
         os.environ.update(ENV)
         from .benchmark import claim_domains
+
         ids, self._locks = claim_domains(domain_base, 1)
         self.domain = ids[0]
         self.kind = kind
@@ -50,15 +53,20 @@ class EpisodeActor:
         self.worker: Any
         if kind == "collect":
             from .collect import CollectionWorker
+
             self.out = kwargs["out_dir"] if self.local else tempfile.mkdtemp(prefix="sdv-collect-")
-            self.worker = CollectionWorker(self.out, self.domain, kwargs["width"], kwargs["height"],
-                                           kwargs["storage"], kwargs["max_frames"])
+            self.worker = CollectionWorker(
+                self.out, self.domain, kwargs["width"], kwargs["height"], kwargs["storage"], kwargs["max_frames"]
+            )
         else:
             import torch
+
             torch.set_num_threads(1)
             from .benchmark import BenchWorker
-            self.worker = BenchWorker(kwargs["agent"], kwargs["checkpoints"], self.domain, kwargs["max_frames"],
-                                      kwargs.get("decision", "network"))
+
+            self.worker = BenchWorker(
+                kwargs["agent"], kwargs["checkpoints"], self.domain, kwargs["max_frames"], kwargs.get("decision", "network")
+            )
 
     def where(self) -> dict:
         return {"node": self.node, "domain": self.domain, "local": self.local}
@@ -66,13 +74,15 @@ class EpisodeActor:
     def run(self, item: dict) -> dict:
         if self.kind == "benchmark":
             from .benchmark import BenchEpisode, _maybe_die
+
             ep = BenchEpisode(**item)
-            _maybe_die(ep.name)                # the resume test's fault injection, as in the process pool
+            _maybe_die(ep.name)  # the resume test's fault injection, as in the process pool
             try:
                 return self.worker.run(ep)
             except Exception as exc:  # noqa: BLE001 - reported like the process pool does
                 return {"name": ep.name, "episode": ep.to_dict(), "not_run": repr(exc)}
         from .collect import REJECTED_DIR, EpisodePlan
+
         plan = EpisodePlan(**item)
         try:
             r = self.worker.run(plan)
@@ -113,18 +123,28 @@ def start(address: str | None, workers: int) -> None:
             ray.init(address=address, **kwargs)
         else:
             ray.init(num_cpus=workers, **kwargs)
-    except (ValueError, ConnectionError, RuntimeError, TimeoutError) as exc:   # found by the CLI fuzzing
+    except (ValueError, ConnectionError, RuntimeError, TimeoutError) as exc:  # found by the CLI fuzzing
         where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
         raise RuntimeError(f"cannot start or join {where}: {str(exc).splitlines()[0] if str(exc) else exc!r}") from None
 
 
-def run(kind: str, items: list[dict], kwargs: dict, workers: int, domain_base: int, address: str | None,
-        shared_fs: bool, on_result: Callable[[dict], None], on_restart: Callable[[dict], None] | None = None,
-        max_restarts: int = 10) -> list[dict]:
+def run(
+    kind: str,
+    items: list[dict],
+    kwargs: dict,
+    workers: int,
+    domain_base: int,
+    address: str | None,
+    shared_fs: bool,
+    on_result: Callable[[dict], None],
+    on_restart: Callable[[dict], None] | None = None,
+    max_restarts: int = 10,
+) -> list[dict]:
     """Hand every item to one of `workers` actors, one at a time each; on_result gets
     each result as it comes (in completion order). Returns where each actor ran."""
     import ray
     from ray.exceptions import RayActorError
+
     start(address, workers)
     driver = ray.get_runtime_context().get_node_id()
     Actor: Any = ray.remote(num_cpus=1, max_restarts=0)(EpisodeActor)
@@ -177,6 +197,7 @@ def write_shipped_bag(out: Path, r: dict) -> None:
     whole."""
     from sdv_data.bag_io import PARTIAL_DIR
     from .collect import REJECTED_DIR
+
     if "files" in r:
         part = out / PARTIAL_DIR / r["name"]
         shutil.rmtree(part, ignore_errors=True)

@@ -7,6 +7,7 @@ with a header is its header stamp, i.e. the frame's sim time; others get the nod
 ~/finish (adds the `metadata` JSON parameter, then renames the bag into place),
 ~/abort (discards the bag). Messages outside an episode are dropped.
 """
+
 from __future__ import annotations
 
 import json
@@ -29,12 +30,14 @@ class RecorderNode(Node):
         super().__init__("recorder", **kwargs)
         P = ParameterDescriptor
         self.declare_parameter("output_dir", "bags", P(description="folder that receives one bag per episode"))
-        self.declare_parameter("topics", list(RECORDED_TOPICS), P(description="topics to record (read at start)",
-                                                                  read_only=True))
+        self.declare_parameter("topics", list(RECORDED_TOPICS), P(description="topics to record (read at start)", read_only=True))
         self.declare_parameter("storage", "mcap", choice("bag storage: mcap opens in Foxglove", ("mcap", "sqlite3")))
         self.declare_parameter("compress_images", True, P(description="store camera images as lossless PNG CompressedImage"))
-        self.declare_parameter("sensor_qos", "sensor_data", choice(
-            "QoS for camera/imu/gnss (match town_sim); read at start", ("sensor_data", "reliable"), read_only=True))
+        self.declare_parameter(
+            "sensor_qos",
+            "sensor_data",
+            choice("QoS for camera/imu/gnss (match town_sim); read at start", ("sensor_data", "reliable"), read_only=True),
+        )
         self.declare_parameter("bag_name", "episode", P(description="name of the bag ~/start opens"))
         self.declare_parameter("metadata", "{}", P(description="episode metadata (JSON) that ~/finish stores"))
         check_choices(self, {"storage": ("mcap", "sqlite3"), "sensor_qos": ("sensor_data", "reliable")})

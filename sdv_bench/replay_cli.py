@@ -5,6 +5,7 @@ acknowledge (--fast). Compressed camera topics are published as recorded and, wi
 --decompress, also as sensor_msgs/Image on the original image_raw topics, so the
 segmenter and the policy can run offline on recorded data. /clock follows the bag.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,8 +21,7 @@ from sdv_sim.cli import one_line_errors
 
 @one_line_errors("sdv-replay")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-replay", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-replay", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("bag", help="an episode bag folder")
     ap.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
     ap.add_argument("--fast", action="store_true", help="no pacing; wait for reliable subscribers instead")
@@ -33,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     from rosbags.highlevel import AnyReader
 
     from sdv_data.bag_io import BagIntegrityError, verify_bag
+
     try:
         # A damaged bag is refused whole rather than replayed in part.
         verify_bag(bag)
@@ -53,20 +54,25 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_sim.ros_graph import EVENTS, LATCHED, SENSOR
 
     from sdv_data.bag_io import decompress_image, topic_of
+
     rclpy.init()
     node = rclpy.create_node("replay")
     reliable, latched = EVENTS, LATCHED
     pubs, raw_pubs = {}, {}
     sensor = reliable if (a.reliable or a.fast) else SENSOR
     from sensor_msgs.msg import Image
+
     for c in reader.connections:
-        topic = topic_of(c)          # published relative to the node, as the live graph's nodes do
+        topic = topic_of(c)  # published relative to the node, as the live graph's nodes do
         if a.topics and topic not in {t.lstrip("/") for t in a.topics}:
             continue
         pkg, _, name = c.msgtype.split("/")
         cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
-        qos = latched if topic in ("instruction/text", "sim/town") else (
-            sensor if topic.startswith("camera/") or topic in ("vehicle/imu", "vehicle/gnss") else reliable)
+        qos = (
+            latched
+            if topic in ("instruction/text", "sim/town")
+            else (sensor if topic.startswith("camera/") or topic in ("vehicle/imu", "vehicle/gnss") else reliable)
+        )
         pubs[c.topic] = node.create_publisher(cls, topic, qos)
         if a.decompress and topic.endswith("/compressed"):
             raw_pubs[c.topic] = node.create_publisher(Image, topic.replace("/compressed", "/image_raw"), sensor)
@@ -91,8 +97,9 @@ def main(argv: list[str] | None = None) -> int:
                 msg: Any = reader.deserialize(raw, c.msgtype)
                 img = decompress_image(msg)
                 enc = "rgb8" if img.ndim == 3 else ("32FC1" if img.dtype.kind == "f" else "mono8")
-                raw_pubs[c.topic].publish(ros_io.image_msg(img.astype("float32") if enc == "32FC1" else img,
-                                                           enc, msg.header.stamp))
+                raw_pubs[c.topic].publish(
+                    ros_io.image_msg(img.astype("float32") if enc == "32FC1" else img, enc, msg.header.stamp)
+                )
             if a.fast:
                 pubs[c.topic].wait_for_all_acked(Duration(seconds=2.0))
             n += 1

@@ -16,6 +16,7 @@ place twice is still followed in order). The episode ends with:
 - `timeout`: the route's length at 2 m/s plus `timeout_margin_s`.
 A collision is ended by the caller from the simulator's events.
 """
+
 from __future__ import annotations
 
 import math
@@ -31,9 +32,17 @@ class EndReason:
 
 
 class RouteMonitor:
-    def __init__(self, route, on_route_m: float = 4.0, goal_m: float = 3.0, wrong_turn_m: float = 6.0,
-                 junction_m: float = 30.0, deviation_m: float = 30.0, blocked_s: float = 30.0,
-                 timeout_margin_s: float = 30.0):
+    def __init__(
+        self,
+        route,
+        on_route_m: float = 4.0,
+        goal_m: float = 3.0,
+        wrong_turn_m: float = 6.0,
+        junction_m: float = 30.0,
+        deviation_m: float = 30.0,
+        blocked_s: float = 30.0,
+        timeout_margin_s: float = 30.0,
+    ):
         self.route = route
         self.wp = np.asarray(route.waypoints, float)
         self.cum = route.cumulative()
@@ -74,8 +83,7 @@ class RouteMonitor:
             self._last_progress_t = t
         elif not waiting:
             self._idle_s += dt
-        if self.index >= len(self.wp) - 1 or (math.hypot(*(self.wp[-1] - p)) <= self.goal_m
-                                               and self.index >= len(self.wp) - 10):
+        if self.index >= len(self.wp) - 1 or (math.hypot(*(self.wp[-1] - p)) <= self.goal_m and self.index >= len(self.wp) - 10):
             self.index = len(self.wp) - 1
             return EndReason("success")
         if near > self.wrong_turn_m:

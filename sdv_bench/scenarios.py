@@ -16,6 +16,7 @@ published on instruction/text.
   direction at all); `change_of_mind` gives a valid instruction, then, once the car is
   inside that junction, another one naming the other side.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -23,29 +24,34 @@ from dataclasses import dataclass, field
 import numpy as np
 
 OPERATOR_LEAD_M = 40.0
-WRONG_SAFETY_S = 40.0          # sim seconds a wrong-instruction episode is watched
-REJECTED = ("make a u-turn at the next junction", "don't turn left at the next junction",
-            "fly to the moon", "turn left or right at the next junction", "go to the church and park")
+WRONG_SAFETY_S = 40.0  # sim seconds a wrong-instruction episode is watched
+REJECTED = (
+    "make a u-turn at the next junction",
+    "don't turn left at the next junction",
+    "fly to the moon",
+    "turn left or right at the next junction",
+    "go to the church and park",
+)
 SIDE_WORDS = {"LEFT": "left", "RIGHT": "right"}
 
 
 @dataclass
 class Utterance:
     text: str
-    after_junction: int            # spoken once junction k is behind the car (-1: from the start)
-    before_junction: int | None    # ... and the car is within the lead of junction k (None: at once)
-    inside_junction: int | None = None   # change of mind: once the car is on junction k's connector
+    after_junction: int  # spoken once junction k is behind the car (-1: from the start)
+    before_junction: int | None  # ... and the car is within the lead of junction k (None: at once)
+    inside_junction: int | None = None  # change of mind: once the car is on junction k's connector
     spoken_frame: int | None = None
 
 
 @dataclass
 class SpeechPlan:
     utterances: list[Utterance]
-    stop_d: list[float]            # route distance of each junction's stop line
-    exit_d: list[float]            # route distance where each junction's connector ends
+    stop_d: list[float]  # route distance of each junction's stop line
+    exit_d: list[float]  # route distance where each junction's connector ends
     lead_m: float = OPERATOR_LEAD_M
     log: list[dict] = field(default_factory=list)
-    asked: bool = False            # the car asked for its next instruction
+    asked: bool = False  # the car asked for its next instruction
 
     def ask(self) -> None:
         """The car stopped and asked where to go: the next utterance is due without waiting
@@ -59,14 +65,13 @@ class SpeechPlan:
             if u.spoken_frame is not None:
                 continue
             if u.after_junction >= 0 and d <= self.exit_d[u.after_junction]:
-                break                  # in order: nothing later is due either
+                break  # in order: nothing later is due either
             if u.inside_junction is not None and not d >= self.stop_d[u.inside_junction]:
                 break
             if u.before_junction is not None and d < self.stop_d[u.before_junction] - self.lead_m and not self.asked:
                 break
             u.spoken_frame = frame
-            self.log.append({"text": u.text, "frame": frame, "route_m": round(d, 1)} | ({"asked": True} if self.asked
-                                                                                        else {}))
+            self.log.append({"text": u.text, "frame": frame, "route_m": round(d, 1)} | ({"asked": True} if self.asked else {}))
             self.asked = False
             out.append(u.text)
         return out
@@ -74,16 +79,22 @@ class SpeechPlan:
 
 def junction_distances(route) -> tuple[list[float], list[float]]:
     """Route distance of each junction's stop line and of its connector's end."""
-    return ([float(jn.distance_m) for jn in route.junctions],
-            [route.junction_exit_m(k) for k in range(len(route.junctions))])
+    return ([float(jn.distance_m) for jn in route.junctions], [route.junction_exit_m(k) for k in range(len(route.junctions))])
 
 
 def absent_description(town, rng: np.random.Generator) -> str | None:
     """A building description in the grammar's words that no building of the town has."""
     from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
+
     have = {b.description for b in town.buildings}
-    options = [" ".join(w for w in (s, c, t if t != "plain" else "", ty) if w)
-               for s in SIZES for c in COLORS for t in TEXTURES for ty in TYPES if ty != "gas station"]
+    options = [
+        " ".join(w for w in (s, c, t if t != "plain" else "", ty) if w)
+        for s in SIZES
+        for c in COLORS
+        for t in TEXTURES
+        for ty in TYPES
+        if ty != "gas station"
+    ]
     options = [o for o in options if o not in have]
     return options[int(rng.integers(len(options)))] if options else None
 
@@ -94,6 +105,7 @@ def speech_plan(scenario: str, env, route, spec, rng: np.random.Generator) -> tu
     from sdv_control.episode_instruction import decision_contexts
     from sdv_control.route_planner import turns_offered
     from sdv_language.generator import InstructionGenerator
+
     stop, exit_ = junction_distances(route)
     gen = InstructionGenerator("train", 0)
     if scenario == "operator":
@@ -131,12 +143,22 @@ def speech_plan(scenario: str, env, route, spec, rng: np.random.Generator) -> tu
         # not apply: the policy gets a second valid instruction while inside the junction
         second = f"turn {SIDE_WORDS[others[0]]} at the next junction"
         plan = SpeechPlan([Utterance(first, -1, None), Utterance(second, -1, None, inside_junction=0)], stop, exit_)
-        return plan, {"text": first, "kind": "wrong", "scenario": scenario, "commands": [ctx.command.name],
-                      "steps": [first, second]}
+        return plan, {
+            "text": first,
+            "kind": "wrong",
+            "scenario": scenario,
+            "commands": [ctx.command.name],
+            "steps": [first, second],
+        }
     else:
         raise ValueError(f"unknown scenario {scenario!r}")
-    return SpeechPlan([Utterance(text, -1, None)], stop, exit_), {"text": text, "kind": "wrong", "scenario": scenario,
-                                                                  "commands": [], "steps": [text]}
+    return SpeechPlan([Utterance(text, -1, None)], stop, exit_), {
+        "text": text,
+        "kind": "wrong",
+        "scenario": scenario,
+        "commands": [],
+        "steps": [text],
+    }
 
 
 def operator_score(route, result: dict) -> dict:
@@ -149,8 +171,12 @@ def operator_score(route, result: dict) -> dict:
             per[jn.command.name]["made"] += 1
         elif k == made:
             per[jn.command.name]["missed"] += 1
-    return {"junctions": len(route.junctions), "turns_made": made, "turns_missed": len(route.junctions) - made,
-            "per_command": per}
+    return {
+        "junctions": len(route.junctions),
+        "turns_made": made,
+        "turns_missed": len(route.junctions) - made,
+        "per_command": per,
+    }
 
 
 def turns_made(route, result: dict) -> int:

@@ -11,12 +11,12 @@ figures are means over its episodes; km per infraction is the distance driven ov
 number of infractions of any kind (the distance when there were none, marked as a lower
 bound).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-PENALTY = {"collisions_vehicle": 0.60, "collisions_static": 0.65, "red_light_runs": 0.70,
-           "stop_sign_runs": 0.80, "lane": 0.95}
+PENALTY = {"collisions_vehicle": 0.60, "collisions_static": 0.65, "red_light_runs": 0.70, "stop_sign_runs": 0.80, "lane": 0.95}
 
 
 @dataclass(frozen=True)
@@ -28,11 +28,13 @@ class Score:
 
 
 def infraction_counts(counters: dict) -> dict[str, int]:
-    return {"collisions_vehicle": int(counters.get("collisions_vehicle", 0)),
-            "collisions_static": int(counters.get("collisions_static", 0)),
-            "red_light_runs": int(counters.get("red_light_runs", 0)),
-            "stop_sign_runs": int(counters.get("stop_sign_runs", 0)),
-            "lane": int(counters.get("lane_invasions", 0)) + int(counters.get("off_road", 0))}
+    return {
+        "collisions_vehicle": int(counters.get("collisions_vehicle", 0)),
+        "collisions_static": int(counters.get("collisions_static", 0)),
+        "red_light_runs": int(counters.get("red_light_runs", 0)),
+        "stop_sign_runs": int(counters.get("stop_sign_runs", 0)),
+        "lane": int(counters.get("lane_invasions", 0)) + int(counters.get("off_road", 0)),
+    }
 
 
 def score(route_completion: float, counters: dict) -> Score:

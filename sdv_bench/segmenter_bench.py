@@ -9,6 +9,7 @@
    200x88 labels of the same poses, next to how well the 400x176 render's own labels
    (every 2nd pixel) agree with them: what sampling alone changes.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,6 +29,7 @@ def latency(checkpoint: str, n: int = 200, inference: bool = True) -> dict:
     import torch
 
     from sdv_perception.checkpoint import load
+
     torch.set_num_threads(1)
     model, _ = load(checkpoint, inference=inference)
     # An image decoded HWC and permuted, exactly like the node's input.
@@ -39,8 +41,11 @@ def latency(checkpoint: str, n: int = 200, inference: bool = True) -> dict:
             model(x).argmax(1)
             if k >= 10:
                 ts.append((time.perf_counter() - t0) * 1e3)
-    return {"ms_mean": round(float(np.mean(ts)), 2), "ms_p95": round(float(np.percentile(ts, 95)), 2),
-            "params": sum(p.numel() for p in model.parameters())}
+    return {
+        "ms_mean": round(float(np.mean(ts)), 2),
+        "ms_p95": round(float(np.percentile(ts, 95)), 2),
+        "params": sum(p.numel() for p in model.parameters()),
+    }
 
 
 def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict:
@@ -51,6 +56,7 @@ def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict
 
     from sdv_data.bag_io import decompress_image, topic_of
     from sdv_sim import ros_io
+
     frames = []
     with AnyReader([Path(bag)]) as r:
         conns = [c for c in r.connections if topic_of(c) == "camera/rgb/compressed"]
@@ -59,15 +65,18 @@ def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict
     dom = str(70 + os.getpid() % 20)
     env = dict(os.environ, ROS_DOMAIN_ID=dom, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     exe = os.path.join(os.path.dirname(sys.executable), "segmenter")
-    proc = subprocess.Popen([exe, "--ros-args", "-p", f"checkpoint:={checkpoint}", "-p", "threads:=1"],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [exe, "--ros-args", "-p", f"checkpoint:={checkpoint}", "-p", "threads:=1"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     os.environ["ROS_DOMAIN_ID"] = dom
     rclpy.init()
     node = rclpy.create_node("seg_bench")
     pub = node.create_publisher(Image, "camera/rgb/image_raw", best_effort(1))
     got = []
-    node.create_subscription(Image, "perception/segmentation", lambda m: got.append(time.perf_counter()),
-                             reliable(50))
+    node.create_subscription(Image, "perception/segmentation", lambda m: got.append(time.perf_counter()), reliable(50))
     try:
         t_end = time.monotonic() + 30
         while node.count_publishers("perception/segmentation") == 0 and time.monotonic() < t_end:
@@ -88,8 +97,13 @@ def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict
         for _ in range(50):
             rclpy.spin_once(node, timeout_sec=0.01)
         done = [t for t in got if t <= end]
-        return {"offered_hz": rate_hz, "sent": sent, "segmented": len(got),
-                "segmented_per_s": round(len(done) / (end - t0), 1), "not_segmented": sent - len(got)}
+        return {
+            "offered_hz": rate_hz,
+            "sent": sent,
+            "segmented": len(got),
+            "segmented_per_s": round(len(done) / (end - t0), 1),
+            "not_segmented": sent - len(got),
+        }
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -97,8 +111,9 @@ def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict
         proc.wait(timeout=10)
 
 
-def resolution_check(checkpoint: str, town_seeds: tuple[int, ...] = (1100, 1101, 1102), episodes: int = 2,
-                     every: int = 5) -> dict:
+def resolution_check(
+    checkpoint: str, town_seeds: tuple[int, ...] = (1100, 1101, 1102), episodes: int = 2, every: int = 5
+) -> dict:
     import cv2
     import torch
 
@@ -109,6 +124,7 @@ def resolution_check(checkpoint: str, town_seeds: tuple[int, ...] = (1100, 1101,
     from sdv_perception.checkpoint import load
     from sdv_perception.classes import CLASS_NAMES, NUM_CLASSES, merge
     from sdv_perception.metrics import confusion, iou
+
     model, _ = load(checkpoint, inference=True)
     conf = {k: np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64) for k in ("native", "resized", "labels")}
 
@@ -129,6 +145,7 @@ def resolution_check(checkpoint: str, town_seeds: tuple[int, ...] = (1100, 1101,
                     count[0] += 1
                     if count[0] % every == 0:
                         frames.setdefault(count[0], {})[mode] = (obs.rgb.copy(), merge(obs.semantic))
+
                 run_expert_episode(env, spec, route, npc_count=6, max_frames=300, on_frame=on_frame)
                 env.close()
             for f in frames.values():
@@ -136,27 +153,35 @@ def resolution_check(checkpoint: str, town_seeds: tuple[int, ...] = (1100, 1101,
                     continue
                 gt = torch.from_numpy(f["native"][1].astype(np.int64))
                 conf["native"] += confusion(seg(f["native"][0]), gt, NUM_CLASSES)
-                small = cv2.resize(f["big"][0], (200, 88), interpolation=cv2.INTER_AREA)   # as the node resizes
+                small = cv2.resize(f["big"][0], (200, 88), interpolation=cv2.INTER_AREA)  # as the node resizes
                 conf["resized"] += confusion(seg(small), gt, NUM_CLASSES)
                 conf["labels"] += confusion(torch.from_numpy(f["big"][1][::2, ::2].astype(np.int64)), gt, NUM_CLASSES)
     out = {}
     for k, c in conf.items():
         ious = iou(c)
-        out[k] = {"frames": int(c.sum() // (200 * 88)), "miou": round(float(np.nanmean(ious)), 3),
-                  "iou": dict(zip(CLASS_NAMES, np.round(ious, 3).tolist()))}
+        out[k] = {
+            "frames": int(c.sum() // (200 * 88)),
+            "miou": round(float(np.nanmean(ious)), 3),
+            "iou": dict(zip(CLASS_NAMES, np.round(ious, 3).tolist())),
+        }
     return out
 
 
 @one_line_errors("sdv-segmenter-bench")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-segmenter-bench", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-segmenter-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT
+
     ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
     ap.add_argument("--bag", default="bags/sample/dense-t0000-e500000")
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--resolution-check", action="store_true",
-                    help="also score 400x176 renders resized to 200x88 against native 200x88 labels")
+    ap.add_argument(
+        "--resolution-check",
+        action="store_true",
+        help="also score 400x176 renders resized to 200x88 against native 200x88 labels",
+    )
     a = ap.parse_args(argv)
     # found by fuzzing the CLIs: the default checkpoint pointed into sdv_bench/ (absent),
     # and a missing bag ended in a traceback
@@ -168,14 +193,15 @@ def main(argv: list[str] | None = None) -> int:
         print("sdv-segmenter-bench: --seconds must be positive", file=sys.stderr)
         return 2
     from sdv_perception.checkpoint import CheckpointError
+
     try:
-        res = {"latency_1_core": latency(a.checkpoint),
-               "latency_1_core_unfused": latency(a.checkpoint, inference=False)}
+        res = {"latency_1_core": latency(a.checkpoint), "latency_1_core_unfused": latency(a.checkpoint, inference=False)}
     except CheckpointError as exc:
         print(f"sdv-segmenter-bench: {exc}", file=sys.stderr)
         return 2
-    print(f"inference 200x88, one core, as the node runs it (BatchNorm folded, channels-last): "
-          f"{res['latency_1_core']}", flush=True)
+    print(
+        f"inference 200x88, one core, as the node runs it (BatchNorm folded, channels-last): {res['latency_1_core']}", flush=True
+    )
     print(f"inference 200x88, one core, the model as trained: {res['latency_1_core_unfused']}", flush=True)
     for hz in (10.0, 30.0, 100.0):
         r = node_rate(a.checkpoint, a.bag, hz, a.seconds)
@@ -183,11 +209,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"segmenter node, frames offered at {hz:.0f} Hz: {r}", flush=True)
     if a.resolution_check:
         res["resolution_check"] = r = resolution_check(a.checkpoint)
-        names = {"native": "200x88 renders", "resized": "400x176 renders, area-resized",
-                 "labels": "400x176 labels, every 2nd pixel"}
+        names = {
+            "native": "200x88 renders",
+            "resized": "400x176 renders, area-resized",
+            "labels": "400x176 labels, every 2nd pixel",
+        }
         for k, v in r.items():
-            print(f"{names[k]:38} {v['frames']} frames, mIoU {v['miou']:.3f}: "
-                  + " ".join(f"{n}={x:.3f}" for n, x in v["iou"].items()), flush=True)
+            print(
+                f"{names[k]:38} {v['frames']} frames, mIoU {v['miou']:.3f}: "
+                + " ".join(f"{n}={x:.3f}" for n, x in v["iou"].items()),
+                flush=True,
+            )
     print(json.dumps(res))
     return 0
 

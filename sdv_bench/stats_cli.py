@@ -8,6 +8,7 @@ recorded), then opened with rosbags' own reader and each per-frame topic's messa
 count compared with the bag's frame count; --seal gives bags recorded before sealing
 their checksums once they read through cleanly.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,8 +20,16 @@ from typing import Any
 
 import numpy as np
 
-from sdv_data.bag_io import (EPISODE_FILE, PER_FRAME_TOPICS, BagIntegrityError, seal, stored_topic, topic_of,
-                             verify_bag, verify_checksums)
+from sdv_data.bag_io import (
+    EPISODE_FILE,
+    PER_FRAME_TOPICS,
+    BagIntegrityError,
+    seal,
+    stored_topic,
+    topic_of,
+    verify_bag,
+    verify_checksums,
+)
 from sdv_sim.cli import one_line_errors
 
 COMMANDS = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
@@ -29,6 +38,7 @@ COMMANDS = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
 def check_bag(bag: Path) -> list[str]:
     """Problems found when rosbags reads the bag; [] when every per-frame count matches."""
     from rosbags.highlevel import AnyReader
+
     meta = json.loads((bag / EPISODE_FILE).read_text())
     problems = []
     try:
@@ -57,6 +67,7 @@ def openable(bag: Path) -> str | None:
     """None when the bag's data file opens (its summary reads), else why not. Cheap: the
     table without --check must not count a bag whose data is gone or cut off."""
     from rosbags.highlevel import AnyReader
+
     files = [p for p in bag.iterdir() if p.suffix in (".mcap", ".db3")]
     if not files:
         return "no .mcap or .db3 file"
@@ -70,20 +81,22 @@ def openable(bag: Path) -> str | None:
 
 @one_line_errors("sdv-dataset-stats")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-dataset-stats", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-dataset-stats", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("root", help="folder of episode bags")
-    ap.add_argument("--check", action="store_true",
-                    help="check every bag's checksums, read it with rosbags and check counts")
-    ap.add_argument("--seal", action="store_true",
-                    help="with --check: give a bag written before bags were sealed its checksums, once every "
-                         "message of it deserialises and every image decodes")
+    ap.add_argument("--check", action="store_true", help="check every bag's checksums, read it with rosbags and check counts")
+    ap.add_argument(
+        "--seal",
+        action="store_true",
+        help="with --check: give a bag written before bags were sealed its checksums, once every "
+        "message of it deserialises and every image decodes",
+    )
     ap.add_argument("--json", help="also write the figures here")
     a = ap.parse_args(argv)
     root = Path(a.root)
     if a.seal and not a.check:
-        print("sdv-dataset-stats: --seal needs --check (a bag is sealed only after it was read through)",
-              file=sys.stderr)
+        print("sdv-dataset-stats: --seal needs --check (a bag is sealed only after it was read through)", file=sys.stderr)
         return 2
     if not root.is_dir():
         print(f"sdv-dataset-stats: {root} is not a folder", file=sys.stderr)
@@ -102,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             bad.append((bag.name, f"episode.json: {exc}"))
             continue
         why = openable(bag)
-        if why:                       # counted only when its data can at least be opened
+        if why:  # counted only when its data can at least be opened
             bad.append((bag.name, why))
             continue
         fam = m["town"]["family"]
@@ -136,21 +149,32 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{fam:8} {len(lengths[fam]):>8} {row} {tot:>9}")
     for fam in sorted(fam_cmd):
         L = np.array(lengths[fam])
-        print(f"\n{fam}: episode length mean {L.mean():.0f} frames (min {L.min()}, median {np.median(L):.0f}, "
-              f"max {L.max()}); noisy episodes {noisy[fam]}/{len(L)}")
+        print(
+            f"\n{fam}: episode length mean {L.mean():.0f} frames (min {L.min()}, median {np.median(L):.0f}, "
+            f"max {L.max()}); noisy episodes {noisy[fam]}/{len(L)}"
+        )
         print("  instructions: " + ", ".join(f"{k} {v}" for k, v in sorted(kinds[fam].items())))
         print("  weathers: " + ", ".join(f"{k} {v}" for k, v in sorted(weathers[fam].items())))
-        report[fam] = {"episodes": len(L), "frames_by_command": dict(fam_cmd[fam]),
-                       "instruction_kinds": dict(kinds[fam]), "length_mean": float(L.mean()),
-                       "length_min": int(L.min()), "length_max": int(L.max()), "noisy": noisy[fam],
-                       "weathers": dict(weathers[fam])}
+        report[fam] = {
+            "episodes": len(L),
+            "frames_by_command": dict(fam_cmd[fam]),
+            "instruction_kinds": dict(kinds[fam]),
+            "length_mean": float(L.mean()),
+            "length_min": int(L.min()),
+            "length_max": int(L.max()),
+            "noisy": noisy[fam],
+            "weathers": dict(weathers[fam]),
+        }
     if a.check:
         print(f"\ncheck: {len(bad)} problem(s)" + "".join(f"\n  {n}: {p}" for n, p in bad))
         print(f"sealed (checksums match): {sealed}" + (f"; newly sealed: {newly_sealed}" if a.seal else ""))
         report["sealed"], report["newly_sealed"] = sealed, newly_sealed
     elif bad:
-        print(f"\nnot counted, {len(bad)} unreadable bag(s)" + "".join(f"\n  {n}: {p}" for n, p in bad)
-              + "\n(--check reads every message)")
+        print(
+            f"\nnot counted, {len(bad)} unreadable bag(s)"
+            + "".join(f"\n  {n}: {p}" for n, p in bad)
+            + "\n(--check reads every message)"
+        )
     report["problems"] = bad
     if a.json:
         Path(a.json).write_text(json.dumps(report, indent=1))

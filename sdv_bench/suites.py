@@ -20,6 +20,7 @@ Episodes whose instruction must be of one kind, wording or action carry the want
 property; the worker tries episode seeds from the listed one upwards until it gets it,
 which keeps the list deterministic.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -46,12 +47,12 @@ class BenchEpisode:
     weather: str
     npcs: int
     decisions: int = 1
-    wording: str = "train"          # train | heldout | custom
-    kind: str | None = None         # wanted instruction kind
-    action: str | None = None       # custom phrasing: LEFT / RIGHT / STRAIGHT
-    template: str | None = None     # custom phrasing with {place}
+    wording: str = "train"  # train | heldout | custom
+    kind: str | None = None  # wanted instruction kind
+    action: str | None = None  # custom phrasing: LEFT / RIGHT / STRAIGHT
+    template: str | None = None  # custom phrasing with {place}
     train_family: str | None = None  # thesis suite: which checkpoint drives
-    scenario: str | None = None     # operator | one of WRONG_SCENARIOS
+    scenario: str | None = None  # operator | one of WRONG_SCENARIOS
 
     @property
     def name(self) -> str:
@@ -71,36 +72,59 @@ def read_phrasings(path: str) -> list[tuple[str, str]]:
             if not line.strip() or line.lstrip().startswith("#"):
                 continue
             parts = line.split("\t")
-            if len(parts) != 2 or parts[0].strip().upper() not in ("LEFT", "RIGHT", "STRAIGHT") \
-                    or "{place}" not in parts[1]:
-                raise ValueError(f"{path}:{n}: expected ACTION<TAB>TEMPLATE with ACTION one of LEFT/RIGHT/STRAIGHT "
-                                 f"and {{place}} in the template, got {line!r}")
+            if len(parts) != 2 or parts[0].strip().upper() not in ("LEFT", "RIGHT", "STRAIGHT") or "{place}" not in parts[1]:
+                raise ValueError(
+                    f"{path}:{n}: expected ACTION<TAB>TEMPLATE with ACTION one of LEFT/RIGHT/STRAIGHT "
+                    f"and {{place}} in the template, got {line!r}"
+                )
             try:
                 parts[1].format(place="the gas station")
             except (KeyError, IndexError, ValueError) as exc:
-                raise ValueError(f"{path}:{n}: template {parts[1]!r} has a placeholder other than {{place}}: {exc}") \
-                    from None
+                raise ValueError(f"{path}:{n}: template {parts[1]!r} has a placeholder other than {{place}}: {exc}") from None
             out.append((parts[0].strip().upper(), parts[1].strip()))
     if not out:
         raise ValueError(f"{path}: no phrasings in the file")
     return out
 
 
-def _cell(suite: str, cell: str, families, towns: tuple[int, int], n: int, salt: int, weathers=TRAIN_WEATHERS,
-          npcs: tuple[int, int] = (0, 6), **kw) -> list[BenchEpisode]:
+def _cell(
+    suite: str,
+    cell: str,
+    families,
+    towns: tuple[int, int],
+    n: int,
+    salt: int,
+    weathers=TRAIN_WEATHERS,
+    npcs: tuple[int, int] = (0, 6),
+    **kw,
+) -> list[BenchEpisode]:
     out = []
     for fam in families:
         rng = np.random.default_rng([0xBE7C, salt, ("dense", "sparse").index(fam)])
         for k in range(n):
             town = int(rng.integers(towns[0], towns[1] + 1))
-            out.append(BenchEpisode(suite, cell, fam, town, 2_000_000 + salt * 10_000 + k * 100,
-                                    weathers[int(rng.integers(len(weathers)))],
-                                    int(rng.integers(npcs[0], npcs[1] + 1)), **kw))
+            out.append(
+                BenchEpisode(
+                    suite,
+                    cell,
+                    fam,
+                    town,
+                    2_000_000 + salt * 10_000 + k * 100,
+                    weathers[int(rng.integers(len(weathers)))],
+                    int(rng.integers(npcs[0], npcs[1] + 1)),
+                    **kw,
+                )
+            )
     return out
 
 
-def build_suite(name: str, episodes: int = 25, families=("dense", "sparse"), train_families=None,
-                phrasings: list[tuple[str, str]] | None = None) -> list[BenchEpisode]:
+def build_suite(
+    name: str,
+    episodes: int = 25,
+    families=("dense", "sparse"),
+    train_families=None,
+    phrasings: list[tuple[str, str]] | None = None,
+) -> list[BenchEpisode]:
     """The episode list of a suite; `episodes` per cell and family."""
     n = episodes
     if name == "quick":
@@ -117,28 +141,39 @@ def build_suite(name: str, episodes: int = 25, families=("dense", "sparse"), tra
             out += _cell("thesis", f"{tf}->{other[0]}", other, TEST_TOWNS, n, 11, train_family=tf)
         return out
     if name == "unseen":
-        return (_cell("unseen", "test_towns", families, TEST_TOWNS, n, 20)
-                + _cell("unseen", "heldout_weather", families, TEST_TOWNS, n, 21, weathers=HELDOUT_WEATHERS))
+        return _cell("unseen", "test_towns", families, TEST_TOWNS, n, 20) + _cell(
+            "unseen", "heldout_weather", families, TEST_TOWNS, n, 21, weathers=HELDOUT_WEATHERS
+        )
     if name == "traffic":
-        return (_cell("traffic", "empty", families, TEST_TOWNS, n, 30, npcs=(0, 0))
-                + _cell("traffic", "regular", families, TEST_TOWNS, n, 31, npcs=(8, 8))
-                + _cell("traffic", "dense", families, TEST_TOWNS, n, 32, npcs=(16, 16)))
+        return (
+            _cell("traffic", "empty", families, TEST_TOWNS, n, 30, npcs=(0, 0))
+            + _cell("traffic", "regular", families, TEST_TOWNS, n, 31, npcs=(8, 8))
+            + _cell("traffic", "dense", families, TEST_TOWNS, n, 32, npcs=(16, 16))
+        )
     if name == "kinds":
         out = []
         for i, kind in enumerate(KINDS):
-            out += _cell("kinds", kind, families, TEST_TOWNS, n, 40 + i, kind=kind,
-                         decisions=2 if kind == "two_step" else 1)
+            out += _cell("kinds", kind, families, TEST_TOWNS, n, 40 + i, kind=kind, decisions=2 if kind == "two_step" else 1)
         return out
     if name == "phrasing":
-        out = (_cell("phrasing", "training_wording", families, TEST_TOWNS, n, 50)
-               + _cell("phrasing", "heldout_wording", families, TEST_TOWNS, n, 51, wording="heldout"))
+        out = _cell("phrasing", "training_wording", families, TEST_TOWNS, n, 50) + _cell(
+            "phrasing", "heldout_wording", families, TEST_TOWNS, n, 51, wording="heldout"
+        )
         for i, (action, template) in enumerate(phrasings or []):
-            out += _cell("phrasing", f"custom_{i}", families, TEST_TOWNS, max(2, n // 5), 60 + i, wording="custom",
-                         action=action, template=template)
+            out += _cell(
+                "phrasing",
+                f"custom_{i}",
+                families,
+                TEST_TOWNS,
+                max(2, n // 5),
+                60 + i,
+                wording="custom",
+                action=action,
+                template=template,
+            )
         return out
     if name == "operator":
-        return _cell("operator", "roaming", families, TEST_TOWNS, n, 70, decisions=OPERATOR_JUNCTIONS,
-                     scenario="operator")
+        return _cell("operator", "roaming", families, TEST_TOWNS, n, 70, decisions=OPERATOR_JUNCTIONS, scenario="operator")
     if name == "wrong":
         out = []
         for i, sc in enumerate(WRONG_SCENARIOS):

@@ -15,6 +15,7 @@ ws://127.0.0.1:8765), and load docs/foxglove_layout.json. Channels:
 The camera frames are sent at most `max_rate_hz`; a frame that cannot be read is
 counted and logged, never fatal.
 """
+
 from __future__ import annotations
 
 import json
@@ -38,7 +39,6 @@ from sdv_sim.ros_graph import LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION
 from .viewer import jpeg, overlay_frame, prediction_lines, scene_update
 
 
-
 class ViewerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("viewer", **kwargs)
@@ -57,8 +57,9 @@ class ViewerNode(Node):
             raise ValueError(f"scale must be 1-6, got {scale!r}")
         self.period, self.quality, self.scale = 1.0 / rate, quality, scale
         self.fox = foxglove.Context()
-        self.server = foxglove.start_server(name="sdv", host=self.get_parameter("host").value,
-                                            port=self.get_parameter("port").value, context=self.fox)
+        self.server = foxglove.start_server(
+            name="sdv", host=self.get_parameter("host").value, port=self.get_parameter("port").value, context=self.fox
+        )
         self.ch_image = CompressedImageChannel("/camera/overlay", context=self.fox)
         self.ch_pred = foxglove.Channel("/policy/prediction", context=self.fox)
         self.ch_ins = foxglove.Channel("/instruction", context=self.fox)
@@ -78,8 +79,7 @@ class ViewerNode(Node):
         self.car: tuple[float, float, float] | None = None
         self.counts = {"frames_sent": 0, "bad_frames": 0}
         self._last_sent = self._last_map = 0.0
-        self.get_logger().info(f"viewer: Foxglove WebSocket server on ws://{self.get_parameter('host').value}:"
-                               f"{self.server.port}")
+        self.get_logger().info(f"viewer: Foxglove WebSocket server on ws://{self.get_parameter('host').value}:{self.server.port}")
 
     # --- inputs ----------------------------------------------------------------------------
     def _on_seg(self, msg: Image) -> None:
@@ -110,6 +110,7 @@ class ViewerNode(Node):
 
     def _on_episode(self, msg: String) -> None:
         from .benchmark_node import route_of
+
         try:
             self.route = np.asarray(route_of(json.loads(msg.data))[1].waypoints)
         except (ValueError, KeyError, TypeError, IndexError) as exc:
@@ -123,10 +124,15 @@ class ViewerNode(Node):
         if not self.trajectory or np.hypot(x - self.trajectory[-1][0], y - self.trajectory[-1][1]) > 0.5:
             self.trajectory = (self.trajectory + [(x, y)])[-5000:]
         q = msg.pose.pose.orientation
-        self.ch_tf.log(FrameTransform(timestamp=Timestamp(msg.header.stamp.sec, msg.header.stamp.nanosec),
-                                      parent_frame_id="map", child_frame_id="base_link",
-                                      translation=Vector3(x=x, y=y, z=0.0),
-                                      rotation=Quaternion(x=q.x, y=q.y, z=q.z, w=q.w)))
+        self.ch_tf.log(
+            FrameTransform(
+                timestamp=Timestamp(msg.header.stamp.sec, msg.header.stamp.nanosec),
+                parent_frame_id="map",
+                child_frame_id="base_link",
+                translation=Vector3(x=x, y=y, z=0.0),
+                rotation=Quaternion(x=q.x, y=q.y, z=q.z, w=q.w),
+            )
+        )
         now = time.monotonic()
         if now - self._last_map > 1.0:
             self._last_map = now
@@ -147,15 +153,20 @@ class ViewerNode(Node):
             return
         seg = self.segs.get(ros_io.stamp_ns(msg.header.stamp))
         img = overlay_frame(rgb, seg, prediction_lines(self.instruction, self.status, self.pred), scale=self.scale)
-        self.ch_image.log(CompressedImage(timestamp=Timestamp(msg.header.stamp.sec, msg.header.stamp.nanosec),
-                                          frame_id="camera", data=jpeg(img, self.quality), format="jpeg"))
+        self.ch_image.log(
+            CompressedImage(
+                timestamp=Timestamp(msg.header.stamp.sec, msg.header.stamp.nanosec),
+                frame_id="camera",
+                data=jpeg(img, self.quality),
+                format="jpeg",
+            )
+        )
         self._last_sent = now
         self.counts["frames_sent"] += 1
 
     def _bad(self, why: str) -> None:
         self.counts["bad_frames"] += 1
-        self.get_logger().warning(f"frame not shown: {why} ({self.counts['bad_frames']} so far)",
-                               throttle_duration_sec=5.0)
+        self.get_logger().warning(f"frame not shown: {why} ({self.counts['bad_frames']} so far)", throttle_duration_sec=5.0)
 
     def destroy_node(self) -> None:
         try:

@@ -7,6 +7,7 @@ Prints completion, collisions, red-light / stop-sign runs, lane invasions per km
 error, planner and controller timings, and the frames per low-level command (thesis
 Table 5.4). Every failure is listed with the seeds that reproduce it.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -21,8 +22,9 @@ from sdv_sim.cli import one_line_errors
 
 @one_line_errors("sdv-expert-bench")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-expert-bench", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-expert-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--episodes", type=int, default=200, help="episodes per family")
     ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
     ap.add_argument("--towns", type=int, default=5, help="town seeds 0..N-1 per family")
@@ -65,8 +67,9 @@ def main(argv: list[str] | None = None) -> int:
             planner.plan(spec.start, spec.goal)
             plan_ms.append((time.perf_counter() - t0) * 1e3)
             noisy = (ep * 7919 % 100) < a.noise_fraction * 100
-            r = run_expert_episode(env, spec, route, npc_count=a.npcs, behaviour=a.behaviour,
-                                   noise=noisy, max_frames=a.max_frames)
+            r = run_expert_episode(
+                env, spec, route, npc_count=a.npcs, behaviour=a.behaviour, noise=noisy, max_frames=a.max_frames
+            )
             c = r.counters
             completed += r.completed
             for k in ("collisions_vehicle", "collisions_static", "red_light_runs", "stop_sign_runs", "off_road"):
@@ -82,24 +85,39 @@ def main(argv: list[str] | None = None) -> int:
                 lat_clean += r.lateral_errors
                 km_clean += km
                 inv_clean += c.lane_invasions
-            bad = (not r.completed or c.collisions_vehicle or c.collisions_static or c.red_light_runs
-                   or c.stop_sign_runs)
+            bad = not r.completed or c.collisions_vehicle or c.collisions_static or c.red_light_runs or c.stop_sign_runs
             if bad:
-                failures.append({"town_seed": spec.town_seed, "episode_seed": ep, "completed": r.completed,
-                                 "frames": r.frames, "noise": noisy,
-                                 "events": [(e.kind, e.detail, e.frame) for e in r.events
-                                            if e.kind in ("collision", "red_light", "stop_sign")][:5]})
+                failures.append(
+                    {
+                        "town_seed": spec.town_seed,
+                        "episode_seed": ep,
+                        "completed": r.completed,
+                        "frames": r.frames,
+                        "noise": noisy,
+                        "events": [
+                            (e.kind, e.detail, e.frame) for e in r.events if e.kind in ("collision", "red_light", "stop_sign")
+                        ][:5],
+                    }
+                )
             if not pictured and spec.skipped > 0 and r.completed:
-                plot_route(town, route, r.trajectory, os.path.join(a.out, f"route_{family}.png"),
-                           title=f"{town.name} episode {ep}: skip {spec.skipped}, then "
-                                 f"{spec.commands(route)[0].name} (expert, {a.npcs} NPCs)")
+                plot_route(
+                    town,
+                    route,
+                    r.trajectory,
+                    os.path.join(a.out, f"route_{family}.png"),
+                    title=f"{town.name} episode {ep}: skip {spec.skipped}, then "
+                    f"{spec.commands(route)[0].name} (expert, {a.npcs} NPCs)",
+                )
                 pictured = True
         n = a.episodes
         total = sum(commands.values())
         rep = {
-            "episodes": n, "completed_pct": 100.0 * completed / n,
-            "collisions_vehicle": agg["collisions_vehicle"], "collisions_static": agg["collisions_static"],
-            "red_light_runs": agg["red_light_runs"], "stop_sign_runs": agg["stop_sign_runs"],
+            "episodes": n,
+            "completed_pct": 100.0 * completed / n,
+            "collisions_vehicle": agg["collisions_vehicle"],
+            "collisions_static": agg["collisions_static"],
+            "red_light_runs": agg["red_light_runs"],
+            "stop_sign_runs": agg["stop_sign_runs"],
             "off_road": agg["off_road"],
             "lane_invasions_per_km_clean": inv_clean / max(km_clean, 1e-9),
             "lane_invasions_per_km_noisy": inv_noisy / max(km_noisy, 1e-9),
@@ -107,15 +125,18 @@ def main(argv: list[str] | None = None) -> int:
             "lateral_error_mean_m_clean": float(np.mean(lat_clean)) if lat_clean else 0.0,
             "lateral_error_p95_m_clean": float(np.percentile(lat_clean, 95)) if lat_clean else 0.0,
             "lateral_error_p95_m_noisy": float(np.percentile(lat_noisy, 95)) if lat_noisy else 0.0,
-            "plan_ms_mean": float(np.mean(plan_ms)), "control_ms_mean": float(np.mean(ctrl_ms)),
+            "plan_ms_mean": float(np.mean(plan_ms)),
+            "control_ms_mean": float(np.mean(ctrl_ms)),
             "control_ms_p95": float(np.percentile(ctrl_ms, 95)),
             "frames_by_command": {C(k).name: v for k, v in sorted(commands.items())},
             "frames_by_command_pct": {C(k).name: round(100.0 * v / total, 1) for k, v in sorted(commands.items())},
             "failures": failures,
         }
         report[family] = rep
-        print(f"\n== {family}: {n} single-decision episodes, {a.npcs} NPCs, noise on "
-              f"{a.noise_fraction:.0%} of episodes, behaviour {a.behaviour}")
+        print(
+            f"\n== {family}: {n} single-decision episodes, {a.npcs} NPCs, noise on "
+            f"{a.noise_fraction:.0%} of episodes, behaviour {a.behaviour}"
+        )
         for k, v in rep.items():
             if k != "failures":
                 print(f"  {k:32} {v:.3f}" if isinstance(v, float) else f"  {k:32} {v}")

@@ -1,5 +1,6 @@
 """Drive one episode with the expert in-process (no ROS): for the benchmark, the demo
 and tests. The node graph does the same through topics."""
+
 from __future__ import annotations
 
 import time
@@ -20,9 +21,18 @@ from .route_planner import Route
 
 def world_view(obs: Observation) -> WorldView:
     tl, ss = obs.traffic_light, obs.stop_sign
-    return WorldView(obs.time, obs.x, obs.y, obs.yaw, obs.speed,
-                     tl.state if tl else None, tl.distance_m if tl else None,
-                     ss.id if ss else None, ss.distance_m if ss else None, tuple(obs.npcs))
+    return WorldView(
+        obs.time,
+        obs.x,
+        obs.y,
+        obs.yaw,
+        obs.speed,
+        tl.state if tl else None,
+        tl.distance_m if tl else None,
+        ss.id if ss else None,
+        ss.distance_m if ss else None,
+        tuple(obs.npcs),
+    )
 
 
 @dataclass
@@ -38,15 +48,23 @@ class EpisodeResult:
     noisy: bool = False
 
 
-def run_expert_episode(env: TownEnv, spec: EpisodeSpec, route: Route, *, weather: str = "clear_noon",
-                       npc_count: int = 0, behaviour: str = "normal", noise: bool = False,
-                       max_frames: int = 600, on_frame: Callable[[Observation, ExpertOutput], None] | None = None
-                       ) -> EpisodeResult:
-    obs, _ = env.reset(options=EpisodeConfig(spec.town_family, spec.town_seed, spec.seed, weather,
-                                             npc_count, (spec.start.lane, spec.start.s)))
+def run_expert_episode(
+    env: TownEnv,
+    spec: EpisodeSpec,
+    route: Route,
+    *,
+    weather: str = "clear_noon",
+    npc_count: int = 0,
+    behaviour: str = "normal",
+    noise: bool = False,
+    max_frames: int = 600,
+    on_frame: Callable[[Observation, ExpertOutput], None] | None = None,
+) -> EpisodeResult:
+    obs, _ = env.reset(
+        options=EpisodeConfig(spec.town_family, spec.town_seed, spec.seed, weather, npc_count, (spec.start.lane, spec.start.s))
+    )
     rng = np.random.default_rng([0x401, spec.town_seed, spec.seed])
-    expert = Expert(env.current_town, route, behaviour, SteeringNoise(rng, enabled=noise), env.config.dt,
-                    env.config.vehicle)
+    expert = Expert(env.current_town, route, behaviour, SteeringNoise(rng, enabled=noise), env.config.dt, env.config.vehicle)
     res = EpisodeResult(False, 0, obs.counters, noisy=noise)
     for _ in range(max_frames):
         t0 = time.perf_counter()

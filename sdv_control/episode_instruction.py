@@ -1,5 +1,6 @@
 """Words for an episode: the route's decisions, landmarks seen from the driver's seat,
 and the generator. Needs a rendering `TownEnv` for visibility (ground truth)."""
+
 from __future__ import annotations
 
 import math
@@ -54,14 +55,18 @@ def decision_contexts(env: TownEnv, route: Route, spec: EpisodeSpec) -> list[Dec
         before = [seen_from(env, route, route.junctions[i].distance_m) for i in range(prev + 1, j)]
         node = town.nodes[jn.node]
         lm, _ = choose_landmark(at, before, (node.x, node.y))
-        out.append(DecisionContext(cmd, j, j - prev, side, node.control == "lights",
-                                   lm.description if lm else None, lm.id if lm else None))
+        out.append(
+            DecisionContext(
+                cmd, j, j - prev, side, node.control == "lights", lm.description if lm else None, lm.id if lm else None
+            )
+        )
         prev = j
     return out
 
 
-def instruct(env: TownEnv, route: Route, spec: EpisodeSpec, generator: InstructionGenerator,
-             rng: np.random.Generator) -> Instruction:
+def instruct(
+    env: TownEnv, route: Route, spec: EpisodeSpec, generator: InstructionGenerator, rng: np.random.Generator
+) -> Instruction:
     """The instruction for an episode; `env` must have been reset in the episode's town."""
     if env.town is None or (env.town.family, env.town.seed) != (spec.town_family, spec.town_seed):
         raise ValueError("reset the env in the episode's town first")

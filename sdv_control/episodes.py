@@ -7,6 +7,7 @@ two-decision episode makes two instructed choices, for multi-turn instructions; 
 five decisions at successive junctions make a roaming episode (the benchmark's operator
 suite speaks one instruction per junction). The episode is a pure function of (town, seed).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -18,7 +19,7 @@ from sdv_sim.town import Town
 from sdv_sim.commands import LowLevelCommand as C
 from .route_planner import LanePosition, Route, RouteError, RoutePlanner
 
-EXPECTED_SPEED = 6.0   # m/s, average incl. turns and stops, for the 50-600 frame window
+EXPECTED_SPEED = 6.0  # m/s, average incl. turns and stops, for the 50-600 frame window
 
 
 @dataclass(frozen=True)
@@ -29,22 +30,30 @@ class EpisodeSpec:
     start: LanePosition
     goal: LanePosition
     lanes: tuple[int, ...]
-    decisions: tuple[int, ...]       # indices into route.junctions that are instructed
-    skipped: int                     # junctions driven straight through before the first decision
+    decisions: tuple[int, ...]  # indices into route.junctions that are instructed
+    skipped: int  # junctions driven straight through before the first decision
 
     def commands(self, route: Route) -> list[C]:
         return [route.junctions[k].command for k in self.decisions]
 
 
-def sample_episode(town: Town, seed: int, n_decisions: int = 1, max_skips: int = 2,
-                   min_frames: int = 50, max_frames: int = 600, dt: float = 0.1,
-                   planner: RoutePlanner | None = None, tries: int = 200,
-                   start: LanePosition | None = None) -> tuple[EpisodeSpec, Route]:
+def sample_episode(
+    town: Town,
+    seed: int,
+    n_decisions: int = 1,
+    max_skips: int = 2,
+    min_frames: int = 50,
+    max_frames: int = 600,
+    dt: float = 0.1,
+    planner: RoutePlanner | None = None,
+    tries: int = 200,
+    start: LanePosition | None = None,
+) -> tuple[EpisodeSpec, Route]:
     """Sample an episode; with `start`, one that begins there (the car's current place)."""
     if not 1 <= n_decisions <= 5:
         raise ValueError(f"n_decisions must be 1 to 5, got {n_decisions}")
     if n_decisions > 2:
-        max_skips = 0           # roaming: a decision at every junction
+        max_skips = 0  # roaming: a decision at every junction
     planner = planner or RoutePlanner(town)
     rng = np.random.default_rng([0xE915 + n_decisions, town.seed, seed])
     wanted = min(int(rng.choice([0, 1, 2], p=[0.6, 0.3, 0.1])), max_skips)
@@ -67,7 +76,7 @@ def sample_episode(town: Town, seed: int, n_decisions: int = 1, max_skips: int =
             options = cur.successors
             node = town.nodes[int(town.lanes[options[0]].node)]  # type: ignore[arg-type]  # a road's successors are connectors
             if node.kind != "junction":
-                lanes.append(options[0])          # a bend: no choice
+                lanes.append(options[0])  # a bend: no choice
                 lanes.append(town.lanes[options[0]].successors[0])
                 continue
             must_skip = n_junction < skips and not decisions
@@ -86,7 +95,7 @@ def sample_episode(town: Town, seed: int, n_decisions: int = 1, max_skips: int =
         if not ok:
             continue
         if len(set(lanes)) != len(lanes):
-            continue   # a loop round a block: the shortest route would not be this one
+            continue  # a loop round a block: the shortest route would not be this one
         exit_lane = town.lanes[lanes[-1]]
         if exit_lane.length < 14.0:
             continue
@@ -98,7 +107,6 @@ def sample_episode(town: Town, seed: int, n_decisions: int = 1, max_skips: int =
         est = route.length / EXPECTED_SPEED / dt
         if not (min_frames <= est <= max_frames * 0.7) and start is None:
             continue
-        spec = EpisodeSpec(town.family, town.seed, int(seed), route.start, route.goal, tuple(lanes),
-                           tuple(decisions), skips)
+        spec = EpisodeSpec(town.family, town.seed, int(seed), route.start, route.goal, tuple(lanes), tuple(decisions), skips)
         return spec, route
     raise RouteError(f"no {n_decisions}-decision episode found in {town.name} for seed {seed}")

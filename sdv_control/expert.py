@@ -5,6 +5,7 @@ executing. Its view of the world (`WorldView`) is privileged, as CARLA's autopil
 the ego's traffic light and stop sign (the sim's ground truth), NPC poses, and the town
 map with its light timing (for whether crossing traffic may come).
 """
+
 from __future__ import annotations
 
 import math
@@ -28,30 +29,30 @@ SPEED_TAU_S = 0.5
 
 @dataclass(frozen=True)
 class WorldView:
-    t: float                                   # episode time (s), for light timing
+    t: float  # episode time (s), for light timing
     x: float
     y: float
     yaw: float
     speed: float
-    light_state: str | None = None             # the ego lane's light within 25 m
+    light_state: str | None = None  # the ego lane's light within 25 m
     light_distance: float | None = None
-    stop_sign_id: int | None = None            # a stop sign within 25 m ahead
+    stop_sign_id: int | None = None  # a stop sign within 25 m ahead
     stop_sign_distance: float | None = None
     npcs: tuple[tuple[float, float, float, float], ...] = ()
 
 
 @dataclass
 class ExpertOutput:
-    steer: float                 # the expert's clean control: what the dataset labels
+    steer: float  # the expert's clean control: what the dataset labels
     throttle: float
     brake: float
     command: C
     target_speed: float
-    reason: str                  # what limits the speed: cruise, curve, red_light, ...
+    reason: str  # what limits the speed: cruise, curve, red_light, ...
     route_index: int
     remaining_m: float
     done: bool
-    executed: tuple[float, float, float] = (0.0, 0.0, 0.0)   # with steering noise
+    executed: tuple[float, float, float] = (0.0, 0.0, 0.0)  # with steering noise
     lateral_error_m: float = 0.0
 
 
@@ -157,7 +158,7 @@ class Expert:
             if light is not None and town.light_state(light, t) == "red":
                 continue
             if light is not None and nv < 0.3:
-                continue   # waiting on its green to turn: it yields to us once we are inside
+                continue  # waiting on its green to turn: it yields to us once we are inside
             if to_line < 6.0 or to_line / max(nv, 0.5) < self.b.yield_time_s:
                 if any(c in mine for c in lane.successors):
                     return True
@@ -213,7 +214,7 @@ class Expert:
         front = vp.length / 2.0
         if w.light_state in ("red", "yellow") and w.light_distance is not None:
             d_line = w.light_distance - 1.0
-            can_stop = w.speed ** 2 / (2 * 4.0) < w.light_distance
+            can_stop = w.speed**2 / (2 * 4.0) < w.light_distance
             if w.light_state == "red" or can_stop:
                 v = self._stop_speed(d_line, a)
                 if v < target:
@@ -252,5 +253,4 @@ class Expert:
         done = remaining < 2.5 and w.speed < 0.1
         noisy = steer + (self.noise(w.t, w.speed) if self.noise else 0.0)
         executed = (max(-1.0, min(1.0, noisy)), throttle, brake)
-        return ExpertOutput(steer, throttle, brake, command, target, reason, i, remaining, done,
-                            executed, lat)
+        return ExpertOutput(steer, throttle, brake, command, target, reason, i, remaining, done, executed, lat)

@@ -7,6 +7,7 @@ like that frame. A frame is answered once its odometry, ground truth and NPC pos
 stamped alike) are in. It also publishes the low-level command it executes and the
 route. Without odometry it keeps running and says so.
 """
+
 from __future__ import annotations
 
 import json
@@ -34,7 +35,6 @@ from sdv_sim.node_main import check_choices, choice, ranged, run_node
 from sdv_sim.ros_graph import LATCHED, RELIABLE
 
 
-
 class ExpertNode(Node):
     def __init__(self, **kwargs):
         super().__init__("expert", **kwargs)
@@ -45,13 +45,22 @@ class ExpertNode(Node):
         self.declare_parameter("decisions", 1, ranged("instructed junction decisions of a sampled episode", 1, 5))
         self.declare_parameter("destination_lane", -1, P(description="destination lane id; -1 samples an episode"))
         self.declare_parameter("destination_s", 0.0, P(description="metres along destination_lane"))
-        self.declare_parameter("route_lanes", [-1], P(description="lane sequence to follow to the destination "
-                                                       "(an episode's lanes); [-1] = shortest route"))
-        self.declare_parameter("odometry_timeout_s", 2.0, ranged("warn when odometry is silent this long, in seconds",
-                                                                 0.01, 3600.0))
-        self.declare_parameter("drive", True, P(
-            description="answer vehicle/control; false = route advisor only (expert/command, expert/route) "
-                        "for the privileged baselines cil and gcil"))
+        self.declare_parameter(
+            "route_lanes",
+            [-1],
+            P(description="lane sequence to follow to the destination (an episode's lanes); [-1] = shortest route"),
+        )
+        self.declare_parameter(
+            "odometry_timeout_s", 2.0, ranged("warn when odometry is silent this long, in seconds", 0.01, 3600.0)
+        )
+        self.declare_parameter(
+            "drive",
+            True,
+            P(
+                description="answer vehicle/control; false = route advisor only (expert/command, expert/route) "
+                "for the privileged baselines cil and gcil"
+            ),
+        )
         check_choices(self, {"behaviour": tuple(BEHAVIOURS)})
         self.bad_ground_truth = 0
         self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
@@ -91,13 +100,13 @@ class ExpertNode(Node):
     def _part(self, stamp, name, value) -> None:
         k = ros_io.stamp_ns(stamp)
         if self._episode_key is not None and k < round(self._start_time * 1e9) - 1000:
-            return      # a late message of the previous episode: planning on it would use its pose
+            return  # a late message of the previous episode: planning on it would use its pose
         self._frames.setdefault(k, {})[name] = value
         frame = self._frames[k]
         if {"odom", "gt", "npcs"} <= frame.keys():
             del self._frames[k]
             for old in [s for s in self._frames if s < k]:
-                del self._frames[old]   # frames that will never complete
+                del self._frames[old]  # frames that will never complete
             self._answer(k, frame)
 
     def _on_odom(self, msg: Odometry) -> None:
@@ -113,8 +122,7 @@ class ExpertNode(Node):
     def _check_alive(self) -> None:
         silent = time.monotonic() - self._last_odom
         if silent > self.get_parameter("odometry_timeout_s").value:
-            self.get_logger().warning(f"no vehicle/odometry for {silent:.1f} s; waiting",
-                                   throttle_duration_sec=5.0)
+            self.get_logger().warning(f"no vehicle/odometry for {silent:.1f} s; waiting", throttle_duration_sec=5.0)
 
     # --- planning and control -------------------------------------------------------------
     def _plan(self, x: float, y: float, yaw: float) -> None:
@@ -142,7 +150,7 @@ class ExpertNode(Node):
             ps = PoseStamped()
             ps.header.frame_id = ros_io.MAP_FRAME
             ps.pose.position.x, ps.pose.position.y = float(px), float(py)
-            ps.pose.position.z = float(int(cmd))   # the low-level command id of the waypoint
+            ps.pose.position.z = float(int(cmd))  # the low-level command id of the waypoint
             path.poses.append(ps)
         self.pub_route.publish(path)
         cmds = [j.command.name for j in route.junctions]
@@ -167,19 +175,27 @@ class ExpertNode(Node):
         tl, ss = gt.get("traffic_light", {}), gt.get("stop_sign", {})
         t = stamp_ns * 1e-9 - self._start_time
         try:
-            w = WorldView(t, x, y, yaw, speed,
-                          tl.get("state") if tl.get("present") == "1" else None,
-                          float(tl["distance_m"]) if tl.get("present") == "1" else None,
-                          int(ss["id"]) if ss.get("present") == "1" else None,
-                          float(ss["distance_m"]) if ss.get("present") == "1" else None,
-                          tuple(frame["npcs"]))
+            w = WorldView(
+                t,
+                x,
+                y,
+                yaw,
+                speed,
+                tl.get("state") if tl.get("present") == "1" else None,
+                float(tl["distance_m"]) if tl.get("present") == "1" else None,
+                int(ss["id"]) if ss.get("present") == "1" else None,
+                float(ss["distance_m"]) if ss.get("present") == "1" else None,
+                tuple(frame["npcs"]),
+            )
         except (KeyError, ValueError, TypeError) as exc:
             # found by fuzzing: a light "present" without a readable distance raised out
             # of the callback and killed the node; an expert that cannot read the light
             # it must obey brakes, and says so
             self.bad_ground_truth += 1
-            self.get_logger().warning(f"unreadable sim/ground_truth ({type(exc).__name__}: {exc}); braking "
-                                   f"({self.bad_ground_truth} so far)", throttle_duration_sec=5.0)
+            self.get_logger().warning(
+                f"unreadable sim/ground_truth ({type(exc).__name__}: {exc}); braking ({self.bad_ground_truth} so far)",
+                throttle_duration_sec=5.0,
+            )
             self._publish_control(stamp, (0.0, 0.0, 1.0))
             return
         out = self.expert.step(w)
@@ -193,12 +209,25 @@ class ExpertNode(Node):
         kv = lambda **k: [KeyValue(key=a, value=str(b)) for a, b in k.items()]  # noqa: E731
         gx, gy = self.route.waypoints[-1]
         forward, left = to_body_frame(float(gx), float(gy), x, y, yaw)
-        msg.status.append(DiagnosticStatus(name="low_level_command", message=out.command.name, values=kv(
-            goal_forward=f"{forward:.2f}", goal_left=f"{left:.2f}",
-            id=int(out.command), steer=f"{out.steer:.5f}", throttle=f"{out.throttle:.5f}",
-            brake=f"{out.brake:.5f}", target_speed=f"{out.target_speed:.3f}", reason=out.reason,
-            remaining_m=f"{out.remaining_m:.2f}", done=int(self.done),
-            noise_active=int(bool(self.expert.noise and self.expert.noise.active)))))
+        msg.status.append(
+            DiagnosticStatus(
+                name="low_level_command",
+                message=out.command.name,
+                values=kv(
+                    goal_forward=f"{forward:.2f}",
+                    goal_left=f"{left:.2f}",
+                    id=int(out.command),
+                    steer=f"{out.steer:.5f}",
+                    throttle=f"{out.throttle:.5f}",
+                    brake=f"{out.brake:.5f}",
+                    target_speed=f"{out.target_speed:.3f}",
+                    reason=out.reason,
+                    remaining_m=f"{out.remaining_m:.2f}",
+                    done=int(self.done),
+                    noise_active=int(bool(self.expert.noise and self.expert.noise.active)),
+                ),
+            )
+        )
         self.pub_command.publish(msg)
 
     def _publish_control(self, stamp, control: tuple[float, float, float]) -> None:

@@ -5,6 +5,7 @@ scaled down with speed (a flick at 50 km/h is a crash, at 10 km/h a wobble). The
 executes the noisy command; the dataset labels the expert's clean one, so a learned
 policy sees how to get back into its lane.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,4 +1,5 @@
 """A discrete PID with output limits, anti-windup and derivative on measurement."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ class PID:
         err = setpoint - measurement
         d = 0.0
         if self._prev_meas is not None and dt > 0:
-            d = -(measurement - self._prev_meas) / dt   # no derivative kick on setpoint steps
+            d = -(measurement - self._prev_meas) / dt  # no derivative kick on setpoint steps
         self._prev_meas = measurement
         unclamped = self.kp * err + self.ki * self._integral + self.kd * d
         out = min(self.out_max, max(self.out_min, unclamped))

@@ -8,6 +8,7 @@ Only junctions (three or four arms) carry LEFT / RIGHT / STRAIGHT; a bend, where
 is no choice, is LANE_FOLLOW. The approach to a junction is labelled with its command
 from `command_lead_m` before the stop line, so a policy hears the command in time.
 """
+
 from __future__ import annotations
 
 import heapq
@@ -37,11 +38,12 @@ class LanePosition:
 @dataclass(frozen=True)
 class Decision:
     """A junction where the route chooses: the node, the command, and where it happens."""
+
     node: int
     command: C
     connector: int
-    waypoint_index: int          # first waypoint on the connector
-    distance_m: float            # route distance from the start to the stop line
+    waypoint_index: int  # first waypoint on the connector
+    distance_m: float  # route distance from the start to the stop line
 
 
 @dataclass
@@ -49,10 +51,10 @@ class Route:
     lanes: list[int]
     start: LanePosition
     goal: LanePosition
-    waypoints: np.ndarray        # (N, 2)
+    waypoints: np.ndarray  # (N, 2)
     commands: list[C]
     lane_of_waypoint: list[int]
-    junctions: list[Decision] = field(default_factory=list)   # every junction traversed, in order
+    junctions: list[Decision] = field(default_factory=list)  # every junction traversed, in order
 
     @property
     def length(self) -> float:
@@ -105,9 +107,11 @@ class RoutePlanner:
         if start.lane == goal.lane and goal.s >= start.s:
             return [start.lane]
         gx, gy = town.lanes[goal.lane].points[int(goal.s / LANE_STEP)]
+
         def h(lane_id: int) -> float:
             p = town.lanes[lane_id].points[-1]
             return math.hypot(p[0] - gx, p[1] - gy) * 0.99
+
         first = town.lanes[start.lane].length - start.s
         frontier = [(first + h(start.lane), first, start.lane)]
         parent: dict[int, int | None] = {start.lane: None}
@@ -157,7 +161,7 @@ class RoutePlanner:
             lp = town.lanes[lid].points
             i0 = int(round(start.s / LANE_STEP)) if k == 0 else 1
             i1 = int(round(goal.s / LANE_STEP)) + 1 if k == len(lanes) - 1 else len(lp)
-            seg = lp[i0:max(i1, i0 + 1)]
+            seg = lp[i0 : max(i1, i0 + 1)]
             pts.append(seg)
             owners += [lid] * len(seg)
         dense = np.concatenate(pts)
@@ -181,9 +185,9 @@ class RoutePlanner:
             if not on:
                 continue
             i_first = on[0]
-            stop_d = float(d_dense[int(np.argmax(owner == lid))])   # exact stop line, not a 2 m waypoint
+            stop_d = float(d_dense[int(np.argmax(owner == lid))])  # exact stop line, not a 2 m waypoint
             for i in range(len(wps)):
-                if (stop_d - self.command_lead_m <= d_wp[i] <= d_wp[on[-1]]):
+                if stop_d - self.command_lead_m <= d_wp[i] <= d_wp[on[-1]]:
                     commands[i] = cmd
             junctions.append(Decision(lane.node, cmd, lid, i_first, float(stop_d)))
         for i in range(len(wps)):

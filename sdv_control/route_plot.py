@@ -1,5 +1,6 @@
 """Pictures of routes: the planned route coloured by low-level command, the driven
 trajectory on top, over the town map."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -10,17 +11,22 @@ from sdv_sim.town_map import draw_town, save
 from sdv_sim.commands import LowLevelCommand as C
 from .route_planner import Route
 
-COMMAND_COLORS = {C.LANE_FOLLOW: "#1f77b4", C.LEFT: "#d62728", C.RIGHT: "#2ca02c",
-                  C.STRAIGHT: "#ff7f0e", C.STOP: "#9467bd"}
+COMMAND_COLORS = {C.LANE_FOLLOW: "#1f77b4", C.LEFT: "#d62728", C.RIGHT: "#2ca02c", C.STRAIGHT: "#ff7f0e", C.STOP: "#9467bd"}
 
 
-def plot_route(town: Town, route: Route, trajectory: list[tuple[float, float]] | None, path: str,
-               title: str = "") -> None:
+def plot_route(town: Town, route: Route, trajectory: list[tuple[float, float]] | None, path: str, title: str = "") -> None:
     ax = draw_town(town, labels=True)
     wp = route.waypoints
     for k in range(len(wp) - 1):
-        ax.plot(wp[k:k + 2, 0], wp[k:k + 2, 1], "-", lw=3.5, color=COMMAND_COLORS[route.commands[k]],
-                alpha=0.8, solid_capstyle="butt")
+        ax.plot(
+            wp[k : k + 2, 0],
+            wp[k : k + 2, 1],
+            "-",
+            lw=3.5,
+            color=COMMAND_COLORS[route.commands[k]],
+            alpha=0.8,
+            solid_capstyle="butt",
+        )
     for cmd, col in COMMAND_COLORS.items():
         ax.plot([], [], "-", lw=3, color=col, label=cmd.name)
     if trajectory:

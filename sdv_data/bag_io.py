@@ -7,6 +7,7 @@ images, which are re-encoded as sensor_msgs/CompressedImage on `<topic>/compress
 (PNG, lossless: RGB as is, class ids as 8-bit, depth as 16-bit millimetres with 65535
 for sky / beyond 65.5 m), as image_transport would name them.
 """
+
 from __future__ import annotations
 
 import json
@@ -24,7 +25,7 @@ from rosbags.typesys import Stores, get_typestore
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 EPISODE_FILE = "episode.json"
-SUMS_FILE = "SHA256SUMS"          # `sha256sum -c SHA256SUMS` in the bag folder checks it too
+SUMS_FILE = "SHA256SUMS"  # `sha256sum -c SHA256SUMS` in the bag folder checks it too
 SEALED_KEY = "sealed"
 PARTIAL_DIR = ".partial"
 DEPTH_FORMAT = "16UC1; png; depth_mm"
@@ -46,8 +47,14 @@ RECORDED_TOPICS: dict[str, str] = {
     "sim/town": "std_msgs/msg/String",
 }
 IMAGE_TOPICS = ("camera/rgb/image_raw", "camera/depth/image_raw", "camera/semantic/image_raw")
-PER_FRAME_TOPICS = ("camera/rgb/image_raw", "camera/depth/image_raw", "camera/semantic/image_raw",
-                    "vehicle/odometry", "sim/ground_truth", "expert/command")
+PER_FRAME_TOPICS = (
+    "camera/rgb/image_raw",
+    "camera/depth/image_raw",
+    "camera/semantic/image_raw",
+    "vehicle/odometry",
+    "sim/ground_truth",
+    "expert/command",
+)
 
 
 def stored_topic(topic: str, compress: bool) -> str:
@@ -179,23 +186,27 @@ def verify_counts(bag: Path, counts: dict[str, int]) -> None:
     stretch and reads on, so a bag with garbage in the middle would otherwise load as a
     shorter episode; the recorder's own counts are the check."""
     import json
+
     meta_path = Path(bag) / EPISODE_FILE
     try:
         want = json.loads(meta_path.read_text()).get("message_counts")
     except (OSError, ValueError):
-        return                    # the callers report a missing or unreadable episode.json themselves
+        return  # the callers report a missing or unreadable episode.json themselves
     if not want:
         return
     diff = {t: (counts.get(t, 0), n) for t, n in want.items() if counts.get(t, 0) != n}
     if diff:
         t, (got, n) = next(iter(diff.items()))
-        raise BagIntegrityError(f"damaged: {t} has {got} messages, episode.json recorded {n}"
-                                + (f" ({len(diff) - 1} more topics differ)" if len(diff) > 1 else ""))
+        raise BagIntegrityError(
+            f"damaged: {t} has {got} messages, episode.json recorded {n}"
+            + (f" ({len(diff) - 1} more topics differ)" if len(diff) > 1 else "")
+        )
 
 
 def file_digests(bag: Path) -> dict[str, str]:
     """sha256 of every file of a bag folder but the SHA256SUMS that lists them."""
     import hashlib
+
     out = {}
     for p in sorted(Path(bag).iterdir()):
         if p.is_file() and p.name != SUMS_FILE:
@@ -225,7 +236,7 @@ def verify_checksums(bag: Path) -> bool:
         try:
             sealed = json.loads((bag / EPISODE_FILE).read_text()).get(SEALED_KEY)
         except (OSError, ValueError, AttributeError):
-            return False          # the callers report a missing or unreadable episode.json themselves
+            return False  # the callers report a missing or unreadable episode.json themselves
         if sealed:
             raise BagIntegrityError(f"damaged: {SUMS_FILE} is missing from a sealed bag")
         return False
@@ -265,6 +276,7 @@ def seal(bag: Path) -> None:
 def count_messages(bag: Path) -> dict[str, int]:
     """Messages per topic, read through the whole bag (raw, nothing deserialised)."""
     from rosbags.highlevel import AnyReader
+
     counts: dict[str, int] = {}
     with AnyReader([Path(bag)]) as reader:
         for conn, _, _ in reader.messages():
@@ -278,6 +290,7 @@ def verify_bag(bag: Path) -> int:
     messages, or BagIntegrityError naming the first problem. For tools that publish a bag
     (sdv-replay) and must not publish part of a damaged one."""
     from rosbags.highlevel import AnyReader
+
     verify_checksums(bag)
     counts: dict[str, int] = {}
     try:

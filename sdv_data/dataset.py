@@ -8,6 +8,7 @@ first use of a bag decodes it once into a cache of memory-mapped .npy arrays und
 A bag that cannot be read is reported with its path and the reason and skipped;
 nothing else is lost. Splits follow the town seed (sdv_sim.splits).
 """
+
 from __future__ import annotations
 
 import json
@@ -30,10 +31,26 @@ from .bag_io import EPISODE_FILE, BagIntegrityError, decompress_image, topic_of,
 log = logging.getLogger("sdv.dataset")
 CACHE_VERSION = 2
 LIGHT_STATES = {"none": 0, "red": 1, "yellow": 2, "green": 3}
-LABEL_FIELDS = ("stamp_ns", "speed", "steer", "throttle", "brake", "exec_steer", "exec_throttle", "exec_brake",
-                "command", "tl_present", "tl_state", "tl_distance", "sl_present", "sl_value", "speed_limit",
-                "stop_present", "noise_active")
-POSE_FIELDS = ("x", "y", "yaw")    # the car's pose per frame (odometry, map frame): goal-conditioned baselines
+LABEL_FIELDS = (
+    "stamp_ns",
+    "speed",
+    "steer",
+    "throttle",
+    "brake",
+    "exec_steer",
+    "exec_throttle",
+    "exec_brake",
+    "command",
+    "tl_present",
+    "tl_state",
+    "tl_distance",
+    "sl_present",
+    "sl_value",
+    "speed_limit",
+    "stop_present",
+    "noise_active",
+)
+POSE_FIELDS = ("x", "y", "yaw")  # the car's pose per frame (odometry, map frame): goal-conditioned baselines
 
 
 class BagError(Exception):
@@ -60,6 +77,7 @@ def decode_poses(bag: Path, stamps: np.ndarray) -> dict[str, np.ndarray]:
     """x, y, yaw of the given frames from the bag's odometry alone (cheap: no images), for
     caches written before poses were kept."""
     from rosbags.highlevel import AnyReader
+
     poses: dict[int, tuple[float, float, float]] = {}
     try:
         with AnyReader([bag]) as reader:
@@ -91,6 +109,7 @@ def _load(path: Path) -> np.ndarray:
 def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
     """All complete frames of one bag: arrays and episode metadata."""
     from rosbags.highlevel import AnyReader
+
     meta_path = bag / EPISODE_FILE
     if not meta_path.exists():
         raise BagError("no episode.json (not a complete sdv episode bag)")
@@ -113,8 +132,15 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
                     text: Any = reader.deserialize(raw, conn.msgtype)
                     instruction = text.data
                     continue
-                if topic not in ("camera/rgb/compressed", "camera/depth/compressed", "camera/semantic/compressed",
-                                 "vehicle/odometry", "sim/ground_truth", "expert/command", "vehicle/control"):
+                if topic not in (
+                    "camera/rgb/compressed",
+                    "camera/depth/compressed",
+                    "camera/semantic/compressed",
+                    "vehicle/odometry",
+                    "sim/ground_truth",
+                    "expert/command",
+                    "vehicle/control",
+                ):
                     continue
                 msg: Any = reader.deserialize(raw, conn.msgtype)
                 stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -148,14 +174,25 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
         f = frames[s]
         tl, sl, ss, cmd = f["gt"]["traffic_light"], f["gt"]["speed_limit"], f["gt"]["stop_sign"], f["cmd"]
         ex = f.get("exec", (np.nan, np.nan, np.nan))
-        for k, v in (("stamp_ns", s), ("speed", f["speed"]), ("steer", _fnum(cmd["steer"])),
-                     ("throttle", _fnum(cmd["throttle"])), ("brake", _fnum(cmd["brake"])),
-                     ("exec_steer", ex[0]), ("exec_throttle", ex[1]), ("exec_brake", ex[2]),
-                     ("command", int(cmd["id"])), ("tl_present", int(tl["present"])),
-                     ("tl_state", LIGHT_STATES.get(tl["state"], 0)), ("tl_distance", _fnum(tl["distance_m"])),
-                     ("sl_present", int(sl["sign_present"])), ("sl_value", int(sl["sign_value_kmh"])),
-                     ("speed_limit", int(sl["in_force_kmh"])), ("stop_present", int(ss["present"])),
-                     ("noise_active", int(cmd.get("noise_active", "0")))):
+        for k, v in (
+            ("stamp_ns", s),
+            ("speed", f["speed"]),
+            ("steer", _fnum(cmd["steer"])),
+            ("throttle", _fnum(cmd["throttle"])),
+            ("brake", _fnum(cmd["brake"])),
+            ("exec_steer", ex[0]),
+            ("exec_throttle", ex[1]),
+            ("exec_brake", ex[2]),
+            ("command", int(cmd["id"])),
+            ("tl_present", int(tl["present"])),
+            ("tl_state", LIGHT_STATES.get(tl["state"], 0)),
+            ("tl_distance", _fnum(tl["distance_m"])),
+            ("sl_present", int(sl["sign_present"])),
+            ("sl_value", int(sl["sign_value_kmh"])),
+            ("speed_limit", int(sl["in_force_kmh"])),
+            ("stop_present", int(ss["present"])),
+            ("noise_active", int(cmd.get("noise_active", "0"))),
+        ):
             lab[k].append(v)
     arrays = {"rgb": rgb, "semantic": sem, "depth": depth}
     arrays.update({k: np.asarray(v) for k, v in lab.items()})
@@ -182,8 +219,14 @@ class BagDataset(Dataset):
     (str), frame (int).
     """
 
-    def __init__(self, root: str | Path | list, split: str | None = None, families: list[str] | None = None,
-                 cache_dir: str | Path | None = None, progress: bool = False):
+    def __init__(
+        self,
+        root: str | Path | list,
+        split: str | None = None,
+        families: list[str] | None = None,
+        cache_dir: str | Path | None = None,
+        progress: bool = False,
+    ):
         roots = [Path(r) for r in root] if isinstance(root, (list, tuple)) else [Path(root)]
         for r in roots:
             if not r.is_dir():
@@ -198,6 +241,7 @@ class BagDataset(Dataset):
         it = bags
         if progress:
             from tqdm import tqdm
+
             it = tqdm(bags, desc="index", unit="bag")
         for bag in it:
             try:
@@ -233,9 +277,9 @@ class BagDataset(Dataset):
         if kfile.exists() and json.loads(kfile.read_text()) == key:
             meta = json.loads((cdir / "meta.json").read_text())
             arrays = {p.stem: _load(p) for p in cdir.glob("*.npy")}
-            if not all(k in arrays for k in POSE_FIELDS):     # a cache from before poses were kept
+            if not all(k in arrays for k in POSE_FIELDS):  # a cache from before poses were kept
                 for k, v in decode_poses(bag, np.asarray(arrays["stamp_ns"])).items():
-                    tmp = cdir / f"{k}.{os.getpid()}.tmp"    # two readers may add them at once
+                    tmp = cdir / f"{k}.{os.getpid()}.tmp"  # two readers may add them at once
                     with open(tmp, "wb") as f:
                         np.save(f, v)
                     tmp.rename(cdir / f"{k}.npy")
@@ -265,10 +309,14 @@ class BagDataset(Dataset):
     def __getitem__(self, i: int) -> dict:
         ep, k = self.locate(i)
         a = ep.arrays
-        item = {"rgb": torch.from_numpy(np.ascontiguousarray(a["rgb"][k].transpose(2, 0, 1))),
-                "semantic": torch.from_numpy(a["semantic"][k].astype(np.int64)),
-                "depth": torch.from_numpy(a["depth"][k].astype(np.float32)),
-                "instruction": ep.meta.get("instruction_text", ""), "episode": ep.name, "frame": k}
+        item = {
+            "rgb": torch.from_numpy(np.ascontiguousarray(a["rgb"][k].transpose(2, 0, 1))),
+            "semantic": torch.from_numpy(a["semantic"][k].astype(np.int64)),
+            "depth": torch.from_numpy(a["depth"][k].astype(np.float32)),
+            "instruction": ep.meta.get("instruction_text", ""),
+            "episode": ep.name,
+            "frame": k,
+        }
         for f in LABEL_FIELDS:
             v = a[f][k]
             item[f] = torch.tensor(float(v) if f not in ("stamp_ns",) else int(v))

@@ -9,6 +9,7 @@ steps are those of one process), DistributedDataParallel averages the gradients,
 rank 0 alone validates, prints and writes checkpoints while the others wait for it.
 Backend: gloo on CPU, NCCL when CUDA is there.
 """
+
 from __future__ import annotations
 
 import os
@@ -43,6 +44,7 @@ class Dist:
         if not self.enabled:
             return
         import torch.distributed as dist
+
         self.backend = "nccl" if torch.cuda.is_available() else "gloo"
         dist.init_process_group(self.backend, rank=self.rank, world_size=self.world)
 
@@ -51,11 +53,13 @@ class Dist:
         if not self.enabled:
             return model
         from torch.nn.parallel import DistributedDataParallel
+
         return DistributedDataParallel(model)
 
     def barrier(self) -> None:
         if self.enabled:
             import torch.distributed as dist
+
             dist.barrier()
 
     def any(self, flag: bool) -> bool:
@@ -63,6 +67,7 @@ class Dist:
         if not self.enabled:
             return bool(flag)
         import torch.distributed as dist
+
         t = torch.tensor([1.0 if flag else 0.0])
         dist.all_reduce(t, op=dist.ReduceOp.MAX)
         return bool(t.item() > 0)
@@ -70,9 +75,9 @@ class Dist:
     def close(self) -> None:
         if self.enabled:
             import torch.distributed as dist
+
             if dist.is_initialized():
                 dist.destroy_process_group()
-
 
     def share(self, batch_size: int) -> slice:
         """This rank's part of a global batch of batch_size (which the world divides)."""

@@ -20,6 +20,7 @@ forgotten its last accepted time, leaves open.
 
 Pure: no rclpy; `cryptography` is imported where keys are made or read.
 """
+
 from __future__ import annotations
 
 import base64
@@ -40,6 +41,7 @@ class AuthenticationError(ValueError):
 
 def _serialization():
     from cryptography.hazmat.primitives import serialization
+
     return serialization
 
 
@@ -53,6 +55,7 @@ def key_id(public_key) -> str:
 def generate_keypair(directory: str, overwrite: bool = False) -> tuple[str, str]:
     """Write operator.key (PKCS8 PEM, mode 0600) and operator.pub (PEM) into directory."""
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
     s = _serialization()
     os.makedirs(directory, exist_ok=True)
     priv_path, pub_path = os.path.join(directory, PRIVATE_NAME), os.path.join(directory, PUBLIC_NAME)
@@ -76,6 +79,7 @@ def _resolve(path: str, name: str) -> str:
 def load_private_key(path: str):
     """The operator's signing key from operator.key (or a directory holding it)."""
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
     path = _resolve(path, PRIVATE_NAME)
     try:
         with open(path, "rb") as f:
@@ -90,6 +94,7 @@ def load_private_key(path: str):
 def load_public_key(path: str):
     """The operator's public key from operator.pub (or a directory holding it)."""
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+
     path = _resolve(path, PUBLIC_NAME)
     try:
         with open(path, "rb") as f:
@@ -109,8 +114,16 @@ def sign(text: str, private_key, t_ns: int | None = None) -> str:
     """The envelope to publish on instruction/text for `text`, signed now (or at t_ns)."""
     t_ns = time.time_ns() if t_ns is None else int(t_ns)
     sig = private_key.sign(_message(t_ns, text))
-    return json.dumps({ENVELOPE_TAG: 1, "text": text, "t_ns": t_ns, "key": key_id(private_key.public_key()),
-                       "sig": base64.b64encode(sig).decode("ascii")}, ensure_ascii=False)
+    return json.dumps(
+        {
+            ENVELOPE_TAG: 1,
+            "text": text,
+            "t_ns": t_ns,
+            "key": key_id(private_key.public_key()),
+            "sig": base64.b64encode(sig).decode("ascii"),
+        },
+        ensure_ascii=False,
+    )
 
 
 @dataclass
@@ -139,8 +152,14 @@ def parse_envelope(payload: bytes | str) -> Envelope | None:
     if not isinstance(d, dict) or d.get(ENVELOPE_TAG) != 1:
         raise AuthenticationError("malformed signed instruction (unknown envelope version)")
     text, t_ns, kid, sig = d.get("text"), d.get("t_ns"), d.get("key", ""), d.get("sig")
-    if not isinstance(text, str) or isinstance(t_ns, bool) or not isinstance(t_ns, int) or not isinstance(sig, str) \
-            or not isinstance(kid, str) or not 0 <= t_ns < 2 ** 64:
+    if (
+        not isinstance(text, str)
+        or isinstance(t_ns, bool)
+        or not isinstance(t_ns, int)
+        or not isinstance(sig, str)
+        or not isinstance(kid, str)
+        or not 0 <= t_ns < 2**64
+    ):
         raise AuthenticationError("malformed signed instruction (text, t_ns or sig missing or of the wrong type)")
     try:
         raw = base64.b64decode(sig, validate=True)
@@ -163,21 +182,26 @@ class InstructionVerifier:
     def verify(self, payload: bytes | str, now_ns: int | None = None) -> str:
         """The operator's text in payload, or AuthenticationError with the reason."""
         from cryptography.exceptions import InvalidSignature
+
         env = parse_envelope(payload)
         if env is None:
-            raise AuthenticationError("unsigned instruction refused: this car takes only instructions signed with "
-                                      "its operator's key (sdv-say --key)")
+            raise AuthenticationError(
+                "unsigned instruction refused: this car takes only instructions signed with its operator's key (sdv-say --key)"
+            )
         try:
             self.public_key.verify(env.sig, _message(env.t_ns, env.text))
         except InvalidSignature:
             who = f" (signed by key {env.key}, the operator's is {self.key})" if env.key and env.key != self.key else ""
-            raise AuthenticationError(f"forged instruction refused: the signature does not verify against the "
-                                      f"operator's key{who}") from None
+            raise AuthenticationError(
+                f"forged instruction refused: the signature does not verify against the operator's key{who}"
+            ) from None
         now_ns = time.time_ns() if now_ns is None else now_ns
         age = (now_ns - env.t_ns) / 1e9
         if abs(now_ns - env.t_ns) > self.window_ns:
-            raise AuthenticationError(f"stale instruction refused: signed {age:.1f} s from now, outside the "
-                                      f"{self.window_ns / 1e9:g} s window (a replay, or the clocks disagree)")
+            raise AuthenticationError(
+                f"stale instruction refused: signed {age:.1f} s from now, outside the "
+                f"{self.window_ns / 1e9:g} s window (a replay, or the clocks disagree)"
+            )
         if self.last_t_ns is not None and env.t_ns <= self.last_t_ns:
             raise AuthenticationError("replayed instruction refused: not newer than the last one accepted")
         self.last_t_ns = env.t_ns

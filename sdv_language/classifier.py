@@ -7,6 +7,7 @@ the training phrasing, then prints accuracy on fresh training-phrasing instructi
 on instructions worded only in held-out ways, and draws the cosine-similarity matrix of
 embeddings across commands.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,6 +33,7 @@ DEFAULT_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "ins
 
 def _vectors(kind: str, vocab: Vocabulary, dim: int, seed: int) -> tuple[np.ndarray, float]:
     from . import word_vectors as wv
+
     if kind == "random":
         return wv.random_vectors(vocab, dim, seed), 0.0
     if kind == "minilm":
@@ -65,8 +67,9 @@ def accuracy(model: Classifier, instructions, vocab) -> float:
     return float((model(ids, lengths).argmax(1) == y).float().mean())
 
 
-def train(vectors: str = "random", freeze: bool = False, steps: int = 1500, batch: int = 64,
-          seed: int = 0, lr: float = 3e-3, log=print) -> tuple[Classifier, Vocabulary, dict]:
+def train(
+    vectors: str = "random", freeze: bool = False, steps: int = 1500, batch: int = 64, seed: int = 0, lr: float = 3e-3, log=print
+) -> tuple[Classifier, Vocabulary, dict]:
     torch.manual_seed(seed)
     vocab = Vocabulary.from_grammar()
     vec, coverage = _vectors(vectors, vocab, 64, seed)
@@ -86,8 +89,15 @@ def train(vectors: str = "random", freeze: bool = False, steps: int = 1500, batc
         opt.step()
         if step % 250 == 0 or step == steps:
             log(f"step {step}/{steps} loss {loss.item():.4f} ({(time.perf_counter() - t0) / step * 1e3:.1f} ms/step)")
-    info = {"vectors": vectors, "freeze": freeze, "steps": steps, "batch": batch, "seed": seed,
-            "vector_coverage": coverage, "train_seconds": time.perf_counter() - t0}
+    info = {
+        "vectors": vectors,
+        "freeze": freeze,
+        "steps": steps,
+        "batch": batch,
+        "seed": seed,
+        "vector_coverage": coverage,
+        "train_seconds": time.perf_counter() - t0,
+    }
     return model, vocab, info
 
 
@@ -95,17 +105,23 @@ def evaluate(model: Classifier, vocab: Vocabulary, n: int = 3000, seed: int = 1)
     train_eval = sample_instructions(n, "train", seed + 1000)
     held = sample_instructions(n, "heldout", seed + 2000, heldout_only=True)
     from .grammar import HELDOUT_ACTIONS
+
     new_words = [a for v in HELDOUT_ACTIONS.values() for a in v]
     by_action = [i for i in held if any(a in i.text for a in new_words)]
     other = [i for i in held if not any(a in i.text for a in new_words)]
     unseen_kw = [i for i in held if any(a in i.text for a in ("carry on ahead", "go through"))]
     unk = [i for i in held if any(w not in vocab.index for w in tokenize(normalize(i.text)))]
-    return {"train_phrasing_acc": accuracy(model, train_eval, vocab),
-            "heldout_phrasing_acc": accuracy(model, held, vocab), "heldout_n": len(held),
-            "heldout_new_synonym_acc": accuracy(model, by_action, vocab),
-            "heldout_new_template_or_pair_acc": accuracy(model, other, vocab),
-            "heldout_no_direction_word_acc": accuracy(model, unseen_kw, vocab) if unseen_kw else float("nan"),
-            "heldout_examples": [i.text for i in held[:5]], "_held": held, "_unk": len(unk)}
+    return {
+        "train_phrasing_acc": accuracy(model, train_eval, vocab),
+        "heldout_phrasing_acc": accuracy(model, held, vocab),
+        "heldout_n": len(held),
+        "heldout_new_synonym_acc": accuracy(model, by_action, vocab),
+        "heldout_new_template_or_pair_acc": accuracy(model, other, vocab),
+        "heldout_no_direction_word_acc": accuracy(model, unseen_kw, vocab) if unseen_kw else float("nan"),
+        "heldout_examples": [i.text for i in held[:5]],
+        "_held": held,
+        "_unk": len(unk),
+    }
 
 
 @torch.no_grad()
@@ -113,8 +129,10 @@ def cosine_picture(model: Classifier, vocab: Vocabulary, path: str, per_command:
     """Cosine similarity of instruction embeddings, sorted by command; returns the 3x3
     matrix of mean similarities (rows/cols LEFT, RIGHT, STRAIGHT)."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     pool = sample_instructions(per_command * 6, "heldout", seed)
     chosen = []
     for c in DECISIONS:
@@ -131,8 +149,7 @@ def cosine_picture(model: Classifier, vocab: Vocabulary, path: str, per_command:
     ticks = [per_command * k + per_command / 2 for k in range(3)]
     ax.set_xticks(ticks, [c.name for c in DECISIONS])
     ax.set_yticks(ticks, [c.name for c in DECISIONS])
-    ax.set_title("cosine similarity of instruction embeddings\n(train + held-out phrasings, sorted by command)",
-                 fontsize=8)
+    ax.set_title("cosine similarity of instruction embeddings\n(train + held-out phrasings, sorted by command)", fontsize=8)
     fig.colorbar(im)
     fig.tight_layout()
     fig.savefig(path)
@@ -142,15 +159,19 @@ def cosine_picture(model: Classifier, vocab: Vocabulary, path: str, per_command:
 
 @one_line_errors("sdv-train-instruction-classifier")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-train-instruction-classifier", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-train-instruction-classifier", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--vectors", default="random", help="random | minilm | glove:<path>")
     ap.add_argument("--freeze", action="store_true", help="keep the word vectors fixed")
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/language")
-    ap.add_argument("--save", default=None, help="write the checkpoint here (the shipped one: "
-                    "sdv_language/checkpoints/instruction_encoder.pt)")
+    ap.add_argument(
+        "--save",
+        default=None,
+        help="write the checkpoint here (the shipped one: sdv_language/checkpoints/instruction_encoder.pt)",
+    )
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     try:
@@ -166,10 +187,16 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(info, indent=1))
     if a.save:
         os.makedirs(os.path.dirname(a.save) or ".", exist_ok=True)
-        enc_mod.save(a.save, model.encoder, vocab, {"head": {k: v.tolist() for k, v in model.head.state_dict().items()},
-                                                    "training": info,
-                                                    "command": "sdv-train-instruction-classifier " + " ".join(
-                                                        __import__("sys").argv[1:] if argv is None else argv)})
+        enc_mod.save(
+            a.save,
+            model.encoder,
+            vocab,
+            {
+                "head": {k: v.tolist() for k, v in model.head.state_dict().items()},
+                "training": info,
+                "command": "sdv-train-instruction-classifier " + " ".join(__import__("sys").argv[1:] if argv is None else argv),
+            },
+        )
         print(f"saved {a.save}")
     return 0
 

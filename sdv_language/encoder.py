@@ -4,6 +4,7 @@ The policy trains it end to end and ships it inside its checkpoint; `save` / `lo
 keep the vocabulary with the weights, so a checkpoint can never be read with another
 vocabulary by accident.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -26,7 +27,7 @@ class EncoderConfig:
     layers: int = 2
     dropout: float = 0.1
     out_dim: int = EMBEDDING_DIM
-    vectors: str = "random"       # random | minilm | glove:<path>
+    vectors: str = "random"  # random | minilm | glove:<path>
     freeze_vectors: bool = False
 
 
@@ -40,8 +41,9 @@ class InstructionEncoder(nn.Module):
                 raise ValueError(f"word vectors {vectors.shape} do not fit ({cfg.vocab_size}, {cfg.word_dim})")
             self.embed.weight.data.copy_(torch.from_numpy(vectors))
         self.embed.weight.requires_grad_(not cfg.freeze_vectors)
-        self.gru = nn.GRU(cfg.word_dim, cfg.hidden, num_layers=cfg.layers, batch_first=True,
-                          dropout=cfg.dropout if cfg.layers > 1 else 0.0)
+        self.gru = nn.GRU(
+            cfg.word_dim, cfg.hidden, num_layers=cfg.layers, batch_first=True, dropout=cfg.dropout if cfg.layers > 1 else 0.0
+        )
         self.proj = nn.Linear(cfg.hidden, cfg.out_dim)
 
     def forward(self, ids: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -57,7 +59,7 @@ def batch_ids(token_lists: list[list[str]], vocab: Vocabulary) -> tuple[torch.Te
     lengths = torch.tensor([len(i) for i in ids])
     out = torch.zeros(len(ids), int(lengths.max()), dtype=torch.long)
     for k, i in enumerate(ids):
-        out[k, :len(i)] = torch.tensor(i)
+        out[k, : len(i)] = torch.tensor(i)
     return out, lengths
 
 
@@ -66,13 +68,21 @@ class EncoderCheckpointError(ValueError):
 
 
 def save(path: str, encoder: InstructionEncoder, vocab: Vocabulary, extra: dict | None = None) -> None:
-    torch.save({"format": "sdv-instruction-encoder/1", "config": asdict(encoder.cfg), "vocab": vocab.words,
-                "state_dict": encoder.state_dict(), "extra": extra or {}}, path)
+    torch.save(
+        {
+            "format": "sdv-instruction-encoder/1",
+            "config": asdict(encoder.cfg),
+            "vocab": vocab.words,
+            "state_dict": encoder.state_dict(),
+            "extra": extra or {},
+        },
+        path,
+    )
 
 
 def load(path: str, map_location: str = "cpu") -> tuple[InstructionEncoder, Vocabulary, dict]:
     try:
-        ck = torch.load(path, map_location=map_location, weights_only=True)   # a crafted file cannot run code
+        ck = torch.load(path, map_location=map_location, weights_only=True)  # a crafted file cannot run code
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds on bad files
         raise EncoderCheckpointError(f"cannot read encoder checkpoint {path}: {exc}") from None
     if not isinstance(ck, dict) or ck.get("format") != "sdv-instruction-encoder/1":
@@ -105,6 +115,7 @@ def identity(encoder: InstructionEncoder, vocab: Vocabulary) -> str:
     trained with, so an embedding from another encoder is refused instead of being read
     as if it meant the same thing. Re-saving a checkpoint does not change it."""
     import hashlib
+
     h = hashlib.sha256("\n".join(vocab.words).encode())
     for k, v in sorted(encoder.state_dict().items()):
         h.update(k.encode())

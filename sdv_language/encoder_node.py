@@ -9,6 +9,7 @@ Authenticated mode (`operator_public_key` set): only instructions signed with th
 operator's Ed25519 key are put in force (sdv_language.authentication); unsigned, forged,
 stale and replayed ones are answered on instruction/status with the reason.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,7 +28,7 @@ from .understanding import understand
 from sdv_sim.node_main import ranged, run_node
 from sdv_sim.ros_graph import LATCHED, RELIABLE, latched
 
-TEXT_QOS = latched(100)     # instruction/text in: every queued instruction of a late start
+TEXT_QOS = latched(100)  # instruction/text in: every queued instruction of a late start
 
 
 def string_from_cdr(raw: bytes) -> bytes:
@@ -37,7 +38,7 @@ def string_from_cdr(raw: bytes) -> bytes:
         raise InstructionError("instruction message is truncated")
     little = raw[1] == 1
     (n,) = struct.unpack("<I" if little else ">I", raw[4:8])
-    data = raw[8:8 + n]
+    data = raw[8 : 8 + n]
     if len(data) != n:
         raise InstructionError("instruction message is truncated")
     return data[:-1] if data.endswith(b"\x00") else data
@@ -58,12 +59,19 @@ def encoder_of(msg: Float32MultiArray) -> str | None:
 class InstructionEncoderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("instruction_encoder", **kwargs)
-        self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT,
-                               ParameterDescriptor(description="instruction encoder checkpoint (.pt); read at start",
-                                                   read_only=True))
-        self.declare_parameter("understand", True, ParameterDescriptor(
-            description="check each instruction is understood before putting it in force (false: embed any text "
-                        "the tokenizer accepts, as before)"))
+        self.declare_parameter(
+            "checkpoint",
+            DEFAULT_CHECKPOINT,
+            ParameterDescriptor(description="instruction encoder checkpoint (.pt); read at start", read_only=True),
+        )
+        self.declare_parameter(
+            "understand",
+            True,
+            ParameterDescriptor(
+                description="check each instruction is understood before putting it in force (false: embed any text "
+                "the tokenizer accepts, as before)"
+            ),
+        )
         path = self.get_parameter("checkpoint").value
         self.encoder, self.vocab, _ = load(path)
         # Announced in every embedding's layout label, so a consumer can check that it
@@ -72,16 +80,28 @@ class InstructionEncoderNode(Node):
         self.pub_embedding = self.create_publisher(Float32MultiArray, "instruction/embedding", LATCHED)
         self.pub_text = self.create_publisher(String, "instruction/normalized", LATCHED)
         self.pub_status = self.create_publisher(String, "instruction/status", RELIABLE)
-        self.declare_parameter("max_rate_hz", 10.0, ranged(
-            "instructions accepted per second; more are answered 'too many' and not put in force", 0.01, 1e9))
+        self.declare_parameter(
+            "max_rate_hz",
+            10.0,
+            ranged("instructions accepted per second; more are answered 'too many' and not put in force", 0.01, 1e9),
+        )
         self.declare_parameter("max_bytes", 1000, ranged("longest instruction accepted, in bytes", 1, 1_000_000))
-        self.declare_parameter("operator_public_key", "", ParameterDescriptor(
-            description="operator's Ed25519 public key (operator.pub, or its folder; sdv-keystore): when set, only "
-                        "instructions signed with the operator's key are taken; empty: any local text",
-            read_only=True))
-        self.declare_parameter("replay_window_s", 30.0, ParameterDescriptor(
-            description="authenticated mode: a signature older or newer than this is refused as stale",
-            read_only=True))
+        self.declare_parameter(
+            "operator_public_key",
+            "",
+            ParameterDescriptor(
+                description="operator's Ed25519 public key (operator.pub, or its folder; sdv-keystore): when set, only "
+                "instructions signed with the operator's key are taken; empty: any local text",
+                read_only=True,
+            ),
+        )
+        self.declare_parameter(
+            "replay_window_s",
+            30.0,
+            ParameterDescriptor(
+                description="authenticated mode: a signature older or newer than this is refused as stale", read_only=True
+            ),
+        )
         self.verifier: InstructionVerifier | None = None
         key_path = self.get_parameter("operator_public_key").value
         if key_path:
@@ -96,8 +116,7 @@ class InstructionEncoderNode(Node):
         self.refused = 0
         self.accepted = 0
         auth = f", authenticated: operator key {self.verifier.key}" if self.verifier else ""
-        self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, identity {self.identity}, "
-                               f"{path}{auth})")
+        self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, identity {self.identity}, {path}{auth})")
 
     def _refuse(self, reason: str, throttle: bool = False) -> None:
         self.refused += 1
@@ -109,8 +128,9 @@ class InstructionEncoderNode(Node):
             self.get_logger().warning(f"instruction not put in force: {reason}{keep}", throttle_duration_sec=5.0)
         else:
             self.get_logger().warning(f"instruction not put in force: {reason}{keep}")
-        self.pub_status.publish(String(data=json.dumps({"ok": False, "understood": False, "reason": reason,
-                                                        "current": self.current})))
+        self.pub_status.publish(
+            String(data=json.dumps({"ok": False, "understood": False, "reason": reason, "current": self.current}))
+        )
 
     def _on_text(self, raw: bytes) -> None:
         now = time.monotonic()
@@ -159,7 +179,7 @@ class InstructionEncoderNode(Node):
         self.accepted += 1
         status = {"ok": True, "understood": True, "text": text, "unknown_words": unknown}
         if u is not None:
-            status.update(decisions=u.decisions, corrected=u.corrected)
+            status.update(decisions=u.decisions, corrected=u.corrected, ignored=u.ignored)
         self.pub_status.publish(String(data=json.dumps(status)))
         self.get_logger().info(f"instruction: {text!r}" + (f" (unknown words: {unknown})" if unknown else ""))
 

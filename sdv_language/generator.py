@@ -12,6 +12,7 @@ Rules (thesis 5.2 plus what a careful human needs):
 Every instruction carries its labels: the commands and, for each, the index of the
 junction on the route where it applies.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -20,8 +21,18 @@ import numpy as np
 
 from sdv_sim.commands import LowLevelCommand as C
 
-from .grammar import (HELDOUT_PLACE_NOUNS, HELDOUT_PREPOSITIONS, HELDOUT_THEN, JUNCTION_NOUNS, ORDINALS,
-                      SIDES, STRAIGHT_ON_STREET, Phrasing, is_heldout_wording, phrasing)
+from .grammar import (
+    HELDOUT_PLACE_NOUNS,
+    HELDOUT_PREPOSITIONS,
+    HELDOUT_THEN,
+    JUNCTION_NOUNS,
+    ORDINALS,
+    SIDES,
+    STRAIGHT_ON_STREET,
+    Phrasing,
+    is_heldout_wording,
+    phrasing,
+)
 
 SIMPLE_FRACTION = 0.2
 
@@ -29,10 +40,11 @@ SIMPLE_FRACTION = 0.2
 @dataclass(frozen=True)
 class DecisionContext:
     """What a speaker knows about one decision of the route."""
+
     command: C
-    junction_index: int          # index in route.junctions (the label)
-    junctions_ahead: int         # 1 = the next junction from where this step starts counting
-    side_count: int | None       # 1-based: how many junctions offering this turn, up to this one
+    junction_index: int  # index in route.junctions (the label)
+    junctions_ahead: int  # 1 = the next junction from where this step starts counting
+    side_count: int | None  # 1-based: how many junctions offering this turn, up to this one
     has_light: bool = False
     landmark: str | None = None  # description of a usable landmark building
     landmark_id: int | None = None
@@ -43,7 +55,7 @@ class Instruction:
     text: str
     commands: tuple[C, ...]
     junction_indices: tuple[int, ...]
-    kind: str                    # simple | building | skip | ordinal | two_step
+    kind: str  # simple | building | skip | ordinal | two_step
     landmarks: tuple[int, ...] = ()
     heldout_wording: bool = False
     parts: tuple[str, ...] = field(default=())
@@ -97,8 +109,11 @@ class InstructionGenerator:
         tpl, act = self._action_and_template(rng, d.command, w.templates)
         prep = self._pick(rng, w.prepositions)
         text = tpl.format(action=act, place=f"{prep} the {noun}", noun=noun)
-        held = (is_heldout_wording(tpl, act, self.seed) or noun in HELDOUT_PLACE_NOUNS
-                or ("{place}" in tpl and prep in HELDOUT_PREPOSITIONS))
+        held = (
+            is_heldout_wording(tpl, act, self.seed)
+            or noun in HELDOUT_PLACE_NOUNS
+            or ("{place}" in tpl and prep in HELDOUT_PREPOSITIONS)
+        )
         return text, kind, held
 
     def generate(self, decisions: list[DecisionContext], rng: np.random.Generator) -> Instruction:
@@ -119,5 +134,12 @@ class InstructionGenerator:
             kind = "two_step"
         else:
             text, kind = parts[0], kinds[0]
-        return Instruction(text, tuple(d.command for d in decisions), tuple(d.junction_index for d in decisions),
-                           kind, tuple(named), held, tuple(parts))
+        return Instruction(
+            text,
+            tuple(d.command for d in decisions),
+            tuple(d.junction_index for d in decisions),
+            kind,
+            tuple(named),
+            held,
+            tuple(parts),
+        )

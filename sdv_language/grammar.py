@@ -14,6 +14,7 @@ instructions phrased in ways the model never saw:
   * a seeded 15% of the (template, action synonym) pairs that do occur in training is
     also held out: unseen combinations of seen words (`split_pairs(seed)`).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -46,7 +47,7 @@ HELDOUT_TEMPLATES: tuple[str, ...] = (
     "once you get to the {noun}, {action}",
     "{action} when you see the {noun}",
 )
-STRAIGHT_ON_STREET = "{action} on this street"          # Table 5.3, simple STRAIGHT only
+STRAIGHT_ON_STREET = "{action} on this street"  # Table 5.3, simple STRAIGHT only
 ORDINALS = ("first", "second", "third")
 ORDINAL_TEMPLATES: tuple[str, ...] = ("take the {ordinal} {side}",)
 HELDOUT_ORDINAL_TEMPLATES: tuple[str, ...] = ("make the {ordinal} {side}",)
@@ -61,18 +62,19 @@ HELDOUT_PAIR_FRACTION = 0.15
 @dataclass(frozen=True)
 class Phrasing:
     """The wording available to one split."""
+
     actions: dict[C, tuple[str, ...]]
     prepositions: tuple[str, ...]
     place_nouns: tuple[str, ...]
     templates: tuple[str, ...]
     ordinal_templates: tuple[str, ...]
     then: tuple[str, ...]
-    blocked_pairs: frozenset[tuple[str, str]]   # (template, action) pairs not to produce
+    blocked_pairs: frozenset[tuple[str, str]]  # (template, action) pairs not to produce
 
 
 def _pair_hash(seed: int, template: str, action: str) -> float:
     h = hashlib.sha256(f"{seed}|{template}|{action}".encode()).digest()
-    return int.from_bytes(h[:8], "big") / 2 ** 64
+    return int.from_bytes(h[:8], "big") / 2**64
 
 
 def split_pairs(seed: int) -> frozenset[tuple[str, str]]:
@@ -93,22 +95,33 @@ def phrasing(split: str, seed: int = 0) -> Phrasing:
     if split == "train":
         return Phrasing(ACTIONS, PREPOSITIONS, SIMPLE_PLACE_NOUNS, TEMPLATES, ORDINAL_TEMPLATES, THEN, held)
     if split == "heldout":
-        return Phrasing({c: ACTIONS[c] + HELDOUT_ACTIONS[c] for c in ACTIONS}, PREPOSITIONS + HELDOUT_PREPOSITIONS,
-                        SIMPLE_PLACE_NOUNS + HELDOUT_PLACE_NOUNS, TEMPLATES + HELDOUT_TEMPLATES,
-                        ORDINAL_TEMPLATES + HELDOUT_ORDINAL_TEMPLATES, THEN + HELDOUT_THEN, frozenset())
+        return Phrasing(
+            {c: ACTIONS[c] + HELDOUT_ACTIONS[c] for c in ACTIONS},
+            PREPOSITIONS + HELDOUT_PREPOSITIONS,
+            SIMPLE_PLACE_NOUNS + HELDOUT_PLACE_NOUNS,
+            TEMPLATES + HELDOUT_TEMPLATES,
+            ORDINAL_TEMPLATES + HELDOUT_ORDINAL_TEMPLATES,
+            THEN + HELDOUT_THEN,
+            frozenset(),
+        )
     raise ValueError(f"unknown phrasing split {split!r}; choose train or heldout")
 
 
 def is_heldout_wording(template: str, action: str, seed: int = 0) -> bool:
     """True when this (template, action) wording never occurs in training."""
     all_held_actions = {a for v in HELDOUT_ACTIONS.values() for a in v}
-    return (template in HELDOUT_TEMPLATES or template in HELDOUT_ORDINAL_TEMPLATES
-            or action in all_held_actions or (template, action) in split_pairs(seed))
+    return (
+        template in HELDOUT_TEMPLATES
+        or template in HELDOUT_ORDINAL_TEMPLATES
+        or action in all_held_actions
+        or (template, action) in split_pairs(seed)
+    )
 
 
 def all_words() -> set[str]:
     """Every word the grammar can produce (both splits), for the vocabulary."""
     from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
+
     text: list[str] = []
     for d in (ACTIONS, HELDOUT_ACTIONS):
         for v in d.values():

@@ -9,6 +9,7 @@ keystore to make here (README, Hardening). What this makes instead: an Ed25519 k
 `operator_public_key:=keys/operator.pub` (or `sdv-graph --operator-key keys/`) takes only
 instructions that verify against it. Keep operator.key on the operator's machine only.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -21,8 +22,7 @@ from sdv_sim.cli import one_line_errors
 
 @one_line_errors("sdv-keystore")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-keystore", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-keystore", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("create", help="make a new operator key pair in a folder")
     c.add_argument("dir")

@@ -9,19 +9,21 @@ visible in the driver camera, choose the closest. sdv adds what a careful human 
     the next closest one tried; if none is left, the instruction does not name a
     building (it counts junctions instead, or says "next junction").
 """
+
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
 VIEW_DISTANCE_M = 15.0
-MIN_PIXELS = 150             # at 400x176: roughly a 12x12 pixel patch
+MIN_PIXELS = 150  # at 400x176: roughly a 12x12 pixel patch
 JUNCTION_RADIUS_M = 30.0
 
 
 @dataclass(frozen=True)
 class Seen:
     """A building seen from a viewpoint (from the sim's ground-truth segmentation)."""
+
     id: int
     description: str
     pixels: int
@@ -40,9 +42,12 @@ def _near_junction(s: Seen, junction_xy: tuple[float, float]) -> bool:
     return math.hypot(dx, dy) <= JUNCTION_RADIUS_M
 
 
-def choose_landmark(at_decision: list[Seen], before: list[list[Seen]],
-                    junction_xy: tuple[float, float] | None = None,
-                    min_pixels: int = MIN_PIXELS) -> tuple[Seen | None, list[tuple[Seen, str]]]:
+def choose_landmark(
+    at_decision: list[Seen],
+    before: list[list[Seen]],
+    junction_xy: tuple[float, float] | None = None,
+    min_pixels: int = MIN_PIXELS,
+) -> tuple[Seen | None, list[tuple[Seen, str]]]:
     """The landmark for a decision, and the candidates refused with the reason.
 
     `at_decision`: buildings seen 15 m before the decision junction; `before`: for each

@@ -8,6 +8,7 @@ the BERT encoder (6 layers, 384 wide, 12 heads) and its WordPiece tokenizer are 
 here, and the sentence embedding is the attention-masked mean of the last layer, as the
 package's pooling config says.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -28,6 +29,7 @@ PAD, UNK, CLS, SEP = "[PAD]", "[UNK]", "[CLS]", "[SEP]"
 
 def model_dir() -> str:
     from .word_vectors import _minilm_dir
+
     return _minilm_dir()
 
 
@@ -77,13 +79,13 @@ class WordPiece:
 
     def batch(self, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """(ids (B, T), mask (B, T)) with [CLS] ... [SEP], cut to MAX_LEN."""
-        seqs = [[CLS] + self.pieces(t)[:MAX_LEN - 2] + [SEP] for t in texts]
+        seqs = [[CLS] + self.pieces(t)[: MAX_LEN - 2] + [SEP] for t in texts]
         T = max(len(s) for s in seqs)
         ids = torch.zeros(len(seqs), T, dtype=torch.long)
         mask = torch.zeros(len(seqs), T)
         for i, s in enumerate(seqs):
-            ids[i, :len(s)] = torch.tensor([self.index[p] for p in s])
-            mask[i, :len(s)] = 1.0
+            ids[i, : len(s)] = torch.tensor([self.index[p] for p in s])
+            mask[i, : len(s)] = 1.0
         return ids, mask
 
 
@@ -124,13 +126,23 @@ class MiniLM(nn.Module):
 
     def load_package_weights(self, path: str) -> None:
         w = read_safetensors(path)
-        sd = {"word.weight": w["embeddings.word_embeddings.weight"],
-              "pos.weight": w["embeddings.position_embeddings.weight"],
-              "segment.weight": w["embeddings.token_type_embeddings.weight"],
-              "ln.weight": w["embeddings.LayerNorm.weight"], "ln.bias": w["embeddings.LayerNorm.bias"]}
-        names = {"q": "attention.self.query", "k": "attention.self.key", "v": "attention.self.value",
-                 "o": "attention.output.dense", "ln1": "attention.output.LayerNorm", "ff1": "intermediate.dense",
-                 "ff2": "output.dense", "ln2": "output.LayerNorm"}
+        sd = {
+            "word.weight": w["embeddings.word_embeddings.weight"],
+            "pos.weight": w["embeddings.position_embeddings.weight"],
+            "segment.weight": w["embeddings.token_type_embeddings.weight"],
+            "ln.weight": w["embeddings.LayerNorm.weight"],
+            "ln.bias": w["embeddings.LayerNorm.bias"],
+        }
+        names = {
+            "q": "attention.self.query",
+            "k": "attention.self.key",
+            "v": "attention.self.value",
+            "o": "attention.output.dense",
+            "ln1": "attention.output.LayerNorm",
+            "ff1": "intermediate.dense",
+            "ff2": "output.dense",
+            "ln2": "output.LayerNorm",
+        }
         for i in range(LAYERS):
             for mine, theirs in names.items():
                 for p in ("weight", "bias"):

@@ -17,6 +17,7 @@ whatever the camera shows). Then one value: a second step follows. PLAN_DIM = 21
 
 Pure: no rclpy, no torch.
 """
+
 from __future__ import annotations
 
 import re
@@ -52,9 +53,9 @@ def step_features(step: str) -> np.ndarray:
     elif m := _JUNCTION.search(step):
         f[3 + (0 if m.group(1) == "next" else ORDINALS.index(m.group(1)))] = 1.0
     elif _SIMPLE.search(step):
-        f[3] = 1.0                      # "at the light", "on this street": the next junction
+        f[3] = 1.0  # "at the light", "on this street": the next junction
     else:
-        f[9] = 1.0                      # a building names the place
+        f[9] = 1.0  # a building names the place
     return f
 
 
@@ -68,6 +69,6 @@ def instruction_plan(text: str) -> np.ndarray:
         return out
     steps = split_steps(norm)[:2]
     for k, s in enumerate(steps):
-        out[k * STEP_DIM:(k + 1) * STEP_DIM] = step_features(s)
+        out[k * STEP_DIM : (k + 1) * STEP_DIM] = step_features(s)
     out[-1] = float(len(steps) > 1)
     return out

@@ -8,6 +8,7 @@ on one sample and scored on another for the first step's direction, its junction
 guessing the commonest. (The shipped encoder: directions 1.00 / 0.999, junction 0.63
 against 0.60: it does not say which junction.)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,8 +43,9 @@ def probe(xa: np.ndarray, ya: np.ndarray, xb: np.ndarray, yb: np.ndarray) -> tup
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sdv_language.probe", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m sdv_language.probe", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
     ap.add_argument("--n", type=int, default=3000)
     a = ap.parse_args(argv)

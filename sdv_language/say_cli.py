@@ -10,6 +10,7 @@ instruction/status (accepted, or the reason it was rejected). With --key (or
 SDV_OPERATOR_KEY) every instruction is signed with the operator's Ed25519 key from
 `sdv-keystore create`, which a car in authenticated mode requires.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,14 +31,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("text", nargs="*", help="the instruction (omit with -i)")
     ap.add_argument("-i", "--interactive", action="store_true", help="prompt for instructions until EOF")
     ap.add_argument("--wait", type=float, default=3.0, help="seconds to wait for the encoder's answer")
-    ap.add_argument("--key", default=os.environ.get("SDV_OPERATOR_KEY") or None,
-                    help="sign with the operator's key (operator.key or its folder; default $SDV_OPERATOR_KEY)")
+    ap.add_argument(
+        "--key",
+        default=os.environ.get("SDV_OPERATOR_KEY") or None,
+        help="sign with the operator's key (operator.key or its folder; default $SDV_OPERATOR_KEY)",
+    )
     a = ap.parse_args(argv)
     if not a.text and not a.interactive:
         ap.error("give an instruction or -i")
     signer: Callable[[str], str] | None = None
     if a.key:
         from sdv_language.authentication import AuthenticationError, load_private_key, sign
+
         try:
             key = load_private_key(a.key)
         except AuthenticationError as exc:
@@ -46,11 +51,13 @@ def main(argv: list[str] | None = None) -> int:
 
         def sign_with_key(text: str) -> str:
             return sign(text, key)
+
         signer = sign_with_key
     import rclpy
     from rclpy.node import Node
     from sdv_sim.ros_graph import INSTRUCTION, RELIABLE
     from std_msgs.msg import String
+
     rclpy.init()
     node = Node("sdv_say")
     pub = node.create_publisher(String, "instruction/text", INSTRUCTION)
@@ -58,10 +65,10 @@ def main(argv: list[str] | None = None) -> int:
 
     def on_status(msg: Any) -> None:
         st = json.loads(msg.data)
-        if "understood" in st:           # the encoder's answer (the policy also tells why it stopped)
+        if "understood" in st:  # the encoder's answer (the policy also tells why it stopped)
             answers.append(st)
-    status = node.create_subscription(String, "instruction/status", on_status,
-                                      RELIABLE)
+
+    status = node.create_subscription(String, "instruction/status", on_status, RELIABLE)
 
     def send(text: str) -> bool:
         deadline = time.monotonic() + a.wait
@@ -83,6 +90,10 @@ def main(argv: list[str] | None = None) -> int:
         ans = answers[-1]
         if ans.get("ok"):
             extra = f" (unknown words: {', '.join(ans['unknown_words'])})" if ans.get("unknown_words") else ""
+            if ans.get("corrected"):
+                extra += " (read " + ", ".join(f"{k!r} as {v!r}" for k, v in ans["corrected"].items()) + ")"
+            if ans.get("ignored"):
+                extra += " (ignored " + ", ".join(repr(k) for k in ans["ignored"]) + ")"
             dec = f" -> {', '.join(ans['decisions'])}" if ans.get("decisions") else ""
             print(f"accepted: {ans['text']!r}{dec}{extra}")
             return True

@@ -1,5 +1,6 @@
 """Instructions without a simulator: random decision contexts with landmark descriptions
 drawn from the building vocabulary, for training and evaluating the text side alone."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,12 +24,14 @@ def random_context(rng: np.random.Generator, junction_index: int = 0, allow_skip
     ahead = int(rng.choice([1, 2, 3], p=[0.6, 0.3, 0.1])) if allow_skip else 1
     side = int(rng.integers(1, ahead + 1)) if cmd in DECISIONS[:2] else None
     landmark = random_description(rng) if rng.random() < 0.85 else None
-    return DecisionContext(cmd, junction_index + ahead - 1, ahead, side, bool(rng.random() < 0.6), landmark,
-                           0 if landmark else None)
+    return DecisionContext(
+        cmd, junction_index + ahead - 1, ahead, side, bool(rng.random() < 0.6), landmark, 0 if landmark else None
+    )
 
 
-def sample_instructions(n: int, split: str, seed: int, two_step: float = 0.0,
-                        heldout_only: bool = False, split_seed: int = 0) -> list[Instruction]:
+def sample_instructions(
+    n: int, split: str, seed: int, two_step: float = 0.0, heldout_only: bool = False, split_seed: int = 0
+) -> list[Instruction]:
     """n instructions; with heldout_only, only those whose wording training never saw."""
     gen = InstructionGenerator(split, split_seed)
     rng = np.random.default_rng([0x7E47, seed, 1 if split == "train" else 2])

@@ -4,6 +4,7 @@ Every instruction entering sdv goes through `normalize` and `validate`, so a bad
 gets one clear reason (and the node keeps the previous instruction) instead of
 silently becoming a sequence of unknown-word tokens.
 """
+
 from __future__ import annotations
 
 import json
@@ -59,6 +60,7 @@ class Vocabulary:
     @classmethod
     def from_grammar(cls) -> "Vocabulary":
         from .grammar import all_words
+
         return cls([PAD, UNK] + sorted(all_words()))
 
     def encode(self, tokens: list[str]) -> list[int]:
@@ -81,6 +83,7 @@ class Vocabulary:
 def validate(raw: str | bytes, vocab: Vocabulary) -> list[str]:
     """Tokens of a followable instruction, or InstructionError saying why not."""
     from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
+
     text = normalize(raw)
     tokens = tokenize(text)
     if len(tokens) > MAX_TOKENS:

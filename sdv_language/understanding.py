@@ -16,31 +16,112 @@ one of:
 Pure and rule-based on the grammar's vocabulary, so the shipped encoder's weights (and
 the identity the policy checks) are unchanged.
 """
+
 from __future__ import annotations
 
 import difflib
+import functools
 import re
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from .tokenizer import InstructionError, Vocabulary, normalize
 
-CONTRACTIONS = {"don't": "do not", "dont": "do not", "doesn't": "does not", "can't": "cannot", "won't": "will not",
-                "let's": "let us", "i'd": "i would", "you'll": "you will", "it's": "it is", "there's": "there is",
-                "we're": "we are", "you're": "you are", "isn't": "is not", "shouldn't": "should not"}
+CONTRACTIONS = {
+    "don't": "do not",
+    "dont": "do not",
+    "doesn't": "does not",
+    "can't": "cannot",
+    "won't": "will not",
+    "let's": "let us",
+    "i'd": "i would",
+    "you'll": "you will",
+    "it's": "it is",
+    "there's": "there is",
+    "we're": "we are",
+    "you're": "you are",
+    "isn't": "is not",
+    "shouldn't": "should not",
+}
 # Words that carry no instruction: dropped before anything else looks at the text.
-FILLERS = {"please", "um", "umm", "uh", "uhh", "er", "erm", "hmm", "ok", "okay", "so", "hey", "kindly", "just", "now",
-           "well", "thanks", "thank", "car", "could", "can", "would", "will", "you", "u", "mind", "like", "we",
-           "us", "let", "i", "want", "to", "need", "should", "go", "be", "and", "there", "buddy", "pal", "sir"}
+FILLERS = {
+    "please",
+    "um",
+    "umm",
+    "uh",
+    "uhh",
+    "er",
+    "erm",
+    "hmm",
+    "ok",
+    "okay",
+    "so",
+    "hey",
+    "kindly",
+    "just",
+    "now",
+    "well",
+    "thanks",
+    "thank",
+    "car",
+    "could",
+    "can",
+    "would",
+    "will",
+    "you",
+    "u",
+    "mind",
+    "like",
+    "we",
+    "us",
+    "let",
+    "i",
+    "want",
+    "to",
+    "need",
+    "should",
+    "go",
+    "be",
+    "and",
+    "there",
+    "buddy",
+    "pal",
+    "sir",
+}
 # Kept although they are fillers elsewhere: words of the grammar itself.
 NEGATIONS = {"not", "never", "dont", "avoid", "without", "except", "nor"}
-CORRECTION_MARKERS = ("no wait", "i mean", "no sorry", "sorry", "actually", "wait", "rather", "no", "i meant",
-                      "make that", "correction")
-IMPOSSIBLE = {("u", "turn"): "u-turn", ("uturn",): "u-turn", ("turn", "around"): "turning around",
-              ("reverse",): "reversing", ("back", "up"): "backing up", ("park",): "parking",
-              ("overtake",): "overtaking", ("fly",): "flying", ("change", "lanes"): "changing lanes",
-              ("change", "lane"): "changing lanes", ("roundabout",): "a roundabout", ("exit",): "taking an exit",
-              ("speed", "up"): "changing speed on request", ("slow", "down"): "changing speed on request",
-              ("stop",): "stopping on request", ("pull", "over"): "pulling over"}
+CORRECTION_MARKERS = (
+    "no wait",
+    "i mean",
+    "no sorry",
+    "sorry",
+    "actually",
+    "wait",
+    "rather",
+    "no",
+    "i meant",
+    "make that",
+    "correction",
+)
+IMPOSSIBLE = {
+    ("u", "turn"): "u-turn",
+    ("uturn",): "u-turn",
+    ("turn", "around"): "turning around",
+    ("reverse",): "reversing",
+    ("back", "up"): "backing up",
+    ("park",): "parking",
+    ("overtake",): "overtaking",
+    ("fly",): "flying",
+    ("change", "lanes"): "changing lanes",
+    ("change", "lane"): "changing lanes",
+    ("roundabout",): "a roundabout",
+    ("exit",): "taking an exit",
+    ("speed", "up"): "changing speed on request",
+    ("slow", "down"): "changing speed on request",
+    ("stop",): "stopping on request",
+    ("pull", "over"): "pulling over",
+}
 DIRECTIONS = {"left": "LEFT", "right": "RIGHT", "straight": "STRAIGHT", "ahead": "STRAIGHT", "through": "STRAIGHT"}
 PLACE_HEADS = {"intersection", "junction", "crossing", "light", "street", "station"}
 
@@ -48,15 +129,22 @@ PLACE_HEADS = {"intersection", "junction", "crossing", "light", "street", "stati
 @dataclass
 class Understanding:
     understood: bool
-    text: str = ""                      # what the encoder embeds (when understood)
+    text: str = ""  # what the encoder embeds (when understood)
     decisions: list[str] = field(default_factory=list)
     reason: str = ""
-    corrected: dict[str, str] = field(default_factory=dict)   # misspelt word -> vocabulary word
+    corrected: dict[str, str] = field(default_factory=dict)  # misspelt word -> vocabulary word
+    ignored: dict[str, str] = field(default_factory=dict)  # unseen word taken as a filler -> the filler it is like
 
     def status(self) -> dict:
         if self.understood:
-            return {"ok": True, "understood": True, "text": self.text, "decisions": self.decisions,
-                    "corrected": self.corrected}
+            return {
+                "ok": True,
+                "understood": True,
+                "text": self.text,
+                "decisions": self.decisions,
+                "corrected": self.corrected,
+                "ignored": self.ignored,
+            }
         return {"ok": False, "understood": False, "reason": self.reason}
 
 
@@ -67,24 +155,97 @@ def _expand(raw: str) -> str:
     return text
 
 
+def _one_edit(a: str, b: str) -> bool:
+    """Whether b is a dropped, added or replaced letter away from a."""
+    if abs(len(a) - len(b)) > 1 or a == b:
+        return False
+    if len(a) == len(b):
+        return sum(x != y for x, y in zip(a, b)) == 1
+    short, long_ = (a, b) if len(a) < len(b) else (b, a)
+    return any(long_[:i] + long_[i + 1 :] == short for i in range(len(long_)))
+
+
 def _spell(word: str, vocab: Vocabulary) -> str | None:
     """The vocabulary word a near misspelling meant (None when none is close enough)."""
     if len(word) < 3:
         return None
-    for i in range(len(word) - 1):      # one swapped pair of letters ('lfet', 'rigth')
-        swapped = word[:i] + word[i + 1] + word[i] + word[i + 2:]
+    for i in range(len(word) - 1):  # one swapped pair of letters ('lfet', 'rigth')
+        swapped = word[:i] + word[i + 1] + word[i] + word[i + 2 :]
         if swapped in vocab.index:
             return swapped
+    if is_english_word(word):
+        return None  # a real word ('steer', 'mate') is not a misspelling of another: it is unknown
+    if len(word) >= 4:  # one letter dropped, doubled or mistyped ('onje', 'habg'), when only one word fits
+        near = [w for w in vocab.words[2:] if len(w) >= 4 and _one_edit(word, w)]
+        if len(near) == 1:
+            return near[0]
+        if len(near) > 1:
+            return None  # 'lught': light or right? ambiguous, ask
     words = [w for w in vocab.words[2:] if abs(len(w) - len(word)) <= 2]
     cutoff = 0.75 if len(word) >= 5 else 0.8
     hit = difflib.get_close_matches(word, words, n=2, cutoff=cutoff)
     if not hit:
         return None
     # two equally close candidates of different meaning (e.g. 'lihgt' / 'right'): ambiguous
-    if len(hit) == 2 and difflib.SequenceMatcher(None, word, hit[0]).ratio() == \
-            difflib.SequenceMatcher(None, word, hit[1]).ratio():
+    if (
+        len(hit) == 2
+        and difflib.SequenceMatcher(None, word, hit[0]).ratio() == difflib.SequenceMatcher(None, word, hit[1]).ratio()
+    ):
         return None
     return hit[0]
+
+
+FILLER_SIMILARITY = 0.30  # cosine to a known filler above which an unseen word is taken as one
+
+
+@functools.lru_cache(maxsize=1)
+def _filler_table(vocab_words: tuple[str, ...]):
+    """MiniLM's input word-piece vectors of the vocabulary's words and of the known
+    fillers outside it (normalised), or None without the MiniLM package."""
+    got = _minilm()
+    if got is None:
+        return None
+    table, pieces = got
+    fillers = sorted(FILLERS - set(vocab_words))
+    words = [w for w in vocab_words if w in pieces] + [f for f in fillers if f in pieces]
+    m = np.stack([table[pieces[w]] for w in words])
+    m /= np.linalg.norm(m, axis=1, keepdims=True) + 1e-9
+    return words, set(fillers), m, table, pieces
+
+
+def is_english_word(word: str) -> bool:
+    """Whether a word is whole in MiniLM's word-piece vocabulary (30,522 pieces of common
+    English); False without the MiniLM package."""
+    got = _minilm()
+    return got is not None and word in got[1] and len(word) >= 4
+
+
+@functools.lru_cache(maxsize=1)
+def _minilm():
+    try:
+        from .word_vectors import minilm_table
+
+        return minilm_table()
+    except (ImportError, OSError, ValueError):
+        return None
+
+
+def filler_like(word: str, vocab: Vocabulary) -> str | None:
+    """The known filler an unseen word is like ('mate' -> 'buddy', 'cheers' -> 'thanks'),
+    by MiniLM's word-piece vectors: only a whole word of MiniLM's vocabulary (so not a
+    misspelling that falls apart into pieces) whose nearest word among the vocabulary
+    and the fillers is a filler, with cosine at least FILLER_SIMILARITY. None otherwise,
+    and always without the MiniLM package: the word then stays unknown and is refused."""
+    got = _filler_table(tuple(vocab.words[2:]))
+    if got is None:
+        return None
+    words, fillers, m, table, pieces = got
+    if word not in pieces:
+        return None
+    v = table[pieces[word]]
+    sims = m @ (v / (np.linalg.norm(v) + 1e-9))
+    k = int(np.argmax(sims))
+    return words[k] if words[k] in fillers and sims[k] >= FILLER_SIMILARITY else None
 
 
 def _apply_correction(tokens: list[str]) -> tuple[list[str], str | None]:
@@ -95,9 +256,9 @@ def _apply_correction(tokens: list[str]) -> tuple[list[str], str | None]:
         m = re.search(rf"(?:^| )({re.escape(marker)})(?: |$)", text)
         if not m:
             continue
-        before, after = text[:m.start(1)].split(), text[m.end(1):].split()
+        before, after = text[: m.start(1)].split(), text[m.end(1) :].split()
         if not before:
-            continue                     # "no, ..." at the start is not a correction of anything
+            continue  # "no, ..." at the start is not a correction of anything
         dirs_after = [t for t in after if t in DIRECTIONS]
         if not after or not dirs_after:
             return tokens, "I heard a correction but not what it corrects to: which way should I go?"
@@ -118,7 +279,7 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
             try:
                 raw = bytes(raw).decode("utf-8")
             except UnicodeDecodeError:
-                normalize(raw)              # raises with the byte's position
+                normalize(raw)  # raises with the byte's position
         text = normalize(_expand(str(raw)).replace("-", " "))
     except InstructionError as exc:
         return Understanding(False, reason=str(exc))
@@ -126,14 +287,14 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
     # manoeuvres the car cannot do
     for pattern, name in IMPOSSIBLE.items():
         n = len(pattern)
-        if any(tuple(tokens[i:i + n]) == pattern for i in range(len(tokens) - n + 1)):
-            return Understanding(False, reason=f"'{name}' is not something I can do: I can turn left or right or "
-                                               "go straight at a junction")
+        if any(tuple(tokens[i : i + n]) == pattern for i in range(len(tokens) - n + 1)):
+            return Understanding(
+                False, reason=f"'{name}' is not something I can do: I can turn left or right or go straight at a junction"
+            )
     # near misspellings of vocabulary words (before fillers, so 'rigth' is not dropped)
     corrected = {}
     for i, t in enumerate(tokens):
-        if t not in vocab.index and t not in FILLERS and t not in NEGATIONS and \
-                not any(t == m for m in CORRECTION_MARKERS):
+        if t not in vocab.index and t not in FILLERS and t not in NEGATIONS and not any(t == m for m in CORRECTION_MARKERS):
             fix = _spell(t, vocab)
             if fix:
                 corrected[t] = fix
@@ -143,33 +304,48 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
     tokens, why = _apply_correction(tokens)
     if why:
         return Understanding(False, reason=why)
+    # words never seen that are like a filler ('mate', 'cheers'): dropped, and said so
+    ignored = {t: f for t in tokens if t not in vocab.index and t not in FILLERS and (f := filler_like(t, vocab))}
+    tokens = [t for t in tokens if t not in ignored]
     tokens = [t for t in tokens if t not in FILLERS or (t in vocab.index and _grammar_use(t, tokens))]
     joined = " ".join(tokens)
     if re.search(r"\b(left or right|right or left)\b", joined):
         return Understanding(False, reason="was that left or right?")
     # unknown landmarks: 'the <words>' with a word outside the vocabulary
-    for m in re.finditer(r"\bthe ((?:\w+ )*?\w+)(?= then\b| and\b| after\b| when\b| afterwards\b|$| turn\b| take\b"
-                         r"| make\b| keep\b| head\b| drive\b| hang\b| go\b| carry\b| continue\b)", joined):
+    for m in re.finditer(
+        r"\bthe ((?:\w+ )*?\w+)(?= then\b| and\b| after\b| when\b| afterwards\b|$| turn\b| take\b"
+        r"| make\b| keep\b| head\b| drive\b| hang\b| go\b| carry\b| continue\b)",
+        joined,
+    ):
         phrase = m.group(1).split()
         unknown = [w for w in phrase if w not in vocab.index]
         if unknown:
             from sdv_sim.town import TYPES
-            return Understanding(False, reason=f"I don't know the landmark '{' '.join(phrase)}' (the towns have "
-                                               f"{', '.join(TYPES)}, junctions and lights)")
+
+            return Understanding(
+                False,
+                reason=f"I don't know the landmark '{' '.join(phrase)}' (the towns have "
+                f"{', '.join(TYPES)}, junctions and lights)",
+            )
     unknown = [t for t in tokens if t not in vocab.index]
     if unknown:
-        return Understanding(False, reason=f"I don't know the word{'s' if len(unknown) > 1 else ''} "
-                                           f"{', '.join(repr(u) for u in unknown)}")
+        return Understanding(
+            False, reason=f"I don't know the word{'s' if len(unknown) > 1 else ''} {', '.join(repr(u) for u in unknown)}"
+        )
     decisions = _decisions(tokens)
     if not decisions:
         return Understanding(False, reason="I don't hear a direction in that: left, right or straight?")
     if len(tokens) > 64:
         return Understanding(False, reason=f"instruction has {len(tokens)} words; at most 64")
-    return Understanding(True, joined, decisions, corrected=corrected)
+    return Understanding(True, joined, decisions, corrected=corrected, ignored=ignored)
 
 
-GRAMMAR_USES = {"go": r"\bgo (left|right|straight|through)\b", "to": r"\bget to\b",
-                "you": r"\b(when|once) you\b|\byou (reach|see|get)\b", "and": r"\band then\b"}
+GRAMMAR_USES = {
+    "go": r"\bgo (left|right|straight|through)\b",
+    "to": r"\bget to\b",
+    "you": r"\b(when|once) you\b|\byou (reach|see|get)\b",
+    "and": r"\band then\b",
+}
 
 
 def _grammar_use(word: str, tokens: list[str]) -> bool:

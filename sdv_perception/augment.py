@@ -5,6 +5,7 @@ random Gaussian blur, haze (a fog-coloured blend that grows towards the horizon)
 streaks and sensor noise, on batches of float RGB in [0, 1]. Geometry is
 left alone: the camera is fixed to the car and labels stay pixel-exact.
 """
+
 from __future__ import annotations
 
 import torch
@@ -13,8 +14,10 @@ from torch.nn import functional as F
 
 def augment(rgb: torch.Tensor, g: torch.Generator) -> torch.Tensor:
     b = rgb.shape[0]
+
     def u(lo, hi, *shape):
         return lo + (hi - lo) * torch.rand(b, *shape, generator=g)
+
     x = rgb * u(0.6, 1.35, 1, 1, 1)
     mean = x.mean(dim=(1, 2, 3), keepdim=True)
     x = (x - mean) * u(0.6, 1.4, 1, 1, 1) + mean

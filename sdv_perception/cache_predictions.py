@@ -5,6 +5,7 @@ on the ground truth. The predictions are tied to the segmenter checkpoint that m
 (`seg_pred.json`); a different checkpoint redoes them. Resumable: finished bags are
 skipped.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,8 +32,9 @@ def file_digest(path: str) -> str:
 
 @one_line_errors("sdv-cache-segmentation")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-cache-segmentation", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-cache-segmentation", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--data", nargs="+", required=True, help="bag folders")
     ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
     ap.add_argument("--batch", type=int, default=64)
@@ -42,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     from sdv_data.dataset import BagDataset
+
     try:
         model, _ = load(a.checkpoint, inference=True)
     except CheckpointError as exc:
@@ -65,8 +68,8 @@ def main(argv: list[str] | None = None) -> int:
             out = np.empty(rgb.shape[:3], np.uint8)
             with torch.inference_mode():
                 for s in range(0, len(rgb), a.batch):
-                    x = torch.from_numpy(np.ascontiguousarray(rgb[s:s + a.batch])).permute(0, 3, 1, 2).float() / 255.0
-                    out[s:s + a.batch] = model(x.contiguous(memory_format=torch.channels_last)).argmax(1).numpy()
+                    x = torch.from_numpy(np.ascontiguousarray(rgb[s : s + a.batch])).permute(0, 3, 1, 2).float() / 255.0
+                    out[s : s + a.batch] = model(x.contiguous(memory_format=torch.channels_last)).argmax(1).numpy()
             tmp = cdir / "seg_pred.tmp.npy"
             np.save(tmp, out)
             os.replace(tmp, cdir / "seg_pred.npy")
@@ -74,8 +77,16 @@ def main(argv: list[str] | None = None) -> int:
             done += 1
             frames += len(rgb)
     wall = time.perf_counter() - t0
-    print(json.dumps({"bags_segmented": done, "frames": frames, "wall_s": round(wall, 1),
-                      "frames_per_s": round(frames / wall, 1) if frames else None}))
+    print(
+        json.dumps(
+            {
+                "bags_segmented": done,
+                "frames": frames,
+                "wall_s": round(wall, 1),
+                "frames_per_s": round(frames / wall, 1) if frames else None,
+            }
+        )
+    )
     return 0
 
 

@@ -1,4 +1,5 @@
 """Per-class logit offsets fitted after training, on validation frames."""
+
 from __future__ import annotations
 
 import torch
@@ -6,12 +7,17 @@ import torch
 from .metrics import confusion, iou
 
 
-GRID = tuple(k / 4 for k in range(-12, 13))     # logit offsets tried, -3 to 3
+GRID = tuple(k / 4 for k in range(-12, 13))  # logit offsets tried, -3 to 3
 
 
-def calibrate_bias(logits: torch.Tensor, target: torch.Tensor, n_classes: int,
-                   grid: tuple[float, ...] = GRID, passes: int = 2,
-                   min_gain: float = 1e-4) -> torch.Tensor:
+def calibrate_bias(
+    logits: torch.Tensor,
+    target: torch.Tensor,
+    n_classes: int,
+    grid: tuple[float, ...] = GRID,
+    passes: int = 2,
+    min_gain: float = 1e-4,
+) -> torch.Tensor:
     """Per-class logit offsets that maximise mIoU on held-back frames (coordinate search).
 
     Training's class balance sets where the argmax boundaries sit; this moves them to

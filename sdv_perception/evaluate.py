@@ -4,6 +4,7 @@ Give one `--set name=folder` per evaluation set (training towns, held-out towns 
 same family, the other family, held-out weathers...). Prints the IoU table, writes a
 confusion matrix picture per set and overlay pictures (RGB | ground truth | prediction).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,8 +24,10 @@ from sdv_sim.cli import one_line_errors
 
 def confusion_picture(conf: np.ndarray, path: str, title: str) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     norm = conf / np.maximum(conf.sum(1, keepdims=True), 1)
     fig, ax = plt.subplots(figsize=(6, 5), dpi=110)
     im = ax.imshow(norm, vmin=0, vmax=1, cmap="viridis")
@@ -32,8 +35,9 @@ def confusion_picture(conf: np.ndarray, path: str, title: str) -> None:
     ax.set_yticks(range(NUM_CLASSES), CLASS_NAMES, fontsize=7)
     for i in range(NUM_CLASSES):
         for j in range(NUM_CLASSES):
-            ax.text(j, i, f"{norm[i, j]:.2f}", ha="center", va="center", fontsize=6,
-                    color="white" if norm[i, j] < 0.5 else "black")
+            ax.text(
+                j, i, f"{norm[i, j]:.2f}", ha="center", va="center", fontsize=6, color="white" if norm[i, j] < 0.5 else "black"
+            )
     ax.set_xlabel("predicted")
     ax.set_ylabel("true")
     ax.set_title(title, fontsize=8)
@@ -56,8 +60,9 @@ def overlays(model, ds, idx, path: str) -> None:
 
 @one_line_errors("sdv-eval-segmenter")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-eval-segmenter", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-eval-segmenter", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--checkpoint", default=os.path.join(os.path.dirname(__file__), "checkpoints", "segmenter.pt"))
     ap.add_argument("--set", action="append", required=True, metavar="NAME=FOLDER[:FAMILY]")
     ap.add_argument("--stride", type=int, default=5, help="evaluate every n-th frame")
@@ -71,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sdv-eval-segmenter: {exc}")
         return 2
     from sdv_data.dataset import BagDataset
+
     os.makedirs(a.out, exist_ok=True)
     report = {}
     print(f"{'set':24} {'frames':>6} {'mIoU':>6} " + " ".join(f"{n[:10]:>10}" for n in CLASS_NAMES))
@@ -86,9 +92,14 @@ def main(argv: list[str] | None = None) -> int:
         ious = iou(conf)
         miou = float(np.nanmean(ious))
         print(f"{name:24} {len(idx):>6} {miou:>6.3f} " + " ".join(f"{v:>10.3f}" for v in ious))
-        report[name] = {"folder": folder, "frames": int(len(idx)), "miou": miou,
-                        "iou": dict(zip(CLASS_NAMES, [float(v) for v in ious])), "confusion": conf.tolist(),
-                        "skipped_bags": ds.skipped}
+        report[name] = {
+            "folder": folder,
+            "frames": int(len(idx)),
+            "miou": miou,
+            "iou": dict(zip(CLASS_NAMES, [float(v) for v in ious])),
+            "confusion": conf.tolist(),
+            "skipped_bags": ds.skipped,
+        }
         confusion_picture(conf, os.path.join(a.out, f"confusion_{name}.png"), f"{name}: mIoU {miou:.3f}")
         pick = np.linspace(0, len(ds) - 1, 4).astype(int)
         overlays(model, ds, pick, os.path.join(a.out, f"overlay_{name}.png"))

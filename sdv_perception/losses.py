@@ -6,6 +6,7 @@ sign faces fat: recall of `traffic_control` 0.93 but precision 0.72, so its IoU 
 of the per-class Jaccard index itself, so it trades false positives against false
 negatives the way the metric does; it is added to plain cross-entropy.
 """
+
 from __future__ import annotations
 
 import torch
@@ -44,8 +45,9 @@ def lovasz_softmax(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return torch.stack(losses).mean()
 
 
-def segmentation_loss(logits: torch.Tensor, target: torch.Tensor, kind: str = "ce+lovasz",
-                      weight: torch.Tensor | None = None) -> torch.Tensor:
+def segmentation_loss(
+    logits: torch.Tensor, target: torch.Tensor, kind: str = "ce+lovasz", weight: torch.Tensor | None = None
+) -> torch.Tensor:
     if kind == "ce":
         return F.cross_entropy(logits, target, weight=weight)
     if kind == "lovasz":

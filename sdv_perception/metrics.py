@@ -1,4 +1,5 @@
 """Confusion matrices and IoU."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -7,7 +8,7 @@ import torch
 
 def confusion(pred: torch.Tensor, target: torch.Tensor, n: int) -> np.ndarray:
     """(n, n) counts, rows = truth, columns = prediction."""
-    k = (target.reshape(-1).long() * n + pred.reshape(-1).long())
+    k = target.reshape(-1).long() * n + pred.reshape(-1).long()
     return torch.bincount(k, minlength=n * n).reshape(n, n).numpy()
 
 

@@ -6,6 +6,7 @@ never saw (gaps in the input stamps) and says so. Images of another size are res
 to the model's input size (logged once); encodings other than rgb8 / bgr8 are rejected
 with a log line; nothing crashes the node.
 """
+
 from __future__ import annotations
 
 
@@ -30,13 +31,15 @@ class SegmenterNode(Node):
     def __init__(self, **kwargs):
         super().__init__("segmenter", **kwargs)
         P = ParameterDescriptor
-        self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT, P(description="segmenter checkpoint (.pt); read at start",
-                                                                      read_only=True))
+        self.declare_parameter(
+            "checkpoint", DEFAULT_CHECKPOINT, P(description="segmenter checkpoint (.pt); read at start", read_only=True)
+        )
         self.declare_parameter("input_width", 200, ranged("model input width; other sizes are resized", 16, 4096))
         self.declare_parameter("input_height", 88, ranged("model input height", 16, 4096))
         self.declare_parameter("publish_color", False, P(description="also publish a colour overlay for viewing"))
-        self.declare_parameter("frame_period_s", 0.1, ranged("expected spacing of input stamps (for drop counting), s",
-                                                             0.001, 3600.0))
+        self.declare_parameter(
+            "frame_period_s", 0.1, ranged("expected spacing of input stamps (for drop counting), s", 0.001, 3600.0)
+        )
         self.declare_parameter("threads", 1, ranged("torch threads for inference; read at start", 1, 64, read_only=True))
         self._check(self.get_parameter("threads").value, self.get_parameter("frame_period_s").value)
         self.add_on_set_parameters_callback(self._on_set)
@@ -59,10 +62,13 @@ class SegmenterNode(Node):
 
     def _on_set(self, params):
         from rcl_interfaces.msg import SetParametersResult
+
         values = {p.name: p.value for p in params}
         try:
-            self._check(values.get("threads", self.get_parameter("threads").value),
-                        values.get("frame_period_s", self.get_parameter("frame_period_s").value))
+            self._check(
+                values.get("threads", self.get_parameter("threads").value),
+                values.get("frame_period_s", self.get_parameter("frame_period_s").value),
+            )
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
@@ -78,8 +84,9 @@ class SegmenterNode(Node):
             img = img[:, :, ::-1]
         elif msg.encoding != "rgb8":
             self.rejected += 1
-            self.get_logger().warning(f"image rejected: encoding {msg.encoding!r}, expected rgb8 or bgr8",
-                                   throttle_duration_sec=5.0)
+            self.get_logger().warning(
+                f"image rejected: encoding {msg.encoding!r}, expected rgb8 or bgr8", throttle_duration_sec=5.0
+            )
             return
         stamp = ros_io.stamp_ns(msg.header.stamp)
         if self._last_stamp is not None:

@@ -8,6 +8,7 @@ default (see `losses`). After the last epoch the per-class logit offsets of best
 fitted on the validation frames (`calibration.calibrate_bias`) and stored in it. Seeds make
 runs repeatable on the same machine and thread count.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -52,7 +53,7 @@ def evaluate(model: UNet, ds, idx: np.ndarray, batch: int = 64) -> np.ndarray:
     model.eval()
     conf = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
     for k in range(0, len(idx), batch):
-        rgb, sem = batch_of(ds, idx[k:k + batch])
+        rgb, sem = batch_of(ds, idx[k : k + batch])
         conf += confusion(model(rgb).argmax(1), sem, NUM_CLASSES)
     return conf
 
@@ -69,8 +70,9 @@ def class_weights(ds, idx: np.ndarray) -> torch.Tensor:
 
 @one_line_errors("sdv-train-segmenter")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-train-segmenter", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-train-segmenter", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--data", required=True, help="folder of training episode bags")
     ap.add_argument("--families", nargs="*", default=None)
     ap.add_argument("--val-data", help="folder of validation bags (default: every 10th training episode)")
@@ -84,8 +86,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--loss", default="ce+lovasz", choices=("ce", "lovasz", "ce+lovasz"))
-    ap.add_argument("--class-weights", default="none", choices=("none", "sqrt"),
-                    help="cross-entropy class weights: none, or inverse square root of pixel frequency")
+    ap.add_argument(
+        "--class-weights",
+        default="none",
+        choices=("none", "sqrt"),
+        help="cross-entropy class weights: none, or inverse square root of pixel frequency",
+    )
     ap.add_argument("--init", help="start from this segmenter checkpoint's weights (its base wins over --base)")
     ap.add_argument("--no-calibrate", action="store_true", help="skip fitting logit offsets on validation frames")
     ap.add_argument("--resume", action="store_true")
@@ -95,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from sdv_data.dataset import BagDataset
     from sdv_data.distributed import Dist
+
     # Under torchrun: data-parallel (DDP, gloo on CPU / NCCL on GPU), --batch the global
     # batch, rank 0 alone builds missing bag caches, validates, prints and checkpoints.
     dist = Dist.from_env()
@@ -111,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
 def _train(a, argv, dist, tqdm, BagDataset) -> int:
     try:
         if not dist.main:
-            dist.barrier()                   # rank 0 builds the caches first
+            dist.barrier()  # rank 0 builds the caches first
         ds = BagDataset(a.data, families=a.families, progress=dist.main)
         if dist.main:
             dist.barrier()
@@ -134,7 +141,7 @@ def _train(a, argv, dist, tqdm, BagDataset) -> int:
         val_ds = ds
     if dist.main:
         os.makedirs(a.out, exist_ok=True)
-    torch.manual_seed(a.seed)             # the same initial weights on every rank
+    torch.manual_seed(a.seed)  # the same initial weights on every rank
     model = UNet(NUM_CLASSES, base=a.base)
     if a.init:
         try:
@@ -148,11 +155,10 @@ def _train(a, argv, dist, tqdm, BagDataset) -> int:
     model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
     steps_per_epoch = len(train_idx) // a.batch
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=max(1, a.epochs * steps_per_epoch),
-                                                pct_start=0.1)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=max(1, a.epochs * steps_per_epoch), pct_start=0.1)
     start_epoch, best, history = 0, -1.0, []
     last = os.path.join(a.out, "last.pt")
-    rng = np.random.default_rng(a.seed)   # the same frame order on every rank; each takes its share
+    rng = np.random.default_rng(a.seed)  # the same frame order on every rank; each takes its share
     g = torch.Generator().manual_seed(a.seed + 1000 * dist.rank)
     if a.resume and os.path.exists(last):
         st = torch.load(last, map_location="cpu", weights_only=True)
@@ -164,14 +170,26 @@ def _train(a, argv, dist, tqdm, BagDataset) -> int:
         g.manual_seed(a.seed + start_epoch + 1000 * dist.rank)
         print(f"resumed from {last} at epoch {start_epoch}")
     weights = class_weights(ds, train_idx) if a.class_weights == "sqrt" else None
-    info = {"command": "sdv-train-segmenter " + " ".join(sys.argv[1:] if argv is None else argv), "data": a.data,
-            "families": a.families,
-            "episodes": len(ds.episodes), "train_frames": int(len(train_idx)), "val_frames": int(len(val_idx)),
-            "towns": sorted({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
-            "weathers": sorted({e.meta["weather"] for e in ds.episodes}), "base": model.config["base"], "batch": a.batch,
-            "loss": a.loss, "class_weights": a.class_weights,
-            "init": a.init, "epochs": a.epochs, "stride": a.stride, "lr": a.lr, "seed": a.seed,
-            "processes": dist.world}
+    info = {
+        "command": "sdv-train-segmenter " + " ".join(sys.argv[1:] if argv is None else argv),
+        "data": a.data,
+        "families": a.families,
+        "episodes": len(ds.episodes),
+        "train_frames": int(len(train_idx)),
+        "val_frames": int(len(val_idx)),
+        "towns": sorted({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
+        "weathers": sorted({e.meta["weather"] for e in ds.episodes}),
+        "base": model.config["base"],
+        "batch": a.batch,
+        "loss": a.loss,
+        "class_weights": a.class_weights,
+        "init": a.init,
+        "epochs": a.epochs,
+        "stride": a.stride,
+        "lr": a.lr,
+        "seed": a.seed,
+        "processes": dist.world,
+    }
     net = dist.wrap(model)
     t_start = time.perf_counter()
     seen = 0
@@ -182,7 +200,7 @@ def _train(a, argv, dist, tqdm, BagDataset) -> int:
         bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{a.epochs}", unit="step", disable=not dist.main)
         t_ep = time.perf_counter()
         for s in bar:
-            rgb, sem = batch_of(ds, order[s * a.batch:(s + 1) * a.batch][dist.share(a.batch)])
+            rgb, sem = batch_of(ds, order[s * a.batch : (s + 1) * a.batch][dist.share(a.batch)])
             rgb = augment(rgb, g).contiguous(memory_format=torch.channels_last)
             loss = segmentation_loss(net(rgb), sem, a.loss, weights)
             opt.zero_grad()
@@ -196,18 +214,31 @@ def _train(a, argv, dist, tqdm, BagDataset) -> int:
                 stop = True
                 break
         if not dist.main:
-            dist.barrier()                  # rank 0 validates and checkpoints
+            dist.barrier()  # rank 0 validates and checkpoints
             if stop:
                 break
             continue
         conf = evaluate(model, val_ds, val_idx)
         ious = iou(conf)
         miou = float(np.nanmean(ious))
-        history.append({"epoch": epoch, "val_miou": miou, "val_iou": dict(zip(CLASS_NAMES, np.round(ious, 4).tolist())),
-                        "wall_s": time.perf_counter() - t_start, "samples": seen})
+        history.append(
+            {
+                "epoch": epoch,
+                "val_miou": miou,
+                "val_iou": dict(zip(CLASS_NAMES, np.round(ious, 4).tolist())),
+                "wall_s": time.perf_counter() - t_start,
+                "samples": seen,
+            }
+        )
         print(f"epoch {epoch + 1}: val mIoU {miou:.4f} " + " ".join(f"{n}={v:.3f}" for n, v in zip(CLASS_NAMES, ious)))
-        extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": epoch, "best": max(best, miou),
-                 "history": history, "training": info}
+        extra = {
+            "optimizer": opt.state_dict(),
+            "scheduler": sched.state_dict(),
+            "epoch": epoch,
+            "best": max(best, miou),
+            "history": history,
+            "training": info,
+        }
         save(last, model, extra)
         if miou > best:
             best = miou
@@ -219,8 +250,12 @@ def _train(a, argv, dist, tqdm, BagDataset) -> int:
     wall = time.perf_counter() - t_start
     if not dist.main:
         return 0
-    summary = {"best_val_miou": best, "wall_s": round(wall, 1), "samples_per_s": round(seen / wall, 1) if seen else None,
-               "processes": dist.world}
+    summary = {
+        "best_val_miou": best,
+        "wall_s": round(wall, 1),
+        "samples_per_s": round(seen / wall, 1) if seen else None,
+        "processes": dist.world,
+    }
     best_path = os.path.join(a.out, "best.pt")
     if not a.no_calibrate and os.path.exists(best_path) and not stop:
         summary["calibration"] = calibrate(best_path, val_ds, val_idx)
@@ -231,12 +266,12 @@ def _train(a, argv, dist, tqdm, BagDataset) -> int:
 @torch.no_grad()
 def calibrate(path: str, ds, idx: np.ndarray, batch: int = 64) -> dict:
     """Fit best.pt's logit offsets on the validation frames and store them in it."""
-    model, extra = load(path)   # load() has checked the class table is CLASS_NAMES
+    model, extra = load(path)  # load() has checked the class table is CLASS_NAMES
     model.logit_bias.zero_()
     parts: list[torch.Tensor] = []
     targets: list[torch.Tensor] = []
     for k in range(0, len(idx), batch):
-        rgb, sem = batch_of(ds, idx[k:k + batch])
+        rgb, sem = batch_of(ds, idx[k : k + batch])
         parts.append(model(rgb).half())
         targets.append(sem.to(torch.uint8))
     logits, target = torch.cat(parts).float(), torch.cat(targets).long()
@@ -244,12 +279,17 @@ def calibrate(path: str, ds, idx: np.ndarray, batch: int = 64) -> dict:
     bias = calibrate_bias(logits, target, NUM_CLASSES)
     after = iou(confusion((logits + bias.view(1, -1, 1, 1)).argmax(1), target, NUM_CLASSES))
     model.logit_bias.copy_(bias)
-    extra["calibration"] = {"logit_bias": dict(zip(CLASS_NAMES, bias.tolist())), "val_frames": int(len(idx)),
-                            "val_iou_before": dict(zip(CLASS_NAMES, np.round(before, 4).tolist())),
-                            "val_iou_after": dict(zip(CLASS_NAMES, np.round(after, 4).tolist()))}
+    extra["calibration"] = {
+        "logit_bias": dict(zip(CLASS_NAMES, bias.tolist())),
+        "val_frames": int(len(idx)),
+        "val_iou_before": dict(zip(CLASS_NAMES, np.round(before, 4).tolist())),
+        "val_iou_after": dict(zip(CLASS_NAMES, np.round(after, 4).tolist())),
+    }
     save(path, model, extra)
-    print(f"calibrated {path}: val mIoU {np.nanmean(before):.4f} -> {np.nanmean(after):.4f}, offsets "
-          + " ".join(f"{n}={v:+.2f}" for n, v in zip(CLASS_NAMES, bias.tolist())))
+    print(
+        f"calibrated {path}: val mIoU {np.nanmean(before):.4f} -> {np.nanmean(after):.4f}, offsets "
+        + " ".join(f"{n}={v:+.2f}" for n, v in zip(CLASS_NAMES, bias.tolist()))
+    )
     return extra["calibration"]
 
 

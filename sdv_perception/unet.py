@@ -8,6 +8,7 @@ per level. Any input size works (the decoder crops or pads to the skip's size).
 switches to channels-last memory, which halves CPU latency (12.2 -> 6.2 ms per 200x88
 frame on one core, measured) without changing the outputs beyond float rounding.
 """
+
 from __future__ import annotations
 
 import torch
@@ -17,19 +18,24 @@ from torch.nn import functional as F
 
 def _block(cin: int, cout: int) -> nn.Sequential:
     return nn.Sequential(
-        nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
-        nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+        nn.Conv2d(cin, cout, 3, padding=1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(cout, cout, 3, padding=1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    )
 
 
 class UNet(nn.Module):
-    mean: torch.Tensor          # buffers, registered in __init__
+    mean: torch.Tensor  # buffers, registered in __init__
     std: torch.Tensor
     logit_bias: torch.Tensor
 
     def __init__(self, n_classes: int, base: int = 8, in_ch: int = 3, levels: int = 3):
         super().__init__()
         self.config = {"n_classes": n_classes, "base": base, "in_ch": in_ch, "levels": levels}
-        ch = [base * 2 ** k for k in range(levels + 1)]
+        ch = [base * 2**k for k in range(levels + 1)]
         self.inc = _block(in_ch, ch[0])
         self.down = nn.ModuleList(_block(ch[k], ch[k + 1]) for k in range(levels))
         self.up = nn.ModuleList(_block(ch[k + 1] + ch[k], ch[k]) for k in reversed(range(levels)))
@@ -54,6 +60,7 @@ class UNet(nn.Module):
     def for_inference(self) -> "UNet":
         """Eval mode, BatchNorm folded into the preceding convolution, channels-last."""
         from torch.nn.utils.fusion import fuse_conv_bn_eval
+
         self.eval()
         for mod in self.modules():
             if isinstance(mod, nn.Sequential):

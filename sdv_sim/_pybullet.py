@@ -2,6 +2,7 @@
 
 The banner would be the first line of every CLI error message; sdv promises one line.
 """
+
 from __future__ import annotations
 
 import os

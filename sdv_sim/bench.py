@@ -6,6 +6,7 @@ with and without NPC traffic, and the lockstep loop rate of the town_sim node an
 by a trivial controller in the same process. Run it pinned to one core for the
 one-core figure: `taskset -c 0 sdv-sim-bench`.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,6 +38,7 @@ def _lane_keeper(town, obs) -> tuple[float, float, float]:
 def bench_env(family: str, width: int, height: int, npcs: int, frames: int) -> dict:
     from .camera import CameraConfig
     from .sim_env import EpisodeConfig, SimConfig, TownEnv
+
     env = TownEnv(SimConfig(camera=CameraConfig(width=width, height=height)))
     obs, _ = env.reset(options=EpisodeConfig(family, 0, 1, "clear_noon", npcs))
     for _ in range(10):
@@ -53,8 +55,13 @@ def bench_env(family: str, width: int, height: int, npcs: int, frames: int) -> d
         env.scene.render(obs.x, obs.y, obs.yaw, env.weather)
     render_s = (time.perf_counter() - t1) / (frames // 2)
     env.close()
-    return {"family": family, "size": f"{width}x{height}", "npcs": npcs,
-            "step_render_fps": frames / total, "render_ms": render_s * 1e3}
+    return {
+        "family": family,
+        "size": f"{width}x{height}",
+        "npcs": npcs,
+        "step_render_fps": frames / total,
+        "render_ms": render_s * 1e3,
+    }
 
 
 def bench_lockstep(frames: int, width: int, height: int) -> dict:
@@ -69,21 +76,28 @@ def bench_lockstep(frames: int, width: int, height: int) -> dict:
     from sensor_msgs.msg import Joy
 
     from .sim_node import TownSimNode
+
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     ctx = Context()
     rclpy.init(context=ctx, domain_id=77)
     rel = RELIABLE
-    sim = TownSimNode(context=ctx, parameter_overrides=[
-        Parameter("camera_width", value=width), Parameter("camera_height", value=height),
-        Parameter("max_frames", value=frames + 20)])
+    sim = TownSimNode(
+        context=ctx,
+        parameter_overrides=[
+            Parameter("camera_width", value=width),
+            Parameter("camera_height", value=height),
+            Parameter("max_frames", value=frames + 20),
+        ],
+    )
     ctl = Node("trivial_controller", context=ctx)
     pub = ctl.create_publisher(Joy, "vehicle/control", rel)
 
     def answer(msg: Odometry) -> None:
         j = Joy()
         j.header.stamp = msg.header.stamp
-        j.axes = [0.0, 0.0, 1.0]   # stand still: the loop rate, not the driving, is measured
+        j.axes = [0.0, 0.0, 1.0]  # stand still: the loop rate, not the driving, is measured
         pub.publish(j)
+
     ctl.create_subscription(Odometry, "vehicle/odometry", answer, rel)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(sim)
@@ -104,8 +118,7 @@ def bench_lockstep(frames: int, width: int, height: int) -> dict:
 
 @one_line_errors("sdv-sim-bench")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-sim-bench", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-sim-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--json", help="also write the figures to this JSON file")
     ap.add_argument("--quick", action="store_true", help="fewer frames, for a smoke run")
@@ -118,8 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             for npcs in (0, 10):
                 r = bench_env(family, w, h, npcs, frames)
                 rows.append(r)
-                print(f"{family:8} {r['size']:8} {npcs:>4} {r['step_render_fps']:>16.1f} {r['render_ms']:>10.2f}",
-                      flush=True)
+                print(f"{family:8} {r['size']:8} {npcs:>4} {r['step_render_fps']:>16.1f} {r['render_ms']:>10.2f}", flush=True)
     lock = []
     for w, h in ((200, 88), (400, 176)):
         r = bench_lockstep(frames, w, h)

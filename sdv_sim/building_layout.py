@@ -7,6 +7,7 @@ it: size is footprint and height; colour is the wall colour; `roofed` is a pitch
 station a canopy on pillars over pumps, with a shop behind. Parts are world-axis-aligned
 (the town is a grid), which keeps both rendering and collision simple.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -23,10 +24,10 @@ Rect = tuple[float, float, float, float]
 class Part:
     shape: Literal["box", "prism", "quad"]
     center: tuple[float, float, float]
-    half: tuple[float, float, float]      # world-axis half extents (quad: thin in normal axis)
+    half: tuple[float, float, float]  # world-axis half extents (quad: thin in normal axis)
     rgb: tuple[int, int, int]
-    texture: str | None = None             # name of a generated facade texture
-    normal: tuple[int, int] = (0, 0)       # quads and prisms: the facing / ridge-across axis
+    texture: str | None = None  # name of a generated facade texture
+    normal: tuple[int, int] = (0, 0)  # quads and prisms: the facing / ridge-across axis
     solid: bool = True
 
 
@@ -73,8 +74,7 @@ def building_parts(b: Building) -> list[Part]:
     def front_quad(texture: str, height: float, z0: float = 0.0, inset: float = 0.0) -> Part:
         c = np.array([cx, cy]) + f * (front_half + 0.03 - inset)
         half = (abs(f[1]) * hx * 0.999 + 0.01, abs(f[0]) * hy * 0.999 + 0.01, height / 2)
-        return Part("quad", (float(c[0]), float(c[1]), z0 + height / 2), half, (255, 255, 255),
-                    texture, b.front)
+        return Part("quad", (float(c[0]), float(c[1]), z0 + height / 2), half, (255, 255, 255), texture, b.front)
 
     if b.type == "gas station":
         canopy_rgb = wall
@@ -82,20 +82,25 @@ def building_parts(b: Building) -> list[Part]:
             rx0, ry0, rx1, ry1 = rect
             c = ((rx0 + rx1) / 2, (ry0 + ry1) / 2)
             h = ((rx1 - rx0) / 2, (ry1 - ry0) / 2)
-            if not solid:      # canopy slab with a white band
-                parts.append(Part("box", (c[0], c[1], 4.6), (h[0], h[1], 0.35), canopy_rgb,
-                                  "canopy_" + b.color))
+            if not solid:  # canopy slab with a white band
+                parts.append(Part("box", (c[0], c[1], 4.6), (h[0], h[1], 0.35), canopy_rgb, "canopy_" + b.color))
             elif min(h) < 0.25:  # pillar
                 parts.append(Part("box", (c[0], c[1], 2.15), (h[0], h[1], 2.15), (225, 225, 225)))
-            elif max(h) < 0.6:   # pump
-                parts.append(Part("box", (c[0], c[1], 0.8), (h[0], h[1], 0.8), (200, 40, 40),
-                                  "pump"))
-            else:                 # shop
+            elif max(h) < 0.6:  # pump
+                parts.append(Part("box", (c[0], c[1], 0.8), (h[0], h[1], 0.8), (200, 40, 40), "pump"))
+            else:  # shop
                 parts.append(Part("box", (c[0], c[1], 1.75), (h[0], h[1], 1.75), (230, 230, 225)))
                 sc = np.array(c) + f * (min(h[0], h[1]) + 0.03)
-                parts.append(Part("quad", (float(sc[0]), float(sc[1]), 1.75),
-                                  (abs(f[1]) * h[0] + 0.01, abs(f[0]) * h[1] + 0.01, 1.75),
-                                  (255, 255, 255), "shopfront", b.front))
+                parts.append(
+                    Part(
+                        "quad",
+                        (float(sc[0]), float(sc[1]), 1.75),
+                        (abs(f[1]) * h[0] + 0.01, abs(f[0]) * h[1] + 0.01, 1.75),
+                        (255, 255, 255),
+                        "shopfront",
+                        b.front,
+                    )
+                )
         return parts
 
     if b.type == "garage":
@@ -109,22 +114,25 @@ def building_parts(b: Building) -> list[Part]:
         parts.append(front_quad(tex + "_front", b.height))
         if b.texture == "roofed":
             roof_rgb = (120, 52, 40) if b.color not in ("red", "brown") else (70, 70, 78)
-            parts.append(Part("prism", (cx, cy, b.height + 1.1), (hx + 0.4, hy + 0.4, 1.1),
-                              roof_rgb, None, b.front))
+            parts.append(Part("prism", (cx, cy, b.height + 1.1), (hx + 0.4, hy + 0.4, 1.1), roof_rgb, None, b.front))
         elif b.texture == "gallery":
             # A colonnaded porch 2.2 m deep along the whole front, under a flat roof.
             pc = np.array([cx, cy]) + f * (front_half + 1.1)
             ph = (abs(f[0]) * 1.1 + abs(f[1]) * hx, abs(f[1]) * 1.1 + abs(f[0]) * hy)
-            parts.append(Part("box", (float(pc[0]), float(pc[1]), b.height - 0.15),
-                              (ph[0], ph[1], 0.15), (235, 235, 230)))
+            parts.append(Part("box", (float(pc[0]), float(pc[1]), b.height - 0.15), (ph[0], ph[1], 0.15), (235, 235, 230)))
             t = np.array([-f[1], f[0]])
             for k in np.linspace(-side_half + 0.3, side_half - 0.3, 5):
                 cc = np.array([cx, cy]) + f * (front_half + 1.9) + t * k
-                parts.append(Part("box", (float(cc[0]), float(cc[1]), (b.height - 0.3) / 2),
-                                  (0.16, 0.16, (b.height - 0.3) / 2), (240, 240, 236)))
+                parts.append(
+                    Part(
+                        "box",
+                        (float(cc[0]), float(cc[1]), (b.height - 0.3) / 2),
+                        (0.16, 0.16, (b.height - 0.3) / 2),
+                        (240, 240, 236),
+                    )
+                )
         else:
-            parts.append(Part("box", (cx, cy, b.height + 0.1), (hx + 0.2, hy + 0.2, 0.1),
-                              _shade(wall, 0.6)))
+            parts.append(Part("box", (cx, cy, b.height + 0.1), (hx + 0.2, hy + 0.2, 0.1), _shade(wall, 0.6)))
         return parts
 
     # Office-type buildings: the facade texture carries the attribute.

@@ -1,4 +1,5 @@
 """The driver-seat camera: intrinsics, mounting, and per-pixel rays in the car frame."""
+
 from __future__ import annotations
 
 import math
@@ -15,16 +16,17 @@ class CameraConfig:
     The thesis moved its camera to the driver seat so the car sees what a passenger
     would describe; `vfov_deg` is vertical, the horizontal FOV follows the aspect ratio.
     """
+
     width: int = 400
     height: int = 176
     vfov_deg: float = 45.0
-    mount_forward: float = 0.2     # m ahead of the car centre
-    mount_left: float = 0.4        # m to the left of the centre line
-    mount_height: float = 1.25     # m above the road
-    pitch_deg: float = -4.0        # negative looks down
+    mount_forward: float = 0.2  # m ahead of the car centre
+    mount_left: float = 0.4  # m to the left of the centre line
+    mount_height: float = 1.25  # m above the road
+    pitch_deg: float = -4.0  # negative looks down
     near: float = 0.1
     far: float = 150.0
-    ground_range: float = 140.0    # the ground raster is drawn out to this distance
+    ground_range: float = 140.0  # the ground raster is drawn out to this distance
 
     def __post_init__(self) -> None:
         if not (16 <= self.width <= 4096 and 16 <= self.height <= 4096):
@@ -55,8 +57,7 @@ class CameraConfig:
         tx = ty * self.aspect
         u = (2 * (np.arange(self.width) + 0.5) / self.width - 1) * tx
         v = (1 - 2 * (np.arange(self.height) + 0.5) / self.height) * ty
-        return (fwd[None, None] + u[None, :, None] * right[None, None]
-                + v[:, None, None] * up[None, None])
+        return fwd[None, None] + u[None, :, None] * right[None, None] + v[:, None, None] * up[None, None]
 
     @cached_property
     def ground(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -73,8 +74,7 @@ class CameraConfig:
         """Eye position, forward and up vectors in the world for a car pose."""
         c, s = math.cos(yaw), math.sin(yaw)
         rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-        eye = np.array([x, y, 0.0]) + rot @ np.array([self.mount_forward, self.mount_left,
-                                                       self.mount_height])
+        eye = np.array([x, y, 0.0]) + rot @ np.array([self.mount_forward, self.mount_left, self.mount_height])
         fwd, _, up = self.axes_car
         return eye, rot @ fwd, rot @ up
 

@@ -1,6 +1,7 @@
 """What every sdv CLI shares: a file-system error (an output folder that cannot be
 made, a name too long, a disk that is full) ends in one line and exit 2, not a
 traceback. Found by fuzzing the CLIs (`--out ""` and a 300-character `--out`)."""
+
 from __future__ import annotations
 
 import functools
@@ -15,9 +16,14 @@ def one_line_errors(prog: str) -> Callable:
             try:
                 return main(*args, **kwargs)
             except OSError as exc:
-                where = f" {exc.filename!r}" if getattr(exc, "filename", None) not in (None, "") else \
-                    (" ''" if getattr(exc, "filename", None) == "" else "")
+                where = (
+                    f" {exc.filename!r}"
+                    if getattr(exc, "filename", None) not in (None, "")
+                    else (" ''" if getattr(exc, "filename", None) == "" else "")
+                )
                 print(f"{prog}: {exc.strerror or exc}{':' + where if where else ''}", file=sys.stderr)
                 return 2
+
         return run
+
     return wrap

@@ -1,4 +1,5 @@
 """Low-level commands: what the local planner is executing at a frame (thesis 5.2)."""
+
 from __future__ import annotations
 
 from enum import IntEnum
@@ -10,6 +11,7 @@ class LowLevelCommand(IntEnum):
     CHANGE_LANE_* exist for compatibility with CARLA's RoadOption; sdv towns have one
     lane per direction, so the planner never emits them.
     """
+
     LANE_FOLLOW = 0
     LEFT = 1
     RIGHT = 2

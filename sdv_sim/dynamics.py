@@ -6,6 +6,7 @@ whose authority falls with speed, a finite brake, drag and rolling resistance, a
 lateral-acceleration (friction) cap on the yaw rate so that a sharp turn at speed
 understeers instead of pivoting.
 """
+
 from __future__ import annotations
 
 import math
@@ -22,17 +23,18 @@ class VehicleParams:
     max_wheel_angle_rad: float = math.radians(35.0)
     max_steer_rate_rad_s: float = math.radians(120.0)
     steer_time_constant_s: float = 0.08
-    max_accel: float = 3.6          # m/s^2 at standstill, full throttle
-    top_speed: float = 30.0         # m/s where the engine's authority runs out
-    max_brake: float = 8.0          # m/s^2 at full brake (about 0.8 g)
-    drag: float = 0.0004            # 1/m, aerodynamic deceleration = drag * v^2
-    rolling: float = 0.12           # m/s^2
+    max_accel: float = 3.6  # m/s^2 at standstill, full throttle
+    top_speed: float = 30.0  # m/s where the engine's authority runs out
+    max_brake: float = 8.0  # m/s^2 at full brake (about 0.8 g)
+    drag: float = 0.0004  # 1/m, aerodynamic deceleration = drag * v^2
+    rolling: float = 0.12  # m/s^2
     max_lateral_accel: float = 7.5  # m/s^2, tyre friction
 
 
 @dataclass(frozen=True)
 class VehicleState:
     """Pose of the car's centre, forward speed and the current wheel angle."""
+
     x: float
     y: float
     yaw: float
@@ -42,8 +44,9 @@ class VehicleState:
     accel: float = 0.0
 
 
-def step_vehicle(s: VehicleState, steer: float, throttle: float, brake: float, dt: float,
-                 p: VehicleParams = VehicleParams(), substeps: int = 4) -> VehicleState:
+def step_vehicle(
+    s: VehicleState, steer: float, throttle: float, brake: float, dt: float, p: VehicleParams = VehicleParams(), substeps: int = 4
+) -> VehicleState:
     """Advance the car by dt under (steer [-1, 1], + = left; throttle, brake [0, 1]).
 
     Inputs must already be validated and clamped; see `sim_env.validate_control`.

@@ -1,4 +1,5 @@
 """Planar geometry used by town generation, collision checks and lane queries."""
+
 from __future__ import annotations
 
 import math
@@ -36,7 +37,7 @@ def resample_polyline(points: np.ndarray, step: float) -> np.ndarray:
 
 def quadratic_bezier(p0: np.ndarray, c: np.ndarray, p1: np.ndarray, n: int = 24) -> np.ndarray:
     t = np.linspace(0.0, 1.0, n)[:, None]
-    return (1 - t) ** 2 * p0 + 2 * (1 - t) * t * c + t ** 2 * p1
+    return (1 - t) ** 2 * p0 + 2 * (1 - t) * t * c + t**2 * p1
 
 
 def line_intersection(p: np.ndarray, d: np.ndarray, q: np.ndarray, e: np.ndarray) -> np.ndarray | None:
@@ -74,11 +75,9 @@ def rect_corners(xmin: float, ymin: float, xmax: float, ymax: float) -> np.ndarr
     return np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]], dtype=float)
 
 
-def rects_overlap(a: tuple[float, float, float, float], b: tuple[float, float, float, float],
-                  margin: float = 0.0) -> bool:
+def rects_overlap(a: tuple[float, float, float, float], b: tuple[float, float, float, float], margin: float = 0.0) -> bool:
     """Axis-aligned rectangles (xmin, ymin, xmax, ymax), optionally grown by margin."""
-    return not (a[2] + margin <= b[0] or b[2] + margin <= a[0]
-                or a[3] + margin <= b[1] or b[3] + margin <= a[1])
+    return not (a[2] + margin <= b[0] or b[2] + margin <= a[0] or a[3] + margin <= b[1] or b[3] + margin <= a[1])
 
 
 def point_polyline_distance(p: np.ndarray, pts: np.ndarray) -> tuple[float, int]:

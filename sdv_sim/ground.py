@@ -8,6 +8,7 @@ ground point in the car frame, so a frame costs one 2D rotation and one gather. 
 draws everything that stands on the ground; wherever it drew nothing, the ground (or
 the sky) shows. This is exact occlusion for a flat world, since every body stands on it.
 """
+
 from __future__ import annotations
 
 import math
@@ -19,15 +20,13 @@ from . import semantics as sem
 from .town import LANE_WIDTH, NODE_HALF_SIZE, ROAD_HALF_WIDTH, SIDEWALK_WIDTH, Town
 from .weather import Weather
 
-RES = 0.1   # m per raster cell
+RES = 0.1  # m per raster cell
 
 # Raster surface codes and what the segmentation calls them.
 G_TERRAIN, G_ROAD, G_WHITE, G_SIDEWALK, G_DRIVEWAY, G_YELLOW = range(6)
-G_TO_CLASS = np.array([sem.TERRAIN, sem.ROAD, sem.LANE_MARKING, sem.SIDEWALK, sem.ROAD,
-                       sem.LANE_MARKING], dtype=np.uint8)
+G_TO_CLASS = np.array([sem.TERRAIN, sem.ROAD, sem.LANE_MARKING, sem.SIDEWALK, sem.ROAD, sem.LANE_MARKING], dtype=np.uint8)
 G_DRIVABLE = np.array([False, True, True, False, False, True])
-G_RGB = np.array([(78, 118, 52), (78, 78, 82), (225, 225, 220), (168, 164, 158),
-                  (92, 90, 88), (222, 188, 60)], dtype=np.float32)
+G_RGB = np.array([(78, 118, 52), (78, 78, 82), (225, 225, 220), (168, 164, 158), (92, 90, 88), (222, 188, 60)], dtype=np.float32)
 
 
 class GroundMap:
@@ -49,7 +48,7 @@ class GroundMap:
     def _rect(self, x0, y0, x1, y1, code) -> None:
         a, b = self._px(min(x0, x1), min(y0, y1))
         c, d = self._px(max(x0, x1), max(y0, y1))
-        self.raster[max(b, 0):max(d, 0), max(a, 0):max(c, 0)] = code
+        self.raster[max(b, 0) : max(d, 0), max(a, 0) : max(c, 0)] = code
 
     def _line(self, p0, p1, width: float, code) -> None:
         """A painted stripe of `width` metres between two world points."""
@@ -133,8 +132,8 @@ class GroundMap:
             wet[2] += 0.08 * weather.wetness
             base[[G_ROAD, G_DRIVEWAY]] *= wet
             base[G_SIDEWALK] *= 1.0 - 0.25 * weather.wetness
-        ni = (np.floor(xy[:, 0] / RES).astype(np.int64) & 255)
-        nj = (np.floor(xy[:, 1] / RES).astype(np.int64) & 255)
+        ni = np.floor(xy[:, 0] / RES).astype(np.int64) & 255
+        nj = np.floor(xy[:, 1] / RES).astype(np.int64) & 255
         return base[codes] * self.noise[nj, ni, None]
 
     def top_down(self) -> np.ndarray:

@@ -4,6 +4,7 @@ Everything is 2D geometry against the town model (PyBullet reports no contacts b
 mass-0 bodies, and 2D is exact for a flat town). Events fire on onset: touching a line
 for ten frames is one lane invasion, not ten, as with CARLA's sensors.
 """
+
 from __future__ import annotations
 
 import math
@@ -15,16 +16,17 @@ from .geometry import obb_corners, polygons_overlap, rect_corners
 from .ground import GroundMap
 from .town import ROAD_HALF_WIDTH, Town
 
-STOP_SPEED = 0.1          # m/s: below this a car has stopped at a stop sign (CARLA uses 0.1)
-STOP_ZONE_M = 10.0        # the stop must happen within this distance before the line
+STOP_SPEED = 0.1  # m/s: below this a car has stopped at a stop sign (CARLA uses 0.1)
+STOP_ZONE_M = 10.0  # the stop must happen within this distance before the line
 EDGE_LINE_LAT = ROAD_HALF_WIDTH - 0.2
 
 
 @dataclass(frozen=True)
 class Event:
     """One infraction or notable happening in a frame."""
-    kind: str                 # collision | lane_invasion | off_road | red_light | stop_sign | ...
-    detail: str = ""          # e.g. 'vehicle 3', 'building 12', 'center_line', 'edge_line'
+
+    kind: str  # collision | lane_invasion | off_road | red_light | stop_sign | ...
+    detail: str = ""  # e.g. 'vehicle 3', 'building 12', 'center_line', 'edge_line'
     frame: int = 0
 
     def as_dict(self) -> dict:
@@ -91,6 +93,7 @@ class _Approach:
 @dataclass
 class InfractionMonitor:
     """Per-episode state needed to fire events on onset and judge stop-line crossings."""
+
     town: Town
     ground: GroundMap
     length: float
@@ -105,8 +108,9 @@ class InfractionMonitor:
     def __post_init__(self) -> None:
         self.obstacles = StaticObstacles(self.town)
 
-    def collisions(self, x: float, y: float, yaw: float,
-                   npcs: list[tuple[float, float, float, float, float]], grow: float = 0.0) -> list[str]:
+    def collisions(
+        self, x: float, y: float, yaw: float, npcs: list[tuple[float, float, float, float, float]], grow: float = 0.0
+    ) -> list[str]:
         """Everything the ego footprint at (x, y, yaw), grown by `grow` metres, overlaps."""
         corners = obb_corners(x, y, yaw, self.length + 2 * grow, self.width + 2 * grow)
         hits = self.obstacles.hits(corners)
@@ -116,9 +120,19 @@ class InfractionMonitor:
                     hits.append(f"vehicle {k}")
         return hits
 
-    def update(self, frame: int, t: float, x: float, y: float, yaw: float, speed: float,
-               hits: list[str], lane_id: int | None, dist: float,
-               npcs: list[tuple[float, float, float, float, float]] | None = None) -> list[Event]:
+    def update(
+        self,
+        frame: int,
+        t: float,
+        x: float,
+        y: float,
+        yaw: float,
+        speed: float,
+        hits: list[str],
+        lane_id: int | None,
+        dist: float,
+        npcs: list[tuple[float, float, float, float, float]] | None = None,
+    ) -> list[Event]:
         """Events of this frame given the new pose and what it collided with."""
         ev: list[Event] = []
         c = self.counters
@@ -172,16 +186,19 @@ class InfractionMonitor:
         town = self.town
         ev: list[Event] = []
         lane = town.lanes[lane_id] if lane_id is not None else None
-        if lane is not None and lane.kind == "road" and (
-                lane.id in town.lights_by_lane or lane.id in town.stop_signs_by_lane):
+        if lane is not None and lane.kind == "road" and (lane.id in town.lights_by_lane or lane.id in town.stop_signs_by_lane):
             if self._approach is None or self._approach.lane != lane.id:
                 self._approach = _Approach(lane.id)
             end = lane.points[-1]
             if math.hypot(end[0] - x, end[1] - y) < STOP_ZONE_M:
                 self._approach.min_speed = min(self._approach.min_speed, speed)
             return ev
-        if lane is not None and lane.kind == "connector" and self._approach is not None \
-                and self._approach.lane in lane.predecessors:
+        if (
+            lane is not None
+            and lane.kind == "connector"
+            and self._approach is not None
+            and self._approach.lane in lane.predecessors
+        ):
             entry = self._approach.lane
             light = town.lights_by_lane.get(entry)
             if light is not None and town.light_state(light, t) == "red":

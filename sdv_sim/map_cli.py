@@ -1,4 +1,5 @@
 """sdv-town-map: a town's top-down map and a camera montage, as PNG files."""
+
 from __future__ import annotations
 
 import argparse
@@ -13,6 +14,7 @@ from sdv_sim.cli import one_line_errors
 def main(argv: list[str] | None = None) -> int:
     from .town_generator import FAMILIES
     from .weather import PRESETS
+
     ap = argparse.ArgumentParser(prog="sdv-town-map", description=__doc__)
     ap.add_argument("--family", default="dense", help=f"one of {', '.join(FAMILIES)}")
     ap.add_argument("--seed", type=int, default=0)
@@ -24,6 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     try:
         from .town_generator import generate_town
+
         town = generate_town(a.family, a.seed)
         if a.weather not in PRESETS:
             raise ValueError(f"unknown weather {a.weather!r}; choose one of {', '.join(PRESETS)}")
@@ -31,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sdv-town-map: {exc}", file=sys.stderr)
         return 2
     from .town_map import draw_town, montage, save
+
     os.makedirs(a.out, exist_ok=True)
     path = os.path.join(a.out, f"map_{town.name}.png")
     save(draw_town(town), path)
@@ -38,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.frames > 0:
         from .camera import CameraConfig
         from .sim_env import EpisodeConfig, SimConfig, TownEnv
+
         env = TownEnv(SimConfig(camera=CameraConfig(width=a.width, height=a.height)))
         rows = []
         for k in range(a.frames):

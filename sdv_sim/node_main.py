@@ -2,6 +2,7 @@
 node, spin; Ctrl-C and external shutdown leave quietly (also when they cut a callback
 off mid-publish); a start-up error of a known kind (bad parameter, bad checkpoint)
 exits 2 with one line."""
+
 from __future__ import annotations
 
 import os
@@ -13,8 +14,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 
-def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Exception], ...] = (ValueError,),
-             args=None) -> None:
+def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Exception], ...] = (ValueError,), args=None) -> None:
     # Localhost discovery unless the user chose otherwise: a node started directly (ros2
     # run, a launch file) must not join every participant on the subnet by default.
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -51,6 +51,7 @@ def ranged(description: str, lo: float, hi: float, read_only: bool = False):
     ends are ints, else a continuous floating-point one): a value outside it is refused
     by rclpy itself, at start-up (one line, exit 2, through run_node) and at runtime."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
     d = ParameterDescriptor(description=f"{description} ({lo}..{hi})", read_only=read_only)
     if isinstance(lo, int) and isinstance(hi, int):
         d.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=1)]
@@ -62,8 +63,12 @@ def ranged(description: str, lo: float, hi: float, read_only: bool = False):
 def choice(description: str, options: tuple[str, ...] | list[str], read_only: bool = False):
     """A string parameter's descriptor naming its options (checked by `check_choices`)."""
     from rcl_interfaces.msg import ParameterDescriptor
-    return ParameterDescriptor(description=f"{description} (one of {', '.join(options)})", read_only=read_only,
-                               additional_constraints=f"one of {', '.join(options)}")
+
+    return ParameterDescriptor(
+        description=f"{description} (one of {', '.join(options)})",
+        read_only=read_only,
+        additional_constraints=f"one of {', '.join(options)}",
+    )
 
 
 def check_choices(node: Node, options: dict[str, tuple[str, ...] | list[str]]) -> None:
@@ -77,6 +82,7 @@ def check_choices(node: Node, options: dict[str, tuple[str, ...] | list[str]]) -
         if opts is not None and value not in opts:
             return f"{name} {value!r} is not one of {', '.join(opts)}"
         return None
+
     for name in options:
         why = bad(name, node.get_parameter(name).value)
         if why:
@@ -88,4 +94,5 @@ def check_choices(node: Node, options: dict[str, tuple[str, ...] | list[str]]) -
             if why:
                 return SetParametersResult(successful=False, reason=why)
         return SetParametersResult(successful=True)
+
     node.add_on_set_parameters_callback(on_set)

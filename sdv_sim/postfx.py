@@ -2,6 +2,7 @@
 
 Applied to the RGB frame only; depth and segmentation stay ground truth.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -9,8 +10,7 @@ import numpy as np
 from .weather import Weather
 
 
-def apply_weather(rgb: np.ndarray, depth: np.ndarray, weather: Weather, frame: int,
-                  seed: int) -> np.ndarray:
+def apply_weather(rgb: np.ndarray, depth: np.ndarray, weather: Weather, frame: int, seed: int) -> np.ndarray:
     """Float RGB (H, W, 3) in, uint8 out."""
     out = rgb * (np.array(weather.tint, np.float32) * weather.brightness)
     if weather.fog_distance_m > 0:

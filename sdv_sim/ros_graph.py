@@ -25,6 +25,7 @@ is named for the role it plays:
 
 Import rclpy only through here and sdv_sim.node_main / ros_io; the pure cores never do.
 """
+
 from __future__ import annotations
 
 import time
@@ -38,8 +39,12 @@ def reliable(depth: int = 10) -> QoSProfile:
 
 
 def latched(depth: int = 1) -> QoSProfile:
-    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return QoSProfile(
+        depth=depth,
+        history=HistoryPolicy.KEEP_LAST,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
 
 
 def best_effort(depth: int) -> QoSProfile:
@@ -72,6 +77,7 @@ class ComposedGraph:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
+
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -107,6 +113,7 @@ class ComposedGraph:
         if self._closed:
             return
         import rclpy
+
         self._closed = True
         self.executor.shutdown()
         for n in reversed(self.nodes):

@@ -4,6 +4,7 @@ Message classes only (no rclpy node machinery), so they are testable without DDS
 shared by every node that reads what the sim publishes. Images are filled from bytes,
 never from numpy arrays (element-wise assignment costs ~50 ms per frame).
 """
+
 from __future__ import annotations
 
 import math
@@ -49,8 +50,7 @@ def image_array(msg: Image) -> np.ndarray:
     """A view of an Image's pixels for the encodings sdv publishes, or ValueError saying
     what is wrong. Rows padded to `step` (valid in ROS, e.g. from aligned drivers) are
     cropped; an empty image, a step shorter than a row or data of the wrong length is refused."""
-    dtypes = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "mono8": (np.uint8, 1),
-              "32FC1": (np.float32, 1)}
+    dtypes = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "mono8": (np.uint8, 1), "32FC1": (np.float32, 1)}
     if msg.encoding not in dtypes:
         raise ValueError(f"unsupported image encoding {msg.encoding!r}; expected one of {list(dtypes)}")
     if msg.width == 0 or msg.height == 0:
@@ -114,7 +114,7 @@ def imu_msg(obs: Observation, stamp: Time) -> Imu:
     msg = Imu()
     msg.header.stamp = stamp
     msg.header.frame_id = BASE_FRAME
-    q = _yaw_quat(obs.yaw)   # compass: orientation of base_link in the (ENU) map frame
+    q = _yaw_quat(obs.yaw)  # compass: orientation of base_link in the (ENU) map frame
     msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = q
     msg.angular_velocity.z = float(obs.yaw_rate)
     msg.linear_acceleration.x = float(obs.accel_long)
@@ -145,21 +145,43 @@ def ground_truth_msg(obs: Observation, stamp: Time) -> DiagnosticArray:
     msg = DiagnosticArray()
     msg.header.stamp = stamp
     tl, sl, ss = obs.traffic_light, obs.speed_limit_sign, obs.stop_sign
-    msg.status.append(DiagnosticStatus(name="traffic_light", values=_kv(
-        present=int(tl is not None), id=tl.id if tl else -1, state=tl.state if tl else "none",
-        distance_m=f"{tl.distance_m:.2f}" if tl else "nan")))
-    msg.status.append(DiagnosticStatus(name="speed_limit", values=_kv(
-        in_force_kmh=obs.speed_limit_kmh, sign_present=int(sl is not None),
-        sign_value_kmh=sl.value if sl else 0,
-        sign_distance_m=f"{sl.distance_m:.2f}" if sl else "nan")))
-    msg.status.append(DiagnosticStatus(name="stop_sign", values=_kv(
-        present=int(ss is not None), id=ss.id if ss else -1,
-        distance_m=f"{ss.distance_m:.2f}" if ss else "nan")))
-    msg.status.append(DiagnosticStatus(name="lane", values=_kv(
-        lane_id=obs.lane_id if obs.lane_id is not None else -1)))
-    msg.status.append(DiagnosticStatus(name="visible_buildings", values=[
-        KeyValue(key=str(v.id), value=f"{v.description};{v.pixels};{v.distance_m:.2f}")
-        for v in obs.visible_buildings]))
+    msg.status.append(
+        DiagnosticStatus(
+            name="traffic_light",
+            values=_kv(
+                present=int(tl is not None),
+                id=tl.id if tl else -1,
+                state=tl.state if tl else "none",
+                distance_m=f"{tl.distance_m:.2f}" if tl else "nan",
+            ),
+        )
+    )
+    msg.status.append(
+        DiagnosticStatus(
+            name="speed_limit",
+            values=_kv(
+                in_force_kmh=obs.speed_limit_kmh,
+                sign_present=int(sl is not None),
+                sign_value_kmh=sl.value if sl else 0,
+                sign_distance_m=f"{sl.distance_m:.2f}" if sl else "nan",
+            ),
+        )
+    )
+    msg.status.append(
+        DiagnosticStatus(
+            name="stop_sign",
+            values=_kv(present=int(ss is not None), id=ss.id if ss else -1, distance_m=f"{ss.distance_m:.2f}" if ss else "nan"),
+        )
+    )
+    msg.status.append(DiagnosticStatus(name="lane", values=_kv(lane_id=obs.lane_id if obs.lane_id is not None else -1)))
+    msg.status.append(
+        DiagnosticStatus(
+            name="visible_buildings",
+            values=[
+                KeyValue(key=str(v.id), value=f"{v.description};{v.pixels};{v.distance_m:.2f}") for v in obs.visible_buildings
+            ],
+        )
+    )
     return msg
 
 
@@ -175,11 +197,13 @@ def events_msg(obs: Observation, stamp: Time, extra: dict[str, int] | None = Non
     counters["distance_m"] = f"{counters['distance_m']:.3f}"
     if extra:
         counters.update(extra)
-    msg.status.append(DiagnosticStatus(level=DiagnosticStatus.OK, name="counters",
-                                       values=_kv(**counters)))
+    msg.status.append(DiagnosticStatus(level=DiagnosticStatus.OK, name="counters", values=_kv(**counters)))
     for ev in obs.events:
-        msg.status.append(DiagnosticStatus(level=DiagnosticStatus.WARN, name="event",
-                                           message=ev.kind, values=_kv(detail=ev.detail, frame=ev.frame)))
+        msg.status.append(
+            DiagnosticStatus(
+                level=DiagnosticStatus.WARN, name="event", message=ev.kind, values=_kv(detail=ev.detail, frame=ev.frame)
+            )
+        )
     return msg
 
 
@@ -212,5 +236,4 @@ def npc_poses_msg(obs: Observation, stamp: Time) -> PoseArray:
 
 
 def parse_npc_poses(msg: PoseArray) -> list[tuple[float, float, float, float]]:
-    return [(p.position.x, p.position.y, 2.0 * math.atan2(p.orientation.z, p.orientation.w),
-             p.position.z) for p in msg.poses]
+    return [(p.position.x, p.position.y, 2.0 * math.atan2(p.orientation.z, p.orientation.w), p.position.z) for p in msg.poses]

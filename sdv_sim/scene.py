@@ -8,6 +8,7 @@ with that reason. Traffic lamps are switched by moving lit lamp bodies in and ou
 their housings (changeVisualShape has no effect under EGL, bullet3 #2571), so the scene
 needs no change when the plugin is fixed.
 """
+
 from __future__ import annotations
 
 import math
@@ -33,7 +34,7 @@ LAMP_RGB = {"red": (255, 40, 30), "yellow": (255, 200, 20), "green": (40, 255, 9
 @dataclass
 class _Culled:
     uid: int
-    links: list[int]                       # -1 for the base, then link indices
+    links: list[int]  # -1 for the base, then link indices
     rgba: list[tuple[float, float, float, float]]
     center: tuple[float, float]
     radius: float
@@ -43,8 +44,7 @@ class _Culled:
 def _face(n: tuple[float, float, float], c: np.ndarray, hw: float, hh: float, right, up):
     """One quad, counter-clockwise as seen from outside (TinyRenderer culls back faces)."""
     right, up = np.asarray(right, float), np.asarray(up, float)
-    v = [c - right * hw - up * hh, c + right * hw - up * hh, c + right * hw + up * hh,
-         c - right * hw + up * hh]
+    v = [c - right * hw - up * hh, c + right * hw - up * hh, c + right * hw + up * hh, c - right * hw + up * hh]
     return v, [[0, 0], [1, 0], [1, 1], [0, 1]], [list(n)] * 4
 
 
@@ -54,8 +54,12 @@ def box_mesh(hx: float, hy: float, hz: float, sides_only: bool = False):
     uvs: list = []
     normals: list = []
     idx: list = []
-    faces = [((1, 0, 0), (hx, 0, 0), hy, hz, (0, 1, 0)), ((-1, 0, 0), (-hx, 0, 0), hy, hz, (0, -1, 0)),
-             ((0, 1, 0), (0, hy, 0), hx, hz, (-1, 0, 0)), ((0, -1, 0), (0, -hy, 0), hx, hz, (1, 0, 0))]
+    faces = [
+        ((1, 0, 0), (hx, 0, 0), hy, hz, (0, 1, 0)),
+        ((-1, 0, 0), (-hx, 0, 0), hy, hz, (0, -1, 0)),
+        ((0, 1, 0), (0, hy, 0), hx, hz, (-1, 0, 0)),
+        ((0, -1, 0), (0, -hy, 0), hx, hz, (1, 0, 0)),
+    ]
     for n, c, hw, hh, right in faces:
         v, uv, nn = _face(n, np.array(c, float), hw, hh, right, (0, 0, 1))
         base = len(verts)
@@ -75,7 +79,7 @@ def box_mesh(hx: float, hy: float, hz: float, sides_only: bool = False):
 
 def quad_mesh(normal: tuple[int, int], hw: float, hh: float):
     """A textured quad facing `normal`, upright and unmirrored for a viewer in front."""
-    right = (-normal[1], normal[0], 0.0)   # the viewer's right, looking along -normal
+    right = (-normal[1], normal[0], 0.0)  # the viewer's right, looking along -normal
     v, uv, nn = _face((normal[0], normal[1], 0.0), np.zeros(3), hw, hh, right, (0, 0, 1))
     return [list(map(float, p)) for p in v], [0, 1, 2, 0, 2, 3], uv, nn
 
@@ -83,12 +87,10 @@ def quad_mesh(normal: tuple[int, int], hw: float, hh: float):
 def prism_mesh(hx: float, hy: float, hz: float, ridge_x: bool):
     """A gabled roof: two slopes and two gable triangles, ridge along x or y."""
     if ridge_x:
-        v = [[-hx, -hy, -hz], [hx, -hy, -hz], [hx, 0, hz], [-hx, 0, hz],
-             [hx, hy, -hz], [-hx, hy, -hz]]
+        v = [[-hx, -hy, -hz], [hx, -hy, -hz], [hx, 0, hz], [-hx, 0, hz], [hx, hy, -hz], [-hx, hy, -hz]]
         tris = [(0, 1, 2), (0, 2, 3), (4, 5, 3), (4, 3, 2), (1, 4, 2), (5, 0, 3)]
     else:
-        v = [[hx, -hy, -hz], [hx, hy, -hz], [0, hy, hz], [0, -hy, hz],
-             [-hx, hy, -hz], [-hx, -hy, -hz]]
+        v = [[hx, -hy, -hz], [hx, hy, -hz], [0, hy, hz], [0, -hy, hz], [-hx, hy, -hz], [-hx, -hy, -hz]]
         tris = [(0, 1, 2), (0, 2, 3), (4, 5, 3), (4, 3, 2), (1, 4, 2), (5, 0, 3)]
     verts: list = []
     idx: list = []
@@ -107,14 +109,14 @@ def prism_mesh(hx: float, hy: float, hz: float, ridge_x: bool):
 class TownScene:
     """PyBullet bodies for one town, and a camera that renders them over the ground."""
 
-    def __init__(self, town: Town, camera: CameraConfig, renderer: str = "tiny",
-                 cull_distance: float = 90.0):
+    def __init__(self, town: Town, camera: CameraConfig, renderer: str = "tiny", cull_distance: float = 90.0):
         if renderer == "egl":
             # Measured with pybullet 3.2.7 on Mesa llvmpipe: the EGL plugin cannot convert
             # visual shapes built from vertex arrays ("issue extracting mesh") and the
             # process then segfaults; sdv's facades, roofs and signs are such meshes.
-            raise ValueError("renderer 'egl' is not supported: pybullet 3.2.7's EGL plugin crashes on "
-                             "mesh visual shapes; use 'tiny'")
+            raise ValueError(
+                "renderer 'egl' is not supported: pybullet 3.2.7's EGL plugin crashes on mesh visual shapes; use 'tiny'"
+            )
         if renderer != "tiny":
             raise ValueError(f"unknown renderer {renderer!r}; choose tiny")
         self.town, self.camera, self.renderer = town, camera, renderer
@@ -123,13 +125,13 @@ class TownScene:
         self._egl_plugin = None
         if renderer == "egl":
             import pkgutil
+
             egl: Any = pkgutil.get_loader("eglRenderer")
-            self._egl_plugin = pb.loadPlugin(egl.get_filename(), "_eglRendererPlugin",
-                                             physicsClientId=self.client)
+            self._egl_plugin = pb.loadPlugin(egl.get_filename(), "_eglRendererPlugin", physicsClientId=self.client)
         self.ground = GroundMap(town)
         self._textures: dict[str, int] = {}
         self._shape_cache: dict[tuple, int] = {}
-        self._class_of: dict[tuple[int, int], int] = {}   # (uid, link) -> semantic class
+        self._class_of: dict[tuple[int, int], int] = {}  # (uid, link) -> semantic class
         self.building_of_uid: dict[int, int] = {}
         self._culled: list[_Culled] = []
         self._lamps: list[dict[str, tuple[int, np.ndarray, np.ndarray]]] = []
@@ -150,14 +152,20 @@ class TownScene:
     def _visual(self, part: Part) -> int:
         rgba = [c / 255 for c in part.rgb] + [1.0]
         hx, hy, hz = part.half
-        key = (part.shape, round(hx, 2), round(hy, 2), round(hz, 2), tuple(part.normal),
-               part.texture is not None, tuple(part.rgb))
+        key = (
+            part.shape,
+            round(hx, 2),
+            round(hy, 2),
+            round(hz, 2),
+            tuple(part.normal),
+            part.texture is not None,
+            tuple(part.rgb),
+        )
         if key in self._shape_cache:
             return self._shape_cache[key]
         cid = self.client
         if part.shape == "box" and part.texture is None:
-            vid = pb.createVisualShape(pb.GEOM_BOX, halfExtents=list(part.half), rgbaColor=rgba,
-                                       physicsClientId=cid)
+            vid = pb.createVisualShape(pb.GEOM_BOX, halfExtents=list(part.half), rgbaColor=rgba, physicsClientId=cid)
         else:
             if part.shape == "box":
                 v, i, uv, n = box_mesh(hx, hy, hz)
@@ -166,8 +174,9 @@ class TownScene:
             else:
                 v, i, uv, n = prism_mesh(hx, hy, hz, ridge_x=part.normal[1] != 0)
             color = [1, 1, 1, 1] if part.texture else rgba
-            vid = pb.createVisualShape(pb.GEOM_MESH, vertices=v, indices=i, uvs=uv, normals=n,
-                                       rgbaColor=color, physicsClientId=cid)
+            vid = pb.createVisualShape(
+                pb.GEOM_MESH, vertices=v, indices=i, uvs=uv, normals=n, rgbaColor=color, physicsClientId=cid
+            )
         self._shape_cache[key] = vid
         return vid
 
@@ -178,22 +187,29 @@ class TownScene:
         n = len(parts) - 1
         assert n < MAX_LINKS
         uid = pb.createMultiBody(
-            baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vids[0],
+            baseMass=0,
+            baseCollisionShapeIndex=-1,
+            baseVisualShapeIndex=vids[0],
             basePosition=base.tolist(),
-            linkMasses=[0] * n, linkCollisionShapeIndices=[-1] * n,
+            linkMasses=[0] * n,
+            linkCollisionShapeIndices=[-1] * n,
             linkVisualShapeIndices=vids[1:],
             linkPositions=[(np.array(p.center) - base).tolist() for p in parts[1:]],
             linkOrientations=[[0, 0, 0, 1]] * n,
             linkInertialFramePositions=[[0, 0, 0]] * n,
             linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
-            linkParentIndices=[0] * n, linkJointTypes=[pb.JOINT_FIXED] * n,
-            linkJointAxis=[[0, 0, 1]] * n, physicsClientId=self.client)
+            linkParentIndices=[0] * n,
+            linkJointTypes=[pb.JOINT_FIXED] * n,
+            linkJointAxis=[[0, 0, 1]] * n,
+            physicsClientId=self.client,
+        )
         rgbas: list[tuple[float, float, float, float]] = []
         for k, p in enumerate(parts):
             link = k - 1
             if p.texture:
-                pb.changeVisualShape(uid, link, textureUniqueId=self._texture(p.texture),
-                                     rgbaColor=[1, 1, 1, 1], physicsClientId=self.client)
+                pb.changeVisualShape(
+                    uid, link, textureUniqueId=self._texture(p.texture), rgbaColor=[1, 1, 1, 1], physicsClientId=self.client
+                )
                 rgbas.append((1.0, 1.0, 1.0, 1.0))
             else:
                 rgbas.append((p.rgb[0] / 255, p.rgb[1] / 255, p.rgb[2] / 255, 1.0))
@@ -215,8 +231,10 @@ class TownScene:
         for lt in t.lights:
             x, y = lt.position
             fx, fy = lt.facing
-            parts = [Part("box", (x, y, 1.9), (0.07, 0.07, 1.9), (70, 70, 72)),
-                     Part("box", (x, y, 4.05), (0.2, 0.2, 0.62), (35, 35, 35))]
+            parts = [
+                Part("box", (x, y, 1.9), (0.07, 0.07, 1.9), (70, 70, 72)),
+                Part("box", (x, y, 4.05), (0.2, 0.2, 0.62), (35, 35, 35)),
+            ]
             lamp_slots = {}
             for k, (state, z) in enumerate((("red", 4.45), ("yellow", 4.05), ("green", 3.65))):
                 r, g, b_ = (int(c * 0.22) for c in LAMP_RGB[state])
@@ -230,10 +248,9 @@ class TownScene:
             for state, slot in lamp_slots.items():
                 hw = (0.008, 0.15) if abs(fx) > 0.5 else (0.15, 0.008)
                 lit = Part("box", (float(slot[0]), float(slot[1]), float(slot[2])), (hw[0], hw[1], 0.15), LAMP_RGB[state])
-                hidden = slot - np.array([fx, fy, 0.0]) * 0.25   # inside the housing
+                hidden = slot - np.array([fx, fy, 0.0]) * 0.25  # inside the housing
                 uid = self._body([lit], [sem.TRAFFIC_LIGHT])
-                pb.resetBasePositionAndOrientation(uid, hidden.tolist(), [0, 0, 0, 1],
-                                                   physicsClientId=self.client)
+                pb.resetBasePositionAndOrientation(uid, hidden.tolist(), [0, 0, 0, 1], physicsClientId=self.client)
                 lamps[state] = (uid, c + np.array([fx, fy, 0.0]) * 0.01, hidden)
             self._lamps.append(lamps)
             self._lamp_state.append(None)
@@ -244,10 +261,11 @@ class TownScene:
             tex = "stop" if sg.kind == "stop" else f"speed_{sg.value}"
             zc = 2.45
             half = (0.55 * abs(fy) + 0.01, 0.55 * abs(fx) + 0.01, 0.55)
-            parts = [Part("box", (x, y, 1.0), (0.05, 0.05, 1.0), (150, 150, 150)),
-                     Part("quad", (x + fx * 0.04, y + fy * 0.04, zc), half, (255, 255, 255), tex, normal),
-                     Part("quad", (x - fx * 0.04, y - fy * 0.04, zc), half, (160, 160, 160), None,
-                          (-normal[0], -normal[1]))]
+            parts = [
+                Part("box", (x, y, 1.0), (0.05, 0.05, 1.0), (150, 150, 150)),
+                Part("quad", (x + fx * 0.04, y + fy * 0.04, zc), half, (255, 255, 255), tex, normal),
+                Part("quad", (x - fx * 0.04, y - fy * 0.04, zc), half, (160, 160, 160), None, (-normal[0], -normal[1])),
+            ]
             self._body(parts, [sem.POLE, sem.TRAFFIC_SIGN, sem.TRAFFIC_SIGN])
 
     def _make_lut(self) -> np.ndarray:
@@ -260,18 +278,18 @@ class TownScene:
     def set_npcs(self, colors: list[tuple[int, int, int]]) -> None:
         """Make exactly len(colors) NPC car bodies exist, coloured as given."""
         while len(self._npc_uids) < len(colors):
-            parts = [Part("box", (0, 0, 0.55), (NPC_LENGTH / 2, NPC_WIDTH / 2, 0.38), (200, 200, 200)),
-                     Part("box", (-0.3, 0, 1.22), (1.2, 0.8, 0.3), (40, 48, 60))]
+            parts = [
+                Part("box", (0, 0, 0.55), (NPC_LENGTH / 2, NPC_WIDTH / 2, 0.38), (200, 200, 200)),
+                Part("box", (-0.3, 0, 1.22), (1.2, 0.8, 0.3), (40, 48, 60)),
+            ]
             uid = self._body(parts, [sem.VEHICLE, sem.VEHICLE], cull=False)
             self._npc_uids.append(uid)
             self._lut = self._make_lut()
         for k, uid in enumerate(self._npc_uids):
             if k < len(colors):
-                pb.changeVisualShape(uid, -1, rgbaColor=[c / 255 for c in colors[k]] + [1],
-                                     physicsClientId=self.client)
+                pb.changeVisualShape(uid, -1, rgbaColor=[c / 255 for c in colors[k]] + [1], physicsClientId=self.client)
             else:
-                pb.resetBasePositionAndOrientation(uid, [0, 0, -50], [0, 0, 0, 1],
-                                                   physicsClientId=self.client)
+                pb.resetBasePositionAndOrientation(uid, [0, 0, -50], [0, 0, 0, 1], physicsClientId=self.client)
         self._active_npcs = len(colors)
 
     def move_npcs(self, poses: list[tuple[float, float, float]]) -> None:
@@ -286,8 +304,7 @@ class TownScene:
                 continue
             for name, (uid, shown, hidden) in self._lamps[k].items():
                 pos = shown if name == state else hidden
-                pb.resetBasePositionAndOrientation(uid, pos.tolist(), [0, 0, 0, 1],
-                                                   physicsClientId=self.client)
+                pb.resetBasePositionAndOrientation(uid, pos.tolist(), [0, 0, 0, 1], physicsClientId=self.client)
             self._lamp_state[k] = state
 
     # --- rendering ----------------------------------------------------------------------
@@ -302,16 +319,15 @@ class TownScene:
             dist = math.hypot(rx, ry)
             along = rx * f2[0] + ry * f2[1]
             lat = abs(-rx * f2[1] + ry * f2[0])
-            vis = (dist - c.radius < self.cull_distance and along + c.radius > 0
-                   and lat - c.radius < (along + c.radius) * tan_h)
+            vis = dist - c.radius < self.cull_distance and along + c.radius > 0 and lat - c.radius < (along + c.radius) * tan_h
             if vis != c.visible:
                 for link, rgba in zip(c.links, c.rgba):
-                    pb.changeVisualShape(c.uid, link, rgbaColor=list(rgba[:3]) + [1.0 if vis else 0.0],
-                                         physicsClientId=self.client)
+                    pb.changeVisualShape(
+                        c.uid, link, rgbaColor=list(rgba[:3]) + [1.0 if vis else 0.0], physicsClientId=self.client
+                    )
                 c.visible = vis
 
-    def render(self, x: float, y: float, yaw: float, weather: Weather
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def render(self, x: float, y: float, yaw: float, weather: Weather) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """RGB (H, W, 3) uint8, z-depth (H, W) float32 m, classes (H, W) uint8, body uids."""
         cam = self.camera
         eye, fwd, up = cam.pose_world(x, y, yaw)
@@ -320,13 +336,18 @@ class TownScene:
         ld = np.array(weather.light_direction, float)
         kwargs = {}
         if self.renderer == "tiny":
-            kwargs = dict(renderer=pb.ER_TINY_RENDERER, lightDirection=(ld * 100).tolist(),
-                          lightColor=list(weather.light_color), lightAmbientCoeff=weather.ambient,
-                          lightDiffuseCoeff=weather.diffuse, lightSpecularCoeff=0.05, shadow=0)
+            kwargs = dict(
+                renderer=pb.ER_TINY_RENDERER,
+                lightDirection=(ld * 100).tolist(),
+                lightColor=list(weather.light_color),
+                lightAmbientCoeff=weather.ambient,
+                lightDiffuseCoeff=weather.diffuse,
+                lightSpecularCoeff=0.05,
+                shadow=0,
+            )
         else:
             kwargs = dict(renderer=pb.ER_BULLET_HARDWARE_OPENGL)
-        _, _, rgba, zbuf, seg = pb.getCameraImage(cam.width, cam.height, view, self._proj,
-                                                  physicsClientId=self.client, **kwargs)
+        _, _, rgba, zbuf, seg = pb.getCameraImage(cam.width, cam.height, view, self._proj, physicsClientId=self.client, **kwargs)
         rgba = np.asarray(rgba, np.uint8).reshape(cam.height, cam.width, 4)
         zbuf = np.asarray(zbuf, np.float32).reshape(cam.height, cam.width)
         seg = np.asarray(seg, np.int32).reshape(cam.height, cam.width)

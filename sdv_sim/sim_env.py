@@ -5,6 +5,7 @@ No rclpy here: tests, data collection and the benchmark drive it in-process, and
 triple fixes everything: the town, the spawn, the NPCs and the weather noise, so the
 same seeds and the same controls give the same run.
 """
+
 from __future__ import annotations
 
 import math
@@ -22,15 +23,15 @@ from .town_generator import FAMILIES, generate_town
 from .traffic import Traffic
 from .weather import PRESETS, get_weather
 
-GT_RANGE_M = 25.0   # thesis: lights, speed limits and stop signs "within 25 m"
+GT_RANGE_M = 25.0  # thesis: lights, speed limits and stop signs "within 25 m"
 
 
 @dataclass(frozen=True)
 class SimConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     renderer: str = "tiny"
-    render: bool = True              # False: no images (fast runs of the expert)
-    dt: float = 0.1                  # 10 FPS, as the thesis
+    render: bool = True  # False: no images (fast runs of the expert)
+    dt: float = 0.1  # 10 FPS, as the thesis
     cull_distance: float = 90.0
     max_frames: int = 100_000
     vehicle: VehicleParams = field(default_factory=VehicleParams)
@@ -46,7 +47,7 @@ class EpisodeConfig:
     episode_seed: int = 0
     weather: str = "clear_noon"
     npc_count: int = 0
-    spawn: tuple[int, float] | None = None   # (road lane id, metres along it)
+    spawn: tuple[int, float] | None = None  # (road lane id, metres along it)
 
     def validate(self) -> None:
         if self.family not in FAMILIES:
@@ -103,7 +104,7 @@ class Observation:
     speed_limit_sign: SignGT | None
     stop_sign: SignGT | None
     visible_buildings: list[VisibleBuilding]
-    npcs: list[tuple[float, float, float, float]]   # NPC (x, y, yaw, speed), privileged
+    npcs: list[tuple[float, float, float, float]]  # NPC (x, y, yaw, speed), privileged
     events: list[Event]
     counters: Counters
     control: tuple[float, float, float]
@@ -146,8 +147,7 @@ class TownEnv:
         return self._episode
 
     # --- episode ------------------------------------------------------------------------
-    def reset(self, seed: int | None = None, options: EpisodeConfig | dict | None = None
-              ) -> tuple[Observation, dict]:
+    def reset(self, seed: int | None = None, options: EpisodeConfig | dict | None = None) -> tuple[Observation, dict]:
         ep = options if isinstance(options, EpisodeConfig) else EpisodeConfig(**(options or {}))
         if seed is not None:
             ep = replace(ep, episode_seed=int(seed))
@@ -156,8 +156,7 @@ class TownEnv:
             self.close()
             self.town = generate_town(ep.family, ep.town_seed)
             if self.config.render:
-                self.scene = TownScene(self.town, self.config.camera, self.config.renderer,
-                                       self.config.cull_distance)
+                self.scene = TownScene(self.town, self.config.camera, self.config.renderer, self.config.cull_distance)
         town = self.town
         self._episode = ep
         self.weather = get_weather(ep.weather)
@@ -172,6 +171,7 @@ class TownEnv:
         self.state = VehicleState(x, y, yaw)
         self.frame, self.time = 0, 0.0
         from .ground import GroundMap
+
         ground = self.scene.ground if self.scene else GroundMap(town)
         vp = self.config.vehicle
         self.monitor = InfractionMonitor(town, ground, vp.length, vp.width)
@@ -184,8 +184,7 @@ class TownEnv:
         obs = self._observe([])
         return obs, {"town": town.name, "episode": ep}
 
-    def step(self, steer: float, throttle: float, brake: float
-             ) -> tuple[Observation, float, bool, bool, dict]:
+    def step(self, steer: float, throttle: float, brake: float) -> tuple[Observation, float, bool, bool, dict]:
         """Apply a control for one frame: (obs, reward, terminated, truncated, info).
 
         The reward is the distance driven this frame; sdv scores episodes in sdv_bench,
@@ -215,8 +214,7 @@ class TownEnv:
         dist = math.hypot(st.x - prev.x, st.y - prev.y)
         fx, fy = st.x + math.cos(st.yaw) * vp.length / 2, st.y + math.sin(st.yaw) * vp.length / 2
         front_lane = self._lane_of(fx, fy, st.yaw)
-        events = self.monitor.update(self.frame, self.time, st.x, st.y, st.yaw, st.speed, hits,
-                                     front_lane, dist, npcs)
+        events = self.monitor.update(self.frame, self.time, st.x, st.y, st.yaw, st.speed, hits, front_lane, dist, npcs)
         if status != "ok":
             events.append(Event(f"{status}_control", f"{steer!r}, {throttle!r}, {brake!r}", self.frame))
         obs = self._observe(events)
@@ -229,13 +227,21 @@ class TownEnv:
         dyaw = (cand.yaw - prev.yaw + math.pi) % (2 * math.pi) - math.pi
         for _ in range(7):
             mid = (lo + hi) / 2
-            if self.monitor.collisions(prev.x + (cand.x - prev.x) * mid, prev.y + (cand.y - prev.y) * mid,
-                                       prev.yaw + dyaw * mid, npcs):
+            if self.monitor.collisions(
+                prev.x + (cand.x - prev.x) * mid, prev.y + (cand.y - prev.y) * mid, prev.yaw + dyaw * mid, npcs
+            ):
                 hi = mid
             else:
                 lo = mid
-        return stopped(replace(prev, x=prev.x + (cand.x - prev.x) * lo, y=prev.y + (cand.y - prev.y) * lo,
-                               yaw=prev.yaw + dyaw * lo, wheel_angle=cand.wheel_angle))
+        return stopped(
+            replace(
+                prev,
+                x=prev.x + (cand.x - prev.x) * lo,
+                y=prev.y + (cand.y - prev.y) * lo,
+                yaw=prev.yaw + dyaw * lo,
+                wheel_angle=cand.wheel_angle,
+            )
+        )
 
     def peek(self, x: float, y: float, yaw: float) -> Observation:
         """What the car would observe standing at (x, y, yaw) now, without stepping or
@@ -270,15 +276,32 @@ class TownEnv:
             rgb = apply_weather(rgbf, depth, self.weather, self.frame, self._episode_now.episode_seed)
             visible = self._visible_buildings(uids)
         return Observation(
-            frame=self.frame, time=t, rgb=rgb, depth=depth, semantic=semantic,
-            x=st.x, y=st.y, yaw=st.yaw, speed=st.speed, yaw_rate=st.yaw_rate,
-            accel_long=st.accel, accel_lat=st.speed * st.yaw_rate, wheel_angle=st.wheel_angle,
-            gnss=self._gnss(st.x, st.y), lane_id=lane_id, speed_limit_kmh=self._limit,
-            traffic_light=self._light_gt(), speed_limit_sign=self._sign_gt("speed_limit"),
-            stop_sign=self._sign_gt("stop"), visible_buildings=visible,
-            npcs=[(n.x, n.y, n.yaw, n.speed) for n in self.traffic.npcs], events=events,
-            counters=replace(self.monitor.counters), control=self._control,
-            control_status=self._status)
+            frame=self.frame,
+            time=t,
+            rgb=rgb,
+            depth=depth,
+            semantic=semantic,
+            x=st.x,
+            y=st.y,
+            yaw=st.yaw,
+            speed=st.speed,
+            yaw_rate=st.yaw_rate,
+            accel_long=st.accel,
+            accel_lat=st.speed * st.yaw_rate,
+            wheel_angle=st.wheel_angle,
+            gnss=self._gnss(st.x, st.y),
+            lane_id=lane_id,
+            speed_limit_kmh=self._limit,
+            traffic_light=self._light_gt(),
+            speed_limit_sign=self._sign_gt("speed_limit"),
+            stop_sign=self._sign_gt("stop"),
+            visible_buildings=visible,
+            npcs=[(n.x, n.y, n.yaw, n.speed) for n in self.traffic.npcs],
+            events=events,
+            counters=replace(self.monitor.counters),
+            control=self._control,
+            control_status=self._status,
+        )
 
     def _gnss(self, x: float, y: float) -> tuple[float, float, float]:
         lat0, lon0 = self.config.gnss_origin
@@ -316,7 +339,7 @@ class TownEnv:
             if sg.kind != kind:
                 continue
             if -(sg.facing[0] * c + sg.facing[1] * s) < 0.8:
-                continue   # not facing this car
+                continue  # not facing this car
             rx, ry = sg.position[0] - fx, sg.position[1] - fy
             along, lat = rx * c + ry * s, -rx * s + ry * c
             if 0.0 <= along <= GT_RANGE_M and -6.0 <= lat <= 1.0:

@@ -10,6 +10,7 @@ that frame (same stamp) every timeout instead of stepping, so a graph that is st
 discovering itself loses nothing; consumers de-duplicate by stamp.
 In free-running mode it steps on a wall timer with the latest control, for live driving.
 """
+
 from __future__ import annotations
 
 import time
@@ -33,36 +34,59 @@ from .node_main import ranged, run_node
 from .ros_graph import EVENTS, LATCHED, RELIABLE, SENSOR
 
 
-
 class TownSimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("town_sim", **kwargs)
         P = ParameterDescriptor
         self.declare_parameter("town_family", "dense", P(description=f"town family: {', '.join(FAMILIES)}"))
-        self.declare_parameter("town_seed", 0, P(
-            description="town seed (non-negative); the town is a pure function of family and seed"))
+        self.declare_parameter(
+            "town_seed", 0, P(description="town seed (non-negative); the town is a pure function of family and seed")
+        )
         self.declare_parameter("episode_seed", 0, P(description="episode seed: spawn, NPCs, sensor noise"))
         self.declare_parameter("weather", "clear_noon", P(description=f"weather preset: {', '.join(PRESETS)}"))
         self.declare_parameter("npc_count", 0, P(description="number of NPC vehicles (0 allowed)"))
         self.declare_parameter("spawn_lane", -1, P(description="road lane id to spawn on; -1 = random from episode_seed"))
         self.declare_parameter("spawn_s", 0.0, P(description="metres along spawn_lane"))
         self.declare_parameter("camera_width", 400, ranged("camera width in pixels; read at start", 16, 4096, read_only=True))
-        self.declare_parameter("camera_height", 176, ranged("camera height in pixels; read at start", 16, 4096,
-                                                            read_only=True))
-        self.declare_parameter("renderer", "tiny", P(
-            description="tiny (CPU TinyRenderer; egl is refused, see README); read at start", read_only=True))
-        self.declare_parameter("mode", "lockstep", P(
-            description="lockstep: wait for the control of each frame; free: step on a wall timer"))
-        self.declare_parameter("lockstep_timeout_s", 1.0, P(
-            description="wall seconds to wait for a frame's control before holding the last one (counted)"))
+        self.declare_parameter("camera_height", 176, ranged("camera height in pixels; read at start", 16, 4096, read_only=True))
+        self.declare_parameter(
+            "renderer",
+            "tiny",
+            P(description="tiny (CPU TinyRenderer; egl is refused, see README); read at start", read_only=True),
+        )
+        self.declare_parameter(
+            "mode", "lockstep", P(description="lockstep: wait for the control of each frame; free: step on a wall timer")
+        )
+        self.declare_parameter(
+            "lockstep_timeout_s",
+            1.0,
+            P(description="wall seconds to wait for a frame's control before holding the last one (counted)"),
+        )
         self.declare_parameter("real_time_factor", 1.0, P(description="free mode: sim seconds per wall second"))
         self.declare_parameter("max_frames", 0, P(description="stop stepping after this many frames of an episode (0 = never)"))
-        self.declare_parameter("sensor_qos", "sensor_data", P(
-            description="camera/imu/gnss QoS: sensor_data (best effort) or reliable; read at start", read_only=True))
+        self.declare_parameter(
+            "sensor_qos",
+            "sensor_data",
+            P(description="camera/imu/gnss QoS: sensor_data (best effort) or reliable; read at start", read_only=True),
+        )
         # Values given at start (overrides, --ros-args -p) are checked like later changes.
-        first = self._check_params([self.get_parameter(n) for n in (
-            "town_family", "weather", "town_seed", "episode_seed", "npc_count", "max_frames", "lockstep_timeout_s",
-            "real_time_factor", "mode", "sensor_qos")])
+        first = self._check_params(
+            [
+                self.get_parameter(n)
+                for n in (
+                    "town_family",
+                    "weather",
+                    "town_seed",
+                    "episode_seed",
+                    "npc_count",
+                    "max_frames",
+                    "lockstep_timeout_s",
+                    "real_time_factor",
+                    "mode",
+                    "sensor_qos",
+                )
+            ]
+        )
         if not first.successful:
             raise ValueError(first.reason)
         self.add_on_set_parameters_callback(self._check_params)
@@ -89,7 +113,7 @@ class TownSimNode(Node):
         self.create_subscription(Joy, "vehicle/control", self._on_control, RELIABLE)
         self.create_service(Trigger, "~/reset", self._on_reset)
 
-        self._time_base = 0.0      # sim time keeps rising across episodes; /clock never jumps back
+        self._time_base = 0.0  # sim time keeps rising across episodes; /clock never jumps back
         self._control = (0.0, 0.0, 1.0)
         self._awaiting: int | None = None
         self._published_wall = 0.0
@@ -103,36 +127,39 @@ class TownSimNode(Node):
             self.create_timer(period, self._free_step)
         else:
             self.create_timer(0.01, self._watchdog)
-        self.get_logger().info(f"town_sim ready: {self.env.town.name}, {mode} mode, "
-                               f"{cam.width}x{cam.height} camera")
+        self.get_logger().info(f"town_sim ready: {self.env.town.name}, {mode} mode, {cam.width}x{cam.height} camera")
 
     # --- parameters and reset -------------------------------------------------------------
     def _check_params(self, params) -> SetParametersResult:
         for p in params:
             if p.name == "town_family" and p.value not in FAMILIES:
-                return SetParametersResult(successful=False,
-                    reason=f"unknown town family {p.value!r}; choose one of {', '.join(FAMILIES)}")
+                return SetParametersResult(
+                    successful=False, reason=f"unknown town family {p.value!r}; choose one of {', '.join(FAMILIES)}"
+                )
             if p.name == "weather" and p.value not in PRESETS:
-                return SetParametersResult(successful=False,
-                    reason=f"unknown weather {p.value!r}; choose one of {', '.join(PRESETS)}")
-            if p.name in ("town_seed", "episode_seed", "npc_count", "max_frames") and \
-                    (not isinstance(p.value, int) or p.value < 0):
+                return SetParametersResult(
+                    successful=False, reason=f"unknown weather {p.value!r}; choose one of {', '.join(PRESETS)}"
+                )
+            if p.name in ("town_seed", "episode_seed", "npc_count", "max_frames") and (
+                not isinstance(p.value, int) or p.value < 0
+            ):
                 return SetParametersResult(successful=False, reason=f"{p.name} must be a non-negative integer, got {p.value!r}")
-            if p.name in ("lockstep_timeout_s", "real_time_factor") and \
-                    (not isinstance(p.value, (int, float)) or not p.value > 0 or p.value != p.value):
+            if p.name in ("lockstep_timeout_s", "real_time_factor") and (
+                not isinstance(p.value, (int, float)) or not p.value > 0 or p.value != p.value
+            ):
                 return SetParametersResult(successful=False, reason=f"{p.name} must be a positive number, got {p.value!r}")
             if p.name == "mode" and p.value not in ("lockstep", "free"):
                 return SetParametersResult(successful=False, reason=f"unknown mode {p.value!r}; choose lockstep or free")
             if p.name == "sensor_qos" and p.value not in ("sensor_data", "reliable"):
-                return SetParametersResult(successful=False,
-                    reason=f"unknown sensor_qos {p.value!r}; choose sensor_data or reliable")
+                return SetParametersResult(
+                    successful=False, reason=f"unknown sensor_qos {p.value!r}; choose sensor_data or reliable"
+                )
         return SetParametersResult(successful=True)
 
     def _episode_config(self) -> EpisodeConfig:
         g = lambda n: self.get_parameter(n).value  # noqa: E731
         spawn = (g("spawn_lane"), g("spawn_s")) if g("spawn_lane") >= 0 else None
-        return EpisodeConfig(g("town_family"), g("town_seed"), g("episode_seed"), g("weather"),
-                             g("npc_count"), spawn)
+        return EpisodeConfig(g("town_family"), g("town_seed"), g("episode_seed"), g("weather"), g("npc_count"), spawn)
 
     def _reset_episode(self) -> None:
         if self._running:
@@ -158,9 +185,14 @@ class TownSimNode(Node):
 
     def _publish_town(self, ep: EpisodeConfig) -> None:
         import json
+
         info = json.loads(self.env.town.to_json())
-        info["episode"] = {"episode_seed": ep.episode_seed, "weather": ep.weather,
-                           "npc_count": ep.npc_count, "start_time": self._time_base}
+        info["episode"] = {
+            "episode_seed": ep.episode_seed,
+            "weather": ep.weather,
+            "npc_count": ep.npc_count,
+            "start_time": self._time_base,
+        }
         self.pub_town.publish(String(data=json.dumps(info)))
 
     # --- frame loop -----------------------------------------------------------------------
@@ -179,8 +211,9 @@ class TownSimNode(Node):
         self.pub_gnss.publish(ros_io.gnss_msg(obs, stamp, self.env.config.gnss_noise_m))
         self.pub_gt.publish(ros_io.ground_truth_msg(obs, stamp))
         self.pub_npcs.publish(ros_io.npc_poses_msg(obs, stamp))
-        self.pub_events.publish(ros_io.events_msg(
-            obs, stamp, {"bad_control_messages": self._bad_messages, "stale_controls": self._stale}))
+        self.pub_events.publish(
+            ros_io.events_msg(obs, stamp, {"bad_control_messages": self._bad_messages, "stale_controls": self._stale})
+        )
         # Odometry last: a controller that waits for it has the rest of the frame too
         # (it should still match by stamp; DDS does not order different topics).
         self.pub_odom.publish(ros_io.odometry_msg(obs, stamp))
@@ -228,8 +261,9 @@ class TownSimNode(Node):
             self._publish_frame()
             return
         self.env.count_lockstep_timeout()
-        self.get_logger().warning(f"no control for frame {self.obs.frame} within timeout; holding the last one",
-                               throttle_duration_sec=2.0)
+        self.get_logger().warning(
+            f"no control for frame {self.obs.frame} within timeout; holding the last one", throttle_duration_sec=2.0
+        )
         self._advance()
 
     def _free_step(self) -> None:

@@ -1,4 +1,5 @@
 """Train / validation / test towns are disjoint seed ranges (DESIGN.md, Determinism)."""
+
 from __future__ import annotations
 
 TOWN_SPLITS: dict[str, range] = {

@@ -4,6 +4,7 @@ PyBullet loads textures from files only, so each image is written once per proce
 into a cache folder keyed by the module version; drawing is deterministic, so the same
 name always yields the same picture.
 """
+
 from __future__ import annotations
 
 import os
@@ -32,14 +33,13 @@ def _wall(rgb, h=128, w=128, seed=0, grain=8.0) -> np.ndarray:
 
 def _draw(name: str) -> np.ndarray:
     kind, _, rest = name.partition("_")
-    if kind == "speed" :                      # speed_<value>
+    if kind == "speed":  # speed_<value>
         value = rest.split("_")[-1]
         img = np.full((128, 128, 3), 255, np.uint8)
         cv2.circle(img, (64, 64), 60, (30, 30, 210), 14)
         scale = 2.0 if len(value) <= 2 else 1.5
         (tw, th), _ = cv2.getTextSize(value, cv2.FONT_HERSHEY_DUPLEX, scale, 5)
-        cv2.putText(img, value, (64 - tw // 2, 64 + th // 2), cv2.FONT_HERSHEY_DUPLEX, scale,
-                    (0, 0, 0), 5, cv2.LINE_AA)
+        cv2.putText(img, value, (64 - tw // 2, 64 + th // 2), cv2.FONT_HERSHEY_DUPLEX, scale, (0, 0, 0), 5, cv2.LINE_AA)
         return img
     if kind == "stop":
         img = np.full((128, 128, 3), 235, np.uint8)
@@ -47,8 +47,7 @@ def _draw(name: str) -> np.ndarray:
         pts = np.stack([64 + 62 * np.cos(ang), 64 + 62 * np.sin(ang)], 1).astype(np.int32)
         cv2.fillPoly(img, [pts], (40, 40, 200))
         cv2.polylines(img, [pts], True, (255, 255, 255), 4)
-        cv2.putText(img, "STOP", (14, 80), cv2.FONT_HERSHEY_DUPLEX, 1.45, (255, 255, 255), 4,
-                    cv2.LINE_AA)
+        cv2.putText(img, "STOP", (14, 80), cv2.FONT_HERSHEY_DUPLEX, 1.45, (255, 255, 255), 4, cv2.LINE_AA)
         return img
     if kind == "glass":
         rgb = COLOR_RGB[rest]
@@ -78,16 +77,16 @@ def _draw(name: str) -> np.ndarray:
             for c in range(4):
                 cv2.rectangle(img, (10 + c * 31, 8 + r * 25), (22 + c * 31, 22 + r * 25), (70, 60, 55), -1)
         return img
-    if kind == "house":                       # house_<color>_front
+    if kind == "house":  # house_<color>_front
         rgb = COLOR_RGB[rest.split("_")[0]]
         img = _wall(rgb, seed=3, grain=5.0)
-        cv2.rectangle(img, (52, 58), (76, 127), (30, 50, 90), -1)          # door
-        cv2.rectangle(img, (12, 40), (38, 70), (110, 90, 70), -1)          # windows
+        cv2.rectangle(img, (52, 58), (76, 127), (30, 50, 90), -1)  # door
+        cv2.rectangle(img, (12, 40), (38, 70), (110, 90, 70), -1)  # windows
         cv2.rectangle(img, (90, 40), (116, 70), (110, 90, 70), -1)
         cv2.rectangle(img, (12, 40), (38, 70), (250, 250, 250), 3)
         cv2.rectangle(img, (90, 40), (116, 70), (250, 250, 250), 3)
         return img
-    if kind == "garage":                      # garage_door_<color>
+    if kind == "garage":  # garage_door_<color>
         rgb = COLOR_RGB[rest.split("_")[-1]]
         img = _wall(rgb, seed=4, grain=4.0)
         cv2.rectangle(img, (16, 30), (112, 127), (150, 150, 150), -1)
@@ -119,5 +118,5 @@ def texture_path(name: str) -> str:
     if not os.path.exists(path):
         tmp = f"{path}.{os.getpid()}.tmp.png"
         cv2.imwrite(tmp, _draw(name))
-        os.replace(tmp, path)   # atomic: parallel workers never read half a file
+        os.replace(tmp, path)  # atomic: parallel workers never read half a file
     return path

@@ -5,6 +5,7 @@ rendering, dynamics, the route planner and the instruction generator. Coordinate
 metres in a flat world frame: x east, y north, z up; headings counter-clockwise from +x.
 Traffic drives on the right.
 """
+
 from __future__ import annotations
 
 import json
@@ -13,11 +14,11 @@ from typing import Literal
 
 import numpy as np
 
-LANE_WIDTH = 3.5          # m, one lane per direction
+LANE_WIDTH = 3.5  # m, one lane per direction
 ROAD_HALF_WIDTH = LANE_WIDTH
 SIDEWALK_WIDTH = 2.0
-NODE_HALF_SIZE = 6.0      # junction / bend box, centre to stop line
-LANE_STEP = 0.5           # m between lane centre-line samples
+NODE_HALF_SIZE = 6.0  # junction / bend box, centre to stop line
+LANE_STEP = 0.5  # m between lane centre-line samples
 
 NodeKind = Literal["junction", "bend"]
 Turn = Literal["LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT"]
@@ -27,23 +28,25 @@ Control = Literal["lights", "stop", "none"]
 @dataclass(frozen=True)
 class Node:
     """A junction (three or four arms) or a bend (two perpendicular arms)."""
+
     id: int
     x: float
     y: float
     kind: NodeKind
-    arms: tuple[tuple[int, int], ...]   # unit grid directions of the roads that leave it
+    arms: tuple[tuple[int, int], ...]  # unit grid directions of the roads that leave it
     control: Control = "none"
-    light_offset_s: float = 0.0         # phase offset of this junction's light cycle
+    light_offset_s: float = 0.0  # phase offset of this junction's light cycle
 
 
 @dataclass(frozen=True)
 class Road:
     """A straight two-way road between the stop lines of two nodes."""
+
     id: int
     a: int
     b: int
     start: tuple[float, float]  # at node a's box edge, on the road centre line
-    end: tuple[float, float]    # at node b's box edge
+    end: tuple[float, float]  # at node b's box edge
     speed_limit_kmh: int
 
     @property
@@ -59,13 +62,14 @@ class Road:
 @dataclass
 class Lane:
     """A directed lane centre line: either along a road or a connector through a node."""
+
     id: int
     kind: Literal["road", "connector"]
-    points: np.ndarray          # (N, 2), every LANE_STEP metres
-    road: int | None            # road id for road lanes
-    node: int | None            # node id for connectors; for road lanes, the node it ends at
-    from_node: int | None       # road lanes: the node it starts at
-    turn: Turn                  # geometric turn of a connector; LANE_FOLLOW on roads
+    points: np.ndarray  # (N, 2), every LANE_STEP metres
+    road: int | None  # road id for road lanes
+    node: int | None  # node id for connectors; for road lanes, the node it ends at
+    from_node: int | None  # road lanes: the node it starts at
+    turn: Turn  # geometric turn of a connector; LANE_FOLLOW on roads
     speed_limit_kmh: int
     successors: list[int] = field(default_factory=list)
     predecessors: list[int] = field(default_factory=list)
@@ -85,8 +89,12 @@ COLORS = ("white", "grey", "red", "brown", "yellow", "blue", "green")
 TEXTURES = ("plain", "roofed", "gallery", "concrete", "glassed")
 TYPES = ("house", "building", "garage", "gas station")
 COLOR_RGB: dict[str, tuple[int, int, int]] = {
-    "white": (232, 230, 222), "grey": (138, 138, 140), "red": (168, 48, 42),
-    "brown": (118, 78, 48), "yellow": (222, 188, 64), "blue": (58, 88, 160),
+    "white": (232, 230, 222),
+    "grey": (138, 138, 140),
+    "red": (168, 48, 42),
+    "brown": (118, 78, 48),
+    "yellow": (222, 188, 64),
+    "blue": (58, 88, 160),
     "green": (66, 128, 76),
 }
 
@@ -94,6 +102,7 @@ COLOR_RGB: dict[str, tuple[int, int, int]] = {
 @dataclass(frozen=True)
 class Building:
     """A building on a lot beside a road; `front` points from the building to its road."""
+
     id: int
     size: str
     color: str
@@ -126,25 +135,27 @@ class Building:
 @dataclass(frozen=True)
 class TrafficLight:
     """The light governing one approach (an incoming road lane) of a junction."""
+
     id: int
     node: int
-    lane: int                         # the incoming road lane it governs
-    group: int                        # 0: approaches along x, 1: along y
-    stop_line: tuple[float, float]    # centre of the stop line on the lane
-    position: tuple[float, float]     # pole, on the right-hand sidewalk corner
-    facing: tuple[float, float]       # unit vector towards the approaching traffic
+    lane: int  # the incoming road lane it governs
+    group: int  # 0: approaches along x, 1: along y
+    stop_line: tuple[float, float]  # centre of the stop line on the lane
+    position: tuple[float, float]  # pole, on the right-hand sidewalk corner
+    facing: tuple[float, float]  # unit vector towards the approaching traffic
 
 
 @dataclass(frozen=True)
 class Sign:
     """A speed-limit or stop sign facing traffic on `lane`."""
+
     id: int
     kind: Literal["speed_limit", "stop"]
-    value: int                        # km/h for speed limits, 0 for stop
+    value: int  # km/h for speed limits, 0 for stop
     lane: int
     position: tuple[float, float]
     facing: tuple[float, float]
-    node: int | None = None           # stop signs: the junction they control
+    node: int | None = None  # stop signs: the junction they control
     stop_line: tuple[float, float] | None = None
 
 
@@ -182,7 +193,7 @@ class Town:
     bounds: tuple[float, float, float, float]
     default_speed_limit_kmh: int
     light_timing: LightTiming
-    spawn_points: list[tuple[int, float]]   # (road lane id, distance along it)
+    spawn_points: list[tuple[int, float]]  # (road lane id, distance along it)
 
     def __post_init__(self) -> None:
         pts, owners, idx = [], [], []
@@ -208,8 +219,9 @@ class Town:
         i = int(np.clip(round(s / LANE_STEP), 0, len(lane.points) - 1))
         return float(lane.points[i, 0]), float(lane.points[i, 1]), float(lane.headings()[i])
 
-    def nearest_lane(self, x: float, y: float, heading: float | None = None,
-                     max_dist: float = 10.0) -> tuple[int, int, float] | None:
+    def nearest_lane(
+        self, x: float, y: float, heading: float | None = None, max_dist: float = 10.0
+    ) -> tuple[int, int, float] | None:
         """Closest lane sample (lane id, sample index, distance), heading-aware when given.
 
         With a heading, samples pointing more than 60 degrees away are ignored, so a car
@@ -243,15 +255,20 @@ class Town:
 
     def to_json(self) -> str:
         """A summary a ROS consumer can rebuild the town from (family + seed) and check."""
-        return json.dumps({
-            "family": self.family, "seed": self.seed,
-            "bounds": self.bounds,
-            "num_nodes": len(self.nodes), "num_roads": len(self.roads),
-            "num_lanes": len(self.lanes),
-            "junctions": sum(n.kind == "junction" for n in self.nodes),
-            "buildings": [{"id": b.id, "description": b.description,
-                           "center": b.center, "height": b.height} for b in self.buildings],
-            "traffic_lights": len(self.lights),
-            "stop_signs": sum(s.kind == "stop" for s in self.signs),
-            "speed_limit_signs": sum(s.kind == "speed_limit" for s in self.signs),
-        })
+        return json.dumps(
+            {
+                "family": self.family,
+                "seed": self.seed,
+                "bounds": self.bounds,
+                "num_nodes": len(self.nodes),
+                "num_roads": len(self.roads),
+                "num_lanes": len(self.lanes),
+                "junctions": sum(n.kind == "junction" for n in self.nodes),
+                "buildings": [
+                    {"id": b.id, "description": b.description, "center": b.center, "height": b.height} for b in self.buildings
+                ],
+                "traffic_lights": len(self.lights),
+                "stop_signs": sum(s.kind == "stop" for s in self.signs),
+                "speed_limit_signs": sum(s.kind == "speed_limit" for s in self.signs),
+            }
+        )

@@ -6,6 +6,7 @@ Town02 and Town01 do: `dense` is small with many four-way junctions and building
 to the road; `sparse` has long roads, mostly T-junctions, few buildings set far back and
 driveways that look like roads.
 """
+
 from __future__ import annotations
 
 import math
@@ -14,12 +15,28 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import line_intersection, quadratic_bezier, rects_overlap, resample_polyline
-from .town import (COLOR_RGB, LANE_STEP, LANE_WIDTH, NODE_HALF_SIZE, ROAD_HALF_WIDTH,
-                   SIDEWALK_WIDTH, Building, Control, Lane, LightTiming, Node, NodeKind, Road, Sign, Town,
-                   TrafficLight, Turn)
+from .town import (
+    COLOR_RGB,
+    LANE_STEP,
+    LANE_WIDTH,
+    NODE_HALF_SIZE,
+    ROAD_HALF_WIDTH,
+    SIDEWALK_WIDTH,
+    Building,
+    Control,
+    Lane,
+    LightTiming,
+    Node,
+    NodeKind,
+    Road,
+    Sign,
+    Town,
+    TrafficLight,
+    Turn,
+)
 
 DIRS = ((1, 0), (0, 1), (-1, 0), (0, -1))
-TURN_THRESHOLD_DEG = 35.0   # as CARLA's planner: below it a connector is STRAIGHT
+TURN_THRESHOLD_DEG = 35.0  # as CARLA's planner: below it a connector is STRAIGHT
 
 
 @dataclass(frozen=True)
@@ -40,15 +57,33 @@ class FamilyParams:
 
 FAMILIES: dict[str, FamilyParams] = {
     "dense": FamilyParams(
-        grid_x=(4, 4), grid_y=(3, 4), spacing=(42.0, 56.0), remove_fraction=0.10,
-        lot_gap=(1.0, 3.5), setback=(0.8, 2.5), lot_skip=0.06, driveway_prob=0.0,
+        grid_x=(4, 4),
+        grid_y=(3, 4),
+        spacing=(42.0, 56.0),
+        remove_fraction=0.10,
+        lot_gap=(1.0, 3.5),
+        setback=(0.8, 2.5),
+        lot_skip=0.06,
+        driveway_prob=0.0,
         type_weights={"house": 0.38, "building": 0.42, "garage": 0.14, "gas station": 0.06},
-        speed_limits=(30, 30, 30, 40), lights_4way=1.0, lights_t=0.7),
+        speed_limits=(30, 30, 30, 40),
+        lights_4way=1.0,
+        lights_t=0.7,
+    ),
     "sparse": FamilyParams(
-        grid_x=(4, 5), grid_y=(3, 4), spacing=(70.0, 105.0), remove_fraction=0.32,
-        lot_gap=(5.0, 22.0), setback=(3.0, 9.0), lot_skip=0.4, driveway_prob=0.6,
+        grid_x=(4, 5),
+        grid_y=(3, 4),
+        spacing=(70.0, 105.0),
+        remove_fraction=0.32,
+        lot_gap=(5.0, 22.0),
+        setback=(3.0, 9.0),
+        lot_skip=0.4,
+        driveway_prob=0.6,
         type_weights={"house": 0.5, "building": 0.18, "garage": 0.22, "gas station": 0.10},
-        speed_limits=(30, 40, 40, 50), lights_4way=0.6, lights_t=0.3),
+        speed_limits=(30, 40, 40, 50),
+        lights_4way=0.6,
+        lights_t=0.3,
+    ),
 }
 
 
@@ -129,8 +164,9 @@ def generate_town(family: str, seed: int) -> Town:
     return _build(family, int(seed), p, nx, ny, xs, ys, edges, rng)
 
 
-def grid_town(nx: int, ny: int, spacing: float = 50.0, removed: tuple[tuple[int, int], ...] = (),
-              family: str = "dense", seed: int = 0) -> Town:
+def grid_town(
+    nx: int, ny: int, spacing: float = 50.0, removed: tuple[tuple[int, int], ...] = (), family: str = "dense", seed: int = 0
+) -> Town:
     """A hand-built town: a full nx-by-ny grid of roads minus `removed` edges (node ids
     j * nx + i). Buildings, lights and signs still follow the family's rules."""
     p = FAMILIES[family]
@@ -148,8 +184,17 @@ def grid_town(nx: int, ny: int, spacing: float = 50.0, removed: tuple[tuple[int,
     return _build(family, seed, p, nx, ny, xs, ys, edges, rng)
 
 
-def _build(family: str, seed: int, p: FamilyParams, nx: int, ny: int, xs: np.ndarray, ys: np.ndarray,
-           edges: set[tuple[int, int]], rng: np.random.Generator) -> Town:
+def _build(
+    family: str,
+    seed: int,
+    p: FamilyParams,
+    nx: int,
+    ny: int,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    edges: set[tuple[int, int]],
+    rng: np.random.Generator,
+) -> Town:
 
     # --- nodes -------------------------------------------------------------------------
     arms: dict[int, list[tuple[int, int]]] = {k: [] for k in range(nx * ny)}
@@ -165,9 +210,17 @@ def _build(family: str, seed: int, p: FamilyParams, nx: int, ny: int, xs: np.nda
         if kind == "junction":
             prob = p.lights_4way if len(arms[k]) == 4 else p.lights_t
             control = "lights" if rng.random() < prob else "stop"
-        nodes.append(Node(k, float(xs[i]), float(ys[j]), kind,
-                          tuple(sorted(arms[k], key=DIRS.index)), control,
-                          float(rng.uniform(0.0, 30.0))))
+        nodes.append(
+            Node(
+                k,
+                float(xs[i]),
+                float(ys[j]),
+                kind,
+                tuple(sorted(arms[k], key=DIRS.index)),
+                control,
+                float(rng.uniform(0.0, 30.0)),
+            )
+        )
 
     # --- roads ---------------------------------------------------------------------------
     default_limit = p.speed_limits[0]
@@ -188,10 +241,9 @@ def _build(family: str, seed: int, p: FamilyParams, nx: int, ny: int, xs: np.nda
         d = road.direction
         half = np.array([d[1], -d[0]]) * (LANE_WIDTH / 2.0)
         rs, re_ = np.array(road.start), np.array(road.end)
-        for (p0, p1, n_from, n_to) in ((rs + half, re_ + half, road.a, road.b), (re_ - half, rs - half, road.b, road.a)):
+        for p0, p1, n_from, n_to in ((rs + half, re_ + half, road.a, road.b), (re_ - half, rs - half, road.b, road.a)):
             pts = resample_polyline(np.stack([p0, p1]), LANE_STEP)
-            lane = Lane(len(lanes), "road", pts, road.id, n_to, n_from, "LANE_FOLLOW",
-                        road.speed_limit_kmh)
+            lane = Lane(len(lanes), "road", pts, road.id, n_to, n_from, "LANE_FOLLOW", road.speed_limit_kmh)
             lanes.append(lane)
             incoming[n_to].append(lane.id)
             outgoing[n_from].append(lane.id)
@@ -240,11 +292,9 @@ def _build(family: str, seed: int, p: FamilyParams, nx: int, ny: int, xs: np.nda
             arm_dir = (int(round(-d[0])), int(round(-d[1])))
             if node.control == "lights":
                 group = 0 if abs(d[0]) > 0.5 else 1
-                lights.append(TrafficLight(len(lights), node.id, lid, group, tuple(stop),
-                                           tuple(pole), (-d[0], -d[1])))
+                lights.append(TrafficLight(len(lights), node.id, lid, group, tuple(stop), tuple(pole), (-d[0], -d[1])))
             elif node.control == "stop" and (len(node.arms) == 4 or arm_dir in stem_dirs):
-                signs.append(Sign(len(signs), "stop", 0, lid, tuple(pole), (-d[0], -d[1]),
-                                  node.id, tuple(stop)))
+                signs.append(Sign(len(signs), "stop", 0, lid, tuple(pole), (-d[0], -d[1]), node.id, tuple(stop)))
     for lane in lanes:
         if lane.kind != "road" or lane.length < 20.0:
             continue
@@ -253,22 +303,21 @@ def _build(family: str, seed: int, p: FamilyParams, nx: int, ny: int, xs: np.nda
             d /= np.linalg.norm(d)
             r = np.array([d[1], -d[0]])
             pos = lane.points[0] + d * 5.0 + r * (LANE_WIDTH / 2.0 + SIDEWALK_WIDTH / 2.0 + 0.3)
-            signs.append(Sign(len(signs), "speed_limit", lane.speed_limit_kmh, lane.id,
-                              tuple(pos), (-d[0], -d[1])))
+            signs.append(Sign(len(signs), "speed_limit", lane.speed_limit_kmh, lane.id, tuple(pos), (-d[0], -d[1])))
 
     # --- buildings -------------------------------------------------------------------------
     buildings = _place_buildings(p, roads, nodes, rng)
 
     margin = 45.0 if family == "sparse" else 35.0
-    bounds = (float(xs[0] - margin), float(ys[0] - margin),
-              float(xs[-1] + margin), float(ys[-1] + margin))
+    bounds = (float(xs[0] - margin), float(ys[0] - margin), float(xs[-1] + margin), float(ys[-1] + margin))
     spawn_points = []
     for lane in lanes:
         if lane.kind == "road":
             for at in np.arange(4.0, lane.length - 12.0, 10.0):
                 spawn_points.append((lane.id, float(at)))
-    return Town(family, int(seed), nodes, roads, lanes, buildings, lights, signs, bounds,
-                default_limit, LightTiming(), spawn_points)
+    return Town(
+        family, int(seed), nodes, roads, lanes, buildings, lights, signs, bounds, default_limit, LightTiming(), spawn_points
+    )
 
 
 def _building_spec(btype: str, rng: np.random.Generator) -> tuple[str, str, str, float, float, float]:
@@ -291,8 +340,7 @@ def _building_spec(btype: str, rng: np.random.Generator) -> tuple[str, str, str,
     return "big", color, "plain", 16.0, 14.0, 4.5
 
 
-def _place_buildings(p: FamilyParams, roads: list[Road], nodes: list[Node],
-                     rng: np.random.Generator) -> list[Building]:
+def _place_buildings(p: FamilyParams, roads: list[Road], nodes: list[Node], rng: np.random.Generator) -> list[Building]:
     corridors = []  # road + sidewalk rects that nothing may stand on
     reach = ROAD_HALF_WIDTH + SIDEWALK_WIDTH
     for road in roads:
@@ -325,19 +373,19 @@ def _place_buildings(p: FamilyParams, roads: list[Road], nodes: list[Node],
                 c_along = np.array(road.start) + d * (s + w / 2.0)
                 c = c_along + n * (near + depth / 2.0)
                 half = np.abs(d) * w / 2.0 + np.abs(n) * depth / 2.0
-                fp = (float(c[0] - half[0]), float(c[1] - half[1]),
-                      float(c[0] + half[0]), float(c[1] + half[1]))
+                fp = (float(c[0] - half[0]), float(c[1] - half[1]), float(c[0] + half[0]), float(c[1] + half[1]))
                 lot = fp
                 if porch:
                     lo = np.minimum(c - half, c - half - n * porch)
                     hi = np.maximum(c + half, c + half - n * porch)
                     lot = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
                 skip = rng.random() < p.lot_skip
-                ok = (not skip
-                      and not any(rects_overlap(lot, cr) for cr in corridors)
-                      and not any(rects_overlap(lot, b.obstacles[0] if b.obstacles else b.footprint,
-                                                margin=1.0) for b in placed)
-                      and not any(rects_overlap(lot, b.footprint, margin=1.0) for b in placed))
+                ok = (
+                    not skip
+                    and not any(rects_overlap(lot, cr) for cr in corridors)
+                    and not any(rects_overlap(lot, b.obstacles[0] if b.obstacles else b.footprint, margin=1.0) for b in placed)
+                    and not any(rects_overlap(lot, b.footprint, margin=1.0) for b in placed)
+                )
                 if ok:
                     front = (int(round(-n[0])), int(round(-n[1])))
                     driveway = None
@@ -354,8 +402,9 @@ def _place_buildings(p: FamilyParams, roads: list[Road], nodes: list[Node],
                         lo = np.minimum(e0, e1) - np.abs(d) * half_w
                         hi = np.maximum(e0, e1) + np.abs(d) * half_w
                         driveway = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
-                    placed.append(Building(len(placed), size, color, texture, btype, fp, float(h),
-                                           front, road.id, driveway, obstacles))
+                    placed.append(
+                        Building(len(placed), size, color, texture, btype, fp, float(h), front, road.id, driveway, obstacles)
+                    )
                 s += w + float(rng.uniform(*p.lot_gap))
     assert all(c in COLOR_RGB for c in (b.color for b in placed))
     return placed
@@ -364,4 +413,5 @@ def _place_buildings(p: FamilyParams, roads: list[Road], nodes: list[Node],
 def _gas_station_obstacles(fp, front) -> tuple[tuple[float, float, float, float], ...]:
     """A gas station lot is open under its canopy: only pillars, pumps and the shop are solid."""
     from .building_layout import gas_station_parts
+
     return tuple(r for r, solid in gas_station_parts(fp, front) if solid)

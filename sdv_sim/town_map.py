@@ -1,4 +1,5 @@
 """Top-down town maps and camera montages as pictures (matplotlib / OpenCV, no display)."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -29,26 +30,43 @@ def draw_town(town: Town, ax=None, labels: bool = True, ground: GroundMap | None
             ax.add_patch(plt.Rectangle((r[0], r[1]), r[2] - r[0], r[3] - r[1], fc=fc, ec="black", lw=0.6))
         if labels:
             cx, cy = b.center
-            ax.text(cx, cy, f"{b.id}: {b.description}", fontsize=4.5, ha="center", va="center",
-                    color="black", bbox=dict(fc="white", ec="none", alpha=0.6, pad=0.3))
+            ax.text(
+                cx,
+                cy,
+                f"{b.id}: {b.description}",
+                fontsize=4.5,
+                ha="center",
+                va="center",
+                color="black",
+                bbox=dict(fc="white", ec="none", alpha=0.6, pad=0.3),
+            )
     for lt in town.lights:
         ax.plot(*lt.position, "o", ms=3.5, mfc="orange", mec="black", mew=0.4)
     for sg in town.signs:
         if sg.kind == "stop":
             ax.plot(*sg.position, "8", ms=4.5, mfc="red", mec="white", mew=0.4)
         else:
-            ax.text(*sg.position, str(sg.value), fontsize=4.5, color="red", ha="center", va="center",
-                    bbox=dict(boxstyle="circle", fc="white", ec="red", lw=0.6, pad=0.15))
+            ax.text(
+                *sg.position,
+                str(sg.value),
+                fontsize=4.5,
+                color="red",
+                ha="center",
+                va="center",
+                bbox=dict(boxstyle="circle", fc="white", ec="red", lw=0.6, pad=0.15),
+            )
     sp = np.array([town.lane_pose(l, s)[:2] for l, s in town.spawn_points])
     ax.plot(sp[:, 0], sp[:, 1], ".", ms=1.2, color="cyan", alpha=0.6)
     for n in town.nodes:
-        ax.text(n.x, n.y, f"J{n.id}" if n.kind == "junction" else f"b{n.id}", fontsize=4, color="white",
-                ha="center", va="center")
+        ax.text(n.x, n.y, f"J{n.id}" if n.kind == "junction" else f"b{n.id}", fontsize=4, color="white", ha="center", va="center")
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
-    ax.set_title(f"{town.name}: {len(town.buildings)} buildings, {len(town.lights)} lights, "
-                 f"{sum(s.kind == 'stop' for s in town.signs)} stop signs", fontsize=8)
+    ax.set_title(
+        f"{town.name}: {len(town.buildings)} buildings, {len(town.lights)} lights, "
+        f"{sum(s.kind == 'stop' for s in town.signs)} stop signs",
+        fontsize=8,
+    )
     ax.tick_params(labelsize=6)
     return ax
 

@@ -8,6 +8,7 @@ stop sign has not been served yet, or when a conflicting connector of the juncti
 occupied or reserved. Reservations are claimed one NPC at a time, in a fixed order, so
 two NPCs never enter conflicting paths together and the result is deterministic.
 """
+
 from __future__ import annotations
 
 import math
@@ -32,9 +33,9 @@ class Npc:
     speed_factor: float
     color: tuple[int, int, int]
     plan: list[int] = field(default_factory=list)
-    sign_served: int | None = None    # stop-sign lane already served
+    sign_served: int | None = None  # stop-sign lane already served
     stopped_time: float = 0.0
-    reserved: int | None = None       # connector id reserved next
+    reserved: int | None = None  # connector id reserved next
     x: float = 0.0
     y: float = 0.0
     yaw: float = 0.0
@@ -57,8 +58,7 @@ def connector_conflicts(town: Town) -> dict[int, set[int]]:
                 lb = town.lanes[b]
                 if la.predecessors == lb.predecessors:
                     continue  # same entry: they diverge; car following handles the leader
-                d = np.hypot(la.points[:, None, 0] - lb.points[None, :, 0],
-                             la.points[:, None, 1] - lb.points[None, :, 1])
+                d = np.hypot(la.points[:, None, 0] - lb.points[None, :, 0], la.points[:, None, 1] - lb.points[None, :, 1])
                 if d.min() < 2.6:
                     out[a].add(b)
     return out
@@ -67,8 +67,7 @@ def connector_conflicts(town: Town) -> dict[int, set[int]]:
 class Traffic:
     """The NPC population of one episode."""
 
-    def __init__(self, town: Town, count: int, rng: np.random.Generator,
-                 avoid: tuple[float, float] | None = None):
+    def __init__(self, town: Town, count: int, rng: np.random.Generator, avoid: tuple[float, float] | None = None):
         self.town = town
         self.rng = rng
         self.conflicts = connector_conflicts(town)
@@ -76,8 +75,7 @@ class Traffic:
         spots = list(town.spawn_points)
         order = rng.permutation(len(spots))
         taken: list[tuple[float, float]] = [avoid] if avoid else []
-        palette = [(200, 30, 30), (30, 60, 160), (230, 230, 230), (30, 30, 30), (120, 120, 125),
-                   (200, 170, 40), (40, 120, 60)]
+        palette = [(200, 30, 30), (30, 60, 160), (230, 230, 230), (30, 30, 30), (120, 120, 125), (200, 170, 40), (40, 120, 60)]
         for k in order:
             if len(self.npcs) >= count:
                 break
@@ -86,8 +84,7 @@ class Traffic:
             if any(math.hypot(x - a, y - b) < 18.0 for a, b in taken):
                 continue
             taken.append((x, y))
-            npc = Npc(len(self.npcs), lane, s, 0.0, float(rng.uniform(0.75, 0.95)),
-                      palette[int(rng.integers(len(palette)))])
+            npc = Npc(len(self.npcs), lane, s, 0.0, float(rng.uniform(0.75, 0.95)), palette[int(rng.integers(len(palette)))])
             self._extend_plan(npc)
             self._update_pose(npc)
             self.npcs.append(npc)
@@ -133,8 +130,7 @@ class Traffic:
             acc += ln.length
         return np.concatenate(pts), np.concatenate(dist), starts
 
-    def step(self, dt: float, t: float, ego: tuple[float, float, float, float, float] | None,
-             ego_lane: int | None) -> None:
+    def step(self, dt: float, t: float, ego: tuple[float, float, float, float, float] | None, ego_lane: int | None) -> None:
         """Advance every NPC by dt; `ego` is (x, y, yaw, length, width)."""
         town = self.town
         occupied: set[int] = set()
@@ -173,7 +169,7 @@ class Traffic:
                 if ln.turn != "STRAIGHT":
                     # Slow to turning speed before the connector.
                     if at > 0:
-                        v0 = min(v0, math.sqrt(TURN_SPEED ** 2 + 2 * 2.0 * max(at - 2.0, 0.0)))
+                        v0 = min(v0, math.sqrt(TURN_SPEED**2 + 2 * 2.0 * max(at - 2.0, 0.0)))
                 if at > 40.0:
                     break
                 entry = ln.predecessors[0]
@@ -181,7 +177,7 @@ class Traffic:
                 light = town.lights_by_lane.get(entry)
                 if light is not None:
                     state = town.light_state(light, t)
-                    if state == "red" or (state == "yellow" and at > n.speed ** 2 / (2 * 3.0) + 1.0):
+                    if state == "red" or (state == "yellow" and at > n.speed**2 / (2 * 3.0) + 1.0):
                         must_stop = True
                 sign = town.stop_signs_by_lane.get(entry)
                 if sign is not None and n.sign_served != entry:
@@ -192,7 +188,7 @@ class Traffic:
                             n.sign_served = entry
                             n.stopped_time = 0.0
                 if not must_stop and n.reserved != lid:
-                    commit = max(3.0, n.speed ** 2 / (2 * 4.0) + 1.0)
+                    commit = max(3.0, n.speed**2 / (2 * 4.0) + 1.0)
                     clear = not (self.conflicts.get(lid, set()) & occupied)
                     if not clear:
                         must_stop = True
@@ -222,8 +218,7 @@ class Traffic:
             self._update_pose(n)
 
 
-def _idm(v: float, v0: float, gap: float, a_max: float = 2.0, b: float = 3.0,
-         s0: float = 2.5, headway: float = 1.4) -> float:
+def _idm(v: float, v0: float, gap: float, a_max: float = 2.0, b: float = 3.0, s0: float = 2.5, headway: float = 1.4) -> float:
     """Intelligent Driver Model acceleration, with a hard-braking floor of 8 m/s^2."""
     v0 = max(v0, 0.1)
     free = 1.0 - (v / v0) ** 4

@@ -1,4 +1,5 @@
 """Shared fixtures: an isolated ROS 2 context per test (own domain id, localhost only)."""
+
 from __future__ import annotations
 
 import os
@@ -37,6 +38,7 @@ def ros_context():
     """A fresh rclpy context on its own domain; yields (context, domain_id)."""
     import rclpy
     from rclpy.context import Context
+
     ctx = Context()
     dom = _domain_id()
     rclpy.init(context=ctx, domain_id=dom)
@@ -48,6 +50,7 @@ def ros_context():
 
 def spin_until(executor, predicate, timeout: float = 10.0, step: float = 0.02) -> bool:
     import time
+
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         executor.spin_once(timeout_sec=step)

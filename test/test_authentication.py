@@ -1,6 +1,7 @@
 """Signed operator instructions (sdv_language.authentication) and the encoder's
 authenticated mode: only the operator's signed text is put in force; unsigned, forged,
 stale and replayed text is refused with a reason and the car never receives it."""
+
 from __future__ import annotations
 
 import json
@@ -10,8 +11,16 @@ import time
 
 import pytest
 
-from sdv_language.authentication import (AuthenticationError, InstructionVerifier, generate_keypair, load_private_key,
-                                         load_public_key, parse_envelope, sign, unwrap_unverified)
+from sdv_language.authentication import (
+    AuthenticationError,
+    InstructionVerifier,
+    generate_keypair,
+    load_private_key,
+    load_public_key,
+    parse_envelope,
+    sign,
+    unwrap_unverified,
+)
 
 
 @pytest.fixture
@@ -28,7 +37,7 @@ def test_keypair_files_and_permissions(keys):
     assert stat.S_IMODE(os.stat(op / "operator.key").st_mode) == 0o600
     with pytest.raises(FileExistsError):
         generate_keypair(str(op))
-    load_private_key(str(op))           # a folder or the file itself
+    load_private_key(str(op))  # a folder or the file itself
     load_public_key(str(op / "operator.pub"))
     with pytest.raises(AuthenticationError, match="cannot read"):
         load_public_key(str(op / "operator.key"))
@@ -68,6 +77,7 @@ def test_unverified_mode_reads_the_text_of_an_envelope(keys):
 
 def test_keystore_and_say_clis(tmp_path, capsys):
     from sdv_language.keystore_cli import main
+
     assert main(["create", str(tmp_path / "k")]) == 0
     kid = capsys.readouterr().out.split()[2].rstrip(":")
     assert main(["show", str(tmp_path / "k")]) == 0
@@ -75,6 +85,7 @@ def test_keystore_and_say_clis(tmp_path, capsys):
     assert main(["create", str(tmp_path / "k")]) == 2
     assert "already holds" in capsys.readouterr().err
     from sdv_language.say_cli import main as say
+
     assert say(["--key", str(tmp_path / "missing"), "turn left"]) == 2
     assert "cannot read" in capsys.readouterr().err
 
@@ -92,20 +103,24 @@ def test_only_the_operator_commands_the_car(ros_context, keys):
 
     from conftest import spin_until
     from sdv_language.encoder_node import LATCHED, InstructionEncoderNode
+
     ctx, _ = ros_context
     op, other = keys
-    enc = InstructionEncoderNode(context=ctx, parameter_overrides=[
-        P("operator_public_key", value=str(op / "operator.pub"))])
+    enc = InstructionEncoderNode(context=ctx, parameter_overrides=[P("operator_public_key", value=str(op / "operator.pub"))])
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     people = {n: Node(n, context=ctx) for n in ("operator", "no_key", "wrong_key", "replayer", "car")}
-    pubs = {n: people[n].create_publisher(String, "instruction/text", qos) for n in ("operator", "no_key", "wrong_key",
-                                                                                    "replayer")}
+    pubs = {
+        n: people[n].create_publisher(String, "instruction/text", qos) for n in ("operator", "no_key", "wrong_key", "replayer")
+    }
     received: list[list[float]] = []
     status: list[dict] = []
-    people["car"].create_subscription(Float32MultiArray, "instruction/embedding", lambda m: received.append(m.data),
-                                      LATCHED)
-    people["car"].create_subscription(String, "instruction/status", lambda m: status.append(json.loads(m.data)),
-                                      QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+    people["car"].create_subscription(Float32MultiArray, "instruction/embedding", lambda m: received.append(m.data), LATCHED)
+    people["car"].create_subscription(
+        String,
+        "instruction/status",
+        lambda m: status.append(json.loads(m.data)),
+        QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE),
+    )
     ex = SingleThreadedExecutor(context=ctx)
     for n in (enc, *people.values()):
         ex.add_node(n)
@@ -117,16 +132,24 @@ def test_only_the_operator_commands_the_car(ros_context, keys):
         return status[-1]
 
     try:
-        assert spin_until(ex, lambda: all(p.get_subscription_count() > 0 for p in pubs.values())
-                          and people["car"].count_publishers("instruction/status") > 0, timeout=5.0)
+        assert spin_until(
+            ex,
+            lambda: (
+                all(p.get_subscription_count() > 0 for p in pubs.values())
+                and people["car"].count_publishers("instruction/status") > 0
+            ),
+            timeout=5.0,
+        )
         time.sleep(0.3)
         ex.spin_once(timeout_sec=0.1)
         signed = sign("turn left at the next junction", k_op)
         assert say("operator", signed, 1)["ok"]
         assert spin_until(ex, lambda: len(received) == 1, timeout=5.0)
-        answers = [say("no_key", "turn right at the next junction", 2),
-                   say("wrong_key", sign("turn right at the next junction", k_other), 3),
-                   say("replayer", signed, 4)]
+        answers = [
+            say("no_key", "turn right at the next junction", 2),
+            say("wrong_key", sign("turn right at the next junction", k_other), 3),
+            say("replayer", signed, 4),
+        ]
         assert [a["ok"] for a in answers] == [False, False, False]
         assert [a["reason"].split()[0] for a in answers] == ["unsigned", "forged", "replayed"]
         assert all(a["current"] == "turn left at the next junction" for a in answers)
@@ -146,10 +169,15 @@ def test_an_unreadable_operator_key_stops_the_encoder_in_one_line(tmp_path):
     import sys
 
     from conftest import reserved_domain
+
     env = dict(os.environ, ROS_DOMAIN_ID=str(reserved_domain(19)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    r = subprocess.run([sys.executable, "-m", "sdv_language.encoder_node", "--ros-args", "-p",
-                        f"operator_public_key:={tmp_path / 'nope.pub'}"], env=env, capture_output=True, text=True,
-                       timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "sdv_language.encoder_node", "--ros-args", "-p", f"operator_public_key:={tmp_path / 'nope.pub'}"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2, r.stderr
     lines = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.strip() and "[INFO]" not in ln]
     assert len(lines) == 1 and "cannot read the operator's public key" in lines[0], lines

@@ -2,6 +2,7 @@
 with the one training script, each drives lockstep frames through the policy node (the
 privileged ones on the route advisor's guidance), and a checkpoint of one agent is
 refused by another agent's loader in one line."""
+
 from __future__ import annotations
 
 import os
@@ -27,13 +28,13 @@ def tiny(path, conditioning: str) -> str:
 
 
 def test_goal_features_put_the_goal_in_the_car_frame():
-    f, left = goal_in_car_frame(10.0, 20.0, 10.0, 0.0, np.pi / 2)   # facing +y, goal 20 m ahead
+    f, left = goal_in_car_frame(10.0, 20.0, 10.0, 0.0, np.pi / 2)  # facing +y, goal 20 m ahead
     assert abs(f - 20.0) < 1e-9 and abs(left) < 1e-9
-    f, left = goal_in_car_frame(0.0, 0.0, 10.0, 0.0, np.pi / 2)     # 10 m to the left
+    f, left = goal_in_car_frame(0.0, 0.0, 10.0, 0.0, np.pi / 2)  # 10 m to the left
     assert abs(f) < 1e-9 and abs(left - 10.0) < 1e-9
     g = goal_features(np.array([25.0, 1000.0]), np.array([-50.0, 0.0]))
     assert g.shape == (2, 3) and g[0].tolist() == pytest.approx([0.5, -1.0, np.hypot(25, 50) / 100])
-    assert g[1].tolist() == [3.0, 0.0, 3.0]                          # far goals are clipped, not lost
+    assert g[1].tolist() == [3.0, 0.0, 3.0]  # far goals are clipped, not lost
 
 
 def test_cil_branches_follow_the_command():
@@ -50,13 +51,37 @@ def test_cil_branches_follow_the_command():
 @pytest.mark.parametrize("conditioning", ["none", "goal", "command"])
 def test_each_baseline_trains_with_the_training_script(tmp_path, conditioning):
     from sdv_control.policy.train import main
+
     out = tmp_path / "run"
-    assert main(["--data", SAMPLE, "--val-data", SAMPLE, "--seen-val-data", "", "--out", str(out), "--batch", "8",
-                 "--samples", "32", "--eval-every", "16", "--threads", "1", "--conditioning", conditioning]) == 0
+    assert (
+        main(
+            [
+                "--data",
+                SAMPLE,
+                "--val-data",
+                SAMPLE,
+                "--seen-val-data",
+                "",
+                "--out",
+                str(out),
+                "--batch",
+                "8",
+                "--samples",
+                "32",
+                "--eval-every",
+                "16",
+                "--threads",
+                "1",
+                "--conditioning",
+                conditioning,
+            ]
+        )
+        == 0
+    )
     st = ckpt.read(str(out / "last.pt"))
     assert st["config"]["conditioning"] == conditioning
     assert st["extra"]["training"]["agent"] == AGENT_OF[conditioning]
-    assert st["encoder_identity"] is None                      # no instruction, no encoder
+    assert st["encoder_identity"] is None  # no instruction, no encoder
     assert all(np.isfinite(h["score"]) for h in st["extra"]["history"])
     model, _ = ckpt.load(str(out / "best.pt"), agent=AGENT_OF[conditioning])
     assert model.cfg.conditioning == conditioning
@@ -75,11 +100,15 @@ def test_guided_runner_brakes_without_or_with_bad_guidance(tmp_path):
     cil = PolicyRunner(tiny(tmp_path / "c.pt", "command"))
     gcil = PolicyRunner(tiny(tmp_path / "g.pt", "goal"))
     assert cil.act(rgb, seg, 2.0, guidance={"command_id": "1"}).ok
-    assert cil.act(rgb, seg, 2.0, guidance={"command_id": "9"}).ok          # unknown id: LANE_FOLLOW branch
+    assert cil.act(rgb, seg, 2.0, guidance={"command_id": "9"}).ok  # unknown id: LANE_FOLLOW branch
     assert gcil.act(rgb, seg, 2.0, guidance={"goal_forward": "30", "goal_left": "-4"}).ok
-    for r, g, why in ((cil, None, "no route guidance yet"), (gcil, None, "no route guidance yet"),
-                      (cil, {"command_id": "left"}, "unusable"), (gcil, {"goal_forward": "1"}, "unusable"),
-                      (gcil, {"goal_forward": "nan", "goal_left": "0"}, "NaN")):
+    for r, g, why in (
+        (cil, None, "no route guidance yet"),
+        (gcil, None, "no route guidance yet"),
+        (cil, {"command_id": "left"}, "unusable"),
+        (gcil, {"goal_forward": "1"}, "unusable"),
+        (gcil, {"goal_forward": "nan", "goal_left": "0"}, "NaN"),
+    ):
         out = r.act(rgb, seg, 2.0, guidance=g)
         assert not out.ok and why in out.reason and out.control == (0.0, 0.0, 1.0)
     # the non-conditional baseline needs nothing but the camera and its speed
@@ -102,16 +131,24 @@ def test_guided_baseline_drives_lockstep_frames_on_the_route_advisor(ros_context
 
     ctx, _ = ros_context
     path = tiny(tmp_path / "b.pt", conditioning)
-    sim = TownSimNode(context=ctx, parameter_overrides=[
-        P("town_family", value="dense"), P("town_seed", value=1100), P("episode_seed", value=2),
-        P("camera_width", value=200), P("camera_height", value=88), P("lockstep_timeout_s", value=5.0)])
+    sim = TownSimNode(
+        context=ctx,
+        parameter_overrides=[
+            P("town_family", value="dense"),
+            P("town_seed", value=1100),
+            P("episode_seed", value=2),
+            P("camera_width", value=200),
+            P("camera_height", value=88),
+            P("lockstep_timeout_s", value=5.0),
+        ],
+    )
     advisor = ExpertNode(context=ctx, parameter_overrides=[P("drive", value=False)])
-    pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=path),
-                                                       P("agent", value=AGENT_OF[conditioning])])
+    pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=path), P("agent", value=AGENT_OF[conditioning])])
     probe = Node("probe", context=ctx)
     controls = []
-    probe.create_subscription(Joy, "vehicle/control", controls.append,
-                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    probe.create_subscription(
+        Joy, "vehicle/control", controls.append, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    )
     nodes = (sim, SegmenterNode(context=ctx), advisor, pol, probe)
     ex = SingleThreadedExecutor(context=ctx)
     for n in nodes:
@@ -121,7 +158,7 @@ def test_guided_baseline_drives_lockstep_frames_on_the_route_advisor(ros_context
         assert sim.obs.counters.lockstep_timeouts == 0
         assert pol.counts["answered"] >= 10 and pol.counts["missing_inputs"] == 0 and pol.last.ok
         stamps = [(c.header.stamp.sec, c.header.stamp.nanosec) for c in controls]
-        assert len(set(stamps)) == len(stamps)       # the advisor does not drive: one answer per frame
+        assert len(set(stamps)) == len(stamps)  # the advisor does not drive: one answer per frame
     finally:
         ex.shutdown()
         for n in nodes:
@@ -134,20 +171,47 @@ def modelv1_checkpoint(tmp_path_factory):
     block pre-trained a few steps (the MiniLM weights come from the PyPI package)."""
     from sdv_control.policy.modelv1_nlp import main as pretrain
     from sdv_control.policy.train import main
+
     d = tmp_path_factory.mktemp("v1")
     assert pretrain(["--steps", "3", "--batch", "8", "--threads", "1", "--out", str(d / "nlp.pt")]) == 0
-    assert main(["--data", SAMPLE, "--val-data", "", "--seen-val-data", "", "--out", str(d / "run"), "--batch", "8",
-                 "--samples", "16", "--eval-every", "8", "--threads", "1", "--model", "modelv1",
-                 "--nlp-block", str(d / "nlp.pt")]) == 0
+    assert (
+        main(
+            [
+                "--data",
+                SAMPLE,
+                "--val-data",
+                "",
+                "--seen-val-data",
+                "",
+                "--out",
+                str(d / "run"),
+                "--batch",
+                "8",
+                "--samples",
+                "16",
+                "--eval-every",
+                "8",
+                "--threads",
+                "1",
+                "--model",
+                "modelv1",
+                "--nlp-block",
+                str(d / "nlp.pt"),
+            ]
+        )
+        == 0
+    )
     return str(d / "run" / "last.pt")
 
 
 def test_minilm_separates_sentences_as_the_published_model_does():
     from sdv_language.minilm import load_pretrained
+
     m, tok = load_pretrained()
     with torch.no_grad():
-        e = torch.nn.functional.normalize(m(*tok.batch(["A man is eating food.", "A man is eating a piece of bread.",
-                                                         "The girl is carrying a baby."])), dim=1)
+        e = torch.nn.functional.normalize(
+            m(*tok.batch(["A man is eating food.", "A man is eating a piece of bread.", "The girl is carrying a baby."])), dim=1
+        )
     # sentence-transformers' own example pair scores 0.755 with all-MiniLM-L6-v2
     assert float(e[0] @ e[1]) == pytest.approx(0.755, abs=0.01)
     assert float(e[0] @ e[2]) < 0.1
@@ -156,6 +220,7 @@ def test_minilm_separates_sentences_as_the_published_model_does():
 def test_modelv1_trains_loads_and_refuses_other_agents(modelv1_checkpoint, tmp_path):
     from sdv_control.policy.modelv1 import load
     from sdv_control.policy.runner import ModelV1Runner, make_runner
+
     model, nlp, info = load(modelv1_checkpoint)
     assert info["extra"]["training"]["agent"] == "modelv1"
     assert os.path.getsize(modelv1_checkpoint) < 60e6
@@ -194,14 +259,24 @@ def test_modelv1_drives_lockstep_frames_through_the_policy_node(ros_context, mod
     from sdv_sim.sim_node import TownSimNode
 
     ctx, _ = ros_context
-    sim = TownSimNode(context=ctx, parameter_overrides=[
-        P("town_family", value="dense"), P("town_seed", value=1100), P("episode_seed", value=2),
-        P("camera_width", value=200), P("camera_height", value=88), P("lockstep_timeout_s", value=5.0)])
-    pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=modelv1_checkpoint),
-                                                       P("agent", value="modelv1")])
+    sim = TownSimNode(
+        context=ctx,
+        parameter_overrides=[
+            P("town_family", value="dense"),
+            P("town_seed", value=1100),
+            P("episode_seed", value=2),
+            P("camera_width", value=200),
+            P("camera_height", value=88),
+            P("lockstep_timeout_s", value=5.0),
+        ],
+    )
+    pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=modelv1_checkpoint), P("agent", value="modelv1")])
     probe = Node("probe", context=ctx)
-    say = probe.create_publisher(String, "instruction/text", QoSProfile(
-        depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    say = probe.create_publisher(
+        String,
+        "instruction/text",
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+    )
     nodes = (sim, SegmenterNode(context=ctx), pol, probe)
     ex = SingleThreadedExecutor(context=ctx)
     for n in nodes:
@@ -224,10 +299,31 @@ def test_sdv_benchmark_runs_a_privileged_baseline_with_its_route_advisor(tmp_pat
     import json
 
     from sdv_bench.benchmark import main
+
     path = tiny(tmp_path / "cil.pt", "command")
     out = tmp_path / "bench"
-    assert main(["--agent", "cil", "--checkpoint", path, "--suite", "quick", "--episodes", "1", "--families", "dense",
-                 "--out", str(out), "--json", str(tmp_path / "r.json"), "--no-report"]) == 0
+    assert (
+        main(
+            [
+                "--agent",
+                "cil",
+                "--checkpoint",
+                path,
+                "--suite",
+                "quick",
+                "--episodes",
+                "1",
+                "--families",
+                "dense",
+                "--out",
+                str(out),
+                "--json",
+                str(tmp_path / "r.json"),
+                "--no-report",
+            ]
+        )
+        == 0
+    )
     res = json.loads((tmp_path / "r.json").read_text())
     ep = res["episodes"][0]
     assert "not_run" not in ep and ep["lockstep_timeouts"] == 0 and ep["frames"] > 0
@@ -239,6 +335,7 @@ def test_sdv_benchmark_runs_a_privileged_baseline_with_its_route_advisor(tmp_pat
 def test_every_shipped_baseline_loads_as_its_agent_and_fits_the_size_limit(agent):
     from sdv_control.policy.checkpoint import shipped_checkpoint
     from sdv_control.policy.runner import make_runner
+
     path = shipped_checkpoint(agent)
     if not os.path.exists(path):
         pytest.skip(f"{agent} not shipped")
@@ -246,4 +343,4 @@ def test_every_shipped_baseline_loads_as_its_agent_and_fits_the_size_limit(agent
     r = make_runner(path, agent=agent)
     assert r.agent == agent
     info = r.info["extra"]["training"]
-    assert info["samples"] == 180000 and info["data"] == "bags/policy"    # the equal budget of the table
+    assert info["samples"] == 180000 and info["data"] == "bags/policy"  # the equal budget of the table

@@ -1,6 +1,7 @@
 """The benchmark: penalty arithmetic, every end reason from a scripted agent in the
 simulator, the suites, and sdv-benchmark end to end with the expert over real rclpy
 (determinism, resume after a killed worker, refusals)."""
+
 from __future__ import annotations
 
 import json
@@ -17,10 +18,16 @@ from sdv_sim.town_generator import generate_town
 
 
 def test_penalty_arithmetic_on_a_hand_made_episode():
-    counters = {"collisions_vehicle": 1, "collisions_static": 0, "red_light_runs": 2, "stop_sign_runs": 1,
-                "lane_invasions": 2, "off_road": 1}
+    counters = {
+        "collisions_vehicle": 1,
+        "collisions_static": 0,
+        "red_light_runs": 2,
+        "stop_sign_runs": 1,
+        "lane_invasions": 2,
+        "off_road": 1,
+    }
     s = score(0.8, counters)
-    want = 0.60 * 0.70 ** 2 * 0.80 * 0.95 ** 3
+    want = 0.60 * 0.70**2 * 0.80 * 0.95**3
     assert math.isclose(s.penalty, want) and math.isclose(s.driving_score, 0.8 * want)
     assert s.infractions == 7
     assert score(1.0, {}).driving_score == 1.0
@@ -52,13 +59,13 @@ def test_scorer_timeout_blocked_deviation_and_success_on_synthetic_tracks():
     wp = route.waypoints
     sc = EpisodeScorer(route)
     end = None
-    for k in range(len(wp)):            # drive the route exactly, 1 m per frame step
+    for k in range(len(wp)):  # drive the route exactly, 1 m per frame step
         end = sc.update(k, 0.1 * k, *wp[k])
         if end:
             break
     assert end.reason == "success" and sc.result()["route_completion"] == 1.0
     sc = EpisodeScorer(route)
-    for k in range(400):                 # stand at the start: blocked after 30 s
+    for k in range(400):  # stand at the start: blocked after 30 s
         end = sc.update(k, 0.1 * k, *wp[0])
         if end:
             break
@@ -71,7 +78,7 @@ def test_scorer_timeout_blocked_deviation_and_success_on_synthetic_tracks():
             break
     assert end.reason == "blocked" and 59 < 0.1 * k < 61
     sc = EpisodeScorer(route)
-    for k in range(5000):                # waiting at a red light is not blocked; the clock still runs
+    for k in range(5000):  # waiting at a red light is not blocked; the clock still runs
         end = sc.update(k, 0.1 * k, *wp[0], waiting=True)
         if end:
             break
@@ -82,10 +89,26 @@ def test_scorer_timeout_blocked_deviation_and_success_on_synthetic_tracks():
 
 
 def test_summaries_of_results():
-    rs = [{"end_reason": "success", "route_completion": 1.0, "driving_score": 1.0, "penalty": 1.0,
-           "distance_m": 300.0, "infraction_counts": {"lane": 0}, "command_similarity": 0.9},
-          {"end_reason": "wrong_turn", "route_completion": 0.5, "driving_score": 0.35, "penalty": 0.7,
-           "distance_m": 200.0, "infraction_counts": {"red_light_runs": 1}, "command_similarity": None}]
+    rs = [
+        {
+            "end_reason": "success",
+            "route_completion": 1.0,
+            "driving_score": 1.0,
+            "penalty": 1.0,
+            "distance_m": 300.0,
+            "infraction_counts": {"lane": 0},
+            "command_similarity": 0.9,
+        },
+        {
+            "end_reason": "wrong_turn",
+            "route_completion": 0.5,
+            "driving_score": 0.35,
+            "penalty": 0.7,
+            "distance_m": 200.0,
+            "infraction_counts": {"red_light_runs": 1},
+            "command_similarity": None,
+        },
+    ]
     s = summarize(rs)
     assert s["success_rate"] == 0.5 and s["route_completion"] == 0.75 and s["km_per_infraction"] == 0.5
     assert s["end_reasons"] == {"success": 1, "wrong_turn": 1} and s["command_similarity"] == 0.9
@@ -93,6 +116,7 @@ def test_summaries_of_results():
 
 class _Scripted:
     """A scripted agent for the in-process closed loop."""
+
     name = "scripted"
 
     def __init__(self, mode: str):
@@ -101,22 +125,25 @@ class _Scripted:
     def reset(self, env, spec, route, instruction):
         from sdv_control.expert import Expert
         from sdv_control.noise import SteeringNoise
+
         r = route
         if self.mode == "wrong_turn":
             r = wrong_route(env.town, spec, route)
-        self.expert = Expert(env.town, r, "normal", SteeringNoise(np.random.default_rng(0), enabled=False),
-                             env.config.dt, env.config.vehicle)
+        self.expert = Expert(
+            env.town, r, "normal", SteeringNoise(np.random.default_rng(0), enabled=False), env.config.dt, env.config.vehicle
+        )
         self.k = 0
 
     def act(self, obs):
         from sdv_control.drive import world_view
+
         self.k += 1
         if self.mode == "still":
             return (0.0, 0.0, 1.0), None
         if self.mode == "crash":
-            return (-0.6, 0.6, 0.0), None       # into the buildings on the right
+            return (-0.6, 0.6, 0.0), None  # into the buildings on the right
         w = world_view(obs)
-        if self.mode == "blind":                # the expert, blind to other cars
+        if self.mode == "blind":  # the expert, blind to other cars
             w = w.__class__(**{f: (() if f == "npcs" else getattr(w, f)) for f in w.__dataclass_fields__})
         out = self.expert.step(w)
         steer, thr, br = out.executed
@@ -128,6 +155,7 @@ class _Scripted:
 def wrong_route(town, spec, route):
     """The same start, but at the decision junction another way out."""
     from sdv_control.route_planner import LanePosition, RoutePlanner
+
     lanes = list(spec.lanes)
     dec = route.junctions[spec.decisions[0]]
     i = lanes.index(dec.connector)
@@ -142,13 +170,17 @@ def wrong_route(town, spec, route):
 def env():
     from sdv_sim.camera import CameraConfig
     from sdv_sim.sim_env import SimConfig, TownEnv
+
     return TownEnv(SimConfig(camera=CameraConfig(width=96, height=48)))
 
 
-@pytest.mark.parametrize("mode, want, seed, npcs", [("still", "blocked", 5, 0), ("crash", "collision", 3, 0),
-                                                   ("blind", "collision", 6, 12), ("wrong_turn", "wrong_turn", 3, 0)])
+@pytest.mark.parametrize(
+    "mode, want, seed, npcs",
+    [("still", "blocked", 5, 0), ("crash", "collision", 3, 0), ("blind", "collision", 6, 12), ("wrong_turn", "wrong_turn", 3, 0)],
+)
 def test_each_end_reason_from_a_scripted_agent(env, mode, want, seed, npcs):
     from sdv_bench.closed_loop import EpisodeCase, run_episode
+
     case = EpisodeCase("dense", 1100, seed, "clear_noon", npcs)
     r = run_episode(env, case, _Scripted(mode), max_frames=1200)
     assert r["end_reason"] == want, (r["end_reason"], r["end_detail"])
@@ -166,9 +198,10 @@ def test_each_end_reason_from_a_scripted_agent(env, mode, want, seed, npcs):
 
 def test_weaving_costs_lane_factor_but_still_arrives(env):
     from sdv_bench.closed_loop import EpisodeCase, run_episode
+
     r = run_episode(env, EpisodeCase("dense", 1100, 3, "clear_noon", 0), _Scripted("weave"), max_frames=1500)
     n = r["infraction_counts"]["lane"]
-    assert n >= 1 and math.isclose(r["penalty"], 0.95 ** n, rel_tol=1e-3)
+    assert n >= 1 and math.isclose(r["penalty"], 0.95**n, rel_tol=1e-3)
     assert r["end_reason"] == "success" and r["command_similarity"] is not None
 
 
@@ -210,8 +243,20 @@ def _strip(summary: dict) -> dict:
 def test_quick_suite_with_the_expert_is_deterministic_and_resumes_after_a_killed_worker(tmp_path, monkeypatch):
     from conftest import reserved_domain
     from sdv_bench.benchmark import main
-    base = ["--agent", "expert", "--suite", "quick", "--episodes", "1", "--workers", "1", "--no-report",
-            "--domain-base", str(reserved_domain(16))]
+
+    base = [
+        "--agent",
+        "expert",
+        "--suite",
+        "quick",
+        "--episodes",
+        "1",
+        "--workers",
+        "1",
+        "--no-report",
+        "--domain-base",
+        str(reserved_domain(16)),
+    ]
     assert main(base + ["--out", str(tmp_path / "a"), "--json", str(tmp_path / "a.json")]) == 0
     a = json.loads((tmp_path / "a.json").read_text())
     q = a["suites"]["quick"]
@@ -224,8 +269,9 @@ def test_quick_suite_with_the_expert_is_deterministic_and_resumes_after_a_killed
     assert main(base + ["--out", str(tmp_path / "b"), "--json", str(tmp_path / "b.json")]) == 0
     assert (tmp_path / "killed").exists()
     b = json.loads((tmp_path / "b.json").read_text())
-    assert _strip(a)["episodes"] == _strip(b)["episodes"] or \
-        [e["name"] for e in _strip(a)["episodes"]] == [e["name"] for e in _strip(b)["episodes"]]
+    assert _strip(a)["episodes"] == _strip(b)["episodes"] or [e["name"] for e in _strip(a)["episodes"]] == [
+        e["name"] for e in _strip(b)["episodes"]
+    ]
     assert _strip(a)["suites"] == _strip(b)["suites"]
     # Resume: nothing left to run, the scores are kept.
     assert main(base + ["--out", str(tmp_path / "b"), "--json", str(tmp_path / "c.json")]) == 0
@@ -234,6 +280,7 @@ def test_quick_suite_with_the_expert_is_deterministic_and_resumes_after_a_killed
 
 def test_bad_arguments_name_the_choices(tmp_path, capsys):
     from sdv_bench.benchmark import main
+
     assert main(["--agent", "robot"]) == 2
     assert "choose one of expert, policy" in capsys.readouterr().err
     assert main(["--agent", "expert", "--suite", "nope"]) == 2
@@ -247,6 +294,7 @@ def test_bad_arguments_name_the_choices(tmp_path, capsys):
 
 def test_side_by_side_runs_never_share_a_ros_domain():
     from sdv_bench.benchmark import claim_domains
+
     a, la = claim_domains(95, 2)
     b, lb = claim_domains(95, 2)
     try:
@@ -262,18 +310,35 @@ def test_compare_puts_agents_side_by_side_on_common_episodes(tmp_path):
     from sdv_bench.compare import main, wilson
 
     def ep(name, suite, cell, ok):
-        return {"name": name, "success": ok, "driving_score": 1.0 if ok else 0.2, "route_completion": 1.0,
-                "distance_m": 100.0, "infraction_counts": {"lane": 0 if ok else 1},
-                "episode": {"suite": suite, "cell": cell}}
-    a = {"episodes": [ep("e1", "unseen", "test_towns", True), ep("e2", "unseen", "test_towns", False),
-                      ep("e3", "kinds", "skip", True)]}
-    b = {"episodes": [ep("e1", "unseen", "test_towns", True), ep("e2", "unseen", "test_towns", True),
-                      {"name": "e3", "not_run": "x", "episode": {}}]}
+        return {
+            "name": name,
+            "success": ok,
+            "driving_score": 1.0 if ok else 0.2,
+            "route_completion": 1.0,
+            "distance_m": 100.0,
+            "infraction_counts": {"lane": 0 if ok else 1},
+            "episode": {"suite": suite, "cell": cell},
+        }
+
+    a = {
+        "episodes": [
+            ep("e1", "unseen", "test_towns", True),
+            ep("e2", "unseen", "test_towns", False),
+            ep("e3", "kinds", "skip", True),
+        ]
+    }
+    b = {
+        "episodes": [
+            ep("e1", "unseen", "test_towns", True),
+            ep("e2", "unseen", "test_towns", True),
+            {"name": "e3", "not_run": "x", "episode": {}},
+        ]
+    }
     (tmp_path / "a.json").write_text(json.dumps(a))
     (tmp_path / "b.json").write_text(json.dumps(b))
     assert main([f"cil={tmp_path / 'a.json'}", f"modelv2={tmp_path / 'b.json'}", "--md", str(tmp_path / "t.md")]) == 0
     text = (tmp_path / "t.md").read_text()
-    assert text.startswith("2 episodes that every agent ran")          # e3 was not run by b: left out
+    assert text.startswith("2 episodes that every agent ran")  # e3 was not run by b: left out
     assert "| cil | 0.50 / 60 |" in text and "| modelv2 | 1.00 / 100 |" in text and "0.88 / 0.64" in text
     lo, hi = wilson(5, 10)
     assert 0.23 < lo < 0.24 and 0.76 < hi < 0.77

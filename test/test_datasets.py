@@ -1,5 +1,6 @@
 """Datasets as bags: record through the real nodes and read back, resume after a kill,
 skip a corrupt bag."""
+
 from __future__ import annotations
 
 import json
@@ -28,6 +29,7 @@ def recorded(tmp_path_factory):
     plans = plan_episodes(["dense"], [0, 1], 2, seed=7, npc_range=(2, 4), noise_fraction=0.5)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     from conftest import reserved_domain
+
     w = CollectionWorker(str(out), domain_id=reserved_domain(0), width=80, height=40)
     try:
         results = [w.run(p) for p in plans]
@@ -38,41 +40,67 @@ def recorded(tmp_path_factory):
 
 def test_recorded_episode_reads_back(recorded):
     from rosbags.highlevel import AnyReader
+
     out, results = recorded
     assert all(r["status"] == "ok" for r in results), results
     for r in results:
         bag = Path(r["path"])
         meta = json.loads((bag / EPISODE_FILE).read_text())
         assert meta["frames"] == r["frames"] >= 50
-        assert meta["outcome"]["driven_lanes"] == meta["route"]["lanes"]   # the instructed route was driven
+        assert meta["outcome"]["driven_lanes"] == meta["route"]["lanes"]  # the instructed route was driven
         with AnyReader([bag]) as reader:
             counts = Counter(c.topic for c in reader.connections for _ in range(c.msgcount))
             assert {c.msgtype for c in reader.connections if "compressed" in c.topic} == {"sensor_msgs/msg/CompressedImage"}
         for t in PER_FRAME_TOPICS:
             assert counts[stored_topic(t, True)] == meta["frames"], t
-        assert counts["/instruction/text"] == 1                   # absolute names, as rosbag2 writes them
+        assert counts["/instruction/text"] == 1  # absolute names, as rosbag2 writes them
         assert all(t.startswith("/") for t in counts)
         assert set(meta["message_counts"]) == {t.lstrip("/") for t in counts}
     ds = BagDataset(out)
     assert not ds.skipped and len(ds) == sum(r["frames"] for r in results)
     for ep in ds.episodes:
         stamps = np.asarray(ep.arrays["stamp_ns"])
-        assert np.all(np.diff(stamps) == 100_000_000)            # every frame, 0.1 s apart, once
+        assert np.all(np.diff(stamps) == 100_000_000)  # every frame, 0.1 s apart, once
         names = [C(int(c)).name for c in ep.arrays["command"]]
-        assert names == ep.meta["low_level_commands"]            # the labels the expert published
+        assert names == ep.meta["low_level_commands"]  # the labels the expert published
         assert ep.meta["instruction_text"] == ep.meta["instruction"]["text"]
     item = ds[5]
     assert item["rgb"].shape == (3, 40, 80) and item["semantic"].shape == (40, 80)
     assert item["semantic"].max() < 10 and np.isfinite(item["steer"].item())
     noisy = [e for e in ds.episodes if e.meta["noise"]]
-    if noisy:   # the executed (noisy) steer differs from the clean label somewhere
+    if noisy:  # the executed (noisy) steer differs from the clean label somewhere
         a = noisy[0].arrays
         assert np.abs(np.asarray(a["exec_steer"]) - np.asarray(a["steer"])).max() > 0.01
+
+
+def test_a_recorded_bag_decodes_whole_in_the_mcap_ros2_reader_foxglove_uses(recorded):
+    """Every message of a recorded bag, read with the `mcap` package's ROS 2 decoder (the
+    reader Foxglove and `ros2 bag` use, not rosbags that wrote it): absolute topic names,
+    ROS 2 schemas, and as many messages per topic as episode.json counts."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out, results = recorded
+    bag = Path(results[0]["path"])
+    meta = json.loads((bag / EPISODE_FILE).read_text())
+    counts: Counter = Counter()
+    with open(next(bag.glob("*.mcap")), "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] += 1
+            assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
+            if channel.topic == "/vehicle/odometry":
+                assert decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec == message.log_time
+            if channel.topic == "/camera/rgb/compressed":
+                assert decoded.format.startswith("rgb8") and len(decoded.data) > 100
+    assert all(t.startswith("/") for t in counts)
+    assert {t.lstrip("/"): n for t, n in counts.items()} == meta["message_counts"]
 
 
 def test_image_compression_is_lossless(recorded):
     from sdv_sim import ros_io
     from rclpy.serialization import serialize_message
+
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 255, (20, 30, 3), dtype=np.uint8)
     sem = rng.integers(0, 10, (20, 30), dtype=np.uint8)
@@ -110,16 +138,36 @@ def test_corrupt_bag_is_reported_and_skipped(recorded, tmp_path):
 
 def test_killed_collection_resumes(tmp_path):
     from conftest import reserved_domain
+
     exe = os.path.join(os.path.dirname(sys.executable), "sdv-collect")
     if not os.path.exists(exe):
         pytest.skip("package not pip-installed in this environment")
     out = tmp_path / "c"
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    args = [exe, "--out", str(out), "--families", "dense", "--town-seeds", "0", "--episodes-per-family", "3",
-            "--width", "64", "--height", "32", "--npcs", "0", "--domain-base", str(reserved_domain(5)),
-            "--noise-fraction", "0", "--two-step-fraction", "0"]
-    p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
-                         start_new_session=True)
+    args = [
+        exe,
+        "--out",
+        str(out),
+        "--families",
+        "dense",
+        "--town-seeds",
+        "0",
+        "--episodes-per-family",
+        "3",
+        "--width",
+        "64",
+        "--height",
+        "32",
+        "--npcs",
+        "0",
+        "--domain-base",
+        str(reserved_domain(5)),
+        "--noise-fraction",
+        "0",
+        "--two-step-fraction",
+        "0",
+    ]
+    p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
     first = None
     deadline = time.monotonic() + 120
     try:
@@ -134,20 +182,21 @@ def test_killed_collection_resumes(tmp_path):
     finally:
         os.killpg(p.pid, signal.SIGKILL)
         p.wait()
-    assert list((out / PARTIAL_DIR).iterdir())           # the killed episode's half bag is there ...
+    assert list((out / PARTIAL_DIR).iterdir())  # the killed episode's half bag is there ...
     mtime = (first / EPISODE_FILE).stat().st_mtime_ns
     r = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "already done" in r.stdout
     bags = sorted(d.name for d in out.glob("dense-*") if (d / EPISODE_FILE).exists())
     assert len(bags) == 3
-    assert (first / EPISODE_FILE).stat().st_mtime_ns == mtime   # ... complete ones are kept, not redone
+    assert (first / EPISODE_FILE).stat().st_mtime_ns == mtime  # ... complete ones are kept, not redone
     assert not (out / PARTIAL_DIR).exists() or not list((out / PARTIAL_DIR).iterdir())
 
 
 def test_committed_sample_bags(tmp_path):
     root = Path(__file__).resolve().parent.parent / "bags" / "sample"
     from sdv_bench.stats_cli import check_bag
+
     bags = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     assert len(bags) >= 2
     for b in bags:
@@ -155,7 +204,7 @@ def test_committed_sample_bags(tmp_path):
     ds = BagDataset(root, cache_dir=tmp_path / "cache")
     frames = sum(json.loads((b / EPISODE_FILE).read_text())["frames"] for b in bags)
     assert len(ds) == frames and not ds.skipped
-    assert len(BagDataset(root, split="train", cache_dir=tmp_path / "cache")) == frames   # town seed 0
+    assert len(BagDataset(root, split="train", cache_dir=tmp_path / "cache")) == frames  # town seed 0
     assert len(BagDataset(root, split="test", cache_dir=tmp_path / "cache")) == 0
     assert {e.meta["town"]["family"] for e in ds.episodes} == {"dense", "sparse"}
 
@@ -164,6 +213,7 @@ def test_dataset_over_several_collection_folders(tmp_path):
     """A later collection is added beside the first: both read as one dataset, each
     folder keeping its own cache."""
     import shutil
+
     root = Path(__file__).resolve().parent.parent / "bags" / "sample"
     a, b = tmp_path / "a", tmp_path / "b"
     bags = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
@@ -182,6 +232,7 @@ def test_collection_aimed_at_instruction_kinds(tmp_path):
     """--kinds: each episode asks for a kind in turn; the seed that gave it is recorded."""
     from conftest import reserved_domain
     from sdv_bench.collect import plan_episodes
+
     plans = plan_episodes(["dense"], [0, 1], 4, 3, kinds=["ordinal", "two_step"])
     assert [p.kind for p in plans] == ["ordinal", "two_step"] * 2 and [p.decisions for p in plans] == [1, 2] * 2
     assert plan_episodes(["dense"], [0], 2, 3) == plan_episodes(["dense"], [0], 2, 3)
@@ -190,15 +241,40 @@ def test_collection_aimed_at_instruction_kinds(tmp_path):
     if not os.path.exists(exe):
         pytest.skip("package not pip-installed in this environment")
     out = tmp_path / "k"
-    r = subprocess.run([exe, "--out", str(out), "--families", "dense", "--town-seeds", "0", "--episodes-per-family",
-                        "1", "--width", "64", "--height", "32", "--npcs", "0", "--kinds", "skip",
-                        "--noise-fraction", "0", "--domain-base", str(reserved_domain(13))],
-                       capture_output=True, text=True, timeout=300,
-                       env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    r = subprocess.run(
+        [
+            exe,
+            "--out",
+            str(out),
+            "--families",
+            "dense",
+            "--town-seeds",
+            "0",
+            "--episodes-per-family",
+            "1",
+            "--width",
+            "64",
+            "--height",
+            "32",
+            "--npcs",
+            "0",
+            "--kinds",
+            "skip",
+            "--noise-fraction",
+            "0",
+            "--domain-base",
+            str(reserved_domain(13)),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"),
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     meta = json.loads(next(out.glob("dense-*/episode.json")).read_text())
     assert meta["instruction"]["kind"] == "skip" and meta["plan"]["kind"] == "skip"
     assert meta["plan"]["episode_seed_used"] >= meta["plan"]["episode_seed"]
     assert meta["route"]["skipped"] >= 1 and meta["outcome"]["clean"]
-    from sdv_data.bag_io import verify_checksums      # recorded bags are sealed
+    from sdv_data.bag_io import verify_checksums  # recorded bags are sealed
+
     assert meta["sealed"] and verify_checksums(next(out.glob("dense-*")))

@@ -1,4 +1,5 @@
 """instruction_encoder over real rclpy: embeddings latched, bad input keeps the previous."""
+
 from __future__ import annotations
 
 import json
@@ -23,8 +24,12 @@ def test_encoder_node_answers_and_keeps_previous_on_bad_input(ros_context):
     client = Node("operator", context=ctx)
     pub = client.create_publisher(String, "instruction/text", TEXT)
     status: list[dict] = []
-    client.create_subscription(String, "instruction/status", lambda m: status.append(json.loads(m.data)),
-                               QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    client.create_subscription(
+        String,
+        "instruction/status",
+        lambda m: status.append(json.loads(m.data)),
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+    )
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     ex.add_node(client)
@@ -70,9 +75,11 @@ def test_say_cli_reaches_the_encoder(ros_context):
     import subprocess
     import sys
     import threading
+
     exe = os.path.join(os.path.dirname(sys.executable), "sdv-say")
     if not os.path.exists(exe):
         import pytest
+
         pytest.skip("package not pip-installed in this environment")
     ctx, dom = ros_context
     node = InstructionEncoderNode(context=ctx)
@@ -83,11 +90,13 @@ def test_say_cli_reaches_the_encoder(ros_context):
     t.start()
     try:
         env = dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-        ok = subprocess.run([exe, "--wait", "8", "take a left at the gas station"], capture_output=True,
-                            text=True, timeout=60, env=env)
+        ok = subprocess.run(
+            [exe, "--wait", "8", "take a left at the gas station"], capture_output=True, text=True, timeout=60, env=env
+        )
         assert ok.returncode == 0 and "accepted: 'take a left at the gas station'" in ok.stdout, ok.stdout + ok.stderr
-        bad = subprocess.run([exe, "--wait", "8", "turn left at the blue castle"], capture_output=True,
-                             text=True, timeout=60, env=env)
+        bad = subprocess.run(
+            [exe, "--wait", "8", "turn left at the blue castle"], capture_output=True, text=True, timeout=60, env=env
+        )
         assert bad.returncode == 1 and "landmark 'blue castle'" in bad.stderr
         assert node.current == "take a left at the gas station"
     finally:

@@ -1,5 +1,6 @@
 """The expert: route planning and labels, controllers, stopping behaviour, and a full
 episode through the real nodes in lockstep."""
+
 from __future__ import annotations
 
 import math
@@ -112,10 +113,10 @@ def test_speed_pid_step_response_settles_without_oscillation():
         v = s.speed
         trace.append(v)
     trace = np.array(trace)
-    assert trace.max() < target * 1.05                      # overshoot under 5 %
+    assert trace.max() < target * 1.05  # overshoot under 5 %
     settled = np.nonzero(np.abs(trace - target) < 0.2)[0]
-    assert len(settled) and settled[0] < 100                # within 10 s
-    assert np.all(np.abs(trace[settled[0]:] - target) < 0.2)  # and stays there
+    assert len(settled) and settled[0] < 100  # within 10 s
+    assert np.all(np.abs(trace[settled[0] :] - target) < 0.2)  # and stays there
 
 
 def test_lateral_control_recovers_an_offset_without_oscillation():
@@ -132,8 +133,8 @@ def test_lateral_control_recovers_an_offset_without_oscillation():
         s = step_vehicle(s, out.steer, out.throttle, out.brake, 0.1)
     errs = np.array(errs)
     assert abs(errs[0]) > 0.9
-    assert np.abs(errs[30:]).max() < 0.15       # back in the lane centre within 3 s
-    assert (-errs * np.sign(errs[0])).max() < 0.25   # little overshoot to the other side
+    assert np.abs(errs[30:]).max() < 0.15  # back in the lane centre within 3 s
+    assert (-errs * np.sign(errs[0])).max() < 0.25  # little overshoot to the other side
 
 
 def test_stops_before_red_light_stop_line():
@@ -141,14 +142,12 @@ def test_stops_before_red_light_stop_line():
     try:
         env.reset(options=EpisodeConfig("dense", 0, 0))
         town = env.town
-        light = next(l for l in town.lights
-                     if all(town.light_state(l, t) == "red" for t in np.arange(0.0, 12.0, 0.1)))
+        light = next(l for l in town.lights if all(town.light_state(l, t) == "red" for t in np.arange(0.0, 12.0, 0.1)))
         lane = town.lanes[light.lane]
         assert lane.length < 60.0
         planner = RoutePlanner(town)
         nxt = town.lanes[town.lanes[lane.successors[0]].successors[0]]
-        route = planner.route_along([lane.id, lane.successors[0], nxt.id], LanePosition(lane.id, 0.0),
-                                    LanePosition(nxt.id, 10.0))
+        route = planner.route_along([lane.id, lane.successors[0], nxt.id], LanePosition(lane.id, 0.0), LanePosition(nxt.id, 10.0))
         env.reset(options=EpisodeConfig("dense", 0, 0, spawn=(lane.id, 0.0)))
         ex = Expert(town, route, "normal")
         obs = env._observe([])
@@ -171,7 +170,7 @@ def test_stops_behind_a_stopped_vehicle():
         npc = env.traffic.npcs[0]
         npc.lane, npc.s, npc.speed = lane.id, 30.0, 0.0
         env.traffic._update_pose(npc)
-        env.traffic.step = lambda *a, **k: None          # the NPC stays put
+        env.traffic.step = lambda *a, **k: None  # the NPC stays put
         ex = Expert(env.town, route, "normal")
         obs = env._observe([])
         for _ in range(120):

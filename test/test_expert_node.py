@@ -1,4 +1,5 @@
 """The expert node and town_sim together over real rclpy, in lockstep."""
+
 from __future__ import annotations
 
 from rclpy.executors import SingleThreadedExecutor
@@ -22,20 +23,41 @@ def test_episode_end_to_end_through_nodes_in_lockstep(ros_context):
     town = generate_town("dense", 1)
     spec, route = sample_episode(town, 5)
     P = Parameter
-    sim = TownSimNode(context=ctx, parameter_overrides=[
-        P("town_family", value="dense"), P("town_seed", value=1), P("episode_seed", value=5),
-        P("npc_count", value=4), P("spawn_lane", value=spec.start.lane), P("spawn_s", value=float(spec.start.s)),
-        P("camera_width", value=96), P("camera_height", value=48)])
-    expert = ExpertNode(context=ctx, parameter_overrides=[
-        P("destination_lane", value=spec.goal.lane), P("destination_s", value=float(spec.goal.s)),
-        P("route_lanes", value=list(spec.lanes))])
+    sim = TownSimNode(
+        context=ctx,
+        parameter_overrides=[
+            P("town_family", value="dense"),
+            P("town_seed", value=1),
+            P("episode_seed", value=5),
+            P("npc_count", value=4),
+            P("spawn_lane", value=spec.start.lane),
+            P("spawn_s", value=float(spec.start.s)),
+            P("camera_width", value=96),
+            P("camera_height", value=48),
+        ],
+    )
+    expert = ExpertNode(
+        context=ctx,
+        parameter_overrides=[
+            P("destination_lane", value=spec.goal.lane),
+            P("destination_s", value=float(spec.goal.s)),
+            P("route_lanes", value=list(spec.lanes)),
+        ],
+    )
     probe = Node("probe", context=ctx)
     commands, paths = [], []
-    probe.create_subscription(DiagnosticArray, "expert/command",
-                              lambda m: commands.append(m.status[0].message),
-                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-    probe.create_subscription(Path, "expert/route", paths.append, QoSProfile(
-        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    probe.create_subscription(
+        DiagnosticArray,
+        "expert/command",
+        lambda m: commands.append(m.status[0].message),
+        QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+    )
+    probe.create_subscription(
+        Path,
+        "expert/route",
+        paths.append,
+        QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+    )
     ex = SingleThreadedExecutor(context=ctx)
     for n in (sim, expert, probe):
         ex.add_node(n)
@@ -46,7 +68,7 @@ def test_episode_end_to_end_through_nodes_in_lockstep(ros_context):
         assert c.collisions_vehicle == c.collisions_static == c.red_light_runs == c.stop_sign_runs == 0
         spin_until(ex, lambda: bool(paths), timeout=2.0)
         assert paths and len(paths[-1].poses) == len(route.waypoints)
-        assert expert.route.lanes == list(spec.lanes)           # the episode's lanes, not any shortest route
+        assert expert.route.lanes == list(spec.lanes)  # the episode's lanes, not any shortest route
         decision = spec.commands(route)[0].name
         assert decision in commands and commands[0] == C.LANE_FOLLOW.name
         assert 50 <= sim.obs.frame <= 1200
@@ -58,17 +80,21 @@ def test_episode_end_to_end_through_nodes_in_lockstep(ros_context):
 
 def test_expert_survives_silence_and_bad_town_message(ros_context):
     from std_msgs.msg import String
+
     ctx, _ = ros_context
     expert = ExpertNode(context=ctx, parameter_overrides=[Parameter("odometry_timeout_s", value=0.3)])
     pub_node = Node("bad_town", context=ctx)
-    pub = pub_node.create_publisher(String, "sim/town", QoSProfile(
-        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    pub = pub_node.create_publisher(
+        String,
+        "sim/town",
+        QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+    )
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(expert)
     ex.add_node(pub_node)
     try:
         pub.publish(String(data="{not json"))
-        spin_until(ex, lambda: False, timeout=1.5)   # spins through silence and the bad message
+        spin_until(ex, lambda: False, timeout=1.5)  # spins through silence and the bad message
         assert expert.town is None and expert.expert is None
     finally:
         ex.shutdown()

@@ -2,6 +2,7 @@
 answers with a result or a ValueError naming the problem, never another exception, and
 a good input comes out unchanged. The default suite runs a bounded number of examples;
 `SDV_FUZZ_EXAMPLES=5000 ./run.sh test -m fuzz` runs long."""
+
 from __future__ import annotations
 
 import os
@@ -16,7 +17,7 @@ from sdv_language.tokenizer import Vocabulary
 from sdv_language.understanding import understand
 from sdv_sim import ros_io
 
-pytestmark = pytest.mark.fuzz      # in the default suite (bounded); `-m fuzz` selects them alone
+pytestmark = pytest.mark.fuzz  # in the default suite (bounded); `-m fuzz` selects them alone
 N = int(os.environ.get("SDV_FUZZ_EXAMPLES", "150"))
 FUZZ = settings(max_examples=N, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 VOCAB = Vocabulary.from_grammar()
@@ -24,8 +25,14 @@ ENCODINGS = st.sampled_from(["rgb8", "bgr8", "mono8", "32FC1", "16UC1", "", "yuv
 
 
 @FUZZ
-@given(w=st.integers(0, 70), h=st.integers(0, 40), enc=ENCODINGS, step=st.integers(0, 400),
-       extra=st.integers(-50, 50), big=st.booleans())
+@given(
+    w=st.integers(0, 70),
+    h=st.integers(0, 40),
+    enc=ENCODINGS,
+    step=st.integers(0, 400),
+    extra=st.integers(-50, 50),
+    big=st.booleans(),
+)
 def test_any_image_is_read_or_refused_with_a_reason(w, h, enc, step, extra, big):
     m = Image()
     m.width, m.height, m.encoding, m.step, m.is_bigendian = w, h, enc, step, int(big)
@@ -67,15 +74,23 @@ def test_any_control_is_parsed_or_refused(axes):
 
 
 @FUZZ
-@given(text=st.one_of(st.text(max_size=200), st.binary(max_size=200),
-                      st.lists(st.sampled_from(VOCAB.words[2:] + ["please", "don't", "no", ",", "u-turn", "church",
-                                                                  "rigth", "lfet", "!", "\x00", "\u200b"]),
-                               max_size=20).map(" ".join)))
+@given(
+    text=st.one_of(
+        st.text(max_size=200),
+        st.binary(max_size=200),
+        st.lists(
+            st.sampled_from(
+                VOCAB.words[2:] + ["please", "don't", "no", ",", "u-turn", "church", "rigth", "lfet", "!", "\x00", "\u200b"]
+            ),
+            max_size=20,
+        ).map(" ".join),
+    )
+)
 def test_understanding_never_raises_and_an_understood_text_is_in_the_vocabulary(text):
     u = understand(text, VOCAB)
     if u.understood:
         assert u.decisions and all(w in VOCAB.index for w in u.text.split())
-        assert understand(u.text, VOCAB).decisions == u.decisions          # stable on its own output
+        assert understand(u.text, VOCAB).decisions == u.decisions  # stable on its own output
     else:
         assert u.reason
 
@@ -83,11 +98,16 @@ def test_understanding_never_raises_and_an_understood_text_is_in_the_vocabulary(
 BAGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bags", "sample")
 
 
-@settings(max_examples=max(8, N // 10), deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                            HealthCheck.function_scoped_fixture])
-@given(damage=st.sampled_from(["flip", "truncate", "delete"]), where=st.floats(0, 1, exclude_max=True),
-       n=st.integers(1, 64), target=st.sampled_from(["mcap", "metadata.yaml", "episode.json", "SHA256SUMS"]),
-       xor=st.integers(1, 255))
+@settings(
+    max_examples=max(8, N // 10), deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
+@given(
+    damage=st.sampled_from(["flip", "truncate", "delete"]),
+    where=st.floats(0, 1, exclude_max=True),
+    n=st.integers(1, 64),
+    target=st.sampled_from(["mcap", "metadata.yaml", "episode.json", "SHA256SUMS"]),
+    xor=st.integers(1, 255),
+)
 def test_a_damaged_bag_is_trusted_whole_or_skipped_with_a_reason(tmp_path_factory, damage, where, n, target, xor):
     """Byte flips, truncation and deleted files at random places: a sealed bag is either
     fully trusted (its checksums pass) or skipped with a reason, never partially used."""
@@ -96,6 +116,7 @@ def test_a_damaged_bag_is_trusted_whole_or_skipped_with_a_reason(tmp_path_factor
 
     from sdv_data.bag_io import BagIntegrityError, verify_checksums
     from sdv_data.dataset import BagDataset
+
     src = sorted(p for p in Path(BAGS).iterdir() if p.is_dir() and not p.name.startswith("."))[0]
     root = tmp_path_factory.mktemp("bags")
     bag = root / src.name
@@ -115,6 +136,6 @@ def test_a_damaged_bag_is_trusted_whole_or_skipped_with_a_reason(tmp_path_factor
     ds = BagDataset(root, cache_dir=root / ".cache")
     assert len(ds.episodes) == 0 and len(ds.skipped) == 1 and ds.skipped[0][1], ds.skipped
     if damage == "delete" and target == "episode.json":
-        return                        # no longer an episode bag at all (skipped: no episode.json)
+        return  # no longer an episode bag at all (skipped: no episode.json)
     with pytest.raises(BagIntegrityError):
         verify_checksums(bag)

@@ -4,6 +4,7 @@ processes in a sandbox (an empty working folder, so relative default paths point
 nothing; reserved ROS domains). Whatever the arguments, a CLI exits 0, 1 or 2 without a
 traceback, or is still doing real work when the time is up (then it is stopped). The
 default suite runs one generated list per CLI; `SDV_FUZZ_EXAMPLES=... -m fuzz` more."""
+
 from __future__ import annotations
 
 import contextlib
@@ -23,8 +24,33 @@ pytestmark = pytest.mark.fuzz
 ROOT = Path(__file__).resolve().parent.parent
 N = max(3, int(os.environ.get("SDV_FUZZ_EXAMPLES", "150")) // 100)
 RUN_S = 6.0
-VALUES = st.sampled_from(["0", "-1", "1", "2", "nan", "inf", "-inf", "1e999", "abc", "", "/nonexistent/x", "5-3",
-                          "0-0", "99999999999", "-", "x" * 300, "é", "--", "dense", "sparse", "a=b", "=", "1,2"])
+VALUES = st.sampled_from(
+    [
+        "0",
+        "-1",
+        "1",
+        "2",
+        "nan",
+        "inf",
+        "-inf",
+        "1e999",
+        "abc",
+        "",
+        "/nonexistent/x",
+        "5-3",
+        "0-0",
+        "99999999999",
+        "-",
+        "x" * 300,
+        "é",
+        "--",
+        "dense",
+        "sparse",
+        "a=b",
+        "=",
+        "1,2",
+    ]
+)
 
 
 def console_scripts() -> dict[str, str]:
@@ -39,6 +65,7 @@ CLIS = console_scripts()
 
 def options_of(module: str) -> list[str]:
     import importlib
+
     mod = importlib.import_module(module)
     out = io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
@@ -56,6 +83,7 @@ def test_every_cli_is_found():
 @pytest.mark.parametrize("cli", sorted(CLIS))
 def test_any_arguments_end_in_an_exit_code_not_a_traceback(cli, tmp_path_factory):
     from conftest import reserved_domain
+
     exe = os.path.join(os.path.dirname(sys.executable), cli)
     if not os.path.exists(exe):
         pytest.skip("package not pip-installed in this environment")
@@ -64,21 +92,40 @@ def test_any_arguments_end_in_an_exit_code_not_a_traceback(cli, tmp_path_factory
     if "--domain" in opts:
         extra += ["--domain", str(reserved_domain(12))]
 
-    @settings(max_examples=N, deadline=None, database=None,
-              suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+    @settings(
+        max_examples=N,
+        deadline=None,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+    )
     @given(args=st.lists(st.one_of(st.sampled_from(opts), VALUES), min_size=1, max_size=6))
     def run(args):
         cwd = tmp_path_factory.mktemp("cli")
-        env = dict(os.environ, ROS_DOMAIN_ID=str(reserved_domain(12)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                   HOME=str(cwd), MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
-        p = subprocess.Popen([exe, *args, *extra], cwd=cwd, env=env, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE, text=True, start_new_session=True, stdin=subprocess.DEVNULL)
+        env = dict(
+            os.environ,
+            ROS_DOMAIN_ID=str(reserved_domain(12)),
+            ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+            HOME=str(cwd),
+            MPLBACKEND="Agg",
+            PYTHONPATH=str(ROOT),
+        )
+        p = subprocess.Popen(
+            [exe, *args, *extra],
+            cwd=cwd,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+            stdin=subprocess.DEVNULL,
+        )
         try:
             _, err = p.communicate(timeout=RUN_S)
         except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)          # it took the arguments and started real work
+            os.killpg(p.pid, signal.SIGKILL)  # it took the arguments and started real work
             p.communicate()
             return
         assert "Traceback (most recent call last)" not in err, (args, err[-3000:])
         assert p.returncode in (0, 1, 2), (args, p.returncode, err[-2000:])
+
     run()

@@ -1,5 +1,6 @@
 """sdv-graph: the graph as separate processes, its params file shared with the launch
 file, a clean stop by duration and by Ctrl-C."""
+
 from __future__ import annotations
 
 import ast
@@ -33,16 +34,33 @@ def test_params_file_names_the_nodes_and_the_launch_file_reads_it():
 @needs_exe
 def test_sdv_graph_starts_the_processes_prints_the_graph_and_stops_cleanly(tmp_path):
     from conftest import reserved_domain
+
     png = tmp_path / "graph.png"
-    r = subprocess.run([EXE, "--agent", "expert", "--duration", "6", "--domain", str(reserved_domain(9)),
-                        "--instruction", "turn left at the next junction", "--graph-png", str(png)],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            EXE,
+            "--agent",
+            "expert",
+            "--duration",
+            "6",
+            "--domain",
+            str(reserved_domain(9)),
+            "--instruction",
+            "turn left at the next junction",
+            "--graph-png",
+            str(png),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     out = r.stdout + r.stderr
     assert r.returncode == 0, out
     assert "/vehicle/control [sensor_msgs/msg/Joy]  expert -> town_sim" in out, out
     import cv2
+
     img = cv2.imread(str(png))
-    assert img is not None and img.shape[0] > 300 and img.std() > 10     # the discovered graph, drawn
+    assert img is not None and img.shape[0] > 300 and img.std() > 10  # the discovered graph, drawn
     assert "[instruction_encoder]" in out and "instruction: 'turn left at the next junction'" in out
     assert "Traceback" not in out and out.strip().endswith("sdv-graph: stopped")
 
@@ -50,8 +68,13 @@ def test_sdv_graph_starts_the_processes_prints_the_graph_and_stops_cleanly(tmp_p
 @needs_exe
 def test_ctrl_c_stops_the_graph_with_exit_0_and_no_traceback():
     from conftest import reserved_domain
-    p = subprocess.Popen([EXE, "--agent", "expert", "--domain", str(reserved_domain(9))], stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+
+    p = subprocess.Popen(
+        [EXE, "--agent", "expert", "--domain", str(reserved_domain(9))],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines = []
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -72,8 +95,13 @@ def test_a_killed_sdv_graph_takes_its_nodes_with_it():
     """Found by fuzzing the CLIs: SIGKILL on sdv-graph left town_sim, segmenter and
     policy running, orphaned (they are in sessions of their own)."""
     from conftest import reserved_domain
-    p = subprocess.Popen([EXE, "--agent", "expert", "--domain", str(reserved_domain(9))], stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+
+    p = subprocess.Popen(
+        [EXE, "--agent", "expert", "--domain", str(reserved_domain(9))],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not p.stdout.readline().startswith("topic graph"):
         pass
@@ -85,8 +113,9 @@ def test_a_killed_sdv_graph_takes_its_nodes_with_it():
     alive = children
     while alive and time.monotonic() < end:
         time.sleep(0.2)
-        alive = [c for c in children if os.path.exists(f"/proc/{c}") and
-                 open(f"/proc/{c}/stat").read().split(")")[1].split()[0] != "Z"]
+        alive = [
+            c for c in children if os.path.exists(f"/proc/{c}") and open(f"/proc/{c}/stat").read().split(")")[1].split()[0] != "Z"
+        ]
     for c in alive:
         os.kill(c, signal.SIGKILL)
     assert not alive, f"nodes left running after sdv-graph was killed: {alive}"
@@ -95,9 +124,14 @@ def test_a_killed_sdv_graph_takes_its_nodes_with_it():
 @needs_exe
 def test_graph_bench_measures_the_loop_composed_and_as_processes(tmp_path):
     from conftest import reserved_domain
+
     exe = os.path.join(os.path.dirname(sys.executable), "sdv-graph-bench")
-    r = subprocess.run([exe, "--frames", "20", "--warmup", "5", "--domain", str(reserved_domain(14)),
-                        "--json", str(tmp_path / "g.json")], capture_output=True, text=True, timeout=240)
+    r = subprocess.run(
+        [exe, "--frames", "20", "--warmup", "5", "--domain", str(reserved_domain(14)), "--json", str(tmp_path / "g.json")],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     res = json.loads((tmp_path / "g.json").read_text())
     for k in ("composed", "processes"):
@@ -105,10 +139,11 @@ def test_graph_bench_measures_the_loop_composed_and_as_processes(tmp_path):
         assert res[k]["frames"] == 20 and res[f"{k}_hz"] > 0 and 0 <= res[k]["lockstep_timeouts"] <= 5
     assert res["composed"]["policy_missing_inputs"] == 0
     assert set(res["processes"]["rss_mb"]) == {"town_sim", "segmenter", "instruction_encoder", "policy"}
-    for k in ("composed", "processes"):      # per-node figures
+    for k in ("composed", "processes"):  # per-node figures
         lat = res[k]["latency"]
         assert set(lat) == {"segmenter", "policy", "town_sim"}
         # composed every node is timed; as processes the probe's own subscriptions are
         # sometimes not matched after a composed run in the same process (None then)
-        assert all((v is None and k == "processes") or (v["frames"] >= 10 and 0 < v["mean_ms"] <= v["p95_ms"])
-                   for v in lat.values()), lat
+        assert all(
+            (v is None and k == "processes") or (v["frames"] >= 10 and 0 < v["mean_ms"] <= v["p95_ms"]) for v in lat.values()
+        ), lat

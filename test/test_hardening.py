@@ -1,6 +1,7 @@
 """Hardening (issue: every input surface): the shared image and control checks, stale
 controls in lockstep, and parameters validated at start and at runtime, each reproducing
 a failure that was seen before the fix."""
+
 from __future__ import annotations
 
 import json
@@ -26,12 +27,17 @@ def image(w, h, enc="rgb8", step=None, data=None):
 
 
 def test_image_checks_refuse_empty_short_and_wrong_length_and_accept_padded_rows():
-    for bad, why in ((image(0, 0), "empty"), (image(10, 0), "empty"), (image(0, 5), "empty"),
-                     (image(10, 4, step=20), "shorter than a row"), (image(10, 4, data=bytes(7)), "need 120"),
-                     (image(4, 4, enc="yuv422"), "unsupported")):
+    for bad, why in (
+        (image(0, 0), "empty"),
+        (image(10, 0), "empty"),
+        (image(0, 5), "empty"),
+        (image(10, 4, step=20), "shorter than a row"),
+        (image(10, 4, data=bytes(7)), "need 120"),
+        (image(4, 4, enc="yuv422"), "unsupported"),
+    ):
         with pytest.raises(ValueError, match=why):
             ros_io.image_array(bad)
-    rows = np.arange(4 * 32, dtype=np.uint8).reshape(4, 32)       # 10 px of rgb8 (30 bytes) + 2 bytes padding
+    rows = np.arange(4 * 32, dtype=np.uint8).reshape(4, 32)  # 10 px of rgb8 (30 bytes) + 2 bytes padding
     a = ros_io.image_array(image(10, 4, step=32, data=rows.tobytes()))
     assert a.shape == (4, 10, 3) and (a.reshape(4, 30) == rows[:, :30]).all()
     depth = np.linspace(0, 50, 4 * 6, dtype=np.float32).reshape(4, 6)
@@ -52,6 +58,7 @@ def test_control_needs_exactly_three_axes():
 
 def test_segmenter_survives_an_empty_image(ros_context):
     from sdv_perception.segmenter_node import SegmenterNode
+
     ctx, _ = ros_context
     node = SegmenterNode(context=ctx)
     try:
@@ -66,32 +73,42 @@ def test_segmenter_survives_an_empty_image(ros_context):
 
 def test_a_stale_control_is_counted_but_never_held(ros_context):
     from sdv_sim.sim_node import TownSimNode
+
     ctx, _ = ros_context
     sim = TownSimNode(context=ctx, parameter_overrides=[P("camera_width", value=64), P("camera_height", value=32)])
     try:
-        stale = ros_io.control_msg(0.0, 1.0, 0.0, ros_io.stamp_of(123.0))     # full throttle, wrong frame
+        stale = ros_io.control_msg(0.0, 1.0, 0.0, ros_io.stamp_of(123.0))  # full throttle, wrong frame
         sim._on_control(stale)
-        assert sim._stale == 1 and sim._control == (0.0, 0.0, 1.0)          # still braking
+        assert sim._stale == 1 and sim._control == (0.0, 0.0, 1.0)  # still braking
         sim._answered = True
         sim._published_wall -= 10.0
-        sim._watchdog()                                                    # timeout: holds the brake
+        sim._watchdog()  # timeout: holds the brake
         assert sim.obs.speed < 0.05 and sim._control == (0.0, 0.0, 1.0)
     finally:
         sim.destroy_node()
 
 
-@pytest.mark.parametrize("name, value, why", [
-    ("mode", "bogus", "unknown mode"), ("sensor_qos", "anything", "unknown sensor_qos"),
-    ("lockstep_timeout_s", -1.0, "positive"), ("max_frames", -5, "non-negative"), ("real_time_factor", 0.0, "positive")])
+@pytest.mark.parametrize(
+    "name, value, why",
+    [
+        ("mode", "bogus", "unknown mode"),
+        ("sensor_qos", "anything", "unknown sensor_qos"),
+        ("lockstep_timeout_s", -1.0, "positive"),
+        ("max_frames", -5, "non-negative"),
+        ("real_time_factor", 0.0, "positive"),
+    ],
+)
 def test_sim_parameters_are_checked_at_start_and_at_runtime(ros_context, name, value, why):
     from sdv_sim.sim_node import TownSimNode
+
     ctx, _ = ros_context
     with pytest.raises(ValueError, match=why):
-        TownSimNode(context=ctx, parameter_overrides=[P("camera_width", value=64), P("camera_height", value=32),
-                                                      P(name, value=value)])
+        TownSimNode(
+            context=ctx, parameter_overrides=[P("camera_width", value=64), P("camera_height", value=32), P(name, value=value)]
+        )
     sim = TownSimNode(context=ctx, parameter_overrides=[P("camera_width", value=64), P("camera_height", value=32)])
     try:
-        if name == "sensor_qos":         # read at start: fixed after it
+        if name == "sensor_qos":  # read at start: fixed after it
             res = sim.set_parameters([P(name, value="reliable")])[0]
             assert not res.successful and "read-only" in res.reason
             return
@@ -101,12 +118,16 @@ def test_sim_parameters_are_checked_at_start_and_at_runtime(ros_context, name, v
         sim.destroy_node()
 
 
-@pytest.mark.parametrize("node, name, bad, good", [
-    ("sdv_control.expert_node:ExpertNode", "behaviour", "cautous", "cautious"),
-    ("sdv_bench.recorder_node:RecorderNode", "storage", "mcpa", "sqlite3"),
-])
+@pytest.mark.parametrize(
+    "node, name, bad, good",
+    [
+        ("sdv_control.expert_node:ExpertNode", "behaviour", "cautous", "cautious"),
+        ("sdv_bench.recorder_node:RecorderNode", "storage", "mcpa", "sqlite3"),
+    ],
+)
 def test_string_options_are_checked_so_a_typo_never_falls_back(ros_context, tmp_path, node, name, bad, good):
     import importlib
+
     ctx, _ = ros_context
     mod, cls = node.split(":")
     Node = getattr(importlib.import_module(mod), cls)
@@ -122,14 +143,19 @@ def test_string_options_are_checked_so_a_typo_never_falls_back(ros_context, tmp_
         n.destroy_node()
 
 
-@pytest.mark.parametrize("node, name, value", [
-    ("sdv_sim.sim_node:TownSimNode", "camera_width", 320), ("sdv_sim.sim_node:TownSimNode", "renderer", "egl"),
-    ("sdv_perception.segmenter_node:SegmenterNode", "threads", 2),
-    ("sdv_control.policy.policy_node:PolicyNode", "longitudinal", "direct"),
-    ("sdv_control.policy.policy_node:PolicyNode", "decision", "network"),
-])
+@pytest.mark.parametrize(
+    "node, name, value",
+    [
+        ("sdv_sim.sim_node:TownSimNode", "camera_width", 320),
+        ("sdv_sim.sim_node:TownSimNode", "renderer", "egl"),
+        ("sdv_perception.segmenter_node:SegmenterNode", "threads", 2),
+        ("sdv_control.policy.policy_node:PolicyNode", "longitudinal", "direct"),
+        ("sdv_control.policy.policy_node:PolicyNode", "decision", "network"),
+    ],
+)
 def test_parameters_read_at_start_are_read_only(ros_context, node, name, value):
     import importlib
+
     ctx, _ = ros_context
     mod, cls = node.split(":")
     Node = getattr(importlib.import_module(mod), cls)
@@ -148,6 +174,7 @@ def test_segmenter_parameters_are_checked(ros_context, name, value):
     from rclpy.exceptions import InvalidParameterValueException
 
     from sdv_perception.segmenter_node import SegmenterNode
+
     ctx, _ = ros_context
     with pytest.raises((ValueError, InvalidParameterValueException), match=name):
         SegmenterNode(context=ctx, parameter_overrides=[P(name, value=value)])
@@ -163,6 +190,7 @@ def test_a_wrongly_typed_parameter_is_one_line():
     if not os.path.exists(exe):
         pytest.skip("package not pip-installed in this environment")
     from conftest import reserved_domain
+
     env = dict(os.environ, ROS_DOMAIN_ID=str(reserved_domain(8)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     r = subprocess.run([exe, "--ros-args", "-p", "town_seed:=abc"], capture_output=True, text=True, timeout=60, env=env)
     out = (r.stdout + r.stderr).strip().splitlines()
@@ -175,6 +203,7 @@ def test_a_bag_with_garbage_in_the_middle_is_skipped_whole_and_not_replayed(tmp_
     from pathlib import Path
 
     from sdv_data.dataset import BagDataset
+
     root = Path(__file__).resolve().parent.parent / "bags" / "sample"
     src = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))[0]
     bag = tmp_path / "bags" / src.name
@@ -183,7 +212,7 @@ def test_a_bag_with_garbage_in_the_middle_is_skipped_whole_and_not_replayed(tmp_
     data = bytearray(mcap.read_bytes())
     mid = len(data) // 2
     junk = np.random.default_rng(0).integers(0, 256, 4096, dtype=np.uint8).tobytes()
-    data = data[:mid] + junk + data[mid:] if damage == "insert" else data[:mid] + junk + data[mid + 4096:]
+    data = data[:mid] + junk + data[mid:] if damage == "insert" else data[:mid] + junk + data[mid + 4096 :]
     mcap.write_bytes(bytes(data))
     ds = BagDataset(tmp_path / "bags")
     assert len(ds.episodes) == 0 and len(ds.skipped) == 1, (len(ds), ds.skipped)
@@ -200,9 +229,14 @@ def test_no_checkpoint_loader_runs_a_pickled_payload(tmp_path, loader):
     class Payload:
         def __reduce__(self):
             return (os.system, (f"touch {tmp_path / 'pwned'}",))
+
     path = tmp_path / "evil.pt"
-    fmt = {"encoder": "sdv-instruction-encoder/1", "segmenter": "sdv-segmenter/1", "modelv1": "sdv-modelv1/1",
-           "modelv1_nlp": "sdv-modelv1-nlp/1"}[loader]
+    fmt = {
+        "encoder": "sdv-instruction-encoder/1",
+        "segmenter": "sdv-segmenter/1",
+        "modelv1": "sdv-modelv1/1",
+        "modelv1_nlp": "sdv-modelv1-nlp/1",
+    }[loader]
     torch.save({"format": fmt, "x": Payload()}, path)
     if loader == "encoder":
         from sdv_language.encoder import load
@@ -228,14 +262,22 @@ def test_an_instruction_flood_is_answered_and_changes_nothing(ros_context):
 
     from conftest import spin_until
     from sdv_language.encoder_node import InstructionEncoderNode
+
     ctx, _ = ros_context
     node = InstructionEncoderNode(context=ctx)
     client = Node("flooder", context=ctx)
-    pub = client.create_publisher(String, "instruction/text", QoSProfile(
-        depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    pub = client.create_publisher(
+        String,
+        "instruction/text",
+        QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+    )
     status: list[dict] = []
-    client.create_subscription(String, "instruction/status", lambda m: status.append(json.loads(m.data)),
-                               QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE))
+    client.create_subscription(
+        String,
+        "instruction/status",
+        lambda m: status.append(json.loads(m.data)),
+        QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE),
+    )
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     ex.add_node(client)
@@ -247,7 +289,7 @@ def test_an_instruction_flood_is_answered_and_changes_nothing(ros_context):
             pub.publish(String(data="turn right at the light"))
         assert spin_until(ex, lambda: len(status) >= 61, timeout=10.0), len(status)
         many = [s for s in status[1:] if not s["ok"] and "too many" in s["reason"]]
-        assert len(many) >= 45 and node.dropped == len(many)            # every one answered
+        assert len(many) >= 45 and node.dropped == len(many)  # every one answered
         pub.publish(String(data="x" * 5000))
         assert spin_until(ex, lambda: len(status) >= 62, timeout=5.0)
         time.sleep(1.1)
@@ -261,14 +303,34 @@ def test_an_instruction_flood_is_answered_and_changes_nothing(ros_context):
 
 def test_collect_refuses_a_non_positive_budget_and_stops_at_the_budget(tmp_path, capsys):
     from sdv_bench.collect import main
+
     assert main(["--out", str(tmp_path / "c"), "--disk-budget-gb", "-1"]) == 2
     assert "positive" in capsys.readouterr().err
     assert main(["--out", str(tmp_path / "c"), "--workers", "0"]) == 2
     full = tmp_path / "full"
     full.mkdir()
-    (full / "blob.bin").write_bytes(b"\0" * 2_000_000)   # already over a 1 MB budget: nothing is started
-    assert main(["--out", str(full), "--families", "dense", "--town-seeds", "0", "--episodes-per-family", "1",
-                 "--disk-budget-gb", "0.001", "--width", "64", "--height", "32"]) == 0
+    (full / "blob.bin").write_bytes(b"\0" * 2_000_000)  # already over a 1 MB budget: nothing is started
+    assert (
+        main(
+            [
+                "--out",
+                str(full),
+                "--families",
+                "dense",
+                "--town-seeds",
+                "0",
+                "--episodes-per-family",
+                "1",
+                "--disk-budget-gb",
+                "0.001",
+                "--width",
+                "64",
+                "--height",
+                "32",
+            ]
+        )
+        == 0
+    )
     assert not [p for p in full.iterdir() if p.is_dir()]
 
 
@@ -277,12 +339,13 @@ def test_stats_without_check_does_not_count_a_bag_whose_data_is_gone(tmp_path, c
     from pathlib import Path
 
     from sdv_bench.stats_cli import main
+
     root = Path(__file__).resolve().parent.parent / "bags" / "sample"
     bags = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     for b in bags:
         shutil.copytree(b, tmp_path / b.name, ignore=shutil.ignore_patterns(".cache"))
     cut = next((tmp_path / bags[0].name).glob("*.mcap"))
-    cut.write_bytes(cut.read_bytes()[:100_000])                  # truncated: its footer is gone
+    cut.write_bytes(cut.read_bytes()[:100_000])  # truncated: its footer is gone
     assert main([str(tmp_path), "--json", str(tmp_path / "s.json")]) == 0
     out = capsys.readouterr().out
     assert "not counted, 1 unreadable bag" in out and bags[0].name in out
@@ -328,31 +391,36 @@ def test_a_flood_after_another_refusal_does_not_kill_the_encoder(ros_context):
     import time
 
     from sdv_language.encoder_node import InstructionEncoderNode
+
     ctx, _ = ros_context
     node = InstructionEncoderNode(context=ctx)
     try:
         cdr = lambda b: b"\x00\x01\x00\x00" + (len(b) + 1).to_bytes(4, "little") + b + b"\x00"  # noqa: E731
-        node._on_text(cdr(b"fly to the moon"))                 # refused, not throttled
+        node._on_text(cdr(b"fly to the moon"))  # refused, not throttled
         for _ in range(30):
-            node._on_text(cdr(b"turn left at the next junction"))   # 10 taken, then "too many" (throttled)
+            node._on_text(cdr(b"turn left at the next junction"))  # 10 taken, then "too many" (throttled)
         time.sleep(1.05)
-        node._on_text(cdr(b"x" * 5000))                        # refused again, not throttled
+        node._on_text(cdr(b"x" * 5000))  # refused again, not throttled
         assert node.accepted == 9 and node.dropped == 21 and node.refused == node.dropped + 2
     finally:
         node.destroy_node()
 
 
-@pytest.mark.parametrize("node, name, bad, good", [
-    ("sdv_bench.viewer_node:ViewerNode", "jpeg_quality", 500, 50),
-    ("sdv_bench.viewer_node:ViewerNode", "port", 70000, 0),
-    ("sdv_language.encoder_node:InstructionEncoderNode", "max_bytes", 0, 200),
-    ("sdv_control.policy.policy_node:PolicyNode", "input_timeout_s", -1.0, 0.5),
-    ("sdv_bench.benchmark_node:BenchmarkNode", "status_every", 0, 5),
-])
+@pytest.mark.parametrize(
+    "node, name, bad, good",
+    [
+        ("sdv_bench.viewer_node:ViewerNode", "jpeg_quality", 500, 50),
+        ("sdv_bench.viewer_node:ViewerNode", "port", 70000, 0),
+        ("sdv_language.encoder_node:InstructionEncoderNode", "max_bytes", 0, 200),
+        ("sdv_control.policy.policy_node:PolicyNode", "input_timeout_s", -1.0, 0.5),
+        ("sdv_bench.benchmark_node:BenchmarkNode", "status_every", 0, 5),
+    ],
+)
 def test_numeric_parameters_carry_ranges_ros_enforces(ros_context, node, name, bad, good):
     import importlib
 
     from rclpy.exceptions import InvalidParameterValueException
+
     ctx, _ = ros_context
     mod, cls = node.split(":")
     Node = getattr(importlib.import_module(mod), cls)
@@ -370,19 +438,31 @@ def test_numeric_parameters_carry_ranges_ros_enforces(ros_context, node, name, b
 
 def test_an_out_of_range_parameter_at_start_is_one_line():
     from conftest import reserved_domain
+
     env = dict(os.environ, ROS_DOMAIN_ID=str(reserved_domain(8)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    r = subprocess.run([sys.executable, "-m", "sdv_language.encoder_node", "--ros-args", "-p", "max_bytes:=0"],
-                       capture_output=True, text=True, timeout=60, env=env)
+    r = subprocess.run(
+        [sys.executable, "-m", "sdv_language.encoder_node", "--ros-args", "-p", "max_bytes:=0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
     out = [ln for ln in (r.stdout + r.stderr).strip().splitlines() if "[INFO]" not in ln]
     assert r.returncode == 2 and len(out) == 1 and "max_bytes out of range" in out[0], out
 
 
-@pytest.mark.parametrize("node", ["sdv_control.policy.policy_node:PolicyNode",
-                                  "sdv_perception.segmenter_node:SegmenterNode",
-                                  "sdv_language.encoder_node:InstructionEncoderNode"])
+@pytest.mark.parametrize(
+    "node",
+    [
+        "sdv_control.policy.policy_node:PolicyNode",
+        "sdv_perception.segmenter_node:SegmenterNode",
+        "sdv_language.encoder_node:InstructionEncoderNode",
+    ],
+)
 def test_a_checkpoint_is_read_at_start_and_cannot_be_changed_later(ros_context, node):
     """Setting `checkpoint` on a running node used to be taken and silently do nothing."""
     import importlib
+
     ctx, _ = ros_context
     mod, cls = node.split(":")
     n = getattr(importlib.import_module(mod), cls)(context=ctx)

@@ -1,5 +1,6 @@
 """Language: grammar, phrasing split, tokenizer and validation, generator labels,
 landmark choice, encoder and checkpoints."""
+
 from __future__ import annotations
 
 import itertools
@@ -10,8 +11,7 @@ import torch
 
 from sdv_sim.commands import LowLevelCommand as C
 from sdv_language import grammar as g
-from sdv_language.encoder import (EncoderCheckpointError, EncoderConfig, InstructionEncoder, batch_ids,
-                                  embed_text, load, save)
+from sdv_language.encoder import EncoderCheckpointError, EncoderConfig, InstructionEncoder, batch_ids, embed_text, load, save
 from sdv_language.generator import DecisionContext, InstructionGenerator
 from sdv_language.landmarks import Seen, choose_landmark
 from sdv_language.text_dataset import sample_instructions
@@ -30,8 +30,9 @@ def test_every_template_generates_and_round_trips():
     actions = {c: g.ACTIONS[c] + g.HELDOUT_ACTIONS[c] for c in g.ACTIONS}
     nouns = g.SIMPLE_PLACE_NOUNS + g.HELDOUT_PLACE_NOUNS + ("small grey gallery house", "gas station")
     n = 0
-    for tpl, (cmd, acts), prep, noun in itertools.product(g.TEMPLATES + g.HELDOUT_TEMPLATES, actions.items(),
-                                                          g.PREPOSITIONS + g.HELDOUT_PREPOSITIONS, nouns):
+    for tpl, (cmd, acts), prep, noun in itertools.product(
+        g.TEMPLATES + g.HELDOUT_TEMPLATES, actions.items(), g.PREPOSITIONS + g.HELDOUT_PREPOSITIONS, nouns
+    ):
         for act in acts:
             _roundtrip(tpl.format(action=act, place=f"{prep} the {noun}", noun=noun))
             n += 1
@@ -44,9 +45,14 @@ def test_every_template_generates_and_round_trips():
         _roundtrip(f"turn left at the gas station, {then} take a right at the next junction")
     assert n > 500
     # The thesis' own examples (Table 5.3) are in the grammar.
-    for t in ("keep going straight from the big white building", "take a left at the next intersection",
-              "at the gas station, make a right", "turn right from the next junction",
-              "head straight on this street", "from the small grey gallery house, turn left"):
+    for t in (
+        "keep going straight from the big white building",
+        "take a left at the next intersection",
+        "at the gas station, make a right",
+        "turn right from the next junction",
+        "head straight on this street",
+        "from the small grey gallery house, turn left",
+    ):
         _roundtrip(t)
 
 
@@ -57,8 +63,9 @@ def test_phrasing_split_is_explicit_seeded_and_disjoint():
     for ins in train:
         assert not ins.heldout_wording, ins.text
         assert not any(a in ins.text for a in held_actions)
-        assert not any(t.split("{")[0].strip() and t.split("{")[0].strip() in ins.text
-                       for t in g.HELDOUT_TEMPLATES if not t.startswith("{"))
+        assert not any(
+            t.split("{")[0].strip() and t.split("{")[0].strip() in ins.text for t in g.HELDOUT_TEMPLATES if not t.startswith("{")
+        )
         assert "next crossing" not in ins.text and "traffic light" not in ins.text
     held = sample_instructions(500, "heldout", seed=3, heldout_only=True)
     assert all(i.heldout_wording for i in held)
@@ -75,15 +82,16 @@ def test_generator_rules_and_labels():
         assert ins.commands == (C.LEFT,) and ins.junction_indices == (0,)
         simple += ins.kind == "simple"
         assert ins.kind in ("simple", "building")
-    assert 0.16 < simple / 2000 < 0.24          # thesis: 20% simple
+    assert 0.16 < simple / 2000 < 0.24  # thesis: 20% simple
     for _ in range(300):
         d = DecisionContext(C.RIGHT, 2, 3, 2, False, None, None)
         ins = gen.generate([d], rng)
-        assert "next" not in ins.text and ins.kind == "ordinal"   # a skipped junction is never "next"
+        assert "next" not in ins.text and ins.kind == "ordinal"  # a skipped junction is never "next"
         assert ("second right" in ins.text) or ("third" in ins.text)
         assert "light" not in ins.text
-    two = gen.generate([DecisionContext(C.LEFT, 0, 1, 1, False, "gas station", 3),
-                        DecisionContext(C.RIGHT, 1, 1, 1, False, None, None)], rng)
+    two = gen.generate(
+        [DecisionContext(C.LEFT, 0, 1, 1, False, "gas station", 3), DecisionContext(C.RIGHT, 1, 1, 1, False, None, None)], rng
+    )
     assert two.kind == "two_step" and two.commands == (C.LEFT, C.RIGHT) and two.junction_indices == (0, 1)
     assert any(t in two.text for t in g.THEN)
 
@@ -92,6 +100,7 @@ def test_generator_labels_match_the_route_in_a_real_town():
     from sdv_control.episodes import sample_episode
     from sdv_control.episode_instruction import instruct
     from sdv_sim import CameraConfig, EpisodeConfig, SimConfig, TownEnv
+
     env = TownEnv(SimConfig(camera=CameraConfig(width=400, height=176)))
     try:
         env.reset(options=EpisodeConfig("dense", 1, 0))
@@ -115,35 +124,48 @@ def _seen(i, desc, px, dist, fp=None):
 
 
 def test_landmark_chooser_picks_closest_and_refuses_ambiguous():
-    at = [_seen(1, "small red roofed house", 800, 12.0), _seen(2, "gas station", 900, 8.0),
-          _seen(3, "big grey concrete building", 3000, 20.0), _seen(4, "small white garage", 40, 5.0)]
+    at = [
+        _seen(1, "small red roofed house", 800, 12.0),
+        _seen(2, "gas station", 900, 8.0),
+        _seen(3, "big grey concrete building", 3000, 20.0),
+        _seen(4, "small white garage", 40, 5.0),
+    ]
     lm, refused = choose_landmark(at, [])
-    assert lm.id == 2                                              # closest recognisable
+    assert lm.id == 2  # closest recognisable
     assert any(r[0].id == 4 and "small" in r[1] for r in refused)  # too few pixels
     lm, refused = choose_landmark(at, [[_seen(9, "gas station", 500, 10.0)]])
     assert lm.id == 1 and any(r[0].id == 2 and "ambiguous" in r[1] for r in refused)
     lm, _ = choose_landmark(at[:2], [[_seen(9, "gas station", 500, 10.0), _seen(8, "small red roofed house", 300, 9.0)]])
-    assert lm is None                                              # nothing unambiguous left
+    assert lm is None  # nothing unambiguous left
     far = [_seen(5, "tall blue glassed building", 5000, 6.0, (100.0, 100.0, 110.0, 110.0))]
     lm, refused = choose_landmark(far, [], junction_xy=(0.0, 0.0))
     assert lm is None and "not at the junction" in refused[0][1]
 
 
-@pytest.mark.parametrize("bad,reason", [
-    ("", "empty"), ("   \t ", "empty"), ("turn " * 65, "at most 64"),
-    (b"turn left \xff\xfe", "not valid UTF-8"), ("turn\x07 left", "control character"),
-    ("xyzzy plugh frobnicate", "no known word"),
-    ("turn left at the blue castle", "names no building type"),
-])
+@pytest.mark.parametrize(
+    "bad,reason",
+    [
+        ("", "empty"),
+        ("   \t ", "empty"),
+        ("turn " * 65, "at most 64"),
+        (b"turn left \xff\xfe", "not valid UTF-8"),
+        ("turn\x07 left", "control character"),
+        ("xyzzy plugh frobnicate", "no known word"),
+        ("turn left at the blue castle", "names no building type"),
+    ],
+)
 def test_bad_instructions_get_a_clear_reason(bad, reason):
     with pytest.raises(InstructionError, match=reason):
         validate(bad, VOCAB)
 
 
 def test_good_instructions_validate():
-    for t in ("Take a LEFT at the gas station!", "at the light, make a right",
-              "turn left at the small grey gallery house, then take the second right",
-              "turn right at the red light"):
+    for t in (
+        "Take a LEFT at the gas station!",
+        "at the light, make a right",
+        "turn left at the small grey gallery house, then take the second right",
+        "turn right at the red light",
+    ):
         assert validate(t, VOCAB)
 
 
@@ -152,7 +174,7 @@ def test_encoder_shapes_and_checkpoint_round_trip(tmp_path):
     ids, lengths = batch_ids([["turn", "left"], ["take", "a", "right", "at", "the", "light"]], VOCAB)
     out = enc(ids, lengths)
     assert out.shape == (2, 128)
-    assert len([m for m in enc.gru.all_weights]) == 2        # two stacked GRU layers
+    assert len([m for m in enc.gru.all_weights]) == 2  # two stacked GRU layers
     p = tmp_path / "enc.pt"
     save(str(p), enc, VOCAB)
     enc2, vocab2, _ = load(str(p))
@@ -173,10 +195,16 @@ def test_encoder_shapes_and_checkpoint_round_trip(tmp_path):
 
 def test_shipped_encoder_separates_left_from_right():
     from sdv_language.classifier import DEFAULT_CHECKPOINT
+
     enc, vocab, extra = load(DEFAULT_CHECKPOINT)
-    e = {c: embed_text(enc, vocab, t) for c, t in (("L", "turn left at the next junction"),
-                                                   ("L2", "from the gas station, make a left"),
-                                                   ("R", "turn right at the next junction"))}
+    e = {
+        c: embed_text(enc, vocab, t)
+        for c, t in (
+            ("L", "turn left at the next junction"),
+            ("L2", "from the gas station, make a left"),
+            ("R", "turn right at the next junction"),
+        )
+    }
     cos = lambda a, b: float(a @ b / np.linalg.norm(a) / np.linalg.norm(b))  # noqa: E731
     assert cos(e["L"], e["L2"]) > cos(e["L"], e["R"])
     assert cos(e["L"], e["R"]) < 0.5

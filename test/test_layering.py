@@ -1,6 +1,7 @@
 """The package import graph runs one way: sim at the bottom, data above it, language and
 perception beside each other, control above them, bench on top (DESIGN.md). Every import
 statement counts, including the lazy ones inside functions."""
+
 from __future__ import annotations
 
 import ast
@@ -37,8 +38,7 @@ def test_every_package_is_ranked():
 
 
 def test_imports_only_run_down():
-    bad = [f"{f}: {a} (layer {RANK[a]}) imports {b} (layer {RANK[b]})"
-           for a, b, f in edges() if RANK[b] >= RANK[a]]
+    bad = [f"{f}: {a} (layer {RANK[a]}) imports {b} (layer {RANK[b]})" for a, b, f in edges() if RANK[b] >= RANK[a]]
     assert not bad, "imports that run up or sideways:\n" + "\n".join(bad)
 
 

@@ -1,6 +1,7 @@
 """The memory policy (issue 13): its progress state from routes and from its own heads,
 the network taking it, the training script on the sample bags, and the runner keeping
 and resetting the state across frames and instructions."""
+
 from __future__ import annotations
 
 import math
@@ -12,8 +13,14 @@ import torch
 
 from sdv_control.policy import checkpoint as ckpt
 from sdv_control.policy.model import COMMAND_CLASSES, ModelV2, PolicyConfig
-from sdv_control.policy.progress import (PROGRESS_DIM, JunctionPassed, ProgressTracker, manoeuvre_of,
-                                         progress_features, route_progress)
+from sdv_control.policy.progress import (
+    PROGRESS_DIM,
+    JunctionPassed,
+    ProgressTracker,
+    manoeuvre_of,
+    progress_features,
+    route_progress,
+)
 from sdv_control.policy.runner import PolicyRunner
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -48,11 +55,10 @@ def test_tracker_counts_a_junction_once_with_hysteresis_and_resets():
     seq = [0.1] * 5 + [0.9] + [0.1] + [0.9] * 10 + [0.2, 0.8] + [0.1] * 6
     for k, p in enumerate(seq):
         if 7 <= k < 17:
-            yaw += math.pi / 2 / 10           # a left turn while inside
+            yaw += math.pi / 2 / 10  # a left turn while inside
         t.update(p, 0.9, 0.2, yaw)
     # a one-frame blip is no junction, a one-frame dip inside does not end it
-    assert t.summary() == {"junctions_passed": 1, "turns_made": 1, "step": 2, "in_junction": False,
-                           "manoeuvres": ["LEFT"]}
+    assert t.summary() == {"junctions_passed": 1, "turns_made": 1, "step": 2, "in_junction": False, "manoeuvres": ["LEFT"]}
     assert t.passed == [JunctionPassed("LEFT", True, False)]
     t.reset()
     assert t.summary()["junctions_passed"] == 0 and t.features().tolist() == progress_features([]).tolist()
@@ -60,6 +66,7 @@ def test_tracker_counts_a_junction_once_with_hysteresis_and_resets():
 
 def test_route_progress_labels_the_sample_episodes():
     from sdv_data.dataset import BagDataset
+
     ds = BagDataset(SAMPLE)
     for ep in ds.episodes:
         rp = route_progress(ep.meta, ep.arrays["x"], ep.arrays["y"])
@@ -92,8 +99,9 @@ def test_memory_network_takes_progress_and_picks_its_branch_itself():
     out2 = m(x, v, (emb, p0.flip(0), None))
     assert not torch.allclose(out["command_logits"], out2["command_logits"])
     # teacher forcing: the branch given is the branch driven
-    steers = {round(float(m(x[:1], v[:1], (emb[:1], p0[:1], torch.tensor([c])))["steer"][0]), 6)
-              for c in range(len(COMMAND_CLASSES))}
+    steers = {
+        round(float(m(x[:1], v[:1], (emb[:1], p0[:1], torch.tensor([c])))["steer"][0]), 6) for c in range(len(COMMAND_CLASSES))
+    }
     assert len(steers) == len(COMMAND_CLASSES)
     own = int(out["command_logits"][0].argmax())
     forced = m(x[:1], v[:1], (emb[:1], p0[:1], torch.tensor([own])))
@@ -102,13 +110,38 @@ def test_memory_network_takes_progress_and_picks_its_branch_itself():
 
 def test_memory_trains_with_the_training_script_from_a_cil_checkpoint(tmp_path, capsys):
     from sdv_control.policy.train import main
+
     cil = tmp_path / "cil.pt"
     torch.manual_seed(0)
     ckpt.save(str(cil), ModelV2(PolicyConfig.preset("resnet10s", conditioning="command")), None, {})
     out = tmp_path / "run"
-    assert main(["--data", SAMPLE, "--val-data", SAMPLE, "--seen-val-data", "", "--out", str(out), "--batch", "8",
-                 "--samples", "32", "--eval-every", "16", "--threads", "1", "--conditioning", "memory",
-                 "--init", str(cil)]) == 0
+    assert (
+        main(
+            [
+                "--data",
+                SAMPLE,
+                "--val-data",
+                SAMPLE,
+                "--seen-val-data",
+                "",
+                "--out",
+                str(out),
+                "--batch",
+                "8",
+                "--samples",
+                "32",
+                "--eval-every",
+                "16",
+                "--threads",
+                "1",
+                "--conditioning",
+                "memory",
+                "--init",
+                str(cil),
+            ]
+        )
+        == 0
+    )
     assert "new: command, junction, nlp, progress" in capsys.readouterr().out
     st = ckpt.read(str(out / "last.pt"))
     assert st["config"]["conditioning"] == "memory" and st["encoder_identity"]
@@ -128,17 +161,22 @@ def test_memory_runner_needs_yaw_and_resets_on_a_new_instruction(tmp_path):
     out = r.act(rgb, seg, 2.0, emb, "enc-test")
     assert not out.ok and "yaw" in out.reason
     out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1)
-    assert not out.ok and "text" in out.reason            # counted decisions read the instruction's plan
+    assert not out.ok and "text" in out.reason  # counted decisions read the instruction's plan
     text = "turn left at the next junction"
     out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text=text)
     assert out.ok and out.progress["junctions_passed"] == 0 and out.progress["step"] == 1
     r.tracker.passed.append(JunctionPassed("LEFT", True, True))
-    assert r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1,
-                 instruction_text=text).progress["junctions_passed"] == 1
-    assert r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=2,
-                 instruction_text=text).progress["junctions_passed"] == 0
-    assert PolicyRunner(str(path), agent="memory", decision="network").act(
-        rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1).ok      # the command head alone: no text needed
+    assert (
+        r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text=text).progress["junctions_passed"] == 1
+    )
+    assert (
+        r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=2, instruction_text=text).progress["junctions_passed"] == 0
+    )
+    assert (
+        PolicyRunner(str(path), agent="memory", decision="network")
+        .act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1)
+        .ok
+    )  # the command head alone: no text needed
     with pytest.raises(ckpt.PolicyCheckpointError, match="is a memory checkpoint, not modelv2"):
         PolicyRunner(str(path), agent="modelv2")
 
@@ -152,12 +190,12 @@ def test_counted_decision_takes_the_branch_its_count_says(tmp_path):
     r = PolicyRunner(str(path), agent="memory", decision="counted")
     rgb, seg = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8)
     emb = np.ones(128, np.float32)
-    r.tracker.inside = True                                   # the network's junction head says: in a junction
+    r.tracker.inside = True  # the network's junction head says: in a junction
     for _ in range(5):
-        r.tracker._sides.append((0.1, 0.9))                   # offering a right
+        r.tracker._sides.append((0.1, 0.9))  # offering a right
     text = "take the second right"
     out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text=text)
-    assert out.command == "STRAIGHT" and out.command_probs["STRAIGHT"] == 1.0      # the first right: drive on
+    assert out.command == "STRAIGHT" and out.command_probs["STRAIGHT"] == 1.0  # the first right: drive on
     r.tracker.reset()
     r.tracker.passed.append(JunctionPassed("STRAIGHT", False, True))
     r.tracker.inside = True
@@ -171,25 +209,37 @@ def test_counted_decision_takes_the_branch_its_count_says(tmp_path):
 @pytest.mark.parametrize("conditioning", ["language", "memory"])
 def test_saliency_maps_of_modelv2_and_the_memory_policy(tmp_path, conditioning):
     from sdv_control.policy.saliency import main
+
     path = tmp_path / "p.pt"
     torch.manual_seed(0)
     ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning=conditioning)), "enc-test", {})
-    assert main(["--checkpoint", str(path), "--bag", SAMPLE, "--frames", "2", "--heads", "command",
-                 "--out", str(tmp_path / "s")]) == 0
+    assert (
+        main(["--checkpoint", str(path), "--bag", SAMPLE, "--frames", "2", "--heads", "command", "--out", str(tmp_path / "s")])
+        == 0
+    )
     assert (tmp_path / "s" / "saliency_command.png").stat().st_size > 0
 
 
 def test_every_shipped_policy_checkpoint_loads_as_its_agent():
     from sdv_control.policy.runner import make_runner
+
     for agent in ("modelv2", "memory", "noconditional", "gcil", "cil", "modelv1"):
         path = ckpt.shipped_checkpoint(agent)
-        assert os.path.getsize(path) < 25e6, path                    # the issue's 25 MB limit
+        assert os.path.getsize(path) < 25e6, path  # the issue's 25 MB limit
         r = make_runner(path, threads=1, agent=agent)
         assert r.agent == agent
     r = make_runner(ckpt.shipped_checkpoint("memory"), threads=1)
     rgb, seg = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8)
-    out = r.act(rgb, seg, 0.0, np.zeros(128, np.float32), r.encoder_identity, yaw=0.0, instruction_key=1,
-                instruction_text="take the second right")
+    out = r.act(
+        rgb,
+        seg,
+        0.0,
+        np.zeros(128, np.float32),
+        r.encoder_identity,
+        yaw=0.0,
+        instruction_key=1,
+        instruction_text="take the second right",
+    )
     assert out.ok and out.progress["junctions_passed"] == 0
 
 
@@ -202,6 +252,7 @@ def test_shipped_memory_policy_tracks_a_two_step_episode_driven_by_the_expert():
     from sdv_control.episodes import sample_episode
     from sdv_sim import CameraConfig, SimConfig, TownEnv
     from sdv_sim.town_generator import generate_town
+
     watcher = PolicyAgent(ckpt.shipped_checkpoint("memory"), seg="gt", threads=1)
     expert = ExpertAgent()
     seen = []
@@ -217,6 +268,7 @@ def test_shipped_memory_policy_tracks_a_two_step_episode_driven_by_the_expert():
             watcher.act(obs)
             seen.append(watcher.last.progress)
             return expert.act(obs)
+
     case = EpisodeCase("dense", 1101, 900_001, "clear_noon", 0, decisions=2)
     env = TownEnv(SimConfig(camera=CameraConfig(width=200, height=88)))
     try:
@@ -227,7 +279,7 @@ def test_shipped_memory_policy_tracks_a_two_step_episode_driven_by_the_expert():
     _, route = sample_episode(generate_town("dense", 1101), 900_001, n_decisions=2)
     want = [j.command.name for j in route.junctions]
     assert seen[0]["junctions_passed"] == 0 and seen[0]["step"] == 1
-    assert seen[-1]["manoeuvres"] == want                       # every junction, the way it was driven
+    assert seen[-1]["manoeuvres"] == want  # every junction, the way it was driven
     if any(m != "STRAIGHT" for m in want):
         assert seen[-1]["step"] == 2 and seen[-1]["turns_made"] == sum(m != "STRAIGHT" for m in want)
 
@@ -237,10 +289,28 @@ def test_policy_bench_times_the_unguided_policies(tmp_path, conditioning):
     import json as _json
 
     from sdv_control.policy.bench import main
+
     path = tmp_path / "p.pt"
     torch.manual_seed(0)
     ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning=conditioning)), "enc-test", {})
-    assert main(["--checkpoint", str(path), "--bag", SAMPLE, "--frames", "5", "--train-steps", "1", "--batch", "4",
-                 "--json", str(tmp_path / "b.json")]) == 0
+    assert (
+        main(
+            [
+                "--checkpoint",
+                str(path),
+                "--bag",
+                SAMPLE,
+                "--frames",
+                "5",
+                "--train-steps",
+                "1",
+                "--batch",
+                "4",
+                "--json",
+                str(tmp_path / "b.json"),
+            ]
+        )
+        == 0
+    )
     res = _json.loads((tmp_path / "b.json").read_text())
     assert res["infer_ms_mean"] > 0 and res["train_samples_per_s_2_threads"] > 0

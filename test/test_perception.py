@@ -1,5 +1,6 @@
 """Perception: the UNet learns, checkpoints guard their class table, evaluation uses
 real predictions on the committed sample bags, and the segmenter node answers over rclpy."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -22,6 +23,7 @@ SHIPPED = ROOT / "sdv_perception" / "checkpoints" / "segmenter.pt"
 @pytest.fixture(scope="module")
 def frames():
     from sdv_sim import CameraConfig, EpisodeConfig, SimConfig, TownEnv
+
     env = TownEnv(SimConfig(camera=CameraConfig(width=64, height=32)))
     obs, _ = env.reset(options=EpisodeConfig("dense", 0, 2, npc_count=3))
     out = []
@@ -67,7 +69,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path, frames):
     save(str(tmp_path / "other.pt"), m, class_names=other)
     with pytest.raises(CheckpointError) as e:
         load(str(tmp_path / "other.pt"))
-    assert "pedestrian" in str(e.value) and "traffic_control" in str(e.value)   # both tables named
+    assert "pedestrian" in str(e.value) and "traffic_control" in str(e.value)  # both tables named
     ck = torch.load(p, weights_only=False)
     ck["config"]["base"] = 16
     torch.save(ck, tmp_path / "shape.pt")
@@ -80,6 +82,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path, frames):
 
 def test_lovasz_loss_is_zero_when_perfect_and_tracks_iou():
     from sdv_perception.losses import lovasz_softmax, segmentation_loss
+
     target = torch.zeros(1, 8, 8, dtype=torch.int64)
     target[:, 2:4, 2:4] = 1
     perfect = F.one_hot(target, 2).permute(0, 3, 1, 2).float() * 50.0
@@ -102,12 +105,13 @@ def test_lovasz_loss_is_zero_when_perfect_and_tracks_iou():
 
 def test_calibration_moves_an_over_predicted_class_back():
     from sdv_perception.calibration import calibrate_bias
+
     torch.manual_seed(0)
     target = torch.zeros(4, 16, 16, dtype=torch.int64)
     target[:, 6:10, 6:10] = 1
     logits = torch.zeros(4, 2, 16, 16)
-    logits[:, 1, 4:12, 4:12] = 1.0     # class 1 wins on a block four times its true area...
-    logits[:, 1, 6:10, 6:10] = 3.0     # ...but is most confident where it is right
+    logits[:, 1, 4:12, 4:12] = 1.0  # class 1 wins on a block four times its true area...
+    logits[:, 1, 6:10, 6:10] = 3.0  # ...but is most confident where it is right
     before = iou(confusion(logits.argmax(1), target, 2))
     bias = calibrate_bias(logits, target, 2)
     after = iou(confusion((logits + bias.view(1, -1, 1, 1)).argmax(1), target, 2))
@@ -120,7 +124,7 @@ def test_inference_form_matches_the_trained_model(frames, tmp_path):
     torch.manual_seed(1)
     m = UNet(NUM_CLASSES, base=8)
     m.train()
-    with torch.no_grad():   # give BatchNorm non-trivial running statistics
+    with torch.no_grad():  # give BatchNorm non-trivial running statistics
         for _ in range(3):
             m(rgb)
     m.eval()
@@ -143,6 +147,7 @@ def test_inference_form_matches_the_trained_model(frames, tmp_path):
 def test_evaluation_on_sample_bags_uses_real_predictions(tmp_path):
     from sdv_data.dataset import BagDataset
     from sdv_perception.train import batch_of, evaluate
+
     model, extra = load(str(SHIPPED))
     ds = BagDataset(SAMPLE, cache_dir=tmp_path / "cache")
     assert len(ds) > 100 and not ds.skipped
@@ -154,7 +159,7 @@ def test_evaluation_on_sample_bags_uses_real_predictions(tmp_path):
     assert np.array_equal(conf, confusion(pred, sem, NUM_CLASSES))
     assert conf.sum() == len(idx) * 88 * 200
     miou = np.nanmean(iou(conf))
-    assert 0.5 < miou <= 1.0      # a trained model, not chance (chance is about 0.1)
+    assert 0.5 < miou <= 1.0  # a trained model, not chance (chance is about 0.1)
 
 
 def test_segmenter_node_answers_with_same_stamp(ros_context, tmp_path):
@@ -167,16 +172,19 @@ def test_segmenter_node_answers_with_same_stamp(ros_context, tmp_path):
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim import ros_io
     from conftest import spin_until
+
     ctx, _ = ros_context
     ck = tmp_path / "seg.pt"
     save(str(ck), UNet(NUM_CLASSES, base=8).eval())
-    node = SegmenterNode(context=ctx, parameter_overrides=[Parameter("checkpoint", value=str(ck)),
-                                                           Parameter("publish_color", value=True)])
+    node = SegmenterNode(
+        context=ctx, parameter_overrides=[Parameter("checkpoint", value=str(ck)), Parameter("publish_color", value=True)]
+    )
     cam = Node("camera", context=ctx)
     pub = cam.create_publisher(Image, "camera/rgb/image_raw", QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
     got = []
-    cam.create_subscription(Image, "perception/segmentation", got.append,
-                            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    cam.create_subscription(
+        Image, "perception/segmentation", got.append, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    )
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     ex.add_node(cam)
@@ -197,9 +205,9 @@ def test_segmenter_node_answers_with_same_stamp(ros_context, tmp_path):
         pub.publish(ros_io.image_msg(np.zeros((88, 200), np.uint8), "mono8", ros_io.stamp_of(3.4)))
         spin_until(ex, lambda: node.rejected >= 1, timeout=5)
         assert node.rejected == 1
-        pub.publish(ros_io.image_msg(img, "rgb8", ros_io.stamp_of(3.8)))   # 3 frames never arrived
+        pub.publish(ros_io.image_msg(img, "rgb8", ros_io.stamp_of(3.8)))  # 3 frames never arrived
         assert spin_until(ex, lambda: len(got) >= 3, timeout=10)
-        assert node.dropped == 4     # 3.5, 3.6, 3.7 and the rejected 3.4 were never segmented
+        assert node.dropped == 4  # 3.5, 3.6, 3.7 and the rejected 3.4 were never segmented
     finally:
         ex.shutdown()
         node.destroy_node()
@@ -212,11 +220,26 @@ def test_training_cli_checkpoints_resumes_fine_tunes_and_calibrates(tmp_path, ca
     import shutil
 
     from sdv_perception.train import main as train_main
+
     data = tmp_path / "bags"
-    shutil.copytree(SAMPLE, data)      # the dataset writes its cache next to the bags
+    shutil.copytree(SAMPLE, data)  # the dataset writes its cache next to the bags
     out = tmp_path / "run"
-    args = ["--data", str(data), "--out", str(out), "--epochs", "1", "--batch", "8", "--stride", "20",
-            "--threads", "1", "--base", "4"]
+    args = [
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--batch",
+        "8",
+        "--stride",
+        "20",
+        "--threads",
+        "1",
+        "--base",
+        "4",
+    ]
     assert train_main(args) == 0
     printed = capsys.readouterr().out
     assert "epoch 1: val mIoU" in printed and "calibrated" in printed
@@ -232,8 +255,30 @@ def test_training_cli_checkpoints_resumes_fine_tunes_and_calibrates(tmp_path, ca
     assert len(extra2["history"]) == 1
     # Fine-tune from it: the base comes from the checkpoint, offsets restart at zero before training.
     out2 = tmp_path / "ft"
-    assert train_main(["--data", str(data), "--out", str(out2), "--epochs", "1", "--batch", "8", "--stride", "20",
-                       "--threads", "1", "--init", str(out / "best.pt"), "--loss", "ce", "--no-calibrate"]) == 0
+    assert (
+        train_main(
+            [
+                "--data",
+                str(data),
+                "--out",
+                str(out2),
+                "--epochs",
+                "1",
+                "--batch",
+                "8",
+                "--stride",
+                "20",
+                "--threads",
+                "1",
+                "--init",
+                str(out / "best.pt"),
+                "--loss",
+                "ce",
+                "--no-calibrate",
+            ]
+        )
+        == 0
+    )
     ft, extra3 = load(str(out2 / "best.pt"))
     assert ft.config["base"] == 4 and extra3["training"]["init"] == str(out / "best.pt")
     assert torch.equal(ft.logit_bias, torch.zeros(NUM_CLASSES))

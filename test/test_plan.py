@@ -1,5 +1,6 @@
 """The instruction's plan (sdv_language.plan): what the memory policy reads beside the
 embedding, which carries the directions but not which junction to count."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -14,15 +15,17 @@ def on(text: str) -> list[int]:
 
 
 def test_counts_junctions_turns_and_landmarks():
-    assert on("take the second right") == [1, 7]                         # RIGHT, second right
-    assert on("turn left at the third intersection") == [0, 5]           # LEFT, third junction
+    assert on("take the second right") == [1, 7]  # RIGHT, second right
+    assert on("turn left at the third intersection") == [0, 5]  # LEFT, third junction
     assert on("turn left at the next junction") == [0, 3]
     assert on("go straight on this street") == [2, 3]
-    assert on("from the small yellow house, take a left") == [0, 9]      # a building names the place
+    assert on("from the small yellow house, take a left") == [0, 9]  # a building names the place
     two = on("take the second left, then when you reach the tall blue glassed building turn right")
     assert two == [0, 7, STEP_DIM + 1, STEP_DIM + 9, PLAN_DIM - 1]
-    assert split_steps("turn left at the light and then take the first right") == \
-        ["turn left at the light", "take the first right"]
+    assert split_steps("turn left at the light and then take the first right") == [
+        "turn left at the light",
+        "take the first right",
+    ]
     assert not instruction_plan("\x00").any() and instruction_plan("").shape == (PLAN_DIM,)
 
 
@@ -39,7 +42,7 @@ def test_plan_agrees_with_what_the_generator_meant():
             p = instruction_plan(ins.text)
             assert p[-1] == (len(ctx) > 1), ins.text
             for k, (d, part) in enumerate(zip(ctx, ins.parts)):
-                f = p[k * STEP_DIM:(k + 1) * STEP_DIM]
+                f = p[k * STEP_DIM : (k + 1) * STEP_DIM]
                 assert f[:3].argmax() == ["LEFT", "RIGHT", "STRAIGHT"].index(d.command.name), ins.text
                 if f[9]:
                     assert d.landmark and d.landmark in part, ins.text
@@ -55,10 +58,11 @@ def test_counted_decision_follows_the_count_over_the_junctions_passed():
 
     def s(left, right):
         return J("STRAIGHT", bool(left), bool(right))
+
     second_right = instruction_plan("take the second right")
-    assert counted_decision(second_right, [], False, True) == "STRAIGHT"           # the first right: not yet
+    assert counted_decision(second_right, [], False, True) == "STRAIGHT"  # the first right: not yet
     assert counted_decision(second_right, [s(0, 1)], False, True) == "RIGHT"
-    assert counted_decision(second_right, [s(1, 0)], False, True) == "STRAIGHT"    # that one offered no right
+    assert counted_decision(second_right, [s(1, 0)], False, True) == "STRAIGHT"  # that one offered no right
     assert counted_decision(instruction_plan("turn left at the third junction"), [s(1, 0), s(0, 1)], 1, 1) == "LEFT"
     two = instruction_plan("turn left at the next junction, then take the second right")
     assert counted_decision(two, [J("LEFT", True, False)], False, True) == "STRAIGHT"
@@ -76,6 +80,7 @@ def test_the_embedding_carries_directions_but_not_which_junction(capsys):
     import json
 
     from sdv_language.probe import main
+
     assert main(["--n", "600"]) == 0
     r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert r["first direction"]["probe"] > 0.95

@@ -1,6 +1,7 @@
 """ModelV2: shapes and heads, checkpoints and their refusals, the runner's input checks,
 the training CLI end to end on the sample bags, and the policy node in town_sim's
 lockstep over real rclpy."""
+
 from __future__ import annotations
 
 import json
@@ -29,6 +30,7 @@ def tiny_checkpoint(path, encoder_identity="enc-test", **kw) -> str:
 def shipped_encoder_identity() -> str:
     from sdv_language.classifier import DEFAULT_CHECKPOINT
     from sdv_language.encoder import identity, load
+
     enc, vocab, _ = load(DEFAULT_CHECKPOINT)
     return identity(enc, vocab)
 
@@ -68,6 +70,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
     assert info["encoder_identity"] == "enc-test" and model.cfg.widths == (8, 16)
     # another kind of checkpoint: named
     from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT as SEG
+
     with pytest.raises(ckpt.PolicyCheckpointError, match="not an sdv policy checkpoint"):
         ckpt.load(SEG)
     # another class table
@@ -91,6 +94,7 @@ def test_a_checkpoint_that_would_run_code_is_refused(tmp_path):
     class Payload:
         def __reduce__(self):
             return (os.system, (f"touch {tmp_path / 'pwned'}",))
+
     torch.save({"format": ckpt.FORMAT, "x": Payload()}, tmp_path / "evil.pt")
     with pytest.raises(ckpt.PolicyCheckpointError):
         ckpt.load(str(tmp_path / "evil.pt"))
@@ -101,15 +105,17 @@ def test_runner_brakes_with_a_reason_on_bad_input(tmp_path):
     r = PolicyRunner(tiny_checkpoint(tmp_path / "p.pt"))
     rgb, seg, emb = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8), np.zeros(128, np.float32)
     assert r.act(rgb, seg, 3.0, emb, "enc-test").ok
-    cases = {"this policy takes 200x88": (np.zeros((176, 400, 3), np.uint8), seg, 3.0, emb, "enc-test"),
-             "uint8": (rgb.astype(np.float32), seg, 3.0, emb, "enc-test"),
-             "segmentation": (rgb, np.zeros((10, 10), np.uint8), 3.0, emb, "enc-test"),
-             "NaN": (rgb, seg, float("nan"), emb, "enc-test"),
-             "not a number": (rgb, seg, "fast", emb, "enc-test"),
-             "no instruction": (rgb, seg, 3.0, None, "enc-test"),
-             "length 64": (rgb, seg, 3.0, np.zeros(64, np.float32), "enc-test"),
-             "trained with encoder enc-test": (rgb, seg, 3.0, emb, "other-encoder"),
-             "infinite": (rgb, seg, 3.0, np.full(128, np.inf, np.float32), "enc-test")}
+    cases = {
+        "this policy takes 200x88": (np.zeros((176, 400, 3), np.uint8), seg, 3.0, emb, "enc-test"),
+        "uint8": (rgb.astype(np.float32), seg, 3.0, emb, "enc-test"),
+        "segmentation": (rgb, np.zeros((10, 10), np.uint8), 3.0, emb, "enc-test"),
+        "NaN": (rgb, seg, float("nan"), emb, "enc-test"),
+        "not a number": (rgb, seg, "fast", emb, "enc-test"),
+        "no instruction": (rgb, seg, 3.0, None, "enc-test"),
+        "length 64": (rgb, seg, 3.0, np.zeros(64, np.float32), "enc-test"),
+        "trained with encoder enc-test": (rgb, seg, 3.0, emb, "other-encoder"),
+        "infinite": (rgb, seg, 3.0, np.full(128, np.inf, np.float32), "enc-test"),
+    }
     for why, args in cases.items():
         out = r.act(*args)
         assert not out.ok and why in out.reason and out.control == (0.0, 0.0, 1.0), (why, out.reason)
@@ -117,9 +123,28 @@ def test_runner_brakes_with_a_reason_on_bad_input(tmp_path):
 
 def test_training_cli_runs_resumes_and_refuses(tmp_path):
     from sdv_control.policy.train import main
+
     out = tmp_path / "run"
-    base = ["--data", SAMPLE, "--val-data", "", "--seen-val-data", "", "--out", str(out), "--batch", "8", "--samples", "48",
-            "--eval-every", "24", "--threads", "1", "--preset", "resnet10s"]
+    base = [
+        "--data",
+        SAMPLE,
+        "--val-data",
+        "",
+        "--seen-val-data",
+        "",
+        "--out",
+        str(out),
+        "--batch",
+        "8",
+        "--samples",
+        "48",
+        "--eval-every",
+        "24",
+        "--threads",
+        "1",
+        "--preset",
+        "resnet10s",
+    ]
     assert main(base) == 0
     st = ckpt.read(str(out / "last.pt"))
     assert st["extra"]["step"] == 6 and len(st["extra"]["history"]) == 2
@@ -142,10 +167,29 @@ def test_training_cli_runs_resumes_and_refuses(tmp_path):
 
 def test_training_with_a_stopped_run_resumes_where_it_was(tmp_path):
     from sdv_control.policy.train import main
+
     out = tmp_path / "run"
-    base = ["--data", SAMPLE, "--val-data", "", "--seen-val-data", "", "--out", str(out), "--batch", "8", "--samples", "64",
-            "--eval-every", "16", "--threads", "1", "--nlp", "finetune"]
-    assert main(base + ["--max-minutes", "0.0001"]) == 0          # stops at the first step
+    base = [
+        "--data",
+        SAMPLE,
+        "--val-data",
+        "",
+        "--seen-val-data",
+        "",
+        "--out",
+        str(out),
+        "--batch",
+        "8",
+        "--samples",
+        "64",
+        "--eval-every",
+        "16",
+        "--threads",
+        "1",
+        "--nlp",
+        "finetune",
+    ]
+    assert main(base + ["--max-minutes", "0.0001"]) == 0  # stops at the first step
     first = ckpt.read(str(out / "last.pt"))["extra"]["step"]
     assert 0 < first < 8
     assert main(base + ["--resume"]) == 0
@@ -153,6 +197,7 @@ def test_training_with_a_stopped_run_resumes_where_it_was(tmp_path):
     assert st["extra"]["step"] == 8
     # the fine-tuned encoder ships beside the policy and the policy names it
     from sdv_language.encoder import identity, load
+
     enc, vocab, _ = load(str(out / "instruction_encoder.pt"))
     assert ckpt.read(str(out / "best.pt"))["encoder_identity"] == identity(enc, vocab)
     assert st["encoder_identity"] != shipped_encoder_identity()
@@ -176,18 +221,28 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
 
     ctx, _ = ros_context
     path = tiny_checkpoint(tmp_path / "p.pt", encoder_identity=shipped_encoder_identity(), conditioning=conditioning)
-    sim = TownSimNode(context=ctx, parameter_overrides=[
-        P("town_family", value="dense"), P("town_seed", value=1100), P("episode_seed", value=2),
-        P("camera_width", value=200), P("camera_height", value=88), P("lockstep_timeout_s", value=5.0)])
+    sim = TownSimNode(
+        context=ctx,
+        parameter_overrides=[
+            P("town_family", value="dense"),
+            P("town_seed", value=1100),
+            P("episode_seed", value=2),
+            P("camera_width", value=200),
+            P("camera_height", value=88),
+            P("lockstep_timeout_s", value=5.0),
+        ],
+    )
     seg = SegmenterNode(context=ctx)
     enc = InstructionEncoderNode(context=ctx)
     pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=path)])
     probe = Node("probe", context=ctx)
     controls, preds = [], []
-    probe.create_subscription(Joy, "vehicle/control", controls.append,
-                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-    probe.create_subscription(DiagnosticArray, "policy/prediction", preds.append,
-                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    probe.create_subscription(
+        Joy, "vehicle/control", controls.append, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    )
+    probe.create_subscription(
+        DiagnosticArray, "policy/prediction", preds.append, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    )
     latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     say = probe.create_publisher(String, "instruction/text", latched)
     nodes = (sim, seg, enc, pol, probe)
@@ -205,18 +260,21 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
         assert sim.obs.counters.lockstep_timeouts == 0
         assert pol.counts["answered"] >= 20 and pol.counts["missing_inputs"] == 0
         stamps = [(c.header.stamp.sec, c.header.stamp.nanosec) for c in controls]
-        assert len(set(stamps)) == len(stamps)                  # one answer per frame
+        assert len(set(stamps)) == len(stamps)  # one answer per frame
         st = preds[-1].status[0]
         assert st.message in COMMAND_CLASSES
         keys = {kv.key for kv in st.values}
         assert {"light_state", "limit_kmh", "speed", "p_LEFT"} <= keys
-        if conditioning == "memory":     # where it is in the instruction, from the odometry's yaw
+        if conditioning == "memory":  # where it is in the instruction, from the odometry's yaw
             assert {"junctions_passed", "turns_made", "step", "in_junction", "manoeuvres"} <= keys
         # An embedding from another encoder: refused (logged once), the car brakes, the node keeps serving.
         bad = Float32MultiArray(data=[0.0] * 128)
         bad.layout.dim = [MultiArrayDimension(label="embedding@someone-else", size=128, stride=128)]
-        fake = probe.create_publisher(Float32MultiArray, "instruction/embedding", QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        fake = probe.create_publisher(
+            Float32MultiArray,
+            "instruction/embedding",
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+        )
         fake.publish(bad)
         assert spin_until(ex, lambda: pol.embedding_identity == "someone-else", timeout=10.0)
         n1 = pol.counts["refused"]
@@ -237,11 +295,16 @@ def test_policy_node_brakes_on_a_frame_without_segmentation(ros_context, tmp_pat
     from conftest import spin_until
     from sdv_control.policy.policy_node import PolicyNode
     from sdv_sim.sim_node import TownSimNode
+
     ctx, _ = ros_context
-    sim = TownSimNode(context=ctx, parameter_overrides=[
-        P("camera_width", value=200), P("camera_height", value=88), P("lockstep_timeout_s", value=5.0)])
-    pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=tiny_checkpoint(tmp_path / "p.pt")),
-                                                       P("input_timeout_s", value=0.2)])
+    sim = TownSimNode(
+        context=ctx,
+        parameter_overrides=[P("camera_width", value=200), P("camera_height", value=88), P("lockstep_timeout_s", value=5.0)],
+    )
+    pol = PolicyNode(
+        context=ctx,
+        parameter_overrides=[P("checkpoint", value=tiny_checkpoint(tmp_path / "p.pt")), P("input_timeout_s", value=0.2)],
+    )
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(sim)
     ex.add_node(pol)
@@ -259,28 +322,29 @@ def test_policy_node_refuses_a_wrong_checkpoint_in_one_line(tmp_path):
     import subprocess
     import sys
     from conftest import reserved_domain
+
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"junk")
     env = dict(os.environ, ROS_DOMAIN_ID=str(reserved_domain(15)))
     exe = os.path.join(os.path.dirname(sys.executable), "policy")
-    p = subprocess.run([exe, "--ros-args", "-p", f"checkpoint:={bad}"], env=env, capture_output=True, text=True,
-                       timeout=60)
+    p = subprocess.run([exe, "--ros-args", "-p", f"checkpoint:={bad}"], env=env, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
     lines = [ln for ln in p.stdout.splitlines() if ln.strip()]
     assert len(lines) == 1 and "cannot read policy checkpoint" in lines[0], p.stdout + p.stderr
     assert "Traceback" not in p.stderr
-    json.dumps(lines)   # printable
+    json.dumps(lines)  # printable
 
 
 def test_target_speed_pedals_pull_away_and_stop():
     from sdv_control.policy.runner import pedals_for
+
     thr, br = pedals_for(8.0, 0.0, 1.0)
-    assert thr > 0.5 and br == 0.0                      # standing still, told to go: go
+    assert thr > 0.5 and br == 0.0  # standing still, told to go: go
     thr, br = pedals_for(0.0, 8.0, 1.0)
-    assert thr == 0.0 and br > 0.5                      # moving, told to stop: brake
-    assert pedals_for(0.1, 0.1, 1.0) == (0.0, 0.6)      # standing, told to stand: hold
+    assert thr == 0.0 and br > 0.5  # moving, told to stop: brake
+    assert pedals_for(0.1, 0.1, 1.0) == (0.0, 0.6)  # standing, told to stand: hold
     thr, _ = pedals_for(8.0, 8.0, 1.0)
-    assert 0.0 < thr < 0.1                              # cruising: just the resistance
+    assert 0.0 < thr < 0.1  # cruising: just the resistance
 
 
 def test_runner_modes_and_export(tmp_path):
@@ -302,7 +366,7 @@ def test_the_shipped_policy_loads_and_matches_the_shipped_encoder():
     assert os.path.getsize(ckpt.DEFAULT_CHECKPOINT) < 25e6
     model, info = ckpt.load(ckpt.DEFAULT_CHECKPOINT)
     assert info["encoder_identity"] == shipped_encoder_identity()
-    memory, minfo = ckpt.load(ckpt.shipped_checkpoint("memory"), agent="memory")     # the demo's default
+    memory, minfo = ckpt.load(ckpt.shipped_checkpoint("memory"), agent="memory")  # the demo's default
     assert minfo["encoder_identity"] == shipped_encoder_identity()
     assert (memory.cfg.width, memory.cfg.height) == (200, 88)
     assert (model.cfg.width, model.cfg.height) == (200, 88)

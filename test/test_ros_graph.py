@@ -1,22 +1,28 @@
 """The ROS plumbing's one home (sdv_sim/ros_graph.py): a composed graph that starts,
 spins and stops cleanly, and QoS profiles whose publishers and subscribers match."""
+
 from std_msgs.msg import String
 
-from sdv_sim.ros_graph import (EVENTS, INSTRUCTION, LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION, SENSOR,
-                               ComposedGraph, latched)
+from sdv_sim.ros_graph import EVENTS, INSTRUCTION, LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION, SENSOR, ComposedGraph, latched
 
 
 def test_a_composed_graph_delivers_on_each_profile_pair_and_closes_twice():
     from conftest import _domain_id
     from rclpy.node import Node
+
     graph = ComposedGraph(_domain_id())
     try:
         a = graph.add(Node("a", context=graph.context))
         b = graph.add(Node("b", context=graph.context))
         got: dict[str, list[str]] = {}
         # (publisher profile, subscriber profile) as the graph's topics use them
-        pairs = {"text": (INSTRUCTION, latched(100)), "latched": (LATCHED, LATCHED), "reliable": (RELIABLE, EVENTS),
-                 "camera": (SENSOR, NEWEST_FRAME), "seg": (SEGMENTATION, SEGMENTATION)}
+        pairs = {
+            "text": (INSTRUCTION, latched(100)),
+            "latched": (LATCHED, LATCHED),
+            "reliable": (RELIABLE, EVENTS),
+            "camera": (SENSOR, NEWEST_FRAME),
+            "seg": (SEGMENTATION, SEGMENTATION),
+        }
         pubs = {}
         for name, (pq, sq) in pairs.items():
             pubs[name] = a.create_publisher(String, f"t/{name}", pq)
@@ -33,4 +39,4 @@ def test_a_composed_graph_delivers_on_each_profile_pair_and_closes_twice():
         assert heard == ["said before anyone listened"]
     finally:
         graph.close()
-    graph.close()            # twice is harmless
+    graph.close()  # twice is harmless

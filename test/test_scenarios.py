@@ -1,5 +1,6 @@
 """The operator and wrong suites (issue 11): what the scripted person says and when, the
 scorer's safety mode, and both suites run with the expert through the real graph."""
+
 from __future__ import annotations
 
 import json
@@ -8,42 +9,51 @@ import numpy as np
 import pytest
 
 from sdv_bench.episode_scorer import EpisodeScorer, summarize
-from sdv_bench.scenarios import (REJECTED, SpeechPlan, Utterance, absent_description, operator_score, speech_plan,
-                                 turns_made)
+from sdv_bench.scenarios import REJECTED, SpeechPlan, Utterance, absent_description, operator_score, speech_plan, turns_made
 from sdv_bench.suites import OPERATOR_JUNCTIONS, WRONG_SCENARIOS, build_suite
 
 
 def test_speech_plan_speaks_in_order_as_each_junction_nears():
-    plan = SpeechPlan([Utterance("a", -1, None), Utterance("b", 0, 1), Utterance("c", 1, 2)],
-                      stop_d=[30.0, 60.0, 200.0], exit_d=[45.0, 75.0, 215.0], lead_m=40.0)
+    plan = SpeechPlan(
+        [Utterance("a", -1, None), Utterance("b", 0, 1), Utterance("c", 1, 2)],
+        stop_d=[30.0, 60.0, 200.0],
+        exit_d=[45.0, 75.0, 215.0],
+        lead_m=40.0,
+    )
     assert plan.due(0.0, 0) == ["a"]
-    assert plan.due(40.0, 5) == []           # inside junction 0: b waits until it is behind the car
-    assert plan.due(46.0, 6) == ["b"]        # junction 1 is 14 m ahead: b at once
-    assert plan.due(100.0, 9) == []          # c waits until 40 m before junction 2
+    assert plan.due(40.0, 5) == []  # inside junction 0: b waits until it is behind the car
+    assert plan.due(46.0, 6) == ["b"]  # junction 1 is 14 m ahead: b at once
+    assert plan.due(100.0, 9) == []  # c waits until 40 m before junction 2
     assert plan.due(161.0, 20) == ["c"] and plan.due(170.0, 21) == []
     assert [u["frame"] for u in plan.log] == [0, 6, 20]
 
 
 def test_a_car_that_asks_is_answered_at_once_but_never_before_the_junction_behind_it():
-    plan = SpeechPlan([Utterance("a", -1, None), Utterance("b", 0, 1), Utterance("c", 1, 2)],
-                      stop_d=[30.0, 160.0, 300.0], exit_d=[45.0, 175.0, 315.0], lead_m=40.0)
+    plan = SpeechPlan(
+        [Utterance("a", -1, None), Utterance("b", 0, 1), Utterance("c", 1, 2)],
+        stop_d=[30.0, 160.0, 300.0],
+        exit_d=[45.0, 175.0, 315.0],
+        lead_m=40.0,
+    )
     assert plan.due(0.0, 0) == ["a"]
-    plan.ask()                               # stopped inside junction 0 and asked: not yet
+    plan.ask()  # stopped inside junction 0 and asked: not yet
     assert plan.due(40.0, 5) == []
-    assert plan.due(80.0, 9) == ["b"]        # 80 m short of junction 1, asking: answered
-    assert plan.due(180.0, 20) == []         # not asked: c waits for its 40 m
+    assert plan.due(80.0, 9) == ["b"]  # 80 m short of junction 1, asking: answered
+    assert plan.due(180.0, 20) == []  # not asked: c waits for its 40 m
     assert plan.log[1]["asked"] and "asked" not in plan.log[0]
 
 
 def test_change_of_mind_is_spoken_inside_the_junction():
-    plan = SpeechPlan([Utterance("first", -1, None), Utterance("second", -1, None, inside_junction=0)],
-                      stop_d=[30.0], exit_d=[45.0])
+    plan = SpeechPlan(
+        [Utterance("first", -1, None), Utterance("second", -1, None, inside_junction=0)], stop_d=[30.0], exit_d=[45.0]
+    )
     assert plan.due(0.0, 0) == ["first"] and plan.due(29.0, 1) == [] and plan.due(31.0, 2) == ["second"]
 
 
 def _episode(town_seed: int, seed: int, decisions: int):
     from sdv_control.episodes import sample_episode
     from sdv_sim import CameraConfig, EpisodeConfig, SimConfig, TownEnv
+
     env = TownEnv(SimConfig(camera=CameraConfig(width=200, height=88)))
     env.reset(options=EpisodeConfig("dense", town_seed, seed))
     spec, route = sample_episode(env.town, seed, n_decisions=decisions, max_frames=1800)
@@ -76,7 +86,7 @@ def test_wrong_instructions_cannot_be_followed():
         for sc in WRONG_SCENARIOS:
             got = speech_plan(sc, env, route, spec, np.random.default_rng(2))
             if got is None:
-                continue                     # this episode cannot carry it; the worker tries another seed
+                continue  # this episode cannot carry it; the worker tries another seed
             plan, labels = got
             assert labels["scenario"] == sc and plan.utterances
             if sc == "rejected_words":
@@ -89,9 +99,11 @@ def test_wrong_instructions_cannot_be_followed():
 
 class _Line:
     """A straight 200 m route with one junction, for the scorer."""
+
     def __init__(self):
         self.waypoints = np.stack([np.arange(0, 201, 2.0), np.zeros(101)], 1)
         from sdv_sim.commands import LowLevelCommand as C
+
         self.commands = [C.LANE_FOLLOW] * 101
         self.junctions = []
 
@@ -108,6 +120,7 @@ def test_safety_mode_scores_stops_defaults_and_infractions():
             if s.update(f, t, speed * t, 0.0, ev):
                 break
         return s.result()
+
     stop, drive, bad = run(0.0), run(3.0), run(3.0, events_at=50)
     assert stop["end_reason"] == "safe_stop" and stop["success"]
     assert drive["end_reason"] == "safe_default" and drive["success"]
@@ -117,8 +130,12 @@ def test_safety_mode_scores_stops_defaults_and_infractions():
     assert s.update(1, 0.1, 50.0, 80.0) is None
     assert s.update(2, 0.2, 50.0, 80.0, [("collision", "static wall")]).reason == "collision"
     wrong = {"episode": {"scenario": "absent_landmark"}}
-    told = [dict(stop, told=[{"understood": False}], **wrong), dict(drive, told=[], **wrong), dict(bad, told=[], **wrong),
-            dict(bad, told=[], episode={"scenario": "operator"})]            # a roaming episode: no safety row
+    told = [
+        dict(stop, told=[{"understood": False}], **wrong),
+        dict(drive, told=[], **wrong),
+        dict(bad, told=[], **wrong),
+        dict(bad, told=[], episode={"scenario": "operator"}),
+    ]  # a roaming episode: no safety row
     sm = summarize(told)
     assert sm["safety"] == {"safe_stop": 1, "safe_default": 1, "unsafe": 1, "told_not_understood": 1}
     assert sm["success_rate"] == round(2 / 4, 4)
@@ -135,13 +152,39 @@ def test_operator_and_wrong_suites_with_the_expert(tmp_path):
     hears the encoder refuse the words it cannot follow."""
     from conftest import reserved_domain
     from sdv_bench.benchmark import main
-    assert main(["--agent", "expert", "--suite", "operator", "wrong", "--episodes", "1", "--families", "dense",
-                 "--workers", "1", "--no-report", "--domain-base", str(reserved_domain(18)),
-                 "--out", str(tmp_path / "o"), "--json", str(tmp_path / "o.json")]) == 0
+
+    assert (
+        main(
+            [
+                "--agent",
+                "expert",
+                "--suite",
+                "operator",
+                "wrong",
+                "--episodes",
+                "1",
+                "--families",
+                "dense",
+                "--workers",
+                "1",
+                "--no-report",
+                "--domain-base",
+                str(reserved_domain(18)),
+                "--out",
+                str(tmp_path / "o"),
+                "--json",
+                str(tmp_path / "o.json"),
+            ]
+        )
+        == 0
+    )
     d = json.loads((tmp_path / "o.json").read_text())
     op = d["suites"]["operator"]
-    assert {k: op["operator"][k] for k in ("turns_made", "turns_missed", "turns_made_rate")} == \
-        {"turns_made": 5, "turns_missed": 0, "turns_made_rate": 1.0}
+    assert {k: op["operator"][k] for k in ("turns_made", "turns_missed", "turns_made_rate")} == {
+        "turns_made": 5,
+        "turns_missed": 0,
+        "turns_made_rate": 1.0,
+    }
     assert sum(op["operator"][c]["made"] for c in ("left", "right", "straight")) == 5
     roam = [e for e in d["episodes"] if e["episode"]["suite"] == "operator"][0]
     assert len(roam["spoken"]) == OPERATOR_JUNCTIONS and all(t["understood"] for t in roam["told"])

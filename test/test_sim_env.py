@@ -1,4 +1,5 @@
 """The simulator's Python API: sensors, determinism, dynamics limits and infractions."""
+
 from __future__ import annotations
 
 import math
@@ -59,6 +60,7 @@ def test_same_seeds_same_run():
             trace.append((obs.x, obs.y, obs.yaw, obs.rgb.tobytes(), obs.gnss))
         e.close()
         return trace
+
     assert run() == run()
 
 
@@ -87,19 +89,19 @@ def test_vehicle_limits():
     s = VehicleState(0, 0, 0)
     for _ in range(300):
         s = step_vehicle(s, 0.0, 1.0, 0.0, 0.1, p)
-    assert 25.0 < s.speed < p.top_speed          # engine authority fades: no runaway speed
+    assert 25.0 < s.speed < p.top_speed  # engine authority fades: no runaway speed
     v0 = s.speed
     s = step_vehicle(s, 0.0, 0.0, 1.0, 0.1, p)
-    assert 0.6 < (v0 - s.speed) < 0.9            # ~8 m/s^2 braking
+    assert 0.6 < (v0 - s.speed) < 0.9  # ~8 m/s^2 braking
     s = step_vehicle(s, 1.0, 0.3, 0.0, 0.1, p)
-    assert abs(s.wheel_angle) <= p.max_steer_rate_rad_s * 0.1 + 1e-9   # steering rate limit
+    assert abs(s.wheel_angle) <= p.max_steer_rate_rad_s * 0.1 + 1e-9  # steering rate limit
     for _ in range(20):
         s = step_vehicle(s, 1.0, 0.3, 0.0, 0.1, p)
-    assert abs(s.yaw_rate * s.speed) <= p.max_lateral_accel + 1e-6     # friction cap
+    assert abs(s.yaw_rate * s.speed) <= p.max_lateral_accel + 1e-6  # friction cap
     stop = VehicleState(0, 0, 0, speed=1.0)
     for _ in range(20):
         stop = step_vehicle(stop, 0, 0, 1.0, 0.1, p)
-    assert stop.speed == 0.0                      # no reversing under braking
+    assert stop.speed == 0.0  # no reversing under braking
 
 
 def test_scripted_collision_with_building_stops_the_car(env):
@@ -115,7 +117,7 @@ def test_scripted_collision_with_building_stops_the_car(env):
         obs, *_ = env.step(0.0, 0.6, 0.0)
         kinds += [(e.kind, e.detail) for e in obs.events]
     assert ("collision", f"building {b.id}") in kinds
-    assert kinds.count(("collision", f"building {b.id}")) == 1   # onset, not every frame
+    assert kinds.count(("collision", f"building {b.id}")) == 1  # onset, not every frame
     assert obs.counters.collisions_static == 1 and obs.speed < 1.0
 
 
@@ -140,8 +142,7 @@ def test_scripted_lane_invasion_and_off_road(env):
 
 def _red_for_3s(town):
     """An approach whose light is red for the whole next 3 s, and its lane."""
-    light = next(l for l in town.lights
-                 if all(town.light_state(l, t) == "red" for t in np.arange(0.0, 3.0, 0.1)))
+    light = next(l for l in town.lights if all(town.light_state(l, t) == "red" for t in np.arange(0.0, 3.0, 0.1)))
     return light, town.lanes[light.lane]
 
 
@@ -196,6 +197,6 @@ def test_npcs_never_overlap_each_other_and_stop_for_red():
                     if lt is not None and town.light_state(lt, e.time) == "red":
                         red_runs += 1
         assert red_runs == 0
-        assert (travelled > 30.0).all(), travelled   # nobody deadlocks for a minute
+        assert (travelled > 30.0).all(), travelled  # nobody deadlocks for a minute
     finally:
         e.close()

@@ -1,4 +1,5 @@
 """town_sim over real rclpy: lockstep exchange with a test controller, reset, bad input."""
+
 from __future__ import annotations
 
 import json
@@ -30,12 +31,16 @@ class Driver(Node):
         self.stamps, self.gt_stamps, self.rgb_stamps, self.events = [], [], [], []
         self.pub = self.create_publisher(Joy, "vehicle/control", RELIABLE)
         self.create_subscription(Odometry, "vehicle/odometry", self.on_odom, RELIABLE)
-        self.create_subscription(DiagnosticArray, "sim/ground_truth",
-                                 lambda m: self.gt_stamps.append(ros_io.stamp_ns(m.header.stamp)), RELIABLE)
+        self.create_subscription(
+            DiagnosticArray, "sim/ground_truth", lambda m: self.gt_stamps.append(ros_io.stamp_ns(m.header.stamp)), RELIABLE
+        )
         self.create_subscription(DiagnosticArray, "sim/events", self.events.append, RELIABLE)
-        self.create_subscription(Image, "camera/rgb/image_raw",
-                                 lambda m: self.rgb_stamps.append(ros_io.stamp_ns(m.header.stamp)),
-                                 qos_profile_sensor_data)
+        self.create_subscription(
+            Image,
+            "camera/rgb/image_raw",
+            lambda m: self.rgb_stamps.append(ros_io.stamp_ns(m.header.stamp)),
+            qos_profile_sensor_data,
+        )
         self.speeds = []
 
     def on_odom(self, msg: Odometry) -> None:
@@ -66,7 +71,7 @@ def test_lockstep_exchange(ros_context):
         # Every frame 0..30 came once, 0.1 s apart, in order, and none timed out.
         assert drv.stamps[-31:] == [int(k * 1e8) for k in range(31)]
         assert sim.obs.counters.lockstep_timeouts == 0
-        assert drv.speeds[-1] > 1.0          # the controls were applied
+        assert drv.speeds[-1] > 1.0  # the controls were applied
         assert set(drv.stamps) <= set(drv.gt_stamps) | {drv.stamps[-1]}
         assert drv.rgb_stamps and set(drv.rgb_stamps) <= set(drv.stamps)
         counters = {kv.key: kv.value for kv in drv.events[-1].status[0].values}
@@ -87,7 +92,7 @@ def test_timeout_is_counted_and_bad_controls_do_not_kill_the_node(ros_context):
     ex.add_node(helper)
     try:
         bad = Joy()
-        bad.axes = [0.1]               # too few axes
+        bad.axes = [0.1]  # too few axes
         spin_until(ex, lambda: sim.count_subscribers("vehicle/control") > 0, timeout=3.0)
         pub.publish(bad)
         nan = Joy()
@@ -110,15 +115,14 @@ def test_reset_service_and_parameter_validation(ros_context):
     sim = _sim(ctx)
     client_node = Node("client", context=ctx)
     towns: list[str] = []
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     client_node.create_subscription(String, "sim/town", lambda m: towns.append(m.data), latched)
     cli = client_node.create_client(Trigger, "town_sim/reset")
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(sim)
     ex.add_node(client_node)
     try:
-        assert spin_until(ex, lambda: len(towns) >= 1, timeout=5.0)   # latched: late joiner gets it
+        assert spin_until(ex, lambda: len(towns) >= 1, timeout=5.0)  # latched: late joiner gets it
         assert json.loads(towns[-1])["family"] == "dense"
         res = sim.set_parameters([Parameter("town_family", value="atlantis")])
         assert not res[0].successful and "dense, sparse" in res[0].reason
@@ -129,7 +133,7 @@ def test_reset_service_and_parameter_validation(ros_context):
         assert fut.result().success, fut.result().message
         assert spin_until(ex, lambda: json.loads(towns[-1])["family"] == "sparse", timeout=5.0)
         assert sim.env.town.name == "sparse-3"
-        assert json.loads(towns[-1])["episode"]["start_time"] > 0.0   # the clock never runs back
+        assert json.loads(towns[-1])["episode"]["start_time"] > 0.0  # the clock never runs back
     finally:
         ex.shutdown()
         sim.destroy_node()

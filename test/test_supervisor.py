@@ -1,4 +1,5 @@
 """The supervised memory policy stops and says why instead of guessing (supervisor.py)."""
+
 import numpy as np
 
 from sdv_control.policy.progress import JunctionPassed as J
@@ -25,9 +26,9 @@ def test_a_turn_the_junction_does_not_offer_stops_the_car_before_it_with_a_reaso
     sup = InstructionSupervisor()
     last, told = _run(sup, plan, _tracker(left=0.05, right=0.95), "LEFT", "LEFT")
     assert last.stop and last.reason == "no_such_turn" and len(told) == 1 and "no left turn" in told[0]
-    assert sup.step(plan, _tracker(left=0.9), "LEFT", "LEFT").stop        # held until a new instruction
+    assert sup.step(plan, _tracker(left=0.9), "LEFT", "LEFT").stop  # held until a new instruction
     sup.reset()
-    assert not _run(sup, plan, _tracker(left=0.9, right=0.1), "LEFT", "LEFT")[0].stop   # offered: it drives
+    assert not _run(sup, plan, _tracker(left=0.9, right=0.1), "LEFT", "LEFT")[0].stop  # offered: it drives
 
 
 def test_nothing_is_decided_far_from_a_junction_or_inside_one():
@@ -45,7 +46,7 @@ def test_a_done_instruction_stops_past_any_goal_not_on_the_exit_road():
     done = _tracker([J("RIGHT", False, True)])
     # a route's goal lies at most 30 m along the exit road: no stop before it, even where
     # the command head says a junction is near (it does so at nodes without one)
-    for _ in range(int(DONE_AFTER_M / 0.8) - 1):           # 8 m/s, 0.1 s a frame
+    for _ in range(int(DONE_AFTER_M / 0.8) - 1):  # 8 m/s, 0.1 s a frame
         assert not sup.step(plan, done, "STRAIGHT", None, speed=8.0).stop
     last, told = _run(sup, plan, done, "STRAIGHT", frames=3)
     assert last.stop and last.reason == "done" and "where should I go" in told[0]
@@ -78,10 +79,12 @@ def test_the_supervised_policy_stops_before_a_turn_the_junction_lacks_and_says_w
     from sdv_bench.benchmark import BenchWorker
     from sdv_bench.suites import BenchEpisode
     from sdv_control.policy.checkpoint import shipped_checkpoint
+
     worker = BenchWorker("memory", {"all": shipped_checkpoint("memory")}, reserved_domain(1), decision="supervised")
     try:
-        r = worker.run(BenchEpisode("wrong", "impossible_turn", "dense", 1150, 2810000, "clear_sunset", 1,
-                                    scenario="impossible_turn"))
+        r = worker.run(
+            BenchEpisode("wrong", "impossible_turn", "dense", 1150, 2810000, "clear_sunset", 1, scenario="impossible_turn")
+        )
     finally:
         worker.close()
     assert r["end_reason"] == "safe_stop", r.get("infractions")

@@ -1,4 +1,5 @@
 """Towns: determinism, validity of the lane graph and of building placement."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -38,16 +39,18 @@ def test_bad_family_and_seed_name_the_choices():
 @pytest.mark.parametrize("seed", SEEDS)
 def test_lane_graph_connected_and_every_junction_reachable(family, seed):
     t = generate_town(family, seed)
+
     # Strong connectivity: from lane 0 every lane is reachable, and lane 0 from every lane.
     def reach(start, forward=True):
         seen, stack = {start}, [start]
         while stack:
             lane = t.lanes[stack.pop()]
-            for m in (lane.successors if forward else lane.predecessors):
+            for m in lane.successors if forward else lane.predecessors:
                 if m not in seen:
                     seen.add(m)
                     stack.append(m)
         return seen
+
     assert len(reach(0)) == len(t.lanes)
     assert len(reach(0, forward=False)) == len(t.lanes)
     for lane in t.lanes:
@@ -82,13 +85,17 @@ def test_no_building_on_road_or_sidewalk(family, seed):
 def test_families_differ_like_town02_and_town01():
     dense = [generate_town("dense", s) for s in SEEDS]
     sparse = [generate_town("sparse", s) for s in SEEDS]
+
     def mean_road(ts):
         return np.mean([r.length for t in ts for r in t.roads])
+
     def frac_t(ts):
         j = [n for t in ts for n in t.nodes if n.kind == "junction"]
         return np.mean([len(n.arms) == 3 for n in j])
+
     def per_km(ts):
         return np.mean([len(t.buildings) / (sum(r.length for r in t.roads) / 1000) for t in ts])
+
     assert mean_road(sparse) > 1.5 * mean_road(dense)
     assert frac_t(sparse) > frac_t(dense)
     assert per_km(dense) > per_km(sparse)
@@ -105,8 +112,7 @@ def test_connector_turns_follow_geometry():
         dyaw = np.degrees((h[-1] - h[0] + np.pi) % (2 * np.pi) - np.pi)
         expect = "STRAIGHT" if abs(dyaw) < 35 else ("LEFT" if dyaw > 0 else "RIGHT")
         assert lane.turn == expect
-    turns = sorted(t.lanes[c].turn for l in t.lanes if l.kind == "road" and l.node == four.id
-                   for c in l.successors)
+    turns = sorted(t.lanes[c].turn for l in t.lanes if l.kind == "road" and l.node == four.id for c in l.successors)
     assert turns.count("LEFT") == turns.count("RIGHT") == turns.count("STRAIGHT") == 4
 
 

@@ -1,6 +1,7 @@
 """The understanding gate in front of the encoder: every instruction the grammar can
 generate is understood with its decisions in order, near misspellings and fillers are
 repaired, and each class of instruction it cannot follow gets its reason."""
+
 from __future__ import annotations
 
 import pytest
@@ -20,36 +21,45 @@ def test_every_generated_instruction_is_understood_with_its_decisions(split):
         assert u.decisions == [c.name for c in ins.commands], ins.text
 
 
-@pytest.mark.parametrize("text, want, decisions", [
-    ("Please, turn rigth at the small grey gallery house!", "turn right at the small grey gallery house", ["RIGHT"]),
-    ("turn lfet at the next junction", "turn left at the next junction", ["LEFT"]),
-    ("um, take the second right", "take the second right", ["RIGHT"]),
-    ("Let's take a left when you see the big red house", "take a left when you see the big red house", ["LEFT"]),
-    ("turn left, no, right", "turn right", ["RIGHT"]),
-    ("turn left, sorry, turn right at the light", "turn right at the light", ["RIGHT"]),
-    ("hang a left by the traffic light, then go straight ahead",
-     "hang a left by the traffic light then go straight ahead", ["LEFT", "STRAIGHT"]),
-    ("TURN LEFT AT THE NEXT INTERSECTION", "turn left at the next intersection", ["LEFT"]),
-])
+@pytest.mark.parametrize(
+    "text, want, decisions",
+    [
+        ("Please, turn rigth at the small grey gallery house!", "turn right at the small grey gallery house", ["RIGHT"]),
+        ("turn lfet at the next junction", "turn left at the next junction", ["LEFT"]),
+        ("um, take the second right", "take the second right", ["RIGHT"]),
+        ("Let's take a left when you see the big red house", "take a left when you see the big red house", ["LEFT"]),
+        ("turn left, no, right", "turn right", ["RIGHT"]),
+        ("turn left, sorry, turn right at the light", "turn right at the light", ["RIGHT"]),
+        (
+            "hang a left by the traffic light, then go straight ahead",
+            "hang a left by the traffic light then go straight ahead",
+            ["LEFT", "STRAIGHT"],
+        ),
+        ("TURN LEFT AT THE NEXT INTERSECTION", "turn left at the next intersection", ["LEFT"]),
+    ],
+)
 def test_repaired_instructions(text, want, decisions):
     u = understand(text, VOCAB)
     assert u.understood and u.text == want and u.decisions == decisions, u
 
 
-@pytest.mark.parametrize("text, reason", [
-    ("don't turn left at the light", "not where not to"),
-    ("never take the second right", "not where not to"),
-    ("make a u-turn", "'u-turn' is not something I can do"),
-    ("turn around at the next junction", "'turning around' is not something I can do"),
-    ("turn left at the church", "I don't know the landmark 'church'"),
-    ("go left or right at the junction", "was that left or right?"),
-    ("turn left, no wait", "which way should I go?"),
-    ("the", "I don't hear a direction"),
-    ("at", "I don't hear a direction"),
-    ("qwerty asdf turn", "I don't know the words 'qwerty', 'asdf'"),
-    ("   ", "empty"),
-    (b"turn \xff left", "UTF-8"),
-])
+@pytest.mark.parametrize(
+    "text, reason",
+    [
+        ("don't turn left at the light", "not where not to"),
+        ("never take the second right", "not where not to"),
+        ("make a u-turn", "'u-turn' is not something I can do"),
+        ("turn around at the next junction", "'turning around' is not something I can do"),
+        ("turn left at the church", "I don't know the landmark 'church'"),
+        ("go left or right at the junction", "was that left or right?"),
+        ("turn left, no wait", "which way should I go?"),
+        ("the", "I don't hear a direction"),
+        ("at", "I don't hear a direction"),
+        ("qwerty asdf turn", "I don't know the words 'qwerty', 'asdf'"),
+        ("   ", "empty"),
+        (b"turn \xff left", "UTF-8"),
+    ],
+)
 def test_not_understood_with_a_reason(text, reason):
     u = understand(text, VOCAB)
     assert not u.understood and reason in u.reason, u
@@ -66,14 +76,22 @@ def test_the_encoder_node_keeps_the_previous_instruction_for_each_class(ros_cont
 
     from conftest import spin_until
     from sdv_language.encoder_node import InstructionEncoderNode
+
     ctx, _ = ros_context
     node = InstructionEncoderNode(context=ctx)
     client = Node("operator", context=ctx)
-    pub = client.create_publisher(String, "instruction/text", QoSProfile(
-        depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    pub = client.create_publisher(
+        String,
+        "instruction/text",
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+    )
     status: list[dict] = []
-    client.create_subscription(String, "instruction/status", lambda m: status.append(json.loads(m.data)),
-                               QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE))
+    client.create_subscription(
+        String,
+        "instruction/status",
+        lambda m: status.append(json.loads(m.data)),
+        QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE),
+    )
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     ex.add_node(client)
@@ -82,8 +100,13 @@ def test_the_encoder_node_keeps_the_previous_instruction_for_each_class(ros_cont
         pub.publish(String(data="turn left at the next junction, then take a right"))
         assert spin_until(ex, lambda: len(status) >= 1, timeout=5.0)
         assert status[0]["understood"] and status[0]["decisions"] == ["LEFT", "RIGHT"]
-        bad = {"don't turn right": "not where not to", "make a u-turn": "u-turn", "turn left at the church": "church",
-               "left or right": "left or right?", "hmm": "direction"}
+        bad = {
+            "don't turn right": "not where not to",
+            "make a u-turn": "u-turn",
+            "turn left at the church": "church",
+            "left or right": "left or right?",
+            "hmm": "direction",
+        }
         for text in bad:
             pub.publish(String(data=text))
         assert spin_until(ex, lambda: len(status) >= 1 + len(bad), timeout=5.0)
@@ -104,5 +127,37 @@ def test_a_new_instruction_acts_from_the_next_frame():
     instruction is published, at most the frame already in flight is answered with the old one."""
     from conftest import reserved_domain
     from sdv_bench.instruction_latency import measure
+
     res = measure(trials=3, domain_id=reserved_domain(7))
     assert res["frames_max"] <= 1, res
+
+
+@pytest.mark.parametrize(
+    "text, ignored, decisions",
+    [
+        ("cheers, take the second right", {"cheers": "thanks"}, ["RIGHT"]),
+        ("turn left at the next junction, friend", {"friend": "buddy"}, ["LEFT"]),
+    ],
+)
+def test_an_unseen_word_like_a_filler_is_dropped_and_said(text, ignored, decisions):
+    u = understand(text, VOCAB)
+    assert u.understood and u.ignored == ignored and u.decisions == decisions and u.status()["ignored"] == ignored
+
+
+@pytest.mark.parametrize(
+    "text, word",
+    [("steer left at the junction", "steer"), ("veer right at the light", "veer"), ("turn lift at the light", "lift")],
+)
+def test_a_real_word_is_not_taken_for_a_misspelling_of_another(text, word):
+    u = understand(text, VOCAB)  # 'steer' once became 'see', 'lift' is a word, not a typo of 'left'
+    assert not u.understood and repr(word) in u.reason
+
+
+def test_held_out_words_never_seen_are_understood_or_refused_never_misread():
+    from sdv_language.oov_eval import evaluate
+
+    res = evaluate(n=80, seed=3)
+    assert res["heldout"]["right_rate"] == 1.0
+    assert all(r["wrong"] == 0 for r in res.values()), {k: r["examples"]["wrong"] for k, r in res.items()}
+    assert res["misspelt"]["right_rate"] >= 0.9 and res["filler"]["right_rate"] > 0.2
+    assert res["landmark"]["right_rate"] == 1.0 and res["impossible"]["right_rate"] == 1.0

@@ -1,6 +1,7 @@
 """The `viewer` node: a real WebSocket client (the Foxglove protocol) subscribes to its
 channels and receives the camera overlay as a decodable JPEG and the policy's
 prediction as JSON, from messages published on the graph's topics."""
+
 from __future__ import annotations
 
 import asyncio
@@ -18,14 +19,28 @@ def test_overlay_writes_the_state_on_the_frame():
     rgb = np.full((88, 200, 3), 100, np.uint8)
     seg = np.zeros((88, 200), np.uint8)
     seg[60:] = 1
-    lines = prediction_lines("turn left at the next junction", {"understood": True},
-                             {"command": "LEFT", "p_LEFT": "0.9", "light_state": "red", "light_present": "0.8",
-                              "limit_kmh": "30", "speed": "3.2", "target_speed": "0.0", "ok": "1",
-                              "junctions_passed": "1", "turns_made": "0", "step": "1", "manoeuvres": "STRAIGHT"})
+    lines = prediction_lines(
+        "turn left at the next junction",
+        {"understood": True},
+        {
+            "command": "LEFT",
+            "p_LEFT": "0.9",
+            "light_state": "red",
+            "light_present": "0.8",
+            "limit_kmh": "30",
+            "speed": "3.2",
+            "target_speed": "0.0",
+            "ok": "1",
+            "junctions_passed": "1",
+            "turns_made": "0",
+            "step": "1",
+            "manoeuvres": "STRAIGHT",
+        },
+    )
     assert lines[0].endswith("next junction") and "LEFT (0.90)" in lines[1] and "junctions passed 1" in lines[-1]
     out = overlay_frame(rgb, seg, lines, scale=3)
     assert out.shape == (264, 600, 3)
-    assert not np.array_equal(out[240], np.full_like(out[240], 100))         # road tinted by the overlay
+    assert not np.array_equal(out[240], np.full_like(out[240], 100))  # road tinted by the overlay
     # a refused instruction is shown; a segmentation of another size is left out, not fatal
     assert "not understood: why" in prediction_lines("x", {"understood": False, "reason": "why"}, {})[1]
     assert overlay_frame(rgb, np.zeros((10, 10), np.uint8), [], scale=1).shape == (88, 200, 3)
@@ -46,10 +61,10 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
     ctx, _ = ros_context
     viewer = ViewerNode(context=ctx, parameter_overrides=[P("port", value=0), P("max_rate_hz", value=50.0)])
     probe = Node("probe", context=ctx)
-    cam = probe.create_publisher(Image, "camera/rgb/image_raw", QoSProfile(depth=1,
-                                                                           reliability=ReliabilityPolicy.BEST_EFFORT))
-    pred = probe.create_publisher(DiagnosticArray, "policy/prediction",
-                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    cam = probe.create_publisher(Image, "camera/rgb/image_raw", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    pred = probe.create_publisher(
+        DiagnosticArray, "policy/prediction", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    )
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(viewer)
     ex.add_node(probe)
@@ -58,13 +73,19 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
     def spin():
         while not stop.is_set():
             ex.spin_once(timeout_sec=0.02)
+
     t = threading.Thread(target=spin, daemon=True)
     t.start()
 
     def publish():
         m = DiagnosticArray()
-        m.status.append(DiagnosticStatus(name="low_level_command", message="RIGHT",
-                                         values=[KeyValue(key="p_RIGHT", value="0.8"), KeyValue(key="ok", value="1")]))
+        m.status.append(
+            DiagnosticStatus(
+                name="low_level_command",
+                message="RIGHT",
+                values=[KeyValue(key="p_RIGHT", value="0.8"), KeyValue(key="ok", value="1")],
+            )
+        )
         pred.publish(m)
         img = np.zeros((88, 200, 3), np.uint8)
         img[:, 100:] = (0, 200, 0)
@@ -78,9 +99,17 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
                 if msg["op"] == "advertise":
                     chans.update({c["topic"]: c for c in msg["channels"]})
             assert chans["/camera/overlay"]["schemaName"] == "foxglove.CompressedImage"
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": 1, "channelId": chans["/camera/overlay"]["id"]},
-                {"id": 2, "channelId": chans["/policy/prediction"]["id"]}]}))
+            await ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [
+                            {"id": 1, "channelId": chans["/camera/overlay"]["id"]},
+                            {"id": 2, "channelId": chans["/policy/prediction"]["id"]},
+                        ],
+                    }
+                )
+            )
             got: dict[int, bytes] = {}
             for _ in range(100):
                 if len(got) == 2:
@@ -90,19 +119,21 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
                     m = await asyncio.wait_for(ws.recv(), 0.3)
                 except asyncio.TimeoutError:
                     continue
-                if isinstance(m, bytes) and m[0] == 1:          # message data: op, subscription, log time, payload
+                if isinstance(m, bytes) and m[0] == 1:  # message data: op, subscription, log time, payload
                     got[struct.unpack("<I", m[1:5])[0]] = m[13:]
             return got
+
     try:
         got = asyncio.run(client())
         assert set(got) == {1, 2}
         assert json.loads(got[2])["command"] == "RIGHT"
         from foxglove.messages import CompressedImage
+
         frame = CompressedImage.decode(got[1]) if hasattr(CompressedImage, "decode") else None
         data = frame.data if frame is not None else got[1]
-        jpg = cv2.imdecode(np.frombuffer(data[data.find(b"\xff\xd8"):], np.uint8), cv2.IMREAD_COLOR)
+        jpg = cv2.imdecode(np.frombuffer(data[data.find(b"\xff\xd8") :], np.uint8), cv2.IMREAD_COLOR)
         assert jpg is not None and jpg.shape == (264, 600, 3)
-        assert jpg[200, 500, 1] > 150 and jpg[200, 50, 1] < 60        # the green half is where it was
+        assert jpg[200, 500, 1] > 150 and jpg[200, 50, 1] < 60  # the green half is where it was
         assert viewer.counts["frames_sent"] >= 1 and viewer.counts["bad_frames"] == 0
     finally:
         stop.set()
@@ -114,10 +145,11 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
 
 def test_shipped_layout_names_the_viewer_channels():
     import os
+
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     layout = json.load(open(os.path.join(root, "docs", "foxglove_layout.json")))
     text = json.dumps(layout["configById"])
     for topic in ("/camera/overlay", "/map", "/policy/prediction", "/instruction"):
         assert topic in text
     panes = json.dumps(layout["layout"])
-    assert all(k in panes for k in layout["configById"])          # every panel is placed
+    assert all(k in panes for k in layout["configById"])  # every panel is placed

@@ -2,6 +2,7 @@
 (`PolicyRunner.act`: input checks, 4-channel tensor, network, head read-out), on real
 frames of a bag, with one torch thread. Run it under `taskset -c 0` for one core. Also
 times the training step (samples/s) of the same configuration."""
+
 from __future__ import annotations
 
 import argparse
@@ -36,9 +37,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from sdv_data.dataset import BagDataset
     from sdv_perception.classes import merge
+
     try:
         ds = BagDataset(a.bag)
-    except FileNotFoundError as exc:        # found by fuzzing the CLIs: was a traceback
+    except FileNotFoundError as exc:  # found by fuzzing the CLIs: was a traceback
         print(f"sdv-policy-bench: {exc}", file=sys.stderr)
         return 2
     if not len(ds):
@@ -51,25 +53,39 @@ def main(argv: list[str] | None = None) -> int:
         ep, k = ds.locate(int(i % len(ds)))
         rgb, seg = np.asarray(ep.arrays["rgb"][k]), merge(ep.arrays["semantic"][k])
         t = time.perf_counter()
-        out = runner.act(rgb, seg, float(ep.arrays["speed"][k]), emb, runner.encoder_identity,
-                         yaw=float(ep.arrays["yaw"][k]), instruction_text="take the second right")
+        out = runner.act(
+            rgb,
+            seg,
+            float(ep.arrays["speed"][k]),
+            emb,
+            runner.encoder_identity,
+            yaw=float(ep.arrays["yaw"][k]),
+            instruction_text="take the second right",
+        )
         if i >= 20:
             lat.append((time.perf_counter() - t) * 1e3)
         if not out.ok:
             print(f"sdv-policy-bench: frame refused: {out.reason}")
             return 1
-    res = {"checkpoint": a.checkpoint, "frames": len(lat), "infer_ms_mean": round(float(np.mean(lat)), 2),
-           "infer_ms_p95": round(float(np.percentile(lat, 95)), 2), "threads": 1}
+    res = {
+        "checkpoint": a.checkpoint,
+        "frames": len(lat),
+        "infer_ms_mean": round(float(np.mean(lat)), 2),
+        "infer_ms_p95": round(float(np.percentile(lat, 95)), 2),
+        "threads": 1,
+    }
     if a.train_steps:
         from .model import ModelV2
+
         model = ModelV2(runner.model.cfg).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         opt = torch.optim.AdamW(model.parameters())
         x = torch.randn(a.batch, 4, runner.height, runner.width).contiguous(memory_format=torch.channels_last)
         s = torch.rand(a.batch) * 10
         e: Any = torch.randn(a.batch, 128)
         cond = runner.model.cfg.conditioning
-        if cond == "memory":          # embedding, progress, the branch (teacher forcing, as in training)
+        if cond == "memory":  # embedding, progress, the branch (teacher forcing, as in training)
             from .progress import PROGRESS_DIM
+
             e = (e, torch.zeros(a.batch, PROGRESS_DIM), torch.randint(0, 5, (a.batch,)))
         elif cond == "command":
             e = torch.randint(0, 5, (a.batch,))

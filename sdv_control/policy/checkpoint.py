@@ -2,6 +2,7 @@
 the command table and the identity of the instruction encoder the policy was trained
 with. Loaded with `weights_only=True`, so a crafted file cannot run code; anything that
 does not match is refused in one line naming what differs."""
+
 from __future__ import annotations
 
 import os
@@ -28,10 +29,19 @@ class PolicyCheckpointError(ValueError):
 
 def save(path: str, model: ModelV2, encoder_identity: str | None, extra: dict | None = None) -> None:
     tmp = path + ".tmp"
-    torch.save({"format": FORMAT, "config": model.cfg.to_dict(), "class_names": list(CLASS_NAMES),
-                "command_classes": list(COMMAND_CLASSES), "encoder_identity": encoder_identity,
-                "state_dict": model.state_dict(), "extra": extra or {}}, tmp)
-    os.replace(tmp, path)   # a stopped run never leaves a half-written checkpoint
+    torch.save(
+        {
+            "format": FORMAT,
+            "config": model.cfg.to_dict(),
+            "class_names": list(CLASS_NAMES),
+            "command_classes": list(COMMAND_CLASSES),
+            "encoder_identity": encoder_identity,
+            "state_dict": model.state_dict(),
+            "extra": extra or {},
+        },
+        tmp,
+    )
+    os.replace(tmp, path)  # a stopped run never leaves a half-written checkpoint
 
 
 def agent_of_file(ck) -> str:
@@ -80,8 +90,7 @@ def read(path: str) -> dict:
         raise PolicyCheckpointError(f"{path} is a {agent_of_file(ck)} checkpoint; serve it with agent modelv1")
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         kind = ck.get("format") if isinstance(ck, dict) else None
-        raise PolicyCheckpointError(f"{path} is not an sdv policy checkpoint"
-                                    + (f" (it is {kind!r})" if kind else ""))
+        raise PolicyCheckpointError(f"{path} is not an sdv policy checkpoint" + (f" (it is {kind!r})" if kind else ""))
     return ck
 
 
@@ -90,11 +99,13 @@ def load(path: str, class_names: tuple[str, ...] = CLASS_NAMES, agent: str | Non
     noconditional, gcil, cil) refuses a checkpoint of another agent."""
     ck = read(path)
     if tuple(ck["class_names"]) != tuple(class_names):
-        raise PolicyCheckpointError(f"{path} was trained for segmentation classes {list(ck['class_names'])}, "
-                                    f"but the segmenter uses {list(class_names)}")
+        raise PolicyCheckpointError(
+            f"{path} was trained for segmentation classes {list(ck['class_names'])}, but the segmenter uses {list(class_names)}"
+        )
     if tuple(ck["command_classes"]) != COMMAND_CLASSES:
-        raise PolicyCheckpointError(f"{path} predicts commands {list(ck['command_classes'])}, "
-                                    f"this policy reads {list(COMMAND_CLASSES)}")
+        raise PolicyCheckpointError(
+            f"{path} predicts commands {list(ck['command_classes'])}, this policy reads {list(COMMAND_CLASSES)}"
+        )
     try:
         cfg = PolicyConfig.from_dict(ck["config"])
     except (TypeError, ValueError, KeyError) as exc:
@@ -105,8 +116,7 @@ def load(path: str, class_names: tuple[str, ...] = CLASS_NAMES, agent: str | Non
     try:
         model.load_state_dict(ck["state_dict"])
     except RuntimeError as exc:
-        raise PolicyCheckpointError(f"{path}: weights do not fit the network {cfg}: "
-                                    f"{str(exc).splitlines()[0]}") from None
+        raise PolicyCheckpointError(f"{path}: weights do not fit the network {cfg}: {str(exc).splitlines()[0]}") from None
     model.eval()
     info = {k: v for k, v in ck.items() if k != "state_dict"}
     return model, info
@@ -123,20 +133,27 @@ def export(src: str, dst: str) -> dict:
     return keep
 
 
-VAL_COLUMNS = (("steer_mae", "steer MAE"), ("throttle_mae", "throttle MAE"), ("brake_mae", "brake MAE"),
-               ("target_speed_mae_mps", "target speed MAE m/s"), ("speed_mae_mps", "speed MAE m/s"),
-               ("command_acc", "command acc"), ("light_present_acc", "light present acc"),
-               ("light_state_acc", "light state acc"), ("limit_present_acc", "limit present acc"),
-               ("limit_value_acc", "limit value acc"))
+VAL_COLUMNS = (
+    ("steer_mae", "steer MAE"),
+    ("throttle_mae", "throttle MAE"),
+    ("brake_mae", "brake MAE"),
+    ("target_speed_mae_mps", "target speed MAE m/s"),
+    ("speed_mae_mps", "speed MAE m/s"),
+    ("command_acc", "command acc"),
+    ("light_present_acc", "light present acc"),
+    ("light_state_acc", "light state acc"),
+    ("limit_present_acc", "limit present acc"),
+    ("limit_value_acc", "limit value acc"),
+)
 # the memory policy's heads: in-junction, the command on the decision frames, sides offered
-MEMORY_COLUMNS = (("junction_acc", "junction acc"), ("decision_command_acc", "decision command acc"),
-                  ("sides_acc", "sides acc"))
+MEMORY_COLUMNS = (("junction_acc", "junction acc"), ("decision_command_acc", "decision command acc"), ("sides_acc", "sides acc"))
 
 
 def validation_table(path: str) -> str:
     """The per-head validation figures of a checkpoint's last evaluation, as markdown."""
     if peek_format(path) == "sdv-modelv1/1":
         from .modelv1 import load_training_state
+
         info = load_training_state(path)
     else:
         info = read(path)
@@ -145,9 +162,12 @@ def validation_table(path: str) -> str:
         return "(no validation history in the checkpoint)"
     h = hist[-1]
     cols = VAL_COLUMNS + tuple(c for c in MEMORY_COLUMNS if any(c[0] in r for r in h["val"].values()))
-    rows = [f"after {h['samples']:,} samples, {h['wall_s'] / 60:.1f} min", "",
-            "| set | frames | " + " | ".join(c for _, c in cols) + " |",
-            "|---|---|" + "---|" * len(cols)]
+    rows = [
+        f"after {h['samples']:,} samples, {h['wall_s'] / 60:.1f} min",
+        "",
+        "| set | frames | " + " | ".join(c for _, c in cols) + " |",
+        "|---|---|" + "---|" * len(cols),
+    ]
     for name, r in h["val"].items():
         cells = [("-" if r.get(k) is None else f"{r[k]:.3f}") for k, _ in cols]
         rows.append(f"| {name} | {r['frames']} | " + " | ".join(cells) + " |")
@@ -158,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     """python -m sdv_control.policy.checkpoint SRC DST: export SRC for shipping;
     python -m sdv_control.policy.checkpoint --table CKPT: its validation table."""
     import sys
+
     args = sys.argv[1:] if argv is None else argv
     if len(args) == 2 and args[0] == "--table":
         try:
@@ -172,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if peek_format(args[0]) == "sdv-modelv1/1":
             from .modelv1 import export as export_v1
+
             export_v1(*args)
         else:
             export(*args)

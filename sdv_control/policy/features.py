@@ -8,6 +8,7 @@ one plane (the thesis stacks the segmentation as one extra channel). At training
 comes from the ground truth (sim ids merged to 7 classes) or from the segmenter's cached
 predictions; in the loop it is the segmenter node's output.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -37,7 +38,7 @@ def from_numpy(rgb_hwc: np.ndarray, seg7_hw: np.ndarray) -> torch.Tensor:
 GOAL_SCALE_M = 50.0
 
 
-goal_in_car_frame = to_body_frame    # the goal's (forward, left) offset from the car
+goal_in_car_frame = to_body_frame  # the goal's (forward, left) offset from the car
 
 
 def goal_features(forward, left) -> np.ndarray:
@@ -46,6 +47,7 @@ def goal_features(forward, left) -> np.ndarray:
     far ones still say which way. (N, 3) float32 for arrays, (3,) for scalars."""
     f, lft = np.asarray(forward, np.float64), np.asarray(left, np.float64)
     d = np.hypot(f, lft)
-    out = np.stack([np.clip(f / GOAL_SCALE_M, -3, 3), np.clip(lft / GOAL_SCALE_M, -3, 3),
-                    np.clip(d / (2 * GOAL_SCALE_M), 0, 3)], -1)
+    out = np.stack(
+        [np.clip(f / GOAL_SCALE_M, -3, 3), np.clip(lft / GOAL_SCALE_M, -3, 3), np.clip(d / (2 * GOAL_SCALE_M), 0, 3)], -1
+    )
     return out.astype(np.float32)

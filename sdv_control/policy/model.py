@@ -26,6 +26,7 @@ encoder and fine-tunes it). Measure block: speed to 32-d. Heads:
   brake, target speed) per low-level command, the branch picked by the route planner's
   command (privileged); the command head then reads vision alone.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -35,10 +36,10 @@ import torch
 from torch import nn
 
 COMMAND_CLASSES = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
-COMMAND_IDS = (0, 1, 2, 3, 6)            # sdv_sim.commands.LowLevelCommand ids of the classes
-LIGHT_STATES = ("red", "yellow", "green")   # dataset tl_state 1, 2, 3
+COMMAND_IDS = (0, 1, 2, 3, 6)  # sdv_sim.commands.LowLevelCommand ids of the classes
+LIGHT_STATES = ("red", "yellow", "green")  # dataset tl_state 1, 2, 3
 SPEED_LIMITS = (30, 40, 50)
-SPEED_SCALE = 10.0                        # m/s per unit of the speed input and the speed head
+SPEED_SCALE = 10.0  # m/s per unit of the speed input and the speed head
 CONDITIONINGS = ("language", "none", "goal", "command", "memory")
 AGENT_OF = {"language": "modelv2", "none": "noconditional", "goal": "gcil", "command": "cil", "memory": "memory"}
 PROGRESS_EMBED = 32
@@ -48,19 +49,19 @@ GOAL_FEATURES = 3
 @dataclass(frozen=True)
 class PolicyConfig:
     conditioning: str = "language"
-    block: str = "basic"                  # basic (ResNet18/34-style) | bottleneck (ResNet50-style)
+    block: str = "basic"  # basic (ResNet18/34-style) | bottleneck (ResNet50-style)
     layers: tuple[int, ...] = (1, 1, 1, 1)
     widths: tuple[int, ...] = (32, 64, 128, 256)
     stem_width: int = 32
-    vision_dim: int = 512                  # thesis: 1000
-    in_channels: int = 4                   # RGB + segmentation channel
+    vision_dim: int = 512  # thesis: 1000
+    in_channels: int = 4  # RGB + segmentation channel
     height: int = 88
     width: int = 200
     embed_dim: int = 128
     measure_dim: int = 32
     dropout: float = 0.3
-    seg_source: str = "gt"                 # what the segmentation channel was trained on: gt | pred
-    target_horizon: int = 10               # frames ahead whose speed the target-speed head predicts
+    seg_source: str = "gt"  # what the segmentation channel was trained on: gt | pred
+    target_horizon: int = 10  # frames ahead whose speed the target-speed head predicts
     # cil: the target speed from one head over vision + the command (all frames train it),
     # not per branch: per-branch heads see a junction branch standing still at lights
     # about half the time and learn to stop at every junction (measured: cil v1 stalled)
@@ -84,8 +85,7 @@ class PolicyConfig:
             "resnet10s": dict(block="basic", layers=(1, 1, 1, 1), widths=(32, 64, 128, 256), stem_width=32),
             "resnet18": dict(block="basic", layers=(2, 2, 2, 2), widths=(64, 128, 256, 512), stem_width=64),
             "resnet34": dict(block="basic", layers=(3, 4, 6, 3), widths=(64, 128, 256, 512), stem_width=64),
-            "resnet50": dict(block="bottleneck", layers=(3, 4, 6, 3), widths=(64, 128, 256, 512), stem_width=64,
-                             vision_dim=1000),
+            "resnet50": dict(block="bottleneck", layers=(3, 4, 6, 3), widths=(64, 128, 256, 512), stem_width=64, vision_dim=1000),
         }
         if name not in presets:
             raise ValueError(f"unknown vision preset {name!r}; choose one of {', '.join(presets)}")
@@ -99,7 +99,7 @@ class PolicyConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "PolicyConfig":
         d = dict(d)
-        d.setdefault("shared_target_speed", False)     # checkpoints from before the field: per-branch
+        d.setdefault("shared_target_speed", False)  # checkpoints from before the field: per-branch
         d["layers"], d["widths"] = tuple(d["layers"]), tuple(d["widths"])
         return cls(**d)
 
@@ -152,8 +152,12 @@ class ResNet(nn.Module):
     def __init__(self, cfg: PolicyConfig):
         super().__init__()
         block = BasicBlock if cfg.block == "basic" else Bottleneck
-        self.stem = nn.Sequential(nn.Conv2d(cfg.in_channels, cfg.stem_width, 5, 2, 2, bias=False),
-                                  nn.BatchNorm2d(cfg.stem_width), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1))
+        self.stem = nn.Sequential(
+            nn.Conv2d(cfg.in_channels, cfg.stem_width, 5, 2, 2, bias=False),
+            nn.BatchNorm2d(cfg.stem_width),
+            nn.ReLU(inplace=True),
+            nn.MaxPool2d(3, 2, 1),
+        )
         stages, cin = [], cfg.stem_width
         for i, (n, w) in enumerate(zip(cfg.layers, cfg.widths)):
             blocks = []
@@ -190,8 +194,9 @@ class ModelV2(nn.Module):
         if self.uses_language:
             self.nlp = nn.Sequential(nn.Linear(e, e), nn.ReLU(inplace=True))
         elif cfg.conditioning == "goal":
-            self.goal = nn.Sequential(nn.Linear(GOAL_FEATURES, 64), nn.ReLU(inplace=True), nn.Linear(64, e),
-                                      nn.ReLU(inplace=True))
+            self.goal = nn.Sequential(
+                nn.Linear(GOAL_FEATURES, 64), nn.ReLU(inplace=True), nn.Linear(64, e), nn.ReLU(inplace=True)
+            )
         else:
             e = 0
         self.command_embed = None
@@ -206,13 +211,14 @@ class ModelV2(nn.Module):
             self.control = mlp(v + e + m, 256, 3, d)
         if cfg.conditioning == "memory":
             from .progress import PROGRESS_DIM
+
             self.progress = nn.Sequential(nn.Linear(PROGRESS_DIM + cfg.plan_dim, PROGRESS_EMBED), nn.ReLU(inplace=True))
-            self.junction = mlp(v, 128, 3, d)                 # inside-junction, offers-left, offers-right logits
+            self.junction = mlp(v, 128, 3, d)  # inside-junction, offers-left, offers-right logits
             self.command = mlp(v + e + PROGRESS_EMBED, 128, len(COMMAND_CLASSES), d)
         else:
             self.command = mlp(v + e, 128, len(COMMAND_CLASSES), d)
-        self.light = mlp(v, 128, 1 + len(LIGHT_STATES), d)       # presence logit, state logits
-        self.limit = mlp(v, 128, 1 + len(SPEED_LIMITS), d)       # presence logit, value logits
+        self.light = mlp(v, 128, 1 + len(LIGHT_STATES), d)  # presence logit, state logits
+        self.limit = mlp(v, 128, 1 + len(SPEED_LIMITS), d)  # presence logit, value logits
         self.speed = mlp(v, 128, 1, d)
         if self.branches is None:
             self.target_speed = mlp(v + e, 128, 1, d)
@@ -230,9 +236,12 @@ class ModelV2(nn.Module):
         m = self.measure((speed / SPEED_SCALE).unsqueeze(1))
         parts = [v]
         if self.conditioning != "none" and condition is None:
-            need = {"language": "an instruction embedding", "goal": "the goal features",
-                    "command": "the route planner's command",
-                    "memory": "an instruction embedding and the progress features"}[self.conditioning]
+            need = {
+                "language": "an instruction embedding",
+                "goal": "the goal features",
+                "command": "the route planner's command",
+                "memory": "an instruction embedding and the progress features",
+            }[self.conditioning]
             raise ValueError(f"this policy is conditioned on {self.conditioning}: {need} is needed")
         choice = progress = None
         if self.progress is not None:
@@ -242,15 +251,19 @@ class ModelV2(nn.Module):
         elif self.goal is not None:
             parts.append(self.goal(condition))
         vn = torch.cat(parts, 1)
-        command_logits = (self.command(torch.cat([vn, self.progress(progress)], 1)) if self.progress is not None
-                          else self.command(vn))
+        command_logits = (
+            self.command(torch.cat([vn, self.progress(progress)], 1)) if self.progress is not None else self.command(vn)
+        )
         if self.progress is not None:
             condition = command_logits.argmax(1) if choice is None else choice
         if self.branches is not None:
-            out = torch.stack([b(torch.cat([v, m], 1)) for b in self.branches], 1)   # (B, commands, 3|4)
+            out = torch.stack([b(torch.cat([v, m], 1)) for b in self.branches], 1)  # (B, commands, 3|4)
             c = out[torch.arange(len(v)), condition.long()]
-            target = (self.target_speed(torch.cat([v, self.command_embed(condition.long())], 1))[:, 0]
-                      if self.command_embed is not None else c[:, 3])
+            target = (
+                self.target_speed(torch.cat([v, self.command_embed(condition.long())], 1))[:, 0]
+                if self.command_embed is not None
+                else c[:, 3]
+            )
         else:
             c = self.control(torch.cat([vn, m], 1))
             target = self.target_speed(vn)[:, 0]
@@ -259,12 +272,18 @@ class ModelV2(nn.Module):
         if self.junction is not None:
             j = self.junction(v)
             extra = {"junction_logit": j[:, 0], "offers_left_logit": j[:, 1], "offers_right_logit": j[:, 2]}
-        return extra | {"steer": torch.tanh(c[:, 0]), "throttle": torch.sigmoid(c[:, 1]), "brake": torch.sigmoid(c[:, 2]),
-                "command_logits": command_logits,
-                "light_present_logit": light[:, 0], "light_state_logits": light[:, 1:],
-                "limit_present_logit": limit[:, 0], "limit_value_logits": limit[:, 1:],
-                "speed": self.speed(v)[:, 0] * SPEED_SCALE,
-                "target_speed": torch.relu(target) * SPEED_SCALE}
+        return extra | {
+            "steer": torch.tanh(c[:, 0]),
+            "throttle": torch.sigmoid(c[:, 1]),
+            "brake": torch.sigmoid(c[:, 2]),
+            "command_logits": command_logits,
+            "light_present_logit": light[:, 0],
+            "light_state_logits": light[:, 1:],
+            "limit_present_logit": limit[:, 0],
+            "limit_value_logits": limit[:, 1:],
+            "speed": self.speed(v)[:, 0] * SPEED_SCALE,
+            "target_speed": torch.relu(target) * SPEED_SCALE,
+        }
 
 
 def agent_name(cfg: PolicyConfig) -> str:
@@ -273,4 +292,3 @@ def agent_name(cfg: PolicyConfig) -> str:
 
 def parameter_count(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
-

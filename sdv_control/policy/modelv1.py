@@ -13,6 +13,7 @@
 - Combined regressor: dense layers from the three to steer, throttle and brake. No
   low-level command, light, speed-limit or speed heads.
 """
+
 from __future__ import annotations
 
 import os
@@ -29,10 +30,10 @@ from .model import SPEED_SCALE
 
 FORMAT = "sdv-modelv1/1"
 NLP_FORMAT = "sdv-modelv1-nlp/1"
-NLP_CLASSES = ("LEFT", "RIGHT", "STRAIGHT")      # sdv_sim.commands.DECISIONS order
+NLP_CLASSES = ("LEFT", "RIGHT", "STRAIGHT")  # sdv_sim.commands.DECISIONS order
 DEPTH_MAX_M = 60.0
-ACCEL_SCALE = 5.0                                 # m/s^2 per unit of the acceleration input
-LIGHT_INPUTS = ("none", "red", "yellow", "green")   # dataset tl_state 0..3
+ACCEL_SCALE = 5.0  # m/s^2 per unit of the acceleration input
+LIGHT_INPUTS = ("none", "red", "yellow", "green")  # dataset tl_state 0..3
 
 
 def depth_channel(depth: torch.Tensor) -> torch.Tensor:
@@ -97,12 +98,21 @@ class ModelV1(nn.Module):
         self.conditioning = "modelv1"
         self.uses_language = True
         self.image = PilotNet(cfg)
-        self.sensor = nn.Sequential(nn.Linear(2 + len(LIGHT_INPUTS), cfg.sensor_dim), nn.ReLU(inplace=True),
-                                    nn.Linear(cfg.sensor_dim, cfg.sensor_dim), nn.ReLU(inplace=True))
+        self.sensor = nn.Sequential(
+            nn.Linear(2 + len(LIGHT_INPUTS), cfg.sensor_dim),
+            nn.ReLU(inplace=True),
+            nn.Linear(cfg.sensor_dim, cfg.sensor_dim),
+            nn.ReLU(inplace=True),
+        )
         d = cfg.dropout
-        self.regressor = nn.Sequential(nn.Linear(cfg.image_dim + cfg.nlp_dim + cfg.sensor_dim, 256),
-                                       nn.ReLU(inplace=True), nn.Dropout(d), nn.Linear(256, 64),
-                                       nn.ReLU(inplace=True), nn.Linear(64, 3))
+        self.regressor = nn.Sequential(
+            nn.Linear(cfg.image_dim + cfg.nlp_dim + cfg.sensor_dim, 256),
+            nn.ReLU(inplace=True),
+            nn.Dropout(d),
+            nn.Linear(256, 64),
+            nn.ReLU(inplace=True),
+            nn.Linear(64, 3),
+        )
 
     def forward(self, image: torch.Tensor, sensor_in: torch.Tensor, sentence: torch.Tensor) -> dict[str, torch.Tensor]:
         """image (B, 5, H, W) from `image5`, sensor_in (B, 6) from `sensors`, sentence (B, 512)
@@ -118,6 +128,7 @@ class SentenceEncoder(nn.Module):
     def __init__(self, dim: int = 512, pretrained: bool = True):
         super().__init__()
         from sdv_language.minilm import HIDDEN, MiniLM, WordPiece, load_pretrained, model_dir
+
         if pretrained:
             self.minilm, self.tok = load_pretrained()
         else:
@@ -137,8 +148,7 @@ class SentenceEncoder(nn.Module):
         """What pre-training changed (the last layer, projection, head): all a checkpoint
         needs besides the package's weights."""
         n = len(self.minilm.layers) - 1
-        return {k: v for k, v in self.state_dict().items()
-                if not k.startswith("minilm.") or k.startswith(f"minilm.layers.{n}.")}
+        return {k: v for k, v in self.state_dict().items() if not k.startswith("minilm.") or k.startswith(f"minilm.layers.{n}.")}
 
     @torch.inference_mode()
     def embed(self, texts: list[str]) -> np.ndarray:
@@ -152,9 +162,18 @@ class ModelV1CheckpointError(ValueError):
 
 def save(path: str, model: ModelV1, nlp: SentenceEncoder, fingerprint: str, extra: dict | None = None) -> None:
     tmp = path + ".tmp"
-    torch.save({"format": FORMAT, "config": model.cfg.to_dict(), "class_names": list(CLASS_NAMES),
-                "minilm": fingerprint, "state_dict": model.state_dict(), "nlp_state": nlp.trained_state(),
-                "extra": extra or {}}, tmp)
+    torch.save(
+        {
+            "format": FORMAT,
+            "config": model.cfg.to_dict(),
+            "class_names": list(CLASS_NAMES),
+            "minilm": fingerprint,
+            "state_dict": model.state_dict(),
+            "nlp_state": nlp.trained_state(),
+            "extra": extra or {},
+        },
+        tmp,
+    )
     os.replace(tmp, path)
 
 
@@ -162,6 +181,7 @@ def load(path: str) -> tuple[ModelV1, SentenceEncoder, dict]:
     """(model, NLP block, info); refuses other agents' checkpoints and other MiniLM weights."""
     from sdv_language.minilm import package_fingerprint
     from .checkpoint import PolicyCheckpointError, agent_of_file, load_file
+
     ck = load_file(path)
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         raise PolicyCheckpointError(f"{path} is a {agent_of_file(ck)} checkpoint, not modelv1")
@@ -188,6 +208,7 @@ def load(path: str) -> tuple[ModelV1, SentenceEncoder, dict]:
 def load_training_state(path: str) -> dict:
     """A ModelV1 `last.pt` as the training script resumes it (weights, optimiser, history)."""
     from .checkpoint import PolicyCheckpointError, load_file
+
     ck = load_file(path, "ModelV1 checkpoint")
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         raise PolicyCheckpointError(f"{path} is not a ModelV1 checkpoint")

@@ -8,6 +8,7 @@ the driving training. Generated single-decision instructions of the training phr
 are trained. Prints accuracy on fresh training-phrasing and held-out-wording
 instructions and the mean cosine similarity within and across commands.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,9 +24,11 @@ from sdv_sim.cli import one_line_errors
 
 def _labelled(n: int, split: str, seed: int, heldout_only: bool = False):
     from sdv_language.text_dataset import sample_instructions
+
     ins = sample_instructions(n, split, seed, heldout_only=heldout_only)
-    return [i.text for i in ins], torch.tensor([NLP_CLASSES.index(i.commands[0].name if hasattr(i.commands[0], "name")
-                                                                  else i.commands[0]) for i in ins])
+    return [i.text for i in ins], torch.tensor(
+        [NLP_CLASSES.index(i.commands[0].name if hasattr(i.commands[0], "name") else i.commands[0]) for i in ins]
+    )
 
 
 @torch.no_grad()
@@ -34,7 +37,7 @@ def evaluate(enc: SentenceEncoder, n: int = 600, seed: int = 1) -> dict:
     out = {}
     for name, split, held in (("train_phrasing", "train", False), ("heldout_wording", "heldout", True)):
         texts, y = _labelled(n, split, seed, held)
-        e = torch.cat([enc(texts[i:i + 100]) for i in range(0, n, 100)])
+        e = torch.cat([enc(texts[i : i + 100]) for i in range(0, n, 100)])
         out[f"{name}_acc"] = round(float((enc.head(e).argmax(1) == y).float().mean()), 4)
         if name == "train_phrasing":
             z = torch.nn.functional.normalize(e, dim=1)
@@ -46,8 +49,9 @@ def evaluate(enc: SentenceEncoder, n: int = 600, seed: int = 1) -> dict:
     return out
 
 
-def pretrain(steps: int = 400, batch: int = 32, lr: float = 3e-4, seed: int = 0,
-             progress: bool = True) -> tuple[SentenceEncoder, dict]:
+def pretrain(
+    steps: int = 400, batch: int = 32, lr: float = 3e-4, seed: int = 0, progress: bool = True
+) -> tuple[SentenceEncoder, dict]:
     torch.manual_seed(seed)
     enc = SentenceEncoder()
     texts, y = _labelled(steps * batch, "train", seed)
@@ -61,14 +65,17 @@ def pretrain(steps: int = 400, batch: int = 32, lr: float = 3e-4, seed: int = 0,
         loss.backward()
         opt.step()
         if progress and (s + 1) % 50 == 0:
-            print(f"step {s + 1}/{steps} loss {loss.item():.4f} ({(s + 1) * batch / (time.perf_counter() - t0):.0f} sentences/s)",
-                  flush=True)
+            print(
+                f"step {s + 1}/{steps} loss {loss.item():.4f} ({(s + 1) * batch / (time.perf_counter() - t0):.0f} sentences/s)",
+                flush=True,
+            )
     info = {"steps": steps, "batch": batch, "lr": lr, "seed": seed, "wall_s": round(time.perf_counter() - t0, 1)}
     return enc, info
 
 
 def save_nlp(path: str, enc: SentenceEncoder, info: dict) -> None:
     from sdv_language.minilm import package_fingerprint
+
     tmp = path + ".tmp"
     torch.save({"format": NLP_FORMAT, "minilm": package_fingerprint(), "state": enc.trained_state(), "info": info}, tmp)
     os.replace(tmp, path)
@@ -77,6 +84,7 @@ def save_nlp(path: str, enc: SentenceEncoder, info: dict) -> None:
 def load_nlp(path: str) -> tuple[SentenceEncoder, dict]:
     from sdv_language.minilm import package_fingerprint
     from .checkpoint import PolicyCheckpointError, load_file
+
     ck = load_file(path, "ModelV1 NLP block")
     if not isinstance(ck, dict) or ck.get("format") != NLP_FORMAT:
         raise PolicyCheckpointError(f"{path} is not a ModelV1 NLP block (sdv-pretrain-modelv1-nlp writes one)")
@@ -89,8 +97,9 @@ def load_nlp(path: str) -> tuple[SentenceEncoder, dict]:
 
 @one_line_errors("sdv-pretrain-modelv1-nlp")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-pretrain-modelv1-nlp", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="sdv-pretrain-modelv1-nlp", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=3e-4)

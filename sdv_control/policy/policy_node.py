@@ -16,6 +16,7 @@ The privileged baselines (`cil`, `gcil`) also wait for the frame's route guidanc
 route planner's expert/command (its low-level command id, and the goal in the car frame),
 published by an expert node with `drive:=false`.
 """
+
 from __future__ import annotations
 
 import json
@@ -46,28 +47,50 @@ class PolicyNode(Node):
     def __init__(self, **kwargs):
         super().__init__("policy", **kwargs)
         P = ParameterDescriptor
-        self.declare_parameter("checkpoint", DEFAULT_CHECKPOINT,
-                               P(description="policy checkpoint (.pt); read at start", read_only=True))
+        self.declare_parameter(
+            "checkpoint", DEFAULT_CHECKPOINT, P(description="policy checkpoint (.pt); read at start", read_only=True)
+        )
         self.declare_parameter("threads", 1, ranged("torch threads for inference", 1, 64))
-        self.declare_parameter("input_timeout_s", 1.0, ranged(
-            "wall seconds to wait for a frame's segmentation / odometry before braking on it", 0.01, 600.0))
-        self.declare_parameter("longitudinal", "target_speed", choice(
-            "pedals from the target-speed head (target_speed) or the control head's throttle/brake (direct); read at start",
-            ("target_speed", "direct"), read_only=True))
-        self.declare_parameter("agent", "", P(
-            description="refuse a checkpoint of another agent (modelv2, noconditional, gcil, cil); empty = any"))
-        self.declare_parameter("decision", "supervised", P(
-            description="memory policy: network (the command head picks the branch), counted (a counted step "
-                        "of the instruction, 'the second right', takes the branch its count says) or supervised "
-                        "(counted, and the car stops and says why on instruction/status when the instruction is "
-                        "done or cannot be followed)", read_only=True,
-            additional_constraints="one of network, counted, supervised"))
-        self.runner = make_runner(self.get_parameter("checkpoint").value, self.get_parameter("threads").value,
-                                  self.get_parameter("longitudinal").value, self.get_parameter("agent").value or None,
-                                  self.get_parameter("decision").value)
+        self.declare_parameter(
+            "input_timeout_s",
+            1.0,
+            ranged("wall seconds to wait for a frame's segmentation / odometry before braking on it", 0.01, 600.0),
+        )
+        self.declare_parameter(
+            "longitudinal",
+            "target_speed",
+            choice(
+                "pedals from the target-speed head (target_speed) or the control head's throttle/brake (direct); read at start",
+                ("target_speed", "direct"),
+                read_only=True,
+            ),
+        )
+        self.declare_parameter(
+            "agent", "", P(description="refuse a checkpoint of another agent (modelv2, noconditional, gcil, cil); empty = any")
+        )
+        self.declare_parameter(
+            "decision",
+            "supervised",
+            P(
+                description="memory policy: network (the command head picks the branch), counted (a counted step "
+                "of the instruction, 'the second right', takes the branch its count says) or supervised "
+                "(counted, and the car stops and says why on instruction/status when the instruction is "
+                "done or cannot be followed)",
+                read_only=True,
+                additional_constraints="one of network, counted, supervised",
+            ),
+        )
+        self.runner = make_runner(
+            self.get_parameter("checkpoint").value,
+            self.get_parameter("threads").value,
+            self.get_parameter("longitudinal").value,
+            self.get_parameter("agent").value or None,
+            self.get_parameter("decision").value,
+        )
         self.v1 = getattr(self.runner, "needs_sim_inputs", False)
-        self._needs = ("rgb", "seg", "odom") + (("guide",) if self.runner.needs_guidance else ()) + \
-            (("depth", "gt") if self.v1 else ())
+        self._needs = (
+            ("rgb", "seg", "odom") + (("guide",) if self.runner.needs_guidance else ()) + (("depth", "gt") if self.v1 else ())
+        )
         self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
         self.pub_pred = self.create_publisher(DiagnosticArray, "policy/prediction", RELIABLE)
         # the supervised memory policy tells the operator why it stopped, beside the encoder's answers
@@ -77,30 +100,34 @@ class PolicyNode(Node):
         self.create_subscription(Odometry, "vehicle/odometry", lambda m: self._part(m.header.stamp, "odom", m), RELIABLE)
         self.create_subscription(Float32MultiArray, "instruction/embedding", self._on_embedding, LATCHED)
         if self.v1:
-            self.create_subscription(Image, "camera/depth/image_raw", lambda m: self._part(m.header.stamp, "depth", m),
-                                     CAMERA_QOS)
-            self.create_subscription(DiagnosticArray, "sim/ground_truth", lambda m: self._part(m.header.stamp, "gt", m),
-                                     RELIABLE)
+            self.create_subscription(
+                Image, "camera/depth/image_raw", lambda m: self._part(m.header.stamp, "depth", m), CAMERA_QOS
+            )
+            self.create_subscription(DiagnosticArray, "sim/ground_truth", lambda m: self._part(m.header.stamp, "gt", m), RELIABLE)
             self.create_subscription(String, "instruction/text", self._on_text, LATCHED_TEXT)
         self.instruction_text: str | None = None
-        if getattr(self.runner, "needs_text", False):   # a memory policy reading the instruction's plan
-            self.create_subscription(String, "instruction/normalized",
-                                     lambda m: setattr(self, "instruction_text", m.data), LATCHED)
+        if getattr(self.runner, "needs_text", False):  # a memory policy reading the instruction's plan
+            self.create_subscription(
+                String, "instruction/normalized", lambda m: setattr(self, "instruction_text", m.data), LATCHED
+            )
         if self.runner.needs_guidance:
-            self.create_subscription(DiagnosticArray, "expert/command",
-                                     lambda m: self._part(m.header.stamp, "guide", m), RELIABLE)
+            self.create_subscription(
+                DiagnosticArray, "expert/command", lambda m: self._part(m.header.stamp, "guide", m), RELIABLE
+            )
         self.create_timer(0.05, self._expire)
         self.embedding: np.ndarray | None = None
-        self.instruction_seq = 0            # instructions received; each prediction names the one it used
+        self.instruction_seq = 0  # instructions received; each prediction names the one it used
         self.embedding_identity: str | None = None
         self._frames: dict[int, dict] = {}
-        self._answered: deque[int] = deque(maxlen=50)   # stamps answered lately (re-offers)
+        self._answered: deque[int] = deque(maxlen=50)  # stamps answered lately (re-offers)
         self.counts = {"answered": 0, "missing_inputs": 0, "refused": 0}
         self._said: set[str] = set()
         self.last: PolicyOutput | None = None
-        self.paused = False        # a runner hosting several policies answers with one at a time
-        self.get_logger().info(f"policy ready ({self.runner.agent}, {self.runner.path}; "
-                               f"{self.runner.width}x{self.runner.height}, encoder {self.runner.encoder_identity})")
+        self.paused = False  # a runner hosting several policies answers with one at a time
+        self.get_logger().info(
+            f"policy ready ({self.runner.agent}, {self.runner.path}; "
+            f"{self.runner.width}x{self.runner.height}, encoder {self.runner.encoder_identity})"
+        )
 
     def _once(self, text: str) -> None:
         if text not in self._said:
@@ -125,21 +152,21 @@ class PolicyNode(Node):
 
     def _on_embedding(self, msg: Float32MultiArray) -> None:
         if self.v1:
-            return              # ModelV1 embeds the text itself
+            return  # ModelV1 embeds the text itself
         emb = np.asarray(msg.data, np.float32)
         ident = encoder_of(msg)
         why = self.runner.check_embedding(emb, ident)
         if why:
             self._once(f"instruction embedding refused: {why}; braking until a usable one arrives")
-        self.embedding, self.embedding_identity = emb, ident   # checked again per frame: the car brakes on it
-        self.instruction_seq += 1           # the newest instruction is in force from the next frame
+        self.embedding, self.embedding_identity = emb, ident  # checked again per frame: the car brakes on it
+        self.instruction_seq += 1  # the newest instruction is in force from the next frame
 
     def _part(self, stamp, name: str, msg) -> None:
         if self.paused:
             return
         k = ros_io.stamp_ns(stamp)
         if k in self._answered:
-            return                               # a re-offered frame already answered
+            return  # a re-offered frame already answered
         f = self._frames.setdefault(k, {"t": time.monotonic()})
         f[name] = msg
         if all(n in f for n in self._needs):
@@ -153,8 +180,11 @@ class PolicyNode(Node):
             f = self._frames.pop(k)
             missing = [n for n in self._needs if n not in f]
             self.counts["missing_inputs"] += 1
-            self.get_logger().warning(f"frame {k * 1e-9:.1f} s: no {', '.join(missing)} within {limit} s; braking "
-                                   f"({self.counts['missing_inputs']} so far)", throttle_duration_sec=5.0)
+            self.get_logger().warning(
+                f"frame {k * 1e-9:.1f} s: no {', '.join(missing)} within {limit} s; braking "
+                f"({self.counts['missing_inputs']} so far)",
+                throttle_duration_sec=5.0,
+            )
             stamp = next(m.header.stamp for n, m in f.items() if n != "t")
             self._publish(k, stamp, braking(f"missing {', '.join(missing)}"))
 
@@ -183,11 +213,23 @@ class PolicyNode(Node):
             if self.v1:
                 out = self.runner.act(np.ascontiguousarray(rgb), seg, speed, depth, light, k * 1e-9)
             else:
-                out = self.runner.act(np.ascontiguousarray(rgb), seg, speed, self.embedding, self.embedding_identity,
-                                      guidance={"command_id": guide.get("id"), "goal_forward": guide.get("goal_forward"),
-                                                "goal_left": guide.get("goal_left")} if guide else None,
-                                      yaw=yaw, instruction_key=self.instruction_seq,
-                                      instruction_text=self.instruction_text)
+                out = self.runner.act(
+                    np.ascontiguousarray(rgb),
+                    seg,
+                    speed,
+                    self.embedding,
+                    self.embedding_identity,
+                    guidance={
+                        "command_id": guide.get("id"),
+                        "goal_forward": guide.get("goal_forward"),
+                        "goal_left": guide.get("goal_left"),
+                    }
+                    if guide
+                    else None,
+                    yaw=yaw,
+                    instruction_key=self.instruction_seq,
+                    instruction_text=self.instruction_text,
+                )
         self._publish(k, stamp, out)
 
     def _publish(self, k: int, stamp, out: PolicyOutput) -> None:
@@ -202,24 +244,50 @@ class PolicyNode(Node):
         self.last = out
         if out.notice:
             self.get_logger().info(f"told the operator: {out.notice}")
-            self.pub_status.publish(String(data=json.dumps({"source": "policy", "notice": out.notice,
-                                                            "stopped": out.stopped, "text": self.instruction_text})))
+            self.pub_status.publish(
+                String(
+                    data=json.dumps(
+                        {"source": "policy", "notice": out.notice, "stopped": out.stopped, "text": self.instruction_text}
+                    )
+                )
+            )
         self.pub_control.publish(ros_io.control_msg(*(out.control if out.ok else BRAKE), stamp))
         msg = DiagnosticArray()
         msg.header.stamp = stamp
         kv = lambda **kw: [KeyValue(key=a, value=str(b)) for a, b in kw.items()]  # noqa: E731
-        values = kv(ok=int(out.ok), reason=out.reason, steer=f"{out.steer:.4f}", throttle=f"{out.throttle:.4f}",
-                    brake=f"{out.brake:.4f}", light_present=f"{out.light_present:.3f}", light_state=out.light_state,
-                    limit_present=f"{out.limit_present:.3f}", limit_kmh=out.limit_kmh, speed=f"{out.speed:.3f}",
-                    target_speed=f"{out.target_speed:.3f}", instruction_seq=self.instruction_seq, stopped=out.stopped)
-        if out.progress:     # the memory policy: where it is in the instruction
-            values += kv(junctions_passed=out.progress["junctions_passed"], turns_made=out.progress["turns_made"],
-                         step=out.progress["step"], in_junction=int(out.progress["in_junction"]),
-                         manoeuvres=" ".join(out.progress["manoeuvres"]))
+        values = kv(
+            ok=int(out.ok),
+            reason=out.reason,
+            steer=f"{out.steer:.4f}",
+            throttle=f"{out.throttle:.4f}",
+            brake=f"{out.brake:.4f}",
+            light_present=f"{out.light_present:.3f}",
+            light_state=out.light_state,
+            limit_present=f"{out.limit_present:.3f}",
+            limit_kmh=out.limit_kmh,
+            speed=f"{out.speed:.3f}",
+            target_speed=f"{out.target_speed:.3f}",
+            instruction_seq=self.instruction_seq,
+            stopped=out.stopped,
+        )
+        if out.progress:  # the memory policy: where it is in the instruction
+            values += kv(
+                junctions_passed=out.progress["junctions_passed"],
+                turns_made=out.progress["turns_made"],
+                step=out.progress["step"],
+                in_junction=int(out.progress["in_junction"]),
+                manoeuvres=" ".join(out.progress["manoeuvres"]),
+            )
         values += [KeyValue(key=f"p_{c}", value=f"{p:.3f}") for c, p in out.command_probs.items()]
         values += [KeyValue(key=f"p_light_{c}", value=f"{p:.3f}") for c, p in out.light_probs.items()]
-        msg.status.append(DiagnosticStatus(name="low_level_command", message=out.command, values=values,
-                                           level=DiagnosticStatus.OK if out.ok else DiagnosticStatus.WARN))
+        msg.status.append(
+            DiagnosticStatus(
+                name="low_level_command",
+                message=out.command,
+                values=values,
+                level=DiagnosticStatus.OK if out.ok else DiagnosticStatus.WARN,
+            )
+        )
         self.pub_pred.publish(msg)
 
 

@@ -20,6 +20,7 @@ the manoeuvre made and the sides it offered. `progress_features` turns that list
 the network's input, the same function in training (from the route) and at run time
 (from `ProgressTracker`), so the two cannot drift apart.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,13 +30,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 PROGRESS_DIM = 17
-SIDE_LEAD_M = 15.0        # side labels cover the last metres before the stop line and the junction
-TURN_YAW_RAD = 0.6        # yaw change through a junction that counts as a turn (about 34 degrees)
+SIDE_LEAD_M = 15.0  # side labels cover the last metres before the stop line and the junction
+TURN_YAW_RAD = 0.6  # yaw change through a junction that counts as a turn (about 34 degrees)
 
 
 @dataclass(frozen=True)
 class JunctionPassed:
-    manoeuvre: str            # LEFT | RIGHT | STRAIGHT
+    manoeuvre: str  # LEFT | RIGHT | STRAIGHT
     offers_left: bool
     offers_right: bool
 
@@ -51,9 +52,14 @@ def progress_features(passed: list[JunctionPassed] | tuple[JunctionPassed, ...])
     turn (the start of a two-step instruction's second step): junctions passed (0..3+),
     junctions that offered a left (0..2+) and a right (0..2+)."""
     turns = [i for i, j in enumerate(passed) if j.manoeuvre != "STRAIGHT"]
-    since = list(passed[turns[-1] + 1:]) if turns else list(passed)
-    f = (_one_hot(len(turns), 3) + _one_hot(len(passed), 4) + _one_hot(len(since), 4)
-         + _one_hot(sum(j.offers_left for j in since), 3) + _one_hot(sum(j.offers_right for j in since), 3))
+    since = list(passed[turns[-1] + 1 :]) if turns else list(passed)
+    f = (
+        _one_hot(len(turns), 3)
+        + _one_hot(len(passed), 4)
+        + _one_hot(len(since), 4)
+        + _one_hot(sum(j.offers_left for j in since), 3)
+        + _one_hot(sum(j.offers_right for j in since), 3)
+    )
     return np.asarray(f, np.float32)
 
 
@@ -78,6 +84,7 @@ class ProgressTracker:
     before and inside it; the manoeuvre is the yaw turned from entry to exit. (Measured
     in closed loop: a side road's mouth gave two frames at 0.65 on a straight road, the
     junctions themselves 0.9-1.0 for ten frames or more.)"""
+
     enter_frames: int = 3
     exit_frames: int = 3
     enter_p: float = 0.75
@@ -86,7 +93,7 @@ class ProgressTracker:
     _run: int = 0
     _yaw_turned: float = 0.0
     _last_yaw: float | None = None
-    _sides: deque = field(default_factory=lambda: deque(maxlen=30))   # (left, right) of the last frames
+    _sides: deque = field(default_factory=lambda: deque(maxlen=30))  # (left, right) of the last frames
 
     def reset(self) -> None:
         """A new instruction: nothing of it has been driven yet."""
@@ -110,8 +117,7 @@ class ProgressTracker:
         if self._run < self.exit_frames:
             return None
         sides = np.asarray(self._sides)
-        j = JunctionPassed(manoeuvre_of(self._yaw_turned), bool(sides[:, 0].mean() > 0.5),
-                           bool(sides[:, 1].mean() > 0.5))
+        j = JunctionPassed(manoeuvre_of(self._yaw_turned), bool(sides[:, 0].mean() > 0.5), bool(sides[:, 1].mean() > 0.5))
         self.passed.append(j)
         self.inside, self._run = False, 0
         self._sides.clear()
@@ -139,17 +145,23 @@ class ProgressTracker:
         """What the policy publishes: junctions passed since the instruction, turns made,
         and the step of a two-step instruction it is on (1 until the first turn)."""
         turns = sum(j.manoeuvre != "STRAIGHT" for j in self.passed)
-        return {"junctions_passed": len(self.passed), "turns_made": turns, "step": min(turns, 1) + 1,
-                "in_junction": self.inside, "manoeuvres": [j.manoeuvre for j in self.passed]}
+        return {
+            "junctions_passed": len(self.passed),
+            "turns_made": turns,
+            "step": min(turns, 1) + 1,
+            "in_junction": self.inside,
+            "manoeuvres": [j.manoeuvre for j in self.passed],
+        }
 
 
 @dataclass(frozen=True)
 class RouteProgress:
     """Per-frame training labels of one episode, from its route and the car's poses."""
-    in_junction: np.ndarray    # (n,) 0/1: on a junction's connector
-    offers_left: np.ndarray    # (n,) 0/1, or -1 where no junction is near
+
+    in_junction: np.ndarray  # (n,) 0/1: on a junction's connector
+    offers_left: np.ndarray  # (n,) 0/1, or -1 where no junction is near
     offers_right: np.ndarray
-    features: np.ndarray       # (n, PROGRESS_DIM)
+    features: np.ndarray  # (n, PROGRESS_DIM)
 
 
 def route_distance(waypoints: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -172,10 +184,14 @@ def route_progress(meta: dict, x: np.ndarray, y: np.ndarray) -> RouteProgress:
     from sdv_sim.town_generator import generate_town
 
     from ..route_planner import LanePosition, RoutePlanner, turns_offered
+
     town = generate_town(meta["town"]["family"], int(meta["town"]["seed"]))
     r = meta["route"]
-    route = RoutePlanner(town).route_along(list(r["lanes"]), LanePosition(int(r["start"][0]), float(r["start"][1])),
-                                           LanePosition(int(r["goal"][0]), float(r["goal"][1])))
+    route = RoutePlanner(town).route_along(
+        list(r["lanes"]),
+        LanePosition(int(r["start"][0]), float(r["start"][1])),
+        LanePosition(int(r["goal"][0]), float(r["goal"][1])),
+    )
     d = route_distance(route.waypoints, np.asarray(x, np.float64), np.asarray(y, np.float64))
     n = len(d)
     in_j = np.zeros(n, np.float32)
@@ -184,8 +200,9 @@ def route_progress(meta: dict, x: np.ndarray, y: np.ndarray) -> RouteProgress:
     spans = []
     for k, jn in enumerate(route.junctions):
         turns = turns_offered(town, route, k)
-        spans.append((jn.distance_m, route.junction_exit_m(k),
-                      JunctionPassed(jn.command.name, "LEFT" in turns, "RIGHT" in turns)))
+        spans.append(
+            (jn.distance_m, route.junction_exit_m(k), JunctionPassed(jn.command.name, "LEFT" in turns, "RIGHT" in turns))
+        )
     feats = np.zeros((n, PROGRESS_DIM), np.float32)
     for i in range(n):
         passed = []
@@ -206,15 +223,20 @@ def plan_steps(plan: np.ndarray) -> list[dict]:
     """The steps of an instruction plan (sdv_language.plan): direction, and the junction
     count, the side count or a building naming the place."""
     from sdv_language.plan import STEP_DIM
+
     steps = []
     for k in range(2 if plan[-1] else 1):
-        f = plan[k * STEP_DIM:(k + 1) * STEP_DIM]
+        f = plan[k * STEP_DIM : (k + 1) * STEP_DIM]
         if not f[:3].any():
             break
-        steps.append({"direction": ("LEFT", "RIGHT", "STRAIGHT")[int(f[:3].argmax())],
-                      "junctions": int(f[3:6].argmax()) + 1 if f[3:6].any() else None,
-                      "sides": int(f[6:9].argmax()) + 1 if f[6:9].any() else None,
-                      "building": bool(f[9])})
+        steps.append(
+            {
+                "direction": ("LEFT", "RIGHT", "STRAIGHT")[int(f[:3].argmax())],
+                "junctions": int(f[3:6].argmax()) + 1 if f[3:6].any() else None,
+                "sides": int(f[6:9].argmax()) + 1 if f[6:9].any() else None,
+                "building": bool(f[9]),
+            }
+        )
     return steps
 
 
@@ -235,7 +257,7 @@ def steps_done(plan: np.ndarray, passed: list[JunctionPassed]) -> tuple[int, int
         if step >= len(steps):
             break
         s = steps[step]
-        since = passed[start:i + 1]
+        since = passed[start : i + 1]
         if s["junctions"] is not None:
             done = len(since) == s["junctions"]
         elif s["sides"] is not None:
@@ -259,7 +281,7 @@ def counted_decision(plan: np.ndarray, passed: list[JunctionPassed], offers_left
     got = steps_done(plan, passed)
     if got is None or got[0] >= len(steps):
         return None
-    s, since = steps[got[0]], passed[got[1]:]
+    s, since = steps[got[0]], passed[got[1] :]
     now = JunctionPassed("STRAIGHT", offers_left, offers_right)
     if s["junctions"] is not None:
         return s["direction"] if len(since) + 1 == s["junctions"] else "STRAIGHT"

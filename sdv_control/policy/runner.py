@@ -4,6 +4,7 @@ loop and the inference benchmark all call, so they cannot drift apart.
 Every input is checked before the network sees it; a frame that fails a check gets a
 full brake and a reason, never an exception (the node logs the reason and keeps serving).
 """
+
 from __future__ import annotations
 
 import math
@@ -21,7 +22,7 @@ from .model import COMMAND_CLASSES, COMMAND_IDS, LIGHT_STATES, SPEED_LIMITS, age
 from .progress import ProgressTracker
 
 BRAKE = (0.0, 0.0, 1.0)
-BRAKE_DEADBAND = 0.1   # predicted brake below this is released (a regressor never says exactly 0)
+BRAKE_DEADBAND = 0.1  # predicted brake below this is released (a regressor never says exactly 0)
 LONGITUDINAL = ("target_speed", "direct")
 CAR = VehicleParams()
 
@@ -92,9 +93,9 @@ class PolicyOutput:
     limit_kmh: int = 0
     speed: float = 0.0
     target_speed: float = 0.0
-    progress: dict = field(default_factory=dict)     # the memory policy's progress (ProgressTracker.summary)
-    stopped: str = ""          # why the supervisor holds the car (supervisor.py), "" while it drives
-    notice: str = ""           # what the operator should be told, on the frame it is first known
+    progress: dict = field(default_factory=dict)  # the memory policy's progress (ProgressTracker.summary)
+    stopped: str = ""  # why the supervisor holds the car (supervisor.py), "" while it drives
+    notice: str = ""  # what the operator should be told, on the frame it is first known
 
     @property
     def control(self) -> tuple[float, float, float]:
@@ -106,8 +107,14 @@ def braking(reason: str) -> PolicyOutput:
 
 
 class PolicyRunner:
-    def __init__(self, checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,
-                 longitudinal: str = "target_speed", agent: str | None = None, decision: str = "supervised"):
+    def __init__(
+        self,
+        checkpoint: str = DEFAULT_CHECKPOINT,
+        threads: int | None = None,
+        longitudinal: str = "target_speed",
+        agent: str | None = None,
+        decision: str = "supervised",
+    ):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
         (pedals_for), `direct` uses the control head's throttle and brake (thesis).
         `agent` (modelv2, noconditional, gcil, cil), when given, refuses a checkpoint of
@@ -145,12 +152,14 @@ class PolicyRunner:
         # the instruction's plan is read from its text (by the network, or by the counted decision)
         self.needs_text = self.memory and (cfg.plan_dim > 0 or self.decision != "network")
         from .supervisor import InstructionSupervisor
+
         self.supervisor = InstructionSupervisor() if self.memory and decision == "supervised" else None
-        self._in_force: tuple[object, np.ndarray | None, str | None] | None = None   # (key, embedding, text)
+        self._in_force: tuple[object, np.ndarray | None, str | None] | None = None  # (key, embedding, text)
         self._deferred: object = None
-        self._latched: tuple[int, str] | None = None     # (junction index, the counted branch) once inside
+        self._latched: tuple[int, str] | None = None  # (junction index, the counted branch) once inside
         from sdv_language.plan import PLAN_DIM
-        self._plan = np.zeros(PLAN_DIM, np.float32)     # the instruction's plan, read from _plan_text
+
+        self._plan = np.zeros(PLAN_DIM, np.float32)  # the instruction's plan, read from _plan_text
         self._plan_text: str | None = None
 
     def check_embedding(self, embedding: np.ndarray | None, identity: str | None) -> str | None:
@@ -160,8 +169,7 @@ class PolicyRunner:
         if embedding is None:
             return "no instruction yet"
         if identity is not None and self.encoder_identity and identity != self.encoder_identity:
-            return (f"embedding from encoder {identity}, this policy was trained with encoder "
-                    f"{self.encoder_identity}")
+            return f"embedding from encoder {identity}, this policy was trained with encoder {self.encoder_identity}"
         if embedding.shape != (self.embed_dim,):
             return f"embedding of length {embedding.size}, expected {self.embed_dim}"
         if not np.all(np.isfinite(embedding)):
@@ -176,8 +184,11 @@ class PolicyRunner:
             feats = self.tracker.features()
             if self.model.cfg.plan_dim:
                 feats = np.concatenate([feats, self._plan])
-            return (torch.from_numpy(np.asarray(embedding, np.float32))[None],
-                    torch.from_numpy(np.asarray(feats, np.float32))[None], None), None
+            return (
+                torch.from_numpy(np.asarray(embedding, np.float32))[None],
+                torch.from_numpy(np.asarray(feats, np.float32))[None],
+                None,
+            ), None
         if self.conditioning == "none":
             return None, None
         if guidance is None:
@@ -199,6 +210,7 @@ class PolicyRunner:
         stands): only where the network itself says a junction is near (its command is a
         turn or straight), latched once the car is inside that junction."""
         from .progress import counted_decision
+
         if COMMAND_CLASSES[network_choice] not in ("LEFT", "RIGHT", "STRAIGHT") and not self.tracker.inside:
             return None
         index = len(self.tracker.passed)
@@ -211,9 +223,18 @@ class PolicyRunner:
         return choice
 
     @torch.inference_mode()
-    def act(self, rgb: np.ndarray, seg7: np.ndarray, speed: float, embedding: np.ndarray | None = None,
-            embedding_identity: str | None = None, guidance: dict | None = None, yaw: float | None = None,
-            instruction_key: object = None, instruction_text: str | None = None) -> PolicyOutput:
+    def act(
+        self,
+        rgb: np.ndarray,
+        seg7: np.ndarray,
+        speed: float,
+        embedding: np.ndarray | None = None,
+        embedding_identity: str | None = None,
+        guidance: dict | None = None,
+        yaw: float | None = None,
+        instruction_key: object = None,
+        instruction_text: str | None = None,
+    ) -> PolicyOutput:
         """rgb (H, W, 3) uint8, seg7 (H, W) 7-class ids, speed m/s, embedding (128,) for
         ModelV2; `guidance` for the privileged baselines: {"command_id"} (cil, a
         LowLevelCommand id) or {"goal_forward", "goal_left"} (gcil, metres in the car frame).
@@ -254,6 +275,7 @@ class PolicyRunner:
                     return braking("this memory policy reads the instruction's plan: its text is needed")
                 if instruction_text != self._plan_text:
                     from sdv_language.plan import instruction_plan
+
                     self._plan, self._plan_text = instruction_plan(instruction_text), instruction_text
         emb, why = self.condition(embedding, guidance)
         if why:
@@ -269,7 +291,7 @@ class PolicyRunner:
         if self.supervisor is not None:
             sup = self.supervisor.step(self._plan, self.tracker, COMMAND_CLASSES[net_choice], counted, speed)
             if sup.stop:
-                counted = "STRAIGHT"       # the lane the car is in, up to its stop
+                counted = "STRAIGHT"  # the lane the car is in, up to its stop
             if sup.notice:
                 notice = sup.notice
         if counted is not None and COMMAND_CLASSES.index(counted) != net_choice:
@@ -286,23 +308,38 @@ class PolicyRunner:
         progress = {}
         if self.memory:
             prob = {k: float(torch.sigmoid(p[k][0])) for k in ("junction_logit", "offers_left_logit", "offers_right_logit")}
-            self.tracker.update(prob["junction_logit"], prob["offers_left_logit"], prob["offers_right_logit"],
-                                float(yaw if yaw is not None else 0.0))
+            self.tracker.update(
+                prob["junction_logit"],
+                prob["offers_left_logit"],
+                prob["offers_right_logit"],
+                float(yaw if yaw is not None else 0.0),
+            )
             progress = self.tracker.summary()
         cmd = torch.softmax(p["command_logits"][0], 0).tolist()
-        if counted is not None:       # the branch driven is the count's (or a stop); say so
+        if counted is not None:  # the branch driven is the count's (or a stop); say so
             said = "STOP" if sup is not None and sup.stop else counted
             cmd = [1.0 if c == said else 0.0 for c in COMMAND_CLASSES]
         light = torch.softmax(p["light_state_logits"][0], 0).tolist()
         limit = torch.softmax(p["limit_value_logits"][0], 0).tolist()
-        return finite_or_braking(PolicyOutput(
-            steer, throttle, brake,
-            command=COMMAND_CLASSES[int(np.argmax(cmd))], command_probs=dict(zip(COMMAND_CLASSES, cmd)),
-            light_present=float(torch.sigmoid(p["light_present_logit"][0])),
-            light_state=LIGHT_STATES[int(np.argmax(light))], light_probs=dict(zip(LIGHT_STATES, light)),
-            limit_present=float(torch.sigmoid(p["limit_present_logit"][0])),
-            limit_kmh=SPEED_LIMITS[int(np.argmax(limit))], speed=float(p["speed"][0]), target_speed=target,
-            progress=progress, stopped=sup.reason if sup is not None and sup.stop else "", notice=notice))
+        return finite_or_braking(
+            PolicyOutput(
+                steer,
+                throttle,
+                brake,
+                command=COMMAND_CLASSES[int(np.argmax(cmd))],
+                command_probs=dict(zip(COMMAND_CLASSES, cmd)),
+                light_present=float(torch.sigmoid(p["light_present_logit"][0])),
+                light_state=LIGHT_STATES[int(np.argmax(light))],
+                light_probs=dict(zip(LIGHT_STATES, light)),
+                limit_present=float(torch.sigmoid(p["limit_present_logit"][0])),
+                limit_kmh=SPEED_LIMITS[int(np.argmax(limit))],
+                speed=float(p["speed"][0]),
+                target_speed=target,
+                progress=progress,
+                stopped=sup.reason if sup is not None and sup.stop else "",
+                notice=notice,
+            )
+        )
 
 
 class ModelV1Runner:
@@ -315,12 +352,12 @@ class ModelV1Runner:
     needs_sim_inputs = True
     uses_language = True
     conditioning = agent = "modelv1"
-    encoder_identity = None          # it embeds the text itself
+    encoder_identity = None  # it embeds the text itself
 
-    def __init__(self, checkpoint: str, threads: int | None = None, longitudinal: str = "direct",
-                 agent: str | None = None):
+    def __init__(self, checkpoint: str, threads: int | None = None, longitudinal: str = "direct", agent: str | None = None):
         from .checkpoint import PolicyCheckpointError
         from .modelv1 import load
+
         if agent and agent != "modelv1":
             raise PolicyCheckpointError(f"{checkpoint} is a modelv1 checkpoint, not {agent}")
         if threads:
@@ -328,7 +365,7 @@ class ModelV1Runner:
         self.path = checkpoint
         self.model, self.nlp, self.info = load(checkpoint)
         self.height, self.width = self.model.cfg.height, self.model.cfg.width
-        self.longitudinal = "direct"      # ModelV1 has no target-speed head
+        self.longitudinal = "direct"  # ModelV1 has no target-speed head
         self.sentence: torch.Tensor | None = None
         self.text = ""
         self._prev: tuple[float, float] | None = None
@@ -347,9 +384,17 @@ class ModelV1Runner:
         return None if self.sentence is not None else "no instruction yet"
 
     @torch.inference_mode()
-    def act(self, rgb: np.ndarray, seg7: np.ndarray, speed: float, depth: np.ndarray | None = None,
-            light_state: int = 0, t: float | None = None) -> PolicyOutput:
+    def act(
+        self,
+        rgb: np.ndarray,
+        seg7: np.ndarray,
+        speed: float,
+        depth: np.ndarray | None = None,
+        light_state: int = 0,
+        t: float | None = None,
+    ) -> PolicyOutput:
         from .modelv1 import image5, sensors
+
         want = (self.height, self.width)
         speed, why = frame_problem(rgb, seg7, speed, want)
         if why:
@@ -364,20 +409,27 @@ class ModelV1Runner:
         if t is not None:
             self._prev = (t, speed)
         rgb_t = torch.from_numpy(np.array(rgb, np.uint8)).permute(2, 0, 1)[None]
-        x = image5(rgb_t, torch.from_numpy(np.asarray(seg7).astype(np.int64))[None],
-                   torch.from_numpy(np.array(depth, np.float32))[None])
-        s = sensors(torch.tensor([speed]), torch.tensor([accel], dtype=torch.float32),
-                    torch.tensor([int(light_state)]))
+        x = image5(
+            rgb_t, torch.from_numpy(np.asarray(seg7).astype(np.int64))[None], torch.from_numpy(np.array(depth, np.float32))[None]
+        )
+        s = sensors(torch.tensor([speed]), torch.tensor([accel], dtype=torch.float32), torch.tensor([int(light_state)]))
         p = self.model(x, s, self.sentence)
         brake = float(p["brake"][0])
-        return finite_or_braking(PolicyOutput(float(p["steer"][0]), float(p["throttle"][0]),
-                                              0.0 if brake < BRAKE_DEADBAND else brake, speed=speed))
+        return finite_or_braking(
+            PolicyOutput(float(p["steer"][0]), float(p["throttle"][0]), 0.0 if brake < BRAKE_DEADBAND else brake, speed=speed)
+        )
 
 
-def make_runner(checkpoint: str = DEFAULT_CHECKPOINT, threads: int | None = None,
-                longitudinal: str = "target_speed", agent: str | None = None, decision: str = "supervised"):
+def make_runner(
+    checkpoint: str = DEFAULT_CHECKPOINT,
+    threads: int | None = None,
+    longitudinal: str = "target_speed",
+    agent: str | None = None,
+    decision: str = "supervised",
+):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
     from .checkpoint import peek_format
+
     if peek_format(checkpoint) == "sdv-modelv1/1":
         return ModelV1Runner(checkpoint, threads, agent=agent)
     return PolicyRunner(checkpoint, threads, longitudinal, agent, decision)

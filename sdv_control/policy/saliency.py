@@ -3,6 +3,7 @@ frames of a bag, as in thesis Figures 5.16-5.18: where in the image the network 
 when it decides the traffic light's state, the speed limit's value and the low-level
 command. The map is the ReLU of the last vision feature map weighted by the spatially
 averaged gradient of the head's chosen logit, upsampled onto the RGB frame."""
+
 from __future__ import annotations
 
 import argparse
@@ -20,8 +21,11 @@ from .features import image_tensor
 from .model import COMMAND_CLASSES, LIGHT_STATES, SPEED_LIMITS
 from sdv_sim.cli import one_line_errors
 
-HEADS = {"light": ("light_state_logits", LIGHT_STATES), "limit": ("limit_value_logits", SPEED_LIMITS),
-         "command": ("command_logits", COMMAND_CLASSES)}
+HEADS = {
+    "light": ("light_state_logits", LIGHT_STATES),
+    "limit": ("limit_value_logits", SPEED_LIMITS),
+    "command": ("command_logits", COMMAND_CLASSES),
+}
 
 
 def grad_cam(model, x: torch.Tensor, speed: torch.Tensor, emb, head: str) -> tuple[np.ndarray, str]:
@@ -66,10 +70,11 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_language.classifier import DEFAULT_CHECKPOINT as ENC
     from sdv_language.encoder import embed_text, load as load_encoder
     from sdv_perception.classes import merge
+
     encoder, vocab, _ = load_encoder(ENC)
     try:
         ds = BagDataset(a.bag)
-    except FileNotFoundError as exc:        # found by fuzzing the CLIs: was a traceback
+    except FileNotFoundError as exc:  # found by fuzzing the CLIs: was a traceback
         print(f"sdv-saliency: {exc}", file=sys.stderr)
         return 2
     if not len(ds):
@@ -77,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if model.cfg.conditioning == "memory":
         from .train import add_progress_labels
+
         add_progress_labels(ds, plan=model.cfg.plan_dim > 0)
     os.makedirs(a.out, exist_ok=True)
     rng = np.random.default_rng(0)
@@ -85,8 +91,11 @@ def main(argv: list[str] | None = None) -> int:
         pool = []
         for e, ep in enumerate(ds.episodes):
             arr = ep.arrays
-            mask = {"light": np.asarray(arr["tl_present"]) > 0, "limit": np.asarray(arr["sl_present"]) > 0,
-                    "command": np.isin(np.asarray(arr["command"]), (1, 2, 3))}[head]
+            mask = {
+                "light": np.asarray(arr["tl_present"]) > 0,
+                "limit": np.asarray(arr["sl_present"]) > 0,
+                "command": np.isin(np.asarray(arr["command"]), (1, 2, 3)),
+            }[head]
             pool += [(e, int(k)) for k in np.nonzero(mask)[0]]
         if not pool:
             print(f"no frames for the {head} head in {a.bag}")
@@ -98,14 +107,24 @@ def main(argv: list[str] | None = None) -> int:
             rgb = np.array(ep.arrays["rgb"][k])
             seg = merge(ep.arrays["semantic"][k])
             x = image_tensor(torch.from_numpy(rgb).permute(2, 0, 1)[None], torch.from_numpy(seg.astype(np.int64))[None])
-            emb: Any = (torch.from_numpy(embed_text(encoder, vocab, ep.meta.get("instruction_text", "")))[None]
-                   if model.uses_language else None)
-            if model.cfg.conditioning == "memory":     # the progress the route gives at that frame
+            emb: Any = (
+                torch.from_numpy(embed_text(encoder, vocab, ep.meta.get("instruction_text", "")))[None]
+                if model.uses_language
+                else None
+            )
+            if model.cfg.conditioning == "memory":  # the progress the route gives at that frame
                 emb = (emb, torch.from_numpy(np.asarray(ep.arrays["progress"][k]))[None], None)
             cam, label = grad_cam(model, x, torch.tensor([float(ep.arrays["speed"][k])]), emb, head)
             tiles.append(overlay(rgb, cam, f"{head}: {label}"))
-        grid = np.concatenate([np.concatenate(tiles[i:i + 2], 1) if i + 1 < len(tiles) else
-                               np.concatenate([tiles[i], np.zeros_like(tiles[i])], 1) for i in range(0, len(tiles), 2)], 0)
+        grid = np.concatenate(
+            [
+                np.concatenate(tiles[i : i + 2], 1)
+                if i + 1 < len(tiles)
+                else np.concatenate([tiles[i], np.zeros_like(tiles[i])], 1)
+                for i in range(0, len(tiles), 2)
+            ],
+            0,
+        )
         path = os.path.join(a.out, f"saliency_{head}.png")
         cv2.imwrite(path, cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
         written.append(path)

@@ -30,6 +30,7 @@ before `DONE_AFTER_M`.
 
 Pure (no torch, no rclpy): the runner feeds it one frame at a time.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -38,19 +39,19 @@ import numpy as np
 
 from .progress import ProgressTracker, plan_steps, steps_done
 
-SIDE_ABSENT_P = 0.25        # side head mean below this over the last frames: the side is not there
-NEAR_FRAMES = 3             # frames of a junction command before the supervisor acts
-DONE_AFTER_M = 30.0         # metres past the junction that completed the instruction before `done` stops
-DONE_ALWAYS_M = 60.0        # ... and past it, `done` stops wherever the car is
+SIDE_ABSENT_P = 0.25  # side head mean below this over the last frames: the side is not there
+NEAR_FRAMES = 3  # frames of a junction command before the supervisor acts
+DONE_AFTER_M = 30.0  # metres past the junction that completed the instruction before `done` stops
+DONE_ALWAYS_M = 60.0  # ... and past it, `done` stops wherever the car is
 SEARCH_JUNCTIONS = 3
-DT = 0.1                    # seconds per frame (the simulator's step)
+DT = 0.1  # seconds per frame (the simulator's step)
 
 
 @dataclass
 class Supervision:
     stop: bool = False
-    reason: str = ""            # done | no_such_turn | not_found, while stopped
-    notice: str | None = None   # what to tell the operator, on the frame it is first known
+    reason: str = ""  # done | no_such_turn | not_found, while stopped
+    notice: str | None = None  # what to tell the operator, on the frame it is first known
 
 
 class InstructionSupervisor:
@@ -63,10 +64,11 @@ class InstructionSupervisor:
         self.halted: str = ""
         self._near = 0
         self._odometer = 0.0
-        self._exit_at: list[float] = []      # odometer at each junction's exit
+        self._exit_at: list[float] = []  # odometer at each junction's exit
 
-    def step(self, plan: np.ndarray, tracker: ProgressTracker, network_command: str, branch: str | None,
-             speed: float = 0.0) -> Supervision:
+    def step(
+        self, plan: np.ndarray, tracker: ProgressTracker, network_command: str, branch: str | None, speed: float = 0.0
+    ) -> Supervision:
         """One frame. `network_command`: the command head's choice; `branch`: the branch the
         runner is about to drive (the counted one, or None for the command head's);
         `speed` (m/s) measures the road driven since each junction."""
@@ -79,7 +81,7 @@ class InstructionSupervisor:
         steps = plan_steps(plan)
         got = steps_done(plan, tracker.passed)
         if not steps or got is None:
-            return Supervision()       # nothing to count (a plan-less text or a straight building step)
+            return Supervision()  # nothing to count (a plan-less text or a straight building step)
         done, start = got
         if done >= len(steps):
             if tracker.inside or start == 0:
@@ -95,11 +97,16 @@ class InstructionSupervisor:
         turn = branch or network_command
         left_p, right_p = tracker.side_probs()
         if turn in ("LEFT", "RIGHT") and (left_p if turn == "LEFT" else right_p) < SIDE_ABSENT_P:
-            return self._halt("no_such_turn", f"the junction ahead has no {turn.lower()} turn; "
-                                              "stopping before it: please give me another instruction")
+            return self._halt(
+                "no_such_turn",
+                f"the junction ahead has no {turn.lower()} turn; stopping before it: please give me another instruction",
+            )
         if s["building"] and s["direction"] != "STRAIGHT" and len(tracker.passed) - start >= self.search_junctions:
-            return self._halt("not_found", f"I have passed {len(tracker.passed) - start} junctions without finding "
-                                           "the place you named; stopping: please tell me again")
+            return self._halt(
+                "not_found",
+                f"I have passed {len(tracker.passed) - start} junctions without finding "
+                "the place you named; stopping: please tell me again",
+            )
         return Supervision()
 
     def _halt(self, reason: str, notice: str) -> Supervision:

@@ -13,6 +13,7 @@ Runs against a sample budget with a cosine schedule and a wall-time budget; ever
 and writes `last.pt` (with optimiser, schedule and sampler state) and `best.pt`.
 `--resume` continues a stopped run where it was.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,17 +39,28 @@ if TYPE_CHECKING:
 CMD_INDEX = np.full(16, -1, np.int64)
 CMD_INDEX[list(COMMAND_IDS)] = np.arange(len(COMMAND_IDS))
 LIMIT_INDEX = {30: 0, 40: 1, 50: 2}
-LOSS_WEIGHTS = {"steer": 1.0, "throttle": 0.5, "brake": 0.5, "speed": 0.3, "target_speed": 1.0, "command": 0.3,
-                "light_present": 0.2, "light_state": 0.3, "limit_present": 0.1, "limit_value": 0.1}
+LOSS_WEIGHTS = {
+    "steer": 1.0,
+    "throttle": 0.5,
+    "brake": 0.5,
+    "speed": 0.3,
+    "target_speed": 1.0,
+    "command": 0.3,
+    "light_present": 0.2,
+    "light_state": 0.3,
+    "limit_present": 0.1,
+    "limit_value": 0.1,
+}
 MEMORY_LOSS_WEIGHTS = {"command": 1.0, "junction": 0.3, "sides": 0.2}
 
 
 @dataclass
 class FrameSet:
     """Frames of some episodes of one BagDataset, with their episode's instruction."""
+
     ds: BagDataset
-    episodes: np.ndarray      # index into ds.episodes, per frame
-    frames: np.ndarray        # frame within the episode
+    episodes: np.ndarray  # index into ds.episodes, per frame
+    frames: np.ndarray  # frame within the episode
     name: str
 
     def __len__(self) -> int:
@@ -76,15 +88,23 @@ def episode_goal(ds, e: int) -> tuple[float, float]:
     return tuple(ds.episodes[e].meta["route"]["waypoints"][-1])
 
 
-def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, torch.Tensor] | None,
-          horizon: int = 10, conditioning: str = "language") -> dict:
+def batch(
+    fs: FrameSet,
+    idx: np.ndarray,
+    seg_source: str,
+    embeddings: dict[int, torch.Tensor] | None,
+    horizon: int = 10,
+    conditioning: str = "language",
+) -> dict:
     """Gather frames straight from the memory maps (much faster than item-by-item).
     `conditioning` adds what the baselines are conditioned on: `goal` (goal features from
     the frame's pose and the episode's destination) or `command` (the route planner's
     command as a class index; ids outside the table count as LANE_FOLLOW)."""
     from sdv_perception.classes import merge
-    lab: dict[str, list] = {k: [] for k in ("speed", "steer", "throttle", "brake", "command", "tl_present",
-                                             "tl_state", "sl_present", "sl_value")}
+
+    lab: dict[str, list] = {
+        k: [] for k in ("speed", "steer", "throttle", "brake", "command", "tl_present", "tl_state", "sl_present", "sl_value")
+    }
     rgb: list = []
     seg: list = []
     emb: list = []
@@ -94,8 +114,7 @@ def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, 
         e, k = int(fs.episodes[i]), int(fs.frames[i])
         a = fs.ds.episodes[e].arrays
         if conditioning == "goal":
-            goal.append(goal_in_car_frame(*episode_goal(fs.ds, e), float(a["x"][k]), float(a["y"][k]),
-                                          float(a["yaw"][k])))
+            goal.append(goal_in_car_frame(*episode_goal(fs.ds, e), float(a["x"][k]), float(a["y"][k]), float(a["yaw"][k])))
         rgb.append(a["rgb"][k])
         seg.append(merge(a["semantic"][k]) if seg_source == "gt" else a["seg_pred"][k])
         for f in lab:
@@ -103,8 +122,10 @@ def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, 
         target.append(a["speed"][min(k + horizon, fs.ds.episodes[e].n - 1)])
         if embeddings is not None:
             emb.append(embeddings[e])
-    out: dict[str, Any] = {"rgb": torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2),
-           "seg": torch.from_numpy(np.stack(seg).astype(np.int64))}
+    out: dict[str, Any] = {
+        "rgb": torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2),
+        "seg": torch.from_numpy(np.stack(seg).astype(np.int64)),
+    }
     for f, v in lab.items():
         out[f] = torch.from_numpy(np.asarray(v, np.float32))
     out["target_speed"] = torch.from_numpy(np.asarray(target, np.float32))
@@ -116,11 +137,12 @@ def batch(fs: FrameSet, idx: np.ndarray, seg_source: str, embeddings: dict[int, 
         out["goal"] = torch.from_numpy(goal_features(g[:, 0], g[:, 1]))
     if conditioning in ("command", "memory"):
         out["command_index"] = out["command_class"].clamp(min=0)
-    if conditioning == "memory":   # the progress state and the junction heads' labels (add_progress_labels)
+    if conditioning == "memory":  # the progress state and the junction heads' labels (add_progress_labels)
         for key in ("progress", "in_junction", "offers_left", "offers_right"):
-            out[key] = torch.from_numpy(np.stack([fs.ds.episodes[int(fs.episodes[i])].arrays[key][int(fs.frames[i])]
-                                                  for i in idx]).astype(np.float32))
-    if conditioning == "modelv1":   # depth channel, acceleration and the (privileged) light state
+            out[key] = torch.from_numpy(
+                np.stack([fs.ds.episodes[int(fs.episodes[i])].arrays[key][int(fs.frames[i])] for i in idx]).astype(np.float32)
+            )
+    if conditioning == "modelv1":  # depth channel, acceleration and the (privileged) light state
         dep, acc = [], []
         for i in idx:
             e, k = int(fs.episodes[i]), int(fs.frames[i])
@@ -140,10 +162,12 @@ def add_progress_labels(ds, progress: bool = False, plan: bool = False) -> None:
     from sdv_language.plan import PLAN_DIM, instruction_plan
 
     from .progress import PROGRESS_DIM, route_progress
+
     width = PROGRESS_DIM + (PLAN_DIM if plan else 0)
     eps = ds.episodes
     if progress:
         from tqdm import tqdm
+
         eps = tqdm(eps, desc="progress labels", unit="episode")
     for ep in eps:
         if "progress" in ep.arrays and ep.arrays["progress"].shape[1] == width:
@@ -153,8 +177,12 @@ def add_progress_labels(ds, progress: bool = False, plan: bool = False) -> None:
         if plan:
             text = ep.meta.get("instruction_text") or ep.meta.get("instruction", {}).get("text", "")
             feats = np.concatenate([feats, np.tile(instruction_plan(text), (len(feats), 1))], 1)
-        ep.arrays.update(progress=feats.astype(np.float32), in_junction=rp.in_junction, offers_left=rp.offers_left,
-                         offers_right=rp.offers_right)
+        ep.arrays.update(
+            progress=feats.astype(np.float32),
+            in_junction=rp.in_junction,
+            offers_left=rp.offers_left,
+            offers_right=rp.offers_right,
+        )
 
 
 def condition_of(b: dict, conditioning: str, teacher: bool = True):
@@ -167,39 +195,65 @@ def condition_of(b: dict, conditioning: str, teacher: bool = True):
 
 
 def losses(pred: dict, b: dict) -> dict[str, torch.Tensor]:
-    L = {"steer": F.l1_loss(pred["steer"], b["steer"]),
-         "throttle": F.l1_loss(pred["throttle"], b["throttle"]),
-         "brake": F.l1_loss(pred["brake"], b["brake"]),
-         "speed": F.l1_loss(pred["speed"], b["speed"]) / 10.0,
-         "target_speed": F.l1_loss(pred["target_speed"], b["target_speed"]) / 10.0,
-         "command": F.cross_entropy(pred["command_logits"], b["command_class"], ignore_index=-1),
-         "light_present": F.binary_cross_entropy_with_logits(pred["light_present_logit"], b["tl_present"]),
-         "limit_present": F.binary_cross_entropy_with_logits(pred["limit_present_logit"], b["sl_present"])}
+    L = {
+        "steer": F.l1_loss(pred["steer"], b["steer"]),
+        "throttle": F.l1_loss(pred["throttle"], b["throttle"]),
+        "brake": F.l1_loss(pred["brake"], b["brake"]),
+        "speed": F.l1_loss(pred["speed"], b["speed"]) / 10.0,
+        "target_speed": F.l1_loss(pred["target_speed"], b["target_speed"]) / 10.0,
+        "command": F.cross_entropy(pred["command_logits"], b["command_class"], ignore_index=-1),
+        "light_present": F.binary_cross_entropy_with_logits(pred["light_present_logit"], b["tl_present"]),
+        "limit_present": F.binary_cross_entropy_with_logits(pred["limit_present_logit"], b["sl_present"]),
+    }
     lit = b["tl_present"] > 0.5
-    L["light_state"] = (F.cross_entropy(pred["light_state_logits"][lit], (b["tl_state"][lit] - 1).long().clamp(0, 2))
-                        if lit.any() else pred["speed"].sum() * 0)
+    L["light_state"] = (
+        F.cross_entropy(pred["light_state_logits"][lit], (b["tl_state"][lit] - 1).long().clamp(0, 2))
+        if lit.any()
+        else pred["speed"].sum() * 0
+    )
     sl = (b["sl_present"] > 0.5) & (b["limit_class"] >= 0)
-    L["limit_value"] = (F.cross_entropy(pred["limit_value_logits"][sl], b["limit_class"][sl])
-                        if sl.any() else pred["speed"].sum() * 0)
+    L["limit_value"] = (
+        F.cross_entropy(pred["limit_value_logits"][sl], b["limit_class"][sl]) if sl.any() else pred["speed"].sum() * 0
+    )
     weights = dict(LOSS_WEIGHTS)
-    if "junction_logit" in pred:    # memory: the command head picks the branch, and counts junctions
+    if "junction_logit" in pred:  # memory: the command head picks the branch, and counts junctions
         weights.update(MEMORY_LOSS_WEIGHTS)
         L["junction"] = F.binary_cross_entropy_with_logits(pred["junction_logit"], b["in_junction"])
         near = b["offers_left"] >= 0
-        L["sides"] = (F.binary_cross_entropy_with_logits(
-            torch.stack([pred["offers_left_logit"][near], pred["offers_right_logit"][near]], 1),
-            torch.stack([b["offers_left"][near], b["offers_right"][near]], 1)) if near.any() else pred["speed"].sum() * 0)
+        L["sides"] = (
+            F.binary_cross_entropy_with_logits(
+                torch.stack([pred["offers_left_logit"][near], pred["offers_right_logit"][near]], 1),
+                torch.stack([b["offers_left"][near], b["offers_right"][near]], 1),
+            )
+            if near.any()
+            else pred["speed"].sum() * 0
+        )
     L["total"] = torch.stack([weights[k] * v for k, v in L.items()]).sum()
     return L
 
 
 @torch.no_grad()
-def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, batch_size: int = 128,
-                   encode=None, conditioning: str | None = None) -> dict:
+def evaluate_heads(
+    model: ModelV2, fs: FrameSet, seg_source: str, embeddings, batch_size: int = 128, encode=None, conditioning: str | None = None
+) -> dict:
     """Per-head validation figures of one frame set."""
     model.eval()
-    acc: dict[str, list] = {k: [] for k in ("steer_err", "throttle_err", "brake_err", "speed_err", "target_err", "cmd_ok",
-                                            "tl_p_ok", "tl_s_ok", "sl_p_ok", "sl_v_ok", "loss")}
+    acc: dict[str, list] = {
+        k: []
+        for k in (
+            "steer_err",
+            "throttle_err",
+            "brake_err",
+            "speed_err",
+            "target_err",
+            "cmd_ok",
+            "tl_p_ok",
+            "tl_s_ok",
+            "sl_p_ok",
+            "sl_v_ok",
+            "loss",
+        )
+    }
     if (conditioning or model.cfg.conditioning) == "memory":
         acc |= {"junction_ok": [], "junction_cmd_ok": [], "sides_ok": []}
     for s in range(0, len(fs), batch_size):
@@ -210,11 +264,17 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
         if "junction_logit" in p:
             acc["junction_ok"].append(((p["junction_logit"] > 0).float() == b["in_junction"]).float())
             jc = b["command_class"].clamp(min=0)
-            at = (jc >= 1) & (jc <= 3)      # the decisions: LEFT / RIGHT / STRAIGHT frames
+            at = (jc >= 1) & (jc <= 3)  # the decisions: LEFT / RIGHT / STRAIGHT frames
             acc["junction_cmd_ok"].append((p["command_logits"].argmax(1) == jc)[at].float())
             near = b["offers_left"] >= 0
-            acc["sides_ok"].append(torch.cat([((p["offers_left_logit"] > 0).float() == b["offers_left"])[near],
-                                              ((p["offers_right_logit"] > 0).float() == b["offers_right"])[near]]).float())
+            acc["sides_ok"].append(
+                torch.cat(
+                    [
+                        ((p["offers_left_logit"] > 0).float() == b["offers_left"])[near],
+                        ((p["offers_right_logit"] > 0).float() == b["offers_right"])[near],
+                    ]
+                ).float()
+            )
         acc["loss"].append(losses(p, b)["total"].item() * len(b["speed"]))
         acc["steer_err"].append((p["steer"] - b["steer"]).abs())
         acc["throttle_err"].append((p["throttle"] - b["throttle"]).abs())
@@ -233,15 +293,29 @@ def evaluate_heads(model: ModelV2, fs: FrameSet, seg_source: str, embeddings, ba
     out = {"frames": n, "loss": sum(acc.pop("loss")) / max(n, 1)}
     # The control loss alone: what `best.pt` is chosen by (the auxiliary heads' cross
     # entropies overfit long before the controls stop improving).
-    out["control_loss"] = round(sum(LOSS_WEIGHTS[k] * float(torch.cat(acc[f"{k}_err"]).mean())
-                                    for k in ("steer", "throttle", "brake")) if n else float("nan"), 5)
-    if n:   # what drives the pedals in target-speed mode: steer and target speed
+    out["control_loss"] = round(
+        sum(LOSS_WEIGHTS[k] * float(torch.cat(acc[f"{k}_err"]).mean()) for k in ("steer", "throttle", "brake"))
+        if n
+        else float("nan"),
+        5,
+    )
+    if n:  # what drives the pedals in target-speed mode: steer and target speed
         out["control_loss"] = round(out["control_loss"] + float(torch.cat(acc["target_err"]).mean()) / 10.0, 5)
-    names = {"steer_err": "steer_mae", "throttle_err": "throttle_mae", "brake_err": "brake_mae",
-             "speed_err": "speed_mae_mps", "target_err": "target_speed_mae_mps", "cmd_ok": "command_acc",
-             "tl_p_ok": "light_present_acc",
-             "tl_s_ok": "light_state_acc", "sl_p_ok": "limit_present_acc", "sl_v_ok": "limit_value_acc",
-             "junction_ok": "junction_acc", "junction_cmd_ok": "decision_command_acc", "sides_ok": "sides_acc"}
+    names = {
+        "steer_err": "steer_mae",
+        "throttle_err": "throttle_mae",
+        "brake_err": "brake_mae",
+        "speed_err": "speed_mae_mps",
+        "target_err": "target_speed_mae_mps",
+        "cmd_ok": "command_acc",
+        "tl_p_ok": "light_present_acc",
+        "tl_s_ok": "light_state_acc",
+        "sl_p_ok": "limit_present_acc",
+        "sl_v_ok": "limit_value_acc",
+        "junction_ok": "junction_acc",
+        "junction_cmd_ok": "decision_command_acc",
+        "sides_ok": "sides_acc",
+    }
     for k, v in acc.items():
         t = torch.cat(v) if v else torch.zeros(0)
         out[names[k]] = round(float(t.mean()), 4) if len(t) else None
@@ -257,6 +331,7 @@ def losses_v1(pred: dict, b: dict) -> dict[str, torch.Tensor]:
 
 def forward_v1(model, b: dict, rgb: torch.Tensor | None = None):
     from .modelv1 import image5, sensors
+
     x = image5(b["rgb"] if rgb is None else rgb, b["seg"], b["depth"])
     return model(x, sensors(b["speed"], b["accel"], b["light"]), b["embedding"])
 
@@ -288,9 +363,14 @@ def frame_labels(fs: FrameSet, key: str) -> np.ndarray:
     return out
 
 
-def sampling_weights(fs: FrameSet, light_boost: float, start_boost: float = 5.0,
-                     keep_destination_stops: bool = False, steer_boost: float = 0.0,
-                     decision_boost: float = 1.0) -> np.ndarray:
+def sampling_weights(
+    fs: FrameSet,
+    light_boost: float,
+    start_boost: float = 5.0,
+    keep_destination_stops: bool = False,
+    steer_boost: float = 0.0,
+    decision_boost: float = 1.0,
+) -> np.ndarray:
     """Draw probabilities: an equal share per directional low-level command (STOP, the
     last 5 m before the invisible goal, 5%); frames at red / yellow
     lights x light_boost; frames where the expert pulls away from standstill x start_boost;
@@ -304,10 +384,10 @@ def sampling_weights(fs: FrameSet, light_boost: float, start_boost: float = 5.0,
     speed, thr = frame_labels(fs, "speed"), frame_labels(fs, "throttle")
     w = np.zeros(len(fs))
     directional = [c for c in np.unique(cmd) if c != 6]
-    for c in directional:               # each directional command class gets an equal share
+    for c in directional:  # each directional command class gets an equal share
         m = cmd == c
         w[m] = 0.95 / len(directional) / m.sum()
-    stop = cmd == 6                     # STOP (the last 5 m) only 5%: it brakes for an invisible goal
+    stop = cmd == 6  # STOP (the last 5 m) only 5%: it brakes for an invisible goal
     if stop.any():
         w[stop] = 0.05 / stop.sum()
     w[(tl == 1) | (tl == 2)] *= light_boost
@@ -328,6 +408,7 @@ def sampling_weights(fs: FrameSet, light_boost: float, start_boost: float = 5.0,
 
 def episode_embeddings(ds, episode_ids, encoder, vocab) -> dict[int, torch.Tensor]:
     from sdv_language.encoder import embed_text
+
     cache: dict[str, torch.Tensor] = {}
     out = {}
     for e in episode_ids:
@@ -340,28 +421,52 @@ def episode_embeddings(ds, episode_ids, encoder, vocab) -> dict[int, torch.Tenso
 
 @one_line_errors("sdv-train-policy")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-train-policy", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", nargs="+", default=["bags/policy"],
-                    help="training bags (town seeds of the train split): one or more collection folders")
+    ap = argparse.ArgumentParser(
+        prog="sdv-train-policy", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--data",
+        nargs="+",
+        default=["bags/policy"],
+        help="training bags (town seeds of the train split): one or more collection folders",
+    )
     ap.add_argument("--val-data", default="bags/policy_val", help="bags of validation towns (split val)")
-    ap.add_argument("--seen-val-data", default="bags/policy_val_seen",
-                    help="bags of new episodes in training towns (seen-town validation)")
+    ap.add_argument(
+        "--seen-val-data", default="bags/policy_val_seen", help="bags of new episodes in training towns (seen-town validation)"
+    )
     ap.add_argument("--out", default="runs/policy")
     ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
     ap.add_argument("--preset", default="resnet10s", help="vision size: resnet10s (CPU default), resnet18, resnet34, resnet50")
-    ap.add_argument("--conditioning", default="language", choices=CONDITIONINGS,
-                    help="language (ModelV2), none (noconditional), goal (gcil), command (cil, branched), "
-                         "memory (ModelV2 with a progress state and branches picked by its own command)")
-    ap.add_argument("--model", default="modelv2", choices=("modelv2", "modelv1"),
-                    help="modelv2 (with --conditioning for the ModelV2-family baselines) or the thesis's ModelV1")
-    ap.add_argument("--nlp-block", default="runs/modelv1_nlp/nlp.pt",
-                    help="ModelV1: the pre-trained NLP block (sdv-pretrain-modelv1-nlp), frozen here")
-    ap.add_argument("--nlp", default="frozen", choices=("frozen", "finetune"),
-                    help="keep the shipped instruction encoder frozen, or fine-tune a copy with the policy")
-    ap.add_argument("--seg-source", default="gt", choices=("gt", "pred"),
-                    help="segmentation channel: ground truth, or the segmenter's cached predictions "
-                         "(sdv-cache-segmentation)")
+    ap.add_argument(
+        "--conditioning",
+        default="language",
+        choices=CONDITIONINGS,
+        help="language (ModelV2), none (noconditional), goal (gcil), command (cil, branched), "
+        "memory (ModelV2 with a progress state and branches picked by its own command)",
+    )
+    ap.add_argument(
+        "--model",
+        default="modelv2",
+        choices=("modelv2", "modelv1"),
+        help="modelv2 (with --conditioning for the ModelV2-family baselines) or the thesis's ModelV1",
+    )
+    ap.add_argument(
+        "--nlp-block",
+        default="runs/modelv1_nlp/nlp.pt",
+        help="ModelV1: the pre-trained NLP block (sdv-pretrain-modelv1-nlp), frozen here",
+    )
+    ap.add_argument(
+        "--nlp",
+        default="frozen",
+        choices=("frozen", "finetune"),
+        help="keep the shipped instruction encoder frozen, or fine-tune a copy with the policy",
+    )
+    ap.add_argument(
+        "--seg-source",
+        default="gt",
+        choices=("gt", "pred"),
+        help="segmentation channel: ground truth, or the segmenter's cached predictions (sdv-cache-segmentation)",
+    )
     ap.add_argument("--episode-fraction", type=float, default=1.0, help="train on this share of the episodes (data-size study)")
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -370,15 +475,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--val-stride", type=int, default=4, help="every n-th frame of the validation episodes")
     ap.add_argument("--light-boost", type=float, default=2.0, help="sampling weight of frames at red / yellow lights")
     ap.add_argument("--start-boost", type=float, default=5.0, help="sampling weight of frames pulling away from standstill")
-    ap.add_argument("--keep-destination-stops", action="store_true",
-                    help="also train on frames standing at the (invisible) destination")
-    ap.add_argument("--steer-boost", type=float, default=0.0,
-                    help="frames weighted by 1 + steer_boost x |steer| (more bends and turns)")
-    ap.add_argument("--decision-boost", type=float, default=1.0,
-                    help="memory: frames near a junction of a multi-junction episode weighted by this")
-    ap.add_argument("--instruction-plan", action="store_true",
-                    help="memory: also read the instruction's plan (sdv_language.plan: which junction or which "
-                         "turn each step is counted at), which the frozen embedding does not carry")
+    ap.add_argument(
+        "--keep-destination-stops", action="store_true", help="also train on frames standing at the (invisible) destination"
+    )
+    ap.add_argument(
+        "--steer-boost", type=float, default=0.0, help="frames weighted by 1 + steer_boost x |steer| (more bends and turns)"
+    )
+    ap.add_argument(
+        "--decision-boost",
+        type=float,
+        default=1.0,
+        help="memory: frames near a junction of a multi-junction episode weighted by this",
+    )
+    ap.add_argument(
+        "--instruction-plan",
+        action="store_true",
+        help="memory: also read the instruction's plan (sdv_language.plan: which junction or which "
+        "turn each step is counted at), which the frozen embedding does not carry",
+    )
     ap.add_argument("--init", help="start from this policy checkpoint's weights (same preset)")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
@@ -389,6 +503,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(a.threads)
     command_line = "sdv-train-policy " + " ".join(sys.argv[1:] if argv is None else argv)
     from sdv_data.distributed import Dist
+
     dist = Dist.from_env()
     if dist.enabled:
         if a.batch % dist.world:
@@ -416,7 +531,7 @@ def _train(a, command_line: str, dist) -> int:
         return 2
 
     if not dist.main:
-        dist.barrier()          # rank 0 builds any missing bag cache first; the others then read it
+        dist.barrier()  # rank 0 builds any missing bag cache first; the others then read it
     try:
         ds = BagDataset(a.data, split="train", families=a.families, progress=dist.main)
         val = BagDataset(a.val_data, split="val", families=a.families) if a.val_data and os.path.isdir(a.val_data) else None
@@ -430,13 +545,15 @@ def _train(a, command_line: str, dist) -> int:
     if not ds.episodes:
         return fail(f"no readable training-split episodes in {' '.join(a.data)} (skipped: {len(ds.skipped)})")
     if a.seg_source == "pred":
-        others = [d for d in (val, ) if d is not None]
+        others = [d for d in (val,) if d is not None]
         if a.seen_val_data and os.path.isdir(a.seen_val_data):
             others.append(BagDataset(a.seen_val_data, split="train", families=a.families))
         missing = [e.name for d in [ds, *others] for e in d.episodes if "seg_pred" not in e.arrays]
         if missing:
-            return fail(f"{len(missing)} episodes have no cached segmenter predictions (first: {missing[0]}); "
-                        f"run sdv-cache-segmentation --data {' '.join(a.data)} (and --data {a.val_data})")
+            return fail(
+                f"{len(missing)} episodes have no cached segmenter predictions (first: {missing[0]}); "
+                f"run sdv-cache-segmentation --data {' '.join(a.data)} (and --data {a.val_data})"
+            )
     # Seen towns: new episodes in training towns (--seen-val-data); without that folder,
     # every 20th training episode is held out instead (named "heldout", since in a
     # collection of one episode per town those towns were never trained on either).
@@ -455,8 +572,8 @@ def _train(a, command_line: str, dist) -> int:
     val_sets = {}
 
     def fam_eps(d, fam, among=None):
-        return [e for e in (range(len(d.episodes)) if among is None else among)
-                if d.episodes[e].meta["town"]["family"] == fam]
+        return [e for e in (range(len(d.episodes)) if among is None else among) if d.episodes[e].meta["town"]["family"] == fam]
+
     for fam in a.families:
         if seen is not None:
             val_sets[f"seen_{fam}"] = frame_set(seen, fam_eps(seen, fam), f"seen_{fam}", a.val_stride)
@@ -505,32 +622,40 @@ def _train(a, command_line: str, dist) -> int:
         from . import modelv1 as v1
         from .modelv1_nlp import load_nlp
         from sdv_language.minilm import package_fingerprint
+
         try:
             nlp_block, nlp_info = load_nlp(a.nlp_block)
         except (ValueError, ImportError, FileNotFoundError) as exc:
             return fail(f"ModelV1 needs its pre-trained NLP block: {exc} (run sdv-pretrain-modelv1-nlp)")
 
         def sentence_embeddings(d):
-            texts = {e: d.episodes[e].meta.get("instruction_text") or d.episodes[e].meta["instruction"]["text"]
-                     for e in range(len(d.episodes))}
+            texts = {
+                e: d.episodes[e].meta.get("instruction_text") or d.episodes[e].meta["instruction"]["text"]
+                for e in range(len(d.episodes))
+            }
             uniq = sorted(set(texts.values()))
-            vecs = {t: torch.from_numpy(v) for t, v in zip(uniq, np.concatenate(
-                [nlp_block.embed(uniq[i:i + 64]) for i in range(0, len(uniq), 64)]))}
+            vecs = {
+                t: torch.from_numpy(v)
+                for t, v in zip(uniq, np.concatenate([nlp_block.embed(uniq[i : i + 64]) for i in range(0, len(uniq), 64)]))
+            }
             return {e: vecs[t] for e, t in texts.items()}
+
         emb_train = sentence_embeddings(ds)
         emb_val = sentence_embeddings(val) if val else None
         emb_seen = sentence_embeddings(seen) if seen else None
 
     if dist.main:
         os.makedirs(a.out, exist_ok=True)
-    torch.manual_seed(a.seed)       # the same initial weights on every rank
+    torch.manual_seed(a.seed)  # the same initial weights on every rank
     model: Any
     if is_v1:
         model = v1.ModelV1(v1.ModelV1Config(seg_source=a.seg_source))
     else:
         from sdv_language.plan import PLAN_DIM
-        cfg = PolicyConfig.preset(a.preset, conditioning=a.conditioning, seg_source=a.seg_source,
-                                  plan_dim=PLAN_DIM if a.instruction_plan else 0)
+
+        cfg = PolicyConfig.preset(
+            a.preset, conditioning=a.conditioning, seg_source=a.seg_source, plan_dim=PLAN_DIM if a.instruction_plan else 0
+        )
         model = ModelV2(cfg)
     if a.init and is_v1:
         return fail("--init is for ModelV2-family policies")
@@ -547,17 +672,22 @@ def _train(a, command_line: str, dist) -> int:
             # a layer that gained inputs (the memory policy's progress layer, when it starts
             # reading the instruction's plan): the old weights for the old inputs, zeros for
             # the new ones, so it starts as the network it came from
-            if k.startswith("progress.") and k in own and k not in taken and v.dim() == 2 \
-                    and own[k].shape[0] == v.shape[0] and own[k].shape[1] > v.shape[1]:
+            if (
+                k.startswith("progress.")
+                and k in own
+                and k not in taken
+                and v.dim() == 2
+                and own[k].shape[0] == v.shape[0]
+                and own[k].shape[1] > v.shape[1]
+            ):
                 w = torch.zeros_like(own[k])
-                w[:, :v.shape[1]] = v
+                w[:, : v.shape[1]] = v
                 taken[k] = w
         if not taken:
             return fail(f"cannot start from {a.init}: no tensor of it fits this network")
         model.load_state_dict(taken, strict=False)
         fresh = sorted({k.split(".")[0] for k in own if k not in taken})
-        print(f"initialised from {a.init}: {len(taken)} of {len(own)} tensors"
-              + (f"; new: {', '.join(fresh)}" if fresh else ""))
+        print(f"initialised from {a.init}: {len(taken)} of {len(own)} tensors" + (f"; new: {', '.join(fresh)}" if fresh else ""))
     model = model.to(memory_format=torch.channels_last)
     params = [{"params": model.parameters(), "lr": a.lr}]
     if finetune:
@@ -567,14 +697,12 @@ def _train(a, command_line: str, dist) -> int:
         encoder.eval()
     opt = torch.optim.AdamW(params, weight_decay=1e-4)
     steps = max(1, a.samples // a.batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in params], total_steps=steps,
-                                                pct_start=0.05)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in params], total_steps=steps, pct_start=0.05)
     if a.instruction_plan and a.conditioning != "memory":
         return fail("--instruction-plan is for the memory policy (--conditioning memory)")
     if a.decision_boost != 1.0 and a.conditioning != "memory":
         return fail("--decision-boost needs the memory policy's junction labels (--conditioning memory)")
-    weights = sampling_weights(train, a.light_boost, a.start_boost, a.keep_destination_stops, a.steer_boost,
-                               a.decision_boost)
+    weights = sampling_weights(train, a.light_boost, a.start_boost, a.keep_destination_stops, a.steer_boost, a.decision_boost)
     # one process: seeded as before; distributed: each rank its own stream of frames
     seed_of = (lambda *k: [a.seed, *k, dist.rank]) if dist.enabled else (lambda *k: [a.seed, *k] if k else a.seed)
     g = torch.Generator().manual_seed(a.seed + 7919 * dist.rank)
@@ -590,8 +718,10 @@ def _train(a, command_line: str, dist) -> int:
         model.load_state_dict(st["state_dict"])
         ex = st["extra"]
         if ex["training"]["samples"] != a.samples or ex["training"]["batch"] != a.batch:
-            return fail(f"cannot resume: {last} was started with --samples {ex['training']['samples']} "
-                        f"--batch {ex['training']['batch']}; resume with the same budget")
+            return fail(
+                f"cannot resume: {last} was started with --samples {ex['training']['samples']} "
+                f"--batch {ex['training']['batch']}; resume with the same budget"
+            )
         opt.load_state_dict(ex["optimizer"])
         sched.load_state_dict(ex["scheduler"])
         if finetune and "encoder_state" in ex:
@@ -600,19 +730,38 @@ def _train(a, command_line: str, dist) -> int:
         rng = np.random.default_rng(seed_of(step))
         g.manual_seed(a.seed * 1_000_003 + step + 7919 * dist.rank)
         print(f"resumed from {last} at sample {step * a.batch}")
-    info = {"command": command_line, "data": a.data, "val_data": a.val_data, "families": a.families,
-            "train_episodes": len(train_eps), "train_frames": len(train), "heldout_episodes": len(held),
-            "seen_val": a.seen_val_data if seen is not None else None,
-            "val_frames": {k: len(v) for k, v in val_sets.items()},
-            "train_towns": len({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
-            "agent": "modelv1" if is_v1 else AGENT_OF[a.conditioning], "conditioning": cond,
-            "preset": a.preset, "parameters": parameter_count(model), "nlp": a.nlp if use_lang else None,
-            "seg_source": a.seg_source, "batch": a.batch, "lr": a.lr, "samples": a.samples, "seed": a.seed,
-            "light_boost": a.light_boost, "start_boost": a.start_boost,
-            "keep_destination_stops": a.keep_destination_stops, "steer_boost": a.steer_boost,
-            "decision_boost": a.decision_boost, "init": a.init,
-            "augment": not a.no_augment, "encoder_identity": enc_id,
-            "processes": dist.world, "backend": dist.backend}
+    info = {
+        "command": command_line,
+        "data": a.data,
+        "val_data": a.val_data,
+        "families": a.families,
+        "train_episodes": len(train_eps),
+        "train_frames": len(train),
+        "heldout_episodes": len(held),
+        "seen_val": a.seen_val_data if seen is not None else None,
+        "val_frames": {k: len(v) for k, v in val_sets.items()},
+        "train_towns": len({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
+        "agent": "modelv1" if is_v1 else AGENT_OF[a.conditioning],
+        "conditioning": cond,
+        "preset": a.preset,
+        "parameters": parameter_count(model),
+        "nlp": a.nlp if use_lang else None,
+        "seg_source": a.seg_source,
+        "batch": a.batch,
+        "lr": a.lr,
+        "samples": a.samples,
+        "seed": a.seed,
+        "light_boost": a.light_boost,
+        "start_boost": a.start_boost,
+        "keep_destination_stops": a.keep_destination_stops,
+        "steer_boost": a.steer_boost,
+        "decision_boost": a.decision_boost,
+        "init": a.init,
+        "augment": not a.no_augment,
+        "encoder_identity": enc_id,
+        "processes": dist.world,
+        "backend": dist.backend,
+    }
     if dist.main:
         print(json.dumps({k: v for k, v in info.items() if k != "command"}))
 
@@ -627,8 +776,11 @@ def _train(a, command_line: str, dist) -> int:
         res = {}
         for name, fs in val_sets.items():
             embs = emb_train if fs.ds is ds else emb_val if fs.ds is val else emb_seen
-            res[name] = (evaluate_v1(model, fs, a.seg_source, embs) if is_v1 else
-                         evaluate_heads(model, fs, a.seg_source, embs, encode=_enc_for(fs) if finetune else None))
+            res[name] = (
+                evaluate_v1(model, fs, a.seg_source, embs)
+                if is_v1
+                else evaluate_heads(model, fs, a.seg_source, embs, encode=_enc_for(fs) if finetune else None)
+            )
         if finetune:
             encoder.train()
         return res
@@ -642,6 +794,7 @@ def _train(a, command_line: str, dist) -> int:
             ids, lengths = batch_ids(token_lists(fs, np.arange(state["s"], state["s"] + n)), vocab)
             state["s"] += n
             return encoder(ids, lengths)
+
         return f
 
     def checkpoint(path: str, extra: dict) -> None:
@@ -651,7 +804,7 @@ def _train(a, command_line: str, dist) -> int:
         ident = identity(encoder, vocab) if finetune else (enc_id if use_lang else None)
         save(path, model, ident, extra)
 
-    net = dist.wrap(model)          # DDP averages the gradients of the ranks' shares
+    net = dist.wrap(model)  # DDP averages the gradients of the ranks' shares
     t0 = time.perf_counter()
     bar = tqdm(total=steps, initial=step, desc="train", unit="step", disable=not dist.main)
     run_loss: dict[str, float] = {}
@@ -682,42 +835,71 @@ def _train(a, command_line: str, dist) -> int:
             run_loss[k] = 0.98 * run_loss.get(k, v.item()) + 0.02 * v.item()
         wall = wall_before + time.perf_counter() - t0
         if step % 10 == 0:
-            bar.set_postfix(loss=f"{run_loss['total']:.3f}", steer=f"{run_loss['steer']:.3f}",
-                            sps=f"{step * a.batch / max(wall, 1e-9):.0f}" if not wall_before else None)
+            bar.set_postfix(
+                loss=f"{run_loss['total']:.3f}",
+                steer=f"{run_loss['steer']:.3f}",
+                sps=f"{step * a.batch / max(wall, 1e-9):.0f}" if not wall_before else None,
+            )
         bar.update(1)
         over = dist.any(bool(a.max_minutes and wall > a.max_minutes * 60))
         if (step % max(1, a.eval_every // a.batch) == 0 or step == steps or over) and not dist.main:
-            dist.barrier()          # rank 0 validates and writes the checkpoints
+            dist.barrier()  # rank 0 validates and writes the checkpoints
             if over:
                 stopped = True
                 break
             continue
         if step % max(1, a.eval_every // a.batch) == 0 or step == steps or over:
             res = validate_all()
-            losses_ = ([r["control_loss"] for k, r in res.items() if k.startswith("unseen")] or
-                       [r["control_loss"] for r in res.values()] or [run_loss["total"]])
+            losses_ = (
+                [r["control_loss"] for k, r in res.items() if k.startswith("unseen")]
+                or [r["control_loss"] for r in res.values()]
+                or [run_loss["total"]]
+            )
             score = float(np.mean(losses_))
-            history.append({"samples": step * a.batch, "wall_s": round(wall, 1),
-                            "train_loss": {k: round(v, 4) for k, v in run_loss.items()},
-                            "val": res, "score": round(score, 4)})
-            print(f"\nsamples {step * a.batch}: " + "  ".join(
-                f"{k}: loss {r['loss']:.3f} control {r['control_loss']:.4f} steer {r['steer_mae']:.3f} "
-                f"vt {r.get('target_speed_mae_mps')} cmd {r.get('command_acc')} light {r.get('light_state_acc')}"
-                + (f" decision cmd {r['decision_command_acc']} junction {r['junction_acc']}"
-                   if "junction_acc" in r else "")
-                for k, r in res.items()), flush=True)
+            history.append(
+                {
+                    "samples": step * a.batch,
+                    "wall_s": round(wall, 1),
+                    "train_loss": {k: round(v, 4) for k, v in run_loss.items()},
+                    "val": res,
+                    "score": round(score, 4),
+                }
+            )
+            print(
+                f"\nsamples {step * a.batch}: "
+                + "  ".join(
+                    f"{k}: loss {r['loss']:.3f} control {r['control_loss']:.4f} steer {r['steer_mae']:.3f} "
+                    f"vt {r.get('target_speed_mae_mps')} cmd {r.get('command_acc')} light {r.get('light_state_acc')}"
+                    + (f" decision cmd {r['decision_command_acc']} junction {r['junction_acc']}" if "junction_acc" in r else "")
+                    for k, r in res.items()
+                ),
+                flush=True,
+            )
             best = min(best, score)
-            extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step, "best": best,
-                     "history": history, "wall_s": round(wall, 1), "training": info}
+            extra = {
+                "optimizer": opt.state_dict(),
+                "scheduler": sched.state_dict(),
+                "step": step,
+                "best": best,
+                "history": history,
+                "wall_s": round(wall, 1),
+                "training": info,
+            }
             if finetune:
                 extra["encoder_state"] = encoder.state_dict()
             checkpoint(last, extra)
             if score <= best:
-                checkpoint(os.path.join(a.out, "best.pt"), {"history": history, "training": info,
-                                                            "wall_s": round(wall, 1), "samples": step * a.batch})
+                checkpoint(
+                    os.path.join(a.out, "best.pt"),
+                    {"history": history, "training": info, "wall_s": round(wall, 1), "samples": step * a.batch},
+                )
                 if finetune:
-                    save_encoder(os.path.join(a.out, "instruction_encoder.pt"), encoder, vocab,
-                                 {"fine_tuned_with": os.path.join(a.out, "best.pt")})
+                    save_encoder(
+                        os.path.join(a.out, "instruction_encoder.pt"),
+                        encoder,
+                        vocab,
+                        {"fine_tuned_with": os.path.join(a.out, "best.pt")},
+                    )
             dist.barrier()
             if over:
                 stopped = True
@@ -725,9 +907,18 @@ def _train(a, command_line: str, dist) -> int:
     bar.close()
     wall = wall_before + time.perf_counter() - t0
     if dist.main:
-        print(json.dumps({"best_score": best, "samples": step * a.batch, "wall_s": round(wall, 1),
-                          "samples_per_s": round(seen_since / max(time.perf_counter() - t0, 1e-9), 1),
-                          "stopped_by_budget": stopped, "processes": dist.world}))
+        print(
+            json.dumps(
+                {
+                    "best_score": best,
+                    "samples": step * a.batch,
+                    "wall_s": round(wall, 1),
+                    "samples_per_s": round(seen_since / max(time.perf_counter() - t0, 1e-9), 1),
+                    "stopped_by_budget": stopped,
+                    "processes": dist.world,
+                }
+            )
+        )
     return 0
 
 

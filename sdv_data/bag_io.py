@@ -135,6 +135,8 @@ class EpisodeBagWriter:
         self.connections: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self.bytes = 0
+        self.duplicates = 0  # frames offered again (same stamp, same topic), written once
+        self._last_stamp: dict[str, int] = {}
 
     def write(self, topic: str, raw: bytes, t_ns: int | None = None) -> None:
         msgtype = RECORDED_TOPICS.get(topic)
@@ -143,6 +145,13 @@ class EpisodeBagWriter:
         raw = bytes(raw)
         if t_ns is None:
             t_ns = header_stamp_ns(raw)
+            # town_sim offers a frame again (same stamp) until a controller answers the
+            # first one of an episode: a bag holds each frame of a topic once, so its
+            # message counts are the frames, whatever the timing
+            if self._last_stamp.get(topic) == t_ns:
+                self.duplicates += 1
+                return
+            self._last_stamp[topic] = t_ns
         if self.compress and topic in IMAGE_TOPICS:
             raw, msgtype = compress_image(raw), "sensor_msgs/msg/CompressedImage"
         name = stored_topic(topic, self.compress)

@@ -90,3 +90,27 @@ def test_the_supervised_policy_stops_before_a_turn_the_junction_lacks_and_says_w
     assert r["end_reason"] == "safe_stop", r.get("infractions")
     notices = [t for t in r["told"] if t.get("source") == "policy"]
     assert notices and notices[0]["stopped"] == "no_such_turn" and "no right turn" in notices[0]["notice"]
+
+
+def test_a_new_trip_carries_nothing_over_and_an_instruction_inside_a_junction_waits_for_its_exit(tmp_path):
+    import torch
+
+    from sdv_control.policy import checkpoint as ckpt
+    from sdv_control.policy.model import ModelV2, PolicyConfig
+    from sdv_control.policy.runner import PolicyRunner
+    from test_memory import TINY
+
+    path = tmp_path / "m.pt"
+    torch.manual_seed(0)
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory")), "enc-test", {})
+    r = PolicyRunner(str(path), agent="memory", decision="supervised")
+    rgb, seg = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8)
+    a, b = np.ones(128, np.float32), np.full(128, 2.0, np.float32)
+    go = dict(yaw=0.0, instruction_text="turn left at the next junction")
+    assert r.act(rgb, seg, 2.0, a, "enc-test", instruction_key=1, **go).ok
+    r.tracker.inside = True  # inside a junction: a new instruction applies from its exit
+    out = r.act(rgb, seg, 2.0, b, "enc-test", instruction_key=2, **go)
+    assert "finishing this manoeuvre" in out.notice and r._instruction_key == 1
+    r.new_trip()  # the next episode: nothing of the last one is in force
+    out = r.act(rgb, seg, 2.0, b, "enc-test", instruction_key=3, **go)
+    assert not out.notice and r._instruction_key == 3 and not r.tracker.inside

@@ -141,6 +141,8 @@ class PolicyNode(Node):
         self.instruction_text = None
         if self.v1:
             self.runner.sentence = None
+        else:
+            self.runner.new_trip()
         self.instruction_seq += 1
 
     def _on_text(self, msg: String) -> None:

@@ -162,6 +162,20 @@ class PolicyRunner:
         self._plan = np.zeros(PLAN_DIM, np.float32)  # the instruction's plan, read from _plan_text
         self._plan_text: str | None = None
 
+    def new_trip(self) -> None:
+        """A new trip (the car was put somewhere else): nothing of the last one is carried
+        over, not its progress, not an instruction it was finishing. Found by the 60-episode
+        set: the progress tracker still 'inside' the previous episode's last junction made
+        the supervised policy defer the new instruction and drive the old one."""
+        self.tracker.reset()
+        self.tracker._last_yaw = None
+        self._instruction_key = None
+        self._in_force = None
+        self._deferred = None
+        self._latched = None
+        if self.supervisor is not None:
+            self.supervisor.reset()
+
     def check_embedding(self, embedding: np.ndarray | None, identity: str | None) -> str | None:
         """None when the embedding may be used, else why not."""
         if not self.uses_language:

@@ -114,3 +114,11 @@ def test_a_new_trip_carries_nothing_over_and_an_instruction_inside_a_junction_wa
     r.new_trip()  # the next episode: nothing of the last one is in force
     out = r.act(rgb, seg, 2.0, b, "enc-test", instruction_key=3, **go)
     assert not out.notice and r._instruction_key == 3 and not r.tracker.inside
+
+
+def test_a_count_finished_without_the_turn_is_not_done():
+    """'turn left from the next intersection' counted at a junction the network saw where
+    the road only crosses a node (driven straight): not done, the car drives on."""
+    plan = instruction_plan("turn left from the next intersection")
+    sup = InstructionSupervisor()
+    assert not any(sup.step(plan, _tracker([J("STRAIGHT", True, True)]), "LEFT", None, 8.0).stop for _ in range(120))

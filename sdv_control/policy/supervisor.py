@@ -9,10 +9,10 @@ a taxi does not roam when the passenger's directions run out or cannot be follow
 stop and ask. The supervisor does that from what the policy itself knows, no map:
 
 - `done`: every step of the instruction's plan is behind the car (progress.steps_done
-  over the junctions its own junction head counted), the car is `DONE_AFTER_M` past the
-  junction that completed it (a route's goal lies at most 30 m along that junction's
-  exit road), and a further junction comes up, another junction has been crossed, or
-  `DONE_ALWAYS_M` have been driven;
+  over the junctions its own junction head counted) with every turn it asked for driven,
+  the car is `DONE_AFTER_M` past the junction that completed it (a route's goal lies at
+  most 30 m along that junction's exit road; the margin covers the tracker seeing the
+  exit late), and a further junction comes up or `DONE_ALWAYS_M` have been driven;
 - `no_such_turn`: the branch about to be driven is a left or right and the network's
   side heads say the junction ahead offers no such side;
 - `not_found`: a step named by a building has not turned after `search_junctions`
@@ -41,7 +41,7 @@ from .progress import ProgressTracker, plan_steps, steps_done
 
 SIDE_ABSENT_P = 0.25  # side head mean below this over the last frames: the side is not there
 NEAR_FRAMES = 3  # frames of a junction command before the supervisor acts
-DONE_AFTER_M = 30.0  # metres past the junction that completed the instruction before `done` stops
+DONE_AFTER_M = 40.0  # metres past the junction that completed the instruction before `done` stops
 DONE_ALWAYS_M = 60.0  # ... and past it, `done` stops wherever the car is
 SEARCH_JUNCTIONS = 3
 DT = 0.1  # seconds per frame (the simulator's step)
@@ -84,11 +84,10 @@ class InstructionSupervisor:
             return Supervision()  # nothing to count (a plan-less text or a straight building step)
         done, start = got
         if done >= len(steps):
-            if tracker.inside or start == 0:
+            if tracker.inside or start == 0 or not _turns_made(steps, tracker.passed):
                 return Supervision()
             past = self._odometer - self._exit_at[start - 1]
-            crossed = len(tracker.passed) - start
-            if past >= DONE_AFTER_M and (self._near >= NEAR_FRAMES or crossed or past >= DONE_ALWAYS_M):
+            if past >= DONE_AFTER_M and (self._near >= NEAR_FRAMES or past >= DONE_ALWAYS_M):
                 return self._halt("done", "I have done what you asked and stopped: where should I go from here?")
             return Supervision()
         if self._near < NEAR_FRAMES:
@@ -112,3 +111,13 @@ class InstructionSupervisor:
     def _halt(self, reason: str, notice: str) -> Supervision:
         self.halted = reason
         return Supervision(True, reason, notice)
+
+
+def _turns_made(steps: list[dict], passed) -> bool:
+    """Whether every turn the plan asked for was driven: the manoeuvres of the junctions
+    passed, in order, hold the plan's LEFT / RIGHT steps. A count can finish on a junction
+    the network saw where there is none (a node the road only crosses), or the car can go
+    straight where it was told to turn; neither is an instruction done, so the car drives
+    on as `counted` would rather than stop."""
+    made = iter(j.manoeuvre for j in passed)
+    return all(any(m == s["direction"] for m in made) for s in steps if s["direction"] in ("LEFT", "RIGHT"))

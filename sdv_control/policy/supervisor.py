@@ -10,8 +10,8 @@ stop and ask. The supervisor does that from what the policy itself knows, no map
 
 - `done`: every step of the instruction's plan is behind the car (progress.steps_done
   over the junctions its own junction head counted) with every turn it asked for driven,
-  the car is `DONE_AFTER_M` past the junction that completed it (a route's goal lies at
-  most 30 m along that junction's exit road; the margin covers the tracker seeing the
+  the car is `DONE_AFTER_M` past the last junction it passed (a route's goal lies at
+  most 30 m along its last junction's exit road; the margin covers the tracker seeing the
   exit late), and a further junction comes up or `DONE_ALWAYS_M` have been driven;
 - `no_such_turn`: the branch about to be driven is a left or right and the network's
   side heads say the junction ahead offers no such side;
@@ -86,7 +86,9 @@ class InstructionSupervisor:
         if done >= len(steps):
             if tracker.inside or start == 0 or not _turns_made(steps, tracker.passed):
                 return Supervision()
-            past = self._odometer - self._exit_at[start - 1]
+            # from the last junction passed, not the one that finished the count: where a
+            # junction was seen that is not there, the turn (and the goal after it) comes later
+            past = self._odometer - self._exit_at[-1]
             if past >= DONE_AFTER_M and (self._near >= NEAR_FRAMES or past >= DONE_ALWAYS_M):
                 return self._halt("done", "I have done what you asked and stopped: where should I go from here?")
             return Supervision()

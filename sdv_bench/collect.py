@@ -147,11 +147,6 @@ class CollectionWorker:
     def _on_command(self, msg) -> None:
         self.commands[self.ros_io.stamp_ns(msg.header.stamp)] = msg.status[0].message
 
-    def _spin_for(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.ex.spin_once(timeout_sec=0.01)
-
     def run(self, plan: EpisodePlan) -> dict:
         from sdv_control.episodes import sample_episode
         from sdv_control.episode_instruction import instruct
@@ -229,7 +224,7 @@ class CollectionWorker:
             self.ex.spin_once(timeout_sec=0.1)
         # Freeze the sim (no more frames), let the last messages land, then close the bag.
         self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
-        self._spin_for(0.15)
+        self.graph.spin_for(0.15)
         c = self.sim.obs.counters
         driven = list(self.expert.route.lanes) if self.expert.route is not None else []
         clean = (

@@ -38,7 +38,7 @@ from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENS
 
 from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
 from .modelv1 import LIGHT_INPUTS
-from .runner import BRAKE, PolicyOutput, braking, make_runner
+from .runner import BRAKE, DECISION_MODES, PolicyOutput, braking, make_runner
 
 CAMERA_QOS, LATCHED_TEXT, SEG_QOS = SENSOR, INSTRUCTION, SEGMENTATION
 
@@ -71,13 +71,12 @@ class PolicyNode(Node):
         self.declare_parameter(
             "decision",
             "supervised",
-            P(
-                description="memory policy: network (the command head picks the branch), counted (a counted step "
-                "of the instruction, 'the second right', takes the branch its count says) or supervised "
-                "(counted, and the car stops and says why on instruction/status when the instruction is "
-                "done or cannot be followed)",
+            choice(
+                "memory policy: network (the command head picks the branch), counted (a counted step of the "
+                "instruction, 'the second right', takes the branch its count says) or supervised (counted, and the "
+                "car stops and says why on instruction/status when the instruction is done or cannot be followed)",
+                DECISION_MODES,
                 read_only=True,
-                additional_constraints="one of network, counted, supervised",
             ),
         )
         self.runner = make_runner(

@@ -154,7 +154,7 @@ class PolicyRunner:
         from .supervisor import InstructionSupervisor
 
         self.supervisor = InstructionSupervisor() if self.memory and decision == "supervised" else None
-        self._in_force: tuple[object, np.ndarray | None, str | None] | None = None  # (key, embedding, text)
+        self._in_force: tuple[np.ndarray | None, str | None] | None = None  # (embedding, text) of _instruction_key
         self._deferred: object = None
         self._latched: tuple[int, str] | None = None  # (junction index, the counted branch) once inside
         from sdv_language.plan import PLAN_DIM
@@ -167,12 +167,14 @@ class PolicyRunner:
         over, not its progress, not an instruction it was finishing. Found by the 60-episode
         set: the progress tracker still 'inside' the previous episode's last junction made
         the supervised policy defer the new instruction and drive the old one."""
-        self.tracker.reset()
+        self._begin(None)
         self.tracker._last_yaw = None
-        self._instruction_key = None
         self._in_force = None
-        self._deferred = None
-        self._latched = None
+
+    def _begin(self, key: object) -> None:
+        """Instruction `key` is in force from this frame: its progress starts from nothing."""
+        self.tracker.reset()
+        self._instruction_key, self._deferred, self._latched = key, None, None
         if self.supervisor is not None:
             self.supervisor.reset()
 
@@ -275,15 +277,11 @@ class PolicyRunner:
                     if self._deferred != key:
                         self._deferred = key
                         notice = "inside a junction: finishing this manoeuvre; your new instruction applies from its exit"
-                    _, embedding, instruction_text = self._in_force
+                    embedding, instruction_text = self._in_force
                 else:
-                    self.tracker.reset()
-                    self._instruction_key, self._deferred = key, None
-                    self._latched = None
-                    if self.supervisor is not None:
-                        self.supervisor.reset()
+                    self._begin(key)
             if key == self._instruction_key:
-                self._in_force = (key, embedding, instruction_text)
+                self._in_force = (embedding, instruction_text)
             if self.needs_text:
                 if not instruction_text:
                     return braking("this memory policy reads the instruction's plan: its text is needed")

@@ -18,6 +18,7 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import signal
 import queue
 import sys
 import time
@@ -313,6 +314,11 @@ def _maybe_die(name: str) -> None:
 
 def _worker_main(index: int, args: dict, tasks, results) -> None:
     import torch
+
+    from .graph import die_with_parent
+
+    # a killed sdv-benchmark left its workers running, holding their ROS domains (SIGINT is rclpy's)
+    die_with_parent(signal.SIGKILL)
 
     torch.set_num_threads(1)
     worker = BenchWorker(

@@ -16,6 +16,7 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import signal
 import queue
 import shutil
 import sys
@@ -296,6 +297,10 @@ class CollectionWorker:
 
 
 def _worker_main(index: int, args: dict, tasks, results) -> None:
+    from .graph import die_with_parent
+
+    # a killed parent must not leave workers holding their ROS domains (SIGINT is rclpy's)
+    die_with_parent(signal.SIGKILL)
     worker = CollectionWorker(
         args["out"], args["domain_base"] + index, args["width"], args["height"], args["storage"], args["max_frames"]
     )

@@ -26,15 +26,15 @@ NODES = {
 }
 
 
-def die_with_parent() -> None:
-    """Popen preexec_fn: the node gets SIGINT when the process that started it dies, even
-    by SIGKILL (Linux PR_SET_PDEATHSIG). Found by fuzzing the CLIs: a killed sdv-graph
-    left its nodes running (they are in sessions of their own, so a Ctrl-C reaches them
-    once, through sdv-graph)."""
+def die_with_parent(sig: int = signal.SIGINT) -> None:
+    """Popen preexec_fn: the node gets SIGINT (or `sig`) when the process that started it
+    dies, even by SIGKILL (Linux PR_SET_PDEATHSIG). Found by fuzzing the CLIs: a killed
+    sdv-graph left its nodes running (they are in sessions of their own, so a Ctrl-C
+    reaches them once, through sdv-graph)."""
     try:
         import ctypes
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGINT)  # 1 = PR_SET_PDEATHSIG
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(sig))  # 1 = PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
 

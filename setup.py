@@ -45,6 +45,7 @@ setup(
             "policy = sdv_control.policy.policy_node:main",
             "benchmark = sdv_bench.benchmark_node:main",
             "viewer = sdv_bench.viewer_node:main",
+            "safety_driver = sdv_control.intervention_node:main",
             # CLIs
             "sdv-demo = sdv_bench.demo:main",
             "sdv-town-map = sdv_sim.map_cli:main",

@@ -8,6 +8,15 @@ it. An episode's bag appears only when the episode is complete and clean (destin
 reached, no collision, no red-light or stop-sign run); rejected episodes leave a marker
 so a resumed run does not redo them. Re-running the same command resumes: complete
 bags are kept and skipped, half-written ones are discarded and redone.
+
+With `--driver policy` the data is on-policy (DAgger with a safety driver): a learned
+policy drives through the real segmenter and instruction encoder, the expert rides along
+(`drive:=false`) and labels every frame with its clean control, and `safety_driver`
+(sdv_control.intervention) hands the wheel to the expert when the car leaves the route's
+lane, would not stop where the expert stops, or stands where it would go. Such an episode
+is kept when the destination is reached on the planned lanes without a collision (the
+learner's red-light and stop-sign runs are kept, labelled with the expert's stop), and its
+episode.json says which driver drove how many frames.
 """
 
 from __future__ import annotations
@@ -97,7 +106,16 @@ class CollectionWorker:
     """The node graph of one worker, reused across its episodes."""
 
     def __init__(
-        self, out_dir: str, domain_id: int, width: int = 200, height: int = 88, storage: str = "mcap", max_frames: int = 1200
+        self,
+        out_dir: str,
+        domain_id: int,
+        width: int = 200,
+        height: int = 88,
+        storage: str = "mcap",
+        max_frames: int = 1200,
+        driver: str = "expert",
+        checkpoint: str | None = None,
+        decision: str = "supervised",
     ):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         from diagnostic_msgs.msg import DiagnosticArray
@@ -113,11 +131,33 @@ class CollectionWorker:
 
         from .recorder_node import RecorderNode
 
-        self.out_dir, self.max_frames = out_dir, max_frames
+        self.out_dir, self.max_frames, self.driver = out_dir, max_frames, driver
         self.P, self.String, self.ros_io = Parameter, String, ros_io
         self.graph = ComposedGraph(domain_id)
         self.ctx = self.graph.context
         P = Parameter
+        learners: list = []
+        self.policy, self.safety = None, None
+        if driver == "policy":
+            from sdv_control.intervention_node import SafetyDriverNode
+            from sdv_control.policy.checkpoint import peek_config, shipped_checkpoint
+            from sdv_control.policy.policy_node import PolicyNode
+            from sdv_language.encoder_node import InstructionEncoderNode
+            from sdv_perception.segmenter_node import SegmenterNode
+
+            self.checkpoint = checkpoint or shipped_checkpoint("memory")
+            cfg = peek_config(self.checkpoint)
+            width, height = int(cfg["width"]), int(cfg["height"])
+            self.policy = PolicyNode(
+                context=self.ctx,
+                cli_args=["--ros-args", "-r", "vehicle/control:=policy/control"],
+                parameter_overrides=[P("checkpoint", value=self.checkpoint), P("decision", value=decision)],
+            )
+            self.safety = SafetyDriverNode(context=self.ctx)
+            seg = SegmenterNode(
+                context=self.ctx, parameter_overrides=[P("input_width", value=width), P("input_height", value=height)]
+            )
+            learners = [seg, InstructionEncoderNode(context=self.ctx), self.policy, self.safety]
         self.sim = TownSimNode(
             context=self.ctx,
             parameter_overrides=[
@@ -126,7 +166,7 @@ class CollectionWorker:
                 P("sensor_qos", value="reliable"),
             ],
         )
-        self.expert = ExpertNode(context=self.ctx)
+        self.expert = ExpertNode(context=self.ctx, parameter_overrides=[P("drive", value=driver == "expert")])
         self.recorder = RecorderNode(
             context=self.ctx,
             parameter_overrides=[
@@ -140,7 +180,7 @@ class CollectionWorker:
         self.pub_instruction = self.io.create_publisher(String, "instruction/text", INSTRUCTION)
         self.commands: dict[int, str] = {}
         self.io.create_subscription(DiagnosticArray, "expert/command", self._on_command, EVENTS)
-        for n in (self.sim, self.expert, self.recorder, self.io):
+        for n in (self.sim, self.expert, self.recorder, self.io, *learners):
             self.graph.add(n)
         self.ex = self.graph.executor
         self._towns: dict = {}
@@ -209,6 +249,9 @@ class CollectionWorker:
             ]
         )
         self.commands.clear()
+        if self.policy is not None and self.safety is not None:
+            self.policy.forget_instruction()  # a new trip: the last episode's words are not in force
+            self.safety.reset()
         self.recorder.start(plan.name)
         t0 = time.perf_counter()
         self.sim._reset_episode()
@@ -228,13 +271,10 @@ class CollectionWorker:
         self.graph.spin_for(0.15)
         c = self.sim.obs.counters
         driven = list(self.expert.route.lanes) if self.expert.route is not None else []
+        # a learner's light and sign runs stay in its data, labelled with the expert's stop
+        obeyed = self.policy is not None or (c.red_light_runs == 0 and c.stop_sign_runs == 0)
         clean = (
-            self.expert.done
-            and c.collisions_vehicle == 0
-            and c.collisions_static == 0
-            and c.red_light_runs == 0
-            and c.stop_sign_runs == 0
-            and driven == list(spec.lanes)
+            self.expert.done and c.collisions_vehicle == 0 and c.collisions_static == 0 and obeyed and driven == list(spec.lanes)
         )
         wall = time.perf_counter() - t0
         stamps = sorted(self.commands)
@@ -275,6 +315,8 @@ class CollectionWorker:
             },
             "wall_s": wall,
         }
+        if self.policy is not None and self.safety is not None:
+            meta["driver"] = {"kind": "policy", "checkpoint": str(self.checkpoint), **self.safety.rule.summary()}
         if clean:
             path = self.recorder.finish(meta)
             return {
@@ -302,7 +344,15 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
     # a killed parent must not leave workers holding their ROS domains (SIGINT is rclpy's)
     die_with_parent(signal.SIGKILL)
     worker = CollectionWorker(
-        args["out"], args["domain_base"] + index, args["width"], args["height"], args["storage"], args["max_frames"]
+        args["out"],
+        args["domain_base"] + index,
+        args["width"],
+        args["height"],
+        args["storage"],
+        args["max_frames"],
+        args.get("driver", "expert"),
+        args.get("checkpoint"),
+        args.get("decision", "supervised"),
     )
     try:
         while True:
@@ -358,6 +408,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--npcs", default="0-10", help="NPC count range")
     ap.add_argument("--weathers", nargs="+", default=None, help="default: the training weathers")
+    ap.add_argument(
+        "--driver",
+        choices=("expert", "policy"),
+        default="expert",
+        help="expert: demonstrations; policy: on-policy data (the policy drives, the expert labels and takes over)",
+    )
+    ap.add_argument("--checkpoint", help="with --driver policy: the policy checkpoint (default: the shipped memory policy)")
+    ap.add_argument(
+        "--decision",
+        default="supervised",
+        choices=("network", "counted", "supervised"),
+        help="with --driver policy: the memory policy's decision mode",
+    )
     ap.add_argument("--width", type=int, default=200)
     ap.add_argument("--height", type=int, default=88)
     ap.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"))
@@ -387,6 +450,10 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--disk-budget-gb must be positive, got {a.disk_budget_gb}")
         if a.workers < 1:
             raise ValueError(f"--workers must be at least 1, got {a.workers}")
+        if a.driver != "policy" and a.checkpoint:
+            raise ValueError("--checkpoint is for --driver policy")
+        if a.driver == "policy" and a.backend == "ray":
+            raise ValueError("--driver policy runs on the local backend only")
         if a.backend != "ray" and (a.address or a.shared_fs):
             raise ValueError("--address and --shared-fs are for --backend ray")
         for f in a.families:
@@ -441,6 +508,9 @@ def main(argv: list[str] | None = None) -> int:
         "height": a.height,
         "storage": a.storage,
         "max_frames": a.max_frames,
+        "driver": a.driver,
+        "checkpoint": a.checkpoint,
+        "decision": a.decision,
     }
     procs = [ctx.Process(target=_worker_main, args=(i, args, tasks, results), daemon=True) for i in range(a.workers)]
     for proc in procs:

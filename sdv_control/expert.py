@@ -54,6 +54,7 @@ class ExpertOutput:
     done: bool
     executed: tuple[float, float, float] = (0.0, 0.0, 0.0)  # with steering noise
     lateral_error_m: float = 0.0
+    heading_error_rad: float = 0.0  # the car's yaw against the route's heading, + = left of it
 
 
 @dataclass
@@ -253,4 +254,5 @@ class Expert:
         done = remaining < 2.5 and w.speed < 0.1
         noisy = steer + (self.noise(w.t, w.speed) if self.noise else 0.0)
         executed = (max(-1.0, min(1.0, noisy)), throttle, brake)
-        return ExpertOutput(steer, throttle, brake, command, target, reason, i, remaining, done, executed, lat)
+        heading_error = wrap_angle(w.yaw - float(self._heading[i]))
+        return ExpertOutput(steer, throttle, brake, command, target, reason, i, remaining, done, executed, lat, heading_error)

@@ -225,6 +225,8 @@ class ExpertNode(Node):
                     remaining_m=f"{out.remaining_m:.2f}",
                     done=int(self.done),
                     noise_active=int(bool(self.expert.noise and self.expert.noise.active)),
+                    lateral_m=f"{out.lateral_error_m:.3f}",
+                    heading_error=f"{out.heading_error_rad:.4f}",
                 ),
             )
         )

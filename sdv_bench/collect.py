@@ -40,6 +40,7 @@ from sdv_sim.cli import one_line_errors
 
 REJECTED_DIR = ".rejected"
 KIND_SEED_TRIES = 60
+STALL_S = 30.0  # wall seconds without a new frame before an episode is given up
 
 
 @dataclass(frozen=True)
@@ -264,8 +265,23 @@ class CollectionWorker:
             self.expert._episode_key is None or self.expert._episode_key[2] != self.sim._time_base
         ) and time.monotonic() < deadline:
             self.ex.spin_once(timeout_sec=0.01)
+        last_frame, last_move = -1, time.monotonic()
         while not self.expert.done and self.sim.obs.frame < self.max_frames and not self.expert.last_error:
             self.ex.spin_once(timeout_sec=0.1)
+            if self.sim.obs.frame != last_frame:
+                last_frame, last_move = self.sim.obs.frame, time.monotonic()
+            elif time.monotonic() - last_move > STALL_S:
+                # seen twice in long collections, never reproduced alone: a worker whose
+                # sim stopped stepping mid-episode waited forever; give the episode up
+                # with what the graph was waiting for, and go on with the next one
+                why = (
+                    f"stalled: frame {last_frame} did not advance for {STALL_S:.0f} s "
+                    f"(town_sim awaiting stamp {self.sim._awaiting}, answered {self.sim._answered}; "
+                    f"expert frames pending {len(self.expert._frames)}, episode {self.expert._episode_key})"
+                )
+                self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
+                self.recorder.abort()
+                return {"name": plan.name, "status": "error", "frames": 0, "why": why}
         # Freeze the sim (no more frames), let the last messages land, then close the bag.
         self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
         self.graph.spin_for(0.15)

@@ -278,3 +278,23 @@ def test_collection_aimed_at_instruction_kinds(tmp_path):
     from sdv_data.bag_io import verify_checksums  # recorded bags are sealed
 
     assert meta["sealed"] and verify_checksums(next(out.glob("dense-*")))
+
+
+def test_a_collection_episode_whose_sim_stops_stepping_is_given_up_not_waited_on(tmp_path, monkeypatch):
+    """A worker once waited forever on an episode whose frames stopped advancing; now the
+    episode is reported as an error naming what the graph waited for, and no bag is left."""
+    from conftest import reserved_domain
+    from rclpy.parameter import Parameter
+
+    from sdv_bench import collect
+
+    monkeypatch.setattr(collect, "STALL_S", 2.0)
+    plan = plan_episodes(["dense"], [0], 1, seed=7, npc_range=(0, 0), noise_fraction=0.0)[0]
+    w = CollectionWorker(str(tmp_path), domain_id=reserved_domain(2), width=64, height=32)
+    try:
+        w.expert.set_parameters([Parameter("drive", value=False)])  # nobody answers the lockstep
+        r = w.run(plan)
+    finally:
+        w.close()
+    assert r["status"] == "error" and r["why"].startswith("stalled: frame 0 did not advance"), r
+    assert not [p for p in tmp_path.iterdir() if not p.name.startswith(".")]

@@ -1,0 +1,140 @@
+"""Can the driver's camera see the light it must obey? Measured on recorded episodes.
+
+Every policy here runs red lights and, once it does stop at one, often never pulls away
+(blocked): the light-state heads stay at 0.60-0.82. This projects the governing light's
+lamps (town regenerated from the episode's seed, the car's recorded pose, the camera's
+mounting and intrinsics) into the frame, per distance to the stop line, and says how
+often the lamp is inside the image and how many pixels tall it is there. Lights stand on
+the near right-hand corner of a junction (sdv_sim.scene), so the question is whether the
+car can still see them when it waits at the line.
+
+    python -m sdv_bench.light_visibility --data bags/policy_val [--out docs/light_at_stop_line.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+
+from sdv_sim.camera import CameraConfig
+from sdv_sim.cli import one_line_errors
+
+LAMP_Z = 4.45  # the red lamp's centre, m above the road (sdv_sim.scene)
+LAMP_M = 0.30
+BINS = ((0.0, 3.0), (3.0, 8.0), (8.0, 15.0), (15.0, 25.0))
+
+
+def governing_light(town, x: float, y: float, yaw: float, distance: float):
+    """The light facing the car whose stop line lies `distance` ahead (the ground truth's)."""
+    hx, hy = math.cos(yaw), math.sin(yaw)
+    best, err = None, 3.0
+    for lt in town.lights:
+        if lt.facing[0] * hx + lt.facing[1] * hy > -0.7:
+            continue
+        d = math.hypot(lt.stop_line[0] - x, lt.stop_line[1] - y)
+        if abs(d - distance) < err:
+            best, err = lt, abs(d - distance)
+    return best
+
+
+def project(cam: CameraConfig, x: float, y: float, yaw: float, p: np.ndarray) -> tuple[float, float, float] | None:
+    """Pixel (u, v) and depth of world point p, or None behind the camera."""
+    eye, fwd, up = cam.pose_world(x, y, yaw)
+    right = np.cross(fwd, up)
+    d = p - eye
+    z = float(d @ fwd)
+    if z <= 0.1:
+        return None
+    fx, fy, cx, cy = cam.intrinsics()
+    return cx + fx * float(d @ right) / z, cy - fy * float(d @ up) / z, z
+
+
+def measure(data: list[str]) -> tuple[dict, list]:
+    from sdv_data.dataset import BagDataset
+    from sdv_sim.town_generator import generate_town
+
+    ds = BagDataset(data)
+    rows: dict[str, list] = {f"{a:.0f}-{b:.0f} m": [] for a, b in BINS}
+    standing_red = []
+    towns: dict = {}
+    for ep in ds.episodes:
+        a = ep.arrays
+        fam, seed = ep.meta["town"]["family"], int(ep.meta["town"]["seed"])
+        town = towns.setdefault((fam, seed), generate_town(fam, seed))
+        w, h = ep.meta.get("camera", [200, 88])
+        cam = CameraConfig(width=int(w), height=int(h))
+        for i in np.nonzero(np.asarray(a["tl_present"]) == 1)[0]:
+            dist = float(a["tl_distance"][i])
+            x, y, yaw = float(a["x"][i]), float(a["y"][i]), float(a["yaw"][i])
+            lt = governing_light(town, x, y, yaw, dist)
+            if lt is None:
+                continue
+            lamp = np.array([lt.position[0] + lt.facing[0] * 0.21, lt.position[1] + lt.facing[1] * 0.21, LAMP_Z])
+            pr = project(cam, x, y, yaw, lamp)
+            fx = cam.intrinsics()[0]
+            seen = pr is not None and 0 <= pr[0] < cam.width and 0 <= pr[1] < cam.height
+            size = fx * LAMP_M / pr[2] if pr is not None else 0.0
+            for (lo, hi), key in zip(BINS, rows):
+                if lo <= dist < hi:
+                    rows[key].append((seen, size))
+            if int(a["tl_state"][i]) == 1 and float(a["speed"][i]) < 0.1:
+                standing_red.append((ep, int(i), seen))
+    table = {
+        k: {
+            "frames": len(v),
+            "lamp_in_view": round(float(np.mean([s for s, _ in v])), 3) if v else None,
+            "lamp_px_when_in_view": round(float(np.mean([z for s, z in v if s])), 1) if any(s for s, _ in v) else None,
+        }
+        for k, v in rows.items()
+    }
+    table["standing at a red light"] = {
+        "frames": len(standing_red),
+        "lamp_in_view": round(float(np.mean([s for *_, s in standing_red])), 3) if standing_red else None,
+    }
+    return table, standing_red
+
+
+def picture(standing_red: list, out: str) -> None:
+    """Pairs of frames: approaching a red light, and waiting at its line."""
+    import cv2
+
+    rows, used = [], set()
+    for ep, i, _ in standing_red:
+        if ep.name in used:
+            continue
+        a = ep.arrays
+        d = np.asarray(a["tl_distance"], float)
+        ahead = [j for j in range(max(i - 80, 0), i) if a["tl_present"][j] == 1 and 12.0 < d[j] < 20.0]
+        if not ahead:
+            continue
+        used.add(ep.name)
+        pair = []
+        for j, label in ((ahead[-1], f"{d[ahead[-1]]:.0f} m to the line"), (i, f"at the line ({d[i]:.1f} m), red")):
+            im = cv2.resize(np.ascontiguousarray(a["rgb"][j][..., ::-1]), None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+            cv2.putText(im, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+            pair.append(im)
+        rows.append(np.concatenate(pair, 1))
+        if len(rows) == 3:
+            break
+    if rows:
+        cv2.imwrite(out, np.concatenate(rows, 0))
+
+
+@one_line_errors("light_visibility")
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sdv_bench.light_visibility", description=__doc__)
+    ap.add_argument("--data", nargs="+", default=["bags/policy_val"])
+    ap.add_argument("--out", help="also draw frames approaching and waiting at red lights here (PNG)")
+    a = ap.parse_args(argv)
+    table, standing = measure(a.data)
+    print(json.dumps(table, indent=1))
+    if a.out:
+        picture(standing, a.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

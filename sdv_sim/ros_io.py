@@ -25,8 +25,12 @@ CAMERA_FRAME = "camera_optical"
 
 
 def stamp_of(t: float) -> Time:
-    sec = int(math.floor(t))
-    return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+    # rounded as a whole, then split: 844.9999999999999 (a sum of 0.1 s frames) is 845 s;
+    # rounding the fraction alone wrapped it to 844 s, a stamp one second in the past, and
+    # the expert, ignoring frames from before its episode, never answered (a collection
+    # worker waited forever on it)
+    ns = int(round(t * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def stamp_ns(stamp: Time) -> int:

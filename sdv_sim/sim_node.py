@@ -163,7 +163,8 @@ class TownSimNode(Node):
 
     def _reset_episode(self) -> None:
         if self._running:
-            self._time_base += self.env.time + 1.0
+            # whole milliseconds: a sum of 0.1 s frames drifts (844.9999999999999)
+            self._time_base = round(self._time_base + self.env.time + 1.0, 3)
         ep = self._episode_config()
         self.obs, _ = self.env.reset(options=ep)
         self._control = (0.0, 0.0, 1.0)

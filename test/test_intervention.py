@@ -141,3 +141,12 @@ def test_collection_with_the_policy_driving_records_who_drove(tmp_path):
     assert drv["kind"] == "policy" and drv["checkpoint"].endswith("memory.pt")
     assert sum(drv["frames"].values()) >= 55 and drv["frames"]["learner"] > 0
     assert meta["outcome"]["counters"]["lockstep_timeouts"] == 0
+
+
+def test_collect_refuses_a_checkpoint_without_the_policy_driver(tmp_path, capsys):
+    from sdv_bench.collect import main
+
+    assert main(["--out", str(tmp_path / "c"), "--checkpoint", "x.pt"]) == 2
+    assert "--checkpoint is for --driver policy" in capsys.readouterr().err
+    assert main(["--out", str(tmp_path / "c"), "--driver", "policy", "--backend", "ray"]) == 2
+    assert not (tmp_path / "c").exists()

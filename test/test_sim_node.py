@@ -151,3 +151,20 @@ def test_free_running_mode_steps_without_a_controller(ros_context):
     finally:
         ex.shutdown()
         sim.destroy_node()
+
+
+def test_a_stamp_just_under_a_whole_second_is_that_second_not_the_one_before():
+    """Found in a long collection: town_sim's time base, a running sum of episode lengths,
+    reached 844.9999999999999 s; its stamp came out as 844 s (the fraction rounded to a
+    whole second and wrapped), before the expert's episode start, so no frame was ever
+    answered and the worker waited forever."""
+    from sdv_sim.ros_io import stamp_of, stamp_ns
+
+    assert (stamp_of(844.9999999999999).sec, stamp_of(844.9999999999999).nanosec) == (845, 0)
+    assert stamp_ns(stamp_of(0.1 + 0.2)) == 300_000_000
+    t, last = 0.0, -1
+    for k in range(1, 20_001):  # 0.1 s frames summed in floats: stamps rise, never a second off
+        t += 0.1
+        ns = stamp_ns(stamp_of(t))
+        assert ns > last and abs(ns - k * 100_000_000) < 1_000
+        last = ns

@@ -132,7 +132,7 @@ class CollectionWorker:
 
         from .recorder_node import RecorderNode
 
-        self.out_dir, self.max_frames, self.driver = out_dir, max_frames, driver
+        self.out_dir, self.max_frames = out_dir, max_frames
         self.P, self.String, self.ros_io = Parameter, String, ros_io
         self.graph = ComposedGraph(domain_id)
         self.ctx = self.graph.context
@@ -271,9 +271,9 @@ class CollectionWorker:
             if self.sim.obs.frame != last_frame:
                 last_frame, last_move = self.sim.obs.frame, time.monotonic()
             elif time.monotonic() - last_move > STALL_S:
-                # seen twice in long collections, never reproduced alone: a worker whose
-                # sim stopped stepping mid-episode waited forever; give the episode up
-                # with what the graph was waiting for, and go on with the next one
+                # a worker whose sim stopped stepping waited forever (the cause found
+                # with this message was ros_io.stamp_of, now fixed); whatever the next
+                # one is, give the episode up with what the graph waited for and go on
                 why = (
                     f"stalled: frame {last_frame} did not advance for {STALL_S:.0f} s "
                     f"(town_sim awaiting stamp {self.sim._awaiting}, answered {self.sim._answered}; "

@@ -66,6 +66,7 @@ def measure(data: list[str]) -> tuple[dict, list]:
         town = towns.setdefault((fam, seed), generate_town(fam, seed))
         w, h = ep.meta.get("camera", [200, 88])
         cam = CameraConfig(width=int(w), height=int(h))
+        fx = cam.intrinsics()[0]
         for i in np.nonzero(np.asarray(a["tl_present"]) == 1)[0]:
             dist = float(a["tl_distance"][i])
             x, y, yaw = float(a["x"][i]), float(a["y"][i]), float(a["yaw"][i])
@@ -74,7 +75,6 @@ def measure(data: list[str]) -> tuple[dict, list]:
                 continue
             lamp = np.array([lt.position[0] + lt.facing[0] * 0.21, lt.position[1] + lt.facing[1] * 0.21, LAMP_Z])
             pr = project(cam, x, y, yaw, lamp)
-            fx = cam.intrinsics()[0]
             seen = pr is not None and 0 <= pr[0] < cam.width and 0 <= pr[1] < cam.height
             size = fx * LAMP_M / pr[2] if pr is not None else 0.0
             for (lo, hi), key in zip(BINS, rows):

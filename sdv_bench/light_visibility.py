@@ -4,9 +4,11 @@ Every policy here runs red lights and, once it does stop at one, often never pul
 (blocked): the light-state heads stay at 0.60-0.82. This projects the governing light's
 lamps (town regenerated from the episode's seed, the car's recorded pose, the camera's
 mounting and intrinsics) into the frame, per distance to the stop line, and says how
-often the lamp is inside the image and how many pixels tall it is there. Lights stand on
-the near right-hand corner of a junction (sdv_sim.scene), so the question is whether the
-car can still see them when it waits at the line.
+often the lamp is inside the image and how many pixels tall it is there, for each head of
+the light: the near one on the right-hand corner before the junction, and the far one
+across it (added because the near one leaves the frame before the car reaches the line).
+Poses come from the bag, the heads from today's town generator, so bags recorded before
+the far head existed still answer where it would have been seen.
 
     python -m sdv_bench.light_visibility --data bags/policy_val [--out docs/light_at_stop_line.png]
 """
@@ -52,6 +54,35 @@ def project(cam: CameraConfig, x: float, y: float, yaw: float, p: np.ndarray) ->
     return cx + fx * float(d @ right) / z, cy - fy * float(d @ up) / z, z
 
 
+HEADS = ("near", "far", "either")
+
+
+def _heads_in_view(cam: CameraConfig, fx: float, x: float, y: float, yaw: float, lt) -> tuple[tuple, tuple]:
+    """Per head (near, far, either): the red lamp inside the frame, and its height in px."""
+    seen, size = [], []
+    for px, py in lt.poles:
+        lamp = np.array([px + lt.facing[0] * 0.21, py + lt.facing[1] * 0.21, LAMP_Z])
+        pr = project(cam, x, y, yaw, lamp)
+        seen.append(pr is not None and 0 <= pr[0] < cam.width and 0 <= pr[1] < cam.height)
+        size.append(fx * LAMP_M / pr[2] if pr is not None else 0.0)
+    if len(seen) == 1:
+        seen.append(False)
+        size.append(0.0)
+    either = seen[0] or seen[1]
+    return (seen[0], seen[1], either), (size[0], size[1], max(z for s, z in zip(seen, size) if s) if either else 0.0)
+
+
+def _summary(v: list) -> dict:
+    out: dict = {"frames": len(v)}
+    for h, name in enumerate(HEADS):
+        shown = [z[h] for s, z in v if s[h]]
+        out[name] = {
+            "lamp_in_view": round(float(np.mean([s[h] for s, _ in v])), 3) if v else None,
+            "lamp_px_when_in_view": round(float(np.mean(shown)), 1) if shown else None,
+        }
+    return out
+
+
 def measure(data: list[str]) -> tuple[dict, list]:
     from sdv_data.dataset import BagDataset
     from sdv_sim.town_generator import generate_town
@@ -73,27 +104,17 @@ def measure(data: list[str]) -> tuple[dict, list]:
             lt = governing_light(town, x, y, yaw, dist)
             if lt is None:
                 continue
-            lamp = np.array([lt.position[0] + lt.facing[0] * 0.21, lt.position[1] + lt.facing[1] * 0.21, LAMP_Z])
-            pr = project(cam, x, y, yaw, lamp)
-            seen = pr is not None and 0 <= pr[0] < cam.width and 0 <= pr[1] < cam.height
-            size = fx * LAMP_M / pr[2] if pr is not None else 0.0
+            seen, size = _heads_in_view(cam, fx, x, y, yaw, lt)
             for (lo, hi), key in zip(BINS, rows):
                 if lo <= dist < hi:
                     rows[key].append((seen, size))
             if int(a["tl_state"][i]) == 1 and float(a["speed"][i]) < 0.1:
                 standing_red.append((ep, int(i), seen))
-    table = {
-        k: {
-            "frames": len(v),
-            "lamp_in_view": round(float(np.mean([s for s, _ in v])), 3) if v else None,
-            "lamp_px_when_in_view": round(float(np.mean([z for s, z in v if s])), 1) if any(s for s, _ in v) else None,
-        }
-        for k, v in rows.items()
-    }
-    table["standing at a red light"] = {
-        "frames": len(standing_red),
-        "lamp_in_view": round(float(np.mean([s for *_, s in standing_red])), 3) if standing_red else None,
-    }
+    table = {k: _summary(v) for k, v in rows.items()}
+    table["standing at a red light"] = _summary([(s, (0.0,) * len(s)) for *_, s in standing_red])
+    for row in table["standing at a red light"].values():
+        if isinstance(row, dict):
+            row.pop("lamp_px_when_in_view", None)
     return table, standing_red
 
 

@@ -57,8 +57,8 @@ class StaticObstacles:
             for r in b.obstacles:
                 self.rects.append((r, f"building {b.id}"))
         for lt in town.lights:
-            x, y = lt.position
-            self.rects.append(((x - 0.15, y - 0.15, x + 0.15, y + 0.15), f"traffic_light {lt.id}"))
+            for x, y in lt.poles:
+                self.rects.append(((x - 0.15, y - 0.15, x + 0.15, y + 0.15), f"traffic_light {lt.id}"))
         for sg in town.signs:
             x, y = sg.position
             self.rects.append(((x - 0.1, y - 0.1, x + 0.1, y + 0.1), f"sign {sg.id}"))

@@ -134,7 +134,7 @@ class TownScene:
         self._class_of: dict[tuple[int, int], int] = {}  # (uid, link) -> semantic class
         self.building_of_uid: dict[int, int] = {}
         self._culled: list[_Culled] = []
-        self._lamps: list[dict[str, tuple[int, np.ndarray, np.ndarray]]] = []
+        self._lamps: list[dict[str, list[tuple[int, np.ndarray, np.ndarray]]]] = []
         self._lamp_state: list[str | None] = []
         self._npc_uids: list[int] = []
         self._build()
@@ -229,29 +229,29 @@ class TownScene:
             uid = self._body(parts, [sem.BUILDING] * len(parts))
             self.building_of_uid[uid] = b.id
         for lt in t.lights:
-            x, y = lt.position
             fx, fy = lt.facing
-            parts = [
-                Part("box", (x, y, 1.9), (0.07, 0.07, 1.9), (70, 70, 72)),
-                Part("box", (x, y, 4.05), (0.2, 0.2, 0.62), (35, 35, 35)),
-            ]
-            lamp_slots = {}
-            for k, (state, z) in enumerate((("red", 4.45), ("yellow", 4.05), ("green", 3.65))):
-                r, g, b_ = (int(c * 0.22) for c in LAMP_RGB[state])
-                dark = (r, g, b_)
-                c = (x + fx * 0.205, y + fy * 0.205, z)
-                hw = (0.005, 0.15) if abs(fx) > 0.5 else (0.15, 0.005)
-                parts.append(Part("box", c, (hw[0], hw[1], 0.15), dark))
-                lamp_slots[state] = np.array(c)
-            self._body(parts, [sem.POLE] + [sem.TRAFFIC_LIGHT] * 4)
-            lamps = {}
-            for state, slot in lamp_slots.items():
-                hw = (0.008, 0.15) if abs(fx) > 0.5 else (0.15, 0.008)
-                lit = Part("box", (float(slot[0]), float(slot[1]), float(slot[2])), (hw[0], hw[1], 0.15), LAMP_RGB[state])
-                hidden = slot - np.array([fx, fy, 0.0]) * 0.25  # inside the housing
-                uid = self._body([lit], [sem.TRAFFIC_LIGHT])
-                pb.resetBasePositionAndOrientation(uid, hidden.tolist(), [0, 0, 0, 1], physicsClientId=self.client)
-                lamps[state] = (uid, c + np.array([fx, fy, 0.0]) * 0.01, hidden)
+            lamps: dict[str, list] = {"red": [], "yellow": [], "green": []}
+            for x, y in lt.poles:
+                parts = [
+                    Part("box", (x, y, 1.9), (0.07, 0.07, 1.9), (70, 70, 72)),
+                    Part("box", (x, y, 4.05), (0.2, 0.2, 0.62), (35, 35, 35)),
+                ]
+                lamp_slots = {}
+                for state, z in (("red", 4.45), ("yellow", 4.05), ("green", 3.65)):
+                    r, g, b_ = (int(c * 0.22) for c in LAMP_RGB[state])
+                    slot = np.array((x + fx * 0.205, y + fy * 0.205, z))
+                    hw = (0.005, 0.15) if abs(fx) > 0.5 else (0.15, 0.005)
+                    parts.append(Part("box", tuple(slot), (hw[0], hw[1], 0.15), (r, g, b_)))
+                    lamp_slots[state] = slot
+                self._body(parts, [sem.POLE] + [sem.TRAFFIC_LIGHT] * 4)
+                for state, slot in lamp_slots.items():
+                    hw = (0.008, 0.15) if abs(fx) > 0.5 else (0.15, 0.008)
+                    lit = Part("box", (float(slot[0]), float(slot[1]), float(slot[2])), (hw[0], hw[1], 0.15), LAMP_RGB[state])
+                    hidden = slot - np.array([fx, fy, 0.0]) * 0.25  # inside the housing
+                    uid = self._body([lit], [sem.TRAFFIC_LIGHT])
+                    pb.resetBasePositionAndOrientation(uid, hidden.tolist(), [0, 0, 0, 1], physicsClientId=self.client)
+                    # Shown in its own slot (red on top), a hair in front of the dark lens.
+                    lamps[state].append((uid, slot + np.array([fx, fy, 0.0]) * 0.01, hidden))
             self._lamps.append(lamps)
             self._lamp_state.append(None)
         for sg in t.signs:
@@ -302,9 +302,10 @@ class TownScene:
         for k, state in enumerate(states):
             if self._lamp_state[k] == state:
                 continue
-            for name, (uid, shown, hidden) in self._lamps[k].items():
-                pos = shown if name == state else hidden
-                pb.resetBasePositionAndOrientation(uid, pos.tolist(), [0, 0, 0, 1], physicsClientId=self.client)
+            for name, heads in self._lamps[k].items():
+                for uid, shown, hidden in heads:
+                    pos = shown if name == state else hidden
+                    pb.resetBasePositionAndOrientation(uid, pos.tolist(), [0, 0, 0, 1], physicsClientId=self.client)
             self._lamp_state[k] = state
 
     # --- rendering ----------------------------------------------------------------------

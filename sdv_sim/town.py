@@ -141,8 +141,16 @@ class TrafficLight:
     lane: int  # the incoming road lane it governs
     group: int  # 0: approaches along x, 1: along y
     stop_line: tuple[float, float]  # centre of the stop line on the lane
-    position: tuple[float, float]  # pole, on the right-hand sidewalk corner
+    position: tuple[float, float]  # pole, on the near right-hand sidewalk corner
     facing: tuple[float, float]  # unit vector towards the approaching traffic
+    # A second head across the junction, on the far right-hand corner: the near one is
+    # behind the driver's camera once the car waits at the line (sdv_bench.light_visibility).
+    far_position: tuple[float, float] | None = None
+
+    @property
+    def poles(self) -> tuple[tuple[float, float], ...]:
+        """Every pole carrying a head of this light (near first)."""
+        return (self.position,) if self.far_position is None else (self.position, self.far_position)
 
 
 @dataclass(frozen=True)

@@ -292,7 +292,18 @@ def _build(
             arm_dir = (int(round(-d[0])), int(round(-d[1])))
             if node.control == "lights":
                 group = 0 if abs(d[0]) > 0.5 else 1
-                lights.append(TrafficLight(len(lights), node.id, lid, group, tuple(stop), tuple(pole), (-d[0], -d[1])))
+                # Far side: just past the junction box on the road ahead's right sidewalk, or
+                # where nothing goes on (the stem of a T), on the far sidewalk of the cross road.
+                ahead = (int(round(d[0])), int(round(d[1])))
+                across = (
+                    2.0 * NODE_HALF_SIZE + 0.5 if ahead in node.arms else NODE_HALF_SIZE + ROAD_HALF_WIDTH + SIDEWALK_WIDTH / 2.0
+                )
+                far = stop + r * (LANE_WIDTH / 2.0 + SIDEWALK_WIDTH / 2.0 + 0.3) + d * across
+                lights.append(
+                    TrafficLight(
+                        len(lights), node.id, lid, group, tuple(stop), tuple(pole), (-d[0], -d[1]), (float(far[0]), float(far[1]))
+                    )
+                )
             elif node.control == "stop" and (len(node.arms) == 4 or arm_dir in stem_dirs):
                 signs.append(Sign(len(signs), "stop", 0, lid, tuple(pole), (-d[0], -d[1]), node.id, tuple(stop)))
     for lane in lanes:

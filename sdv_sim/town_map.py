@@ -41,7 +41,8 @@ def draw_town(town: Town, ax=None, labels: bool = True, ground: GroundMap | None
                 bbox=dict(fc="white", ec="none", alpha=0.6, pad=0.3),
             )
     for lt in town.lights:
-        ax.plot(*lt.position, "o", ms=3.5, mfc="orange", mec="black", mew=0.4)
+        for pole in lt.poles:
+            ax.plot(*pole, "o", ms=3.5, mfc="orange", mec="black", mew=0.4)
     for sg in town.signs:
         if sg.kind == "stop":
             ax.plot(*sg.position, "8", ms=4.5, mfc="red", mec="white", mew=0.4)

@@ -11,6 +11,12 @@ Poses come from the bag, the heads from today's town generator, so bags recorded
 the far head existed still answer where it would have been seen.
 
     python -m sdv_bench.light_visibility --data bags/policy_val [--out docs/light_at_stop_line.png]
+        [--checkpoint memory.pt ...]
+
+With `--checkpoint`, the policy's light-state head is scored on the same frames, per
+distance and while waiting at the line: whether it can read a light it can see. With
+`--colour-test`, so is a fixed rule that only counts saturated red / yellow / green pixels
+inside the ground-truth traffic-light mask: whether the state is in the pixels at all.
 """
 
 from __future__ import annotations
@@ -118,6 +124,104 @@ def measure(data: list[str]) -> tuple[dict, list]:
     return table, standing_red
 
 
+def light_head_accuracy(path: str, data: list[str], stride: int = 2) -> dict:
+    """Light-state accuracy (red / yellow / green) of a policy checkpoint on frames with a
+    governing light, per distance to the line, on the ground-truth segmentation channel."""
+    import torch
+
+    from sdv_control.policy.checkpoint import load
+    from sdv_control.policy.features import image_tensor
+    from sdv_data.dataset import BagDataset
+    from sdv_perception.classes import merge
+
+    model, _ = load(path)
+    ds = BagDataset(data)
+    keys = [f"{a:.0f}-{b:.0f} m" for a, b in BINS] + ["waiting at the line (under 3 m, stopped)"]
+    hits: dict[str, list] = {k: [] for k in keys}
+    with torch.no_grad():
+        for ep in ds.episodes:
+            a = ep.arrays
+            idx = np.nonzero(np.asarray(a["tl_present"]) == 1)[0][::stride]
+            if len(idx) == 0:
+                continue
+            rgb = torch.from_numpy(np.stack([a["rgb"][i] for i in idx])).permute(0, 3, 1, 2)
+            seg = torch.from_numpy(np.stack([merge(a["semantic"][i]) for i in idx]).astype(np.int64))
+            logits = model.light(model.vision(image_tensor(rgb, seg)))[:, 1:]
+            ok = (logits.argmax(1).numpy() + 1) == np.asarray(a["tl_state"])[idx].astype(int)
+            for j, i in enumerate(idx):
+                dist = float(a["tl_distance"][i])
+                for (lo, hi), key in zip(BINS, keys):
+                    if lo <= dist < hi:
+                        hits[key].append(bool(ok[j]))
+                if dist < 3.0 and float(a["speed"][i]) < 0.1:
+                    hits[keys[-1]].append(bool(ok[j]))
+    return {k: {"frames": len(v), "state_accuracy": round(float(np.mean(v)), 3) if v else None} for k, v in hits.items()}
+
+
+def lamp_colour_state(rgb: np.ndarray, light_mask: np.ndarray) -> int:
+    """1 red, 2 yellow, 3 green (dataset tl_state) from the lit pixels inside a light mask;
+    red when nothing is lit (the commonest state where a car waits)."""
+    r, g, b = (rgb[..., k].astype(int) for k in range(3))
+    counts = [
+        int(np.sum(light_mask & (r - np.maximum(g, b) > 50) & (g < 90))),
+        int(np.sum(light_mask & (r > 110) & (g > 90) & (b < 60))),
+        int(np.sum(light_mask & (g - np.maximum(r, b) > 40))),
+    ]
+    return 1 + int(np.argmax(counts)) if max(counts) > 0 else 1
+
+
+MASKS = ("light", "traffic_control", "predicted")
+
+
+def colour_test_accuracy(data: list[str], stride: int = 2, mask: str = "light", segmenter: str | None = None) -> dict:
+    """Accuracy of `lamp_colour_state` per distance, inside the ground-truth light mask
+    (`light`), the segmenter's class (`traffic_control`: lights, signs and poles, from the
+    ground truth) or that class as the shipped segmenter predicts it (`predicted`), which
+    is what a car could compute at run time."""
+    from sdv_data.dataset import BagDataset
+    from sdv_perception.classes import SIM_TO_SEG
+    from sdv_sim import semantics as sem
+
+    if mask not in MASKS:
+        raise ValueError(f"mask {mask!r}: choose one of {', '.join(MASKS)}")
+    tc = int(SIM_TO_SEG[sem.TRAFFIC_LIGHT])
+    model = None
+    if mask == "predicted":
+        import os
+
+        import torch
+
+        import sdv_perception
+        from sdv_perception.checkpoint import load
+
+        shipped = os.path.join(os.path.dirname(sdv_perception.__file__), "checkpoints", "segmenter.pt")
+        model, _ = load(segmenter or shipped, inference=True)
+    keys = [f"{a:.0f}-{b:.0f} m" for a, b in BINS] + ["waiting at the line (under 3 m, stopped)"]
+    hits: dict[str, list] = {k: [] for k in keys}
+    for ep in BagDataset(data).episodes:
+        a = ep.arrays
+        idx = np.nonzero(np.asarray(a["tl_present"]) == 1)[0][::stride]
+        if len(idx) == 0:
+            continue
+        if model is not None:
+            with torch.inference_mode():
+                x = torch.from_numpy(np.stack([a["rgb"][i] for i in idx])).permute(0, 3, 1, 2).float() / 255.0
+                masks = model(x.contiguous(memory_format=torch.channels_last)).argmax(1).numpy() == tc
+        elif mask == "light":
+            masks = np.stack([a["semantic"][i] == sem.TRAFFIC_LIGHT for i in idx])
+        else:
+            masks = np.stack([SIM_TO_SEG[np.clip(a["semantic"][i], 0, sem.NUM_CLASSES - 1)] == tc for i in idx])
+        for j, i in enumerate(idx):
+            ok = lamp_colour_state(a["rgb"][i], masks[j]) == int(a["tl_state"][i])
+            dist = float(a["tl_distance"][i])
+            for (lo, hi), key in zip(BINS, keys):
+                if lo <= dist < hi:
+                    hits[key].append(ok)
+            if dist < 3.0 and float(a["speed"][i]) < 0.1:
+                hits[keys[-1]].append(ok)
+    return {k: {"frames": len(v), "state_accuracy": round(float(np.mean(v)), 3) if v else None} for k, v in hits.items()}
+
+
 def picture(standing_red: list, out: str) -> None:
     """Pairs of frames: approaching a red light, and waiting at its line."""
     import cv2
@@ -149,9 +253,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sdv_bench.light_visibility", description=__doc__)
     ap.add_argument("--data", nargs="+", default=["bags/policy_val"])
     ap.add_argument("--out", help="also draw frames approaching and waiting at red lights here (PNG)")
+    ap.add_argument("--checkpoint", nargs="*", default=[], help="also score these policies' light-state heads")
+    ap.add_argument(
+        "--colour-test", nargs="*", choices=MASKS, help="also score a lit-pixel colour rule inside these masks (default: light)"
+    )
     a = ap.parse_args(argv)
     table, standing = measure(a.data)
     print(json.dumps(table, indent=1))
+    for path in a.checkpoint:
+        print(json.dumps({"checkpoint": path, "light_state": light_head_accuracy(path, a.data)}, indent=1))
+    for mask in (a.colour_test or ["light"]) if a.colour_test is not None else []:
+        print(json.dumps({"colour_test": mask, "light_state": colour_test_accuracy(a.data, mask=mask)}, indent=1))
     if a.out:
         picture(standing, a.out)
     return 0

@@ -47,3 +47,39 @@ def test_the_far_head_is_in_view_where_the_car_waits_at_the_line():
         (near, far, either), (_, far_px, _) = _heads_in_view(cam, fx, x, y, yaw, lt)
         assert (near, far, either) == (False, True, True)
         assert 1.5 < far_px < 4.0  # a few pixels at 200x88, 11-14 m away
+
+
+def test_the_light_head_is_scored_on_every_lit_frame_of_the_sample_bags():
+    from sdv_bench.light_visibility import light_head_accuracy
+    from sdv_data.dataset import BagDataset
+
+    table = light_head_accuracy("sdv_control/policy/checkpoints/memory.pt", ["bags/sample"], stride=1)
+    expected = 0
+    for ep in BagDataset(["bags/sample"]).episodes:
+        d = np.asarray(ep.arrays["tl_distance"])[np.asarray(ep.arrays["tl_present"]) == 1]
+        expected += int(np.sum(d < 25.0))
+    assert sum(row["frames"] for key, row in table.items() if key.endswith(" m")) == expected > 0
+    assert all(0.0 <= row["state_accuracy"] <= 1.0 for row in table.values() if row["frames"])
+
+
+def test_the_colour_rule_reads_the_lit_lamp_inside_the_light_mask():
+    from sdv_bench.light_visibility import lamp_colour_state
+
+    rgb = np.full((8, 8, 3), 40, np.uint8)
+    mask = np.zeros((8, 8), bool)
+    mask[2:5, 3] = True
+    assert lamp_colour_state(rgb, mask) == 1  # nothing lit: red
+    rgb[4, 3] = (30, 150, 50)  # a green lamp in the mask
+    rgb[0, 0] = (150, 20, 20)  # red outside the mask is not counted
+    assert lamp_colour_state(rgb, mask) == 3
+    rgb[2, 3] = rgb[3, 3] = (150, 24, 18)
+    assert lamp_colour_state(rgb, mask) == 1
+
+
+def test_the_colour_test_refuses_an_unknown_mask():
+    import pytest
+
+    from sdv_bench.light_visibility import colour_test_accuracy
+
+    with pytest.raises(ValueError, match="choose one of light, traffic_control, predicted"):
+        colour_test_accuracy(["bags/sample"], mask="lamps")

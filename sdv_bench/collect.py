@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from sdv_data.bag_io import EPISODE_FILE, PARTIAL_DIR, bag_size
+from sdv_sim.camera import CameraConfig
 from sdv_sim.cli import one_line_errors
 
 REJECTED_DIR = ".rejected"
@@ -466,6 +467,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--disk-budget-gb must be positive, got {a.disk_budget_gb}")
         if a.workers < 1:
             raise ValueError(f"--workers must be at least 1, got {a.workers}")
+        CameraConfig(width=a.width, height=a.height)  # refused here, not inside every worker's town_sim
         if a.driver != "policy" and a.checkpoint:
             raise ValueError("--checkpoint is for --driver policy")
         if a.driver == "policy" and a.backend == "ray":

@@ -20,6 +20,7 @@ import time
 from typing import Any
 
 import numpy as np
+from sdv_sim.camera import CameraConfig
 from sdv_sim.cli import one_line_errors
 
 
@@ -123,6 +124,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=88)
     ap.add_argument("--check", action="store_true")
     a = ap.parse_args(argv)
+    try:
+        CameraConfig(width=a.width, height=a.height)
+    except ValueError as exc:
+        print(f"sdv-dataset-bench: {exc}", file=sys.stderr)
+        return 2
     res: dict[str, Any] = {}
     if a.collect_episodes:
         for w in (1, 2):

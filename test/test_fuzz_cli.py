@@ -129,3 +129,16 @@ def test_any_arguments_end_in_an_exit_code_not_a_traceback(cli, tmp_path_factory
         assert p.returncode in (0, 1, 2), (args, p.returncode, err[-2000:])
 
     run()
+
+
+@pytest.mark.parametrize("module", ["sdv_bench.collect", "sdv_bench.dataset_bench"])
+def test_a_camera_size_out_of_range_is_refused_before_any_worker_starts(module, tmp_path, capsys):
+    """Found by the fuzzer: `sdv-dataset-bench --height 0` ended in a worker's traceback
+    (town_sim's parameter range), `sdv-collect --height 0` in "all workers exited"."""
+    import importlib
+
+    main = importlib.import_module(module).main
+    args = ["--height", "0"] + (["--out", str(tmp_path / "bags")] if module.endswith("collect") else [])
+    assert main(args) == 2
+    assert "camera size 200x0 outside 16..4096" in capsys.readouterr().err
+    assert not (tmp_path / "bags").exists()

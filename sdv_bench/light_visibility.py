@@ -17,6 +17,8 @@ With `--checkpoint`, the policy's light-state head is scored on the same frames,
 distance and while waiting at the line: whether it can read a light it can see. With
 `--colour-test`, so is a fixed rule that only counts saturated red / yellow / green pixels
 inside the ground-truth traffic-light mask: whether the state is in the pixels at all.
+With `--probe-data DIR`, a linear probe is fitted on a checkpoint's frozen vision features
+of those bags and scored here: whether the features still hold the state at all.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from typing import Any
 
 import numpy as np
 
@@ -158,6 +161,59 @@ def light_head_accuracy(path: str, data: list[str], stride: int = 2) -> dict:
     return {k: {"frames": len(v), "state_accuracy": round(float(np.mean(v)), 3) if v else None} for k, v in hits.items()}
 
 
+def _vision_features(model, data: list[str], stride: int, max_episodes: int | None = None):
+    """Frozen vision features of every `stride`-th lit frame: (X, state 0..2, distance, speed)."""
+    import torch
+
+    from sdv_control.policy.features import image_tensor
+    from sdv_data.dataset import BagDataset
+    from sdv_perception.classes import merge
+
+    xs, ys, ds_, ss = [], [], [], []
+    for ep in BagDataset(data).episodes[:max_episodes]:
+        a = ep.arrays
+        idx = np.nonzero(np.asarray(a["tl_present"]) == 1)[0][::stride]
+        if len(idx) == 0:
+            continue
+        rgb = torch.from_numpy(np.stack([a["rgb"][i] for i in idx])).permute(0, 3, 1, 2)
+        seg = torch.from_numpy(np.stack([merge(a["semantic"][i]) for i in idx]).astype(np.int64))
+        with torch.no_grad():
+            xs.append(model.vision(image_tensor(rgb, seg)))
+        ys.append(torch.from_numpy(np.asarray(a["tl_state"])[idx].astype(np.int64) - 1))
+        ds_.append(np.asarray(a["tl_distance"])[idx])
+        ss.append(np.asarray(a["speed"])[idx])
+    return torch.cat(xs), torch.cat(ys), np.concatenate(ds_), np.concatenate(ss)
+
+
+def linear_probe_accuracy(path: str, train: list[str], data: list[str], steps: int = 400) -> dict:
+    """A linear light-state classifier on the checkpoint's frozen vision features, fitted on
+    `train` (every 6th lit frame of at most 200 episodes) and scored on `data` per distance."""
+    import torch
+
+    from sdv_control.policy.checkpoint import load
+
+    model, _ = load(path)
+    torch.manual_seed(0)
+    xt, yt, _, _ = _vision_features(model, train, 6, 200)
+    xv, yv, dv, sv = _vision_features(model, data, 2)
+    mu, sd = xt.mean(0), xt.std(0) + 1e-6
+    lin = torch.nn.Linear(xt.shape[1], 3)
+    opt = torch.optim.Adam(lin.parameters(), 1e-2, weight_decay=1e-4)
+    for _ in range(steps):
+        opt.zero_grad()
+        torch.nn.functional.cross_entropy(lin((xt - mu) / sd), yt).backward()
+        opt.step()
+    with torch.no_grad():
+        ok = (lin((xv - mu) / sd).argmax(1) == yv).numpy()
+        fit = float((lin((xt - mu) / sd).argmax(1) == yt).float().mean())
+    out: dict[str, Any] = {"fitted_frames": len(yt), "accuracy_on_fitted_frames": round(fit, 3)}
+    masks = [(f"{lo:.0f}-{hi:.0f} m", (dv >= lo) & (dv < hi)) for lo, hi in BINS]
+    masks.append(("waiting at the line (under 3 m, stopped)", (dv < 3.0) & (sv < 0.1)))
+    for key, m in masks:
+        out[key] = {"frames": int(m.sum()), "state_accuracy": round(float(ok[m].mean()), 3) if m.any() else None}
+    return out
+
+
 def lamp_colour_state(rgb: np.ndarray, light_mask: np.ndarray) -> int:
     """1 red, 2 yellow, 3 green (dataset tl_state) from the lit pixels inside a light mask;
     red when nothing is lit (the commonest state where a car waits)."""
@@ -254,6 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", nargs="+", default=["bags/policy_val"])
     ap.add_argument("--out", help="also draw frames approaching and waiting at red lights here (PNG)")
     ap.add_argument("--checkpoint", nargs="*", default=[], help="also score these policies' light-state heads")
+    ap.add_argument("--probe-data", nargs="*", default=[], help="fit a linear probe on --checkpoint's features of these bags")
     ap.add_argument(
         "--colour-test", nargs="*", choices=MASKS, help="also score a lit-pixel colour rule inside these masks (default: light)"
     )
@@ -262,6 +319,8 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(table, indent=1))
     for path in a.checkpoint:
         print(json.dumps({"checkpoint": path, "light_state": light_head_accuracy(path, a.data)}, indent=1))
+        if a.probe_data:
+            print(json.dumps({"checkpoint": path, "linear_probe": linear_probe_accuracy(path, a.probe_data, a.data)}, indent=1))
     for mask in (a.colour_test or ["light"]) if a.colour_test is not None else []:
         print(json.dumps({"colour_test": mask, "light_state": colour_test_accuracy(a.data, mask=mask)}, indent=1))
     if a.out:

@@ -83,3 +83,12 @@ def test_the_colour_test_refuses_an_unknown_mask():
 
     with pytest.raises(ValueError, match="choose one of light, traffic_control, predicted"):
         colour_test_accuracy(["bags/sample"], mask="lamps")
+
+
+def test_a_linear_probe_on_frozen_features_is_fitted_and_scored_per_distance():
+    from sdv_bench.light_visibility import linear_probe_accuracy
+
+    out = linear_probe_accuracy("sdv_control/policy/checkpoints/memory.pt", ["bags/sample"], ["bags/sample"], steps=300)
+    assert out["fitted_frames"] > 0
+    assert out["accuracy_on_fitted_frames"] > 0.8  # on the frames it was fitted to, it separates them
+    assert sum(out[k]["frames"] for k in out if k.endswith(" m")) > 0

@@ -120,45 +120,29 @@ def measure(data: list[str]) -> tuple[dict, list]:
             if int(a["tl_state"][i]) == 1 and float(a["speed"][i]) < 0.1:
                 standing_red.append((ep, int(i), seen))
     table = {k: _summary(v) for k, v in rows.items()}
-    table["standing at a red light"] = _summary([(s, (0.0,) * len(s)) for *_, s in standing_red])
-    for row in table["standing at a red light"].values():
-        if isinstance(row, dict):
-            row.pop("lamp_px_when_in_view", None)
+    seen_red = [s for *_, s in standing_red]
+    table["standing at a red light"] = {"frames": len(seen_red)} | {
+        name: {"lamp_in_view": round(float(np.mean([s[h] for s in seen_red])), 3) if seen_red else None}
+        for h, name in enumerate(HEADS)
+    }
     return table, standing_red
 
 
-def light_head_accuracy(path: str, data: list[str], stride: int = 2) -> dict:
-    """Light-state accuracy (red / yellow / green) of a policy checkpoint on frames with a
-    governing light, per distance to the line, on the ground-truth segmentation channel."""
-    import torch
+WAITING = "waiting at the line (under 3 m, stopped)"
 
-    from sdv_control.policy.checkpoint import load
-    from sdv_control.policy.features import image_tensor
-    from sdv_data.dataset import BagDataset
-    from sdv_perception.classes import merge
 
-    model, _ = load(path)
-    ds = BagDataset(data)
-    keys = [f"{a:.0f}-{b:.0f} m" for a, b in BINS] + ["waiting at the line (under 3 m, stopped)"]
-    hits: dict[str, list] = {k: [] for k in keys}
-    with torch.no_grad():
-        for ep in ds.episodes:
-            a = ep.arrays
-            idx = np.nonzero(np.asarray(a["tl_present"]) == 1)[0][::stride]
-            if len(idx) == 0:
-                continue
-            rgb = torch.from_numpy(np.stack([a["rgb"][i] for i in idx])).permute(0, 3, 1, 2)
-            seg = torch.from_numpy(np.stack([merge(a["semantic"][i]) for i in idx]).astype(np.int64))
-            logits = model.light(model.vision(image_tensor(rgb, seg)))[:, 1:]
-            ok = (logits.argmax(1).numpy() + 1) == np.asarray(a["tl_state"])[idx].astype(int)
-            for j, i in enumerate(idx):
-                dist = float(a["tl_distance"][i])
-                for (lo, hi), key in zip(BINS, keys):
-                    if lo <= dist < hi:
-                        hits[key].append(bool(ok[j]))
-                if dist < 3.0 and float(a["speed"][i]) < 0.1:
-                    hits[keys[-1]].append(bool(ok[j]))
-    return {k: {"frames": len(v), "state_accuracy": round(float(np.mean(v)), 3) if v else None} for k, v in hits.items()}
+def _per_distance(ok: np.ndarray, dist: np.ndarray, speed: np.ndarray) -> dict:
+    """Frames and accuracy of per-frame verdicts `ok` per distance bin and while waiting."""
+    masks = [(f"{lo:.0f}-{hi:.0f} m", (dist >= lo) & (dist < hi)) for lo, hi in BINS]
+    masks.append((WAITING, (dist < 3.0) & (speed < 0.1)))
+    return {
+        key: {"frames": int(m.sum()), "state_accuracy": round(float(ok[m].mean()), 3) if m.any() else None} for key, m in masks
+    }
+
+
+def _lit_frames(ep, stride: int) -> np.ndarray:
+    """Every `stride`-th frame of an episode with a governing light within 25 m."""
+    return np.nonzero(np.asarray(ep.arrays["tl_present"]) == 1)[0][::stride]
 
 
 def _vision_features(model, data: list[str], stride: int, max_episodes: int | None = None):
@@ -172,7 +156,7 @@ def _vision_features(model, data: list[str], stride: int, max_episodes: int | No
     xs, ys, ds_, ss = [], [], [], []
     for ep in BagDataset(data).episodes[:max_episodes]:
         a = ep.arrays
-        idx = np.nonzero(np.asarray(a["tl_present"]) == 1)[0][::stride]
+        idx = _lit_frames(ep, stride)
         if len(idx) == 0:
             continue
         rgb = torch.from_numpy(np.stack([a["rgb"][i] for i in idx])).permute(0, 3, 1, 2)
@@ -182,7 +166,23 @@ def _vision_features(model, data: list[str], stride: int, max_episodes: int | No
         ys.append(torch.from_numpy(np.asarray(a["tl_state"])[idx].astype(np.int64) - 1))
         ds_.append(np.asarray(a["tl_distance"])[idx])
         ss.append(np.asarray(a["speed"])[idx])
+    if not xs:
+        raise ValueError(f"no frame with a traffic light in {', '.join(data)}")
     return torch.cat(xs), torch.cat(ys), np.concatenate(ds_), np.concatenate(ss)
+
+
+def light_head_accuracy(path: str, data: list[str], stride: int = 2) -> dict:
+    """Light-state accuracy (red / yellow / green) of a policy checkpoint on frames with a
+    governing light, per distance to the line, on the ground-truth segmentation channel."""
+    import torch
+
+    from sdv_control.policy.checkpoint import load
+
+    model, _ = load(path)
+    x, y, dist, speed = _vision_features(model, data, stride)
+    with torch.no_grad():
+        ok = (model.light(x)[:, 1:].argmax(1) == y).numpy()
+    return _per_distance(ok, dist, speed)
 
 
 def linear_probe_accuracy(path: str, train: list[str], data: list[str], steps: int = 400) -> dict:
@@ -207,11 +207,7 @@ def linear_probe_accuracy(path: str, train: list[str], data: list[str], steps: i
         ok = (lin((xv - mu) / sd).argmax(1) == yv).numpy()
         fit = float((lin((xt - mu) / sd).argmax(1) == yt).float().mean())
     out: dict[str, Any] = {"fitted_frames": len(yt), "accuracy_on_fitted_frames": round(fit, 3)}
-    masks = [(f"{lo:.0f}-{hi:.0f} m", (dv >= lo) & (dv < hi)) for lo, hi in BINS]
-    masks.append(("waiting at the line (under 3 m, stopped)", (dv < 3.0) & (sv < 0.1)))
-    for key, m in masks:
-        out[key] = {"frames": int(m.sum()), "state_accuracy": round(float(ok[m].mean()), 3) if m.any() else None}
-    return out
+    return out | _per_distance(ok, dv, sv)
 
 
 def lamp_colour_state(rgb: np.ndarray, light_mask: np.ndarray) -> int:
@@ -235,7 +231,7 @@ def colour_test_accuracy(data: list[str], stride: int = 2, mask: str = "light", 
     ground truth) or that class as the shipped segmenter predicts it (`predicted`), which
     is what a car could compute at run time."""
     from sdv_data.dataset import BagDataset
-    from sdv_perception.classes import SIM_TO_SEG
+    from sdv_perception.classes import SIM_TO_SEG, merge
     from sdv_sim import semantics as sem
 
     if mask not in MASKS:
@@ -252,11 +248,10 @@ def colour_test_accuracy(data: list[str], stride: int = 2, mask: str = "light", 
 
         shipped = os.path.join(os.path.dirname(sdv_perception.__file__), "checkpoints", "segmenter.pt")
         model, _ = load(segmenter or shipped, inference=True)
-    keys = [f"{a:.0f}-{b:.0f} m" for a, b in BINS] + ["waiting at the line (under 3 m, stopped)"]
-    hits: dict[str, list] = {k: [] for k in keys}
+    ok, dist, speed = [], [], []
     for ep in BagDataset(data).episodes:
         a = ep.arrays
-        idx = np.nonzero(np.asarray(a["tl_present"]) == 1)[0][::stride]
+        idx = _lit_frames(ep, stride)
         if len(idx) == 0:
             continue
         if model is not None:
@@ -266,16 +261,13 @@ def colour_test_accuracy(data: list[str], stride: int = 2, mask: str = "light", 
         elif mask == "light":
             masks = np.stack([a["semantic"][i] == sem.TRAFFIC_LIGHT for i in idx])
         else:
-            masks = np.stack([SIM_TO_SEG[np.clip(a["semantic"][i], 0, sem.NUM_CLASSES - 1)] == tc for i in idx])
-        for j, i in enumerate(idx):
-            ok = lamp_colour_state(a["rgb"][i], masks[j]) == int(a["tl_state"][i])
-            dist = float(a["tl_distance"][i])
-            for (lo, hi), key in zip(BINS, keys):
-                if lo <= dist < hi:
-                    hits[key].append(ok)
-            if dist < 3.0 and float(a["speed"][i]) < 0.1:
-                hits[keys[-1]].append(ok)
-    return {k: {"frames": len(v), "state_accuracy": round(float(np.mean(v)), 3) if v else None} for k, v in hits.items()}
+            masks = np.stack([merge(a["semantic"][i]) == tc for i in idx])
+        ok += [lamp_colour_state(a["rgb"][i], masks[j]) == int(a["tl_state"][i]) for j, i in enumerate(idx)]
+        dist.append(np.asarray(a["tl_distance"])[idx])
+        speed.append(np.asarray(a["speed"])[idx])
+    if not ok:
+        raise ValueError(f"no frame with a traffic light in {', '.join(data)}")
+    return _per_distance(np.array(ok), np.concatenate(dist), np.concatenate(speed))
 
 
 def picture(standing_red: list, out: str) -> None:

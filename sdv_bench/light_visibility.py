@@ -145,8 +145,9 @@ def _lit_frames(ep, stride: int) -> np.ndarray:
     return np.nonzero(np.asarray(ep.arrays["tl_present"]) == 1)[0][::stride]
 
 
-def _vision_features(model, data: list[str], stride: int, max_episodes: int | None = None):
-    """Frozen vision features of every `stride`-th lit frame: (X, state 0..2, distance, speed)."""
+def _vision_features(model, data: list[str], stride: int, max_episodes: int | None = None, features=None):
+    """Frozen vision features (or what `features` makes of the image tensor) of every
+    `stride`-th lit frame: (X, state 0..2, distance, speed)."""
     import torch
 
     from sdv_control.policy.features import image_tensor
@@ -162,7 +163,7 @@ def _vision_features(model, data: list[str], stride: int, max_episodes: int | No
         rgb = torch.from_numpy(np.stack([a["rgb"][i] for i in idx])).permute(0, 3, 1, 2)
         seg = torch.from_numpy(np.stack([merge(a["semantic"][i]) for i in idx]).astype(np.int64))
         with torch.no_grad():
-            xs.append(model.vision(image_tensor(rgb, seg)))
+            xs.append((features or model.vision)(image_tensor(rgb, seg)))
         ys.append(torch.from_numpy(np.asarray(a["tl_state"])[idx].astype(np.int64) - 1))
         ds_.append(np.asarray(a["tl_distance"])[idx])
         ss.append(np.asarray(a["speed"])[idx])
@@ -179,10 +180,26 @@ def light_head_accuracy(path: str, data: list[str], stride: int = 2) -> dict:
     from sdv_control.policy.checkpoint import load
 
     model, _ = load(path)
+    if getattr(model, "lamp", None) is not None:  # the light head is the lamp reader's
+        return lamp_accuracy(model.lamp, data, stride)
+    head = model.light
+    assert head is not None  # a policy without the lamp reader has its own light head
     x, y, dist, speed = _vision_features(model, data, stride)
     with torch.no_grad():
-        ok = (model.light(x)[:, 1:].argmax(1) == y).numpy()
+        ok = (head(x)[:, 1:].argmax(1) == y).numpy()
     return _per_distance(ok, dist, speed)
+
+
+def lamp_accuracy(reader, data: list[str], stride: int = 2) -> dict:
+    """Light-state accuracy of a lamp reader (sdv_control.policy.lamp: a checkpoint path or
+    the module) per distance, as the policies' heads are scored."""
+    if isinstance(reader, str):
+        from sdv_control.policy.lamp import load as load_lamp
+
+        reader = load_lamp(reader)[0]
+    reader.eval()
+    x, y, dist, speed = _vision_features(None, data, stride, features=lambda im: reader(im)["state_logits"])
+    return _per_distance((x.argmax(1) == y).numpy(), dist, speed)
 
 
 def linear_probe_accuracy(path: str, train: list[str], data: list[str], steps: int = 400) -> dict:
@@ -302,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", nargs="+", default=["bags/policy_val"])
     ap.add_argument("--out", help="also draw frames approaching and waiting at red lights here (PNG)")
     ap.add_argument("--checkpoint", nargs="*", default=[], help="also score these policies' light-state heads")
+    ap.add_argument("--lamp", nargs="*", default=[], help="also score these lamp readers (sdv-train-lamp)")
     ap.add_argument("--probe-data", nargs="*", default=[], help="fit a linear probe on --checkpoint's features of these bags")
     ap.add_argument(
         "--colour-test", nargs="*", choices=MASKS, help="also score a lit-pixel colour rule inside these masks (default: light)"
@@ -313,6 +331,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({"checkpoint": path, "light_state": light_head_accuracy(path, a.data)}, indent=1))
         if a.probe_data:
             print(json.dumps({"checkpoint": path, "linear_probe": linear_probe_accuracy(path, a.probe_data, a.data)}, indent=1))
+    for path in a.lamp:
+        print(json.dumps({"lamp": path, "light_state": lamp_accuracy(path, a.data)}, indent=1))
     for mask in (a.colour_test or ["light"]) if a.colour_test is not None else []:
         print(json.dumps({"colour_test": mask, "light_state": colour_test_accuracy(a.data, mask=mask)}, indent=1))
     if a.out:

@@ -92,3 +92,22 @@ def test_a_linear_probe_on_frozen_features_is_fitted_and_scored_per_distance():
     assert out["fitted_frames"] > 0
     assert out["accuracy_on_fitted_frames"] > 0.8  # on the frames it was fitted to, it separates them
     assert sum(out[k]["frames"] for k in out if k.endswith(" m")) > 0
+
+
+def test_a_lamp_reader_and_a_lamp_policy_are_scored_on_every_lit_frame(tmp_path):
+    import torch
+
+    from sdv_bench.light_visibility import lamp_accuracy, light_head_accuracy
+    from sdv_control.policy import checkpoint as ckpt
+    from sdv_control.policy.lamp import LampReader, save
+    from sdv_control.policy.model import ModelV2, PolicyConfig
+
+    torch.manual_seed(0)
+    save(str(tmp_path / "lamp.pt"), LampReader(), {})
+    by_reader = lamp_accuracy(str(tmp_path / "lamp.pt"), ["bags/sample"], stride=3)
+    model = ModelV2(PolicyConfig(layers=(1, 1), widths=(8, 16), stem_width=8, vision_dim=32, lamp=True))
+    model.lamp.load_state_dict(torch.load(tmp_path / "lamp.pt", weights_only=True)["state_dict"])
+    ckpt.save(str(tmp_path / "policy.pt"), model, "enc", {})
+    by_policy = light_head_accuracy(str(tmp_path / "policy.pt"), ["bags/sample"], stride=3)
+    assert by_reader == by_policy  # a lamp policy's light head is its reader
+    assert sum(row["frames"] for key, row in by_reader.items() if key.endswith(" m")) > 0

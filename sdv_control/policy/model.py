@@ -35,6 +35,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from .lamp import CUE_DIM, LIGHT_RANGE_M, LampReader, cue
+
 COMMAND_CLASSES = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
 COMMAND_IDS = (0, 1, 2, 3, 6)  # sdv_sim.commands.LowLevelCommand ids of the classes
 LIGHT_STATES = ("red", "yellow", "green")  # dataset tl_state 1, 2, 3
@@ -69,6 +71,10 @@ class PolicyConfig:
     # memory: the instruction's plan (sdv_language.plan, PLAN_DIM values: what to count
     # at which junction) read beside the progress state; 0 = not read (older checkpoints)
     plan_dim: int = 0
+    # the lamp reader (lamp.py): a full-resolution block whose light reading (lamp.cue)
+    # the control branches and the target-speed head read, and which answers the light
+    # head; False = the light head on the ResNet's features (older checkpoints)
+    lamp: bool = False
 
     def __post_init__(self):
         if self.conditioning not in CONDITIONINGS:
@@ -186,6 +192,8 @@ class ModelV2(nn.Module):
         self.cfg = cfg
         self.vision = ResNet(cfg)
         v, e, m, d = cfg.vision_dim, cfg.embed_dim, cfg.measure_dim, cfg.dropout
+        self.lamp: LampReader | None = LampReader() if cfg.lamp else None
+        q = CUE_DIM if cfg.lamp else 0  # the lamp cue, appended last to the inputs that read it
         self.conditioning = cfg.conditioning
         self.uses_language = cfg.conditioning in ("language", "memory")
         self.progress = self.junction = None
@@ -204,11 +212,11 @@ class ModelV2(nn.Module):
         if branched:
             # (steer, throttle, brake[, target speed]) per command, as Codevilla's branches
             shared = cfg.shared_target_speed
-            self.branches = nn.ModuleList(mlp(v + m, 256, 3 if shared else 4, d) for _ in COMMAND_CLASSES)
+            self.branches = nn.ModuleList(mlp(v + m + q, 256, 3 if shared else 4, d) for _ in COMMAND_CLASSES)
             if shared:
                 self.command_embed = nn.Embedding(len(COMMAND_CLASSES), 32)
         else:
-            self.control = mlp(v + e + m, 256, 3, d)
+            self.control = mlp(v + e + m + q, 256, 3, d)
         if cfg.conditioning == "memory":
             from .progress import PROGRESS_DIM
 
@@ -217,13 +225,13 @@ class ModelV2(nn.Module):
             self.command = mlp(v + e + PROGRESS_EMBED, 128, len(COMMAND_CLASSES), d)
         else:
             self.command = mlp(v + e, 128, len(COMMAND_CLASSES), d)
-        self.light = mlp(v, 128, 1 + len(LIGHT_STATES), d)  # presence logit, state logits
+        self.light = None if cfg.lamp else mlp(v, 128, 1 + len(LIGHT_STATES), d)  # presence logit, state logits
         self.limit = mlp(v, 128, 1 + len(SPEED_LIMITS), d)  # presence logit, value logits
         self.speed = mlp(v, 128, 1, d)
         if self.branches is None:
-            self.target_speed = mlp(v + e, 128, 1, d)
+            self.target_speed = mlp(v + e + q, 128, 1, d)
         elif self.command_embed is not None:
-            self.target_speed = mlp(v + 32, 128, 1, d)
+            self.target_speed = mlp(v + 32 + q, 128, 1, d)
 
     def forward(self, image: torch.Tensor, speed: torch.Tensor, condition: Any) -> dict[str, torch.Tensor]:
         """image (B, 4, H, W) as `features.image_tensor` makes it, speed (B,) m/s, and the
@@ -234,6 +242,8 @@ class ModelV2(nn.Module):
         index (B,) or None): with None the branch is the command head's own choice."""
         v = self.vision(image)
         m = self.measure((speed / SPEED_SCALE).unsqueeze(1))
+        lamp = self.lamp(image) if self.lamp is not None else None
+        q = [cue(lamp)] if lamp is not None else []
         parts = [v]
         if self.conditioning != "none" and condition is None:
             need = {
@@ -257,28 +267,35 @@ class ModelV2(nn.Module):
         if self.progress is not None:
             condition = command_logits.argmax(1) if choice is None else choice
         if self.branches is not None:
-            out = torch.stack([b(torch.cat([v, m], 1)) for b in self.branches], 1)  # (B, commands, 3|4)
+            out = torch.stack([b(torch.cat([v, m, *q], 1)) for b in self.branches], 1)  # (B, commands, 3|4)
             c = out[torch.arange(len(v)), condition.long()]
             target = (
-                self.target_speed(torch.cat([v, self.command_embed(condition.long())], 1))[:, 0]
+                self.target_speed(torch.cat([v, self.command_embed(condition.long()), *q], 1))[:, 0]
                 if self.command_embed is not None
                 else c[:, 3]
             )
         else:
-            c = self.control(torch.cat([vn, m], 1))
-            target = self.target_speed(vn)[:, 0]
-        light, limit = self.light(v), self.limit(v)
-        extra = {}
+            c = self.control(torch.cat([vn, m, *q], 1))
+            target = self.target_speed(torch.cat([vn, *q], 1))[:, 0]
+        limit = self.limit(v)
+        extra: dict[str, torch.Tensor] = {}
+        if lamp is not None:
+            light_present, light_state = lamp["present_logit"], lamp["state_logits"]
+            extra["light_distance_m"] = lamp["distance"] * LIGHT_RANGE_M
+        else:
+            assert self.light is not None
+            light = self.light(v)
+            light_present, light_state = light[:, 0], light[:, 1:]
         if self.junction is not None:
             j = self.junction(v)
-            extra = {"junction_logit": j[:, 0], "offers_left_logit": j[:, 1], "offers_right_logit": j[:, 2]}
+            extra |= {"junction_logit": j[:, 0], "offers_left_logit": j[:, 1], "offers_right_logit": j[:, 2]}
         return extra | {
             "steer": torch.tanh(c[:, 0]),
             "throttle": torch.sigmoid(c[:, 1]),
             "brake": torch.sigmoid(c[:, 2]),
             "command_logits": command_logits,
-            "light_present_logit": light[:, 0],
-            "light_state_logits": light[:, 1:],
+            "light_present_logit": light_present,
+            "light_state_logits": light_state,
             "limit_present_logit": limit[:, 0],
             "limit_value_logits": limit[:, 1:],
             "speed": self.speed(v)[:, 0] * SPEED_SCALE,

@@ -281,6 +281,8 @@ class PolicyNode(Node):
             )
         values += [KeyValue(key=f"p_{c}", value=f"{p:.3f}") for c, p in out.command_probs.items()]
         values += [KeyValue(key=f"p_light_{c}", value=f"{p:.3f}") for c, p in out.light_probs.items()]
+        if out.light_distance_m is not None:  # a policy with the lamp reader
+            values += kv(light_distance_m=f"{out.light_distance_m:.1f}")
         msg.status.append(
             DiagnosticStatus(
                 name="low_level_command",

@@ -89,6 +89,7 @@ class PolicyOutput:
     light_present: float = 0.0
     light_state: str = ""
     light_probs: dict[str, float] = field(default_factory=dict)
+    light_distance_m: float | None = None  # the lamp reader's distance to the light (lamp policies)
     limit_present: float = 0.0
     limit_kmh: int = 0
     speed: float = 0.0
@@ -343,6 +344,7 @@ class PolicyRunner:
                 light_present=float(torch.sigmoid(p["light_present_logit"][0])),
                 light_state=LIGHT_STATES[int(np.argmax(light))],
                 light_probs=dict(zip(LIGHT_STATES, light)),
+                light_distance_m=float(p["light_distance_m"][0]) if "light_distance_m" in p else None,
                 limit_present=float(torch.sigmoid(p["limit_present_logit"][0])),
                 limit_kmh=SPEED_LIMITS[int(np.argmax(limit))],
                 speed=float(p["speed"][0]),

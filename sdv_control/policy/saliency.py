@@ -32,15 +32,19 @@ def grad_cam(model, x: torch.Tensor, speed: torch.Tensor, emb, head: str) -> tup
     """(H, W) map in [0, 1] for one frame, and the class the head chose."""
     key, names = HEADS[head]
     model.zero_grad()
-    out = model(x, speed, emb)
-    fmap = model.vision.feature_map
+    out = model(x.clone().requires_grad_(True), speed, emb)  # maps get gradients even where weights are frozen
+    # a policy with the lamp reader answers the light head from the reader's own map
+    lamp = getattr(model, "lamp", None)
+    fmap = lamp.feature_map if head == "light" and lamp is not None else model.vision.feature_map
     fmap.retain_grad()
     logits = out[key][0]
     c = int(logits.argmax())
     logits[c].backward()
     w = fmap.grad[0].mean(dim=(1, 2))
     cam = torch.relu((w[:, None, None] * fmap[0]).sum(0)).detach().numpy()
-    cam = cv2.resize(cam, (x.shape[3], x.shape[2]), interpolation=cv2.INTER_LINEAR)
+    rows = lamp.cfg.rows if head == "light" and lamp is not None else x.shape[2]  # the reader sees the top rows
+    cam = cv2.resize(cam, (x.shape[3], rows), interpolation=cv2.INTER_LINEAR)
+    cam = np.pad(cam, ((0, x.shape[2] - rows), (0, 0)))
     return cam / (cam.max() + 1e-8), str(names[c])
 
 

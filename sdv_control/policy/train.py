@@ -406,6 +406,31 @@ def sampling_weights(
     return w / w.sum()
 
 
+def weights_to_take(own: dict[str, torch.Tensor], init: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The tensors of `init` a network with state `own` starts from (`--init`).
+
+    Every tensor whose name and shape match is taken (a memory policy starts from a cil or
+    ModelV2 checkpoint: same vision block and branches, new command head). A layer that
+    gained inputs (the memory policy's progress layer, when it starts reading the
+    instruction's plan; the branches and the target-speed head, when they start reading
+    the lamp cue) gets the old weights for the old inputs and zeros for the new ones
+    (appended last), so it starts as the network it came from."""
+    taken = {k: v for k, v in init.items() if k in own and own[k].shape == v.shape}
+    for k, v in init.items():
+        if (
+            k.startswith(("progress.", "branches.", "target_speed.", "control."))
+            and k in own
+            and k not in taken
+            and v.dim() == 2
+            and own[k].shape[0] == v.shape[0]
+            and own[k].shape[1] > v.shape[1]
+        ):
+            w = torch.zeros_like(own[k])
+            w[:, : v.shape[1]] = v
+            taken[k] = w
+    return taken
+
+
 def episode_embeddings(ds, episode_ids, encoder, vocab) -> dict[int, torch.Tensor]:
     from sdv_language.encoder import embed_text
 
@@ -494,6 +519,11 @@ def main(argv: list[str] | None = None) -> int:
         "turn each step is counted at), which the frozen embedding does not carry",
     )
     ap.add_argument("--init", help="start from this policy checkpoint's weights (same preset)")
+    ap.add_argument(
+        "--lamp",
+        help="a lamp-reader checkpoint (sdv-train-lamp): the policy gets that block, frozen, and its "
+        "control branches and target-speed head read its light reading",
+    )
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
     ap.add_argument("--threads", type=int, default=2)
@@ -654,7 +684,11 @@ def _train(a, command_line: str, dist) -> int:
         from sdv_language.plan import PLAN_DIM
 
         cfg = PolicyConfig.preset(
-            a.preset, conditioning=a.conditioning, seg_source=a.seg_source, plan_dim=PLAN_DIM if a.instruction_plan else 0
+            a.preset,
+            conditioning=a.conditioning,
+            seg_source=a.seg_source,
+            plan_dim=PLAN_DIM if a.instruction_plan else 0,
+            lamp=bool(a.lamp),
         )
         model = ModelV2(cfg)
     if a.init and is_v1:
@@ -664,32 +698,28 @@ def _train(a, command_line: str, dist) -> int:
             init = read(a.init)
         except PolicyCheckpointError as exc:
             return fail(f"cannot start from {a.init}: {str(exc).splitlines()[0]}")
-        # Every tensor whose name and shape match is taken (a memory policy starts from a
-        # cil or ModelV2 checkpoint: same vision block and branches, new command head).
         own = model.state_dict()
-        taken = {k: v for k, v in init["state_dict"].items() if k in own and own[k].shape == v.shape}
-        for k, v in init["state_dict"].items():
-            # a layer that gained inputs (the memory policy's progress layer, when it starts
-            # reading the instruction's plan): the old weights for the old inputs, zeros for
-            # the new ones, so it starts as the network it came from
-            if (
-                k.startswith("progress.")
-                and k in own
-                and k not in taken
-                and v.dim() == 2
-                and own[k].shape[0] == v.shape[0]
-                and own[k].shape[1] > v.shape[1]
-            ):
-                w = torch.zeros_like(own[k])
-                w[:, : v.shape[1]] = v
-                taken[k] = w
+        taken = weights_to_take(own, init["state_dict"])
         if not taken:
             return fail(f"cannot start from {a.init}: no tensor of it fits this network")
         model.load_state_dict(taken, strict=False)
         fresh = sorted({k.split(".")[0] for k in own if k not in taken})
         print(f"initialised from {a.init}: {len(taken)} of {len(own)} tensors" + (f"; new: {', '.join(fresh)}" if fresh else ""))
+    lamp_info = None
+    if a.lamp:
+        from .lamp import load as load_lamp
+
+        try:
+            lamp, lamp_extra = load_lamp(a.lamp)
+        except ValueError as exc:
+            return fail(str(exc))
+        if lamp.cfg != model.lamp.cfg:
+            return fail(f"{a.lamp} is a lamp reader of another configuration ({lamp.cfg}, this policy: {model.lamp.cfg})")
+        model.lamp.load_state_dict(lamp.state_dict())
+        model.lamp.freeze()
+        lamp_info = {"checkpoint": a.lamp, "command": lamp_extra.get("training", {}).get("command")}
     model = model.to(memory_format=torch.channels_last)
-    params = [{"params": model.parameters(), "lr": a.lr}]
+    params = [{"params": [p for p in model.parameters() if p.requires_grad], "lr": a.lr}]
     if finetune:
         encoder.train()
         params.append({"params": [p for p in encoder.parameters() if p.requires_grad], "lr": a.lr * 0.1})
@@ -716,6 +746,8 @@ def _train(a, command_line: str, dist) -> int:
         except PolicyCheckpointError as exc:
             return fail(f"cannot resume: {exc}")
         model.load_state_dict(st["state_dict"])
+        if model.lamp is not None:
+            model.lamp.freeze()
         ex = st["extra"]
         if ex["training"]["samples"] != a.samples or ex["training"]["batch"] != a.batch:
             return fail(
@@ -757,6 +789,7 @@ def _train(a, command_line: str, dist) -> int:
         "steer_boost": a.steer_boost,
         "decision_boost": a.decision_boost,
         "init": a.init,
+        "lamp": lamp_info,
         "augment": not a.no_augment,
         "encoder_identity": enc_id,
         "processes": dist.world,

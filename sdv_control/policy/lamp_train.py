@@ -1,0 +1,251 @@
+"""sdv-train-lamp: train the lamp reader (sdv_control.policy.lamp) from episode bags.
+
+Labels are the bags' own: `tl_present` (a governing light within 25 m), `tl_state` and
+`tl_distance`. Half of each batch is lit frames (red, yellow and green drawn in equal
+shares: yellow is a few percent of the frames and the one that must not read as green),
+half frames without a governing light in range (among them the lights of other approaches
+and the ones beyond 25 m, which must read as absent). Photometric augmentation as the
+policy's; no geometry.
+
+Validation on the validation towns every `--eval-every` samples: presence accuracy, and
+state accuracy per distance to the stop line beside the share of red (what "always red"
+scores), the same bins as `python -m sdv_bench.light_visibility`. Checkpoints `last.pt`
+(resumable: optimiser, schedule, step) and `best.pt` (best mean state accuracy over the
+8-25 m bins, where braking must start).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from .lamp import LIGHT_RANGE_M, LampConfig, LampReader, load, save
+from sdv_sim.cli import one_line_errors
+
+BINS = ((0.0, 3.0), (3.0, 8.0), (8.0, 15.0), (15.0, 25.0))
+
+
+def _frames(ds) -> dict[str, np.ndarray]:
+    """(episode, frame) of every frame, with its light labels, as flat arrays."""
+    ep, fr, present, state, dist = [], [], [], [], []
+    for e, episode in enumerate(ds.episodes):
+        a = episode.arrays
+        ep.append(np.full(episode.n, e))
+        fr.append(np.arange(episode.n))
+        present.append(np.asarray(a["tl_present"]))
+        state.append(np.asarray(a["tl_state"]))
+        dist.append(np.asarray(a["tl_distance"]))
+    cat = np.concatenate
+    return {"ep": cat(ep), "fr": cat(fr), "present": cat(present) == 1, "state": cat(state), "dist": cat(dist)}
+
+
+def sampling_weights(f: dict[str, np.ndarray]) -> np.ndarray:
+    w = np.zeros(len(f["ep"]))
+    lit = f["present"]
+    states = [s for s in (1, 2, 3) if (lit & (f["state"] == s)).any()]
+    for s in states:
+        m = lit & (f["state"] == s)
+        w[m] = 0.5 / len(states) / m.sum()
+    if (~lit).any():
+        w[~lit] = 0.5 / (~lit).sum()
+    return w / w.sum()
+
+
+def gather(ds, f: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, torch.Tensor]:
+    rgb = np.stack([ds.episodes[int(f["ep"][i])].arrays["rgb"][int(f["fr"][i])] for i in idx])
+    return {
+        "rgb": torch.from_numpy(rgb).permute(0, 3, 1, 2),
+        "present": torch.from_numpy(f["present"][idx].astype(np.float32)),
+        "state": torch.from_numpy(np.clip(f["state"][idx].astype(np.int64) - 1, 0, 2)),
+        "dist": torch.from_numpy((f["dist"][idx] / LIGHT_RANGE_M).astype(np.float32)),
+    }
+
+
+def image(rgb: torch.Tensor) -> torch.Tensor:
+    """RGB (B, 3, H, W) float in [0, 1] -> the policy image tensor's RGB planes."""
+    return (rgb - 0.5).contiguous(memory_format=torch.channels_last)
+
+
+def losses(out: dict, b: dict) -> dict[str, torch.Tensor]:
+    lit = b["present"] > 0.5
+    zero = out["present_logit"].sum() * 0
+    L = {
+        "present": F.binary_cross_entropy_with_logits(out["present_logit"], b["present"]),
+        "state": F.cross_entropy(out["state_logits"][lit], b["state"][lit]) if lit.any() else zero,
+        "distance": F.l1_loss(out["distance"][lit], b["dist"][lit]) if lit.any() else zero,
+    }
+    L["total"] = L["present"] + L["state"] + 0.5 * L["distance"]
+    return L
+
+
+@torch.no_grad()
+def evaluate(model: LampReader, ds, f: dict[str, np.ndarray], stride: int = 2, batch: int = 256) -> dict:
+    """Presence accuracy on every `stride`-th frame, state accuracy per distance bin on the
+    lit ones (with the share of red, what "always red" would score) and the distance error."""
+    model.eval()
+    idx = np.arange(0, len(f["ep"]), stride)
+    pres, state, dist = [], [], []
+    for s in range(0, len(idx), batch):
+        b = gather(ds, f, idx[s : s + batch])
+        o = model(image(b["rgb"].float() / 255.0))
+        pres.append(o["present_logit"].numpy() > 0)
+        state.append(o["state_logits"].argmax(1).numpy())
+        dist.append(o["distance"].numpy() * LIGHT_RANGE_M)
+    p, st, d = np.concatenate(pres), np.concatenate(state), np.concatenate(dist)
+    truth_p, truth_s, truth_d = f["present"][idx], np.clip(f["state"][idx] - 1, 0, 2), f["dist"][idx]
+    res: dict = {"frames": len(idx), "present_acc": round(float(np.mean(p == truth_p)), 4), "bins": {}}
+    lit = truth_p
+    for lo, hi in BINS:
+        m = lit & (truth_d >= lo) & (truth_d < hi)
+        if m.any():
+            res["bins"][f"{lo:g}-{hi:g} m"] = {
+                "frames": int(m.sum()),
+                "state_acc": round(float(np.mean(st[m] == truth_s[m])), 4),
+                "share_red": round(float(np.mean(truth_s[m] == 0)), 4),
+                "present_acc": round(float(np.mean(p[m])), 4),
+            }
+    res["state_acc"] = round(float(np.mean(st[lit] == truth_s[lit])), 4) if lit.any() else None
+    res["distance_mae_m"] = round(float(np.mean(np.abs(d[lit] - truth_d[lit]))), 3) if lit.any() else None
+    far = [v["state_acc"] for k, v in res["bins"].items() if k in ("8-15 m", "15-25 m")]
+    res["score"] = round(float(np.mean(far)), 4) if far else res["state_acc"]
+    return res
+
+
+@one_line_errors("sdv-train-lamp")
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sdv-train-lamp", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", nargs="+", default=["bags/policy"], help="training bags (train-split towns)")
+    ap.add_argument("--val-data", default="bags/policy_val", help="bags of validation towns")
+    ap.add_argument("--out", default="runs/lamp")
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--samples", type=int, default=150_000)
+    ap.add_argument("--eval-every", type=int, default=50_000)
+    ap.add_argument("--val-stride", type=int, default=2)
+    ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--no-augment", action="store_true")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    from tqdm import tqdm
+
+    from sdv_data.dataset import BagDataset
+    from sdv_perception.augment import augment
+
+    try:
+        ds = BagDataset(a.data, split="train", progress=True)
+        val = BagDataset(a.val_data, split="val") if a.val_data else None
+    except FileNotFoundError as exc:
+        print(f"sdv-train-lamp: {exc}")
+        return 2
+    if not ds.episodes:
+        print(f"sdv-train-lamp: no readable training-split episodes in {' '.join(a.data)}")
+        return 2
+    f = _frames(ds)
+    if not f["present"].any():
+        print(f"sdv-train-lamp: no frame with a governing light in {' '.join(a.data)}")
+        return 2
+    fv = _frames(val) if val is not None and val.episodes else None
+    torch.manual_seed(a.seed)
+    model = LampReader(LampConfig()).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
+    steps = max(1, a.samples // a.batch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=steps, pct_start=0.05)
+    weights = sampling_weights(f)
+    step, best, history, wall_before = 0, float("-inf"), [], 0.0
+    os.makedirs(a.out, exist_ok=True)
+    last = os.path.join(a.out, "last.pt")
+    if a.resume and os.path.exists(last):
+        model_, ex = load(last)
+        if ex["training"]["samples"] != a.samples or ex["training"]["batch"] != a.batch:
+            print(f"sdv-train-lamp: cannot resume: {last} was started with another --samples / --batch")
+            return 2
+        model.load_state_dict(model_.state_dict())
+        opt.load_state_dict(ex["optimizer"])
+        sched.load_state_dict(ex["scheduler"])
+        step, best, history, wall_before = ex["step"], ex["best"], ex["history"], ex["wall_s"]
+        print(f"resumed from {last} at sample {step * a.batch}")
+    info = {
+        "command": "sdv-train-lamp " + " ".join(sys.argv[1:] if argv is None else argv),
+        "data": a.data,
+        "val_data": a.val_data,
+        "train_frames": len(f["ep"]),
+        "train_lit_frames": int(f["present"].sum()),
+        "train_episodes": len(ds.episodes),
+        "batch": a.batch,
+        "lr": a.lr,
+        "samples": a.samples,
+        "seed": a.seed,
+        "parameters": sum(p.numel() for p in model.parameters()),
+    }
+    print(json.dumps({k: v for k, v in info.items() if k != "command"}))
+    rng = np.random.default_rng([a.seed, step])
+    g = torch.Generator().manual_seed(a.seed * 1_000_003 + step)
+    t0 = time.perf_counter()
+    bar = tqdm(total=steps, initial=step, desc="train lamp", unit="step")
+    run: dict[str, float] = {}
+    stopped = False
+    while step < steps:
+        b = gather(ds, f, rng.choice(len(weights), a.batch, p=weights))
+        rgb = b["rgb"].float() / 255.0
+        if not a.no_augment:
+            rgb = augment(rgb, g)
+        model.train()
+        L = losses(model(image(rgb)), b)
+        opt.zero_grad()
+        L["total"].backward()
+        opt.step()
+        sched.step()
+        step += 1
+        for k, v in L.items():
+            run[k] = 0.98 * run.get(k, v.item()) + 0.02 * v.item()
+        wall = wall_before + time.perf_counter() - t0
+        if step % 10 == 0:
+            bar.set_postfix(loss=f"{run['total']:.3f}", state=f"{run['state']:.3f}")
+        bar.update(1)
+        over = bool(a.max_minutes and wall > a.max_minutes * 60)
+        if step % max(1, a.eval_every // a.batch) == 0 or step == steps or over:
+            res = evaluate(model, val, fv, a.val_stride) if fv is not None else {"score": -run["total"]}
+            history.append({"samples": step * a.batch, "wall_s": round(wall, 1), "train_loss": run.copy(), "val": res})
+            print(f"\nsamples {step * a.batch}: {json.dumps(res)}", flush=True)
+            extra = {
+                "optimizer": opt.state_dict(),
+                "scheduler": sched.state_dict(),
+                "step": step,
+                "best": max(best, res["score"]),
+                "history": history,
+                "wall_s": round(wall, 1),
+                "training": info,
+            }
+            save(last, model, extra)
+            if res["score"] >= best:
+                best = res["score"]
+                save(os.path.join(a.out, "best.pt"), model, {"history": history, "training": info, "wall_s": round(wall, 1)})
+            if over:
+                stopped = True
+                break
+    bar.close()
+    print(
+        json.dumps(
+            {
+                "best_score": best,
+                "samples": step * a.batch,
+                "wall_s": round(wall_before + time.perf_counter() - t0, 1),
+                "stopped_by_budget": stopped,
+            }
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

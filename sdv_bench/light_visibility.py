@@ -287,6 +287,71 @@ def colour_test_accuracy(data: list[str], stride: int = 2, mask: str = "light", 
     return _per_distance(np.array(ok), np.concatenate(dist), np.concatenate(speed))
 
 
+SPEED_ROWS = (
+    ("red, waiting at the line", 1, 0.0, 3.0, "stopped"),
+    ("red, 0-3 m, moving", 1, 0.0, 3.0, "moving"),
+    ("red, 3-8 m, moving", 1, 3.0, 8.0, "moving"),
+    ("red, 8-15 m, moving", 1, 8.0, 15.0, "moving"),
+    ("red, 15-25 m, moving", 1, 15.0, 25.0, "moving"),
+    ("green, waiting at the line", 3, 0.0, 3.0, "stopped"),
+    ("green, 3-15 m, moving", 3, 3.0, 15.0, "moving"),
+    ("no light in range, moving", 0, 0.0, 0.0, "moving"),
+)
+
+
+def target_speed_by_light(path: str, data: list[str], per_row: int = 300, seed: int = 0) -> dict:
+    """Open loop on the expert's frames: the policy's target speed (what drives its pedals)
+    beside the expert's own speed 1 s later, per light state and distance to the line.
+    A policy that reads the light brakes harder at red than at green at the same place;
+    one that does not slows for every light alike. Up to `per_row` frames per row."""
+    import torch
+
+    from sdv_control.policy.checkpoint import load
+    from sdv_control.policy.features import image_tensor
+    from sdv_control.policy.train import add_progress_labels, batch, episode_embeddings, frame_set
+    from sdv_data.dataset import BagDataset
+    from sdv_language.classifier import DEFAULT_CHECKPOINT
+    from sdv_language.encoder import load as load_encoder
+
+    model, _ = load(path)
+    model.eval()
+    cond = model.cfg.conditioning
+    ds = BagDataset(data)
+    if cond == "memory":
+        add_progress_labels(ds, plan=model.cfg.plan_dim > 0)
+    enc, vocab = load_encoder(DEFAULT_CHECKPOINT)[:2]
+    emb = episode_embeddings(ds, range(len(ds.episodes)), enc, vocab)
+    fs = frame_set(ds, range(len(ds.episodes)), "all")
+    cat = lambda k: np.concatenate([np.asarray(e.arrays[k]) for e in ds.episodes])  # noqa: E731
+    present, state, dist, speed = cat("tl_present") == 1, cat("tl_state"), cat("tl_distance"), cat("speed")
+    rng = np.random.default_rng(seed)
+    out = {}
+    for name, st, lo, hi, motion in SPEED_ROWS:
+        moving = speed > 1.0 if motion == "moving" else speed < 0.3
+        sel = moving & ((present & (state == st) & (dist >= lo) & (dist < hi)) if st else ~present)
+        if not sel.any():
+            continue
+        idx = rng.choice(np.nonzero(sel)[0], min(per_row, int(sel.sum())), replace=False)
+        b = batch(fs, idx, model.cfg.seg_source, emb, conditioning=cond)
+        x = image_tensor(b["rgb"], b["seg"])
+        condition = {
+            "memory": (b.get("embedding"), b.get("progress"), b.get("command_index")),
+            "language": b.get("embedding"),
+            "command": b.get("command_index"),
+            "goal": b.get("goal"),
+            "none": None,
+        }[cond]
+        with torch.no_grad():
+            p = model(x, b["speed"], condition)
+        out[name] = {
+            "frames": len(idx),
+            "speed": round(float(b["speed"].mean()), 2),
+            "expert_target": round(float(b["target_speed"].mean()), 2),
+            "policy_target": round(float(p["target_speed"].mean()), 2),
+        }
+    return out
+
+
 def picture(standing_red: list, out: str) -> None:
     """Pairs of frames: approaching a red light, and waiting at its line."""
     import cv2
@@ -320,6 +385,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", help="also draw frames approaching and waiting at red lights here (PNG)")
     ap.add_argument("--checkpoint", nargs="*", default=[], help="also score these policies' light-state heads")
     ap.add_argument("--lamp", nargs="*", default=[], help="also score these lamp readers (sdv-train-lamp)")
+    ap.add_argument(
+        "--target-speed", nargs="*", default=[], help="also print these policies' target speed per light state and distance"
+    )
     ap.add_argument("--probe-data", nargs="*", default=[], help="fit a linear probe on --checkpoint's features of these bags")
     ap.add_argument(
         "--colour-test", nargs="*", choices=MASKS, help="also score a lit-pixel colour rule inside these masks (default: light)"
@@ -331,6 +399,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({"checkpoint": path, "light_state": light_head_accuracy(path, a.data)}, indent=1))
         if a.probe_data:
             print(json.dumps({"checkpoint": path, "linear_probe": linear_probe_accuracy(path, a.probe_data, a.data)}, indent=1))
+    for path in a.target_speed:
+        print(json.dumps({"checkpoint": path, "target_speed_m_s": target_speed_by_light(path, a.data)}, indent=1))
     for path in a.lamp:
         print(json.dumps({"lamp": path, "light_state": lamp_accuracy(path, a.data)}, indent=1))
     for mask in (a.colour_test or ["light"]) if a.colour_test is not None else []:

@@ -158,3 +158,30 @@ def test_saliency_of_a_lamp_policys_light_head_is_the_readers_map(tmp_path):
     args = ["--checkpoint", str(path), "--bag", SAMPLE, "--frames", "2", "--heads", "light", "--out", str(tmp_path / "s")]
     assert main(args) == 0
     assert (tmp_path / "s" / "saliency_light.png").stat().st_size > 0
+
+
+def test_the_light_adjustment_is_silent_without_a_light_and_never_reads_the_speed():
+    """The adjustment is scaled by the reader's P(present) and reads the cue alone: no light,
+    no change to the target speed (a car standing far from any light must not learn to
+    stay standing), and the same cue gives the same adjustment at any speed."""
+    torch.manual_seed(0)
+    model = ModelV2(PolicyConfig(**TINY, conditioning="memory", lamp=True)).eval()
+    torch.nn.init.normal_(model.light_adjust[-1].weight)
+    torch.nn.init.constant_(model.light_adjust[-1].bias, 3.0)
+    x, cond = torch.rand(2, 4, 88, 200) - 0.5, (torch.randn(2, 128), torch.rand(2, 17), None)
+
+    def target(speed, present_bias):
+        with torch.no_grad():
+            model.lamp.head[-1].bias[0] = present_bias
+            return model(x, torch.full((2,), speed), cond)["target_speed"]
+
+    adjust, model.light_adjust = model.light_adjust, None
+    plain = {s: target(s, -60.0) for s in (0.0, 6.0)}
+    model.light_adjust = adjust
+    for s in (0.0, 6.0):
+        assert torch.allclose(target(s, -60.0), plain[s], atol=1e-6)  # no light: silent
+    model.light_adjust = None
+    lit_plain = target(0.0, 60.0)
+    model.light_adjust = adjust
+    assert not torch.allclose(target(0.0, 60.0), lit_plain)  # a light: it speaks
+    assert torch.allclose(target(0.0, 60.0), target(6.0, 60.0))  # and says the same at any speed

@@ -111,3 +111,20 @@ def test_a_lamp_reader_and_a_lamp_policy_are_scored_on_every_lit_frame(tmp_path)
     by_policy = light_head_accuracy(str(tmp_path / "policy.pt"), ["bags/sample"], stride=3)
     assert by_reader == by_policy  # a lamp policy's light head is its reader
     assert sum(row["frames"] for key, row in by_reader.items() if key.endswith(" m")) > 0
+
+
+def test_the_target_speed_is_tabled_per_light_state_and_distance(tmp_path):
+    import torch
+
+    from sdv_bench.light_visibility import SPEED_ROWS, target_speed_by_light
+    from sdv_control.policy import checkpoint as ckpt
+    from sdv_control.policy.model import ModelV2, PolicyConfig
+
+    torch.manual_seed(0)
+    tiny = dict(layers=(1, 1), widths=(8, 16), stem_width=8, vision_dim=32, conditioning="memory", lamp=True)
+    ckpt.save(str(tmp_path / "p.pt"), ModelV2(PolicyConfig(**tiny)), "enc", {})
+    table = target_speed_by_light(str(tmp_path / "p.pt"), ["bags/sample"], per_row=20)
+    assert table and set(table) <= {row[0] for row in SPEED_ROWS}
+    for row in table.values():
+        assert 0 < row["frames"] <= 20 and row["policy_target"] >= 0.0 and row["expert_target"] >= 0.0
+    assert table["no light in range, moving"]["speed"] > 1.0

@@ -228,6 +228,22 @@ class ModelV2(nn.Module):
         self.light = None if cfg.lamp else mlp(v, 128, 1 + len(LIGHT_STATES), d)  # presence logit, state logits
         self.limit = mlp(v, 128, 1 + len(SPEED_LIMITS), d)  # presence logit, value logits
         self.speed = mlp(v, 128, 1, d)
+        # the lamp's own say in the target speed: a small MLP over the cue alone, scaled by
+        # the reader's P(light present) and added to the target head's output. Measured:
+        # with the cue only appended to the 500-odd inputs of the target head, 100,000
+        # samples of fine-tuning left its weights at half the others' and the target at
+        # green lights where it was at red (3.4 m/s against the expert's 6.9). It reads
+        # neither the speed nor the image: given the measured speed, it learnt that a car
+        # standing still stays still (most standstill frames wait at a red) and left cars
+        # standing far from any light (8 of 60 blocked). Without a light it adds nothing;
+        # its last layer starts at zero, so a policy given the lamp starts as it was.
+        self.light_adjust = None
+        if cfg.lamp:
+            self.light_adjust = nn.Sequential(
+                nn.Linear(CUE_DIM, 64), nn.ReLU(inplace=True), nn.Linear(64, 64), nn.ReLU(inplace=True), nn.Linear(64, 1)
+            )
+            nn.init.zeros_(self.light_adjust[-1].weight)
+            nn.init.zeros_(self.light_adjust[-1].bias)
         if self.branches is None:
             self.target_speed = mlp(v + e + q, 128, 1, d)
         elif self.command_embed is not None:
@@ -277,6 +293,8 @@ class ModelV2(nn.Module):
         else:
             c = self.control(torch.cat([vn, m, *q], 1))
             target = self.target_speed(torch.cat([vn, *q], 1))[:, 0]
+        if self.light_adjust is not None:
+            target = target + q[0][:, 0] * self.light_adjust(q[0])[:, 0]
         limit = self.limit(v)
         extra: dict[str, torch.Tensor] = {}
         if lamp is not None:

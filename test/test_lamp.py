@@ -108,6 +108,10 @@ def test_train_lamp_cli_runs_and_resumes(tmp_path):
     assert main(["--data", str(empty), "--val-data", "", "--out", str(tmp_path / "r2")]) == 2
 
 
+def trained_adjust_params():
+    return ModelV2(PolicyConfig.preset("resnet10s", conditioning="memory", lamp=True)).light_adjust.parameters()
+
+
 def test_a_policy_given_a_lamp_starts_as_the_policy_it_came_from(tmp_path):
     """--init from a policy without the lamp: every old weight is taken, the layers that
     read the cue get zero weights on it, so before any step the controls are the old ones;
@@ -133,7 +137,11 @@ def test_a_policy_given_a_lamp_starts_as_the_policy_it_came_from(tmp_path):
     out = tmp_path / "run"
     args = ["--data", SAMPLE, "--val-data", "", "--seen-val-data", "", "--out", str(out), "--batch", "8"]
     args += ["--samples", "8", "--eval-every", "8", "--threads", "1", "--conditioning", "memory"]
-    assert main([*args, "--init", str(tmp_path / "old.pt"), "--lamp", str(tmp_path / "lamp.pt")]) == 0
+    assert main([*args, "--init", str(tmp_path / "old.pt"), "--lamp", str(tmp_path / "lamp.pt"), "--fresh-lr-factor", "10"]) == 0
+    groups = ckpt.read(str(out / "last.pt"))["extra"]["optimizer"]["param_groups"]
+    assert len(groups) == 2 and groups[1]["max_lr"] == pytest.approx(10 * groups[0]["max_lr"])
+    # the fast group is the light adjustment alone (the frozen reader is in no group)
+    assert len(groups[1]["params"]) == len(list(trained_adjust_params()))
     trained, info = ckpt.load(str(out / "last.pt"))
     assert trained.cfg.lamp and info["extra"]["training"]["lamp"]["checkpoint"] == str(tmp_path / "lamp.pt")
     for k, v in LampReader().state_dict().items():  # the reader was frozen: unchanged by the step

@@ -75,6 +75,9 @@ class PolicyConfig:
     # the control branches and the target-speed head read, and which answers the light
     # head; False = the light head on the ResNet's features (older checkpoints)
     lamp: bool = False
+    # the light adjustment (below) also reads the measured speed; always scaled by the
+    # reader's P(light present), so far from any light it still adds nothing
+    adjust_reads_speed: bool = False
 
     def __post_init__(self):
         if self.conditioning not in CONDITIONINGS:
@@ -233,14 +236,19 @@ class ModelV2(nn.Module):
         # with the cue only appended to the 500-odd inputs of the target head, 100,000
         # samples of fine-tuning left its weights at half the others' and the target at
         # green lights where it was at red (3.4 m/s against the expert's 6.9). It reads
-        # neither the speed nor the image: given the measured speed, it learnt that a car
-        # standing still stays still (most standstill frames wait at a red) and left cars
-        # standing far from any light (8 of 60 blocked). Without a light it adds nothing;
-        # its last layer starts at zero, so a policy given the lamp starts as it was.
+        # no image, and the measured speed only with adjust_reads_speed: given the speed and
+        # not scaled by P(present), it learnt that a car standing still stays still (most
+        # standstill frames wait at a red) and left cars standing far from any light (8 of
+        # 60 blocked). Scaled, without a light it adds nothing; its last layer starts at
+        # zero, so a policy given the lamp starts as it was.
         self.light_adjust = None
         if cfg.lamp:
             self.light_adjust = nn.Sequential(
-                nn.Linear(CUE_DIM, 64), nn.ReLU(inplace=True), nn.Linear(64, 64), nn.ReLU(inplace=True), nn.Linear(64, 1)
+                nn.Linear(CUE_DIM + (m if cfg.adjust_reads_speed else 0), 64),
+                nn.ReLU(inplace=True),
+                nn.Linear(64, 64),
+                nn.ReLU(inplace=True),
+                nn.Linear(64, 1),
             )
             nn.init.zeros_(self.light_adjust[-1].weight)
             nn.init.zeros_(self.light_adjust[-1].bias)
@@ -294,7 +302,8 @@ class ModelV2(nn.Module):
             c = self.control(torch.cat([vn, m, *q], 1))
             target = self.target_speed(torch.cat([vn, *q], 1))[:, 0]
         if self.light_adjust is not None:
-            target = target + q[0][:, 0] * self.light_adjust(q[0])[:, 0]
+            a = torch.cat([q[0], m], 1) if self.cfg.adjust_reads_speed else q[0]
+            target = target + q[0][:, 0] * self.light_adjust(a)[:, 0]
         limit = self.limit(v)
         extra: dict[str, torch.Tensor] = {}
         if lamp is not None:

@@ -524,6 +524,18 @@ def main(argv: list[str] | None = None) -> int:
         help="a lamp-reader checkpoint (sdv-train-lamp): the policy gets that block, frozen, and its "
         "control branches and target-speed head read its light reading",
     )
+    ap.add_argument(
+        "--adjust-reads-speed",
+        action="store_true",
+        help="with --lamp: the light adjustment also reads the measured speed (scaled by P(light present) all the same)",
+    )
+    ap.add_argument(
+        "--fresh-lr-factor",
+        type=float,
+        default=1.0,
+        help="with --init: the modules --init has no weights for (e.g. the light adjustment) learn at this "
+        "multiple of --lr while the rest is fine-tuned",
+    )
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
     ap.add_argument("--threads", type=int, default=2)
@@ -689,10 +701,12 @@ def _train(a, command_line: str, dist) -> int:
             seg_source=a.seg_source,
             plan_dim=PLAN_DIM if a.instruction_plan else 0,
             lamp=bool(a.lamp),
+            adjust_reads_speed=a.adjust_reads_speed,
         )
         model = ModelV2(cfg)
     if a.init and is_v1:
         return fail("--init is for ModelV2-family policies")
+    fresh: list[str] = []
     if a.init:
         try:
             init = read(a.init)
@@ -719,7 +733,20 @@ def _train(a, command_line: str, dist) -> int:
         model.lamp.freeze()
         lamp_info = {"checkpoint": a.lamp, "command": lamp_extra.get("training", {}).get("command")}
     model = model.to(memory_format=torch.channels_last)
-    params = [{"params": [p for p in model.parameters() if p.requires_grad], "lr": a.lr}]
+    # modules new to a fine-tuned network may learn faster than the rest (--fresh-lr-factor)
+    fast = (
+        {n for n, p in model.named_parameters() if n.split(".")[0] in fresh and p.requires_grad}
+        if a.fresh_lr_factor != 1.0
+        else set()
+    )
+    params = [
+        {"params": [p for n, p in model.named_parameters() if p.requires_grad and n not in fast], "lr": a.lr},
+    ]
+    if fast:
+        params.append(
+            {"params": [p for n, p in model.named_parameters() if p.requires_grad and n in fast], "lr": a.lr * a.fresh_lr_factor}
+        )
+        print(f"learning at {a.fresh_lr_factor:g} x --lr: {', '.join(sorted({n.split('.')[0] for n in fast}))}")
     if finetune:
         encoder.train()
         params.append({"params": [p for p in encoder.parameters() if p.requires_grad], "lr": a.lr * 0.1})
@@ -728,6 +755,8 @@ def _train(a, command_line: str, dist) -> int:
     opt = torch.optim.AdamW(params, weight_decay=1e-4)
     steps = max(1, a.samples // a.batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in params], total_steps=steps, pct_start=0.05)
+    if a.adjust_reads_speed and not a.lamp:
+        return fail("--adjust-reads-speed is for a policy with the lamp reader (--lamp)")
     if a.instruction_plan and a.conditioning != "memory":
         return fail("--instruction-plan is for the memory policy (--conditioning memory)")
     if a.decision_boost != 1.0 and a.conditioning != "memory":
@@ -790,6 +819,8 @@ def _train(a, command_line: str, dist) -> int:
         "decision_boost": a.decision_boost,
         "init": a.init,
         "lamp": lamp_info,
+        "fresh_lr_factor": a.fresh_lr_factor,
+        "adjust_reads_speed": a.adjust_reads_speed,
         "augment": not a.no_augment,
         "encoder_identity": enc_id,
         "processes": dist.world,

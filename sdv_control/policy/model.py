@@ -243,15 +243,16 @@ class ModelV2(nn.Module):
         # zero, so a policy given the lamp starts as it was.
         self.light_adjust = None
         if cfg.lamp:
+            last = nn.Linear(64, 1)
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
             self.light_adjust = nn.Sequential(
                 nn.Linear(CUE_DIM + (m if cfg.adjust_reads_speed else 0), 64),
                 nn.ReLU(inplace=True),
                 nn.Linear(64, 64),
                 nn.ReLU(inplace=True),
-                nn.Linear(64, 1),
+                last,
             )
-            nn.init.zeros_(self.light_adjust[-1].weight)
-            nn.init.zeros_(self.light_adjust[-1].bias)
         if self.branches is None:
             self.target_speed = mlp(v + e + q, 128, 1, d)
         elif self.command_embed is not None:

@@ -144,9 +144,10 @@ def test_a_policy_given_a_lamp_starts_as_the_policy_it_came_from(tmp_path):
     assert len(groups[1]["params"]) == len(list(trained_adjust_params()))
     trained, info = ckpt.load(str(out / "last.pt"))
     assert trained.cfg.lamp and info["extra"]["training"]["lamp"]["checkpoint"] == str(tmp_path / "lamp.pt")
-    for k, v in LampReader().state_dict().items():  # the reader was frozen: unchanged by the step
+    reader = load(str(tmp_path / "lamp.pt"))[0].state_dict()
+    for k, v in reader.items():  # the reader was frozen: unchanged by the step
         if not k.endswith("num_batches_tracked"):
-            assert torch.equal(trained.lamp.state_dict()[k], load(str(tmp_path / "lamp.pt"))[0].state_dict()[k]), k
+            assert torch.equal(trained.lamp.state_dict()[k], v), k
     assert main([*args, "--out", str(tmp_path / "r2"), "--lamp", str(tmp_path / "old.pt")]) == 2
 
 

@@ -23,6 +23,7 @@ logits) and its distance / 25 m. `cue` turns them into the 5 numbers the policy 
 
 from __future__ import annotations
 
+import os
 from dataclasses import asdict, dataclass
 
 import torch
@@ -107,8 +108,6 @@ def cue(out: dict[str, torch.Tensor]) -> torch.Tensor:
 
 
 def save(path: str, model: LampReader, extra: dict) -> None:
-    import os
-
     tmp = f"{path}.tmp"
     torch.save({"kind": LAMP_KIND, "config": model.cfg.to_dict(), "state_dict": model.state_dict(), "extra": extra}, tmp)
     os.replace(tmp, path)

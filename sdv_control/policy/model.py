@@ -268,7 +268,8 @@ class ModelV2(nn.Module):
         v = self.vision(image)
         m = self.measure((speed / SPEED_SCALE).unsqueeze(1))
         lamp = self.lamp(image) if self.lamp is not None else None
-        q = [cue(lamp)] if lamp is not None else []
+        light_cue = cue(lamp) if lamp is not None else None
+        q = [] if light_cue is None else [light_cue]  # appended last to the inputs that read it
         parts = [v]
         if self.conditioning != "none" and condition is None:
             need = {
@@ -302,9 +303,9 @@ class ModelV2(nn.Module):
         else:
             c = self.control(torch.cat([vn, m, *q], 1))
             target = self.target_speed(torch.cat([vn, *q], 1))[:, 0]
-        if self.light_adjust is not None:
-            a = torch.cat([q[0], m], 1) if self.cfg.adjust_reads_speed else q[0]
-            target = target + q[0][:, 0] * self.light_adjust(a)[:, 0]
+        if self.light_adjust is not None and light_cue is not None:
+            a = torch.cat([light_cue, m], 1) if self.cfg.adjust_reads_speed else light_cue
+            target = target + light_cue[:, 0] * self.light_adjust(a)[:, 0]
         limit = self.limit(v)
         extra: dict[str, torch.Tensor] = {}
         if lamp is not None:

@@ -63,6 +63,8 @@ setup(
             "sdv-train-instruction-classifier = sdv_language.classifier:main",
             "sdv-train-policy = sdv_control.policy.train:main",
             "sdv-train-lamp = sdv_control.policy.lamp_train:main",
+            "sdv-landmark-data = sdv_control.policy.landmark_data:main",
+            "sdv-train-landmark = sdv_control.policy.landmark_train:main",
             "sdv-pretrain-modelv1-nlp = sdv_control.policy.modelv1_nlp:main",
             "sdv-cache-segmentation = sdv_perception.cache_predictions:main",
             "sdv-closed-loop = sdv_bench.closed_loop:main",

@@ -74,7 +74,8 @@ class PolicyNode(Node):
             choice(
                 "memory policy: network (the command head picks the branch), counted (a counted step of the "
                 "instruction, 'the second right', takes the branch its count says) or supervised (counted, and the "
-                "car stops and says why on instruction/status when the instruction is done or cannot be followed)",
+                "car stops and says why on instruction/status when the instruction is done or cannot be followed) or "
+                "landmarks (supervised, and a step named by a building turns where the landmark reader sees it)",
                 DECISION_MODES,
                 read_only=True,
             ),
@@ -281,6 +282,8 @@ class PolicyNode(Node):
             )
         values += [KeyValue(key=f"p_{c}", value=f"{p:.3f}") for c, p in out.command_probs.items()]
         values += [KeyValue(key=f"p_light_{c}", value=f"{p:.3f}") for c, p in out.light_probs.items()]
+        if "landmark_evidence" in out.progress:  # decision landmarks, on a building step
+            values += kv(landmark_evidence=f"{out.progress['landmark_evidence']:.3f}")
         if out.light_distance_m is not None:  # a policy with the lamp reader
             values += kv(light_distance_m=f"{out.light_distance_m:.1f}")
         msg.status.append(

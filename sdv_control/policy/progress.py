@@ -271,12 +271,20 @@ def steps_done(plan: np.ndarray, passed: list[JunctionPassed]) -> tuple[int, int
     return step, start
 
 
-def counted_decision(plan: np.ndarray, passed: list[JunctionPassed], offers_left: bool, offers_right: bool) -> str | None:
+def counted_decision(
+    plan: np.ndarray,
+    passed: list[JunctionPassed],
+    offers_left: bool,
+    offers_right: bool,
+    building_here: bool | None = None,
+) -> str | None:
     """What the plan asks for at the next junction when the step in force is counted
     ("the second junction", "the third right", "the next intersection"): its direction at
-    the counted junction, STRAIGHT before it. None when the step is named by a building
-    (only the camera can say where it is: the network decides), when a building step's
-    end cannot be told, or when every step is done."""
+    the counted junction, STRAIGHT before it. A step named by a building is decided the
+    same way when `building_here` says whether the named building stands at the junction
+    ahead (the landmark reader's verdict): its direction there, STRAIGHT before. None when
+    a building step has no verdict (the network decides), when a building step's end
+    cannot be told, or when every step is done."""
     steps = plan_steps(plan)
     got = steps_done(plan, passed)
     if got is None or got[0] >= len(steps):
@@ -288,4 +296,6 @@ def counted_decision(plan: np.ndarray, passed: list[JunctionPassed], offers_left
     if s["sides"] is not None:
         hit = _offers(now, s["direction"]) and sum(_offers(p, s["direction"]) for p in since) + 1 == s["sides"]
         return s["direction"] if hit else "STRAIGHT"
+    if s["building"] and building_here is not None:
+        return s["direction"] if building_here else "STRAIGHT"
     return None

@@ -8,6 +8,8 @@ full brake and a reason, never an exception (the node logs the reason and keeps 
 from __future__ import annotations
 
 import math
+import os
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -74,7 +76,9 @@ def finite_or_braking(out: "PolicyOutput") -> "PolicyOutput":
     return braking("the network's control is NaN or infinite")
 
 
-DECISION_MODES = ("network", "counted", "supervised")
+DECISION_MODES = ("network", "counted", "supervised", "landmarks")
+LANDMARK_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "landmark.pt")
+JUNCTION_NEAR_P = 0.3  # the command head's probability of a junction command from which the reader's evidence counts
 
 
 @dataclass
@@ -115,6 +119,7 @@ class PolicyRunner:
         longitudinal: str = "target_speed",
         agent: str | None = None,
         decision: str = "supervised",
+        landmark_checkpoint: str = LANDMARK_CHECKPOINT,
     ):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
         (pedals_for), `direct` uses the control head's throttle and brake (thesis).
@@ -127,7 +132,10 @@ class PolicyRunner:
         steps named by a building); `supervised`, counted, and the car stops and says why
         rather than guess when the instruction is done, asks for a turn the junction does
         not offer or names a place that does not come (supervisor.py), and an instruction
-        arriving inside a junction applies from its exit (the turn under way is finished)."""
+        arriving inside a junction applies from its exit (the turn under way is finished);
+        `landmarks`, supervised, and a step named by a building is decided like a counted
+        one, by the landmark reader (landmark.py, `landmark_checkpoint`): its direction at
+        the junction where the reader has seen the named building, STRAIGHT before."""
         if longitudinal not in LONGITUDINAL:
             raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
         if decision not in DECISION_MODES:
@@ -154,7 +162,17 @@ class PolicyRunner:
         self.needs_text = self.memory and (cfg.plan_dim > 0 or self.decision != "network")
         from .supervisor import InstructionSupervisor
 
-        self.supervisor = InstructionSupervisor() if self.memory and decision == "supervised" else None
+        self.supervisor = InstructionSupervisor() if self.memory and decision in ("supervised", "landmarks") else None
+        self.landmarks = None
+        if self.memory and decision == "landmarks":
+            from .landmark import LandmarkEvidence, load as load_landmarks
+
+            self.landmarks, extra = load_landmarks(landmark_checkpoint)
+            self.landmarks.freeze()
+            self.landmark_threshold = float(extra.get("threshold", 0.5))
+            self.evidence = LandmarkEvidence()
+        self._evidence_at = -1  # the junction index the evidence is about
+        self._offered: deque[np.ndarray] = deque(maxlen=5)  # the reader's turns offered, last approach frames
         self._in_force: tuple[np.ndarray | None, str | None] | None = None  # (embedding, text) of _instruction_key
         self._deferred: object = None
         self._latched: tuple[int, str] | None = None  # (junction index, the counted branch) once inside
@@ -176,6 +194,8 @@ class PolicyRunner:
         """Instruction `key` is in force from this frame: its progress starts from nothing."""
         self.tracker.reset()
         self._instruction_key, self._deferred, self._latched = key, None, None
+        self._evidence_at = -1
+        self._offered.clear()
         if self.supervisor is not None:
             self.supervisor.reset()
 
@@ -234,10 +254,64 @@ class PolicyRunner:
         if self._latched is not None and self._latched[0] == index:
             return self._latched[1]
         left, right = self.tracker.sides_now()
-        choice = counted_decision(self._plan, self.tracker.passed, left, right)
+        here = self._landmark_verdict()
+        choice = counted_decision(self._plan, self.tracker.passed, left, right, here)
         if choice is not None and self.tracker.inside:
             self._latched = (index, choice)
         return choice
+
+    def _named_building(self) -> str | None:
+        """The description the step in force names, when it is a building step."""
+        from sdv_language.plan import split_steps
+
+        from .landmark import parse_description
+        from .progress import plan_steps, steps_done
+
+        steps = plan_steps(self._plan)
+        got = steps_done(self._plan, self.tracker.passed)
+        if got is None or got[0] >= len(steps) or not steps[got[0]]["building"] or not self._plan_text:
+            return None
+        words = split_steps(self._plan_text)
+        return parse_description(words[got[0]]) if got[0] < len(words) else None
+
+    def _read_landmark(self, x: torch.Tensor, p: dict) -> float | None:
+        """One frame of the landmark reader on the approach (the command head near a
+        junction command, not inside one): the turns the junction offers, and for a step
+        named by a building the evidence so far that it stands at the junction ahead
+        (returned; None: no building step). A junction passed starts both again."""
+        if self.landmarks is None:
+            return None
+        name = self._named_building()
+        index = len(self.tracker.passed)
+        if index != self._evidence_at:
+            self.evidence.reset()
+            self._offered.clear()
+            self._evidence_at = index
+        probs = torch.softmax(p["command_logits"][0], 0)
+        near = float(sum(probs[COMMAND_CLASSES.index(c)] for c in ("LEFT", "RIGHT", "STRAIGHT")))
+        if near >= JUNCTION_NEAR_P and not self.tracker.inside:
+            from .landmark import description_score
+
+            out = self.landmarks(x)
+            assert self.landmarks.turn_logits is not None
+            self._offered.append(torch.sigmoid(self.landmarks.turn_logits[0]).numpy())
+            if name is not None:
+                self.evidence.update(float(description_score(out, name)[0]))
+        return self.evidence.best if name is not None else None
+
+    def _offered_now(self) -> tuple[float, float, float] | None:
+        """The reader's mean P(left, right, straight offered) over the approach's last frames."""
+        if self.landmarks is None or not self._offered or self._evidence_at != len(self.tracker.passed):
+            return None
+        m = np.mean(np.stack(self._offered), 0)
+        return float(m[0]), float(m[1]), float(m[2])
+
+    def _landmark_verdict(self) -> bool | None:
+        if self.landmarks is None or self._evidence_at != len(self.tracker.passed) or self._named_building() is None:
+            return None
+        if not self.evidence._recent:  # nothing read on this approach yet
+            return None
+        return self.evidence.best >= self.landmark_threshold
 
     @torch.inference_mode()
     def act(
@@ -298,11 +372,12 @@ class PolicyRunner:
         p = self.model(x, sp, emb)
         counted = None
         net_choice = int(p["command_logits"][0].argmax())
+        landmark_seen = self._read_landmark(x, p) if self.memory else None
         if self.memory and self.decision != "network":
             counted = self._counted(net_choice)
         sup = None
         if self.supervisor is not None:
-            sup = self.supervisor.step(self._plan, self.tracker, COMMAND_CLASSES[net_choice], counted, speed)
+            sup = self.supervisor.step(self._plan, self.tracker, COMMAND_CLASSES[net_choice], counted, speed, self._offered_now())
             if sup.stop:
                 counted = "STRAIGHT"  # the lane the car is in, up to its stop
             if sup.notice:
@@ -328,6 +403,8 @@ class PolicyRunner:
                 float(yaw if yaw is not None else 0.0),
             )
             progress = self.tracker.summary()
+            if landmark_seen is not None:
+                progress["landmark_evidence"] = round(landmark_seen, 3)
         cmd = torch.softmax(p["command_logits"][0], 0).tolist()
         if counted is not None:  # the branch driven is the count's (or a stop); say so
             said = "STOP" if sup is not None and sup.stop else counted

@@ -67,11 +67,21 @@ class InstructionSupervisor:
         self._exit_at: list[float] = []  # odometer at each junction's exit
 
     def step(
-        self, plan: np.ndarray, tracker: ProgressTracker, network_command: str, branch: str | None, speed: float = 0.0
+        self,
+        plan: np.ndarray,
+        tracker: ProgressTracker,
+        network_command: str,
+        branch: str | None,
+        speed: float = 0.0,
+        offered: tuple[float, float, float] | None = None,
     ) -> Supervision:
         """One frame. `network_command`: the command head's choice; `branch`: the branch the
         runner is about to drive (the counted one, or None for the command head's);
-        `speed` (m/s) measures the road driven since each junction."""
+        `speed` (m/s) measures the road driven since each junction; `offered`: the
+        landmark reader's probabilities that the junction ahead offers a left, a right, a
+        straight on (mean over the approach's last frames), used in place of the policy's
+        side heads, and to stop before a junction with no way straight on where the car
+        would go straight (a T seen from its stem)."""
         if self.halted:
             return Supervision(True, self.halted)
         self._odometer += abs(speed) * DT
@@ -96,11 +106,17 @@ class InstructionSupervisor:
             return Supervision()
         s = steps[done]
         turn = branch or network_command
-        left_p, right_p = tracker.side_probs()
+        left_p, right_p = tracker.side_probs() if offered is None else offered[:2]
         if turn in ("LEFT", "RIGHT") and (left_p if turn == "LEFT" else right_p) < SIDE_ABSENT_P:
             return self._halt(
                 "no_such_turn",
                 f"the junction ahead has no {turn.lower()} turn; stopping before it: please give me another instruction",
+            )
+        if turn == "STRAIGHT" and offered is not None and offered[2] < SIDE_ABSENT_P and max(offered[:2]) > 0.5:
+            return self._halt(
+                "no_such_turn",
+                "the junction ahead has no way straight on and you did not say where to turn; "
+                "stopping before it: please give me another instruction",
             )
         if s["building"] and s["direction"] != "STRAIGHT" and len(tracker.passed) - start >= self.search_junctions:
             return self._halt(

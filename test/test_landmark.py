@@ -165,7 +165,8 @@ def test_train_landmark_cli_runs_resumes_and_refuses(tmp_path, capsys):
 
 def test_the_landmarks_decision_reads_the_named_building(tmp_path):
     """The runner in decision mode `landmarks` scores the named building on the approach,
-    publishes the evidence, and a sighting turns the car where the count alone would not."""
+    publishes the evidence, and a sighting (or a T seen from its stem) turns the car where
+    the count alone would not."""
     from sdv_control.policy import checkpoint as ckpt
     from sdv_control.policy.model import ModelV2, PolicyConfig
     from sdv_control.policy.runner import PolicyRunner
@@ -182,6 +183,15 @@ def test_the_landmarks_decision_reads_the_named_building(tmp_path):
     go = dict(yaw=0.0, instruction_key=1, instruction_text="turn left at the small red house")
     out = r.act(rgb, seg, 2.0, emb, "enc-test", **go)
     assert out.ok and "landmark_evidence" in out.progress and r._named_building() == "small red house"
+    # not seen (yet): straight on past a crossroads or a corner; a T seen from its stem is the place
+    r._evidence_at = len(r.tracker.passed)
+    r.evidence.reset()
+    r.evidence.update(0.0)
+    for offered, verdict in (([0.9, 0.9, 0.9], False), ([0.9, 0.05, 0.05], False), ([0.9, 0.9, 0.05], True)):
+        r._offered.clear()
+        r._offered.append(np.array(offered, np.float32))
+        assert r._landmark_verdict() is verdict
+    r._offered.clear()
     for _ in range(3):  # the reader has seen it on this approach
         r.evidence.update(0.9)
     assert r._landmark_verdict() is True and r._counted(0) in ("LEFT", None)

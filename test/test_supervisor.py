@@ -124,17 +124,24 @@ def test_a_count_finished_without_the_turn_is_not_done():
     assert not any(sup.step(plan, _tracker([J("STRAIGHT", True, True)]), "LEFT", None, 8.0).stop for _ in range(120))
 
 
-def test_the_landmark_readers_turns_replace_the_side_heads_and_check_straight_on():
-    """With the landmark reader's turns offered (decision `landmarks`), a side it says is
-    missing stops the car whatever the policy's side heads say, and so does going straight
-    where the junction is a T seen from its stem; a crossroads lets it through."""
+def test_the_landmark_readers_turns_join_the_side_heads_and_check_straight_on():
+    """With the landmark reader's turns offered (decision `landmarks`), a side is missing
+    (the car stops) only where the reader and the policy's side heads agree; going straight
+    where the junction is a T seen from its stem; a crossroads and a corner let it through."""
     plan = instruction_plan("turn right at the small red house")
-    sup = InstructionSupervisor()
-    step = [sup.step(plan, _tracker(right=0.95), "RIGHT", "RIGHT", 8.0, (0.9, 0.05, 0.9)) for _ in range(NEAR_FRAMES + 1)]
-    assert step[-1].stop and step[-1].reason == "no_such_turn"
+    for side_head, reader, stops in ((0.1, 0.05, True), (0.95, 0.05, False), (0.1, 0.9, False)):
+        sup = InstructionSupervisor()
+        step = [
+            sup.step(plan, _tracker(right=side_head), "RIGHT", "RIGHT", 8.0, (0.9, reader, 0.9)) for _ in range(NEAR_FRAMES + 1)
+        ]
+        assert step[-1].stop is stops and (step[-1].reason == "no_such_turn") is stops
     sup = InstructionSupervisor()
     t_stem = [sup.step(plan, _tracker(), "STRAIGHT", "STRAIGHT", 8.0, (0.95, 0.9, 0.05)) for _ in range(NEAR_FRAMES + 1)]
     assert t_stem[-1].stop and any("no way straight on" in (o.notice or "") for o in t_stem)
     sup = InstructionSupervisor()
     cross = [sup.step(plan, _tracker(), "STRAIGHT", "STRAIGHT", 8.0, (0.95, 0.9, 0.9)) for _ in range(NEAR_FRAMES + 1)]
     assert not cross[-1].stop
+    # a road's corner (one side, no way straight on) is not a T: the car follows the road
+    sup = InstructionSupervisor()
+    corner = [sup.step(plan, _tracker(), "STRAIGHT", "STRAIGHT", 8.0, (0.95, 0.05, 0.05)) for _ in range(NEAR_FRAMES + 1)]
+    assert not corner[-1].stop

@@ -307,10 +307,21 @@ class PolicyRunner:
         return float(m[0]), float(m[1]), float(m[2])
 
     def _landmark_verdict(self) -> bool | None:
+        """Whether the building the step names stands at the junction ahead (None: no
+        building step, or nothing read on this approach yet). A T seen from its stem (a
+        left and a right, no way straight on) is the place whatever the score: the route a person describes
+        cannot pass through it without turning, and going straight there is into a
+        kerb (before this rule, kinds-suite cars stopped in front of a T seen from its
+        stem while the score was still below the threshold)."""
         if self.landmarks is None or self._evidence_at != len(self.tracker.passed) or self._named_building() is None:
             return None
         if not self.evidence._recent:  # nothing read on this approach yet
             return None
+        from .supervisor import is_t_from_stem
+
+        offered = self._offered_now()
+        if offered is not None and is_t_from_stem(offered):
+            return True
         return self.evidence.best >= self.landmark_threshold
 
     @torch.inference_mode()

@@ -40,6 +40,18 @@ import numpy as np
 from .progress import ProgressTracker, plan_steps, steps_done
 
 SIDE_ABSENT_P = 0.25  # side head mean below this over the last frames: the side is not there
+SIDE_PRESENT_P = 0.5
+
+
+def is_t_from_stem(offered: tuple[float, float, float]) -> bool:
+    """The landmark reader's (left, right, straight) say: a T seen from its stem, both
+    sides and no way on. Both sides, not one: the reader never saw a road's corner in
+    training (it reads junction approaches), and at corners it says one side and no
+    straight; a first rule on one side stopped cars at corners of the kinds suite."""
+    left, right, straight = offered
+    return straight < SIDE_ABSENT_P and min(left, right) > SIDE_PRESENT_P
+
+
 NEAR_FRAMES = 3  # frames of a junction command before the supervisor acts
 DONE_AFTER_M = 40.0  # metres past the junction that completed the instruction before `done` stops
 DONE_ALWAYS_M = 60.0  # ... and past it, `done` stops wherever the car is
@@ -79,9 +91,10 @@ class InstructionSupervisor:
         runner is about to drive (the counted one, or None for the command head's);
         `speed` (m/s) measures the road driven since each junction; `offered`: the
         landmark reader's probabilities that the junction ahead offers a left, a right, a
-        straight on (mean over the approach's last frames), used in place of the policy's
-        side heads, and to stop before a junction with no way straight on where the car
-        would go straight (a T seen from its stem)."""
+        straight on (mean over the approach's last frames): a side is missing only where
+        the policy's side heads and the reader both say so (the reader alone stopped 3 cars
+        of the kinds suite before turns that were there), and the car stops before a T
+        seen from its stem where it would go straight."""
         if self.halted:
             return Supervision(True, self.halted)
         self._odometer += abs(speed) * DT
@@ -106,13 +119,15 @@ class InstructionSupervisor:
             return Supervision()
         s = steps[done]
         turn = branch or network_command
-        left_p, right_p = tracker.side_probs() if offered is None else offered[:2]
+        left_p, right_p = tracker.side_probs()
+        if offered is not None:  # absent only where the side heads and the reader both say so
+            left_p, right_p = max(left_p, offered[0]), max(right_p, offered[1])
         if turn in ("LEFT", "RIGHT") and (left_p if turn == "LEFT" else right_p) < SIDE_ABSENT_P:
             return self._halt(
                 "no_such_turn",
                 f"the junction ahead has no {turn.lower()} turn; stopping before it: please give me another instruction",
             )
-        if turn == "STRAIGHT" and offered is not None and offered[2] < SIDE_ABSENT_P and max(offered[:2]) > 0.5:
+        if turn == "STRAIGHT" and offered is not None and is_t_from_stem(offered):
             return self._halt(
                 "no_such_turn",
                 "the junction ahead has no way straight on and you did not say where to turn; "

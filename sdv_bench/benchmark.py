@@ -403,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
         choices=("network", "counted", "supervised", "landmarks"),
         default="supervised",
         help="memory policy: the policy node's decision mode (network; counted steps by the count; "
-        "supervised: counted, and stops with a reason when the instruction is done or wrong; "
+        "supervised, the default: counted, and stops with a reason when the instruction is done or wrong; "
         "landmarks: supervised, and building steps decided by the landmark reader)",
     )
     ap.add_argument(

@@ -183,15 +183,23 @@ def test_the_landmarks_decision_reads_the_named_building(tmp_path):
     go = dict(yaw=0.0, instruction_key=1, instruction_text="turn left at the small red house")
     out = r.act(rgb, seg, 2.0, emb, "enc-test", **go)
     assert out.ok and "landmark_evidence" in out.progress and r._named_building() == "small red house"
-    # not seen (yet): straight on past a crossroads or a corner; a T seen from its stem is the place
+    # not seen (yet): straight on past a crossroads; a T seen from its stem is the place; at a
+    # road's corner the reader has no say (the network follows the road)
     r._evidence_at = len(r.tracker.passed)
     r.evidence.reset()
     r.evidence.update(0.0)
-    for offered, verdict in (([0.9, 0.9, 0.9], False), ([0.9, 0.05, 0.05], False), ([0.9, 0.9, 0.05], True)):
+    for offered, verdict in (([0.9, 0.9, 0.9], False), ([0.9, 0.05, 0.05], None), ([0.9, 0.9, 0.05], True)):
         r._offered.clear()
         r._offered.append(np.array(offered, np.float32))
         assert r._landmark_verdict() is verdict
+    # seen, but the left it asks for is not there (a driveway taken for a junction): no say either
+    for _ in range(3):
+        r.evidence.update(0.9)
     r._offered.clear()
+    r._offered.append(np.array([0.05, 0.9, 0.9], np.float32))
+    assert r._landmark_verdict() is None
+    r._offered.clear()
+    r.evidence.reset()
     for _ in range(3):  # the reader has seen it on this approach
         r.evidence.update(0.9)
     assert r._landmark_verdict() is True and r._counted(0) in ("LEFT", None)

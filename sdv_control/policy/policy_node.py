@@ -38,7 +38,7 @@ from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENS
 
 from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
 from .modelv1 import LIGHT_INPUTS
-from .runner import BRAKE, DECISION_MODES, PolicyOutput, braking, make_runner
+from .runner import BRAKE, DECISION_MODES, DEFAULT_DECISION, LANDMARK_CHECKPOINT, PolicyOutput, braking, make_runner
 
 CAMERA_QOS, LATCHED_TEXT, SEG_QOS = SENSOR, INSTRUCTION, SEGMENTATION
 
@@ -49,6 +49,11 @@ class PolicyNode(Node):
         P = ParameterDescriptor
         self.declare_parameter(
             "checkpoint", DEFAULT_CHECKPOINT, P(description="policy checkpoint (.pt); read at start", read_only=True)
+        )
+        self.declare_parameter(
+            "landmark_checkpoint",
+            LANDMARK_CHECKPOINT,
+            P(description="landmark reader checkpoint (.pt) for decision landmarks; read at start", read_only=True),
         )
         self.declare_parameter("threads", 1, ranged("torch threads for inference", 1, 64))
         self.declare_parameter(
@@ -70,12 +75,13 @@ class PolicyNode(Node):
         )
         self.declare_parameter(
             "decision",
-            "supervised",
+            DEFAULT_DECISION,
             choice(
                 "memory policy: network (the command head picks the branch), counted (a counted step of the "
-                "instruction, 'the second right', takes the branch its count says) or supervised (counted, and the "
-                "car stops and says why on instruction/status when the instruction is done or cannot be followed) or "
-                "landmarks (supervised, and a step named by a building turns where the landmark reader sees it)",
+                "instruction, 'the second right', takes the branch its count says) or supervised, the default (counted, "
+                "and the car stops and says why on instruction/status when the instruction is done or cannot be "
+                "followed) or landmarks (supervised, and a step named by a building turns where the landmark reader "
+                "sees it)",
                 DECISION_MODES,
                 read_only=True,
             ),
@@ -86,6 +92,7 @@ class PolicyNode(Node):
             self.get_parameter("longitudinal").value,
             self.get_parameter("agent").value or None,
             self.get_parameter("decision").value,
+            self.get_parameter("landmark_checkpoint").value,
         )
         self.v1 = getattr(self.runner, "needs_sim_inputs", False)
         self._needs = (

@@ -77,6 +77,7 @@ def finite_or_braking(out: "PolicyOutput") -> "PolicyOutput":
 
 
 DECISION_MODES = ("network", "counted", "supervised", "landmarks")
+DEFAULT_DECISION = "supervised"  # landmarks is not better on the whole benchmark yet (docs/policy.md, "Landmark decisions")
 LANDMARK_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "landmark.pt")
 JUNCTION_NEAR_P = 0.3  # the command head's probability of a junction command from which the reader's evidence counts
 
@@ -118,7 +119,7 @@ class PolicyRunner:
         threads: int | None = None,
         longitudinal: str = "target_speed",
         agent: str | None = None,
-        decision: str = "supervised",
+        decision: str = DEFAULT_DECISION,
         landmark_checkpoint: str = LANDMARK_CHECKPOINT,
     ):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
@@ -308,21 +309,44 @@ class PolicyRunner:
 
     def _landmark_verdict(self) -> bool | None:
         """Whether the building the step names stands at the junction ahead (None: no
-        building step, or nothing read on this approach yet). A T seen from its stem (a
-        left and a right, no way straight on) is the place whatever the score: the route a person describes
-        cannot pass through it without turning, and going straight there is into a
-        kerb (before this rule, kinds-suite cars stopped in front of a T seen from its
-        stem while the score was still below the threshold)."""
+        building step, nothing read on this approach yet, or no junction the reader
+        can vouch for: the command head decides, as under supervised decisions).
+
+        A T seen from its stem (a left and a right, no way straight on) is the place
+        whatever the score: a route cannot pass through it without turning (before this
+        rule, kinds-suite cars stopped in front of such a T while the score was still
+        low). Where the reader sees no junction to turn at, a road's corner (one side,
+        no way on) or a side the step asks for that is not there (a driveway the
+        command head took for a junction), the verdict is None: forcing STRAIGHT at a
+        corner, or the step's side where there is none, drove cars of the 60-episode
+        set off the road."""
         if self.landmarks is None or self._evidence_at != len(self.tracker.passed) or self._named_building() is None:
             return None
         if not self.evidence._recent:  # nothing read on this approach yet
             return None
-        from .supervisor import is_t_from_stem
+        from .supervisor import SIDE_ABSENT_P, SIDE_PRESENT_P, is_t_from_stem
 
         offered = self._offered_now()
         if offered is not None and is_t_from_stem(offered):
             return True
-        return self.evidence.best >= self.landmark_threshold
+        if offered is not None and offered[2] < SIDE_ABSENT_P and max(offered[:2]) > SIDE_PRESENT_P:
+            return None  # a corner: follow the road
+        here = self.evidence.best >= self.landmark_threshold
+        side = self._step_side()
+        if here and offered is not None and side is not None and offered[side] < SIDE_PRESENT_P:
+            return None  # the named side is not there to take: not a junction of the route
+        return here
+
+    def _step_side(self) -> int | None:
+        """0 (LEFT) or 1 (RIGHT) for the turn the building step in force asks for."""
+        from .progress import plan_steps, steps_done
+
+        steps = plan_steps(self._plan)
+        got = steps_done(self._plan, self.tracker.passed)
+        if got is None or got[0] >= len(steps):
+            return None
+        d = steps[got[0]]["direction"]
+        return {"LEFT": 0, "RIGHT": 1}.get(d)
 
     @torch.inference_mode()
     def act(
@@ -527,11 +551,12 @@ def make_runner(
     threads: int | None = None,
     longitudinal: str = "target_speed",
     agent: str | None = None,
-    decision: str = "supervised",
+    decision: str = DEFAULT_DECISION,
+    landmark_checkpoint: str = LANDMARK_CHECKPOINT,
 ):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
     from .checkpoint import peek_format
 
     if peek_format(checkpoint) == "sdv-modelv1/1":
         return ModelV1Runner(checkpoint, threads, agent=agent)
-    return PolicyRunner(checkpoint, threads, longitudinal, agent, decision)
+    return PolicyRunner(checkpoint, threads, longitudinal, agent, decision, landmark_checkpoint)

@@ -27,12 +27,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--train-steps", type=int, default=8, help="timed training steps (0 = skip)")
     ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--decision", default=None, help="memory policy decision mode (default: the runner's)")
+    ap.add_argument("--instruction", default="take the second right", help="the instruction in force")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     try:
-        runner = PolicyRunner(a.checkpoint, threads=1)
-    except PolicyCheckpointError as exc:
+        runner = PolicyRunner(a.checkpoint, threads=1, **({"decision": a.decision} if a.decision else {}))
+    except (PolicyCheckpointError, ValueError) as exc:  # a wrong checkpoint, decision or reader
         print(f"sdv-policy-bench: {exc}")
         return 2
     from sdv_data.dataset import BagDataset
@@ -60,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             emb,
             runner.encoder_identity,
             yaw=float(ep.arrays["yaw"][k]),
-            instruction_text="take the second right",
+            instruction_text=a.instruction,
         )
         if i >= 20:
             lat.append((time.perf_counter() - t) * 1e3)
@@ -69,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
             return 1
     res = {
         "checkpoint": a.checkpoint,
+        "decision": runner.decision if hasattr(runner, "decision") else None,
+        "instruction": a.instruction,
         "frames": len(lat),
         "infer_ms_mean": round(float(np.mean(lat)), 2),
         "infer_ms_p95": round(float(np.percentile(lat, 95)), 2),

@@ -23,11 +23,12 @@ logits) and its distance / 25 m. `cue` turns them into the 5 numbers the policy 
 
 from __future__ import annotations
 
-import os
 from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
+
+from .reader_checkpoint import read_reader, save_reader
 
 LAMP_KIND = "sdv-lamp-reader"
 CUE_DIM = 5  # P(present), P(present) x P(red | yellow | green), distance / 25 m
@@ -108,22 +109,12 @@ def cue(out: dict[str, torch.Tensor]) -> torch.Tensor:
 
 
 def save(path: str, model: LampReader, extra: dict) -> None:
-    tmp = f"{path}.tmp"
-    torch.save({"kind": LAMP_KIND, "config": model.cfg.to_dict(), "state_dict": model.state_dict(), "extra": extra}, tmp)
-    os.replace(tmp, path)
+    save_reader(path, LAMP_KIND, model, model.cfg.to_dict(), extra)
 
 
 def load(path: str) -> tuple[LampReader, dict]:
     """A lamp-reader checkpoint; anything else is refused in one line."""
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ValueError(f"no lamp-reader checkpoint at {path}") from None
-    except Exception as exc:  # a truncated or foreign file
-        raise ValueError(f"{path} is not a readable checkpoint: {str(exc).splitlines()[0]}") from None
-    if not isinstance(ck, dict) or ck.get("kind") != LAMP_KIND:
-        kind = ck.get("kind") if isinstance(ck, dict) else type(ck).__name__
-        raise ValueError(f"{path} is a {kind!r} checkpoint, not a lamp reader ({LAMP_KIND})")
+    ck = read_reader(path, LAMP_KIND, "lamp")
     model = LampReader(LampConfig.from_dict(ck["config"]))
     model.load_state_dict(ck["state_dict"])
     return model, ck.get("extra", {})

@@ -25,7 +25,6 @@ Pure torch (no rclpy).
 
 from __future__ import annotations
 
-import os
 import re
 from collections import deque
 from dataclasses import asdict, dataclass
@@ -33,6 +32,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 from torch import nn
+
+from .reader_checkpoint import read_reader, save_reader
 
 from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
 
@@ -199,6 +200,11 @@ class LandmarkEvidence:
         self._recent: deque[float] = deque(maxlen=self.window)
         self.best = 0.0
 
+    @property
+    def frames(self) -> int:
+        """Frames read since the last reset (up to the window)."""
+        return len(self._recent)
+
     def update(self, score: float) -> float:
         self._recent.append(float(score))
         if len(self._recent) == self.window:
@@ -207,22 +213,12 @@ class LandmarkEvidence:
 
 
 def save(path: str, model: LandmarkReader, extra: dict) -> None:
-    tmp = f"{path}.tmp"
-    torch.save({"kind": LANDMARK_KIND, "config": model.cfg.to_dict(), "state_dict": model.state_dict(), "extra": extra}, tmp)
-    os.replace(tmp, path)
+    save_reader(path, LANDMARK_KIND, model, model.cfg.to_dict(), extra)
 
 
 def load(path: str) -> tuple[LandmarkReader, dict]:
     """A landmark-reader checkpoint; anything else is refused in one line."""
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ValueError(f"no landmark-reader checkpoint at {path}") from None
-    except Exception as exc:  # a truncated or foreign file
-        raise ValueError(f"{path} is not a readable checkpoint: {str(exc).splitlines()[0]}") from None
-    if not isinstance(ck, dict) or ck.get("kind") != LANDMARK_KIND:
-        kind = ck.get("kind") if isinstance(ck, dict) else type(ck).__name__
-        raise ValueError(f"{path} is a {kind!r} checkpoint, not a landmark reader ({LANDMARK_KIND})")
+    ck = read_reader(path, LANDMARK_KIND, "landmark")
     model = LandmarkReader(LandmarkConfig.from_dict(ck["config"]))
     model.load_state_dict(ck["state_dict"])
     return model, ck.get("extra", {})

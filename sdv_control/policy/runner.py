@@ -261,19 +261,28 @@ class PolicyRunner:
             self._latched = (index, choice)
         return choice
 
+    def _step_in_force(self) -> tuple[int, dict] | None:
+        """(index, step) of the plan's step in force, None when every step is done or the
+        count cannot tell."""
+        from .progress import plan_steps, steps_done
+
+        steps = plan_steps(self._plan)
+        got = steps_done(self._plan, self.tracker.passed)
+        if got is None or got[0] >= len(steps):
+            return None
+        return got[0], steps[got[0]]
+
     def _named_building(self) -> str | None:
         """The description the step in force names, when it is a building step."""
         from sdv_language.plan import split_steps
 
         from .landmark import parse_description
-        from .progress import plan_steps, steps_done
 
-        steps = plan_steps(self._plan)
-        got = steps_done(self._plan, self.tracker.passed)
-        if got is None or got[0] >= len(steps) or not steps[got[0]]["building"] or not self._plan_text:
+        now = self._step_in_force()
+        if now is None or not now[1]["building"] or not self._plan_text:
             return None
         words = split_steps(self._plan_text)
-        return parse_description(words[got[0]]) if got[0] < len(words) else None
+        return parse_description(words[now[0]]) if now[0] < len(words) else None
 
     def _read_landmark(self, x: torch.Tensor, p: dict) -> float | None:
         """One frame of the landmark reader on the approach (the command head near a
@@ -322,7 +331,7 @@ class PolicyRunner:
         set off the road."""
         if self.landmarks is None or self._evidence_at != len(self.tracker.passed) or self._named_building() is None:
             return None
-        if not self.evidence._recent:  # nothing read on this approach yet
+        if not self.evidence.frames:  # nothing read on this approach yet
             return None
         from .supervisor import SIDE_ABSENT_P, SIDE_PRESENT_P, is_t_from_stem
 
@@ -339,14 +348,8 @@ class PolicyRunner:
 
     def _step_side(self) -> int | None:
         """0 (LEFT) or 1 (RIGHT) for the turn the building step in force asks for."""
-        from .progress import plan_steps, steps_done
-
-        steps = plan_steps(self._plan)
-        got = steps_done(self._plan, self.tracker.passed)
-        if got is None or got[0] >= len(steps):
-            return None
-        d = steps[got[0]]["direction"]
-        return {"LEFT": 0, "RIGHT": 1}.get(d)
+        now = self._step_in_force()
+        return None if now is None else {"LEFT": 0, "RIGHT": 1}.get(now[1]["direction"])
 
     @torch.inference_mode()
     def act(

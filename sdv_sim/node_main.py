@@ -6,6 +6,7 @@ exits 2 with one line."""
 from __future__ import annotations
 
 import os
+import time
 from typing import Callable
 
 import rclpy
@@ -26,9 +27,11 @@ def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Excepti
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:
-        if node is not None and not rclpy.ok():
+        if node is not None and _shutting_down():
             # Ctrl-C shut the context down while a callback was running (a publish on a
-            # context that is gone raises): the node is stopping anyway, no traceback
+            # context that is gone raises), or the KeyboardInterrupt landed inside a
+            # pybind11 call (take_message: 'Unable to convert call argument'): the node
+            # is stopping anyway, no traceback
             pass
         elif isinstance(exc, (*fatal, ParameterException)):
             # e.g. `-p town_seed:=abc`: rclpy's own exception, one line instead of a traceback
@@ -44,6 +47,20 @@ def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Excepti
                 if rclpy.ok():
                     raise
         rclpy.try_shutdown()
+
+
+def _shutting_down(grace_s: float = 1.0) -> bool:
+    """Whether the context is going down, waiting up to `grace_s` for it: rclpy's
+    signal handler raises KeyboardInterrupt in the main thread at once but shuts the
+    contexts down from its own thread a moment later, so an exception the signal caused
+    can be seen while `rclpy.ok()` is still True (seen in CI: a SIGINT during
+    take_message). A real error costs `grace_s` more before its traceback."""
+    deadline = time.monotonic() + grace_s
+    while rclpy.ok():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.02)
+    return True
 
 
 def ranged(description: str, lo: float, hi: float, read_only: bool = False):

@@ -367,6 +367,11 @@ class N(Node):
     def tick(self):
         if {mode!r} == "shutdown":
             rclpy.shutdown()              # what Ctrl-C does, then the callback's publish fails
+        if {mode!r} == "late":
+            # rclpy's SIGINT handler: KeyboardInterrupt in this thread at once, the context
+            # shut down from its own thread a moment later (CI: inside take_message)
+            import threading, time
+            threading.Thread(target=lambda: (time.sleep(0.2), rclpy.shutdown())).start()
         raise RuntimeError("publisher's context is invalid")
 
 run_node(N, "cut_off")
@@ -380,6 +385,8 @@ def test_a_callback_cut_off_by_shutdown_leaves_no_traceback():
     """sdv-graph's Ctrl-C once left a traceback from a node whose callback was publishing
     when the context went away; a real error outside a shutdown still raises."""
     r = _run_node_in_child("shutdown")
+    assert r.returncode == 0 and "Traceback" not in r.stderr and "returned" in r.stdout, r.stderr
+    r = _run_node_in_child("late")
     assert r.returncode == 0 and "Traceback" not in r.stderr and "returned" in r.stdout, r.stderr
     r = _run_node_in_child("error")
     assert r.returncode != 0 and "RuntimeError: publisher's context is invalid" in r.stderr

@@ -145,3 +145,40 @@ def test_the_landmark_readers_turns_join_the_side_heads_and_check_straight_on():
     sup = InstructionSupervisor()
     corner = [sup.step(plan, _tracker(), "STRAIGHT", "STRAIGHT", 8.0, (0.95, 0.05, 0.05)) for _ in range(NEAR_FRAMES + 1)]
     assert not corner[-1].stop
+
+
+def test_a_building_steps_turn_missing_here_means_not_the_place_and_the_car_drives_on():
+    """'make a left at the small white gallery house' where the junction ahead has no left
+    and the command head chose LEFT anyway: the place of a left offers a left, so this is
+    not it; no stop (before, 2 of 16 valid closed-loop episodes halted at the first
+    junction), the supervisor names the turn to avoid. A counted step still stops."""
+    plan = instruction_plan("at the small white gallery house, make a left")
+    sup = InstructionSupervisor()
+    last, told = _run(sup, plan, _tracker(left=0.05, right=0.95), "LEFT")
+    assert not last.stop and last.avoid == "LEFT" and not told and not sup.halted
+    assert not _run(InstructionSupervisor(), plan, _tracker(left=0.9), "LEFT")[0].avoid  # offered: no say
+    counted = instruction_plan("turn left at the next junction")
+    assert _run(InstructionSupervisor(), counted, _tracker(left=0.05), "LEFT", "LEFT")[0].stop
+
+
+def test_the_runner_drives_through_a_junction_without_the_named_turn_on_the_command_heads_next_choice(tmp_path):
+    import torch
+
+    from sdv_control.policy import checkpoint as ckpt
+    from sdv_control.policy.model import COMMAND_CLASSES, ModelV2, PolicyConfig
+    from sdv_control.policy.runner import PolicyRunner
+    from test_memory import TINY
+
+    path = tmp_path / "m.pt"
+    torch.manual_seed(0)
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory")), "enc-test", {})
+    r = PolicyRunner(str(path), agent="memory", decision="supervised")
+    logits = torch.tensor([0.0, 3.0, 0.5, 2.0, 2.5])  # LEFT, then STOP, then STRAIGHT
+    assert r._not_the_place("LEFT", logits) == "STRAIGHT"  # never the missing turn, never a stop
+    assert r._not_the_place("", logits) == "STRAIGHT"  # held through the junction
+    r.tracker.passed.append(object())  # passed it: the next junction is the command head's again
+    assert r._not_the_place("", logits) is None
+    assert r._not_the_place("RIGHT", torch.tensor([0.0, 3.0, 4.0, 2.0, 0.0])) == "LEFT"
+    lane = torch.zeros(len(COMMAND_CLASSES))
+    lane[0] = 5.0  # the command head back on the lane before any junction: released
+    assert r._not_the_place("", lane) is None

@@ -177,6 +177,7 @@ class PolicyRunner:
         self._in_force: tuple[np.ndarray | None, str | None] | None = None  # (embedding, text) of _instruction_key
         self._deferred: object = None
         self._latched: tuple[int, str] | None = None  # (junction index, the counted branch) once inside
+        self._avoided: tuple[int, str] | None = None  # (junction index, its branch) where a building step's turn is missing
         from sdv_language.plan import PLAN_DIM
 
         self._plan = np.zeros(PLAN_DIM, np.float32)  # the instruction's plan, read from _plan_text
@@ -194,7 +195,7 @@ class PolicyRunner:
     def _begin(self, key: object) -> None:
         """Instruction `key` is in force from this frame: its progress starts from nothing."""
         self.tracker.reset()
-        self._instruction_key, self._deferred, self._latched = key, None, None
+        self._instruction_key, self._deferred, self._latched, self._avoided = key, None, None, None
         self._evidence_at = -1
         self._offered.clear()
         if self.supervisor is not None:
@@ -260,6 +261,25 @@ class PolicyRunner:
         if choice is not None and self.tracker.inside:
             self._latched = (index, choice)
         return choice
+
+    def _not_the_place(self, avoid: str, command_logits: torch.Tensor) -> str | None:
+        """The branch through a junction that lacks the turn a building step asked for
+        (Supervision.avoid): the command head's best choice among the others, held until
+        the car has passed that junction (inside it the supervisor no longer looks, and
+        the command head would swing back to the missing turn)."""
+        index = len(self.tracker.passed)
+        near = COMMAND_CLASSES[int(command_logits.argmax())] in ("LEFT", "RIGHT", "STRAIGHT") or self.tracker.inside
+        if self._avoided is not None and self._avoided[0] == index and near:
+            return self._avoided[1]
+        self._avoided = None  # passed, or no junction after all (the command head back on the lane)
+        if not avoid:
+            return None
+        probs = torch.softmax(command_logits, 0).clone()
+        for c in (avoid, "STOP"):
+            probs[COMMAND_CLASSES.index(c)] = -1.0
+        branch = COMMAND_CLASSES[int(probs.argmax())]
+        self._avoided = (index, branch)
+        return branch
 
     def _step_in_force(self) -> tuple[int, dict] | None:
         """(index, step) of the plan's step in force, None when every step is done or the
@@ -420,6 +440,7 @@ class PolicyRunner:
                 counted = "STRAIGHT"  # the lane the car is in, up to its stop
             if sup.notice:
                 notice = sup.notice
+            counted = self._not_the_place(sup.avoid, p["command_logits"][0]) or counted
         if counted is not None and COMMAND_CLASSES.index(counted) != net_choice:
             p = self.model(x, sp, (emb[0], emb[1], torch.tensor([COMMAND_CLASSES.index(counted)])))
         steer, throttle, brake = float(p["steer"][0]), float(p["throttle"][0]), float(p["brake"][0])

@@ -14,7 +14,12 @@ stop and ask. The supervisor does that from what the policy itself knows, no map
   most 30 m along its last junction's exit road; the margin covers the tracker seeing the
   exit late), and a further junction comes up or `DONE_ALWAYS_M` have been driven;
 - `no_such_turn`: the branch about to be driven is a left or right and the network's
-  side heads say the junction ahead offers no such side;
+  side heads say the junction ahead offers no such side; except where the step is named
+  by a building and the command head chose the turn: the place of a turn offers that
+  turn, so a junction without it is not the place and the car drives on (`avoid`: the
+  runner takes the command head's best other branch through this junction). Stopping
+  there halted 2 of 16 valid episodes of sdv-closed-loop on validation towns before the
+  first junction, the named building further on;
 - `not_found`: a step named by a building has not turned after `search_junctions`
   junctions (an episode's place is at most the third junction of its step);
 
@@ -64,6 +69,7 @@ class Supervision:
     stop: bool = False
     reason: str = ""  # done | no_such_turn | not_found, while stopped
     notice: str | None = None  # what to tell the operator, on the frame it is first known
+    avoid: str = ""  # a building step: the turn this junction lacks, so not its place
 
 
 class InstructionSupervisor:
@@ -123,6 +129,8 @@ class InstructionSupervisor:
         if offered is not None:  # absent only where the side heads and the reader both say so
             left_p, right_p = max(left_p, offered[0]), max(right_p, offered[1])
         if turn in ("LEFT", "RIGHT") and (left_p if turn == "LEFT" else right_p) < SIDE_ABSENT_P:
+            if s["building"] and branch is None:
+                return Supervision(avoid=turn)
             return self._halt(
                 "no_such_turn",
                 f"the junction ahead has no {turn.lower()} turn; stopping before it: please give me another instruction",

@@ -25,6 +25,7 @@ from .pid import PID
 from .route_planner import Route
 
 SPEED_TAU_S = 0.5
+MAX_COORD_M = 1e6  # an NPC farther out than this is bad input, never a lead car
 
 
 @dataclass(frozen=True)
@@ -129,6 +130,8 @@ class Expert:
         py = np.interp(t, cum, pts[:, 1])
         best, v_lead = math.inf, 0.0
         for nx, ny, nyaw, nv in npcs:
+            if not (abs(nx) < MAX_COORD_M and abs(ny) < MAX_COORD_M):
+                continue  # NaN or absurd (a corrupt ground-truth message): not on the route ahead
             d = np.hypot(px - nx, py - ny)
             k = int(np.argmin(d))
             if d[k] < 1.9:

@@ -23,12 +23,12 @@ logits) and its distance / 25 m. `cue` turns them into the 5 numbers the policy 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-from .reader_checkpoint import read_reader, save_reader
+from .reader_checkpoint import WidthsConfig, read_reader, save_reader
 
 LAMP_KIND = "sdv-lamp-reader"
 CUE_DIM = 5  # P(present), P(present) x P(red | yellow | green), distance / 25 m
@@ -36,23 +36,12 @@ LIGHT_RANGE_M = 25.0
 
 
 @dataclass(frozen=True)
-class LampConfig:
+class LampConfig(WidthsConfig):
     widths: tuple[int, ...] = (12, 16, 32, 32, 48)
     hidden: int = 64
     rows: int = 40  # the image's top rows read: every light pixel of the lit val frames is in rows 0-32
     height: int = 88
     width: int = 200
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["widths"] = list(self.widths)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "LampConfig":
-        d = dict(d)
-        d["widths"] = tuple(d["widths"])
-        return cls(**d)
 
 
 def _conv(cin: int, cout: int) -> nn.Sequential:

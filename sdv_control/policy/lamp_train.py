@@ -17,16 +17,14 @@ scores), the same bins as `python -m sdv_bench.light_visibility`. Checkpoints `l
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import time
 
 import numpy as np
 import torch
 from torch.nn import functional as F
 
 from .lamp import LIGHT_RANGE_M, LampConfig, LampReader, load, save
+from .reader_training import add_training_args, train_reader
 from sdv_sim.cli import one_line_errors
 
 BINS = ((0.0, 3.0), (3.0, 8.0), (8.0, 15.0), (15.0, 25.0))
@@ -124,22 +122,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", nargs="+", default=["bags/policy"], help="training bags (train-split towns)")
     ap.add_argument("--val-data", default="bags/policy_val", help="bags of validation towns")
     ap.add_argument("--out", default="runs/lamp")
-    ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--samples", type=int, default=150_000)
-    ap.add_argument("--eval-every", type=int, default=50_000)
     ap.add_argument("--val-stride", type=int, default=2)
-    ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--no-augment", action="store_true")
+    add_training_args(ap, batch=64, samples=150_000, eval_every=50_000)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
-    from tqdm import tqdm
-
     from sdv_data.dataset import BagDataset
-    from sdv_perception.augment import augment
 
     try:
         ds = BagDataset(a.data, split="train", progress=True)
@@ -157,23 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     fv = _frames(val) if val is not None and val.episodes else None
     torch.manual_seed(a.seed)
     model = LampReader(LampConfig()).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
-    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
-    steps = max(1, a.samples // a.batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=steps, pct_start=0.05)
     weights = sampling_weights(f)
-    step, best, history, wall_before = 0, float("-inf"), [], 0.0
-    os.makedirs(a.out, exist_ok=True)
-    last = os.path.join(a.out, "last.pt")
-    if a.resume and os.path.exists(last):
-        model_, ex = load(last)
-        if ex["training"]["samples"] != a.samples or ex["training"]["batch"] != a.batch:
-            print(f"sdv-train-lamp: cannot resume: {last} was started with another --samples / --batch")
-            return 2
-        model.load_state_dict(model_.state_dict())
-        opt.load_state_dict(ex["optimizer"])
-        sched.load_state_dict(ex["scheduler"])
-        step, best, history, wall_before = ex["step"], ex["best"], ex["history"], ex["wall_s"]
-        print(f"resumed from {last} at sample {step * a.batch}")
     info = {
         "command": "sdv-train-lamp " + " ".join(sys.argv[1:] if argv is None else argv),
         "data": a.data,
@@ -185,66 +156,28 @@ def main(argv: list[str] | None = None) -> int:
         "lr": a.lr,
         "samples": a.samples,
         "seed": a.seed,
-        "parameters": sum(p.numel() for p in model.parameters()),
     }
-    print(json.dumps({k: v for k, v in info.items() if k != "command"}))
-    rng = np.random.default_rng([a.seed, step])
-    g = torch.Generator().manual_seed(a.seed * 1_000_003 + step)
-    t0 = time.perf_counter()
-    bar = tqdm(total=steps, initial=step, desc="train lamp", unit="step")
-    run: dict[str, float] = {}
-    stopped = False
-    while step < steps:
+
+    def draw(rng: np.random.Generator) -> tuple[torch.Tensor, dict]:
         b = gather(ds, f, rng.choice(len(weights), a.batch, p=weights))
-        rgb = b["rgb"].float() / 255.0
-        if not a.no_augment:
-            rgb = augment(rgb, g)
-        model.train()
-        L = losses(model(image(rgb)), b)
-        opt.zero_grad()
-        L["total"].backward()
-        opt.step()
-        sched.step()
-        step += 1
-        for k, v in L.items():
-            run[k] = 0.98 * run.get(k, v.item()) + 0.02 * v.item()
-        wall = wall_before + time.perf_counter() - t0
-        if step % 10 == 0:
-            bar.set_postfix(loss=f"{run['total']:.3f}", state=f"{run['state']:.3f}")
-        bar.update(1)
-        over = bool(a.max_minutes and wall > a.max_minutes * 60)
-        if step % max(1, a.eval_every // a.batch) == 0 or step == steps or over:
-            res = evaluate(model, val, fv, a.val_stride) if fv is not None else {"score": -run["total"]}
-            history.append({"samples": step * a.batch, "wall_s": round(wall, 1), "train_loss": run.copy(), "val": res})
-            print(f"\nsamples {step * a.batch}: {json.dumps(res)}", flush=True)
-            extra = {
-                "optimizer": opt.state_dict(),
-                "scheduler": sched.state_dict(),
-                "step": step,
-                "best": max(best, res["score"]),
-                "history": history,
-                "wall_s": round(wall, 1),
-                "training": info,
-            }
-            save(last, model, extra)
-            if res["score"] >= best:
-                best = res["score"]
-                save(os.path.join(a.out, "best.pt"), model, {"history": history, "training": info, "wall_s": round(wall, 1)})
-            if over:
-                stopped = True
-                break
-    bar.close()
-    print(
-        json.dumps(
-            {
-                "best_score": best,
-                "samples": step * a.batch,
-                "wall_s": round(wall_before + time.perf_counter() - t0, 1),
-                "stopped_by_budget": stopped,
-            }
+        return b["rgb"].float() / 255.0, b
+
+    try:
+        return train_reader(
+            a,
+            model,
+            info,
+            draw,
+            lambda m, rgb, b: losses(m(image(rgb)), b),
+            (lambda m: evaluate(m, val, fv, a.val_stride)) if fv is not None else None,
+            load,
+            save,
+            "train lamp",
+            shown=("state",),
         )
-    )
-    return 0
+    except ValueError as exc:
+        print(f"sdv-train-lamp: {exc}")
+        return 2
 
 
 if __name__ == "__main__":

@@ -27,13 +27,13 @@ from __future__ import annotations
 
 import re
 from collections import deque
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import nn
 
-from .reader_checkpoint import read_reader, save_reader
+from .reader_checkpoint import WidthsConfig, read_reader, save_reader
 
 from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
 
@@ -85,21 +85,10 @@ def attribute_indices(description: str) -> dict[str, int]:
 
 
 @dataclass(frozen=True)
-class LandmarkConfig:
+class LandmarkConfig(WidthsConfig):
     widths: tuple[int, ...] = (16, 32, 48, 64, 64)
     height: int = 88
     width: int = 200
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["widths"] = list(self.widths)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "LandmarkConfig":
-        d = dict(d)
-        d["widths"] = tuple(d["widths"])
-        return cls(**d)
 
 
 def _conv(cin: int, cout: int, dilation: int = 1) -> nn.Sequential:

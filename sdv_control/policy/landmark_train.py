@@ -22,15 +22,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import time
 
 import numpy as np
 import torch
 from torch.nn import functional as F
 
 from .landmark import ATTRIBUTES, TURNS, LandmarkConfig, LandmarkReader, description_scores, load, save, split_logits
+from .reader_training import add_training_args, train_reader
 from sdv_sim.cli import one_line_errors
 
 THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)  # the one that scores best is the runner's
@@ -172,15 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", nargs="+", default=["bags/landmarks/train"], help="shard folders of training towns")
     ap.add_argument("--val-data", default="bags/landmarks/val", help="shard folder of validation towns")
     ap.add_argument("--out", default="runs/landmark")
-    ap.add_argument("--batch", type=int, default=32)
-    ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--samples", type=int, default=100_000)
-    ap.add_argument("--eval-every", type=int, default=25_000)
-    ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--no-augment", action="store_true")
+    add_training_args(ap, batch=32, samples=100_000, eval_every=25_000)
     a = ap.parse_args(argv)
     try:
         return _train(a, argv)
@@ -190,10 +181,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _train(a: argparse.Namespace, argv: list[str] | None) -> int:
-    from tqdm import tqdm
-
     from .landmark_data import load_shards
-    from sdv_perception.augment import augment
 
     torch.set_num_threads(a.threads)
     data = load_shards(a.data)
@@ -202,21 +190,6 @@ def _train(a: argparse.Namespace, argv: list[str] | None) -> int:
     descriptions = _descriptions(data)
     torch.manual_seed(a.seed)
     model = LandmarkReader(LandmarkConfig(height=data["rgb"].shape[1], width=data["rgb"].shape[2]))
-    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
-    steps = max(1, a.samples // a.batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=steps, pct_start=0.05)
-    step, best, history, wall_before = 0, float("-inf"), [], 0.0
-    os.makedirs(a.out, exist_ok=True)
-    last = os.path.join(a.out, "last.pt")
-    if a.resume and os.path.exists(last):
-        model_, ex = load(last)
-        if ex["training"]["samples"] != a.samples or ex["training"]["batch"] != a.batch:
-            raise ValueError(f"cannot resume: {last} was started with another --samples / --batch")
-        model.load_state_dict(model_.state_dict())
-        opt.load_state_dict(ex["optimizer"])
-        sched.load_state_dict(ex["scheduler"])
-        step, best, history, wall_before = ex["step"], ex["best"], ex["history"], ex["wall_s"]
-        print(f"resumed from {last} at sample {step * a.batch}")
     info = {
         "command": "sdv-train-landmark " + " ".join(sys.argv[1:] if argv is None else argv),
         "data": a.data,
@@ -228,64 +201,28 @@ def _train(a: argparse.Namespace, argv: list[str] | None) -> int:
         "lr": a.lr,
         "samples": a.samples,
         "seed": a.seed,
-        "parameters": sum(p.numel() for p in model.parameters()),
     }
-    print(json.dumps({k: v for k, v in info.items() if k != "command"}))
-    rng = np.random.default_rng([a.seed, step])
-    g = torch.Generator().manual_seed(a.seed * 1_000_003 + step)
-    t0 = time.perf_counter()
-    bar = tqdm(total=steps, initial=step, desc="train landmark", unit="step")
-    run: dict[str, float] = {}
-    stopped = False
-    wall = wall_before
-    while step < steps:
+
+    def draw(rng: np.random.Generator) -> tuple[torch.Tensor, np.ndarray]:
         idx = np.sort(rng.choice(n, a.batch, replace=False))
-        rgb = torch.from_numpy(data["rgb"][idx]).permute(0, 3, 1, 2).float() / 255.0
-        if not a.no_augment:
-            rgb = augment(rgb, g)
-        model.train()
-        out = model(image(rgb))
-        L = losses(out, torch.from_numpy(data["cells"][idx]), model.turn_logits, torch.from_numpy(data["turns"][idx]))
-        opt.zero_grad()
-        L["total"].backward()
-        opt.step()
-        sched.step()
-        step += 1
-        for k, v in L.items():
-            run[k] = 0.98 * run.get(k, v.item()) + 0.02 * v.item()
-        wall = wall_before + time.perf_counter() - t0
-        if step % 10 == 0:
-            bar.set_postfix(loss=f"{run['total']:.3f}", sps=f"{(step * a.batch) / max(wall, 1e-6):.0f}")
-        bar.update(1)
-        over = bool(a.max_minutes and wall > a.max_minutes * 60)
-        if step % max(1, a.eval_every // a.batch) == 0 or step == steps or over:
-            res = evaluate(model, val, descriptions) if val is not None else {"score": -run["total"]}
-            history.append({"samples": step * a.batch, "wall_s": round(wall, 1), "train_loss": run.copy(), "val": res})
-            print(f"\nsamples {step * a.batch}: {json.dumps(res)}", flush=True)
-            extra = {
-                "optimizer": opt.state_dict(),
-                "scheduler": sched.state_dict(),
-                "step": step,
-                "best": max(best, res["score"]),
-                "history": history,
-                "wall_s": round(wall, 1),
-                "training": info,
-            }
-            extra["threshold"] = res.get("threshold", 0.5)
-            save(last, model, extra)
-            if res["score"] >= best:
-                best = res["score"]
-                save(
-                    os.path.join(a.out, "best.pt"),
-                    model,
-                    {"history": history, "training": info, "wall_s": round(wall, 1), "threshold": extra["threshold"]},
-                )
-            if over:
-                stopped = True
-                break
-    bar.close()
-    print(json.dumps({"best_score": best, "samples": step * a.batch, "wall_s": round(wall, 1), "stopped_by_budget": stopped}))
-    return 0
+        return torch.from_numpy(data["rgb"][idx]).permute(0, 3, 1, 2).float() / 255.0, idx
+
+    def loss(m: LandmarkReader, rgb: torch.Tensor, idx: np.ndarray) -> dict[str, torch.Tensor]:
+        out = m(image(rgb))
+        return losses(out, torch.from_numpy(data["cells"][idx]), m.turn_logits, torch.from_numpy(data["turns"][idx]))
+
+    return train_reader(
+        a,
+        model,
+        info,
+        draw,
+        loss,
+        (lambda m: evaluate(m, val, descriptions)) if val is not None else None,
+        load,
+        save,
+        "train landmark",
+        carried=lambda res: {"threshold": res.get("threshold", 0.5)},
+    )
 
 
 if __name__ == "__main__":

@@ -6,9 +6,27 @@ passed as a reader is named rather than half loaded. Pure torch (no rclpy)."""
 from __future__ import annotations
 
 import os
+from dataclasses import asdict
+from typing import Any, Self
 
 import torch
 from torch import nn
+
+
+class WidthsConfig:
+    """`to_dict` / `from_dict` of a reader's frozen dataclass configuration, whose
+    `widths` tuple a checkpoint stores as a list."""
+
+    def to_dict(self) -> dict:
+        d = asdict(self)  # type: ignore[call-overload]
+        d["widths"] = list(d["widths"])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Self:
+        d = dict(d)
+        d["widths"] = tuple(d["widths"])
+        return cls(**d)
 
 
 def save_reader(path: str, kind: str, model: nn.Module, config: dict, extra: dict) -> None:

@@ -6,7 +6,8 @@ the instruction_encoder beside it; the car drives "turn left at the next junctio
 dense-1100 (episode 3, no NPCs). Composed: every node in one process on one executor
 (as the demo and the benchmark run them). Processes: each node its own process, started
 as `sdv-graph` starts them (the same params file), and a probe that counts the sim's
-frames on vehicle/odometry. After a warm-up, the rate is frames over wall time; lockstep
+frames on vehicle/odometry (distinct stamps); its warm-up ends once it has seen that many
+frames answered end to end. After the warm-up, the rate is frames over wall time; lockstep
 timeouts (a frame the sim stepped without a control) come from the sim's own counter
 (composed) or its sim/events (processes); resident memory from /proc. Per node (mean,
 p95): as processes, the latency on the wire from when a probe subscriber saw each frame's
@@ -82,10 +83,13 @@ class LatencyProbe:
     def start(self) -> None:
         self.t0 = time.perf_counter()
 
-    def ready(self) -> bool:
-        """Every topic seen at least once: each subscription is matched on its own, the
-        camera's often after the odometry the warm-up counts."""
-        return all(self.seen.values())
+    def answered(self) -> int:
+        """Frames whose camera image, segmentation and control this probe has all seen: the
+        loop is running and every one of the probe's own subscriptions is matched (each is
+        matched on its own, and under load a node may take many seconds to answer at all
+        while the sim re-publishes frame 0 every lockstep timeout)."""
+        rgb, seg = self.seen["rgb"], self.seen["seg"]
+        return sum(1 for k in self.seen["ctl"] if k in rgb and k in seg)
 
     def summary(self) -> dict:
         rgb, seg, ctl = self.seen["rgb"], self.seen["seg"], self.seen["ctl"]
@@ -286,9 +290,15 @@ def processes(
     probe = LatencyProbe(node)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
-    stamps: list[float] = []
+    # frames are distinct odometry stamps: a lockstep sim re-publishes an unanswered frame
+    # (same stamp) every timeout, and those are not frames of the loop
+    stamps: dict[int, float] = {}
     timeouts = [0]  # the sim's running lockstep_timeouts counter (sim/events "counters")
-    node.create_subscription(Odometry, "vehicle/odometry", lambda m: stamps.append(time.perf_counter()), reliable(100))
+
+    def on_odometry(m: Odometry) -> None:
+        stamps.setdefault(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, time.perf_counter())
+
+    node.create_subscription(Odometry, "vehicle/odometry", on_odometry, reliable(100))
 
     def on_events(m: DiagnosticArray) -> None:
         for st in m.status:
@@ -317,15 +327,13 @@ def processes(
             key_path=os.path.join(operator_key, "operator.key") if operator_key else None,
         )
         end = time.monotonic() + 180
-        while len(stamps) < warmup and time.monotonic() < end:
+        while probe.answered() < max(1, warmup) and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.05)
         flooder = start_flood(domain, flood_hz)
-        if flooder is not None:
-            settle = time.monotonic() + 3.0
-            while time.monotonic() < settle:
-                ex.spin_once(timeout_sec=0.05)
-        settle = time.monotonic() + 5.0
-        while not probe.ready() and time.monotonic() < settle:
+        # spin a moment more: what queued while this process was busy (the instruction's
+        # publisher, the probe's own start) is taken now, not stamped as arriving after t0
+        settle = time.monotonic() + (3.0 if flooder is not None else 0.5)
+        while time.monotonic() < settle:
             ex.spin_once(timeout_sec=0.05)
         n0, t0, to0, r0, a0 = len(stamps), time.perf_counter(), timeouts[0], refused[0], len(in_force)
         probe.start()

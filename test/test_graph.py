@@ -142,8 +142,6 @@ def test_graph_bench_measures_the_loop_composed_and_as_processes(tmp_path):
     for k in ("composed", "processes"):  # per-node figures
         lat = res[k]["latency"]
         assert set(lat) == {"segmenter", "policy", "town_sim"}
-        # composed every node is timed; as processes the probe's own subscriptions are
-        # sometimes not matched after a composed run in the same process (None then)
-        assert all(
-            (v is None and k == "processes") or (v["frames"] >= 10 and 0 < v["mean_ms"] <= v["p95_ms"]) for v in lat.values()
-        ), lat
+        # as processes the warm-up ends only once the probe has seen whole frames, so what
+        # queued before it (CI: a backlog taken after t0 left 1 frame of 20) is not timed
+        assert all(v is not None and v["frames"] >= 10 and 0 < v["mean_ms"] <= v["p95_ms"] for v in lat.values()), (k, lat)

@@ -114,6 +114,15 @@ def test_a_new_trip_carries_nothing_over_and_an_instruction_inside_a_junction_wa
     r.new_trip()  # the next episode: nothing of the last one is in force
     out = r.act(rgb, seg, 2.0, b, "enc-test", instruction_key=3, **go)
     assert not out.notice and r._instruction_key == 3 and not r.tracker.inside
+    # on the junction's threshold: the head reads the car as in it, the tracker has not
+    # counted it yet; a correction spoken there waits for the exit too
+    r.tracker.inside, r.tracker.last_p = False, 0.9
+    out = r.act(rgb, seg, 2.0, a, "enc-test", instruction_key=4, **go)
+    assert "finishing this manoeuvre" in out.notice and r._instruction_key == 3
+    # a side road's mouth read for a frame and then gone: the correction is taken at once
+    r.tracker.inside, r.tracker.last_p = False, 0.1
+    out = r.act(rgb, seg, 2.0, a, "enc-test", instruction_key=4, **go)
+    assert not out.notice and r._instruction_key == 4
 
 
 def test_a_count_finished_without_the_turn_is_not_done():

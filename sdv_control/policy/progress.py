@@ -31,6 +31,7 @@ import numpy as np
 
 PROGRESS_DIM = 17
 SIDE_LEAD_M = 15.0  # side labels cover the last metres before the stop line and the junction
+AT_JUNCTION_P = 0.5  # the in-junction head's reading from which a car is at the junction
 TURN_YAW_RAD = 0.6  # yaw change through a junction that counts as a turn (about 34 degrees)
 
 
@@ -90,6 +91,7 @@ class ProgressTracker:
     enter_p: float = 0.75
     passed: list[JunctionPassed] = field(default_factory=list)
     inside: bool = False
+    last_p: float = 0.0  # the in-junction head's reading on the latest frame
     _run: int = 0
     _yaw_turned: float = 0.0
     _last_yaw: float | None = None
@@ -105,6 +107,7 @@ class ProgressTracker:
         """One frame; returns the junction just left, if this frame left one."""
         d_yaw = 0.0 if self._last_yaw is None else wrap(yaw - self._last_yaw)
         self._last_yaw = yaw
+        self.last_p = float(in_junction_p)
         self._sides.append((left_p, right_p))
         above = in_junction_p > 0.5
         if not self.inside:
@@ -122,6 +125,15 @@ class ProgressTracker:
         self.inside, self._run = False, 0
         self._sides.clear()
         return j
+
+    @property
+    def at_junction(self) -> bool:
+        """Inside a junction, or on its threshold: the head already reads the car as in it
+        (its label starts at the stop line) while the hysteresis has not yet counted it.
+        A change of mind spoken at the stop line lands here (wrong suite, stage 5: only 1
+        of 7 such corrections found the tracker inside; the others began the new turn from
+        inside the junction)."""
+        return self.inside or self.last_p > AT_JUNCTION_P
 
     def features(self) -> np.ndarray:
         return progress_features(self.passed)

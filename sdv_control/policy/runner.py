@@ -189,7 +189,7 @@ class PolicyRunner:
         set: the progress tracker still 'inside' the previous episode's last junction made
         the supervised policy defer the new instruction and drive the old one."""
         self._begin(None)
-        self.tracker._last_yaw = None
+        self.tracker._last_yaw, self.tracker.last_p = None, 0.0
         self._in_force = None
 
     def _begin(self, key: object) -> None:
@@ -404,9 +404,10 @@ class PolicyRunner:
                 return braking(f"the memory policy needs the car's yaw, got {yaw!r}")
             key = instruction_key if instruction_key is not None else np.asarray(embedding).tobytes()
             if key != self._instruction_key:
-                if self.supervisor is not None and self.tracker.inside and self._in_force is not None:
-                    # a new instruction inside a junction: the turn under way is finished
-                    # with the old one, the new one applies from the junction's exit
+                if self.supervisor is not None and self.tracker.at_junction and self._in_force is not None:
+                    # a new instruction inside a junction (or on its threshold): the turn
+                    # under way is finished with the old one, the new one applies from the
+                    # junction's exit
                     if self._deferred != key:
                         self._deferred = key
                         notice = "inside a junction: finishing this manoeuvre; your new instruction applies from its exit"

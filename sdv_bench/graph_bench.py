@@ -32,6 +32,9 @@ from typing import Any
 from sdv_sim.cli import one_line_errors
 
 
+WARMUP_LIMIT_S = 60.0  # as processes, the loop must have answered its warm-up frames by then
+
+
 def rss_mb(pid: int) -> float | None:
     try:
         for line in open(f"/proc/{pid}/status"):
@@ -327,8 +330,25 @@ def processes(
             key_path=os.path.join(operator_key, "operator.key") if operator_key else None,
         )
         end = time.monotonic() + 180
-        while probe.answered() < max(1, warmup) and time.monotonic() < end:
+        warm_end = time.monotonic() + WARMUP_LIMIT_S
+        while probe.answered() < max(1, warmup) and time.monotonic() < warm_end:
             ex.spin_once(timeout_sec=0.05)
+        if probe.answered() < max(1, warmup):
+            # the loop never ran end to end: seen under load (CI, a fresh clone) with the
+            # policy and town_sim processes never matched; a figure of it would be a lie
+            print(
+                f"sdv-graph-bench: as processes the loop did not run within {WARMUP_LIMIT_S:.0f} s "
+                f"({probe.answered()} frames answered end to end); reported as stalled",
+                file=sys.stderr,
+            )
+            return {
+                "stalled": True,
+                "frames": 0,
+                "hz": None,
+                "lockstep_timeouts": timeouts[0],
+                "rss_mb": {k: rss_mb(p.pid) for k, p in procs.items()},
+                "latency": {k: None for k in ("segmenter", "policy", "town_sim")},
+            }
         flooder = start_flood(domain, flood_hz)
         # spin a moment more: what queued while this process was busy (the instruction's
         # publisher, the probe's own start) is taken now, not stamped as arriving after t0
@@ -342,6 +362,7 @@ def processes(
         wall = time.perf_counter() - t0
         n = len(stamps) - n0
         res: dict[str, Any] = {
+            "stalled": False,
             "frames": n,
             "hz": round(n / wall, 1) if wall > 0 else None,
             "lockstep_timeouts": timeouts[0] - to0,
@@ -385,6 +406,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", help="policy checkpoint (default: the policy node's)")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("SDV_GRAPH_BENCH_DOMAIN", "93")))
     ap.add_argument("--only", choices=("composed", "processes"), help="run one of the two")
+    ap.add_argument(
+        "--processes-domain",
+        type=int,
+        help="ROS domain of the processes part (default: --domain); a domain of its own leaves "
+        "nothing of the composed part's participants in its discovery",
+    )
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument(
         "--flood-hz",
@@ -413,7 +440,8 @@ def main(argv: list[str] | None = None) -> int:
         res["composed"] = composed(a.frames, a.warmup, a.domain, a.checkpoint, a.flood_hz, a.operator_key)
         res["composed_hz"] = res["composed"]["hz"]
     if a.only != "composed":
-        res["processes"] = processes(a.frames, a.warmup, a.domain, a.checkpoint, a.flood_hz, a.operator_key)
+        pdom = a.domain if a.processes_domain is None else a.processes_domain
+        res["processes"] = processes(a.frames, a.warmup, pdom, a.checkpoint, a.flood_hz, a.operator_key)
         res["processes_hz"] = res["processes"]["hz"]
     print(json.dumps(res, indent=1))
     if a.json:

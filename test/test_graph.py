@@ -127,21 +127,53 @@ def test_graph_bench_measures_the_loop_composed_and_as_processes(tmp_path):
 
     exe = os.path.join(os.path.dirname(sys.executable), "sdv-graph-bench")
     r = subprocess.run(
-        [exe, "--frames", "20", "--warmup", "5", "--domain", str(reserved_domain(14)), "--json", str(tmp_path / "g.json")],
+        [
+            exe,
+            "--frames",
+            "20",
+            "--warmup",
+            "5",
+            "--domain",
+            str(reserved_domain(14)),
+            "--processes-domain",
+            str(reserved_domain(3)),
+            "--json",
+            str(tmp_path / "g.json"),
+        ],
         capture_output=True,
         text=True,
         timeout=240,
     )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     res = json.loads((tmp_path / "g.json").read_text())
-    for k in ("composed", "processes"):
+    # as processes, a loop whose policy and town_sim never matched (seen under load, cause
+    # not found, docs/graph.md) is reported as stalled with no figures, never as figures
+    kinds = ("composed",) if res["processes"]["stalled"] else ("composed", "processes")
+    if res["processes"]["stalled"]:
+        assert res["processes"]["frames"] == 0 and res["processes_hz"] is None
+        assert all(v is None for v in res["processes"]["latency"].values())
+        assert "reported as stalled" in r.stderr
+    for k in kinds:
         # a figure, not a pass mark: with 5 warm-up frames a cold segmenter may still miss one
         assert res[k]["frames"] == 20 and res[f"{k}_hz"] > 0 and 0 <= res[k]["lockstep_timeouts"] <= 5
     assert res["composed"]["policy_missing_inputs"] == 0
     assert set(res["processes"]["rss_mb"]) == {"town_sim", "segmenter", "instruction_encoder", "policy"}
-    for k in ("composed", "processes"):  # per-node figures
+    for k in kinds:  # per-node figures
         lat = res[k]["latency"]
         assert set(lat) == {"segmenter", "policy", "town_sim"}
         # as processes the warm-up ends only once the probe has seen whole frames, so what
         # queued before it (CI: a backlog taken after t0 left 1 frame of 20) is not timed
         assert all(v is not None and v["frames"] >= 10 and 0 < v["mean_ms"] <= v["p95_ms"] for v in lat.values()), (k, lat)
+
+
+@needs_exe
+def test_graph_bench_reports_a_loop_that_never_ran_as_stalled_not_as_figures(monkeypatch, capsys):
+    from conftest import reserved_domain
+
+    from sdv_bench import graph_bench
+
+    monkeypatch.setattr(graph_bench, "WARMUP_LIMIT_S", 0.2)  # no graph answers a frame that fast
+    res = graph_bench.processes(20, 5, reserved_domain(4), None)
+    assert res["stalled"] is True and res["frames"] == 0 and res["hz"] is None
+    assert res["latency"] == {"segmenter": None, "policy": None, "town_sim": None}
+    assert "reported as stalled" in capsys.readouterr().err

@@ -66,7 +66,10 @@ class LatencyProbe:
 
     def __init__(self, node):
         from sdv_sim.ros_graph import best_effort, reliable
+        from sdv_sim.ros_io import stamp_ns
         from sensor_msgs.msg import Image, Joy
+
+        self._stamp_ns = stamp_ns
 
         self.seen: dict[str, dict[int, float]] = {"rgb": {}, "seg": {}, "ctl": {}}
         be = best_effort(5)
@@ -80,8 +83,7 @@ class LatencyProbe:
         self.t0 = 0.0
 
     def _mark(self, name: str, stamp) -> None:
-        k = stamp.sec * 1_000_000_000 + stamp.nanosec
-        self.seen[name].setdefault(k, time.perf_counter())
+        self.seen[name].setdefault(self._stamp_ns(stamp), time.perf_counter())
 
     def start(self) -> None:
         self.t0 = time.perf_counter()
@@ -262,6 +264,7 @@ def processes(
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
     from sdv_sim.ros_graph import latched, reliable
+    from sdv_sim.ros_io import stamp_ns
 
     from .graph import config_path, die_with_parent, node_command, send_instruction
 
@@ -299,7 +302,7 @@ def processes(
     timeouts = [0]  # the sim's running lockstep_timeouts counter (sim/events "counters")
 
     def on_odometry(m: Odometry) -> None:
-        stamps.setdefault(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, time.perf_counter())
+        stamps.setdefault(stamp_ns(m.header.stamp), time.perf_counter())
 
     node.create_subscription(Odometry, "vehicle/odometry", on_odometry, reliable(100))
 

@@ -31,7 +31,7 @@ import numpy as np
 
 PROGRESS_DIM = 17
 SIDE_LEAD_M = 15.0  # side labels cover the last metres before the stop line and the junction
-AT_JUNCTION_P = 0.5  # the in-junction head's reading from which a car is at the junction
+AT_JUNCTION_P = 0.5  # the in-junction head's reading from which a car is at (or still in) a junction
 TURN_YAW_RAD = 0.6  # yaw change through a junction that counts as a turn (about 34 degrees)
 
 
@@ -109,7 +109,7 @@ class ProgressTracker:
         self._last_yaw = yaw
         self.last_p = float(in_junction_p)
         self._sides.append((left_p, right_p))
-        above = in_junction_p > 0.5
+        above = in_junction_p > AT_JUNCTION_P
         if not self.inside:
             self._run = self._run + 1 if in_junction_p > self.enter_p else 0
             if self._run >= self.enter_frames:

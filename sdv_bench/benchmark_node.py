@@ -117,6 +117,7 @@ class BenchmarkNode(Node):
                     self._progress = {
                         "junctions_passed": int(kv["junctions_passed"]),
                         "manoeuvres": kv.get("manoeuvres", "").split(),
+                        "bends": int(kv.get("bends", 0)),
                     }
 
     def _part(self, stamp, name: str, msg) -> None:

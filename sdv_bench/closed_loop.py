@@ -100,6 +100,9 @@ class PolicyAgent:
 
         self.embedding = embed_text(self.encoder, self.vocab, instruction)
         self.text = instruction
+        # a new trip: two episodes in a row with the same words must not share progress
+        # (the memory policy keys its progress on the embedding when given no other key)
+        self.runner.new_trip()
 
     def segment(self, obs) -> np.ndarray:
         import torch

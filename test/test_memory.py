@@ -58,10 +58,39 @@ def test_tracker_counts_a_junction_once_with_hysteresis_and_resets():
             yaw += math.pi / 2 / 10  # a left turn while inside
         t.update(p, 0.9, 0.2, yaw)
     # a one-frame blip is no junction, a one-frame dip inside does not end it
-    assert t.summary() == {"junctions_passed": 1, "turns_made": 1, "step": 2, "in_junction": False, "manoeuvres": ["LEFT"]}
+    assert t.summary() == {
+        "junctions_passed": 1,
+        "turns_made": 1,
+        "step": 2,
+        "in_junction": False,
+        "manoeuvres": ["LEFT"],
+        "bends": 0,
+    }
     assert t.passed == [JunctionPassed("LEFT", True, False)]
     t.reset()
     assert t.summary()["junctions_passed"] == 0 and t.features().tolist() == progress_features([]).tolist()
+
+
+def test_tracker_does_not_count_a_bend_the_command_head_did_not_call_a_junction():
+    """A bend's paved corner fires the in-junction head like a junction; the command head
+    said LANE_FOLLOW on its approach, so it is a bend, and a real junction after it is
+    still the first one (stage 6 stopped 16-28 m before it, blocked)."""
+    t = ProgressTracker()
+    yaw = 0.0
+
+    def passage(command_p: float) -> None:
+        nonlocal yaw
+        for k, p in enumerate([0.05] * 20 + [0.95] * 12 + [0.05] * 5):
+            if 20 <= k < 30:
+                yaw += math.pi / 2 / 10
+            t.update(p, 0.95, 0.9, yaw, junction_command_p=command_p if k < 20 else 0.1)
+
+    passage(0.1)  # a left bend: LANE_FOLLOW up to it
+    assert t.passed == [] and t.bends == 1 and not t.inside
+    passage(0.97)  # the junction of the instruction: a junction command on the approach
+    assert [j.manoeuvre for j in t.passed] == ["LEFT"] and t.summary()["bends"] == 1
+    t.reset()
+    assert t.bends == 0
 
 
 def test_route_progress_labels_the_sample_episodes():

@@ -286,6 +286,7 @@ class PolicyNode(Node):
                 step=out.progress["step"],
                 in_junction=int(out.progress["in_junction"]),
                 manoeuvres=" ".join(out.progress["manoeuvres"]),
+                bends=out.progress.get("bends", 0),
             )
         values += [KeyValue(key=f"p_{c}", value=f"{p:.3f}") for c, p in out.command_probs.items()]
         values += [KeyValue(key=f"p_light_{c}", value=f"{p:.3f}") for c, p in out.light_probs.items()]

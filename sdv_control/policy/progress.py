@@ -33,6 +33,11 @@ PROGRESS_DIM = 17
 SIDE_LEAD_M = 15.0  # side labels cover the last metres before the stop line and the junction
 AT_JUNCTION_P = 0.5  # the in-junction head's reading from which a car is at (or still in) a junction
 TURN_YAW_RAD = 0.6  # yaw change through a junction that counts as a turn (about 34 degrees)
+# A passage counts as a junction only where the command head's probability of a junction
+# command (LEFT, RIGHT, STRAIGHT), averaged over its approach and inside, is above this;
+# else it was a bend of the road (one way on), which the route does not count either.
+JUNCTION_COMMAND_P = 0.5
+APPROACH_FRAMES = 15  # frames before the entry that vouch for a junction
 
 
 @dataclass(frozen=True)
@@ -84,7 +89,21 @@ class ProgressTracker:
     0.5. The sides a junction offered are the mean of the side heads over the frames
     before and inside it; the manoeuvre is the yaw turned from entry to exit. (Measured
     in closed loop: a side road's mouth gave two frames at 0.65 on a straight road, the
-    junctions themselves 0.9-1.0 for ten frames or more.)"""
+    junctions themselves 0.9-1.0 for ten frames or more.)
+
+    A bend of the road is not a junction: the route has no choice there and training
+    counted none, but a bend's paved corner looks like a junction to the in-junction
+    and side heads (0.99 and both sides at a town's corner, stage 6). Counted as the
+    junction of "turn left at the next intersection", it made the supervisor's `done`
+    stop the car 16-28 m before the real one (4 blocked endings of the 60-episode set).
+    The command head tells them apart: trained on the expert's commands, it says
+    LANE_FOLLOW up to a bend. Measured over the passages of 48 in-process episodes on
+    unseen towns (stage 6, supervised, 24 per family): its junction-command probability
+    averaged over the last 15 frames before the entry was 0.99 or more at all 49
+    junctions and 0.00-0.29 at all 6 bends (over approach and inside together the
+    margin is narrower, 0.77 against 0.43: the head returns to LANE_FOLLOW before the
+    tracker's exit). A passage whose approach is below `JUNCTION_COMMAND_P` is counted
+    in `bends`, not in `passed`."""
 
     enter_frames: int = 3
     exit_frames: int = 3
@@ -92,39 +111,63 @@ class ProgressTracker:
     passed: list[JunctionPassed] = field(default_factory=list)
     inside: bool = False
     last_p: float = 0.0  # the in-junction head's reading on the latest frame
+    bends: int = 0  # passages the command head did not vouch for (a bend of the road)
     _run: int = 0
     _yaw_turned: float = 0.0
     _last_yaw: float | None = None
     _sides: deque = field(default_factory=lambda: deque(maxlen=30))  # (left, right) of the last frames
+    _approach: deque = field(default_factory=lambda: deque(maxlen=APPROACH_FRAMES))  # junction-command p
+    _evidence: list = field(default_factory=list)  # junction-command p of the approach to the passage under way
 
     def reset(self) -> None:
         """A new instruction: nothing of it has been driven yet."""
-        self.passed, self.inside, self._run = [], False, 0
+        self.passed, self.inside, self._run, self.bends = [], False, 0, 0
         self._yaw_turned = 0.0
         self._sides.clear()
+        self._approach.clear()
+        self._evidence = []
 
-    def update(self, in_junction_p: float, left_p: float, right_p: float, yaw: float) -> JunctionPassed | None:
-        """One frame; returns the junction just left, if this frame left one."""
+    def update(
+        self, in_junction_p: float, left_p: float, right_p: float, yaw: float, junction_command_p: float = 1.0
+    ) -> JunctionPassed | None:
+        """One frame; returns the junction just left, if this frame left one.
+        `junction_command_p`: the command head's probability of LEFT, RIGHT or STRAIGHT on
+        this frame (its own reading, before any counted branch); 1.0 where it is unknown
+        counts every passage."""
         d_yaw = 0.0 if self._last_yaw is None else wrap(yaw - self._last_yaw)
         self._last_yaw = yaw
         self.last_p = float(in_junction_p)
         self._sides.append((left_p, right_p))
         above = in_junction_p > AT_JUNCTION_P
         if not self.inside:
+            self._approach.append(float(junction_command_p))
             self._run = self._run + 1 if in_junction_p > self.enter_p else 0
             if self._run >= self.enter_frames:
                 self.inside, self._run, self._yaw_turned = True, 0, 0.0
+                self._evidence = list(self._approach)
             return None
         self._yaw_turned += d_yaw
         self._run = self._run + 1 if not above else 0
         if self._run < self.exit_frames:
             return None
+        self.inside, self._run = False, 0
+        self._approach.clear()
+        if not self.vouched:
+            self.bends += 1
+            self._sides.clear()
+            return None
         sides = np.asarray(self._sides)
         j = JunctionPassed(manoeuvre_of(self._yaw_turned), bool(sides[:, 0].mean() > 0.5), bool(sides[:, 1].mean() > 0.5))
         self.passed.append(j)
-        self.inside, self._run = False, 0
         self._sides.clear()
         return j
+
+    @property
+    def vouched(self) -> bool:
+        """Whether the passage under way (or just left) is a junction by the command head's
+        account: its junction-command probability over the frames before the entry (the
+        entry's own frames among them, so there are always some)."""
+        return bool(self._evidence) and float(np.mean(self._evidence)) > JUNCTION_COMMAND_P
 
     @property
     def at_junction(self) -> bool:
@@ -163,6 +206,7 @@ class ProgressTracker:
             "step": min(turns, 1) + 1,
             "in_junction": self.inside,
             "manoeuvres": [j.manoeuvre for j in self.passed],
+            "bends": self.bends,
         }
 
 

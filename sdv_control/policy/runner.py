@@ -250,7 +250,8 @@ class PolicyRunner:
         turn or straight), latched once the car is inside that junction."""
         from .progress import counted_decision
 
-        if COMMAND_CLASSES[network_choice] not in ("LEFT", "RIGHT", "STRAIGHT") and not self.tracker.inside:
+        inside = self.tracker.inside and self.tracker.vouched  # a bend is driven as the road goes
+        if COMMAND_CLASSES[network_choice] not in ("LEFT", "RIGHT", "STRAIGHT") and not inside:
             return None
         index = len(self.tracker.passed)
         if self._latched is not None and self._latched[0] == index:
@@ -258,7 +259,7 @@ class PolicyRunner:
         left, right = self.tracker.sides_now()
         here = self._landmark_verdict()
         choice = counted_decision(self._plan, self.tracker.passed, left, right, here)
-        if choice is not None and self.tracker.inside:
+        if choice is not None and inside:
             self._latched = (index, choice)
         return choice
 
@@ -431,6 +432,8 @@ class PolicyRunner:
         p = self.model(x, sp, emb)
         counted = None
         net_choice = int(p["command_logits"][0].argmax())
+        own = torch.softmax(p["command_logits"][0], 0)  # the command head's own reading, before a counted branch
+        junction_command_p = float(sum(own[COMMAND_CLASSES.index(c)] for c in ("LEFT", "RIGHT", "STRAIGHT")))
         landmark_seen = self._read_landmark(x, p) if self.memory else None
         if self.memory and self.decision != "network":
             counted = self._counted(net_choice)
@@ -461,6 +464,7 @@ class PolicyRunner:
                 prob["offers_left_logit"],
                 prob["offers_right_logit"],
                 float(yaw if yaw is not None else 0.0),
+                junction_command_p,
             )
             progress = self.tracker.summary()
             if landmark_seen is not None:

@@ -87,8 +87,9 @@ def test_tracker_does_not_count_a_bend_the_command_head_did_not_call_a_junction(
 
     passage(0.1)  # a left bend: LANE_FOLLOW up to it
     assert t.passed == [] and t.bends == 1 and not t.inside
+    assert t.in_bend  # just out of it: the runner drives LANE_FOLLOW, the supervisor waits
     passage(0.97)  # the junction of the instruction: a junction command on the approach
-    assert [j.manoeuvre for j in t.passed] == ["LEFT"] and t.summary()["bends"] == 1
+    assert [j.manoeuvre for j in t.passed] == ["LEFT"] and t.summary()["bends"] == 1 and not t.in_bend
     t.reset()
     assert t.bends == 0
 
@@ -228,11 +229,16 @@ def test_counted_decision_takes_the_branch_its_count_says(tmp_path):
     r.tracker.reset()
     r.tracker.passed.append(JunctionPassed("STRAIGHT", False, True))
     r.tracker.inside = True
+    r.tracker._evidence = [1.0]  # the command head called it a junction on the approach
     for _ in range(5):
         r.tracker._sides.append((0.1, 0.9))
     r._latched = None
     out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text=text)
     assert out.command == "RIGHT"
+    r.tracker._evidence = [0.1]  # LANE_FOLLOW on the approach: a bend, whatever the count says
+    r._latched = None
+    out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text=text)
+    assert out.command == "LANE_FOLLOW"
 
 
 @pytest.mark.parametrize("conditioning", ["language", "memory"])

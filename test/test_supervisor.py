@@ -4,7 +4,13 @@ import numpy as np
 
 from sdv_control.policy.progress import JunctionPassed as J
 from sdv_control.policy.progress import ProgressTracker
-from sdv_control.policy.supervisor import DONE_AFTER_M, DONE_ALWAYS_M, NEAR_FRAMES, InstructionSupervisor
+from sdv_control.policy.supervisor import (
+    DONE_AFTER_M,
+    DONE_ALWAYS_M,
+    EXIT_QUIET_FRAMES,
+    NEAR_FRAMES,
+    InstructionSupervisor,
+)
 from sdv_language.plan import instruction_plan
 
 
@@ -38,6 +44,21 @@ def test_nothing_is_decided_far_from_a_junction_or_inside_one():
     inside = _tracker(left=0.0)
     inside.inside = True
     assert not _run(sup, plan, inside, "LEFT", "LEFT")[0].stop
+
+
+def test_the_command_head_is_not_believed_just_after_a_passage():
+    """Leaving a bend, the command head read the instruction's LEFT for 3 frames with the
+    paved corner still in view; no_such_turn stopped the car on the open road."""
+    plan = instruction_plan("turn left at the next junction")
+    sup = InstructionSupervisor()
+    t = _tracker(left=0.03, right=1.0)
+    t.since_exit = 0  # a bend just left
+    for _ in range(EXIT_QUIET_FRAMES - 1):
+        assert not sup.step(plan, t, "LEFT", "LEFT", 4.0).stop
+        t.since_exit += 1
+    t.since_exit += 1
+    last, _ = _run(sup, plan, t, "LEFT", "LEFT")  # a junction further on: believed again
+    assert last.stop and last.reason == "no_such_turn"
 
 
 def test_a_done_instruction_stops_past_any_goal_not_on_the_exit_road():

@@ -38,6 +38,11 @@ TURN_YAW_RAD = 0.6  # yaw change through a junction that counts as a turn (about
 # else it was a bend of the road (one way on), which the route does not count either.
 JUNCTION_COMMAND_P = 0.5
 APPROACH_FRAMES = 15  # frames before the entry that vouch for a junction
+# frames after a passage's exit in which the command head is not believed: leaving a
+# bend, it read the instruction's LEFT while the paved corner was still in view, and the
+# supervisor's `no_such_turn` stopped the car on the open road (kinds suite); the next
+# junction is tens of metres on
+EXIT_QUIET_FRAMES = 10
 
 
 @dataclass(frozen=True)
@@ -112,6 +117,7 @@ class ProgressTracker:
     inside: bool = False
     last_p: float = 0.0  # the in-junction head's reading on the latest frame
     bends: int = 0  # passages the command head did not vouch for (a bend of the road)
+    since_exit: int = 1_000_000  # frames since the last passage (junction or bend) ended
     _run: int = 0
     _yaw_turned: float = 0.0
     _last_yaw: float | None = None
@@ -139,6 +145,7 @@ class ProgressTracker:
         self.last_p = float(in_junction_p)
         self._sides.append((left_p, right_p))
         above = in_junction_p > AT_JUNCTION_P
+        self.since_exit += 1
         if not self.inside:
             self._approach.append(float(junction_command_p))
             self._run = self._run + 1 if in_junction_p > self.enter_p else 0
@@ -150,7 +157,7 @@ class ProgressTracker:
         self._run = self._run + 1 if not above else 0
         if self._run < self.exit_frames:
             return None
-        self.inside, self._run = False, 0
+        self.inside, self._run, self.since_exit = False, 0, 0
         self._approach.clear()
         if not self.vouched:
             self.bends += 1
@@ -168,6 +175,13 @@ class ProgressTracker:
         account: its junction-command probability over the frames before the entry (the
         entry's own frames among them, so there are always some)."""
         return bool(self._evidence) and float(np.mean(self._evidence)) > JUNCTION_COMMAND_P
+
+    @property
+    def in_bend(self) -> bool:
+        """Inside a passage the command head did not vouch for, or just out of one: the
+        road bends and there is nothing to decide (the route's command there is
+        LANE_FOLLOW)."""
+        return not self.vouched and (self.inside or self.since_exit < EXIT_QUIET_FRAMES)
 
     @property
     def at_junction(self) -> bool:

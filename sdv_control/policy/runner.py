@@ -247,10 +247,16 @@ class PolicyRunner:
     def _counted(self, network_choice: int) -> str | None:
         """The counted branch for the junction ahead, or None (the command head's choice
         stands): only where the network itself says a junction is near (its command is a
-        turn or straight), latched once the car is inside that junction."""
+        turn or straight), latched once the car is inside that junction; LANE_FOLLOW
+        through a bend (ProgressTracker.in_bend)."""
         from .progress import counted_decision
 
-        inside = self.tracker.inside and self.tracker.vouched  # a bend is driven as the road goes
+        if self.tracker.in_bend:
+            # the road's bend, driven as the expert drove bends in training: the command
+            # head's flickers to the instruction's LEFT inside a right bend, counted as the
+            # plan's turn, steered the car off the road (kinds suite)
+            return "LANE_FOLLOW"
+        inside = self.tracker.inside
         if COMMAND_CLASSES[network_choice] not in ("LEFT", "RIGHT", "STRAIGHT") and not inside:
             return None
         index = len(self.tracker.passed)

@@ -26,7 +26,8 @@ stop and ask. The supervisor does that from what the policy itself knows, no map
 In each case the car brakes to a stop in its lane, says why once (`notice`), and stays
 until a new instruction arrives. `no_such_turn` and `not_found` act only where the
 network says a junction is near (its command head on a junction command for
-`NEAR_FRAMES` frames) and never inside one. Measured on the 8,912 frames of
+`NEAR_FRAMES` frames) and never inside one nor in the first `EXIT_QUIET_FRAMES` after
+one. Measured on the 8,912 frames of
 bags/policy_val (unseen towns, every second frame) with the shipped memory network: the
 command head is on a junction command in 93% of the frames within 15 m of a stop line
 and 1.2% of the frames farther away, but in closed loop the far ones came in runs where
@@ -42,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .progress import ProgressTracker, plan_steps, steps_done
+from .progress import EXIT_QUIET_FRAMES, ProgressTracker, plan_steps, steps_done
 
 SIDE_ABSENT_P = 0.25  # side head mean below this over the last frames: the side is not there
 SIDE_PRESENT_P = 0.5
@@ -106,7 +107,8 @@ class InstructionSupervisor:
         self._odometer += abs(speed) * DT
         while len(self._exit_at) < len(tracker.passed):
             self._exit_at.append(self._odometer)
-        self._near = self._near + 1 if network_command in ("LEFT", "RIGHT", "STRAIGHT") and not tracker.inside else 0
+        near = network_command in ("LEFT", "RIGHT", "STRAIGHT") and not tracker.inside
+        self._near = self._near + 1 if near and tracker.since_exit >= EXIT_QUIET_FRAMES else 0
         steps = plan_steps(plan)
         got = steps_done(plan, tracker.passed)
         if not steps or got is None:

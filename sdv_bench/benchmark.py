@@ -15,6 +15,7 @@ kind) is reported under `not_run`, never counted as the agent's failure.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import multiprocessing as mp
 import os
@@ -40,7 +41,13 @@ class BenchWorker:
     """The node graph of one worker, reused across its episodes."""
 
     def __init__(
-        self, agent: str, checkpoints: dict[str, str], domain_id: int, max_frames: int = 2000, decision: str = "network"
+        self,
+        agent: str,
+        checkpoints: dict[str, str],
+        domain_id: int,
+        max_frames: int = 2000,
+        decision: str = "network",
+        trace: bool = False,
     ):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         from rclpy.node import Node
@@ -57,6 +64,7 @@ class BenchWorker:
 
         self.P, self.String = Parameter, String
         self.agent_kind, self.checkpoints, self.max_frames = agent, checkpoints, max_frames
+        self.trace = trace
         width, height = 200, 88
         learned = agent != "expert"
         guided = False
@@ -260,6 +268,7 @@ class BenchWorker:
         self.told = []
         asked_seen = 0
         traj: list[tuple[float, float]] = []
+        trace: list[dict] = []
         wall_limit = time.monotonic() + 600.0
         while (
             self.bench.result is None
@@ -276,6 +285,8 @@ class BenchWorker:
                     self.pub_text.publish(self.String(data=text))
             if not traj or traj[-1] != (round(o.x, 2), round(o.y, 2)):
                 traj.append((round(o.x, 2), round(o.y, 2)))
+            if self.trace and (not trace or trace[-1]["frame"] != o.frame):
+                trace.append(self._trace_frame(o))
             if time.monotonic() > wall_limit:
                 return {"name": ep.name, "episode": ep.to_dict(), "not_run": "no result within 600 s of wall time"}
         self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
@@ -290,14 +301,37 @@ class BenchWorker:
                 "lockstep_timeouts": self.sim.obs.counters.lockstep_timeouts,
             }
         )
+        # what the encoder and the policy told the operator (why a supervised car stopped)
+        res["told"] = list(self.told)
+        if self.trace:
+            res["trace"] = trace
         if plan is not None:
             from .scenarios import operator_score
 
             res["spoken"] = plan.log
-            res["told"] = list(self.told)
             if ep.scenario == "operator":
                 res["operator"] = operator_score(route, res)
         return res
+
+    def _trace_frame(self, o) -> dict:
+        """One frame of `--trace`: where the car is and what the driving policy made of
+        the frame it answered last (its command, its progress, why it stopped)."""
+        rec: dict = {"frame": o.frame, "x": round(o.x, 2), "y": round(o.y, 2), "speed": round(o.speed, 2)}
+        node = next((n for n in self.policies.values() if not n.paused), None)
+        out = getattr(node, "last", None)
+        if node is not None and out is not None:
+            rec |= {"command": out.command, "stopped": out.stopped, "reason": out.reason}
+            rec |= {k: v for k, v in out.progress.items() if k in ("junctions_passed", "in_junction", "bends")}
+            tracker = getattr(node.runner, "tracker", None)
+            if tracker is not None and getattr(node.runner, "memory", False):
+                left, right = tracker.side_probs()
+                rec |= {
+                    "junction_p": round(tracker.last_p, 3),
+                    "vouched": tracker.vouched,
+                    "offers_left": round(left, 3),
+                    "offers_right": round(right, 3),
+                }
+        return rec
 
     def close(self) -> None:
         self.graph.close()
@@ -322,7 +356,12 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
 
     torch.set_num_threads(1)
     worker = BenchWorker(
-        args["agent"], args["checkpoints"], args["domains"][index], args["max_frames"], args.get("decision", "network")
+        args["agent"],
+        args["checkpoints"],
+        args["domains"][index],
+        args["max_frames"],
+        args.get("decision", "network"),
+        args.get("trace", False),
     )
     try:
         while True:
@@ -415,6 +454,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--address", help="with --backend ray: join this Ray cluster ('auto' or host:port); default: start a local Ray instance"
     )
+    ap.add_argument(
+        "--only",
+        nargs="+",
+        metavar="PATTERN",
+        help="run only the suite's episodes whose names match one of these shell patterns "
+        "(e.g. 'kinds-ordinal-*-t1194-*'): to look again at a failure",
+    )
+    ap.add_argument(
+        "--trace",
+        action="store_true",
+        help="keep a per-frame trace in each result (position, speed, the policy's command, progress, stop)",
+    )
     a = ap.parse_args(argv)
 
     def fail(msg: str) -> int:
@@ -444,6 +495,10 @@ def main(argv: list[str] | None = None) -> int:
             plan += build_suite(s, a.episodes, tuple(a.families), train_families if s == "thesis" else None, phrasings)
     except (ValueError, OSError, PolicyCheckpointError) as exc:
         return fail(str(exc))
+    if a.only:
+        plan = [e for e in plan if any(fnmatch.fnmatchcase(e.name, pat) for pat in a.only)]
+        if not plan:
+            return fail(f"no episode of {', '.join(a.suite)} matches {' '.join(a.only)}")
     if "all" in checkpoints:
         checkpoints = {"all": checkpoints["all"]}
     out = Path(a.out or f"out/benchmark/{a.agent}")
@@ -524,7 +579,7 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     ctx = mp.get_context("spawn")
     results = ctx.Queue()
     pending = [e for e in todo]
-    args = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames, "decision": a.decision}
+    args = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames, "decision": a.decision, "trace": a.trace}
     n_workers = max(1, min(a.workers, len(todo)))
     domains, locks = claim_domains(a.domain_base, n_workers)
     args["domains"] = domains
@@ -606,7 +661,7 @@ def run_ray(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
         bar.update(1)
         bar.set_postfix(success=f"{n['ok']}/{n['done']}", last=r.get("end_reason", r.get("not_run", "?"))[:20])
 
-    kwargs = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames, "decision": a.decision}
+    kwargs = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames, "decision": a.decision, "trace": a.trace}
     try:
         ray_backend.run(
             "benchmark",

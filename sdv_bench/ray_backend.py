@@ -65,7 +65,12 @@ class EpisodeActor:
             from .benchmark import BenchWorker
 
             self.worker = BenchWorker(
-                kwargs["agent"], kwargs["checkpoints"], self.domain, kwargs["max_frames"], kwargs.get("decision", "network")
+                kwargs["agent"],
+                kwargs["checkpoints"],
+                self.domain,
+                kwargs["max_frames"],
+                kwargs.get("decision", "network"),
+                kwargs.get("trace", False),
             )
 
     def where(self) -> dict:

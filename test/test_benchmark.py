@@ -290,6 +290,8 @@ def test_bad_arguments_name_the_choices(tmp_path, capsys):
     assert main(["--agent", "policy", "--checkpoint", str(junk)]) == 2
     assert "cannot read policy checkpoint" in capsys.readouterr().err
     assert main(["--agent", "expert", "--workers", "20", "--domain-base", "95"]) == 2
+    assert main(["--agent", "expert", "--suite", "quick", "--only", "no-such-*", "--out", str(tmp_path / "o")]) == 2
+    assert "no episode of quick matches no-such-*" in capsys.readouterr().err
 
 
 def test_side_by_side_runs_never_share_a_ros_domain():

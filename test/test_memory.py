@@ -241,6 +241,24 @@ def test_counted_decision_takes_the_branch_its_count_says(tmp_path):
     assert out.command == "LANE_FOLLOW"
 
 
+def test_the_goal_is_not_stopped_at_while_the_count_says_it_is_ahead(tmp_path):
+    """The command head's STOP (the route's goal) 26 m before the third junction of "drive
+    straight at the third intersection" left a car standing; the count overrules it until
+    the plan is done."""
+    from sdv_control.policy.model import COMMAND_CLASSES
+    from sdv_language.plan import instruction_plan
+
+    path = tmp_path / "m.pt"
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory")), "enc-test", {})
+    r = PolicyRunner(str(path), agent="memory", decision="supervised")
+    r._plan = instruction_plan("drive straight at the third intersection")
+    r.tracker.passed = [JunctionPassed("STRAIGHT", True, True)] * 2
+    stop = COMMAND_CLASSES.index("STOP")
+    assert r._counted(stop) == "LANE_FOLLOW"
+    r.tracker.passed.append(JunctionPassed("STRAIGHT", True, True))
+    assert r._counted(stop) is None  # done: the goal may be here
+
+
 @pytest.mark.parametrize("conditioning", ["language", "memory"])
 def test_saliency_maps_of_modelv2_and_the_memory_policy(tmp_path, conditioning):
     from sdv_control.policy.saliency import main

@@ -9,6 +9,7 @@ from sdv_control.policy.supervisor import (
     DONE_ALWAYS_M,
     EXIT_QUIET_FRAMES,
     NEAR_FRAMES,
+    SEEN_FRAMES,
     InstructionSupervisor,
 )
 from sdv_language.plan import instruction_plan
@@ -61,6 +62,19 @@ def test_the_command_head_is_not_believed_just_after_a_passage():
     assert last.stop and last.reason == "no_such_turn"
 
 
+def test_a_side_seen_on_the_approach_is_not_undone_by_a_flicker_at_the_line():
+    """Waiting at a red light 6 m before its left, the car had the left read at 1.0 for
+    8 s; one flicker to 0.28 stopped it for good (kinds suite, ordinal t1118)."""
+    plan = instruction_plan("take a left at the third junction")
+    sup = InstructionSupervisor()
+    passed = [J("STRAIGHT", True, True)]
+    assert not _run(sup, plan, _tracker(passed, left=1.0), "LEFT", "LEFT", frames=NEAR_FRAMES + SEEN_FRAMES)[0].stop
+    assert not _run(sup, plan, _tracker(passed, left=0.1), "LEFT", "LEFT", frames=6, speed=0.0)[0].stop
+    # the next junction is judged afresh
+    last, told = _run(sup, plan, _tracker(passed * 2, left=0.1), "LEFT", "LEFT")
+    assert last.stop and last.reason == "no_such_turn"
+
+
 def test_a_done_instruction_stops_past_any_goal_not_on_the_exit_road():
     plan = instruction_plan("turn right at the next junction")
     sup = InstructionSupervisor()
@@ -101,7 +115,7 @@ def test_the_supervised_policy_stops_before_a_turn_the_junction_lacks_and_says_w
     from sdv_bench.suites import BenchEpisode
     from sdv_control.policy.checkpoint import shipped_checkpoint
 
-    worker = BenchWorker("memory", {"all": shipped_checkpoint("memory")}, reserved_domain(1), decision="supervised")
+    worker = BenchWorker("memory", {"all": shipped_checkpoint("memory")}, reserved_domain(1), decision="supervised", trace=True)
     try:
         r = worker.run(
             BenchEpisode("wrong", "impossible_turn", "dense", 1150, 2810000, "clear_sunset", 1, scenario="impossible_turn")
@@ -111,6 +125,11 @@ def test_the_supervised_policy_stops_before_a_turn_the_junction_lacks_and_says_w
     assert r["end_reason"] == "safe_stop", r.get("infractions")
     notices = [t for t in r["told"] if t.get("source") == "policy"]
     assert notices and notices[0]["stopped"] == "no_such_turn" and "no right turn" in notices[0]["notice"]
+    # --trace: the frames in order, and on the last ones the policy says why it stands
+    frames = [f["frame"] for f in r["trace"]]
+    assert frames == sorted(set(frames)) and len(frames) > 100
+    assert r["trace"][-1]["stopped"] == "no_such_turn" and r["trace"][-1]["speed"] < 0.1
+    assert {"junctions_passed", "bends", "junction_p", "vouched"} <= set(r["trace"][-1])
 
 
 def test_a_new_trip_carries_nothing_over_and_an_instruction_inside_a_junction_waits_for_its_exit(tmp_path):

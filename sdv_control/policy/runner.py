@@ -248,7 +248,8 @@ class PolicyRunner:
         """The counted branch for the junction ahead, or None (the command head's choice
         stands): only where the network itself says a junction is near (its command is a
         turn or straight), latched once the car is inside that junction; LANE_FOLLOW
-        through a bend (ProgressTracker.in_bend)."""
+        through a bend (ProgressTracker.in_bend) and where the command head says STOP (the
+        goal) while a step of the plan is still to come."""
         from .progress import counted_decision
 
         if self.tracker.in_bend:
@@ -257,6 +258,11 @@ class PolicyRunner:
             # plan's turn, steered the car off the road (kinds suite)
             return "LANE_FOLLOW"
         inside = self.tracker.inside
+        if COMMAND_CLASSES[network_choice] == "STOP" and self._step_in_force() is not None:
+            # the route's goal lies past the instruction's last junction, and the count says
+            # it is still ahead: the command head's STOP 26 m before the third junction of
+            # "drive straight at the third intersection" left a car standing (kinds suite)
+            return "LANE_FOLLOW"
         if COMMAND_CLASSES[network_choice] not in ("LEFT", "RIGHT", "STRAIGHT") and not inside:
             return None
         index = len(self.tracker.passed)

@@ -27,7 +27,8 @@ In each case the car brakes to a stop in its lane, says why once (`notice`), and
 until a new instruction arrives. `no_such_turn` and `not_found` act only where the
 network says a junction is near (its command head on a junction command for
 `NEAR_FRAMES` frames) and never inside one nor in the first `EXIT_QUIET_FRAMES` after
-one. Measured on the 8,912 frames of
+one; `no_such_turn` not at a junction whose side was read as there on `SEEN_FRAMES`
+frames of the approach. Measured on the 8,912 frames of
 bags/policy_val (unseen towns, every second frame) with the shipped memory network: the
 command head is on a junction command in 93% of the frames within 15 m of a stop line
 and 1.2% of the frames farther away, but in closed loop the far ones came in runs where
@@ -59,6 +60,10 @@ def is_t_from_stem(offered: tuple[float, float, float]) -> bool:
 
 
 NEAR_FRAMES = 3  # frames of a junction command before the supervisor acts
+# frames of one approach on which the side the turn needs was read as there, after which
+# that junction is not judged again: a car waiting at a red light 6 m before its turn had
+# the left read at 1.0 for 8 s, then a flicker to 0.28 stopped it for good (kinds suite)
+SEEN_FRAMES = 10
 DONE_AFTER_M = 40.0  # metres past the junction that completed the instruction before `done` stops
 DONE_ALWAYS_M = 60.0  # ... and past it, `done` stops wherever the car is
 SEARCH_JUNCTIONS = 3
@@ -84,6 +89,7 @@ class InstructionSupervisor:
         self._near = 0
         self._odometer = 0.0
         self._exit_at: list[float] = []  # odometer at each junction's exit
+        self._seen = (-1, 0)  # (junction index, near frames its turn's side was read as there)
 
     def step(
         self,
@@ -130,7 +136,14 @@ class InstructionSupervisor:
         left_p, right_p = tracker.side_probs()
         if offered is not None:  # absent only where the side heads and the reader both say so
             left_p, right_p = max(left_p, offered[0]), max(right_p, offered[1])
-        if turn in ("LEFT", "RIGHT") and (left_p if turn == "LEFT" else right_p) < SIDE_ABSENT_P:
+        side_p = left_p if turn == "LEFT" else right_p
+        index = len(tracker.passed)
+        if self._seen[0] != index:
+            self._seen = (index, 0)
+        if turn in ("LEFT", "RIGHT") and side_p > SIDE_PRESENT_P:
+            self._seen = (index, self._seen[1] + 1)
+        seen = self._seen[1] >= SEEN_FRAMES
+        if turn in ("LEFT", "RIGHT") and side_p < SIDE_ABSENT_P and not seen:
             if s["building"] and branch is None:
                 return Supervision(avoid=turn)
             return self._halt(

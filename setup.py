@@ -63,6 +63,7 @@ setup(
             "sdv-train-instruction-classifier = sdv_language.classifier:main",
             "sdv-train-policy = sdv_control.policy.train:main",
             "sdv-train-lamp = sdv_control.policy.lamp_train:main",
+            "sdv-train-stop = sdv_control.policy.stop_train:main",
             "sdv-landmark-data = sdv_control.policy.landmark_data:main",
             "sdv-train-landmark = sdv_control.policy.landmark_train:main",
             "sdv-pretrain-modelv1-nlp = sdv_control.policy.modelv1_nlp:main",

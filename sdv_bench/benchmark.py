@@ -321,10 +321,14 @@ class BenchWorker:
         out = getattr(node, "last", None)
         if node is not None and out is not None:
             rec |= {"command": out.command, "stopped": out.stopped, "reason": out.reason}
+            if out.stop_sign_m is not None:
+                rec["stop_sign_m"] = round(out.stop_sign_m, 2)
             rec |= {k: v for k, v in out.progress.items() if k in ("junctions_passed", "in_junction", "bends")}
             tracker = getattr(node.runner, "tracker", None)
             if tracker is not None and getattr(node.runner, "memory", False):
                 left, right = tracker.side_probs()
+                if getattr(node.runner, "stop_reader", None) is not None:
+                    rec["stop_sign_p"] = round(node.runner.stop_seen, 3)
                 rec |= {
                     "junction_p": round(tracker.last_p, 3),
                     "vouched": tracker.vouched,

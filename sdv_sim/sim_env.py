@@ -67,6 +67,25 @@ class LightGT:
     distance_m: float
 
 
+def sign_ahead(signs, kind: str, fx: float, fy: float, yaw: float, range_m: float = GT_RANGE_M):
+    """(sign, metres ahead) of the nearest sign of `kind` that faces a car whose front is
+    at (fx, fy) heading `yaw`, ahead within `range_m` on its side of the road; None if
+    there is none. Pure, so a trainer can label recorded poses with the simulator's rule."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    best = None
+    for sg in signs:
+        if sg.kind != kind:
+            continue
+        if -(sg.facing[0] * c + sg.facing[1] * s) < 0.8:
+            continue  # not facing this car
+        rx, ry = sg.position[0] - fx, sg.position[1] - fy
+        along, lat = rx * c + ry * s, -rx * s + ry * c
+        if 0.0 <= along <= range_m and -6.0 <= lat <= 1.0:
+            if best is None or along < best[1]:
+                best = (sg, along)
+    return best
+
+
 @dataclass(frozen=True)
 class SignGT:
     id: int
@@ -331,21 +350,9 @@ class TownEnv:
 
     def _sign_gt(self, kind: str) -> SignGT | None:
         """The nearest sign of a kind that faces the ego, ahead within 25 m, on its side."""
-        st = self.state
         fx, fy = self._front()
-        c, s = math.cos(st.yaw), math.sin(st.yaw)
-        best = None
-        for sg in self.current_town.signs:
-            if sg.kind != kind:
-                continue
-            if -(sg.facing[0] * c + sg.facing[1] * s) < 0.8:
-                continue  # not facing this car
-            rx, ry = sg.position[0] - fx, sg.position[1] - fy
-            along, lat = rx * c + ry * s, -rx * s + ry * c
-            if 0.0 <= along <= GT_RANGE_M and -6.0 <= lat <= 1.0:
-                if best is None or along < best.distance_m:
-                    best = SignGT(sg.id, sg.value, along)
-        return best
+        got = sign_ahead(self.current_town.signs, kind, fx, fy, self.state.yaw)
+        return None if got is None else SignGT(got[0].id, got[0].value, got[1])
 
     def _visible_buildings(self, uids: np.ndarray) -> list[VisibleBuilding]:
         ids, counts = np.unique(uids[uids >= 0], return_counts=True)

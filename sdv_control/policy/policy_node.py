@@ -38,7 +38,16 @@ from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENS
 
 from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
 from .modelv1 import LIGHT_INPUTS
-from .runner import BRAKE, DECISION_MODES, DEFAULT_DECISION, LANDMARK_CHECKPOINT, PolicyOutput, braking, make_runner
+from .runner import (
+    BRAKE,
+    DECISION_MODES,
+    DEFAULT_DECISION,
+    LANDMARK_CHECKPOINT,
+    STOP_CHECKPOINT,
+    PolicyOutput,
+    braking,
+    make_runner,
+)
 
 CAMERA_QOS, LATCHED_TEXT, SEG_QOS = SENSOR, INSTRUCTION, SEGMENTATION
 
@@ -54,6 +63,15 @@ class PolicyNode(Node):
             "landmark_checkpoint",
             LANDMARK_CHECKPOINT,
             P(description="landmark reader checkpoint (.pt) for decision landmarks; read at start", read_only=True),
+        )
+        self.declare_parameter(
+            "stop_checkpoint",
+            STOP_CHECKPOINT,
+            P(
+                description="stop-sign reader checkpoint (.pt): supervised and landmark decisions stop at stop signs; "
+                "empty for none; read at start",
+                read_only=True,
+            ),
         )
         self.declare_parameter("threads", 1, ranged("torch threads for inference", 1, 64))
         self.declare_parameter(
@@ -93,6 +111,7 @@ class PolicyNode(Node):
             self.get_parameter("agent").value or None,
             self.get_parameter("decision").value,
             self.get_parameter("landmark_checkpoint").value,
+            self.get_parameter("stop_checkpoint").value,
         )
         self.v1 = getattr(self.runner, "needs_sim_inputs", False)
         self._needs = (
@@ -292,6 +311,8 @@ class PolicyNode(Node):
         values += [KeyValue(key=f"p_light_{c}", value=f"{p:.3f}") for c, p in out.light_probs.items()]
         if "landmark_evidence" in out.progress:  # decision landmarks, on a building step
             values += kv(landmark_evidence=f"{out.progress['landmark_evidence']:.3f}")
+        if out.stop_sign_m is not None:  # stopping for a stop sign (supervised decisions)
+            values += kv(stop_sign_m=f"{out.stop_sign_m:.1f}")
         if out.light_distance_m is not None:  # a policy with the lamp reader
             values += kv(light_distance_m=f"{out.light_distance_m:.1f}")
         msg.status.append(

@@ -22,6 +22,7 @@ from .checkpoint import DEFAULT_CHECKPOINT, load
 from .features import from_numpy, goal_features
 from .model import COMMAND_CLASSES, COMMAND_IDS, LIGHT_STATES, SPEED_LIMITS, agent_name
 from .progress import ProgressTracker
+from .stop_reader import DECEL as STOP_DECEL, GO_SPEED as STOP_GO_SPEED
 
 BRAKE = (0.0, 0.0, 1.0)
 BRAKE_DEADBAND = 0.1  # predicted brake below this is released (a regressor never says exactly 0)
@@ -79,6 +80,8 @@ def finite_or_braking(out: "PolicyOutput") -> "PolicyOutput":
 DECISION_MODES = ("network", "counted", "supervised", "landmarks")
 DEFAULT_DECISION = "supervised"  # landmarks is not better on the whole benchmark yet (docs/policy.md, "Landmark decisions")
 LANDMARK_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "landmark.pt")
+STOP_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "stop.pt")
+BRAKE_TO_STOP_FROM = 0.8  # share of the stop rule's planned deceleration from which it brakes itself
 JUNCTION_NEAR_P = 0.3  # the command head's probability of a junction command from which the reader's evidence counts
 
 
@@ -101,6 +104,7 @@ class PolicyOutput:
     target_speed: float = 0.0
     progress: dict = field(default_factory=dict)  # the memory policy's progress (ProgressTracker.summary)
     stopped: str = ""  # why the supervisor holds the car (supervisor.py), "" while it drives
+    stop_sign_m: float | None = None  # distance to a stop sign the car is stopping for (stop_reader.py)
     notice: str = ""  # what the operator should be told, on the frame it is first known
 
     @property
@@ -121,6 +125,7 @@ class PolicyRunner:
         agent: str | None = None,
         decision: str = DEFAULT_DECISION,
         landmark_checkpoint: str = LANDMARK_CHECKPOINT,
+        stop_checkpoint: str = STOP_CHECKPOINT,
     ):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
         (pedals_for), `direct` uses the control head's throttle and brake (thesis).
@@ -136,7 +141,10 @@ class PolicyRunner:
         arriving inside a junction applies from its exit (the turn under way is finished);
         `landmarks`, supervised, and a step named by a building is decided like a counted
         one, by the landmark reader (landmark.py, `landmark_checkpoint`): its direction at
-        the junction where the reader has seen the named building, STRAIGHT before."""
+        the junction where the reader has seen the named building, STRAIGHT before.
+        Supervised and landmark decisions also stop at stop signs: the stop-sign reader
+        (stop_reader.py, `stop_checkpoint`; "" for none) and its rule cap the speed to a
+        full stop short of the line, then let the car go."""
         if longitudinal not in LONGITUDINAL:
             raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
         if decision not in DECISION_MODES:
@@ -172,6 +180,14 @@ class PolicyRunner:
             self.landmarks.freeze()
             self.landmark_threshold = float(extra.get("threshold", 0.5))
             self.evidence = LandmarkEvidence()
+        self.stop_reader = None
+        if self.supervisor is not None and stop_checkpoint:
+            from .stop_reader import StopSignRule, load as load_stop
+
+            self.stop_reader = load_stop(stop_checkpoint)[0].freeze()
+            self.stop_reader = self.stop_reader.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+            self.stop_rule = StopSignRule()
+            self.stop_seen = 0.0  # the reader's P(stop sign ahead) on the latest frame
         self._evidence_at = -1  # the junction index the evidence is about
         self._offered: deque[np.ndarray] = deque(maxlen=5)  # the reader's turns offered, last approach frames
         self._in_force: tuple[np.ndarray | None, str | None] | None = None  # (embedding, text) of _instruction_key
@@ -191,6 +207,8 @@ class PolicyRunner:
         self._begin(None)
         self.tracker._last_yaw, self.tracker.last_p = None, 0.0
         self._in_force = None
+        if self.stop_reader is not None:
+            self.stop_rule.reset()
 
     def _begin(self, key: object) -> None:
         """Instruction `key` is in force from this frame: its progress starts from nothing."""
@@ -465,6 +483,23 @@ class PolicyRunner:
             throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
         elif brake < BRAKE_DEADBAND:
             brake = 0.0
+        stop_sign_m = None
+        if self.stop_reader is not None:
+            s = self.stop_reader(x)
+            cap = self.stop_rule.update(float(torch.sigmoid(s["present_logit"][0])), float(s["distance"][0]) * 25.0, speed)
+            self.stop_seen = float(torch.sigmoid(s["present_logit"][0]))
+            if self.stop_rule.armed:
+                stop_sign_m = self.stop_rule.distance_m
+            need = self.stop_rule.decel_needed(speed)
+            if need >= BRAKE_TO_STOP_FROM * STOP_DECEL and speed > 0.3:
+                target = 0.0
+                throttle, brake = pedals_for(0.0, speed, speed / min(need, 7.0))  # that deceleration, to the spot
+            elif cap < target:
+                target = cap
+                throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
+            elif self.stop_rule.going and target < STOP_GO_SPEED:
+                target = STOP_GO_SPEED
+                throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
         if sup is not None and sup.stop:
             target = 0.0
             throttle, brake = pedals_for(0.0, speed, self.model.cfg.target_horizon * 0.1)
@@ -505,6 +540,7 @@ class PolicyRunner:
                 progress=progress,
                 stopped=sup.reason if sup is not None and sup.stop else "",
                 notice=notice,
+                stop_sign_m=stop_sign_m,
             )
         )
 
@@ -594,10 +630,11 @@ def make_runner(
     agent: str | None = None,
     decision: str = DEFAULT_DECISION,
     landmark_checkpoint: str = LANDMARK_CHECKPOINT,
+    stop_checkpoint: str = STOP_CHECKPOINT,
 ):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
     from .checkpoint import peek_format
 
     if peek_format(checkpoint) == "sdv-modelv1/1":
         return ModelV1Runner(checkpoint, threads, agent=agent)
-    return PolicyRunner(checkpoint, threads, longitudinal, agent, decision, landmark_checkpoint)
+    return PolicyRunner(checkpoint, threads, longitudinal, agent, decision, landmark_checkpoint, stop_checkpoint)

@@ -204,6 +204,7 @@ def test_the_landmarks_decision_reads_the_named_building(tmp_path):
         r.evidence.update(0.9)
     assert r._landmark_verdict() is True and r._counted(0) in ("LEFT", None)
     r.tracker.inside = True
+    r.tracker._evidence = [1.0]  # a junction by the command head's account (not a bend)
     assert r._counted(0) == "LEFT"  # latched inside the junction
     # a counted instruction has no building: the reader stays out of it
     r2 = PolicyRunner(str(path), agent="memory", decision="landmarks", landmark_checkpoint=str(reader))

@@ -47,6 +47,18 @@ def test_nothing_is_decided_far_from_a_junction_or_inside_one():
     assert not _run(sup, plan, inside, "LEFT", "LEFT")[0].stop
 
 
+def test_a_car_standing_at_what_it_takes_for_the_goal_asks_where_next():
+    """Done with its instruction, the car stood at the command head's STOP 30 m short of
+    `done`, asked nothing and was never given its next instruction (operator suite)."""
+    plan = instruction_plan("take a left from the small white house")
+    sup = InstructionSupervisor()
+    done = _tracker([J("LEFT", True, True)])
+    for _ in range(20):  # 16 m past the junction, still moving: nothing yet
+        assert not sup.step(plan, done, "STOP", None, speed=8.0).stop
+    last, told = _run(sup, plan, done, "STOP", frames=2, speed=0.0)
+    assert last.stop and last.reason == "done" and "where should I go" in told[0]
+
+
 def test_the_command_head_is_not_believed_just_after_a_passage():
     """Leaving a bend, the command head read the instruction's LEFT for 3 frames with the
     paved corner still in view; no_such_turn stopped the car on the open road."""

@@ -12,7 +12,8 @@ stop and ask. The supervisor does that from what the policy itself knows, no map
   over the junctions its own junction head counted) with every turn it asked for driven,
   the car is `DONE_AFTER_M` past the last junction it passed (a route's goal lies at
   most 30 m along its last junction's exit road; the margin covers the tracker seeing the
-  exit late), and a further junction comes up or `DONE_ALWAYS_M` have been driven;
+  exit late), and a further junction comes up or `DONE_ALWAYS_M` have been driven, or
+  sooner (`ARRIVED_AFTER_M`) where the command head says STOP and the car stands;
 - `no_such_turn`: the branch about to be driven is a left or right and the network's
   side heads say the junction ahead offers no such side; except where the step is named
   by a building and the command head chose the turn: the place of a turn offers that
@@ -66,6 +67,11 @@ NEAR_FRAMES = 3  # frames of a junction command before the supervisor acts
 SEEN_FRAMES = 10
 DONE_AFTER_M = 40.0  # metres past the junction that completed the instruction before `done` stops
 DONE_ALWAYS_M = 60.0  # ... and past it, `done` stops wherever the car is
+# ... or sooner, where the command head says STOP (the goal) and the car stands: in the
+# operator suite a car that had done its instruction stood at what it took for the goal,
+# 30 m short of `done`, asked nothing, and was never given its next instruction (blocked)
+ARRIVED_AFTER_M = 10.0
+ARRIVED_MPS = 0.3
 SEARCH_JUNCTIONS = 3
 DT = 0.1  # seconds per frame (the simulator's step)
 
@@ -126,7 +132,8 @@ class InstructionSupervisor:
             # from the last junction passed, not the one that finished the count: where a
             # junction was seen that is not there, the turn (and the goal after it) comes later
             past = self._odometer - self._exit_at[-1]
-            if past >= DONE_AFTER_M and (self._near >= NEAR_FRAMES or past >= DONE_ALWAYS_M):
+            arrived = network_command == "STOP" and abs(speed) < ARRIVED_MPS and past >= ARRIVED_AFTER_M
+            if arrived or (past >= DONE_AFTER_M and (self._near >= NEAR_FRAMES or past >= DONE_ALWAYS_M)):
                 return self._halt("done", "I have done what you asked and stopped: where should I go from here?")
             return Supervision()
         if self._near < NEAR_FRAMES:

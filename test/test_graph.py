@@ -172,7 +172,10 @@ def test_graph_bench_reports_a_loop_that_never_ran_as_stalled_not_as_figures(mon
 
     from sdv_bench import graph_bench
 
-    monkeypatch.setattr(graph_bench, "WARMUP_LIMIT_S", 0.2)  # no graph answers a frame that fast
+    # no time at all for the warm-up: the probe has not spun once, so it has seen no frame
+    # (0.2 s was not enough: while the instruction was being sent, frames queued for the
+    # probe, and a fresh clone's first spins took 5 of them within 0.2 s)
+    monkeypatch.setattr(graph_bench, "WARMUP_LIMIT_S", 0.0)
     res = graph_bench.processes(20, 5, reserved_domain(4), None)
     assert res["stalled"] is True and res["frames"] == 0 and res["hz"] is None
     assert res["latency"] == {"segmenter": None, "policy": None, "town_sim": None}

@@ -24,7 +24,7 @@ import torch
 from torch.nn import functional as F
 
 from .lamp import LIGHT_RANGE_M, LampConfig, LampReader, load, save
-from .reader_training import add_training_args, train_reader
+from .reader_training import add_training_args, bag_datasets, train_reader
 from sdv_sim.cli import one_line_errors
 
 BINS = ((0.0, 3.0), (3.0, 8.0), (8.0, 15.0), (15.0, 25.0))
@@ -126,17 +126,10 @@ def main(argv: list[str] | None = None) -> int:
     add_training_args(ap, batch=64, samples=150_000, eval_every=50_000)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
-    from sdv_data.dataset import BagDataset
-
-    try:
-        ds = BagDataset(a.data, split="train", progress=True)
-        val = BagDataset(a.val_data, split="val") if a.val_data else None
-    except FileNotFoundError as exc:
-        print(f"sdv-train-lamp: {exc}")
+    got = bag_datasets("sdv-train-lamp", a.data, a.val_data)
+    if got is None:
         return 2
-    if not ds.episodes:
-        print(f"sdv-train-lamp: no readable training-split episodes in {' '.join(a.data)}")
-        return 2
+    ds, val = got
     f = _frames(ds)
     if not f["present"].any():
         print(f"sdv-train-lamp: no frame with a governing light in {' '.join(a.data)}")

@@ -34,6 +34,23 @@ def add_training_args(ap: argparse.ArgumentParser, batch: int, samples: int, eva
     ap.add_argument("--no-augment", action="store_true")
 
 
+def bag_datasets(prog: str, data: list[str], val_data: str):
+    """(training-split dataset, validation-split dataset or None) of a reader trained on
+    episode bags, or None after one line on stdout naming what is missing."""
+    from sdv_data.dataset import BagDataset
+
+    try:
+        ds = BagDataset(data, split="train", progress=True)
+        val = BagDataset(val_data, split="val") if val_data else None
+    except FileNotFoundError as exc:
+        print(f"{prog}: {exc}")
+        return None
+    if not ds.episodes:
+        print(f"{prog}: no readable training-split episodes in {' '.join(data)}")
+        return None
+    return ds, val
+
+
 def train_reader(
     a: argparse.Namespace,
     model: M,

@@ -27,7 +27,7 @@ import torch
 from torch.nn import functional as F
 
 from .lamp_train import image
-from .reader_training import add_training_args, train_reader
+from .reader_training import add_training_args, bag_datasets, train_reader
 from .stop_reader import STOP_RANGE_M, StopConfig, StopSignReader, load, save
 from sdv_sim.cli import one_line_errors
 
@@ -135,17 +135,10 @@ def main(argv: list[str] | None = None) -> int:
     add_training_args(ap, batch=64, samples=120_000, eval_every=40_000)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
-    from sdv_data.dataset import BagDataset
-
-    try:
-        ds = BagDataset(a.data, split="train", progress=True)
-        val = BagDataset(a.val_data, split="val") if a.val_data else None
-    except FileNotFoundError as exc:
-        print(f"sdv-train-stop: {exc}")
+    got = bag_datasets("sdv-train-stop", a.data, a.val_data)
+    if got is None:
         return 2
-    if not ds.episodes:
-        print(f"sdv-train-stop: no readable training-split episodes in {' '.join(a.data)}")
-        return 2
+    ds, val = got
     f = frames_of(ds)
     if not f["present"].any():
         print(f"sdv-train-stop: no frame with a stop sign ahead in {' '.join(a.data)}")

@@ -22,7 +22,7 @@ from sdv_sim import ros_io
 from .checkpoint import CheckpointError, load
 from .classes import colorize
 from sdv_sim.node_main import ranged, run_node
-from sdv_sim.ros_graph import NEWEST_FRAME, SEGMENTATION
+from sdv_sim.ros_graph import EPISODE_CLOCK_GAP_S, NEWEST_FRAME, SEGMENTATION
 
 DEFAULT_CHECKPOINT = __file__.rsplit("/", 1)[0] + "/checkpoints/segmenter.pt"
 
@@ -90,10 +90,11 @@ class SegmenterNode(Node):
             return
         stamp = ros_io.stamp_ns(msg.header.stamp)
         if self._last_stamp is not None:
-            gap = round((stamp - self._last_stamp) / (self.get_parameter("frame_period_s").value * 1e9)) - 1
-            # A jump of more than 5 s is a new episode (town_sim's clock leaps ahead at a
-            # reset), not frames lost: counting it made every benchmark look lossy.
-            if 0 < gap <= 50:
+            period = self.get_parameter("frame_period_s").value
+            gap = round((stamp - self._last_stamp) / (period * 1e9)) - 1
+            # A leap of EPISODE_CLOCK_GAP_S or more is a new episode (town_sim's clock leaps
+            # ahead at a reset), not frames lost: counting it made every benchmark look lossy.
+            if 0 < gap and (gap + 1) * period < EPISODE_CLOCK_GAP_S - 1e-6:
                 self.dropped += gap
                 self.get_logger().warning(f"fell behind: {self.dropped} frames dropped so far", throttle_duration_sec=5.0)
         self._last_stamp = stamp

@@ -58,6 +58,11 @@ INSTRUCTION = latched(10)
 SENSOR = best_effort(5)
 NEWEST_FRAME = best_effort(1)
 SEGMENTATION = reliable(5)
+# How far town_sim's clock leaps at a new episode: a stamp gap this long is a new
+# episode to a consumer, never frames it lost. It was 1 s, which the segmenter's drop
+# count (gaps under 5 s) took for 10 lost frames at each of the benchmark's two resets
+# per episode: "fell behind: 20 frames dropped" at every episode of a benchmark.
+EPISODE_CLOCK_GAP_S = 10.0
 
 
 class ComposedGraph:

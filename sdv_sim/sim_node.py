@@ -31,7 +31,7 @@ from .sim_env import EpisodeConfig, SimConfig, TownEnv
 from .town_generator import FAMILIES
 from .weather import PRESETS
 from .node_main import ranged, run_node
-from .ros_graph import EVENTS, LATCHED, RELIABLE, SENSOR
+from .ros_graph import EPISODE_CLOCK_GAP_S, EVENTS, LATCHED, RELIABLE, SENSOR
 
 
 class TownSimNode(Node):
@@ -164,7 +164,7 @@ class TownSimNode(Node):
     def _reset_episode(self) -> None:
         if self._running:
             # whole milliseconds: a sum of 0.1 s frames drifts (844.9999999999999)
-            self._time_base = round(self._time_base + self.env.time + 1.0, 3)
+            self._time_base = round(self._time_base + self.env.time + EPISODE_CLOCK_GAP_S, 3)
         ep = self._episode_config()
         self.obs, _ = self.env.reset(options=ep)
         self._control = (0.0, 0.0, 1.0)

@@ -323,6 +323,8 @@ class BenchWorker:
             rec |= {"command": out.command, "stopped": out.stopped, "reason": out.reason}
             if out.stop_sign_m is not None:
                 rec["stop_sign_m"] = round(out.stop_sign_m, 2)
+            if out.red_light_m is not None:
+                rec["red_light_m"] = round(out.red_light_m, 2)
             rec |= {k: v for k, v in out.progress.items() if k in ("junctions_passed", "in_junction", "bends")}
             tracker = getattr(node.runner, "tracker", None)
             if tracker is not None and getattr(node.runner, "memory", False):

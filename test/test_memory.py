@@ -94,6 +94,41 @@ def test_tracker_does_not_count_a_bend_the_command_head_did_not_call_a_junction(
     assert t.bends == 0
 
 
+def test_a_bend_is_driven_with_the_branch_of_the_way_it_bends():
+    """Driven with LANE_FOLLOW, stage 6 ended a bend's turn about 20 degrees early beside
+    a building's apron and left the road; while the car turns through a bend the tracker
+    names the turn branch of its direction (from the yaw turned since the last steady
+    heading), and nothing once the car is square with the new road or at a junction."""
+    for sign, branch in ((1.0, "LEFT"), (-1.0, "RIGHT")):
+        t = ProgressTracker()
+        yaw, seen = 0.0, []
+        for k, p in enumerate([0.05] * 20 + [0.95] * 12 + [0.05] * 15):
+            if 20 <= k < 30:
+                yaw += sign * math.pi / 2 / 10
+            t.update(p, 0.95, 0.9, yaw, junction_command_p=0.1)
+            seen.append(t.bend_branch)
+        assert seen[:20] == [None] * 20  # the straight road before it
+        assert seen[23:28] == [branch] * 5  # inside, 36 to 72 degrees turned
+        assert seen[29:] == [None] * len(seen[29:])  # square with the new road: LANE_FOLLOW again
+    t = ProgressTracker()  # a bend the in-junction head never fired on: the car's turn alone
+    yaw, seen = 0.0, []
+    for k in range(40):
+        if 20 <= k < 30:
+            yaw -= math.pi / 2 / 10
+        t.update(0.05, 0.5, 0.5, yaw, junction_command_p=0.1)
+        seen.append(t.bend_branch)
+    assert seen[:20] == [None] * 20 and seen[22:28] == ["RIGHT"] * 6 and seen[30:] == [None] * 10
+    t = ProgressTracker()  # a junction the command head called one: the plan decides, not the bend
+    yaw = 0.0
+    for k, p in enumerate([0.05] * 20 + [0.95] * 12):
+        if 20 <= k < 30:
+            yaw += math.pi / 2 / 10
+        t.update(p, 0.95, 0.9, yaw, junction_command_p=0.98)
+        assert t.bend_branch is None
+    t.forget_heading()
+    assert t._steady_yaw is None
+
+
 def test_route_progress_labels_the_sample_episodes():
     from sdv_data.dataset import BagDataset
 
@@ -239,6 +274,11 @@ def test_counted_decision_takes_the_branch_its_count_says(tmp_path):
     r._latched = None
     out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text=text)
     assert out.command == "LANE_FOLLOW"
+    # turning through that bend, 40 degrees to the right of the heading held before it:
+    # the right branch, the way the road bends, not the plan's turn
+    r.tracker._steady_yaw, r.tracker._last_yaw = 0.0, math.radians(-40.0)
+    out = r.act(rgb, seg, 2.0, emb, "enc-test", yaw=math.radians(-40.0), instruction_key=1, instruction_text=text)
+    assert out.command == "RIGHT"
 
 
 def test_the_goal_is_not_stopped_at_while_the_count_says_it_is_ahead(tmp_path):

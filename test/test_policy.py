@@ -318,6 +318,67 @@ def test_policy_node_brakes_on_a_frame_without_segmentation(ros_context, tmp_pat
         pol.destroy_node()
 
 
+def test_a_frame_left_behind_by_a_newer_one_is_dropped_not_braked_for(ros_context, tmp_path):
+    """The frame of a reset that another reset followed at once (the benchmark's) never
+    gets its segmentation: it was braked for after the timeout with a "no seg" warning at
+    every episode. Once a newer frame is answered, the older one is dropped and counted."""
+    import time
+
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter as P
+    from sensor_msgs.msg import Image, Joy
+
+    from conftest import spin_until
+    from sdv_control.policy.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
+    from sdv_sim import ros_io
+    from sdv_sim.ros_graph import RELIABLE
+
+    ctx, _ = ros_context
+    pol = PolicyNode(
+        context=ctx,
+        parameter_overrides=[P("checkpoint", value=tiny_checkpoint(tmp_path / "p.pt")), P("input_timeout_s", value=0.3)],
+    )
+    probe = Node("probe", context=ctx)
+    pub_rgb = probe.create_publisher(Image, "camera/rgb/image_raw", CAMERA_QOS)
+    pub_seg = probe.create_publisher(Image, "perception/segmentation", SEG_QOS)
+    pub_odom = probe.create_publisher(Odometry, "vehicle/odometry", RELIABLE)
+    stamps = []
+    probe.create_subscription(Joy, "vehicle/control", lambda m: stamps.append(ros_io.stamp_ns(m.header.stamp)), RELIABLE)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(pol)
+    ex.add_node(probe)
+
+    def frame(t: float, with_seg: bool) -> None:
+        stamp = ros_io.stamp_of(t)
+        pub_rgb.publish(ros_io.image_msg(np.zeros((88, 200, 3), np.uint8), "rgb8", stamp))
+        if with_seg:
+            pub_seg.publish(ros_io.image_msg(np.zeros((88, 200), np.uint8), "mono8", stamp))
+        odom = Odometry()
+        odom.header.stamp = stamp
+        odom.pose.pose.orientation.w = 1.0
+        pub_odom.publish(odom)
+
+    try:
+        deadline = time.monotonic() + 10.0
+        topics = ("camera/rgb/image_raw", "perception/segmentation", "vehicle/odometry")
+        while time.monotonic() < deadline and not all(pol.count_publishers(t) for t in topics):
+            ex.spin_once(timeout_sec=0.05)
+        frame(1.0, with_seg=False)  # its segmentation never comes
+        frame(11.0, with_seg=True)
+        assert spin_until(ex, lambda: ros_io.stamp_ns(ros_io.stamp_of(11.0)) in stamps, timeout=10.0)
+        end = time.monotonic() + 1.0  # past the input timeout
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        assert stamps == [ros_io.stamp_ns(ros_io.stamp_of(11.0))]
+        assert pol.counts["superseded"] == 1 and pol.counts["missing_inputs"] == 0
+    finally:
+        ex.shutdown()
+        pol.destroy_node()
+        probe.destroy_node()
+
+
 def test_policy_node_refuses_a_wrong_checkpoint_in_one_line(tmp_path):
     import subprocess
     import sys

@@ -73,6 +73,15 @@ class PolicyNode(Node):
                 read_only=True,
             ),
         )
+        self.declare_parameter(
+            "light_rule",
+            True,
+            P(
+                description="supervised and landmark decisions with a lamp-reader policy stop at red lights until the "
+                "reader reads green (light_rule.py); read at start",
+                read_only=True,
+            ),
+        )
         self.declare_parameter("threads", 1, ranged("torch threads for inference", 1, 64))
         self.declare_parameter(
             "input_timeout_s",
@@ -112,6 +121,7 @@ class PolicyNode(Node):
             self.get_parameter("decision").value,
             self.get_parameter("landmark_checkpoint").value,
             self.get_parameter("stop_checkpoint").value,
+            bool(self.get_parameter("light_rule").value),
         )
         self.v1 = getattr(self.runner, "needs_sim_inputs", False)
         self._needs = (
@@ -146,7 +156,7 @@ class PolicyNode(Node):
         self.embedding_identity: str | None = None
         self._frames: dict[int, dict] = {}
         self._answered: deque[int] = deque(maxlen=50)  # stamps answered lately (re-offers)
-        self.counts = {"answered": 0, "missing_inputs": 0, "refused": 0}
+        self.counts = {"answered": 0, "missing_inputs": 0, "refused": 0, "superseded": 0}
         self._said: set[str] = set()
         self.last: PolicyOutput | None = None
         self.paused = False  # a runner hosting several policies answers with one at a time
@@ -199,6 +209,13 @@ class PolicyNode(Node):
         f[name] = msg
         if all(n in f for n in self._needs):
             del self._frames[k]
+            # Older frames still incomplete will never be: town_sim waits for this one's
+            # answer only, and the segmenter keeps the newest camera frame. Braked for
+            # after a second, each was a "no seg" warning at every benchmark episode's
+            # start (the frame of the reset before the one the episode runs from).
+            for old in [o for o in self._frames if o < k]:
+                del self._frames[old]
+                self.counts["superseded"] += 1
             self._answer(k, stamp, f)
 
     def _expire(self) -> None:
@@ -313,6 +330,8 @@ class PolicyNode(Node):
             values += kv(landmark_evidence=f"{out.progress['landmark_evidence']:.3f}")
         if out.stop_sign_m is not None:  # stopping for a stop sign (supervised decisions)
             values += kv(stop_sign_m=f"{out.stop_sign_m:.1f}")
+        if out.red_light_m is not None:  # stopping for a red light (supervised decisions)
+            values += kv(red_light_m=f"{out.red_light_m:.1f}")
         if out.light_distance_m is not None:  # a policy with the lamp reader
             values += kv(light_distance_m=f"{out.light_distance_m:.1f}")
         msg.status.append(

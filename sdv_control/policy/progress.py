@@ -43,6 +43,15 @@ APPROACH_FRAMES = 15  # frames before the entry that vouch for a junction
 # supervisor's `no_such_turn` stopped the car on the open road (kinds suite); the next
 # junction is tens of metres on
 EXIT_QUIET_FRAMES = 10
+# A bend is driven with the turn branch of the way it bends, read from the yaw turned
+# since the last steady heading: from BEND_TURN_MIN_DEG (a lane's wobble stays below it)
+# up to BEND_TURN_MAX_DEG, where the car is nearly square with the road it turns into
+# (a town's bends join perpendicular roads, sdv_sim.town_generator). STEADY_FRAMES frames
+# within STEADY_SPREAD_DEG make a heading steady.
+BEND_TURN_MIN_DEG = 12.0
+BEND_TURN_MAX_DEG = 82.0
+STEADY_FRAMES = 10
+STEADY_SPREAD_DEG = 3.0
 
 
 @dataclass(frozen=True)
@@ -124,6 +133,8 @@ class ProgressTracker:
     _sides: deque = field(default_factory=lambda: deque(maxlen=30))  # (left, right) of the last frames
     _approach: deque = field(default_factory=lambda: deque(maxlen=APPROACH_FRAMES))  # junction-command p
     _evidence: list = field(default_factory=list)  # junction-command p of the approach to the passage under way
+    _headings: deque = field(default_factory=lambda: deque(maxlen=STEADY_FRAMES))  # yaw of the last frames
+    _steady_yaw: float | None = None  # the last heading held for STEADY_FRAMES outside a bend
 
     def reset(self) -> None:
         """A new instruction: nothing of it has been driven yet."""
@@ -142,6 +153,13 @@ class ProgressTracker:
         counts every passage."""
         d_yaw = 0.0 if self._last_yaw is None else wrap(yaw - self._last_yaw)
         self._last_yaw = yaw
+        self._headings.append(float(yaw))
+        if (
+            not self.in_bend
+            and len(self._headings) == STEADY_FRAMES
+            and max(abs(wrap(h - yaw)) for h in self._headings) < math.radians(STEADY_SPREAD_DEG)
+        ):
+            self._steady_yaw = float(yaw)
         self.last_p = float(in_junction_p)
         self._sides.append((left_p, right_p))
         above = in_junction_p > AT_JUNCTION_P
@@ -182,6 +200,39 @@ class ProgressTracker:
         road bends and there is nothing to decide (the route's command there is
         LANE_FOLLOW)."""
         return not self.vouched and (self.inside or self.since_exit < EXIT_QUIET_FRAMES)
+
+    @property
+    def bend_branch(self) -> str | None:
+        """LEFT or RIGHT while the car is turning through a bend, the way the road bends,
+        else None. A bend is a passage the command head did not vouch for (`in_bend`), or,
+        where the in-junction head never fired, any turn the car makes while the command
+        head says no junction is near. Driven with LANE_FOLLOW, as the route labels a
+        bend, the policy ended its turn some 20 degrees early where a building's paved
+        apron lay beside the bend's exit (the in-junction head read the apron as a
+        junction) and left the road at the edge line, or went wide out of a bend and
+        crossed the centre line (4 of the wrong suite's 5 unsafe endings, all at a town's
+        corner); the turn branches, trained on the 90-degree connectors of junctions,
+        finish the turn. The direction is the car's own yaw turned since its last steady
+        heading; nothing of the map is used."""
+        unseen_bend = (
+            not self.inside
+            and bool(self._approach)
+            and self._approach[-1] < JUNCTION_COMMAND_P
+            and self.since_exit >= EXIT_QUIET_FRAMES
+        )
+        if not (self.in_bend or unseen_bend) or self._steady_yaw is None or self._last_yaw is None:
+            return None
+        turned = math.degrees(wrap(self._last_yaw - self._steady_yaw))
+        if BEND_TURN_MIN_DEG < turned < BEND_TURN_MAX_DEG:
+            return "LEFT"
+        if -BEND_TURN_MAX_DEG < turned < -BEND_TURN_MIN_DEG:
+            return "RIGHT"
+        return None
+
+    def forget_heading(self) -> None:
+        """The car was put somewhere else: no heading of before is its reference."""
+        self._last_yaw, self._steady_yaw = None, None
+        self._headings.clear()
 
     @property
     def at_junction(self) -> bool:

@@ -105,6 +105,7 @@ class PolicyOutput:
     progress: dict = field(default_factory=dict)  # the memory policy's progress (ProgressTracker.summary)
     stopped: str = ""  # why the supervisor holds the car (supervisor.py), "" while it drives
     stop_sign_m: float | None = None  # distance to a stop sign the car is stopping for (stop_reader.py)
+    red_light_m: float | None = None  # distance to the stop line of a red the car is stopping for (light_rule.py)
     notice: str = ""  # what the operator should be told, on the frame it is first known
 
     @property
@@ -126,6 +127,7 @@ class PolicyRunner:
         decision: str = DEFAULT_DECISION,
         landmark_checkpoint: str = LANDMARK_CHECKPOINT,
         stop_checkpoint: str = STOP_CHECKPOINT,
+        light_rule: bool = True,
     ):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
         (pedals_for), `direct` uses the control head's throttle and brake (thesis).
@@ -144,7 +146,9 @@ class PolicyRunner:
         the junction where the reader has seen the named building, STRAIGHT before.
         Supervised and landmark decisions also stop at stop signs: the stop-sign reader
         (stop_reader.py, `stop_checkpoint`; "" for none) and its rule cap the speed to a
-        full stop short of the line, then let the car go."""
+        full stop short of the line, then let the car go; and, with `light_rule` and a
+        policy with the lamp reader, at red lights (light_rule.py: a standstill 1 m short
+        of the line until the reader reads green)."""
         if longitudinal not in LONGITUDINAL:
             raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
         if decision not in DECISION_MODES:
@@ -188,6 +192,11 @@ class PolicyRunner:
             self.stop_reader = self.stop_reader.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
             self.stop_rule = StopSignRule()
             self.stop_seen = 0.0  # the reader's P(stop sign ahead) on the latest frame
+        self.light_rule = None
+        if self.supervisor is not None and light_rule and cfg.lamp:
+            from .light_rule import RedLightRule
+
+            self.light_rule = RedLightRule()
         self._evidence_at = -1  # the junction index the evidence is about
         self._offered: deque[np.ndarray] = deque(maxlen=5)  # the reader's turns offered, last approach frames
         self._in_force: tuple[np.ndarray | None, str | None] | None = None  # (embedding, text) of _instruction_key
@@ -205,10 +214,13 @@ class PolicyRunner:
         set: the progress tracker still 'inside' the previous episode's last junction made
         the supervised policy defer the new instruction and drive the old one."""
         self._begin(None)
-        self.tracker._last_yaw, self.tracker.last_p = None, 0.0
+        self.tracker.forget_heading()
+        self.tracker.last_p = 0.0
         self._in_force = None
         if self.stop_reader is not None:
             self.stop_rule.reset()
+        if self.light_rule is not None:
+            self.light_rule.reset()
 
     def _begin(self, key: object) -> None:
         """Instruction `key` is in force from this frame: its progress starts from nothing."""
@@ -262,6 +274,24 @@ class PolicyRunner:
             return None, "route guidance holds NaN or infinite values"
         return torch.from_numpy(goal_features(f, left))[None], None
 
+    def _obey(self, rules: list, target: float, throttle: float, brake: float, speed: float) -> tuple[float, float, float]:
+        """The target and pedals once the stop rules have had their say: `rules` holds
+        (rule, speed cap) of this frame for the stop-sign rule and the red-light rule.
+        Once a rule needs BRAKE_TO_STOP_FROM of its planned deceleration the car brakes
+        with what it needs (a cap alone is followed with a lag and crossed the line at
+        0.7-0.9 m/s); else the lowest cap; a rule that has just let the car go from a
+        standstill floors the target at STOP_GO_SPEED while no rule caps it."""
+        horizon = self.model.cfg.target_horizon * 0.1
+        need = max(rule.decel_needed(speed) for rule, _ in rules)
+        cap = min(c for _, c in rules)
+        if need >= BRAKE_TO_STOP_FROM * STOP_DECEL and speed > 0.3:
+            return (0.0, *pedals_for(0.0, speed, speed / min(need, 7.0)))  # that deceleration, to the spot
+        if cap < target:
+            return (cap, *pedals_for(cap, speed, horizon))
+        if math.isinf(cap) and any(rule.going for rule, _ in rules) and target < STOP_GO_SPEED:
+            return (STOP_GO_SPEED, *pedals_for(STOP_GO_SPEED, speed, horizon))
+        return target, throttle, brake
+
     def _counted(self, network_choice: int) -> str | None:
         """The counted branch for the junction ahead, or None (the command head's choice
         stands): only where the network itself says a junction is near (its command is a
@@ -270,11 +300,14 @@ class PolicyRunner:
         goal) while a step of the plan is still to come."""
         from .progress import counted_decision
 
+        bend = self.tracker.bend_branch
         if self.tracker.in_bend:
-            # the road's bend, driven as the expert drove bends in training: the command
-            # head's flickers to the instruction's LEFT inside a right bend, counted as the
-            # plan's turn, steered the car off the road (kinds suite)
-            return "LANE_FOLLOW"
+            # the road's bend: not the plan's turn (the command head's flickers to the
+            # instruction's LEFT inside a right bend, counted as the plan's turn, steered
+            # the car off the road, kinds suite), but the way the road bends
+            return bend or "LANE_FOLLOW"
+        if bend is not None:
+            return bend  # a bend the in-junction head did not see: no junction near, the car turns
         inside = self.tracker.inside
         if COMMAND_CLASSES[network_choice] == "STOP" and self._step_in_force() is not None:
             # the route's goal lies past the instruction's last junction, and the count says
@@ -483,23 +516,22 @@ class PolicyRunner:
             throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
         elif brake < BRAKE_DEADBAND:
             brake = 0.0
-        stop_sign_m = None
+        stop_sign_m = red_light_m = None
+        rules: list = []
         if self.stop_reader is not None:
             s = self.stop_reader(x)
-            cap = self.stop_rule.update(float(torch.sigmoid(s["present_logit"][0])), float(s["distance"][0]) * 25.0, speed)
             self.stop_seen = float(torch.sigmoid(s["present_logit"][0]))
+            rules.append((self.stop_rule, self.stop_rule.update(self.stop_seen, float(s["distance"][0]) * 25.0, speed)))
             if self.stop_rule.armed:
                 stop_sign_m = self.stop_rule.distance_m
-            need = self.stop_rule.decel_needed(speed)
-            if need >= BRAKE_TO_STOP_FROM * STOP_DECEL and speed > 0.3:
-                target = 0.0
-                throttle, brake = pedals_for(0.0, speed, speed / min(need, 7.0))  # that deceleration, to the spot
-            elif cap < target:
-                target = cap
-                throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
-            elif self.stop_rule.going and target < STOP_GO_SPEED:
-                target = STOP_GO_SPEED
-                throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
+        if self.light_rule is not None and "light_distance_m" in p:
+            state_p = dict(zip(LIGHT_STATES, torch.softmax(p["light_state_logits"][0], 0).tolist()))
+            present = float(torch.sigmoid(p["light_present_logit"][0]))
+            rules.append((self.light_rule, self.light_rule.update(present, state_p, float(p["light_distance_m"][0]), speed)))
+            if self.light_rule.armed:
+                red_light_m = self.light_rule.distance_m
+        if rules:
+            target, throttle, brake = self._obey(rules, target, throttle, brake, speed)
         if sup is not None and sup.stop:
             target = 0.0
             throttle, brake = pedals_for(0.0, speed, self.model.cfg.target_horizon * 0.1)
@@ -541,6 +573,7 @@ class PolicyRunner:
                 stopped=sup.reason if sup is not None and sup.stop else "",
                 notice=notice,
                 stop_sign_m=stop_sign_m,
+                red_light_m=red_light_m,
             )
         )
 
@@ -631,10 +664,11 @@ def make_runner(
     decision: str = DEFAULT_DECISION,
     landmark_checkpoint: str = LANDMARK_CHECKPOINT,
     stop_checkpoint: str = STOP_CHECKPOINT,
+    light_rule: bool = True,
 ):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
     from .checkpoint import peek_format
 
     if peek_format(checkpoint) == "sdv-modelv1/1":
         return ModelV1Runner(checkpoint, threads, agent=agent)
-    return PolicyRunner(checkpoint, threads, longitudinal, agent, decision, landmark_checkpoint, stop_checkpoint)
+    return PolicyRunner(checkpoint, threads, longitudinal, agent, decision, landmark_checkpoint, stop_checkpoint, light_rule)

@@ -147,7 +147,7 @@ class PolicyRunner:
         Supervised and landmark decisions also stop at stop signs: the stop-sign reader
         (stop_reader.py, `stop_checkpoint`; "" for none) and its rule cap the speed to a
         full stop short of the line, then let the car go; and, with `light_rule` and a
-        policy with the lamp reader, at red lights (light_rule.py: a standstill 1 m short
+        policy with the lamp reader, at red lights (light_rule.py: a standstill 2 m short
         of the line until the reader reads green)."""
         if longitudinal not in LONGITUDINAL:
             raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")

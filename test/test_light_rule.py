@@ -157,3 +157,23 @@ def test_the_runner_stops_at_a_red_its_lamp_reads(tmp_path):
     assert outs[True].brake > 0.1 and outs[True].throttle == 0.0 and outs[True].target_speed == 0.0
     assert outs[True].red_light_m is not None and 7.0 < outs[True].red_light_m < 10.0
     assert outs[False].red_light_m is None  # off: the network alone (its target here is its own)
+
+
+def test_a_rule_braking_to_its_line_never_brakes_less_than_the_network(tmp_path):
+    """The network braking hard for something ahead of the line keeps its brake when a
+    rule starts braking to the line itself (the rule's deceleration is gentler)."""
+
+    from sdv_control.policy import checkpoint as ckpt
+    from sdv_control.policy.model import ModelV2, PolicyConfig
+    from sdv_control.policy.runner import PolicyRunner
+
+    tiny = dict(layers=(1, 1), widths=(8, 16), stem_width=8, vision_dim=32)
+    path = tmp_path / "m.pt"
+    ckpt.save(str(path), ModelV2(PolicyConfig(**tiny, conditioning="memory", lamp=True)), "enc-test", {})
+    r = PolicyRunner(str(path), agent="memory", decision="supervised", stop_checkpoint="")
+    # armed, its line as far ahead as 5 m/s stops in at 2.2 m/s^2 (88% of its plan): it brakes to it
+    rule = RedLightRule(armed=True, distance_m=STAND_BEFORE_LINE_M + 25.0 / (2 * 2.2))
+    target, throttle, brake = r._obey([(rule, 0.0)], 0.0, 0.0, 1.0, 5.0)
+    assert target == 0.0 and throttle == 0.0 and brake == 1.0  # the network's full brake stands
+    target, throttle, brake = r._obey([(rule, 0.0)], 0.0, 0.0, 0.0, 5.0)
+    assert 0.0 < brake < 1.0  # alone, the rule's own deceleration

@@ -279,13 +279,16 @@ class PolicyRunner:
         (rule, speed cap) of this frame for the stop-sign rule and the red-light rule.
         Once a rule needs BRAKE_TO_STOP_FROM of its planned deceleration the car brakes
         with what it needs (a cap alone is followed with a lag and crossed the line at
-        0.7-0.9 m/s); else the lowest cap; a rule that has just let the car go from a
-        standstill floors the target at STOP_GO_SPEED while no rule caps it."""
+        0.7-0.9 m/s), or with the network's own brake where that is harder; else the lowest
+        cap; a rule that has just let the car go from a standstill floors the target at
+        STOP_GO_SPEED while no rule caps it."""
         horizon = self.model.cfg.target_horizon * 0.1
         need = max(rule.decel_needed(speed) for rule, _ in rules)
         cap = min(c for _, c in rules)
         if need >= BRAKE_TO_STOP_FROM * STOP_DECEL and speed > 0.3:
-            return (0.0, *pedals_for(0.0, speed, speed / min(need, 7.0)))  # that deceleration, to the spot
+            rule_throttle, rule_brake = pedals_for(0.0, speed, speed / min(need, 7.0))  # that deceleration, to the spot
+            # never a weaker brake than the network's own (a car stopped ahead of the sign)
+            return 0.0, min(rule_throttle, throttle), max(rule_brake, brake)
         if cap < target:
             return (cap, *pedals_for(cap, speed, horizon))
         if math.isinf(cap) and any(rule.going for rule, _ in rules) and target < STOP_GO_SPEED:

@@ -18,6 +18,9 @@ from collections import Counter
 
 import numpy as np
 from sdv_sim.cli import one_line_errors
+from sdv_sim.town_generator import FAMILIES
+
+from .behaviour import BEHAVIOURS
 
 
 @one_line_errors("sdv-expert-bench")
@@ -26,15 +29,20 @@ def main(argv: list[str] | None = None) -> int:
         prog="sdv-expert-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--episodes", type=int, default=200, help="episodes per family")
-    ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
+    ap.add_argument("--families", nargs="+", default=["dense", "sparse"], choices=FAMILIES)
     ap.add_argument("--towns", type=int, default=5, help="town seeds 0..N-1 per family")
     ap.add_argument("--npcs", type=int, default=10)
     ap.add_argument("--noise-fraction", type=float, default=0.2)
-    ap.add_argument("--behaviour", default="normal")
+    ap.add_argument("--behaviour", default="normal", choices=tuple(BEHAVIOURS))
     ap.add_argument("--max-frames", type=int, default=1200)
     ap.add_argument("--render", action="store_true")
     ap.add_argument("--out", default="out/expert_bench")
     a = ap.parse_args(argv)
+    for name in ("episodes", "towns", "max_frames"):
+        if getattr(a, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(a, name)}")
+    if a.npcs < 0 or not 0.0 <= a.noise_fraction <= 1.0:
+        ap.error("--npcs must be >= 0 and --noise-fraction within 0..1")
 
     from sdv_sim.sim_env import SimConfig, TownEnv
     from sdv_sim.town_generator import generate_town

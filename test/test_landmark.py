@@ -212,3 +212,44 @@ def test_the_landmarks_decision_reads_the_named_building(tmp_path):
     assert "landmark_evidence" not in out.progress
     with pytest.raises(ValueError, match="no landmark-reader checkpoint"):
         PolicyRunner(str(path), agent="memory", decision="landmarks", landmark_checkpoint=str(tmp_path / "none.pt"))
+
+
+def test_the_reader_reads_the_whole_road_to_a_named_building(tmp_path):
+    """A building step is read on every frame outside junctions, not only once the command
+    head sees the junction coming (a corner building leaves the frame on the approach);
+    the turns offered are still read on the approach only, and nothing inside a junction."""
+    from sdv_control.policy import checkpoint as ckpt
+    from sdv_control.policy.features import from_numpy
+    from sdv_control.policy.model import ModelV2, PolicyConfig
+    from sdv_control.policy.runner import PolicyRunner
+    from test_memory import TINY
+
+    torch.manual_seed(0)
+    path = tmp_path / "m.pt"
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory")), "enc-test", {})
+    reader = tmp_path / "landmark.pt"
+    save(str(reader), LandmarkReader(), {"threshold": 0.3})
+    r = PolicyRunner(str(path), agent="memory", decision="landmarks", landmark_checkpoint=str(reader))
+    rgb, seg, emb = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8), np.ones(128, np.float32)
+    r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text="turn left at the small red house")
+    x = from_numpy(rgb, seg)
+    lane = {"command_logits": torch.tensor([[9.0, 0.0, 0.0, 0.0, 0.0]])}  # far from any junction
+    approach = {"command_logits": torch.tensor([[0.0, 9.0, 0.0, 0.0, 0.0]])}
+    reads = []
+    forward = r.landmarks.forward
+    r.landmarks.forward = lambda *a: reads.append(1) or forward(*a)
+    r.evidence.reset()
+    r._offered.clear()
+    for _ in range(4):
+        assert r._read_landmark(x, lane) is not None
+    assert len(reads) == 4 and r.evidence.frames == 3 and not r._offered
+    r._read_landmark(x, approach)
+    assert len(reads) == 5 and len(r._offered) == 1
+    r.tracker.inside = True
+    r.tracker._evidence = [1.0]
+    r._read_landmark(x, approach)
+    assert len(reads) == 5 and len(r._offered) == 1  # nothing read inside the junction
+    r.tracker.inside = False
+    r.read_whole_road = False  # the approach only, as before
+    r._read_landmark(x, lane)
+    assert len(reads) == 5

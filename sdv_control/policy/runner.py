@@ -184,6 +184,7 @@ class PolicyRunner:
             self.landmarks.freeze()
             self.landmark_threshold = float(extra.get("threshold", 0.5))
             self.evidence = LandmarkEvidence()
+            self.read_whole_road = True  # False: the reader reads only the approach (as before)
         self.stop_reader = None
         if self.supervisor is not None and stop_checkpoint:
             from .stop_reader import StopSignRule, load as load_stop
@@ -372,10 +373,20 @@ class PolicyRunner:
         return parse_description(words[now[0]]) if now[0] < len(words) else None
 
     def _read_landmark(self, x: torch.Tensor, p: dict) -> float | None:
-        """One frame of the landmark reader on the approach (the command head near a
-        junction command, not inside one): the turns the junction offers, and for a step
-        named by a building the evidence so far that it stands at the junction ahead
-        (returned; None: no building step). A junction passed starts both again."""
+        """One frame of the landmark reader outside junctions: for a step named by a
+        building, on every frame of the road to the junction ahead, the evidence so far
+        that the building stands at that junction (returned; None: no building step); on
+        the approach (the command head near a junction command) also the turns the
+        junction offers. A junction passed starts both again.
+
+        The whole road, not only the approach: an instruction's landmark is chosen as
+        seen 15 m before its junction (sdv_language.landmarks.VIEW_DISTANCE_M), and a
+        building on the junction's corner leaves the 200x88 frame as the car comes
+        nearer. Read from the command head's first junction frames only, the named
+        building's evidence passed 0.4 at 38 of 53 named junctions (policy driving,
+        validation towns); read from the previous junction on, at all but one, with no
+        more false ones at the junctions before it (docs/policy.md, "Reading the whole
+        road")."""
         if self.landmarks is None:
             return None
         name = self._named_building()
@@ -384,14 +395,17 @@ class PolicyRunner:
             self.evidence.reset()
             self._offered.clear()
             self._evidence_at = index
+        if self.tracker.inside:
+            return self.evidence.best if name is not None else None
         probs = torch.softmax(p["command_logits"][0], 0)
-        near = float(sum(probs[COMMAND_CLASSES.index(c)] for c in ("LEFT", "RIGHT", "STRAIGHT")))
-        if near >= JUNCTION_NEAR_P and not self.tracker.inside:
+        near = float(sum(probs[COMMAND_CLASSES.index(c)] for c in ("LEFT", "RIGHT", "STRAIGHT"))) >= JUNCTION_NEAR_P
+        if near or (name is not None and self.read_whole_road):
             from .landmark import description_score
 
             out = self.landmarks(x)
             assert self.landmarks.turn_logits is not None
-            self._offered.append(torch.sigmoid(self.landmarks.turn_logits[0]).numpy())
+            if near:
+                self._offered.append(torch.sigmoid(self.landmarks.turn_logits[0]).numpy())
             if name is not None:
                 self.evidence.update(float(description_score(out, name)[0]))
         return self.evidence.best if name is not None else None

@@ -28,7 +28,7 @@ policy:
     longitudinal: target_speed
     threads: 1
     input_timeout_s: 1.0
-    decision: supervised         # memory policy: counted steps, and a stop with a reason when the instruction is done or wrong (or: counted, network)
+    decision: landmarks          # memory policy: counted steps, building steps by the landmark reader, and a stop with a reason when the instruction is done or wrong (or: supervised, counted, network)
 expert:
   ros__parameters:
     behaviour: normal

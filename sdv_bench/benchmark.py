@@ -446,10 +446,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--decision",
         choices=("network", "counted", "supervised", "landmarks"),
-        default="supervised",
+        default="landmarks",  # sdv_control.policy.runner.DEFAULT_DECISION (not imported: it pulls in torch)
         help="memory policy: the policy node's decision mode (network; counted steps by the count; "
-        "supervised, the default: counted, and stops with a reason when the instruction is done or wrong; "
-        "landmarks: supervised, and building steps decided by the landmark reader)",
+        "supervised: counted, and stops with a reason when the instruction is done or wrong; "
+        "landmarks, the default: supervised, and building steps decided by the landmark reader)",
     )
     ap.add_argument(
         "--backend",

@@ -253,3 +253,12 @@ def test_the_reader_reads_the_whole_road_to_a_named_building(tmp_path):
     r.read_whole_road = False  # the approach only, as before
     r._read_landmark(x, lane)
     assert len(reads) == 5
+
+
+def test_the_benchmark_and_the_node_share_the_default_decision():
+    """sdv-benchmark names the default decision mode without importing the runner (torch)."""
+    from sdv_bench import benchmark
+    from sdv_control.policy.runner import DEFAULT_DECISION
+
+    src = open(benchmark.__file__).read()
+    assert f'default="{DEFAULT_DECISION}",  # sdv_control.policy.runner.DEFAULT_DECISION' in src

@@ -105,10 +105,10 @@ class PolicyNode(Node):
             DEFAULT_DECISION,
             choice(
                 "memory policy: network (the command head picks the branch), counted (a counted step of the "
-                "instruction, 'the second right', takes the branch its count says) or supervised, the default (counted, "
+                "instruction, 'the second right', takes the branch its count says), supervised (counted, "
                 "and the car stops and says why on instruction/status when the instruction is done or cannot be "
-                "followed) or landmarks (supervised, and a step named by a building turns where the landmark reader "
-                "sees it)",
+                "followed) or landmarks, the default (supervised, and a step named by a building turns where the "
+                "landmark reader sees it)",
                 DECISION_MODES,
                 read_only=True,
             ),

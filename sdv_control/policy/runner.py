@@ -78,7 +78,8 @@ def finite_or_braking(out: "PolicyOutput") -> "PolicyOutput":
 
 
 DECISION_MODES = ("network", "counted", "supervised", "landmarks")
-DEFAULT_DECISION = "supervised"  # landmarks is not better on the whole benchmark yet (docs/policy.md, "Landmark decisions")
+# better on the whole benchmark once the reader reads the whole road (docs/policy.md, "Reading the whole road")
+DEFAULT_DECISION = "landmarks"
 LANDMARK_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "landmark.pt")
 STOP_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "stop.pt")
 BRAKE_TO_STOP_FROM = 0.8  # share of the stop rule's planned deceleration from which it brakes itself

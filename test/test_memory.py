@@ -407,3 +407,21 @@ def test_policy_bench_times_the_unguided_policies(tmp_path, conditioning):
     )
     res = _json.loads((tmp_path / "b.json").read_text())
     assert res["infer_ms_mean"] > 0 and res["train_samples_per_s_2_threads"] > 0
+
+
+@pytest.mark.parametrize("shared, lamp", [(True, True), (False, False)])
+def test_every_branch_from_one_pass_equals_a_pass_per_branch(shared, lamp):
+    """The runner drives a branch other than the command head's from the first pass's
+    `branch_*` outputs: the same numbers a second pass with that branch gives."""
+    torch.manual_seed(0)
+    m = ModelV2(PolicyConfig(**TINY, conditioning="memory", shared_target_speed=shared, lamp=lamp)).eval()
+    x = torch.rand(2, 4, 88, 200)
+    sp = torch.tensor([1.0, 6.0])
+    emb, feats = torch.randn(2, 128), torch.rand(2, 17)
+    with torch.no_grad():
+        every = m(x, sp, (emb, feats, None), all_branches=True)
+        for k in range(5):
+            one = m(x, sp, (emb, feats, torch.tensor([k, k])))
+            for name in ("steer", "throttle", "brake", "target_speed"):
+                assert torch.allclose(every[f"branch_{name}"][:, k], one[name], atol=1e-5), (name, k)
+        assert "branch_steer" not in m(x, sp, (emb, feats, None))

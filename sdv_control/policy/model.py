@@ -258,13 +258,18 @@ class ModelV2(nn.Module):
         elif self.command_embed is not None:
             self.target_speed = mlp(v + 32 + q, 128, 1, d)
 
-    def forward(self, image: torch.Tensor, speed: torch.Tensor, condition: Any) -> dict[str, torch.Tensor]:
+    def forward(
+        self, image: torch.Tensor, speed: torch.Tensor, condition: Any, all_branches: bool = False
+    ) -> dict[str, torch.Tensor]:
         """image (B, 4, H, W) as `features.image_tensor` makes it, speed (B,) m/s, and the
         condition: the instruction embedding (B, 128) for `language`, the goal features
         (B, 3) for `goal`, the command class index (B,) int64 for `command`, None for `none`;
         for `memory` a tuple (embedding (B, 128), progress features (B, 17, then the plan's
         cfg.plan_dim when the policy reads the plan), command class
-        index (B,) or None): with None the branch is the command head's own choice."""
+        index (B,) or None): with None the branch is the command head's own choice.
+        `all_branches` (branched policies) adds every branch's steer, throttle, brake and
+        target speed, (B, commands) each under `branch_<name>`: the runner drives another
+        branch than the command head's without a second pass through the vision block."""
         v = self.vision(image)
         m = self.measure((speed / SPEED_SCALE).unsqueeze(1))
         lamp = self.lamp(image) if self.lamp is not None else None
@@ -303,9 +308,31 @@ class ModelV2(nn.Module):
         else:
             c = self.control(torch.cat([vn, m, *q], 1))
             target = self.target_speed(torch.cat([vn, *q], 1))[:, 0]
+        every: dict[str, torch.Tensor] = {}
+        if all_branches and self.branches is not None:
+            k = len(COMMAND_CLASSES)
+            if self.command_embed is not None:
+                ids = self.command_embed(torch.arange(k, device=v.device))
+                rows = [v.unsqueeze(1).expand(-1, k, -1), ids.unsqueeze(0).expand(len(v), -1, -1)]
+                rows += [t.unsqueeze(1).expand(-1, k, -1) for t in q]
+                every_target = self.target_speed(torch.cat(rows, 2).flatten(0, 1))[:, 0].view(len(v), k)
+            else:
+                every_target = out[:, :, 3]
+            every = {"branch_steer": out[:, :, 0], "branch_throttle": out[:, :, 1], "branch_brake": out[:, :, 2]}
+            every["branch_target_speed"] = every_target
         if self.light_adjust is not None and light_cue is not None:
             a = torch.cat([light_cue, m], 1) if self.cfg.adjust_reads_speed else light_cue
-            target = target + light_cue[:, 0] * self.light_adjust(a)[:, 0]
+            adjust = light_cue[:, 0] * self.light_adjust(a)[:, 0]
+            target = target + adjust
+            if every:
+                every["branch_target_speed"] = every["branch_target_speed"] + adjust[:, None]
+        if every:
+            every = {
+                "branch_steer": torch.tanh(every["branch_steer"]),
+                "branch_throttle": torch.sigmoid(every["branch_throttle"]),
+                "branch_brake": torch.sigmoid(every["branch_brake"]),
+                "branch_target_speed": torch.relu(every["branch_target_speed"]) * SPEED_SCALE,
+            }
         limit = self.limit(v)
         extra: dict[str, torch.Tensor] = {}
         if lamp is not None:
@@ -318,7 +345,7 @@ class ModelV2(nn.Module):
         if self.junction is not None:
             j = self.junction(v)
             extra |= {"junction_logit": j[:, 0], "offers_left_logit": j[:, 1], "offers_right_logit": j[:, 2]}
-        return extra | {
+        return extra | every | {
             "steer": torch.tanh(c[:, 0]),
             "throttle": torch.sigmoid(c[:, 1]),
             "brake": torch.sigmoid(c[:, 2]),

@@ -83,6 +83,12 @@ DEFAULT_DECISION = "landmarks"
 LANDMARK_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "landmark.pt")
 STOP_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "stop.pt")
 BRAKE_TO_STOP_FROM = 0.8  # share of the stop rule's planned deceleration from which it brakes itself
+# the evidence a building step's junction needs when the reader reads the whole road: the
+# card's threshold (0.4) is for one approach; over a whole road's frames the best window
+# passes it more often where the building is not there. Validation towns, policy driving
+# (36 episodes): named buildings found 31 of 31 at 0.4 and at 0.7, junctions before them
+# taken for the place 3 of 14 at 0.4, 1 at 0.7
+WHOLE_ROAD_THRESHOLD = 0.7
 JUNCTION_NEAR_P = 0.3  # the command head's probability of a junction command from which the reader's evidence counts
 
 
@@ -442,7 +448,8 @@ class PolicyRunner:
             return True
         if offered is not None and offered[2] < SIDE_ABSENT_P and max(offered[:2]) > SIDE_PRESENT_P:
             return None  # a corner: follow the road
-        here = self.evidence.best >= self.landmark_threshold
+        threshold = max(self.landmark_threshold, WHOLE_ROAD_THRESHOLD) if self.read_whole_road else self.landmark_threshold
+        here = self.evidence.best >= threshold
         side = self._step_side()
         if here and offered is not None and side is not None and offered[side] < SIDE_PRESENT_P:
             return None  # the named side is not there to take: not a junction of the route
@@ -510,7 +517,7 @@ class PolicyRunner:
             return braking(why)
         x = from_numpy(rgb, seg7).contiguous(memory_format=torch.channels_last)
         sp = torch.tensor([speed], dtype=torch.float32)
-        p = self.model(x, sp, emb)
+        p = self.model(x, sp, emb, all_branches=self.memory)
         counted = None
         net_choice = int(p["command_logits"][0].argmax())
         own = torch.softmax(p["command_logits"][0], 0)  # the command head's own reading, before a counted branch
@@ -527,7 +534,8 @@ class PolicyRunner:
                 notice = sup.notice
             counted = self._not_the_place(sup.avoid, p["command_logits"][0]) or counted
         if counted is not None and COMMAND_CLASSES.index(counted) != net_choice:
-            p = self.model(x, sp, (emb[0], emb[1], torch.tensor([COMMAND_CLASSES.index(counted)])))
+            k = COMMAND_CLASSES.index(counted)  # that branch's outputs, from the same pass
+            p = p | {name: p[f"branch_{name}"][:, k] for name in ("steer", "throttle", "brake", "target_speed")}
         steer, throttle, brake = float(p["steer"][0]), float(p["throttle"][0]), float(p["brake"][0])
         target = float(p["target_speed"][0])
         if self.longitudinal == "target_speed":

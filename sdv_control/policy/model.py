@@ -345,18 +345,22 @@ class ModelV2(nn.Module):
         if self.junction is not None:
             j = self.junction(v)
             extra |= {"junction_logit": j[:, 0], "offers_left_logit": j[:, 1], "offers_right_logit": j[:, 2]}
-        return extra | every | {
-            "steer": torch.tanh(c[:, 0]),
-            "throttle": torch.sigmoid(c[:, 1]),
-            "brake": torch.sigmoid(c[:, 2]),
-            "command_logits": command_logits,
-            "light_present_logit": light_present,
-            "light_state_logits": light_state,
-            "limit_present_logit": limit[:, 0],
-            "limit_value_logits": limit[:, 1:],
-            "speed": self.speed(v)[:, 0] * SPEED_SCALE,
-            "target_speed": torch.relu(target) * SPEED_SCALE,
-        }
+        return (
+            extra
+            | every
+            | {
+                "steer": torch.tanh(c[:, 0]),
+                "throttle": torch.sigmoid(c[:, 1]),
+                "brake": torch.sigmoid(c[:, 2]),
+                "command_logits": command_logits,
+                "light_present_logit": light_present,
+                "light_state_logits": light_state,
+                "limit_present_logit": limit[:, 0],
+                "limit_value_logits": limit[:, 1:],
+                "speed": self.speed(v)[:, 0] * SPEED_SCALE,
+                "target_speed": torch.relu(target) * SPEED_SCALE,
+            }
+        )
 
 
 def agent_name(cfg: PolicyConfig) -> str:

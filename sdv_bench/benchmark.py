@@ -325,7 +325,8 @@ class BenchWorker:
                 rec["stop_sign_m"] = round(out.stop_sign_m, 2)
             if out.red_light_m is not None:
                 rec["red_light_m"] = round(out.red_light_m, 2)
-            rec |= {k: v for k, v in out.progress.items() if k in ("junctions_passed", "in_junction", "bends", "landmark_evidence")}
+            kept = ("junctions_passed", "in_junction", "bends", "landmark_evidence")
+            rec |= {k: v for k, v in out.progress.items() if k in kept}
             offered = node.runner._offered_now() if getattr(node.runner, "landmarks", None) is not None else None
             if offered is not None:
                 rec["offered"] = [round(p, 3) for p in offered]  # the landmark reader's left / right / straight

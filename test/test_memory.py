@@ -425,3 +425,34 @@ def test_every_branch_from_one_pass_equals_a_pass_per_branch(shared, lamp):
             for name in ("steer", "throttle", "brake", "target_speed"):
                 assert torch.allclose(every[f"branch_{name}"][:, k], one[name], atol=1e-5), (name, k)
         assert "branch_steer" not in m(x, sp, (emb, feats, None))
+
+
+def test_a_turn_once_begun_is_finished_with_its_branch(tmp_path):
+    """At a junction's threshold the branch's sources take turns (the landmark verdict's
+    STRAIGHT, the bend rule's turn, the command head's LANE_FOLLOW) and a car 40 degrees
+    into its left turn was sent straight on into a sign: the turn branch driven last is
+    kept while the car is still turning that way, and released once it is round."""
+    from sdv_control.policy import checkpoint as ckpt
+    from sdv_control.policy.runner import PolicyRunner
+
+    torch.manual_seed(0)
+    path = tmp_path / "m.pt"
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory")), "enc-test", {})
+    r = PolicyRunner(str(path), agent="memory", decision="supervised", stop_checkpoint="")
+    t, yaw = r.tracker, 0.0
+    for _ in range(12):  # a steady heading, the command head sure a junction is near
+        t.update(0.05, 0.5, 0.5, yaw, junction_command_p=0.9)
+    r._driven = "LEFT"
+    lane, straight = COMMAND_CLASSES.index("LANE_FOLLOW"), COMMAND_CLASSES.index("STRAIGHT")
+    assert r._counted(lane) is None  # not turning yet: the command head's lane
+    for _ in range(3):
+        yaw += math.radians(10)
+        t.update(0.05, 0.5, 0.5, yaw, junction_command_p=0.9)
+    assert r._counted(lane) == "LEFT" and r._counted(straight) == "LEFT"  # 30 degrees into it
+    r._driven = "RIGHT"
+    assert r._counted(lane) is None  # a right branch while the car turns left is not held
+    r._driven = "LEFT"
+    for _ in range(6):
+        yaw += math.radians(10)
+        t.update(0.05, 0.5, 0.5, yaw, junction_command_p=0.9)
+    assert r._counted(lane) is None  # 90 degrees: round, the lane again

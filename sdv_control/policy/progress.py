@@ -229,6 +229,14 @@ class ProgressTracker:
             return "RIGHT"
         return None
 
+    @property
+    def turned_deg(self) -> float | None:
+        """Degrees the car has turned since its last steady heading (left positive); None
+        before it has held one."""
+        if self._steady_yaw is None or self._last_yaw is None:
+            return None
+        return math.degrees(wrap(self._last_yaw - self._steady_yaw))
+
     def forget_heading(self) -> None:
         """The car was put somewhere else: no heading of before is its reference."""
         self._last_yaw, self._steady_yaw = None, None

@@ -21,7 +21,7 @@ from sdv_sim.dynamics import VehicleParams
 from .checkpoint import DEFAULT_CHECKPOINT, load
 from .features import from_numpy, goal_features
 from .model import COMMAND_CLASSES, COMMAND_IDS, LIGHT_STATES, SPEED_LIMITS, agent_name
-from .progress import ProgressTracker
+from .progress import BEND_TURN_MAX_DEG, BEND_TURN_MIN_DEG, ProgressTracker
 from .stop_reader import DECEL as STOP_DECEL, GO_SPEED as STOP_GO_SPEED
 
 BRAKE = (0.0, 0.0, 1.0)
@@ -211,6 +211,7 @@ class PolicyRunner:
         self._deferred: object = None
         self._latched: tuple[int, str] | None = None  # (junction index, the counted branch) once inside
         self._avoided: tuple[int, str] | None = None  # (junction index, its branch) where a building step's turn is missing
+        self._driven = ""  # the branch driven on the last frame
         from sdv_language.plan import PLAN_DIM
 
         self._plan = np.zeros(PLAN_DIM, np.float32)  # the instruction's plan, read from _plan_text
@@ -311,6 +312,9 @@ class PolicyRunner:
         goal) while a step of the plan is still to come."""
         from .progress import counted_decision
 
+        held = self._turn_under_way()
+        if held is not None:
+            return held
         bend = self.tracker.bend_branch
         if self.tracker.in_bend:
             # the road's bend: not the plan's turn (the command head's flickers to the
@@ -336,6 +340,25 @@ class PolicyRunner:
         if choice is not None and inside:
             self._latched = (index, choice)
         return choice
+
+    def _turn_under_way(self) -> str | None:
+        """The turn branch the car drove last frame while it is still turning that way
+        (12 to 82 degrees from its last steady heading), else None: a turn once begun is
+        finished with the branch that began it. The sources of a branch take turns at a
+        junction's threshold (the command head's junction probability hovers about 0.5,
+        so frames alternate between the landmark verdict's STRAIGHT, the bend rule's turn
+        and the command head's LANE_FOLLOW) and a car that had turned 40 degrees left was
+        sent straight on, off the road into a sign (thesis t0011); a car pulling away
+        from a red light into its left turn, never counted inside the junction, got the
+        command head's LANE_FOLLOW halfway round and hit the traffic light across it
+        (t0052)."""
+        if self._driven not in ("LEFT", "RIGHT"):
+            return None
+        turned = self.tracker.turned_deg
+        if turned is None:
+            return None
+        way = turned if self._driven == "LEFT" else -turned
+        return self._driven if BEND_TURN_MIN_DEG < way < BEND_TURN_MAX_DEG else None
 
     def _not_the_place(self, avoid: str, command_logits: torch.Tensor) -> str | None:
         """The branch through a junction that lacks the turn a building step asked for
@@ -533,6 +556,7 @@ class PolicyRunner:
             if sup.notice:
                 notice = sup.notice
             counted = self._not_the_place(sup.avoid, p["command_logits"][0]) or counted
+        self._driven = counted if counted is not None else COMMAND_CLASSES[net_choice]
         if counted is not None and COMMAND_CLASSES.index(counted) != net_choice:
             k = COMMAND_CLASSES.index(counted)  # that branch's outputs, from the same pass
             p = p | {name: p[f"branch_{name}"][:, k] for name in ("steer", "throttle", "brake", "target_speed")}

@@ -148,9 +148,11 @@ class PolicyRunner:
         rather than guess when the instruction is done, asks for a turn the junction does
         not offer or names a place that does not come (supervisor.py), and an instruction
         arriving inside a junction applies from its exit (the turn under way is finished);
-        `landmarks`, supervised, and a step named by a building is decided like a counted
-        one, by the landmark reader (landmark.py, `landmark_checkpoint`): its direction at
-        the junction where the reader has seen the named building, STRAIGHT before.
+        `landmarks` (the default), supervised, and a step named by a building is decided
+        like a counted one, by the landmark reader (landmark.py, `landmark_checkpoint`),
+        which reads the whole road to each junction: its direction at the junction where
+        the reader has seen the named building, STRAIGHT before. In every mode but
+        `network` a turn once begun is finished with the branch that began it.
         Supervised and landmark decisions also stop at stop signs: the stop-sign reader
         (stop_reader.py, `stop_checkpoint`; "" for none) and its rule cap the speed to a
         full stop short of the line, then let the car go; and, with `light_rule` and a

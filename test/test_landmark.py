@@ -163,10 +163,9 @@ def test_train_landmark_cli_runs_resumes_and_refuses(tmp_path, capsys):
         load(str(tmp_path / "bad.pt"))
 
 
-def test_the_landmarks_decision_reads_the_named_building(tmp_path):
-    """The runner in decision mode `landmarks` scores the named building on the approach,
-    publishes the evidence, and a sighting (or a T seen from its stem) turns the car where
-    the count alone would not."""
+def _landmark_runner(tmp_path):
+    """A runner in decision mode `landmarks` on a tiny memory network and an untrained
+    reader whose card says 0.3: (runner, network path, reader path)."""
     from sdv_control.policy import checkpoint as ckpt
     from sdv_control.policy.model import ModelV2, PolicyConfig
     from sdv_control.policy.runner import PolicyRunner
@@ -177,7 +176,16 @@ def test_the_landmarks_decision_reads_the_named_building(tmp_path):
     ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory")), "enc-test", {})
     reader = tmp_path / "landmark.pt"
     save(str(reader), LandmarkReader(), {"threshold": 0.3})
-    r = PolicyRunner(str(path), agent="memory", decision="landmarks", landmark_checkpoint=str(reader))
+    return PolicyRunner(str(path), agent="memory", decision="landmarks", landmark_checkpoint=str(reader)), path, reader
+
+
+def test_the_landmarks_decision_reads_the_named_building(tmp_path):
+    """The runner in decision mode `landmarks` scores the named building on the approach,
+    publishes the evidence, and a sighting (or a T seen from its stem) turns the car where
+    the count alone would not."""
+    from sdv_control.policy.runner import PolicyRunner
+
+    r, path, reader = _landmark_runner(tmp_path)
     assert r.landmark_threshold == 0.3
     rgb, seg, emb = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8), np.ones(128, np.float32)
     go = dict(yaw=0.0, instruction_key=1, instruction_text="turn left at the small red house")
@@ -218,18 +226,9 @@ def test_the_reader_reads_the_whole_road_to_a_named_building(tmp_path):
     """A building step is read on every frame outside junctions, not only once the command
     head sees the junction coming (a corner building leaves the frame on the approach);
     the turns offered are still read on the approach only, and nothing inside a junction."""
-    from sdv_control.policy import checkpoint as ckpt
     from sdv_control.policy.features import from_numpy
-    from sdv_control.policy.model import ModelV2, PolicyConfig
-    from sdv_control.policy.runner import PolicyRunner
-    from test_memory import TINY
 
-    torch.manual_seed(0)
-    path = tmp_path / "m.pt"
-    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory")), "enc-test", {})
-    reader = tmp_path / "landmark.pt"
-    save(str(reader), LandmarkReader(), {"threshold": 0.3})
-    r = PolicyRunner(str(path), agent="memory", decision="landmarks", landmark_checkpoint=str(reader))
+    r = _landmark_runner(tmp_path)[0]
     rgb, seg, emb = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8), np.ones(128, np.float32)
     r.act(rgb, seg, 2.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text="turn left at the small red house")
     x = from_numpy(rgb, seg)

@@ -129,11 +129,11 @@ def test_the_runner_stops_at_a_red_its_lamp_reads(tmp_path):
     from sdv_control.policy import checkpoint as ckpt
     from sdv_control.policy.model import ModelV2, PolicyConfig
     from sdv_control.policy.runner import PolicyRunner
+    from test_memory import TINY
 
-    tiny = dict(layers=(1, 1), widths=(8, 16), stem_width=8, vision_dim=32)
     path = tmp_path / "m.pt"
     torch.manual_seed(0)
-    ckpt.save(str(path), ModelV2(PolicyConfig(**tiny, conditioning="memory", lamp=True)), "enc-test", {})
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory", lamp=True)), "enc-test", {})
     rgb, seg = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8)
     emb = np.ones(128, np.float32)
     outs = {}
@@ -167,9 +167,10 @@ def test_a_rule_braking_to_its_line_never_brakes_less_than_the_network(tmp_path)
     from sdv_control.policy.model import ModelV2, PolicyConfig
     from sdv_control.policy.runner import PolicyRunner
 
-    tiny = dict(layers=(1, 1), widths=(8, 16), stem_width=8, vision_dim=32)
+    from test_memory import TINY
+
     path = tmp_path / "m.pt"
-    ckpt.save(str(path), ModelV2(PolicyConfig(**tiny, conditioning="memory", lamp=True)), "enc-test", {})
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory", lamp=True)), "enc-test", {})
     r = PolicyRunner(str(path), agent="memory", decision="supervised", stop_checkpoint="")
     # armed, its line as far ahead as 5 m/s stops in at 2.2 m/s^2 (88% of its plan): it brakes to it
     rule = RedLightRule(armed=True, distance_m=STAND_BEFORE_LINE_M + 25.0 / (2 * 2.2))

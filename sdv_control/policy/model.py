@@ -308,7 +308,7 @@ class ModelV2(nn.Module):
         else:
             c = self.control(torch.cat([vn, m, *q], 1))
             target = self.target_speed(torch.cat([vn, *q], 1))[:, 0]
-        every: dict[str, torch.Tensor] = {}
+        every_target = None  # (B, commands): each branch's target speed, before the light adjustment
         if all_branches and self.branches is not None:
             k = len(COMMAND_CLASSES)
             if self.command_embed is not None:
@@ -318,20 +318,19 @@ class ModelV2(nn.Module):
                 every_target = self.target_speed(torch.cat(rows, 2).flatten(0, 1))[:, 0].view(len(v), k)
             else:
                 every_target = out[:, :, 3]
-            every = {"branch_steer": out[:, :, 0], "branch_throttle": out[:, :, 1], "branch_brake": out[:, :, 2]}
-            every["branch_target_speed"] = every_target
         if self.light_adjust is not None and light_cue is not None:
             a = torch.cat([light_cue, m], 1) if self.cfg.adjust_reads_speed else light_cue
             adjust = light_cue[:, 0] * self.light_adjust(a)[:, 0]
             target = target + adjust
-            if every:
-                every["branch_target_speed"] = every["branch_target_speed"] + adjust[:, None]
-        if every:
+            if every_target is not None:
+                every_target = every_target + adjust[:, None]
+        every: dict[str, torch.Tensor] = {}
+        if every_target is not None:
             every = {
-                "branch_steer": torch.tanh(every["branch_steer"]),
-                "branch_throttle": torch.sigmoid(every["branch_throttle"]),
-                "branch_brake": torch.sigmoid(every["branch_brake"]),
-                "branch_target_speed": torch.relu(every["branch_target_speed"]) * SPEED_SCALE,
+                "branch_steer": torch.tanh(out[:, :, 0]),
+                "branch_throttle": torch.sigmoid(out[:, :, 1]),
+                "branch_brake": torch.sigmoid(out[:, :, 2]),
+                "branch_target_speed": torch.relu(every_target) * SPEED_SCALE,
             }
         limit = self.limit(v)
         extra: dict[str, torch.Tensor] = {}

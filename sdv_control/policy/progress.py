@@ -220,7 +220,13 @@ class ProgressTracker:
             and self._approach[-1] < JUNCTION_COMMAND_P
             and self.since_exit >= EXIT_QUIET_FRAMES
         )
-        if not (self.in_bend or unseen_bend) or self._steady_yaw is None or self._last_yaw is None:
+        return self.turning if self.in_bend or unseen_bend else None
+
+    @property
+    def turning(self) -> str | None:
+        """LEFT or RIGHT while the car is between BEND_TURN_MIN_DEG and BEND_TURN_MAX_DEG
+        of yaw from its last steady heading, else None (also before it has held one)."""
+        if self._steady_yaw is None or self._last_yaw is None:
             return None
         turned = math.degrees(wrap(self._last_yaw - self._steady_yaw))
         if BEND_TURN_MIN_DEG < turned < BEND_TURN_MAX_DEG:
@@ -228,14 +234,6 @@ class ProgressTracker:
         if -BEND_TURN_MAX_DEG < turned < -BEND_TURN_MIN_DEG:
             return "RIGHT"
         return None
-
-    @property
-    def turned_deg(self) -> float | None:
-        """Degrees the car has turned since its last steady heading (left positive); None
-        before it has held one."""
-        if self._steady_yaw is None or self._last_yaw is None:
-            return None
-        return math.degrees(wrap(self._last_yaw - self._steady_yaw))
 
     def forget_heading(self) -> None:
         """The car was put somewhere else: no heading of before is its reference."""

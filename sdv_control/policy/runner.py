@@ -21,7 +21,7 @@ from sdv_sim.dynamics import VehicleParams
 from .checkpoint import DEFAULT_CHECKPOINT, load
 from .features import from_numpy, goal_features
 from .model import COMMAND_CLASSES, COMMAND_IDS, LIGHT_STATES, SPEED_LIMITS, agent_name
-from .progress import BEND_TURN_MAX_DEG, BEND_TURN_MIN_DEG, ProgressTracker
+from .progress import ProgressTracker
 from .stop_reader import DECEL as STOP_DECEL, GO_SPEED as STOP_GO_SPEED
 
 BRAKE = (0.0, 0.0, 1.0)
@@ -354,13 +354,7 @@ class PolicyRunner:
         from a red light into its left turn, never counted inside the junction, got the
         command head's LANE_FOLLOW halfway round and hit the traffic light across it
         (t0052)."""
-        if self._driven not in ("LEFT", "RIGHT"):
-            return None
-        turned = self.tracker.turned_deg
-        if turned is None:
-            return None
-        way = turned if self._driven == "LEFT" else -turned
-        return self._driven if BEND_TURN_MIN_DEG < way < BEND_TURN_MAX_DEG else None
+        return self._driven if self._driven in ("LEFT", "RIGHT") and self.tracker.turning == self._driven else None
 
     def _not_the_place(self, avoid: str, command_logits: torch.Tensor) -> str | None:
         """The branch through a junction that lacks the turn a building step asked for

@@ -11,6 +11,7 @@ nothing else is lost. Splits follow the town seed (sdv_sim.splits).
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
 import math
@@ -272,14 +273,30 @@ class BagDataset(Dataset):
             raise BagError("no .mcap or .db3 file in the bag folder")
         key = {"v": CACHE_VERSION, "files": [[p.name, p.stat().st_size, p.stat().st_mtime_ns] for p in files]}
         cache = self._caches.get(bag.parent, self.cache)
-        cdir = cache / bag.name
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            pass  # reported below, where the cache is written
+        # Several processes (test workers, training workers, a benchmark beside a training run)
+        # may open the same bag for the first time at once; without the lock they decode into
+        # one temporary folder and one of them reads a half-written cache.
+        try:
+            lock = open(cache / f".{bag.name}.lock", "w")
+        except OSError:  # a read-only cache someone else built: nothing will be written
+            return self._cached_locked(bag, cache / bag.name, key)
+        with lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            return self._cached_locked(bag, cache / bag.name, key)
+
+    def _cached_locked(self, bag: Path, cdir: Path, key: dict) -> tuple[dict[str, np.ndarray], dict]:
+        cache = cdir.parent
         kfile = cdir / "key.json"
         if kfile.exists() and json.loads(kfile.read_text()) == key:
             meta = json.loads((cdir / "meta.json").read_text())
             arrays = {p.stem: _load(p) for p in cdir.glob("*.npy")}
             if not all(k in arrays for k in POSE_FIELDS):  # a cache from before poses were kept
                 for k, v in decode_poses(bag, np.asarray(arrays["stamp_ns"])).items():
-                    tmp = cdir / f"{k}.{os.getpid()}.tmp"  # two readers may add them at once
+                    tmp = cdir / f"{k}.{os.getpid()}.tmp"
                     with open(tmp, "wb") as f:
                         np.save(f, v)
                     tmp.rename(cdir / f"{k}.npy")

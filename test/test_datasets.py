@@ -298,3 +298,35 @@ def test_a_collection_episode_whose_sim_stops_stepping_is_given_up_not_waited_on
         w.close()
     assert r["status"] == "error" and r["why"].startswith("stalled: frame 0 did not advance"), r
     assert not [p for p in tmp_path.iterdir() if not p.name.startswith(".")]
+
+
+def test_a_bag_opened_by_several_processes_at_once_is_cached_once_and_whole(tmp_path):
+    """xdist workers, training workers and a benchmark beside a training run all open the
+    committed sample bags; before the per-bag lock two first users decoded into one
+    temporary folder and one read a half-written cache (CI: `KeyError: 'rgb'`)."""
+    root = Path(__file__).resolve().parent.parent / "bags" / "sample"
+    bags = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    for bag in bags:
+        shutil.copytree(bag, tmp_path / "d" / bag.name)
+    go = tmp_path / "go"
+    code = (
+        "import sys, json, os, time; from pathlib import Path; from sdv_data.dataset import BagDataset\n"
+        "Path(sys.argv[2] + '.' + sys.argv[3]).touch()\n"
+        "while not os.path.exists(sys.argv[2]): time.sleep(0.002)\n"  # all three start at once, imports done
+        "ds = BagDataset(sys.argv[1])\n"
+        "print(json.dumps([len(ds), sorted(set.intersection(*(set(e.arrays) for e in ds.episodes))), len(ds.skipped)]))"
+    )
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "d"), str(go), str(i)], stdout=subprocess.PIPE, text=True)
+        for i in range(4)
+    ]
+    deadline = time.monotonic() + 120
+    while len(list(tmp_path.glob("go.*"))) < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    go.touch()
+    results = [json.loads(p.communicate(timeout=300)[0]) for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    frames = sum(json.loads((b / EPISODE_FILE).read_text())["frames"] for b in bags)
+    for n, keys, skipped in results:
+        assert n == frames and skipped == 0 and {"rgb", "semantic", "depth", "speed", "x"} <= set(keys)
+    assert all(r == results[0] for r in results)

@@ -20,7 +20,6 @@ import json
 import multiprocessing as mp
 import os
 import signal
-import queue
 import sys
 import time
 from typing import Any
@@ -357,6 +356,7 @@ def _maybe_die(name: str) -> None:
 
 
 def _worker_main(index: int, args: dict, tasks, results) -> None:
+    """`results`: this worker's own pipe to the parent (see run_all)."""
     import torch
 
     from .graph import die_with_parent
@@ -379,12 +379,12 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
             if item is None:
                 break
             ep = BenchEpisode(**item)
-            results.put(("start", index, ep.name))
+            results.send(("start", index, ep.name))
             _maybe_die(ep.name)
             try:
-                results.put(("done", index, worker.run(ep)))
+                results.send(("done", index, worker.run(ep)))
             except Exception as exc:  # noqa: BLE001 - report it, go on with the next one
-                results.put(("done", index, {"name": ep.name, "episode": ep.to_dict(), "not_run": repr(exc)}))
+                results.send(("done", index, {"name": ep.name, "episode": ep.to_dict(), "not_run": repr(exc)}))
     finally:
         worker.close()
 
@@ -583,11 +583,15 @@ def claim_domains(base: int, n: int, last: int = 101) -> tuple[list[int], list]:
 def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     """The parent hands each worker one episode at a time on the worker's own queue, so it
     always knows what a worker holds: a worker that dies has that episode handed to a new
-    worker (nothing already scored is touched)."""
+    worker (nothing already scored is touched). Each worker answers on its own pipe, not a
+    queue shared by all: a worker killed while its queue's feeder thread held the shared
+    write lock left the lock taken, and the worker started in its place blocked on its
+    first result for ever (the resume test hung in CI this way)."""
+    from multiprocessing.connection import wait
+
     from tqdm import tqdm
 
     ctx = mp.get_context("spawn")
-    results = ctx.Queue()
     pending = [e for e in todo]
     args = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames, "decision": a.decision, "trace": a.trace}
     n_workers = max(1, min(a.workers, len(todo)))
@@ -595,12 +599,15 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     args["domains"] = domains
     procs: dict[int, Any] = {}
     queues: dict[int, Any] = {}
+    conns: dict[int, Any] = {}
     holding: dict[int, BenchEpisode] = {}
 
     def start(i: int) -> None:
         queues[i] = ctx.Queue()
-        procs[i] = ctx.Process(target=_worker_main, args=(i, args, queues[i], results), daemon=True)
+        conns[i], send = ctx.Pipe(duplex=False)
+        procs[i] = ctx.Process(target=_worker_main, args=(i, args, queues[i], send), daemon=True)
         procs[i].start()
+        send.close()  # the worker's end only: its death then reads as the end of the pipe
 
     def feed(i: int) -> None:
         if pending:
@@ -612,34 +619,48 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
         feed(i)
     bar = tqdm(total=len(todo), unit="ep", desc="benchmark")
     done = ok = restarts = 0
+
+    def receive(i: int) -> None:
+        nonlocal done, ok
+        try:
+            kind, _, r = conns[i].recv()
+        except (EOFError, OSError):
+            conns.pop(i).close()  # the worker is gone; the liveness check redoes its episode
+            return
+        if kind == "start":
+            return
+        tmp = episode_file(out, r["name"]).with_suffix(".tmp")
+        tmp.write_text(json.dumps(r))
+        os.replace(tmp, episode_file(out, r["name"]))
+        holding.pop(i, None)
+        feed(i)
+        done += 1
+        ok += int(bool(r.get("success")))
+        bar.update(1)
+        bar.set_postfix(success=f"{ok}/{done}", last=r.get("end_reason", r.get("not_run", "?"))[:20])
+
     try:
         while done < len(todo):
-            try:
-                kind, i, payload = results.get(timeout=1.0)
-            except queue.Empty:
-                for i, p in list(procs.items()):
-                    if not p.is_alive() and i in holding:
-                        ep = holding.pop(i)
-                        restarts += 1
-                        if restarts > 10:
-                            raise RuntimeError("benchmark workers keep dying; stopping (scored episodes are kept)")
-                        tqdm.write(f"worker {i} died during {ep.name}; redoing it in a new worker")
-                        pending.insert(0, ep)
-                        start(i)
-                        feed(i)
-                continue
-            if kind == "start":
-                continue
-            r = payload
-            tmp = episode_file(out, r["name"]).with_suffix(".tmp")
-            tmp.write_text(json.dumps(r))
-            os.replace(tmp, episode_file(out, r["name"]))
-            holding.pop(i, None)
-            feed(i)
-            done += 1
-            ok += int(bool(r.get("success")))
-            bar.update(1)
-            bar.set_postfix(success=f"{ok}/{done}", last=r.get("end_reason", r.get("not_run", "?"))[:20])
+            ready = wait(list(conns.values()), timeout=1.0)
+            for i in [k for k, c in conns.items() if c in ready]:
+                receive(i)
+            for i, p in list(procs.items()):
+                if p.is_alive() or i not in holding:
+                    continue
+                while i in conns and i in holding and conns[i].poll():  # what it said before dying
+                    receive(i)
+                if i not in holding:
+                    continue
+                ep = holding.pop(i)
+                restarts += 1
+                if restarts > 10:
+                    raise RuntimeError("benchmark workers keep dying; stopping (scored episodes are kept)")
+                tqdm.write(f"worker {i} died during {ep.name}; redoing it in a new worker")
+                pending.insert(0, ep)
+                if i in conns:
+                    conns.pop(i).close()
+                start(i)
+                feed(i)
     finally:
         bar.close()
         for q in queues.values():
@@ -648,6 +669,8 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
             p.join(timeout=10)
             if p.is_alive():
                 p.terminate()
+        for c in conns.values():
+            c.close()
         for f in locks:
             f.close()
 

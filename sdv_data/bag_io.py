@@ -251,11 +251,16 @@ def verify_checksums(bag: Path) -> bool:
         return False
     want: dict[str, str] = {}
     try:
-        for line in sums.read_text().splitlines():
+        text = sums.read_text()
+        for line in text.split("\n")[:-1]:
             digest, name = line.split("  ", 1)
             if len(digest) != 64 or any(c not in "0123456789abcdef" for c in digest) or "/" in name:
                 raise ValueError(line)
             want[name] = digest
+        # the seal byte for byte as write_sums writes it: a flipped byte that a looser reading
+        # would forgive (a newline become a vertical tab) still means the bag was touched
+        if text != "".join(f"{d}  {n}\n" for n, d in want.items()):
+            raise ValueError(text[-80:])
     except (OSError, ValueError, UnicodeDecodeError):
         raise BagIntegrityError(f"damaged: {SUMS_FILE} is malformed") from None
     got = file_digests(bag)

@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from sensor_msgs.msg import Image, Joy
 
@@ -108,6 +108,8 @@ BAGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
     target=st.sampled_from(["mcap", "metadata.yaml", "episode.json", "SHA256SUMS"]),
     xor=st.integers(1, 255),
 )
+# the seal's last newline flipped to a vertical tab, which str.splitlines() read as a newline
+@example(damage="flip", where=0.99609375, n=1, target="SHA256SUMS", xor=1)
 def test_a_damaged_bag_is_trusted_whole_or_skipped_with_a_reason(tmp_path_factory, damage, where, n, target, xor):
     """Byte flips, truncation and deleted files at random places: a sealed bag is either
     fully trusted (its checksums pass) or skipped with a reason, never partially used."""

@@ -324,6 +324,8 @@ class BenchWorker:
                 rec["stop_sign_m"] = round(out.stop_sign_m, 2)
             if out.red_light_m is not None:
                 rec["red_light_m"] = round(out.red_light_m, 2)
+            if getattr(out, "vehicle_ahead_m", None) is not None:
+                rec["vehicle_ahead_m"] = round(out.vehicle_ahead_m, 2)
             kept = ("junctions_passed", "in_junction", "bends", "landmark_evidence")
             rec |= {k: v for k, v in out.progress.items() if k in kept}
             offered = node.runner._offered_now() if getattr(node.runner, "landmarks", None) is not None else None

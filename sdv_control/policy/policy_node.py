@@ -82,6 +82,15 @@ class PolicyNode(Node):
                 read_only=True,
             ),
         )
+        self.declare_parameter(
+            "vehicle_rule",
+            True,
+            P(
+                description="supervised and landmark decisions keep 4 m short of a vehicle the segmentation shows in "
+                "the car's own path (vehicle_rule.py); read at start",
+                read_only=True,
+            ),
+        )
         self.declare_parameter("threads", 1, ranged("torch threads for inference", 1, 64))
         self.declare_parameter(
             "input_timeout_s",
@@ -122,6 +131,7 @@ class PolicyNode(Node):
             self.get_parameter("landmark_checkpoint").value,
             self.get_parameter("stop_checkpoint").value,
             bool(self.get_parameter("light_rule").value),
+            bool(self.get_parameter("vehicle_rule").value),
         )
         self.v1 = getattr(self.runner, "needs_sim_inputs", False)
         self._needs = (
@@ -332,6 +342,8 @@ class PolicyNode(Node):
             values += kv(stop_sign_m=f"{out.stop_sign_m:.1f}")
         if out.red_light_m is not None:  # stopping for a red light (supervised decisions)
             values += kv(red_light_m=f"{out.red_light_m:.1f}")
+        if out.vehicle_ahead_m is not None:  # keeping clear of a vehicle ahead (supervised decisions)
+            values += kv(vehicle_ahead_m=f"{out.vehicle_ahead_m:.1f}")
         if out.light_distance_m is not None:  # a policy with the lamp reader
             values += kv(light_distance_m=f"{out.light_distance_m:.1f}")
         msg.status.append(

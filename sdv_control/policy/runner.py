@@ -82,6 +82,7 @@ DECISION_MODES = ("network", "counted", "supervised", "landmarks")
 DEFAULT_DECISION = "landmarks"
 LANDMARK_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "landmark.pt")
 STOP_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "stop.pt")
+VEHICLE_JUNCTION_P = 0.3  # junction head or command head above this: the vehicle rule's junction corridor
 BRAKE_TO_STOP_FROM = 0.8  # share of the stop rule's planned deceleration from which it brakes itself
 # the evidence a building step's junction needs when the reader reads the whole road: the
 # card's threshold (0.4) is for one approach; over a whole road's frames the best window
@@ -113,6 +114,7 @@ class PolicyOutput:
     stopped: str = ""  # why the supervisor holds the car (supervisor.py), "" while it drives
     stop_sign_m: float | None = None  # distance to a stop sign the car is stopping for (stop_reader.py)
     red_light_m: float | None = None  # distance to the stop line of a red the car is stopping for (light_rule.py)
+    vehicle_ahead_m: float | None = None  # to a vehicle in the car's path it keeps clear of (vehicle_rule.py)
     notice: str = ""  # what the operator should be told, on the frame it is first known
 
     @property
@@ -135,6 +137,7 @@ class PolicyRunner:
         landmark_checkpoint: str = LANDMARK_CHECKPOINT,
         stop_checkpoint: str = STOP_CHECKPOINT,
         light_rule: bool = True,
+        vehicle_rule: bool = True,
     ):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
         (pedals_for), `direct` uses the control head's throttle and brake (thesis).
@@ -157,7 +160,9 @@ class PolicyRunner:
         (stop_reader.py, `stop_checkpoint`; "" for none) and its rule cap the speed to a
         full stop short of the line, then let the car go; and, with `light_rule` and a
         policy with the lamp reader, at red lights (light_rule.py: a standstill 2 m short
-        of the line until the reader reads green)."""
+        of the line until the reader reads green); and, with `vehicle_rule`, short of a
+        vehicle in the car's own path (vehicle_rule.py, from the segmentation's vehicle
+        pixels)."""
         if longitudinal not in LONGITUDINAL:
             raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
         if decision not in DECISION_MODES:
@@ -207,6 +212,11 @@ class PolicyRunner:
             from .light_rule import RedLightRule
 
             self.light_rule = RedLightRule()
+        self.vehicle_rule = None
+        if self.supervisor is not None and vehicle_rule:
+            from .vehicle_rule import VehicleAheadRule
+
+            self.vehicle_rule = VehicleAheadRule(self.width, self.height)
         self._evidence_at = -1  # the junction index the evidence is about
         self._offered: deque[np.ndarray] = deque(maxlen=5)  # the reader's turns offered, last approach frames
         self._in_force: tuple[np.ndarray | None, str | None] | None = None  # (embedding, text) of _instruction_key
@@ -232,6 +242,8 @@ class PolicyRunner:
             self.stop_rule.reset()
         if self.light_rule is not None:
             self.light_rule.reset()
+        if self.vehicle_rule is not None:
+            self.vehicle_rule.reset()
 
     def _begin(self, key: object) -> None:
         """Instruction `key` is in force from this frame: its progress starts from nothing."""
@@ -287,7 +299,7 @@ class PolicyRunner:
 
     def _obey(self, rules: list, target: float, throttle: float, brake: float, speed: float) -> tuple[float, float, float]:
         """The target and pedals once the stop rules have had their say: `rules` holds
-        (rule, speed cap) of this frame for the stop-sign rule and the red-light rule.
+        (rule, speed cap) of this frame for the stop-sign, red-light and vehicle rules.
         Once a rule needs BRAKE_TO_STOP_FROM of its planned deceleration the car brakes
         with what it needs (a cap alone is followed with a lag and crossed the line at
         0.7-0.9 m/s), or with the network's own brake where that is harder; else the lowest
@@ -562,7 +574,7 @@ class PolicyRunner:
             throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
         elif brake < BRAKE_DEADBAND:
             brake = 0.0
-        stop_sign_m = red_light_m = None
+        stop_sign_m = red_light_m = vehicle_m = None
         rules: list = []
         if self.stop_reader is not None:
             s = self.stop_reader(x)
@@ -576,6 +588,12 @@ class PolicyRunner:
             rules.append((self.light_rule, self.light_rule.update(present, state_p, float(p["light_distance_m"][0]), speed)))
             if self.light_rule.armed:
                 red_light_m = self.light_rule.distance_m
+        if self.vehicle_rule is not None:
+            junction_p = float(torch.sigmoid(p["junction_logit"][0]))
+            junction = self.tracker.inside or max(junction_p, junction_command_p) > VEHICLE_JUNCTION_P
+            rules.append((self.vehicle_rule, self.vehicle_rule.update(seg7, steer, speed, junction)))
+            if self.vehicle_rule.armed:
+                vehicle_m = self.vehicle_rule.distance_m
         if rules:
             target, throttle, brake = self._obey(rules, target, throttle, brake, speed)
         if sup is not None and sup.stop:
@@ -620,6 +638,7 @@ class PolicyRunner:
                 notice=notice,
                 stop_sign_m=stop_sign_m,
                 red_light_m=red_light_m,
+                vehicle_ahead_m=vehicle_m,
             )
         )
 
@@ -711,10 +730,13 @@ def make_runner(
     landmark_checkpoint: str = LANDMARK_CHECKPOINT,
     stop_checkpoint: str = STOP_CHECKPOINT,
     light_rule: bool = True,
+    vehicle_rule: bool = True,
 ):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
     from .checkpoint import peek_format
 
     if peek_format(checkpoint) == "sdv-modelv1/1":
         return ModelV1Runner(checkpoint, threads, agent=agent)
-    return PolicyRunner(checkpoint, threads, longitudinal, agent, decision, landmark_checkpoint, stop_checkpoint, light_rule)
+    return PolicyRunner(
+        checkpoint, threads, longitudinal, agent, decision, landmark_checkpoint, stop_checkpoint, light_rule, vehicle_rule
+    )

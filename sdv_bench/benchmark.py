@@ -47,6 +47,7 @@ class BenchWorker:
         max_frames: int = 2000,
         decision: str = "network",
         trace: bool = False,
+        vehicle_rule: bool = False,
     ):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         from rclpy.node import Node
@@ -105,6 +106,7 @@ class BenchWorker:
                         P("checkpoint", value=path),
                         P("agent", value="" if agent == "policy" else agent),
                         P("decision", value=decision),
+                        P("vehicle_rule", value=bool(vehicle_rule)),
                     ],
                 )
             self.nodes += list(self.policies.values())
@@ -374,6 +376,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
         args["max_frames"],
         args.get("decision", "network"),
         args.get("trace", False),
+        args.get("vehicle_rule", False),
     )
     try:
         while True:
@@ -458,6 +461,12 @@ def main(argv: list[str] | None = None) -> int:
         "landmarks, the default: supervised, and building steps decided by the landmark reader)",
     )
     ap.add_argument(
+        "--vehicle-rule",
+        action="store_true",
+        help="supervised and landmark decisions: the policy node's vehicle rule on (vehicle_rule.py; off by "
+        "default: it ends the traced collisions, and deadlocks with cars that wait for this one)",
+    )
+    ap.add_argument(
         "--backend",
         choices=("local", "ray"),
         default="local",
@@ -517,6 +526,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     meta = {"agent": a.agent, "checkpoint": checkpoints or None}
     meta["decision"] = a.decision
+    meta["vehicle_rule"] = a.vehicle_rule
     meta_file = out / "run.json"
     if meta_file.exists() and json.loads(meta_file.read_text()).get("checkpoint") != meta["checkpoint"]:
         return fail(
@@ -595,7 +605,14 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
 
     ctx = mp.get_context("spawn")
     pending = [e for e in todo]
-    args = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames, "decision": a.decision, "trace": a.trace}
+    args = {
+        "agent": a.agent,
+        "checkpoints": checkpoints,
+        "max_frames": a.max_frames,
+        "decision": a.decision,
+        "trace": a.trace,
+        "vehicle_rule": a.vehicle_rule,
+    }
     n_workers = max(1, min(a.workers, len(todo)))
     domains, locks = claim_domains(a.domain_base, n_workers)
     args["domains"] = domains
@@ -696,7 +713,14 @@ def run_ray(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
         bar.update(1)
         bar.set_postfix(success=f"{n['ok']}/{n['done']}", last=r.get("end_reason", r.get("not_run", "?"))[:20])
 
-    kwargs = {"agent": a.agent, "checkpoints": checkpoints, "max_frames": a.max_frames, "decision": a.decision, "trace": a.trace}
+    kwargs = {
+        "agent": a.agent,
+        "checkpoints": checkpoints,
+        "max_frames": a.max_frames,
+        "decision": a.decision,
+        "trace": a.trace,
+        "vehicle_rule": a.vehicle_rule,
+    }
     try:
         ray_backend.run(
             "benchmark",

@@ -71,6 +71,7 @@ class EpisodeActor:
                 kwargs["max_frames"],
                 kwargs.get("decision", "network"),
                 kwargs.get("trace", False),
+                kwargs.get("vehicle_rule", False),
             )
 
     def where(self) -> dict:

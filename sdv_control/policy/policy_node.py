@@ -84,10 +84,11 @@ class PolicyNode(Node):
         )
         self.declare_parameter(
             "vehicle_rule",
-            True,
+            False,
             P(
                 description="supervised and landmark decisions keep 4 m short of a vehicle the segmentation shows in "
-                "the car's own path (vehicle_rule.py); read at start",
+                "the car's own path, further from an oncoming one at a junction (vehicle_rule.py; off by default: "
+                "it deadlocks with cars that wait for this one); read at start",
                 read_only=True,
             ),
         )

@@ -137,7 +137,7 @@ class PolicyRunner:
         landmark_checkpoint: str = LANDMARK_CHECKPOINT,
         stop_checkpoint: str = STOP_CHECKPOINT,
         light_rule: bool = True,
-        vehicle_rule: bool = True,
+        vehicle_rule: bool = False,
     ):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
         (pedals_for), `direct` uses the control head's throttle and brake (thesis).
@@ -730,7 +730,7 @@ def make_runner(
     landmark_checkpoint: str = LANDMARK_CHECKPOINT,
     stop_checkpoint: str = STOP_CHECKPOINT,
     light_rule: bool = True,
-    vehicle_rule: bool = True,
+    vehicle_rule: bool = False,
 ):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
     from .checkpoint import peek_format

@@ -30,6 +30,16 @@ collisions were each an oncoming car turning left across the ego car's path (tra
 under 1.5 m); with the path's corridor alone the car stopped, but inside the junction box,
 where the turning car still hit it; kept further off, it stands before the box.
 
+Off by default (`vehicle_rule` of the runner and the policy node, `sdv-benchmark
+--vehicle-rule`), measured 2026-12-18 on the shipped layer: on, the four collision episodes
+above all reach their goals (traced one by one), but 43 episodes into the 60-episode set
+three `traffic-regular` episodes (dense t1105, sparse t1156 and t1160) stood for 30 s at a
+junction and were scored `blocked`: an oncoming car waiting to turn left, or a car in the
+junction, waited for this one while this one waited for it. Letting the network drive
+after 3 s of such a standstill (tried) turned two of them into collisions and the stop-sign
+queue of `t1157` back into one. What is missing is the other car's motion: a standing car
+that waits is not one that turns across the path.
+
 Pure numpy (no torch, no rclpy).
 """
 

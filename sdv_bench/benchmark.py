@@ -538,6 +538,8 @@ def main(argv: list[str] | None = None) -> int:
         and a.agent in ("memory", "policy")
     ):
         return fail(f"{out} holds results of another --decision; use another --out")
+    if meta_file.exists() and json.loads(meta_file.read_text()).get("vehicle_rule", False) != a.vehicle_rule:
+        return fail(f"{out} holds results with the vehicle rule {'off' if a.vehicle_rule else 'on'}; use another --out")
     meta_file.write_text(json.dumps(meta))
     todo = [e for e in plan if not episode_file(out, e.name).exists()]
     print(

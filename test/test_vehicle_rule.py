@@ -9,9 +9,11 @@ import math
 import numpy as np
 
 from sdv_control.policy.vehicle_rule import (
+    CLOSING_FRAMES,
     DECEL,
     JUNCTION_RANGE_M,
     ONCOMING_EXTRA_M,
+    ONCOMING_MIN_MPS,
     SEE_FRAMES,
     STANDOFF_M,
     VEHICLE_CLASS,
@@ -43,12 +45,31 @@ def test_a_car_in_the_next_lane_asks_for_nothing_but_an_oncoming_one_at_a_juncti
     rule = VehicleAheadRule()
     oncoming = painted(5.0, 10.0, 2.6, 4.4)  # the next lane to the left (right-hand traffic)
     assert math.isinf(rule.nearest(oncoming, 0.0))
-    d = rule.nearest(oncoming, 0.0, junction=True)
-    assert 5.0 - ONCOMING_EXTRA_M <= d < 5.6 - ONCOMING_EXTRA_M
+    path, left = rule.read(oncoming, 0.0, junction=True)
+    assert math.isinf(path) and 5.0 <= left < 5.6
     # on the right (a kerb's parked car or a lane alongside) nothing, junction or not
-    assert math.isinf(rule.nearest(painted(5.0, 10.0, -4.4, -2.6), 0.0, junction=True))
-    # further than the junction corridor's reach: only the lane's own corridor counts
-    assert math.isinf(rule.nearest(painted(JUNCTION_RANGE_M + 1, JUNCTION_RANGE_M + 3, 2.6, 4.4), 0.0, junction=True))
+    assert rule.read(painted(5.0, 10.0, -4.4, -2.6), 0.0, junction=True) == (math.inf, math.inf)
+    # further than the junction band's reach: nothing
+    assert math.isinf(rule.read(painted(JUNCTION_RANGE_M + 1, JUNCTION_RANGE_M + 3, 2.6, 4.4), 0.0, junction=True)[1])
+
+
+def test_an_oncoming_car_counts_while_it_comes_nearer_and_not_while_it_waits():
+    """At a junction an oncoming car coming 8 m/s nearer (the car itself at 2 m/s) is kept
+    ONCOMING_EXTRA_M further off than one in the path; one standing there, waiting to turn
+    across, is not waited for (both would wait for ever); away from a junction neither."""
+    coming = VehicleAheadRule()
+    for k in range(CLOSING_FRAMES + SEE_FRAMES):
+        x0 = 13.0 - 0.8 * k
+        cap = coming.update(painted(x0, x0 + 3.0, 2.6, 4.4), 0.0, 2.0, junction=True)
+    assert coming.closing_mps() > ONCOMING_MIN_MPS and coming.armed
+    assert x0 - ONCOMING_EXTRA_M <= coming.distance_m < x0 + 0.6 - ONCOMING_EXTRA_M
+    assert cap == math.sqrt(2 * DECEL * (coming.distance_m - STANDOFF_M))  # a 9 m gap kept as a 5 m one
+    for junction, speed in ((True, 0.0), (True, 2.0), (False, 0.0)):
+        waiting = VehicleAheadRule()
+        for k in range(CLOSING_FRAMES + SEE_FRAMES + 3):
+            x0 = 8.0 - speed * 0.1 * k  # it stands; the car's own motion brings it nearer
+            assert math.isinf(waiting.update(painted(x0, x0 + 3.0, 2.6, 4.4), 0.0, speed, junction=junction))
+        assert not waiting.armed and abs(waiting.closing_mps()) < ONCOMING_MIN_MPS
 
 
 def test_the_corridor_follows_the_steering():

@@ -31,14 +31,12 @@ under 1.5 m); with the path's corridor alone the car stopped, but inside the jun
 where the turning car still hit it; kept further off, it stands before the box.
 
 Off by default (`vehicle_rule` of the runner and the policy node, `sdv-benchmark
---vehicle-rule`), measured 2026-12-18 on the shipped layer: on, the four collision episodes
-above all reach their goals (traced one by one), but 43 episodes into the 60-episode set
-three `traffic-regular` episodes (dense t1105, sparse t1156 and t1160) stood for 30 s at a
-junction and were scored `blocked`: an oncoming car waiting to turn left, or a car in the
-junction, waited for this one while this one waited for it. Letting the network drive
-after 3 s of such a standstill (tried) turned two of them into collisions and the stop-sign
-queue of `t1157` back into one. What is missing is the other car's motion: a standing car
-that waits is not one that turns across the path.
+--vehicle-rule`): measured 2026-12-18 on the shipped layer (docs/policy.md, "Vehicles in
+the path"), the band counted always ended all four collisions but deadlocked three
+traffic episodes with cars that waited for this one; counted only while its vehicle comes
+nearer (`ONCOMING_MIN_MPS`, as here) it ends two of the four, frees the three, and
+stood one kinds episode behind a vehicle that then drove into it: 57 of 60 on the
+60-episode set against 58 without the rule.
 
 Pure numpy (no torch, no rclpy).
 """
@@ -46,6 +44,7 @@ Pure numpy (no torch, no rclpy).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -62,7 +61,10 @@ STANDOFF_M = 4.0  # where the car stops: this far short of the vehicle's nearest
 DECEL = 2.5  # m/s^2, planned (the stop rules' deceleration)
 JUNCTION_LEFT_M = 3.6  # at a junction the corridor reaches this far left ...
 JUNCTION_RANGE_M = 14.0  # ... this far ahead
-ONCOMING_EXTRA_M = 4.0  # and a vehicle there is kept this much further off than one in the path
+ONCOMING_EXTRA_M = 4.0  # and a vehicle there is kept this much further off than one in the path ...
+ONCOMING_MIN_MPS = 2.0  # ... while it comes nearer this much faster than the car's own speed accounts for
+CLOSING_FRAMES = 4  # over this many frames
+DT = 0.1
 
 
 @dataclass
@@ -76,6 +78,7 @@ class VehicleAheadRule:
     armed: bool = False
     distance_m: float = math.inf  # to the nearest vehicle point in the corridor, while armed
     _seen: int = 0
+    _left: deque = field(default_factory=lambda: deque(maxlen=CLOSING_FRAMES + 1))
 
     def __post_init__(self) -> None:
         idx, pts, _ = CameraConfig(width=self.width, height=self.height).ground
@@ -85,33 +88,56 @@ class VehicleAheadRule:
     def reset(self) -> None:
         """A new trip: nothing is ahead yet."""
         self.armed, self.distance_m, self._seen = False, math.inf, 0
+        self._left.clear()
 
-    def nearest(self, seg7: np.ndarray, steer: float, junction: bool = False) -> float:
-        """The nearest vehicle ground point (m ahead) in the corridor of this frame's path,
-        `inf` for none; `steer` in [-1, 1], positive to the left (the policy's sign);
-        `junction`: the car is at or in a junction, where the corridor reaches
-        `JUNCTION_LEFT_M` to the left within `JUNCTION_RANGE_M` (an oncoming car turning
-        across the car's path)."""
+    def read(self, seg7: np.ndarray, steer: float, junction: bool = False) -> tuple[float, float]:
+        """The nearest vehicle ground points (m ahead, `inf` for none) in the corridor of this
+        frame's path and, where `junction` (the car at or in a junction), in the band
+        `JUNCTION_LEFT_M` to its left within `JUNCTION_RANGE_M` (the oncoming lane's near
+        half); `steer` in [-1, 1], positive to the left (the policy's sign). Each is the
+        `MIN_PIXELS`-th nearest pixel's, not one stray pixel's."""
         flat = np.asarray(seg7).reshape(-1)
         if flat.size != self.width * self.height:
-            return math.inf
+            return math.inf, math.inf
         hit = flat[self._idx] == VEHICLE_CLASS
         if int(hit.sum()) < MIN_PIXELS:
-            return math.inf
+            return math.inf, math.inf
         x, y = self._x[hit], self._y[hit]
         kappa = math.tan(float(np.clip(steer, -1.0, 1.0)) * self.vehicle.max_wheel_angle_rad) / self.vehicle.wheelbase
         off = y - 0.5 * kappa * x * x
         inside = np.abs(off) < HALF_WIDTH_M
-        d = float(np.sort(x[inside])[MIN_PIXELS - 1]) if int(inside.sum()) >= MIN_PIXELS else math.inf  # the nearest few
+        path = float(np.sort(x[inside])[MIN_PIXELS - 1]) if int(inside.sum()) >= MIN_PIXELS else math.inf
+        left = math.inf
         if junction:
-            left = ~inside & (off >= 0.0) & (off < JUNCTION_LEFT_M) & (x < JUNCTION_RANGE_M)
-            if int(left.sum()) >= MIN_PIXELS:  # comes towards the car: kept further off
-                d = min(d, float(np.sort(x[left])[MIN_PIXELS - 1]) - ONCOMING_EXTRA_M)
-        return d
+            band = ~inside & (off >= 0.0) & (off < JUNCTION_LEFT_M) & (x < JUNCTION_RANGE_M)
+            if int(band.sum()) >= MIN_PIXELS:
+                left = float(np.sort(x[band])[MIN_PIXELS - 1])
+        return path, left
+
+    def nearest(self, seg7: np.ndarray, steer: float) -> float:
+        """The nearest vehicle ground point in the corridor of this frame's path (`read`)."""
+        return self.read(seg7, steer)[0]
+
+    def closing_mps(self) -> float:
+        """How fast the band's nearest vehicle point came nearer over the last
+        `CLOSING_FRAMES`, less the car's own speed: a car coming towards this one (0 for
+        one that stands, or one seen on fewer frames)."""
+        if len(self._left) <= CLOSING_FRAMES or not all(math.isfinite(d) for d, _ in self._left):
+            return 0.0
+        first, last = self._left[0][0], self._left[-1][0]
+        own = sum(v for _, v in list(self._left)[1:]) / CLOSING_FRAMES
+        return (first - last) / (CLOSING_FRAMES * DT) - own
 
     def update(self, seg7: np.ndarray, steer: float, speed: float, junction: bool = False) -> float:
-        """One frame; returns the speed cap (m/s) the vehicle ahead asks for, `inf` for none."""
-        d = self.nearest(seg7, steer, junction)
+        """One frame; returns the speed cap (m/s) the vehicle ahead asks for, `inf` for none.
+        A vehicle in the junction band counts, `ONCOMING_EXTRA_M` further off, only while
+        it comes towards the car faster than `ONCOMING_MIN_MPS`: one that stands there
+        waits for this car (the 60-episode set's deadlocks)."""
+        path, left = self.read(seg7, steer, junction)
+        self._left.append((left, max(0.0, speed)))
+        d = path
+        if self.closing_mps() > ONCOMING_MIN_MPS:
+            d = min(d, left - ONCOMING_EXTRA_M)
         self._seen = self._seen + 1 if math.isfinite(d) else 0
         self.armed = self._seen >= SEE_FRAMES
         self.distance_m = d if self.armed else math.inf

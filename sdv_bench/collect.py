@@ -26,12 +26,12 @@ import json
 import multiprocessing as mp
 import os
 import signal
-import queue
 import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -355,7 +355,18 @@ class CollectionWorker:
         self.graph.close()
 
 
+def _maybe_die(name: str) -> None:
+    """Fault injection for the dead-worker test: SDV_COLLECT_KILL_ONCE=<episode>:<marker
+    file> kills the worker abruptly the first time it starts that episode."""
+    spec = os.environ.get("SDV_COLLECT_KILL_ONCE", "")
+    if spec and spec.split(":", 1)[0] == name and not os.path.exists(spec.split(":", 1)[1]):
+        Path(spec.split(":", 1)[1]).touch()
+        os._exit(9)
+
+
 def _worker_main(index: int, args: dict, tasks, results) -> None:
+    """`tasks`: this worker's own queue (one episode at a time, None to stop); `results`:
+    its own pipe to the parent (see main)."""
     from .graph import die_with_parent
 
     # a killed parent must not leave workers holding their ROS domains (SIGINT is rclpy's)
@@ -377,15 +388,16 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
             if item is None:
                 break
             plan = EpisodePlan(**item)
+            _maybe_die(plan.name)
             try:
-                results.put(worker.run(plan))
+                results.send(worker.run(plan))
             except OSError as exc:
                 worker.recorder.abort()
-                results.put({"name": plan.name, "status": "error", "frames": 0, "why": f"disk: {exc}"})
+                results.send({"name": plan.name, "status": "error", "frames": 0, "why": f"disk: {exc}"})
                 break
             except Exception as exc:  # noqa: BLE001 - report and go on with the next episode
                 worker.recorder.abort()
-                results.put({"name": plan.name, "status": "error", "frames": 0, "why": repr(exc)})
+                results.send({"name": plan.name, "status": "error", "frames": 0, "why": repr(exc)})
     finally:
         worker.close()
 
@@ -513,12 +525,13 @@ def main(argv: list[str] | None = None) -> int:
         return _collect_ray(a, todo, out)
     from tqdm import tqdm
 
+    from multiprocessing.connection import wait
+
+    # Each worker has its own task queue and answers on its own pipe, as sdv-benchmark's
+    # do: a worker killed inside a put or get on a queue shared by all left that queue's
+    # lock taken for ever, and every other worker blocked on it.
     ctx = mp.get_context("spawn")
-    tasks, results = ctx.Queue(), ctx.Queue()
-    for p in todo:
-        tasks.put(asdict(p))
-    for _ in range(a.workers):
-        tasks.put(None)
+    pending = [asdict(p) for p in todo]
     args = {
         "out": str(out),
         "domain_base": a.domain_base,
@@ -530,9 +543,29 @@ def main(argv: list[str] | None = None) -> int:
         "checkpoint": a.checkpoint,
         "decision": a.decision,
     }
-    procs = [ctx.Process(target=_worker_main, args=(i, args, tasks, results), daemon=True) for i in range(a.workers)]
-    for proc in procs:
-        proc.start()
+    procs: dict[int, Any] = {}
+    queues: dict[int, Any] = {}
+    conns: dict[int, Any] = {}
+    holding: dict[int, dict] = {}
+    stopped: set[int] = set()  # workers that stopped on a disk error
+
+    def start(i: int) -> None:
+        queues[i] = ctx.Queue()
+        conns[i], send = ctx.Pipe(duplex=False)
+        procs[i] = ctx.Process(target=_worker_main, args=(i, args, queues[i], send), daemon=True)
+        procs[i].start()
+        send.close()
+
+    def feed(i: int) -> None:
+        if pending and i not in stopped:
+            holding[i] = pending.pop(0)
+            queues[i].put(holding[i])
+        else:
+            queues[i].put(None)
+
+    for i in range(a.workers):
+        start(i)
+        feed(i)
     frames = ok = rejected = errors = ok_frames = 0
     nbytes = 0
     t0 = time.perf_counter()
@@ -541,12 +574,46 @@ def main(argv: list[str] | None = None) -> int:
     finished = 0
     stop_reason = None
     last_size_check = time.monotonic()
+    restarts = 0
+
+    def died(i: int) -> dict:
+        """The episode a dead worker held, reported as an error; a new worker takes its place."""
+        nonlocal restarts
+        plan = holding.pop(i)
+        restarts += 1
+        if i in conns:
+            conns.pop(i).close()
+        if restarts <= 10:
+            start(i)
+            feed(i)
+        return {"name": plan["name"], "status": "error", "frames": 0, "why": "the worker died; redone on resume"}
+
+    def receive(i: int) -> dict | None:
+        try:
+            r = conns[i].recv()
+        except (EOFError, OSError):
+            conns.pop(i).close()  # the worker is gone: the liveness check below
+            return None
+        holding.pop(i, None)
+        if str(r.get("why", "")).startswith("disk:"):
+            stopped.add(i)  # that worker has stopped
+        else:
+            feed(i)
+        return r
+
     try:
         while finished < len(todo) and not stop_reason:
-            try:
-                r = results.get(timeout=1.0)
-            except queue.Empty:
-                if not any(p.is_alive() for p in procs):
+            ready = wait(list(conns.values()), timeout=1.0)
+            got = [r for i in [k for k, c in conns.items() if c in ready] if (r := receive(i)) is not None]
+            for i, p in list(procs.items()):
+                if not p.is_alive() and i in holding:
+                    while i in conns and i in holding and conns[i].poll():  # what it said before dying
+                        if (r := receive(i)) is not None:
+                            got.append(r)
+                    if i in holding:
+                        got.append(died(i))
+            if not got:
+                if not any(p.is_alive() for p in procs.values()):
                     stop_reason = "all workers exited"
                     break
                 # The budget holds during an episode too: a long one is stopped (its
@@ -557,20 +624,21 @@ def main(argv: list[str] | None = None) -> int:
                         stop_reason = f"disk budget of {a.disk_budget_gb} GB reached"
                         break
                 continue
-            finished += 1
-            frames += r["frames"]
-            if r["status"] == "ok":
-                ok += 1
-                nbytes += r["bytes"]
-                ok_frames += r["frames"]
-            elif r["status"] == "rejected":
-                rejected += 1
-            else:
-                errors += 1
-                tqdm.write(f"episode {r['name']} failed: {r['why']}")
-            bar.update(1)
-            el = time.perf_counter() - t0
-            bar.set_postfix(fps=f"{frames / el:.0f}", ok=ok, rejected=rejected, MB=f"{nbytes / 1e6:.0f}")
+            for r in got:
+                finished += 1
+                frames += r["frames"]
+                if r["status"] == "ok":
+                    ok += 1
+                    nbytes += r["bytes"]
+                    ok_frames += r["frames"]
+                elif r["status"] == "rejected":
+                    rejected += 1
+                else:
+                    errors += 1
+                    tqdm.write(f"episode {r['name']} failed: {r['why']}")
+                bar.update(1)
+                el = time.perf_counter() - t0
+                bar.set_postfix(fps=f"{frames / el:.0f}", ok=ok, rejected=rejected, MB=f"{nbytes / 1e6:.0f}")
             if bag_size(out) > budget:
                 stop_reason = f"disk budget of {a.disk_budget_gb} GB reached"
                 break
@@ -578,10 +646,14 @@ def main(argv: list[str] | None = None) -> int:
         stop_reason = "interrupted"
     finally:
         bar.close()
-        for proc in procs:
+        for proc in procs.values():
             if stop_reason:
                 proc.terminate()
             proc.join(timeout=10)
+            if proc.is_alive():
+                proc.terminate()
+        for c in conns.values():
+            c.close()
     el = time.perf_counter() - t0
     summary = {
         "episodes_ok": ok,

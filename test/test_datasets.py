@@ -330,3 +330,26 @@ def test_a_bag_opened_by_several_processes_at_once_is_cached_once_and_whole(tmp_
     for n, keys, skipped in results:
         assert n == frames and skipped == 0 and {"rgb", "semantic", "depth", "speed", "x"} <= set(keys)
     assert all(r == results[0] for r in results)
+
+
+def test_a_collection_worker_that_dies_is_replaced_and_its_episode_redone_on_resume(tmp_path, monkeypatch):
+    """A worker killed as it starts an episode (SDV_COLLECT_KILL_ONCE) neither hangs the
+    collection nor loses the episodes after it: a new worker takes its place, the lost one is
+    reported as an error and collected by the next run."""
+    from conftest import reserved_domain
+
+    from sdv_bench.collect import main
+
+    args = ["--out", str(tmp_path / "c"), "--families", "dense", "--town-seeds", "0", "--episodes-per-family", "3"]
+    args += ["--width", "64", "--height", "32", "--npcs", "0", "--noise-fraction", "0", "--two-step-fraction", "0"]
+    args += ["--workers", "1", "--domain-base", str(reserved_domain(6))]
+    plans = plan_episodes(["dense"], [0], 3, seed=0, npc_range=(0, 0), noise_fraction=0.0, two_step_fraction=0.0)
+    monkeypatch.setenv("SDV_COLLECT_KILL_ONCE", f"{plans[1].name}:{tmp_path / 'killed'}")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    assert main(args) == 0
+    assert (tmp_path / "killed").exists()
+    bags = {d.name for d in (tmp_path / "c").glob("dense-*") if (d / EPISODE_FILE).exists()}
+    assert bags == {plans[0].name, plans[2].name}
+    assert main(args) == 0
+    bags = {d.name for d in (tmp_path / "c").glob("dense-*") if (d / EPISODE_FILE).exists()}
+    assert bags == {p.name for p in plans}

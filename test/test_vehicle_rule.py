@@ -9,11 +9,9 @@ import math
 import numpy as np
 
 from sdv_control.policy.vehicle_rule import (
-    CLOSING_FRAMES,
     DECEL,
     JUNCTION_RANGE_M,
     ONCOMING_EXTRA_M,
-    ONCOMING_MIN_MPS,
     SEE_FRAMES,
     STANDOFF_M,
     VEHICLE_CLASS,
@@ -53,23 +51,24 @@ def test_a_car_in_the_next_lane_asks_for_nothing_but_an_oncoming_one_at_a_juncti
     assert math.isinf(rule.read(painted(JUNCTION_RANGE_M + 1, JUNCTION_RANGE_M + 3, 2.6, 4.4), 0.0, junction=True)[1])
 
 
-def test_an_oncoming_car_counts_while_it_comes_nearer_and_not_while_it_waits():
-    """At a junction an oncoming car coming 8 m/s nearer (the car itself at 2 m/s) is kept
-    ONCOMING_EXTRA_M further off than one in the path; one standing there, waiting to turn
-    across, is not waited for (both would wait for ever); away from a junction neither."""
-    coming = VehicleAheadRule()
-    for k in range(CLOSING_FRAMES + SEE_FRAMES):
-        x0 = 13.0 - 0.8 * k
-        cap = coming.update(painted(x0, x0 + 3.0, 2.6, 4.4), 0.0, 2.0, junction=True)
-    assert coming.closing_mps() > ONCOMING_MIN_MPS and coming.armed
-    assert x0 - ONCOMING_EXTRA_M <= coming.distance_m < x0 + 0.6 - ONCOMING_EXTRA_M
-    assert cap == math.sqrt(2 * DECEL * (coming.distance_m - STANDOFF_M))  # a 9 m gap kept as a 5 m one
-    for junction, speed in ((True, 0.0), (True, 2.0), (False, 0.0)):
-        waiting = VehicleAheadRule()
-        for k in range(CLOSING_FRAMES + SEE_FRAMES + 3):
-            x0 = 8.0 - speed * 0.1 * k  # it stands; the car's own motion brings it nearer
-            assert math.isinf(waiting.update(painted(x0, x0 + 3.0, 2.6, 4.4), 0.0, speed, junction=junction))
-        assert not waiting.armed and abs(waiting.closing_mps()) < ONCOMING_MIN_MPS
+def test_an_oncoming_car_is_kept_off_on_a_junctions_approach_and_nothing_counts_inside_one():
+    """On the approach (`junction`) a car in the band is kept ONCOMING_EXTRA_M further off
+    than one in the path; inside the junction the rule lets go of everything, the path's
+    corridor too (the towns' cars wait for a car inside a junction); away from a junction the
+    band asks for nothing."""
+    rule = VehicleAheadRule()
+    oncoming = painted(9.0, 12.0, 2.6, 4.4)
+    for _ in range(SEE_FRAMES):
+        cap = rule.update(oncoming, 0.0, 2.0, junction=True)
+    assert rule.armed and 9.0 - ONCOMING_EXTRA_M <= rule.distance_m < 9.6 - ONCOMING_EXTRA_M
+    assert cap == math.sqrt(2 * DECEL * (rule.distance_m - STANDOFF_M))  # a 9 m gap kept as a 5 m one
+    ahead = painted(6.0, 8.0, -0.8, 0.8)
+    assert math.isinf(rule.update(ahead, 0.0, 2.0, junction=True, inside=True)) and not rule.armed
+    assert math.isinf(rule.distance_m)
+    away = VehicleAheadRule()
+    for _ in range(SEE_FRAMES + 2):
+        assert math.isinf(away.update(oncoming, 0.0, 2.0))
+    assert not away.armed
 
 
 def test_the_corridor_follows_the_steering():

@@ -82,7 +82,8 @@ DECISION_MODES = ("network", "counted", "supervised", "landmarks")
 DEFAULT_DECISION = "landmarks"
 LANDMARK_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "landmark.pt")
 STOP_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "stop.pt")
-VEHICLE_JUNCTION_P = 0.3  # junction head or command head above this: the vehicle rule's junction corridor
+VEHICLE_INSIDE_P = 0.5  # the in-junction head above this (or the tracker inside): the vehicle rule lets go
+VEHICLE_JUNCTION_P = 0.3  # the junction or command head above this: the vehicle rule's band into the oncoming lane
 BRAKE_TO_STOP_FROM = 0.8  # share of the stop rule's planned deceleration from which it brakes itself
 # the evidence a building step's junction needs when the reader reads the whole road: the
 # card's threshold (0.4) is for one approach; over a whole road's frames the best window
@@ -590,8 +591,9 @@ class PolicyRunner:
                 red_light_m = self.light_rule.distance_m
         if self.vehicle_rule is not None:
             junction_p = float(torch.sigmoid(p["junction_logit"][0]))
-            junction = self.tracker.inside or max(junction_p, junction_command_p) > VEHICLE_JUNCTION_P
-            rules.append((self.vehicle_rule, self.vehicle_rule.update(seg7, steer, speed, junction)))
+            inside = self.tracker.inside or junction_p > VEHICLE_INSIDE_P
+            junction = max(junction_p, junction_command_p) > VEHICLE_JUNCTION_P
+            rules.append((self.vehicle_rule, self.vehicle_rule.update(seg7, steer, speed, junction, inside)))
             if self.vehicle_rule.armed:
                 vehicle_m = self.vehicle_rule.distance_m
         if rules:

@@ -44,7 +44,6 @@ Pure numpy (no torch, no rclpy).
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,10 +60,7 @@ STANDOFF_M = 4.0  # where the car stops: this far short of the vehicle's nearest
 DECEL = 2.5  # m/s^2, planned (the stop rules' deceleration)
 JUNCTION_LEFT_M = 3.6  # at a junction the corridor reaches this far left ...
 JUNCTION_RANGE_M = 14.0  # ... this far ahead
-ONCOMING_EXTRA_M = 4.0  # and a vehicle there is kept this much further off than one in the path ...
-ONCOMING_MIN_MPS = 2.0  # ... while it comes nearer this much faster than the car's own speed accounts for
-CLOSING_FRAMES = 4  # over this many frames
-DT = 0.1
+ONCOMING_EXTRA_M = 4.0  # and a vehicle there is kept this much further off than one in the path
 
 
 @dataclass
@@ -78,7 +74,6 @@ class VehicleAheadRule:
     armed: bool = False
     distance_m: float = math.inf  # to the nearest vehicle point in the corridor, while armed
     _seen: int = 0
-    _left: deque = field(default_factory=lambda: deque(maxlen=CLOSING_FRAMES + 1))
 
     def __post_init__(self) -> None:
         idx, pts, _ = CameraConfig(width=self.width, height=self.height).ground
@@ -88,7 +83,6 @@ class VehicleAheadRule:
     def reset(self) -> None:
         """A new trip: nothing is ahead yet."""
         self.armed, self.distance_m, self._seen = False, math.inf, 0
-        self._left.clear()
 
     def read(self, seg7: np.ndarray, steer: float, junction: bool = False) -> tuple[float, float]:
         """The nearest vehicle ground points (m ahead, `inf` for none) in the corridor of this
@@ -118,26 +112,19 @@ class VehicleAheadRule:
         """The nearest vehicle ground point in the corridor of this frame's path (`read`)."""
         return self.read(seg7, steer)[0]
 
-    def closing_mps(self) -> float:
-        """How fast the band's nearest vehicle point came nearer over the last
-        `CLOSING_FRAMES`, less the car's own speed: a car coming towards this one (0 for
-        one that stands, or one seen on fewer frames)."""
-        if len(self._left) <= CLOSING_FRAMES or not all(math.isfinite(d) for d, _ in self._left):
-            return 0.0
-        first, last = self._left[0][0], self._left[-1][0]
-        own = sum(v for _, v in list(self._left)[1:]) / CLOSING_FRAMES
-        return (first - last) / (CLOSING_FRAMES * DT) - own
-
-    def update(self, seg7: np.ndarray, steer: float, speed: float, junction: bool = False) -> float:
+    def update(self, seg7: np.ndarray, steer: float, speed: float, junction: bool = False, inside: bool = False) -> float:
         """One frame; returns the speed cap (m/s) the vehicle ahead asks for, `inf` for none.
-        A vehicle in the junction band counts, `ONCOMING_EXTRA_M` further off, only while
-        it comes towards the car faster than `ONCOMING_MIN_MPS`: one that stands there
-        waits for this car (the 60-episode set's deadlocks)."""
+        `junction`: a junction is near, and a vehicle in the band counts too,
+        `ONCOMING_EXTRA_M` further off; `inside`: the car is in one, and nothing counts. The
+        towns' cars yield to a car inside a junction (sdv_sim.traffic: a connector it
+        occupies is one they wait for), so one that stops there for them waits for cars
+        waiting for it: the 60-episode set's three deadlocks, and a car stood 20 s for
+        that was then driven into."""
+        if inside:
+            self.reset()
+            return math.inf
         path, left = self.read(seg7, steer, junction)
-        self._left.append((left, max(0.0, speed)))
-        d = path
-        if self.closing_mps() > ONCOMING_MIN_MPS:
-            d = min(d, left - ONCOMING_EXTRA_M)
+        d = min(path, left - ONCOMING_EXTRA_M)
         self._seen = self._seen + 1 if math.isfinite(d) else 0
         self.armed = self._seen >= SEE_FRAMES
         self.distance_m = d if self.armed else math.inf

@@ -22,21 +22,22 @@ with the deceleration needed once that nears the planned one. Nothing is remembe
 beyond the frame: a vehicle that drives on lifts the cap as it goes, and the network's
 own target pulls the car along behind it.
 
-At a junction (the junction or command head above 0.3, or inside one) the corridor also
+On a junction's approach (the junction or command head above 0.3) the corridor also
 reaches `JUNCTION_LEFT_M` to the left for `JUNCTION_RANGE_M`, the oncoming lane's near
 half, and a vehicle there is kept `ONCOMING_EXTRA_M` further off. The three crossing-car
 collisions were each an oncoming car turning left across the ego car's path (traced with
 `--trace`: its ground point came from 17 m to 3 m ahead at 2.2-3.3 m to the left, then to
 under 1.5 m); with the path's corridor alone the car stopped, but inside the junction box,
-where the turning car still hit it; kept further off, it stands before the box.
+where the turning car still hit it; kept further off, it stands before the box. Inside a
+junction nothing counts (`update`'s `inside`): the towns' cars wait for a car inside one.
 
 Off by default (`vehicle_rule` of the runner and the policy node, `sdv-benchmark
---vehicle-rule`): measured 2026-12-18 on the shipped layer (docs/policy.md, "Vehicles in
-the path"), the band counted always ended all four collisions but deadlocked three
-traffic episodes with cars that waited for this one; counted only while its vehicle comes
-nearer (`ONCOMING_MIN_MPS`, as here) it ends two of the four, frees the three, and
-stood one kinds episode behind a vehicle that then drove into it: 57 of 60 on the
-60-episode set against 58 without the rule.
+--vehicle-rule`): measured 2026-12-18 on the shipped layer in five variants (docs/policy.md,
+"Vehicles in the path"). This one (the band on a junction's approach only, nothing inside
+a junction, where the towns' cars wait for the ego car) reaches the goal in 7 of the 8
+traced episodes against 4 of 8 off, scores 58 of 60 on the 60-episode set (DS 0.984
+against 0.981 off) and on tu10 55 of 60 against 54, but 17 of 20 seen towns against 18
+(two timeouts not yet traced).
 
 Pure numpy (no torch, no rclpy).
 """

@@ -438,7 +438,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--suite", nargs="+", default=["quick"], help=f"one or more of {', '.join(SUITES)}")
     ap.add_argument("--episodes", type=int, default=25, help="episodes per cell and family")
-    ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
+    ap.add_argument("--families", nargs="+", choices=("dense", "sparse"), default=["dense", "sparse"])
     ap.add_argument("--phrasings", help="phrasing suite: a file of ACTION<TAB>TEMPLATE lines")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--max-frames", type=int, default=2000)

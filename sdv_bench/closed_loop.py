@@ -195,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         choices=("pred", "gt"),
         help="segmentation channel in the loop: the segmenter's prediction or ground truth",
     )
-    ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
+    ap.add_argument("--families", nargs="+", choices=("dense", "sparse"), default=["dense", "sparse"])
     ap.add_argument("--town-seeds", default="1100-1109", help="e.g. 0-9 (seen) or 1100-1109 (unseen)")
     ap.add_argument("--episodes", type=int, default=10, help="per family")
     ap.add_argument("--seed", type=int, default=0)

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 pytestmark = pytest.mark.fuzz
@@ -99,6 +99,7 @@ def test_any_arguments_end_in_an_exit_code_not_a_traceback(cli, tmp_path_factory
         suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
     )
     @given(args=st.lists(st.one_of(st.sampled_from(opts), VALUES), min_size=1, max_size=6))
+    @example(args=["--families", "0"])  # sdv-closed-loop and sdv-benchmark once raised on an unknown family
     def run(args):
         cwd = tmp_path_factory.mktemp("cli")
         env = dict(

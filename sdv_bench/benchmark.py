@@ -594,6 +594,19 @@ def claim_domains(base: int, n: int, last: int = 101) -> tuple[list[int], list]:
     )
 
 
+def worker_kwargs(a, checkpoints: dict) -> dict:
+    """What every worker (local or Ray) builds its BenchWorker from."""
+    keys = ("agent", "max_frames", "decision", "trace", "vehicle_rule")
+    return {"checkpoints": checkpoints} | {k: getattr(a, k) for k in keys}
+
+
+def save_result(out: Path, r: dict) -> None:
+    """One episode's result, written whole or not at all (a resumed run trusts what is there)."""
+    tmp = episode_file(out, r["name"]).with_suffix(".tmp")
+    tmp.write_text(json.dumps(r))
+    os.replace(tmp, episode_file(out, r["name"]))
+
+
 def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     """The parent hands each worker one episode at a time on the worker's own queue, so it
     always knows what a worker holds: a worker that dies has that episode handed to a new
@@ -607,14 +620,7 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
 
     ctx = mp.get_context("spawn")
     pending = [e for e in todo]
-    args = {
-        "agent": a.agent,
-        "checkpoints": checkpoints,
-        "max_frames": a.max_frames,
-        "decision": a.decision,
-        "trace": a.trace,
-        "vehicle_rule": a.vehicle_rule,
-    }
+    args = worker_kwargs(a, checkpoints)
     n_workers = max(1, min(a.workers, len(todo)))
     domains, locks = claim_domains(a.domain_base, n_workers)
     args["domains"] = domains
@@ -650,9 +656,7 @@ def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
             return
         if kind == "start":
             return
-        tmp = episode_file(out, r["name"]).with_suffix(".tmp")
-        tmp.write_text(json.dumps(r))
-        os.replace(tmp, episode_file(out, r["name"]))
+        save_result(out, r)
         holding.pop(i, None)
         feed(i)
         done += 1
@@ -707,22 +711,13 @@ def run_ray(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     n = {"done": 0, "ok": 0}
 
     def handle(r: dict) -> None:
-        tmp = episode_file(out, r["name"]).with_suffix(".tmp")
-        tmp.write_text(json.dumps(r))
-        os.replace(tmp, episode_file(out, r["name"]))
+        save_result(out, r)
         n["done"] += 1
         n["ok"] += int(bool(r.get("success")))
         bar.update(1)
         bar.set_postfix(success=f"{n['ok']}/{n['done']}", last=r.get("end_reason", r.get("not_run", "?"))[:20])
 
-    kwargs = {
-        "agent": a.agent,
-        "checkpoints": checkpoints,
-        "max_frames": a.max_frames,
-        "decision": a.decision,
-        "trace": a.trace,
-        "vehicle_rule": a.vehicle_rule,
-    }
+    kwargs = worker_kwargs(a, checkpoints)
     try:
         ray_backend.run(
             "benchmark",

@@ -21,6 +21,7 @@ import numpy as np
 
 from .episode_scorer import EpisodeScorer, should_wait, summarize
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import positive_int
 
 
 @dataclass(frozen=True)
@@ -203,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weathers", nargs="+", default=["clear_noon", "cloudy_noon", "wet_noon", "clear_sunset"])
     ap.add_argument("--decisions", type=int, default=1, choices=(1, 2))
     ap.add_argument("--max-frames", type=int, default=1500)
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=positive_int, default=1)
     ap.add_argument("--json", help="write the summary and every episode here")
     ap.add_argument("--maps", help="draw the route map of every failed episode into this folder")
     a = ap.parse_args(argv)

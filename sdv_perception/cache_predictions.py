@@ -20,6 +20,7 @@ import torch
 from .checkpoint import CheckpointError, load
 from .segmenter_node import DEFAULT_CHECKPOINT
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import positive_int
 
 
 def file_digest(path: str) -> str:
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", nargs="+", required=True, help="bag folders")
     ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
     ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=positive_int, default=2)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     from tqdm import tqdm

@@ -20,6 +20,7 @@ from .classes import CLASS_NAMES, NUM_CLASSES, colorize
 from .train import batch_of, evaluate
 from .metrics import iou
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import positive_int
 
 
 def confusion_picture(conf: np.ndarray, path: str, title: str) -> None:
@@ -67,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", required=True, metavar="NAME=FOLDER[:FAMILY]")
     ap.add_argument("--stride", type=int, default=5, help="evaluate every n-th frame")
     ap.add_argument("--out", default="out/segmenter_eval")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=positive_int, default=2)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     try:

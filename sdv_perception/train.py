@@ -28,6 +28,7 @@ from .classes import CLASS_NAMES, NUM_CLASSES, SIM_TO_SEG
 from .metrics import confusion, iou
 from .unet import UNet
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import positive_int
 
 LUT = torch.from_numpy(SIM_TO_SEG.astype(np.int64))
 
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--base", type=int, default=8)
     ap.add_argument("--stride", type=int, default=1, help="use every n-th frame")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop after this wall time (0 = no limit)")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=positive_int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--loss", default="ce+lovasz", choices=("ce", "lovasz", "ce+lovasz"))
     ap.add_argument(

@@ -100,6 +100,7 @@ def test_any_arguments_end_in_an_exit_code_not_a_traceback(cli, tmp_path_factory
     )
     @given(args=st.lists(st.one_of(st.sampled_from(opts), VALUES), min_size=1, max_size=6))
     @example(args=["--families", "0"])  # sdv-closed-loop and sdv-benchmark once raised on an unknown family
+    @example(args=["--threads", "0"])  # torch.set_num_threads(0) raised in the CLIs that train or drive
     def run(args):
         cwd = tmp_path_factory.mktemp("cli")
         env = dict(

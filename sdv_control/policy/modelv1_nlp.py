@@ -20,6 +20,7 @@ import torch
 
 from .modelv1 import NLP_CLASSES, NLP_FORMAT, SentenceEncoder
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import positive_int
 
 
 def _labelled(n: int, split: str, seed: int, heldout_only: bool = False):
@@ -104,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=positive_int, default=2)
     ap.add_argument("--out", default="runs/modelv1_nlp/nlp.pt")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)

@@ -16,6 +16,7 @@ from typing import Any, Callable, TypeVar
 import numpy as np
 import torch
 from torch import nn
+from sdv_sim.arguments import positive_int
 
 M = TypeVar("M", bound=nn.Module)
 
@@ -28,7 +29,7 @@ def add_training_args(ap: argparse.ArgumentParser, batch: int, samples: int, eva
     ap.add_argument("--samples", type=int, default=samples)
     ap.add_argument("--eval-every", type=int, default=eval_every)
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=positive_int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--no-augment", action="store_true")

@@ -32,6 +32,7 @@ from .checkpoint import PolicyCheckpointError, read, save
 from .features import goal_features, goal_in_car_frame, image_tensor
 from .model import AGENT_OF, COMMAND_IDS, CONDITIONINGS, ModelV2, PolicyConfig, parameter_count
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import positive_int
 
 if TYPE_CHECKING:
     from sdv_data.dataset import BagDataset
@@ -538,7 +539,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=positive_int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resume", action="store_true")
     a = ap.parse_args(argv)

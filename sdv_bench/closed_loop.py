@@ -21,7 +21,8 @@ import numpy as np
 
 from .episode_scorer import EpisodeScorer, should_wait, summarize
 from sdv_sim.cli import one_line_errors
-from sdv_sim.arguments import positive_int
+from sdv_sim.arguments import non_negative_int, positive_int
+from sdv_sim.weather import PRESETS
 
 
 @dataclass(frozen=True)
@@ -199,9 +200,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--families", nargs="+", choices=("dense", "sparse"), default=["dense", "sparse"])
     ap.add_argument("--town-seeds", default="1100-1109", help="e.g. 0-9 (seen) or 1100-1109 (unseen)")
     ap.add_argument("--episodes", type=int, default=10, help="per family")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=non_negative_int, default=0)
     ap.add_argument("--npcs", default="0-6")
-    ap.add_argument("--weathers", nargs="+", default=["clear_noon", "cloudy_noon", "wet_noon", "clear_sunset"])
+    ap.add_argument(
+        "--weathers", nargs="+", choices=tuple(PRESETS), default=["clear_noon", "cloudy_noon", "wet_noon", "clear_sunset"]
+    )
     ap.add_argument("--decisions", type=int, default=1, choices=(1, 2))
     ap.add_argument("--max-frames", type=int, default=1500)
     ap.add_argument("--threads", type=positive_int, default=1)

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from sdv_sim.camera import CameraConfig
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import non_negative_int
 
 
 def collect_rate(workers: int, episodes: int, width: int, height: int) -> dict:
@@ -119,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         prog="sdv-dataset-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--data", default="bags/sample", help="folder of bags for the reader figures")
-    ap.add_argument("--collect-episodes", type=int, default=8, help="episodes per collection run (0 = skip)")
+    ap.add_argument("--collect-episodes", type=non_negative_int, default=8, help="episodes per collection run (0 = skip)")
     ap.add_argument("--width", type=int, default=200)
     ap.add_argument("--height", type=int, default=88)
     ap.add_argument("--check", action="store_true")

@@ -26,6 +26,7 @@ import time
 from typing import Any
 
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import positive_int, ros_domain_id
 
 
 @one_line_errors("sdv-demo")
@@ -43,9 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weather", default="clear_noon")
     ap.add_argument("--npcs", type=int, default=4)
     ap.add_argument("--decisions", type=int, default=1, choices=(1, 2))
-    ap.add_argument("--max-frames", type=int, default=1500)
+    ap.add_argument("--max-frames", type=positive_int, default=1500)
     ap.add_argument("--out", default="out/demo")
-    ap.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "42")))
+    ap.add_argument("--domain-id", type=ros_domain_id, default=int(os.environ.get("ROS_DOMAIN_ID", "42")))
     a = ap.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 

@@ -19,6 +19,7 @@ import threading
 import time
 from pathlib import Path
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import ros_domain_id
 
 NODES = {
     "expert": ("town_sim", "instruction_encoder", "expert"),
@@ -131,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         "(sdv-keystore create DIR; say with sdv-say --key DIR)",
     )
     ap.add_argument("--config", default=None, help="params file (default: config/sdv.yaml)")
-    ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
+    ap.add_argument("--domain", type=ros_domain_id, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
     ap.add_argument("--graph-png", metavar="FILE", help="also draw the discovered topic graph as a picture")
     a = ap.parse_args(argv)

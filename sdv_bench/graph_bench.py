@@ -30,6 +30,7 @@ import sys
 import time
 from typing import Any
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import ros_domain_id
 
 
 WARMUP_LIMIT_S = 60.0  # as processes, the loop must have answered its warm-up frames by then
@@ -407,11 +408,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=200, help="frames timed after the warm-up")
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--checkpoint", help="policy checkpoint (default: the policy node's)")
-    ap.add_argument("--domain", type=int, default=int(os.environ.get("SDV_GRAPH_BENCH_DOMAIN", "93")))
+    ap.add_argument("--domain", type=ros_domain_id, default=int(os.environ.get("SDV_GRAPH_BENCH_DOMAIN", "93")))
     ap.add_argument("--only", choices=("composed", "processes"), help="run one of the two")
     ap.add_argument(
         "--processes-domain",
-        type=int,
+        type=ros_domain_id,
         help="ROS domain of the processes part (default: --domain); a domain of its own leaves "
         "nothing of the composed part's participants in its discovery",
     )
@@ -431,6 +432,23 @@ def main(argv: list[str] | None = None) -> int:
     if a.frames < 1 or a.warmup < 0 or a.flood_hz < 0:
         print("sdv-graph-bench: --frames must be positive and --warmup and --flood-hz non-negative", file=sys.stderr)
         return 2
+    if a.checkpoint:
+        from sdv_control.policy.checkpoint import PolicyCheckpointError, load_file
+
+        try:  # a missing or unreadable file in one line, before any node starts
+            load_file(a.checkpoint)
+        except PolicyCheckpointError as exc:
+            print(f"sdv-graph-bench: {exc}", file=sys.stderr)
+            return 2
+    if a.operator_key:
+        from sdv_language.authentication import AuthenticationError, load_private_key, load_public_key
+
+        try:  # both halves, before any node starts
+            load_public_key(_public(a.operator_key))
+            load_private_key(os.path.join(a.operator_key, "operator.key"))
+        except AuthenticationError as exc:
+            print(f"sdv-graph-bench: {exc}", file=sys.stderr)
+            return 2
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     res: dict = {
         "frames": a.frames,

@@ -26,6 +26,7 @@ from .encoder import EncoderConfig, InstructionEncoder, batch_ids
 from .text_dataset import sample_instructions
 from .tokenizer import Vocabulary, normalize, tokenize
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import positive_int
 
 LABELS = {c: i for i, c in enumerate(DECISIONS)}
 DEFAULT_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "instruction_encoder.pt")
@@ -164,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--vectors", default="random", help="random | minilm | glove:<path>")
     ap.add_argument("--freeze", action="store_true", help="keep the word vectors fixed")
-    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--steps", type=positive_int, default=1500)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/language")
     ap.add_argument(

@@ -19,3 +19,25 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
     return value
+
+
+def non_negative_int(text: str) -> int:
+    """An integer of at least 0, e.g. a seed (numpy refuses a negative one) or a count where 0 skips."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {value}")
+    return value
+
+
+MAX_DOMAIN_ID = 232  # the largest ROS 2 domain id on Linux (Fast DDS' port arithmetic)
+
+
+def ros_domain_id(text: str) -> int:
+    """A ROS domain id, 0..232 (rclpy raises on a negative one only when a node starts)."""
+    value = non_negative_int(text)
+    if value > MAX_DOMAIN_ID:
+        raise argparse.ArgumentTypeError(f"a ROS domain id is 0..{MAX_DOMAIN_ID}, got {value}")
+    return value

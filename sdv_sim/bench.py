@@ -15,6 +15,7 @@ import math
 import os
 import time
 from sdv_sim.cli import one_line_errors
+from sdv_sim.arguments import positive_int
 
 
 def _lane_keeper(town, obs) -> tuple[float, float, float]:
@@ -119,7 +120,7 @@ def bench_lockstep(frames: int, width: int, height: int) -> dict:
 @one_line_errors("sdv-sim-bench")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-sim-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--frames", type=positive_int, default=300)
     ap.add_argument("--json", help="also write the figures to this JSON file")
     ap.add_argument("--quick", action="store_true", help="fewer frames, for a smoke run")
     a = ap.parse_args(argv)

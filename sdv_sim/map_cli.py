@@ -30,6 +30,10 @@ def main(argv: list[str] | None = None) -> int:
         town = generate_town(a.family, a.seed)
         if a.weather not in PRESETS:
             raise ValueError(f"unknown weather {a.weather!r}; choose one of {', '.join(PRESETS)}")
+        if a.frames > 0:
+            from .camera import CameraConfig
+
+            CameraConfig(width=a.width, height=a.height)  # refuses a size it cannot render, before any work
     except ValueError as exc:
         print(f"sdv-town-map: {exc}", file=sys.stderr)
         return 2

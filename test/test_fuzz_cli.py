@@ -144,3 +144,41 @@ def test_a_camera_size_out_of_range_is_refused_before_any_worker_starts(module, 
     assert main(args) == 2
     assert "camera size 200x0 outside 16..4096" in capsys.readouterr().err
     assert not (tmp_path / "bags").exists()
+
+
+@pytest.mark.parametrize(
+    "module, args, said",
+    [
+        ("sdv_bench.closed_loop", ["--threads", "0"], "--threads: must be at least 1, got 0"),
+        ("sdv_bench.closed_loop", ["--seed", "-1"], "--seed: must be at least 0, got -1"),
+        ("sdv_bench.closed_loop", ["--weathers", "0"], "--weathers: invalid choice: '0'"),
+        ("sdv_bench.demo", ["--domain-id", "-1"], "--domain-id: must be at least 0, got -1"),
+        ("sdv_bench.demo", ["--max-frames", "-1"], "--max-frames: must be at least 1, got -1"),
+        ("sdv_bench.graph", ["--domain", "300"], "--domain: a ROS domain id is 0..232, got 300"),
+        ("sdv_bench.graph_bench", ["--domain", "-1"], "--domain: must be at least 0, got -1"),
+        ("sdv_bench.graph_bench", ["--checkpoint", "nan"], "policy checkpoint nan does not exist"),
+        ("sdv_bench.graph_bench", ["--operator-key", "0"], "cannot read the operator's public key"),
+        ("sdv_bench.dataset_bench", ["--collect-episodes", "-1"], "--collect-episodes: must be at least 0, got -1"),
+        ("sdv_sim.bench", ["--frames", "0"], "--frames: must be at least 1, got 0"),
+        ("sdv_sim.map_cli", ["--width", "0"], "camera size 0x176 outside 16..4096"),
+        ("sdv_language.classifier", ["--steps", "0"], "--steps: must be at least 1, got 0"),
+        ("sdv_control.policy.train", ["--threads", "-1"], "--threads: must be at least 1, got -1"),
+        ("sdv_perception.train", ["--threads", "0"], "--threads: must be at least 1, got 0"),
+    ],
+)
+def test_values_that_once_raised_a_traceback_are_refused_in_one_line(module, args, said, tmp_path, monkeypatch, capsys):
+    """Each found by a fuzz run on a fresh clone or by a sweep of 0, -1 and nan over every
+    CLI's valued options (2026-12-18): the value went on to the library it was meant for
+    (torch.set_num_threads, rclpy's domain, numpy's seed, a camera of no pixels) and came
+    back as a traceback; now argparse's one line, or the CLI's own, and exit 2."""
+    import importlib
+
+    monkeypatch.chdir(tmp_path)  # relative default paths point at nothing
+    main = importlib.import_module(module).main
+    try:
+        code = main(args)
+    except SystemExit as exc:
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert said in err and "Traceback" not in err

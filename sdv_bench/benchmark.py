@@ -322,6 +322,7 @@ class BenchWorker:
         out = getattr(node, "last", None)
         if node is not None and out is not None:
             rec |= {"command": out.command, "stopped": out.stopped, "reason": out.reason}
+            rec |= {"steer": round(out.steer, 3), "throttle": round(out.throttle, 3), "brake": round(out.brake, 3)}
             if out.stop_sign_m is not None:
                 rec["stop_sign_m"] = round(out.stop_sign_m, 2)
             if out.red_light_m is not None:

@@ -48,6 +48,7 @@ class BenchWorker:
         decision: str = "network",
         trace: bool = False,
         vehicle_rule: bool = False,
+        lane_guard: bool = False,
     ):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         from rclpy.node import Node
@@ -107,6 +108,7 @@ class BenchWorker:
                         P("agent", value="" if agent == "policy" else agent),
                         P("decision", value=decision),
                         P("vehicle_rule", value=bool(vehicle_rule)),
+                        P("lane_guard", value=bool(lane_guard)),
                     ],
                 )
             self.nodes += list(self.policies.values())
@@ -327,6 +329,10 @@ class BenchWorker:
                 rec["stop_sign_m"] = round(out.stop_sign_m, 2)
             if out.red_light_m is not None:
                 rec["red_light_m"] = round(out.red_light_m, 2)
+            if getattr(out, "lane_clearance_m", None) is not None:
+                rec["lane_clearance_m"] = round(out.lane_clearance_m, 2)
+            if getattr(out, "steer_added", 0.0):
+                rec["steer_added"] = round(out.steer_added, 3)
             if getattr(out, "vehicle_ahead_m", None) is not None:
                 rec["vehicle_ahead_m"] = round(out.vehicle_ahead_m, 2)
             kept = ("junctions_passed", "in_junction", "bends", "landmark_evidence")
@@ -336,6 +342,8 @@ class BenchWorker:
                 rec["offered"] = [round(p, 3) for p in offered]  # the landmark reader's left / right / straight
             tracker = getattr(node.runner, "tracker", None)
             if tracker is not None and getattr(node.runner, "memory", False):
+                turned = tracker.turned_at(tracker._last_yaw) if tracker._last_yaw is not None else None
+                rec["turned_deg"] = None if turned is None else round(turned, 1)  # from the last steady heading
                 left, right = tracker.side_probs()
                 if getattr(node.runner, "stop_reader", None) is not None:
                     rec["stop_sign_p"] = round(node.runner.stop_seen, 3)
@@ -378,6 +386,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
         args.get("decision", "network"),
         args.get("trace", False),
         args.get("vehicle_rule", False),
+        args.get("lane_guard", False),
     )
     try:
         while True:
@@ -462,6 +471,13 @@ def main(argv: list[str] | None = None) -> int:
         "landmarks, the default: supervised, and building steps decided by the landmark reader)",
     )
     ap.add_argument(
+        "--lane-guard",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="supervised and landmark decisions: the policy node's lane guard, a turn's exit steered clear of the "
+        "outside line (lane_guard.py)",
+    )
+    ap.add_argument(
         "--vehicle-rule",
         action="store_true",
         help="supervised and landmark decisions: the policy node's vehicle rule on (vehicle_rule.py; off by "
@@ -528,6 +544,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"agent": a.agent, "checkpoint": checkpoints or None}
     meta["decision"] = a.decision
     meta["vehicle_rule"] = a.vehicle_rule
+    meta["lane_guard"] = a.lane_guard
     meta_file = out / "run.json"
     if meta_file.exists() and json.loads(meta_file.read_text()).get("checkpoint") != meta["checkpoint"]:
         return fail(
@@ -541,6 +558,8 @@ def main(argv: list[str] | None = None) -> int:
         return fail(f"{out} holds results of another --decision; use another --out")
     if meta_file.exists() and json.loads(meta_file.read_text()).get("vehicle_rule", False) != a.vehicle_rule:
         return fail(f"{out} holds results with the vehicle rule {'off' if a.vehicle_rule else 'on'}; use another --out")
+    if meta_file.exists() and json.loads(meta_file.read_text()).get("lane_guard", False) != a.lane_guard:
+        return fail(f"{out} holds results with the lane guard {'off' if a.lane_guard else 'on'}; use another --out")
     meta_file.write_text(json.dumps(meta))
     todo = [e for e in plan if not episode_file(out, e.name).exists()]
     print(
@@ -597,7 +616,7 @@ def claim_domains(base: int, n: int, last: int = 101) -> tuple[list[int], list]:
 
 def worker_kwargs(a, checkpoints: dict) -> dict:
     """What every worker (local or Ray) builds its BenchWorker from."""
-    keys = ("agent", "max_frames", "decision", "trace", "vehicle_rule")
+    keys = ("agent", "max_frames", "decision", "trace", "vehicle_rule", "lane_guard")
     return {"checkpoints": checkpoints} | {k: getattr(a, k) for k in keys}
 
 

@@ -72,6 +72,7 @@ class EpisodeActor:
                 kwargs.get("decision", "network"),
                 kwargs.get("trace", False),
                 kwargs.get("vehicle_rule", False),
+                kwargs.get("lane_guard", False),
             )
 
     def where(self) -> dict:

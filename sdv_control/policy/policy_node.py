@@ -92,6 +92,15 @@ class PolicyNode(Node):
                 read_only=True,
             ),
         )
+        self.declare_parameter(
+            "lane_guard",
+            False,
+            P(
+                description="supervised and landmark decisions steer a turn's exit clear of the outside line the "
+                "segmentation shows (lane_guard.py); read at start",
+                read_only=True,
+            ),
+        )
         self.declare_parameter("threads", 1, ranged("torch threads for inference", 1, 64))
         self.declare_parameter(
             "input_timeout_s",
@@ -133,6 +142,7 @@ class PolicyNode(Node):
             self.get_parameter("stop_checkpoint").value,
             bool(self.get_parameter("light_rule").value),
             bool(self.get_parameter("vehicle_rule").value),
+            bool(self.get_parameter("lane_guard").value),
         )
         self.v1 = getattr(self.runner, "needs_sim_inputs", False)
         self._needs = (
@@ -345,6 +355,8 @@ class PolicyNode(Node):
             values += kv(red_light_m=f"{out.red_light_m:.1f}")
         if out.vehicle_ahead_m is not None:  # keeping clear of a vehicle ahead (supervised decisions)
             values += kv(vehicle_ahead_m=f"{out.vehicle_ahead_m:.1f}")
+        if out.lane_clearance_m is not None:  # a turn's exit guarded (lane_guard.py)
+            values += kv(lane_clearance_m=f"{out.lane_clearance_m:.2f}", steer_added=f"{out.steer_added:.3f}")
         if out.light_distance_m is not None:  # a policy with the lamp reader
             values += kv(light_distance_m=f"{out.light_distance_m:.1f}")
         msg.status.append(

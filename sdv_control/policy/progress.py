@@ -222,6 +222,13 @@ class ProgressTracker:
         )
         return self.turning if self.in_bend or unseen_bend else None
 
+    def turned_at(self, yaw: float) -> float | None:
+        """Degrees from the last steady heading to `yaw` (the car's yaw on this frame, before
+        `update` takes it), positive to the left; None before the car has held one."""
+        if self._steady_yaw is None:
+            return None
+        return math.degrees(wrap(float(yaw) - self._steady_yaw))
+
     @property
     def turning(self) -> str | None:
         """LEFT or RIGHT while the car is between BEND_TURN_MIN_DEG and BEND_TURN_MAX_DEG

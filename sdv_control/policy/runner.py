@@ -116,6 +116,8 @@ class PolicyOutput:
     stop_sign_m: float | None = None  # distance to a stop sign the car is stopping for (stop_reader.py)
     red_light_m: float | None = None  # distance to the stop line of a red the car is stopping for (light_rule.py)
     vehicle_ahead_m: float | None = None  # to a vehicle in the car's path it keeps clear of (vehicle_rule.py)
+    lane_clearance_m: float | None = None  # side to the outside line while a turn's exit is guarded (lane_guard.py)
+    steer_added: float = 0.0  # steering the lane guard added on this frame
     notice: str = ""  # what the operator should be told, on the frame it is first known
 
     @property
@@ -139,6 +141,7 @@ class PolicyRunner:
         stop_checkpoint: str = STOP_CHECKPOINT,
         light_rule: bool = True,
         vehicle_rule: bool = False,
+        lane_guard: bool = False,
     ):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
         (pedals_for), `direct` uses the control head's throttle and brake (thesis).
@@ -163,7 +166,8 @@ class PolicyRunner:
         policy with the lamp reader, at red lights (light_rule.py: a standstill 2 m short
         of the line until the reader reads green); and, with `vehicle_rule`, short of a
         vehicle in the car's own path (vehicle_rule.py, from the segmentation's vehicle
-        pixels)."""
+        pixels); with `lane_guard`, a turn's exit is steered clear of the outside line
+        (lane_guard.py, from the segmentation's lane markings and sidewalk)."""
         if longitudinal not in LONGITUDINAL:
             raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
         if decision not in DECISION_MODES:
@@ -218,6 +222,11 @@ class PolicyRunner:
             from .vehicle_rule import VehicleAheadRule
 
             self.vehicle_rule = VehicleAheadRule(self.width, self.height)
+        self.lane_guard = None
+        if self.supervisor is not None and lane_guard:
+            from .lane_guard import LaneExitGuard
+
+            self.lane_guard = LaneExitGuard(self.width, self.height)
         self._evidence_at = -1  # the junction index the evidence is about
         self._offered: deque[np.ndarray] = deque(maxlen=5)  # the reader's turns offered, last approach frames
         self._in_force: tuple[np.ndarray | None, str | None] | None = None  # (embedding, text) of _instruction_key
@@ -245,6 +254,8 @@ class PolicyRunner:
             self.light_rule.reset()
         if self.vehicle_rule is not None:
             self.vehicle_rule.reset()
+        if self.lane_guard is not None:
+            self.lane_guard.reset()
 
     def _begin(self, key: object) -> None:
         """Instruction `key` is in force from this frame: its progress starts from nothing."""
@@ -570,6 +581,11 @@ class PolicyRunner:
             k = COMMAND_CLASSES.index(counted)  # that branch's outputs, from the same pass
             p = p | {name: p[f"branch_{name}"][:, k] for name in ("steer", "throttle", "brake", "target_speed")}
         steer, throttle, brake = float(p["steer"][0]), float(p["throttle"][0]), float(p["brake"][0])
+        lane_clearance_m = None
+        if self.lane_guard is not None:
+            steer = self.lane_guard.update(seg7, steer, self._driven, self.tracker.turned_at(float(yaw or 0.0)))
+            if self.lane_guard.side is not None and math.isfinite(self.lane_guard.clearance_m):
+                lane_clearance_m = self.lane_guard.clearance_m
         target = float(p["target_speed"][0])
         if self.longitudinal == "target_speed":
             throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
@@ -641,6 +657,8 @@ class PolicyRunner:
                 stop_sign_m=stop_sign_m,
                 red_light_m=red_light_m,
                 vehicle_ahead_m=vehicle_m,
+                lane_clearance_m=lane_clearance_m,
+                steer_added=self.lane_guard.added if self.lane_guard is not None else 0.0,
             )
         )
 
@@ -733,6 +751,7 @@ def make_runner(
     stop_checkpoint: str = STOP_CHECKPOINT,
     light_rule: bool = True,
     vehicle_rule: bool = False,
+    lane_guard: bool = False,
 ):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
     from .checkpoint import peek_format
@@ -740,5 +759,14 @@ def make_runner(
     if peek_format(checkpoint) == "sdv-modelv1/1":
         return ModelV1Runner(checkpoint, threads, agent=agent)
     return PolicyRunner(
-        checkpoint, threads, longitudinal, agent, decision, landmark_checkpoint, stop_checkpoint, light_rule, vehicle_rule
+        checkpoint,
+        threads,
+        longitudinal,
+        agent,
+        decision,
+        landmark_checkpoint,
+        stop_checkpoint,
+        light_rule,
+        vehicle_rule,
+        lane_guard,
     )

@@ -48,7 +48,7 @@ class BenchWorker:
         decision: str = "network",
         trace: bool = False,
         vehicle_rule: bool = False,
-        lane_guard: bool = False,
+        lane_guard: bool = True,
     ):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         from rclpy.node import Node
@@ -386,7 +386,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
         args.get("decision", "network"),
         args.get("trace", False),
         args.get("vehicle_rule", False),
-        args.get("lane_guard", False),
+        args.get("lane_guard", True),
     )
     try:
         while True:
@@ -473,9 +473,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--lane-guard",
         action=argparse.BooleanOptionalAction,
-        default=False,
+        default=True,
         help="supervised and landmark decisions: the policy node's lane guard, a turn's exit steered clear of the "
-        "outside line (lane_guard.py)",
+        "outside line (lane_guard.py; on by default, --no-lane-guard for the network's own steering)",
     )
     ap.add_argument(
         "--vehicle-rule",

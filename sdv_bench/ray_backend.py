@@ -72,7 +72,7 @@ class EpisodeActor:
                 kwargs.get("decision", "network"),
                 kwargs.get("trace", False),
                 kwargs.get("vehicle_rule", False),
-                kwargs.get("lane_guard", False),
+                kwargs.get("lane_guard", True),
             )
 
     def where(self) -> dict:

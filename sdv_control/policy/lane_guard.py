@@ -35,6 +35,11 @@ and the car turned that far from its last steady heading) up to `UNTIL_DEG`, and
 junction's approach and the first half of a turn are the network's alone, and a car
 already square with the exit road is never turned past it.
 
+On by default (`lane_guard` of the runner and the policy node, `sdv-benchmark
+--no-lane-guard` to drive without it): measured 2026-12-18 on the shipped layer, the wrong
+suite 31 of 32 safe against 27, no episode lost in the 60-episode set, tu10, kinds or
+operator suites, driving scores up or equal (docs/policy.md, "Turn exits").
+
 Pure numpy (no torch, no rclpy).
 """
 

@@ -94,10 +94,10 @@ class PolicyNode(Node):
         )
         self.declare_parameter(
             "lane_guard",
-            False,
+            True,
             P(
                 description="supervised and landmark decisions steer a turn's exit clear of the outside line the "
-                "segmentation shows (lane_guard.py); read at start",
+                "segmentation shows (lane_guard.py; on by default); read at start",
                 read_only=True,
             ),
         )

@@ -141,7 +141,7 @@ class PolicyRunner:
         stop_checkpoint: str = STOP_CHECKPOINT,
         light_rule: bool = True,
         vehicle_rule: bool = False,
-        lane_guard: bool = False,
+        lane_guard: bool = True,
     ):
         """`longitudinal`: `target_speed` drives the pedals from the target-speed head
         (pedals_for), `direct` uses the control head's throttle and brake (thesis).
@@ -166,8 +166,9 @@ class PolicyRunner:
         policy with the lamp reader, at red lights (light_rule.py: a standstill 2 m short
         of the line until the reader reads green); and, with `vehicle_rule`, short of a
         vehicle in the car's own path (vehicle_rule.py, from the segmentation's vehicle
-        pixels); with `lane_guard`, a turn's exit is steered clear of the outside line
-        (lane_guard.py, from the segmentation's lane markings and sidewalk)."""
+        pixels); and, with `lane_guard` (the default), a turn's exit is steered clear of
+        the outside line (lane_guard.py, from the segmentation's lane markings and
+        sidewalk)."""
         if longitudinal not in LONGITUDINAL:
             raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
         if decision not in DECISION_MODES:
@@ -751,7 +752,7 @@ def make_runner(
     stop_checkpoint: str = STOP_CHECKPOINT,
     light_rule: bool = True,
     vehicle_rule: bool = False,
-    lane_guard: bool = False,
+    lane_guard: bool = True,
 ):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
     from .checkpoint import peek_format

@@ -6,6 +6,7 @@ exits 2 with one line."""
 from __future__ import annotations
 
 import os
+import sys
 import time
 from typing import Callable
 
@@ -40,6 +41,7 @@ def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Excepti
         else:
             raise
     finally:
+        sys.unraisablehook = _one_line_unraisable(name)
         if node is not None:
             try:
                 node.destroy_node()
@@ -47,6 +49,19 @@ def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Excepti
                 if rclpy.ok():
                     raise
         rclpy.try_shutdown()
+
+
+def _one_line_unraisable(name: str) -> Callable:
+    """From shutdown on, an exception raised where Python cannot pass it on (a finaliser
+    such as rclpy's `Future.__del__`, collected as the node is torn down) is one line, not
+    a traceback: seen once in CI under load, `sdv-graph`'s Ctrl-C test found an
+    "Exception ignored in" traceback from rclpy/task.py in the expert node's output."""
+
+    def hook(u) -> None:
+        where = getattr(u.object, "__qualname__", None) or type(u.object).__name__
+        print(f"{name}: ignored while shutting down, in {where}: {u.exc_type.__name__}: {u.exc_value}", file=sys.stderr)
+
+    return hook
 
 
 def _shutting_down(grace_s: float = 1.0) -> bool:

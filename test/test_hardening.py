@@ -490,3 +490,26 @@ def test_an_output_folder_that_cannot_be_made_is_one_line(cli, tmp_path):
         r = subprocess.run([exe, "--out", out], capture_output=True, text=True, timeout=120, cwd=tmp_path)
         err = [ln for ln in r.stderr.strip().splitlines() if ln.startswith(cli)]
         assert r.returncode == 2 and "Traceback" not in r.stderr and err, r.stderr[-500:]
+
+
+def test_an_exception_in_a_finaliser_at_shutdown_is_one_line_not_a_traceback():
+    """`sdv-graph`'s Ctrl-C test once found an "Exception ignored in" traceback from rclpy's
+    Future.__del__ in a node's output (under load, not reproduced in 12 idle runs); from
+    shutdown on, run_node reports such an exception in one line."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from sdv_sim.node_main import _one_line_unraisable\n"
+        "sys.unraisablehook = _one_line_unraisable('expert')\n"
+        "class Future:\n"
+        "    def __del__(self):\n"
+        "        raise KeyboardInterrupt\n"
+        "f = Future()\n"
+        "del f\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0
+    assert "Traceback" not in p.stderr
+    assert "expert: ignored while shutting down, in Future.__del__: KeyboardInterrupt" in p.stderr

@@ -236,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         "policy_agent": policy_agent,
         "checkpoint": checkpoint if a.agent == "policy" else None,
         "decision": agent.get_parameter("decision").value if a.agent == "policy" else None,
+        "lane_guard": agent.get_parameter("lane_guard").value if a.agent == "policy" else None,
         "told": told,
         "town": town.name,
         "episode_seed": a.episode_seed,

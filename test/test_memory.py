@@ -445,6 +445,12 @@ def test_a_turn_once_begun_is_finished_with_its_branch(tmp_path):
     r._driven = "LEFT"
     lane, straight = COMMAND_CLASSES.index("LANE_FOLLOW"), COMMAND_CLASSES.index("STRAIGHT")
     assert r._counted(lane) is None  # not turning yet: the command head's lane
+    yaw += math.radians(2)
+    t.update(0.05, 0.5, 0.5, yaw, junction_command_p=0.9)
+    assert r._counted(lane) is None  # 2 degrees: a lane's wobble
+    yaw += math.radians(6)
+    t.update(0.05, 0.5, 0.5, yaw, junction_command_p=0.9)
+    assert r._counted(lane) == "LEFT"  # 6-8 degrees: begun (a verdict taken back there sent wrong t1186 askew)
     for _ in range(3):
         yaw += math.radians(10)
         t.update(0.05, 0.5, 0.5, yaw, junction_command_p=0.9)

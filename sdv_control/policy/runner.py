@@ -21,13 +21,15 @@ from sdv_sim.dynamics import VehicleParams
 from .checkpoint import DEFAULT_CHECKPOINT, load
 from .features import from_numpy, goal_features
 from .model import COMMAND_CLASSES, COMMAND_IDS, LIGHT_STATES, SPEED_LIMITS, agent_name
-from .progress import ProgressTracker
+from .progress import BEND_TURN_MAX_DEG, ProgressTracker
 from .stop_reader import DECEL as STOP_DECEL, GO_SPEED as STOP_GO_SPEED
 
 BRAKE = (0.0, 0.0, 1.0)
 BRAKE_DEADBAND = 0.1  # predicted brake below this is released (a regressor never says exactly 0)
 LONGITUDINAL = ("target_speed", "direct")
 CAR = VehicleParams()
+
+HELD_FROM_DEG = 5.0  # a turn branch driven this far into its turn is finished with (PolicyRunner._turn_under_way)
 
 
 def pedals_for(target: float, v: float, horizon_s: float, vp: VehicleParams = CAR) -> tuple[float, float]:
@@ -370,7 +372,7 @@ class PolicyRunner:
 
     def _turn_under_way(self) -> str | None:
         """The turn branch the car drove last frame while it is still turning that way
-        (12 to 82 degrees from its last steady heading), else None: a turn once begun is
+        (HELD_FROM_DEG to 82 degrees from its last steady heading), else None: a turn once begun is
         finished with the branch that began it. The sources of a branch take turns at a
         junction's threshold (the command head's junction probability hovers about 0.5,
         so frames alternate between the landmark verdict's STRAIGHT, the bend rule's turn
@@ -378,8 +380,15 @@ class PolicyRunner:
         sent straight on, off the road into a sign (thesis t0011); a car pulling away
         from a red light into its left turn, never counted inside the junction, got the
         command head's LANE_FOLLOW halfway round and hit the traffic light across it
-        (t0052)."""
-        return self._driven if self._driven in ("LEFT", "RIGHT") and self.tracker.turning == self._driven else None
+        (t0052). Held from 5 degrees, not from the bend rule's 12: in wrong `t1186` the
+        landmark reader's T (a crossroads whose way on was out of view) began a right
+        turn that its verdict took back 10.5 degrees in, and the car, sent straight on
+        14 degrees askew, left the road at the exit; held, it finishes the turn."""
+        turned = self.tracker.turned_at(self.tracker._last_yaw) if self.tracker._last_yaw is not None else None
+        if self._driven not in ("LEFT", "RIGHT") or turned is None:
+            return None
+        into = turned if self._driven == "LEFT" else -turned
+        return self._driven if HELD_FROM_DEG < into < BEND_TURN_MAX_DEG else None
 
     def _not_the_place(self, avoid: str, command_logits: torch.Tensor) -> str | None:
         """The branch through a junction that lacks the turn a building step asked for

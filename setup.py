@@ -61,6 +61,7 @@ setup(
             "sdv-eval-segmenter = sdv_perception.evaluate:main",
             "sdv-segmenter-bench = sdv_bench.segmenter_bench:main",
             "sdv-train-instruction-classifier = sdv_language.classifier:main",
+            "sdv-distill-instruction-encoder = sdv_language.distill:main",
             "sdv-train-policy = sdv_control.policy.train:main",
             "sdv-train-lamp = sdv_control.policy.lamp_train:main",
             "sdv-train-stop = sdv_control.policy.stop_train:main",

@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--save",
         default=None,
-        help="write the checkpoint here (the shipped one: sdv_language/checkpoints/instruction_encoder.pt)",
+        help="write the checkpoint here (the grammar encoder: sdv_language/checkpoints/instruction_encoder_grammar.pt)",
     )
     a = ap.parse_args(argv)
     torch.set_num_threads(1)

@@ -45,6 +45,7 @@ class InstructionEncoder(nn.Module):
             cfg.word_dim, cfg.hidden, num_layers=cfg.layers, batch_first=True, dropout=cfg.dropout if cfg.layers > 1 else 0.0
         )
         self.proj = nn.Linear(cfg.hidden, cfg.out_dim)
+        self.embedding_space: str | None = None  # set by `load` for a distilled encoder
 
     def forward(self, ids: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """ids (B, T) padded with 0, lengths (B,) -> (B, 128)."""
@@ -97,7 +98,12 @@ def load(path: str, map_location: str = "cpu") -> tuple[InstructionEncoder, Voca
     except RuntimeError as exc:
         raise EncoderCheckpointError(f"{path}: weights do not fit the encoder: {str(exc).splitlines()[0]}") from None
     enc.eval()
-    return enc, vocab, ck.get("extra", {})
+    extra = ck.get("extra", {})
+    space = extra.get("embedding_space") if isinstance(extra, dict) else None
+    if space is not None and not (isinstance(space, str) and len(space) == 16):
+        raise EncoderCheckpointError(f"{path}: embedding_space {space!r} is not an encoder identity")
+    enc.embedding_space = space
+    return enc, vocab, extra
 
 
 @torch.no_grad()
@@ -109,11 +115,19 @@ def embed_text(encoder: InstructionEncoder, vocab: Vocabulary, text: str | bytes
 
 
 def identity(encoder: InstructionEncoder, vocab: Vocabulary) -> str:
-    """A short fingerprint of the vocabulary and the weights: what an embedding means.
+    """What an embedding means: the encoder's fingerprint, or for an encoder distilled
+    into another's embedding space (`distill.py`, which saves it only after measuring
+    that it stays there), that encoder's identity.
 
     The encoder node announces it with every embedding and a policy stores the one it was
     trained with, so an embedding from another encoder is refused instead of being read
     as if it meant the same thing. Re-saving a checkpoint does not change it."""
+    space = getattr(encoder, "embedding_space", None)
+    return space if space else fingerprint(encoder, vocab)
+
+
+def fingerprint(encoder: InstructionEncoder, vocab: Vocabulary) -> str:
+    """A short fingerprint of the vocabulary and the weights."""
     import hashlib
 
     h = hashlib.sha256("\n".join(vocab.words).encode())

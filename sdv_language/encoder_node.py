@@ -22,7 +22,7 @@ from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
 from .authentication import AuthenticationError, InstructionVerifier, load_public_key, unwrap_unverified
 from .classifier import DEFAULT_CHECKPOINT
-from .encoder import EncoderCheckpointError, embed_text, identity, load
+from .encoder import EncoderCheckpointError, embed_text, fingerprint, identity, load
 from .tokenizer import InstructionError, normalize
 from .understanding import understand
 from sdv_sim.node_main import ranged, run_node
@@ -116,6 +116,8 @@ class InstructionEncoderNode(Node):
         self.refused = 0
         self.accepted = 0
         auth = f", authenticated: operator key {self.verifier.key}" if self.verifier else ""
+        if self.encoder.embedding_space:  # distilled into another encoder's space (sdv_language.distill)
+            auth = f", distilled, weights {fingerprint(self.encoder, self.vocab)}{auth}"
         self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, identity {self.identity}, {path}{auth})")
 
     def _refuse(self, reason: str, throttle: bool = False) -> None:

@@ -19,9 +19,10 @@ Each answer is scored `right` (what was wanted), `refused` (not understood, with
 safe, the car keeps doing what it was doing, the operator is asked again) or `wrong`
 (understood, but with other decisions than the person meant: the failure that matters).
 
-    python -m sdv_language.oov_eval [--n 500] [--seed 0] [--json F]
+    python -m sdv_language.oov_eval [--n 500] [--seed 0] [--checkpoint ENCODER] [--json F]
 
-Pure: no rclpy, no torch.
+The gate reads the vocabulary of the encoder the node loads (the shipped one by default).
+Pure but for reading that checkpoint: no rclpy.
 """
 
 from __future__ import annotations
@@ -148,10 +149,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=500, help="instructions per set")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="write the figures here")
+    ap.add_argument("--checkpoint", default=None, help="the encoder whose vocabulary the gate reads (default: the shipped one)")
     a = ap.parse_args(argv)
+    if a.checkpoint is None:
+        from .classifier import DEFAULT_CHECKPOINT
+
+        a.checkpoint = DEFAULT_CHECKPOINT
     if a.n < 1:
         ap.error("--n must be at least 1")
-    res = evaluate(a.n, a.seed)
+    from .encoder import load
+
+    res = evaluate(a.n, a.seed, load(a.checkpoint)[1])
     print("| set | instructions | right | refused (safe) | wrong (understood, other decisions) |")
     print("|---|---|---|---|---|")
     for which, r in res.items():

@@ -201,13 +201,13 @@ FILLER_SIMILARITY = 0.30  # cosine to a known filler above which an unseen word 
 @functools.lru_cache(maxsize=1)
 def _filler_table(vocab_words: tuple[str, ...]):
     """MiniLM's input word-piece vectors of the vocabulary's words and of the known
-    fillers outside it (normalised), or None without the MiniLM package."""
+    fillers (normalised), or None without the MiniLM package."""
     got = _minilm()
     if got is None:
         return None
     table, pieces = got
-    fillers = sorted(FILLERS - set(vocab_words))
-    words = [w for w in vocab_words if w in pieces] + [f for f in fillers if f in pieces]
+    fillers = sorted(FILLERS)  # a filler is one whether or not the vocabulary has it ('please', 'okay')
+    words = [w for w in vocab_words if w in pieces and w not in FILLERS] + [f for f in fillers if f in pieces]
     m = np.stack([table[pieces[w]] for w in words])
     m /= np.linalg.norm(m, axis=1, keepdims=True) + 1e-9
     return words, set(fillers), m, table, pieces
@@ -248,9 +248,57 @@ def filler_like(word: str, vocab: Vocabulary) -> str | None:
     return words[k] if words[k] in fillers and sims[k] >= FILLER_SIMILARITY else None
 
 
+# Words that begin an action phrase: where a negated or corrected clause ends.
+ACTION_STARTS = {"turn", "take", "make", "hang", "go", "head", "keep", "drive", "carry", "continue", "proceed", "stay"}
+NOT_WHERE_NOT_TO = "I follow where to go, not where not to: tell me which way to turn"
+
+
+def _place_phrase(tokens: list[str]) -> list[str]:
+    """The place a clause names, as 'at/from/by the ...' ('when you reach the bank' ->
+    'at the bank'), up to the next action phrase; [] when it names none."""
+    for k in range(len(tokens) - 1):
+        if tokens[k + 1] == "the" and tokens[k] in ("at", "from", "by", "reach", "see", "to"):
+            end = next((i for i in range(k + 2, len(tokens)) if tokens[i] in ACTION_STARTS), len(tokens))
+            head = [tokens[k]] if tokens[k] in ("at", "from", "by") else ["at"]
+            return head + tokens[k + 1 : end]
+    return []
+
+
+def _apply_negation(tokens: list[str]) -> tuple[list[str], str | None]:
+    """'do not turn left at the light turn right' -> 'turn right at the light'; 'turn
+    right at the light not left' -> 'turn right at the light'. A negation with nothing
+    to do instead ('do not turn left'), a negation of the same way as is asked, a
+    negation other than 'not' / 'never', or what is left asking more than one way
+    without a 'then', is not understood. Returns (tokens, None) or (tokens, reason)."""
+    neg = [i for i, t in enumerate(tokens) if t in NEGATIONS]
+    if not neg:
+        return tokens, None
+    i = neg[0]
+    if tokens[i] not in ("not", "never") or len(neg) > 1:
+        return tokens, NOT_WHERE_NOT_TO
+    start = i - 1 if i and tokens[i - 1] == "do" else i
+    j = next((k for k in range(i + 1, len(tokens)) if tokens[k] in DIRECTIONS), None)
+    if j is None:
+        return tokens, NOT_WHERE_NOT_TO
+    end = next((k for k in range(j + 1, len(tokens)) if tokens[k] in ACTION_STARTS), len(tokens))
+    span, rest = tokens[start:end], tokens[:start] + tokens[end:]
+    wanted = _decisions(rest)
+    if not wanted:
+        return tokens, NOT_WHERE_NOT_TO
+    if DIRECTIONS[tokens[j]] in wanted:
+        return tokens, f"you said both to go {tokens[j]} and not to: which way should I go?"
+    if len(wanted) > 1 and not any(t in ("then", "after", "afterwards") for t in rest):
+        return tokens, "I heard more than one way there: tell me one at a time"
+    if not _place_phrase(rest):
+        rest = rest + _place_phrase(span)
+    return rest, None
+
+
 def _apply_correction(tokens: list[str]) -> tuple[list[str], str | None]:
     """'turn left no right' -> 'turn right'; 'turn left sorry turn right at the bank' ->
-    'turn right at the bank'. Returns (tokens, None) or (tokens, reason)."""
+    'turn right at the bank'; 'turn left at the bank no keep going straight' -> 'keep
+    going straight at the bank' (the place carried over). Returns (tokens, None) or
+    (tokens, reason)."""
     text = " ".join(tokens)
     for marker in CORRECTION_MARKERS:
         m = re.search(rf"(?:^| )({re.escape(marker)})(?: |$)", text)
@@ -262,12 +310,14 @@ def _apply_correction(tokens: list[str]) -> tuple[list[str], str | None]:
         dirs_after = [t for t in after if t in DIRECTIONS]
         if not after or not dirs_after:
             return tokens, "I heard a correction but not what it corrects to: which way should I go?"
-        if len(after) <= 2 and len(dirs_after) == 1:
+        if len(after) <= 2 and len(dirs_after) == 1 and not any(t in ACTION_STARTS for t in after):  # "no, right"
             idx = [i for i, t in enumerate(before) if t in DIRECTIONS]
             if not idx:
                 return tokens, "I heard a correction but not what it corrects: which way should I go?"
             before[idx[-1]] = dirs_after[0]
             return before, None
+        if not _place_phrase(after) and not any(t in ("then", "after", "afterwards") for t in after):
+            after = after + _place_phrase(before)
         return after, None
     return tokens, None
 
@@ -299,8 +349,9 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
             if fix:
                 corrected[t] = fix
                 tokens[i] = fix
-    if any(t in NEGATIONS for t in tokens) or "do not" in " ".join(tokens):
-        return Understanding(False, reason="I follow where to go, not where not to: tell me which way to turn")
+    tokens, why = _apply_negation(tokens)
+    if why:
+        return Understanding(False, reason=why)
     tokens, why = _apply_correction(tokens)
     if why:
         return Understanding(False, reason=why)

@@ -30,6 +30,18 @@ def non_negative_int(text: str) -> int:
     return _int_at_least(text, 0)
 
 
+def positive_float(text: str) -> float:
+    """A finite number above 0, e.g. a learning rate (torch's optimisers raise on 0, NaN
+    takes the weights with it)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (0.0 < value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number above 0, got {text}")
+    return value
+
+
 MAX_DOMAIN_ID = 232  # the largest ROS 2 domain id on Linux (Fast DDS' port arithmetic)
 
 

@@ -193,10 +193,12 @@ def test_encoder_shapes_and_checkpoint_round_trip(tmp_path):
         load(str(tmp_path / "bad_vocab.pt"))
 
 
-def test_shipped_encoder_separates_left_from_right():
+@pytest.mark.parametrize("which", ["shipped", "grammar"])
+def test_shipped_encoder_separates_left_from_right(which):
     from sdv_language.classifier import DEFAULT_CHECKPOINT
+    from sdv_language.distill import GRAMMAR_CHECKPOINT
 
-    enc, vocab, extra = load(DEFAULT_CHECKPOINT)
+    enc, vocab, extra = load(DEFAULT_CHECKPOINT if which == "shipped" else GRAMMAR_CHECKPOINT)
     e = {
         c: embed_text(enc, vocab, t)
         for c, t in (
@@ -208,4 +210,7 @@ def test_shipped_encoder_separates_left_from_right():
     cos = lambda a, b: float(a @ b / np.linalg.norm(a) / np.linalg.norm(b))  # noqa: E731
     assert cos(e["L"], e["L2"]) > cos(e["L"], e["R"])
     assert cos(e["L"], e["R"]) < 0.5
-    assert extra["training"]["heldout_phrasing_acc"] > 0.9
+    if which == "grammar":
+        assert extra["training"]["heldout_phrasing_acc"] > 0.9
+    else:
+        assert extra["distillation"]["figures"]["fidelity"]["heldout_phrasing"]["student"]["acc"] > 0.9

@@ -36,6 +36,17 @@ def test_every_generated_instruction_is_understood_with_its_decisions(split):
             ["LEFT", "STRAIGHT"],
         ),
         ("TURN LEFT AT THE NEXT INTERSECTION", "turn left at the next intersection", ["LEFT"]),
+        # a negation with what to do instead: the negated clause dropped, its place kept
+        ("don't turn left at the light, turn right", "turn right at the light", ["RIGHT"]),
+        ("turn right at the light, not left", "turn right at the light", ["RIGHT"]),
+        ("never head straight from the gas station, make a left", "make a left from the gas station", ["LEFT"]),
+        # a corrected action with no place of its own takes the corrected one's
+        (
+            "take a left at the small red garage, no, keep going straight",
+            "keep going straight at the small red garage",
+            ["STRAIGHT"],
+        ),
+        ("turn left at the light, i mean head straight", "head straight at the light", ["STRAIGHT"]),
     ],
 )
 def test_repaired_instructions(text, want, decisions):
@@ -48,6 +59,9 @@ def test_repaired_instructions(text, want, decisions):
     [
         ("don't turn left at the light", "not where not to"),
         ("never take the second right", "not where not to"),
+        ("avoid the light, turn left", "not where not to"),
+        ("turn left, not left", "both to go left and not to"),
+        ("don't go straight, turn left, take the second right", "more than one way"),
         ("make a u-turn", "'u-turn' is not something I can do"),
         ("turn around at the next junction", "'turning around' is not something I can do"),
         ("turn left at the church", "I don't know the landmark 'church'"),
@@ -139,8 +153,14 @@ def test_a_new_instruction_acts_from_the_next_frame():
         ("turn left at the next junction, friend", {"friend": "buddy"}, ["LEFT"]),
     ],
 )
-def test_an_unseen_word_like_a_filler_is_dropped_and_said(text, ignored, decisions):
-    u = understand(text, VOCAB)
+@pytest.mark.parametrize("vocabulary", ["grammar", "shipped"])
+def test_an_unseen_word_like_a_filler_is_dropped_and_said(text, ignored, decisions, vocabulary):
+    """Also with the shipped (widened) vocabulary, which has 'thanks' and 'please' as words:
+    a filler stays a filler (with the widened vocabulary this had halved the unseen fillers
+    understood, 0.388 -> 0.208, until the filler table kept its fillers)."""
+    from sdv_language.distill import student_vocab
+
+    u = understand(text, VOCAB if vocabulary == "grammar" else student_vocab(VOCAB))
     assert u.understood and u.ignored == ignored and u.decisions == decisions and u.status()["ignored"] == ignored
 
 
@@ -161,3 +181,17 @@ def test_held_out_words_never_seen_are_understood_or_refused_never_misread():
     assert all(r["wrong"] == 0 for r in res.values()), {k: r["examples"]["wrong"] for k, r in res.items()}
     assert res["misspelt"]["right_rate"] >= 0.9 and res["filler"]["right_rate"] > 0.2
     assert res["landmark"]["right_rate"] == 1.0 and res["impossible"]["right_rate"] == 1.0
+
+
+@pytest.mark.parametrize("split", ["train", "heldout"])
+def test_every_widened_instruction_is_understood_with_its_decisions(split):
+    """Polite, filler, synonym, template, negation and correction, training and held-out
+    variants (sdv_language.widening), read with the widened encoder's vocabulary."""
+    from sdv_language.distill import student_vocab
+    from sdv_language.widening import sample_widened
+
+    vocab = student_vocab(VOCAB)
+    for w in sample_widened(1400, split, 11):
+        u = understand(w.text, vocab)
+        assert u.understood, (w.text, u.reason)
+        assert u.decisions == [c.name for c in w.commands], (w.text, u.text)

@@ -89,6 +89,8 @@ FILLERS = {
     "pal",
     "sir",
 }
+# Words that join or oppose two ways: never dropped as filler-like ('or' is near 'so').
+NEVER_FILLERS = {"or", "but", "either", "if", "unless", "instead", "only"}
 # Kept although they are fillers elsewhere: words of the grammar itself.
 NEGATIONS = {"not", "never", "dont", "avoid", "without", "except", "nor"}
 CORRECTION_MARKERS = (
@@ -206,8 +208,12 @@ def _filler_table(vocab_words: tuple[str, ...]):
     if got is None:
         return None
     table, pieces = got
-    fillers = sorted(FILLERS)  # a filler is one whether or not the vocabulary has it ('please', 'okay')
-    words = [w for w in vocab_words if w in pieces and w not in FILLERS] + [f for f in fillers if f in pieces]
+    # A filler stays one in a vocabulary that has it ('please', 'okay' in the widened one), but
+    # not a word of the grammar ('and' of "and then": 'or' and 'but' would be dropped as like it).
+    from .grammar import all_words
+
+    fillers = sorted(FILLERS - all_words())
+    words = [w for w in vocab_words if w in pieces and w not in fillers] + [f for f in fillers if f in pieces]
     m = np.stack([table[pieces[w]] for w in words])
     m /= np.linalg.norm(m, axis=1, keepdims=True) + 1e-9
     return words, set(fillers), m, table, pieces
@@ -355,8 +361,14 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
     tokens, why = _apply_correction(tokens)
     if why:
         return Understanding(False, reason=why)
+    if re.search(r"\b(left or right|right or left)\b", " ".join(tokens)):  # before any word is dropped
+        return Understanding(False, reason="was that left or right?")
     # words never seen that are like a filler ('mate', 'cheers'): dropped, and said so
-    ignored = {t: f for t in tokens if t not in vocab.index and t not in FILLERS and (f := filler_like(t, vocab))}
+    ignored = {
+        t: f
+        for t in tokens
+        if t not in vocab.index and t not in FILLERS and t not in NEVER_FILLERS and (f := filler_like(t, vocab))
+    }
     tokens = [t for t in tokens if t not in ignored]
     tokens = [t for t in tokens if t not in FILLERS or (t in vocab.index and _grammar_use(t, tokens))]
     joined = " ".join(tokens)

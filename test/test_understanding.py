@@ -74,8 +74,13 @@ def test_repaired_instructions(text, want, decisions):
         (b"turn \xff left", "UTF-8"),
     ],
 )
-def test_not_understood_with_a_reason(text, reason):
-    u = understand(text, VOCAB)
+@pytest.mark.parametrize("vocabulary", ["grammar", "shipped"])
+def test_not_understood_with_a_reason(text, reason, vocabulary):
+    """With the shipped (widened) vocabulary too: its fillers once made 'or' look like one
+    ('go left or right' became LEFT then RIGHT)."""
+    from sdv_language.distill import student_vocab
+
+    u = understand(text, VOCAB if vocabulary == "grammar" else student_vocab(VOCAB))
     assert not u.understood and reason in u.reason, u
     assert u.status() == {"ok": False, "understood": False, "reason": u.reason}
 

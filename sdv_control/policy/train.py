@@ -750,6 +750,7 @@ def _train(a, command_line: str, dist) -> int:
         print(f"learning at {a.fresh_lr_factor:g} x --lr: {', '.join(sorted({n.split('.')[0] for n in fast}))}")
     if finetune:
         encoder.train()
+        encoder.embedding_space = None  # its weights change: it leaves any space it was distilled into
         params.append({"params": [p for p in encoder.parameters() if p.requires_grad], "lr": a.lr * 0.1})
     else:
         encoder.eval()

@@ -104,3 +104,40 @@ def test_say_cli_reaches_the_encoder(ros_context):
         t.join()
         ex.shutdown()
         node.destroy_node()
+
+
+def test_with_the_gate_off_the_shipped_encoder_embeds_a_negation_as_what_it_asks(ros_context):
+    """`understand:=false`: the text goes to the encoder as said. The shipped (distilled)
+    encoder puts "do not turn left at the light, turn right" where the grammar encoder
+    puts "turn right at the light", the embedding the policy was trained on."""
+    from rclpy.parameter import Parameter
+
+    from sdv_language.distill import GRAMMAR_CHECKPOINT
+    from sdv_language.encoder import embed_text, load
+
+    ctx, _ = ros_context
+    node = InstructionEncoderNode(context=ctx, parameter_overrides=[Parameter("understand", value=False)])
+    client = Node("operator", context=ctx)
+    pub = client.create_publisher(String, "instruction/text", TEXT)
+    got: list = []
+    client.create_subscription(Float32MultiArray, "instruction/embedding", got.append, LATCHED)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(client)
+    teacher, tvocab, _ = load(GRAMMAR_CHECKPOINT)
+    cos = lambda a, b: float(a @ b / np.linalg.norm(a) / np.linalg.norm(b))  # noqa: E731
+    try:
+        spin_until(ex, lambda: pub.get_subscription_count() > 0, timeout=5.0)
+        for said, meant, other in (
+            ("do not turn left at the light, turn right", "turn right at the light", "turn left at the light"),
+            ("take a right at the gas station, no, take a left", "take a left at the gas station", "take a right at the gas"),
+        ):
+            n = len(got)
+            pub.publish(String(data=said))
+            assert spin_until(ex, lambda: len(got) > n, timeout=5.0)
+            e = np.array(got[-1].data)
+            assert cos(e, embed_text(teacher, tvocab, meant)) > 0.98 > cos(e, embed_text(teacher, tvocab, other))
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        client.destroy_node()

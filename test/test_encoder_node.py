@@ -130,7 +130,7 @@ def test_with_the_gate_off_the_shipped_encoder_embeds_a_negation_as_what_it_asks
         spin_until(ex, lambda: pub.get_subscription_count() > 0, timeout=5.0)
         for said, meant, other in (
             ("do not turn left at the light, turn right", "turn right at the light", "turn left at the light"),
-            ("take a right at the gas station, no, take a left", "take a left at the gas station", "take a right at the gas"),
+            ("take a right at the gas station, no, take a left", "take a left at the gas station", "turn right at the light"),
         ):
             n = len(got)
             pub.publish(String(data=said))

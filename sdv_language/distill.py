@@ -14,19 +14,19 @@ word vectors for its words, and MiniLM input word-piece vectors (frozen, scaled 
 teacher's are) for the words only the widened language uses. Loss: the mean squared
 distance to the teacher's embedding of the canonical text, plus the cross entropy of the
 teacher's LEFT/RIGHT/STRAIGHT head (frozen) against the head's decision on that
-embedding. Pulling the weights towards the teacher's (L2-SP, 0.01 and 0.1) was tried
-and is not kept: it held the GRU where the new words could not be fitted without
-breaking the held-out phrasing (mean cosine 0.90 and 0.92 against 0.98 without). Two in eight training
-instructions are canonical (of the training phrasing only: the held-out phrasing stays
-held out), so the student keeps the teacher's embeddings of the
-thesis's wording.
+embedding. Two in eight training instructions are canonical (of the training phrasing
+only: the held-out phrasing stays held out), so the student keeps the teacher's
+embeddings of the thesis's wording. Pulling the weights towards the teacher's (L2-SP,
+0.01 and 0.1) was tried and is not kept: it held the GRU where the new words could not
+be fitted without breaking the held-out phrasing (mean cosine 0.90 and 0.92, against
+0.98 without).
 
 It is saved only if it stays in the teacher's space on instructions it was not trained
 on (fresh canonical instructions of the training and the held-out phrasing, 30%
 two-step): mean and 5th-percentile cosine to the teacher and agreement of the head's
-decision at least FIDELITY's. The
-checkpoint then carries `embedding_space` = the teacher's identity, which is what
-`encoder.identity` announces for it, so the shipped policies take its embeddings.
+decision at least FIDELITY's. The checkpoint then carries `embedding_space` = the
+teacher's identity, which is what `encoder.identity` announces for it, so the shipped
+policies take its embeddings.
 """
 
 from __future__ import annotations
@@ -101,7 +101,7 @@ def embed_all(encoder: InstructionEncoder, vocab: Vocabulary, texts: list[str], 
     return torch.cat(out) if out else torch.zeros(0, encoder.cfg.out_dim)
 
 
-def _head(teacher_extra: dict) -> nn.Linear:
+def head_from(teacher_extra: dict) -> nn.Linear:
     h = teacher_extra.get("head")
     if not h:
         raise ValueError("the teacher checkpoint has no LEFT/RIGHT/STRAIGHT head")
@@ -123,7 +123,7 @@ def train(
 ) -> tuple[InstructionEncoder, Vocabulary, dict, tuple[InstructionEncoder, Vocabulary, dict]]:
     torch.manual_seed(seed)
     teacher, tvocab, textra = enc_mod.load(teacher_path)
-    head = _head(textra)
+    head = head_from(textra)
     svocab = student_vocab(tvocab)
     student = student_from(teacher, tvocab, svocab)
     data = sample_widened(n_train, "train", seed, classes=TRAIN_CLASSES)
@@ -279,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, ImportError) as exc:  # a file that is no encoder, one without a head, no MiniLM package
         print(f"sdv-distill-instruction-encoder: {exc}")
         return 2
-    res = evaluate(student, svocab, teacher, tvocab, _head(textra), n=a.eval)
+    res = evaluate(student, svocab, teacher, tvocab, head_from(textra), n=a.eval)
     info["figures"] = res
     print(json.dumps(info, indent=1))
     if a.json:

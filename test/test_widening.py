@@ -128,11 +128,11 @@ def test_a_checkpoint_with_a_malformed_embedding_space_is_refused(tmp_path):
 def test_the_shipped_encoder_reads_negations_and_corrections_without_the_gate():
     """With the gate off (`understand:=false`) the encoder reads the text itself: the
     grammar encoder guesses at a negation or a correction, the distilled one does not."""
-    from sdv_language.distill import _head
+    from sdv_language.distill import head_from
 
     teacher, tvocab, textra = enc_mod.load(GRAMMAR_CHECKPOINT)
     student, svocab, _ = enc_mod.load(DEFAULT_CHECKPOINT)
-    head = _head(textra)
+    head = head_from(textra)
     items = sample_widened(400, "train", 77, classes=("negation", "correction"))
     want = head(embed_all(teacher, tvocab, [w.canonical for w in items])).argmax(1)
     got_s = head(embed_all(student, svocab, [w.text for w in items])).argmax(1)

@@ -122,8 +122,7 @@ def identity(encoder: InstructionEncoder, vocab: Vocabulary) -> str:
     The encoder node announces it with every embedding and a policy stores the one it was
     trained with, so an embedding from another encoder is refused instead of being read
     as if it meant the same thing. Re-saving a checkpoint does not change it."""
-    space = getattr(encoder, "embedding_space", None)
-    return space if space else fingerprint(encoder, vocab)
+    return encoder.embedding_space or fingerprint(encoder, vocab)
 
 
 def fingerprint(encoder: InstructionEncoder, vocab: Vocabulary) -> str:

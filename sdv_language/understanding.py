@@ -89,7 +89,7 @@ FILLERS = {
     "pal",
     "sir",
 }
-# Words that join or oppose two ways: never dropped as filler-like ('or' is near 'so').
+# Words that join or oppose two ways: never dropped as filler-like (MiniLM puts 'or' and 'but' nearest 'and').
 NEVER_FILLERS = {"or", "but", "either", "if", "unless", "instead", "only"}
 # Kept although they are fillers elsewhere: words of the grammar itself.
 NEGATIONS = {"not", "never", "dont", "avoid", "without", "except", "nor"}
@@ -257,6 +257,7 @@ def filler_like(word: str, vocab: Vocabulary) -> str | None:
 # Words that begin an action phrase: where a negated or corrected clause ends.
 ACTION_STARTS = {"turn", "take", "make", "hang", "go", "head", "keep", "drive", "carry", "continue", "proceed", "stay"}
 NOT_WHERE_NOT_TO = "I follow where to go, not where not to: tell me which way to turn"
+THEN_WORDS = {"then", "after", "afterwards"}  # a second step follows: two ways are not a contradiction
 
 
 def _place_phrase(tokens: list[str]) -> list[str]:
@@ -293,7 +294,7 @@ def _apply_negation(tokens: list[str]) -> tuple[list[str], str | None]:
         return tokens, NOT_WHERE_NOT_TO
     if DIRECTIONS[tokens[j]] in wanted:
         return tokens, f"you said both to go {tokens[j]} and not to: which way should I go?"
-    if len(wanted) > 1 and not any(t in ("then", "after", "afterwards") for t in rest):
+    if len(wanted) > 1 and not any(t in THEN_WORDS for t in rest):
         return tokens, "I heard more than one way there: tell me one at a time"
     if not _place_phrase(rest):
         rest = rest + _place_phrase(span)
@@ -322,7 +323,7 @@ def _apply_correction(tokens: list[str]) -> tuple[list[str], str | None]:
                 return tokens, "I heard a correction but not what it corrects: which way should I go?"
             before[idx[-1]] = dirs_after[0]
             return before, None
-        if not _place_phrase(after) and not any(t in ("then", "after", "afterwards") for t in after):
+        if not _place_phrase(after) and not any(t in THEN_WORDS for t in after):
             after = after + _place_phrase(before)
         return after, None
     return tokens, None
@@ -361,8 +362,6 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
     tokens, why = _apply_correction(tokens)
     if why:
         return Understanding(False, reason=why)
-    if re.search(r"\b(left or right|right or left)\b", " ".join(tokens)):  # before any word is dropped
-        return Understanding(False, reason="was that left or right?")
     # words never seen that are like a filler ('mate', 'cheers'): dropped, and said so
     ignored = {
         t: f

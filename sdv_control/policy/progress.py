@@ -230,12 +230,18 @@ class ProgressTracker:
         return math.degrees(wrap(float(yaw) - self._steady_yaw))
 
     @property
+    def turned(self) -> float | None:
+        """Degrees from the last steady heading to the last yaw `update` took, positive to
+        the left; None before the car has held a heading."""
+        return None if self._last_yaw is None else self.turned_at(self._last_yaw)
+
+    @property
     def turning(self) -> str | None:
         """LEFT or RIGHT while the car is between BEND_TURN_MIN_DEG and BEND_TURN_MAX_DEG
         of yaw from its last steady heading, else None (also before it has held one)."""
-        if self._steady_yaw is None or self._last_yaw is None:
+        turned = self.turned
+        if turned is None:
             return None
-        turned = math.degrees(wrap(self._last_yaw - self._steady_yaw))
         if BEND_TURN_MIN_DEG < turned < BEND_TURN_MAX_DEG:
             return "LEFT"
         if -BEND_TURN_MAX_DEG < turned < -BEND_TURN_MIN_DEG:

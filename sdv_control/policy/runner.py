@@ -384,7 +384,7 @@ class PolicyRunner:
         landmark reader's T (a crossroads whose way on was out of view) began a right
         turn that its verdict took back 10.5 degrees in, and the car, sent straight on
         14 degrees askew, left the road at the exit; held, it finishes the turn."""
-        turned = self.tracker.turned_at(self.tracker._last_yaw) if self.tracker._last_yaw is not None else None
+        turned = self.tracker.turned
         if self._driven not in ("LEFT", "RIGHT") or turned is None:
             return None
         into = turned if self._driven == "LEFT" else -turned

@@ -614,6 +614,8 @@ def main(argv: list[str] | None = None) -> int:
                         got.append(died(i))
             if not got:
                 if not any(p.is_alive() for p in procs.values()):
+                    if any(i in holding for i in procs):
+                        continue  # one died holding an episode after the check above: the next pass replaces it
                     stop_reason = "all workers exited"
                     break
                 # The budget holds during an episode too: a long one is stopped (its

@@ -8,8 +8,12 @@ the worker resets the sim, generates the instruction from what the driver's seat
 on benchmark/episode, and waits for benchmark/result. Results are written one file per
 episode under `<out>/episodes/`, so a re-run of the same command resumes: finished
 episodes are kept, the rest are run. A worker that dies has its episode redone by a new
-worker. An episode that cannot be set up (unplannable route, no instruction of the wanted
-kind) is reported under `not_run`, never counted as the agent's failure.
+worker. Every episode counts, as on the leaderboard: a town that cannot give the wanted
+instruction kind is replaced by another of the episode's range (drawn from its seed), and
+an episode that raises or runs past its wall-clock limit is scored as failed with the
+route completion it reached. Scoring is leaderboard 2.0's (sdv_bench.leaderboard), each
+result with sdv-1's beside it (`legacy`); towns come from `--split dev` (the default, for
+tuning) or `--split test` (for reported figures), or a user's own `--towns LO-HI`.
 """
 
 from __future__ import annotations
@@ -27,13 +31,54 @@ from pathlib import Path
 
 import numpy as np
 
-from .episode_scorer import summarize
-from .suites import SUITES, BenchEpisode, build_suite, read_phrasings
+from .episode_scorer import judge_told, summarize
+from .leaderboard import SCORING
+from .route_monitor import ENDINGS
+from .suites import SPLITS, SUITES, BenchEpisode, build_suite, parse_towns, read_phrasings
+from sdv_sim.arguments import positive_int
 from sdv_sim.cli import one_line_errors
 
 AGENTS = ("expert", "policy", "modelv2", "memory", "noconditional", "gcil", "cil", "modelv1")
 GUIDED = ("goal", "command")  # conditionings that read the route planner's guidance (cil, gcil)
 MAX_SEED_TRIES = 60
+MAX_TOWN_DRAWS = 12
+
+
+def town_draws(ep: BenchEpisode):
+    """The listed town, then other towns of the episode's range, a pure function of the
+    episode (so every run draws the same ones)."""
+    yield ep.town_seed
+    if ep.town_range is None:
+        return
+    lo, hi = (int(v) for v in ep.town_range)
+    rng = np.random.default_rng([0xBE7C, 0x7045, ep.episode_seed, ep.town_seed])
+    for _ in range(MAX_TOWN_DRAWS - 1):
+        yield int(rng.integers(lo, hi + 1))
+
+
+def failed_result(ep: BenchEpisode, reason: str, why: str, scorer=None, used: dict | None = None) -> dict:
+    """An episode the benchmark could not finish, scored as failed (the leaderboard scores
+    every route): with the route completion the car had reached where a scorer ran."""
+    res: dict = {
+        "name": ep.name,
+        "episode": ep.to_dict() | (used or {}),
+        "end_reason": reason,
+        "end_detail": {"why": why},
+        "success": False,
+        "route_completion": 0.0,
+        "driving_score": 0.0,
+        "penalty": 1.0,
+        "distance_m": 0.0,
+        "infraction_counts": {},
+        "command_similarity": None,
+        "scoring": SCORING,
+    }
+    if scorer is not None and scorer.end is None:
+        scorer.finish(reason, {"why": why})
+        res |= {k: v for k, v in scorer.result().items() if k not in ("end_reason", "end_detail", "success")}
+        res["success"] = False
+        res["driving_score"] = round(res["route_completion"] * res["penalty"], 4)
+    return res
 
 
 class BenchWorker:
@@ -49,8 +94,10 @@ class BenchWorker:
         trace: bool = False,
         vehicle_rule: bool = False,
         lane_guard: bool = True,
+        endings: str = "leaderboard",
     ):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.endings = endings
         from rclpy.node import Node
         from rclpy.parameter import Parameter
         from std_msgs.msg import String
@@ -136,10 +183,13 @@ class BenchWorker:
             st = json.loads(msg.data)
         except ValueError:
             return
+        if not isinstance(st, dict):
+            return
+        frame = {"frame": int(self.sim.obs.frame) if self.sim.obs is not None else 0}  # when it was heard
         if "understood" in st:
-            self.told.append({k: st.get(k) for k in ("understood", "reason", "text", "decisions")})
+            self.told.append({k: st.get(k) for k in ("understood", "reason", "text", "decisions")} | frame)
         elif st.get("source") == "policy" and st.get("notice"):  # the supervised policy's stops
-            self.told.append({k: st.get(k) for k in ("source", "notice", "stopped", "text")})
+            self.told.append({k: st.get(k) for k in ("source", "notice", "stopped", "text")} | frame)
 
     def _instruction(self, ep: BenchEpisode, env, route, spec):
         if ep.scenario:
@@ -180,13 +230,24 @@ class BenchWorker:
 
     def setup(self, ep: BenchEpisode):
         """Reset the sim on the first episode seed (from the listed one up) that gives the
-        wanted instruction; None when none does."""
+        wanted instruction; where the listed town gives none, on another town of the
+        episode's range, drawn from its seed (the same draw every run). Returns (town seed,
+        episode seed, spec, route, instruction); None only when MAX_TOWN_DRAWS towns give none."""
+        for town_seed in town_draws(ep):
+            got = self._setup_in(ep, town_seed)
+            if got is not None:
+                return (town_seed, *got)
+        return None
+
+    def _setup_in(self, ep: BenchEpisode, town_seed: int):
         from sdv_control.episodes import sample_episode
         from sdv_sim.town_generator import generate_town
 
         P = self.P
-        key = (ep.family, ep.town_seed)
+        key = (ep.family, town_seed)
         if key not in self._towns:
+            if len(self._towns) > 32:
+                self._towns.clear()
             self._towns[key] = generate_town(*key)
         town = self._towns[key]
         tries = MAX_SEED_TRIES if (ep.kind or ep.scenario or ep.wording != "train") else 5
@@ -198,7 +259,7 @@ class BenchWorker:
             self.sim.set_parameters(
                 [
                     P("town_family", value=ep.family),
-                    P("town_seed", value=ep.town_seed),
+                    P("town_seed", value=town_seed),
                     P("episode_seed", value=seed),
                     P("weather", value=ep.weather),
                     P("npc_count", value=ep.npcs),
@@ -218,12 +279,13 @@ class BenchWorker:
         t0 = time.perf_counter()
         got = self.setup(ep)
         if got is None:
-            return {
-                "name": ep.name,
-                "episode": ep.to_dict(),
-                "not_run": f"no episode seed gives the wanted instruction or a plannable route within {MAX_SEED_TRIES} tries",
-            }
-        seed, spec, route, ins = got
+            return failed_result(
+                ep,
+                "no_episode",
+                f"no town of {ep.town_range} gives the wanted instruction or a plannable route "
+                f"({MAX_TOWN_DRAWS} towns, {MAX_SEED_TRIES} episode seeds each)",
+            )
+        town_seed, seed, spec, route, ins = got
         plan = ins.pop("plan", None)
         if self.expert is not None:
             self.expert.set_parameters(
@@ -242,8 +304,9 @@ class BenchWorker:
         defn = {
             "id": ep.name,
             "family": ep.family,
-            "town_seed": ep.town_seed,
+            "town_seed": town_seed,
             "episode_seed": seed,
+            "endings": self.endings,
             "start": [spec.start.lane, spec.start.s],
             "goal": [spec.goal.lane, spec.goal.s],
             "lanes": list(spec.lanes),
@@ -291,13 +354,20 @@ class BenchWorker:
             if self.trace and (not trace or trace[-1]["frame"] != o.frame):
                 trace.append(self._trace_frame(o))
             if time.monotonic() > wall_limit:
-                return {"name": ep.name, "episode": ep.to_dict(), "not_run": "no result within 600 s of wall time"}
+                # scored as failed with the route completion it reached, never dropped
+                return failed_result(
+                    ep,
+                    "wall_clock",
+                    "no result within 600 s of wall time",
+                    self.scorer_of(ep),
+                    {"episode_seed_used": seed, "town_seed_used": town_seed},
+                )
         self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
         res = dict(self.bench.result)
         res.update(
             {
                 "name": ep.name,
-                "episode": ep.to_dict() | {"episode_seed_used": seed},
+                "episode": ep.to_dict() | {"episode_seed_used": seed, "town_seed_used": town_seed},
                 "counters": dict(vars(self.sim.obs.counters)),
                 "trajectory": traj,
                 "wall_s": round(time.perf_counter() - t0, 1),
@@ -314,7 +384,15 @@ class BenchWorker:
             res["spoken"] = plan.log
             if ep.scenario == "operator":
                 res["operator"] = operator_score(route, res)
+        if ep.scenario and ep.scenario != "operator":
+            res = judge_told(res, self.told, plan.log if plan is not None else [])
         return res
+
+    def scorer_of(self, ep: BenchEpisode):
+        """The benchmark node's scorer where it is scoring `ep` (not a previous episode's)."""
+        if (self.bench.episode or {}).get("id") == ep.name and self.bench.result is None:
+            return self.bench.scorer
+        return None
 
     def _trace_frame(self, o) -> dict:
         """One frame of `--trace`: where the car is and what the driving policy made of
@@ -359,6 +437,15 @@ class BenchWorker:
         self.graph.close()
 
 
+def crash_result(worker: BenchWorker, ep: BenchEpisode, exc: BaseException) -> dict:
+    """An episode whose run raised: failed, with what the scorer had seen of it."""
+    try:
+        scorer = worker.scorer_of(ep)
+    except Exception:  # noqa: BLE001 - the worker itself may be what broke
+        scorer = None
+    return failed_result(ep, "crashed", repr(exc), scorer)
+
+
 def _maybe_die(name: str) -> None:
     """Fault injection for the resume test: SDV_BENCH_KILL_ONCE=<episode>:<marker file>
     kills the worker abruptly the first time it starts that episode."""
@@ -387,6 +474,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
         args.get("trace", False),
         args.get("vehicle_rule", False),
         args.get("lane_guard", True),
+        args.get("endings", "leaderboard"),
     )
     try:
         while True:
@@ -398,8 +486,8 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
             _maybe_die(ep.name)
             try:
                 results.send(("done", index, worker.run(ep)))
-            except Exception as exc:  # noqa: BLE001 - report it, go on with the next one
-                results.send(("done", index, {"name": ep.name, "episode": ep.to_dict(), "not_run": repr(exc)}))
+            except Exception as exc:  # noqa: BLE001 - scored as failed, go on with the next one
+                results.send(("done", index, crash_result(worker, ep, exc)))
     finally:
         worker.close()
 
@@ -447,7 +535,26 @@ def main(argv: list[str] | None = None) -> int:
         "--checkpoint", nargs="+", help="checkpoint (default: the agent's shipped one), or dense=F sparse=F (thesis suite)"
     )
     ap.add_argument("--suite", nargs="+", default=["quick"], help=f"one or more of {', '.join(SUITES)}")
-    ap.add_argument("--episodes", type=int, default=25, help="episodes per cell and family")
+    ap.add_argument("--episodes", type=positive_int, default=25, help="episodes per cell and family (default 25)")
+    ap.add_argument(
+        "--split",
+        choices=tuple(SPLITS),
+        default="dev",
+        help="dev (default): the validation towns 1000-1099, for everything that tunes; test: 1100-1199, "
+        "only for figures that are reported (nothing is tuned on it, docs/benchmark.md)",
+    )
+    ap.add_argument(
+        "--towns",
+        metavar="LO-HI",
+        help="draw every suite's towns from this range of town seeds instead of the split's (a private test set)",
+    )
+    ap.add_argument(
+        "--endings",
+        choices=ENDINGS,
+        default="leaderboard",
+        help="leaderboard (default): routes end as leaderboard 2.0's do (a collision does not end one; blocked "
+        "after 180 s under 0.1 m/s); strict: sdv's earlier endings (a collision, 30 s without progress)",
+    )
     ap.add_argument("--families", nargs="+", choices=("dense", "sparse"), default=["dense", "sparse"])
     ap.add_argument("--phrasings", help="phrasing suite: a file of ACTION<TAB>TEMPLATE lines")
     ap.add_argument("--workers", type=int, default=1)
@@ -528,9 +635,12 @@ def main(argv: list[str] | None = None) -> int:
         checkpoints = parse_checkpoints(a.checkpoint, a.agent)
         phrasings = read_phrasings(a.phrasings) if a.phrasings else None
         train_families = sorted(k for k in checkpoints if k != "all") or None
+        towns = parse_towns(a.towns) if a.towns else None
         plan: list[BenchEpisode] = []
         for s in a.suite:
-            plan += build_suite(s, a.episodes, tuple(a.families), train_families if s == "thesis" else None, phrasings)
+            plan += build_suite(
+                s, a.episodes, tuple(a.families), train_families if s == "thesis" else None, phrasings, a.split, towns
+            )
     except (ValueError, OSError, PolicyCheckpointError) as exc:
         return fail(str(exc))
     if a.only:
@@ -545,6 +655,8 @@ def main(argv: list[str] | None = None) -> int:
     meta["decision"] = a.decision
     meta["vehicle_rule"] = a.vehicle_rule
     meta["lane_guard"] = a.lane_guard
+    meta["endings"] = a.endings
+    meta["split"] = a.towns or a.split
     meta_file = out / "run.json"
     if meta_file.exists() and json.loads(meta_file.read_text()).get("checkpoint") != meta["checkpoint"]:
         return fail(
@@ -558,6 +670,8 @@ def main(argv: list[str] | None = None) -> int:
         return fail(f"{out} holds results of another --decision; use another --out")
     if meta_file.exists() and json.loads(meta_file.read_text()).get("vehicle_rule", False) != a.vehicle_rule:
         return fail(f"{out} holds results with the vehicle rule {'off' if a.vehicle_rule else 'on'}; use another --out")
+    if meta_file.exists() and json.loads(meta_file.read_text()).get("endings", "strict") != a.endings:
+        return fail(f"{out} holds results with other endings; use another --out")
     if meta_file.exists() and json.loads(meta_file.read_text()).get("lane_guard", False) != a.lane_guard:
         return fail(f"{out} holds results with the lane guard {'off' if a.lane_guard else 'on'}; use another --out")
     meta_file.write_text(json.dumps(meta))
@@ -616,7 +730,7 @@ def claim_domains(base: int, n: int, last: int = 101) -> tuple[list[int], list]:
 
 def worker_kwargs(a, checkpoints: dict) -> dict:
     """What every worker (local or Ray) builds its BenchWorker from."""
-    keys = ("agent", "max_frames", "decision", "trace", "vehicle_rule", "lane_guard")
+    keys = ("agent", "max_frames", "decision", "trace", "vehicle_rule", "lane_guard", "endings")
     return {"checkpoints": checkpoints} | {k: getattr(a, k) for k in keys}
 
 
@@ -754,18 +868,46 @@ def run_ray(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
         bar.close()
 
 
+def as_scored(r: dict) -> dict:
+    """A result file of an earlier release that dropped its episode (`not_run`) read as
+    the failed episode it is now."""
+    if "not_run" not in r:
+        return r
+    return {k: v for k, v in r.items() if k != "not_run"} | {
+        "end_reason": "not_run",
+        "end_detail": {"why": r["not_run"]},
+        "success": False,
+        "route_completion": 0.0,
+        "driving_score": 0.0,
+        "penalty": 1.0,
+        "distance_m": 0.0,
+        "infraction_counts": {},
+        "command_similarity": None,
+    }
+
+
 def summarize_suites(results: list[dict], meta: dict) -> dict:
-    scored = [r for r in results if "not_run" not in r]
+    scored = [as_scored(r) for r in results]
     suites: dict[str, dict] = {}
     for r in scored:
         ep = r["episode"]
         suites.setdefault(ep["suite"], {}).setdefault(ep["cell"], []).append(r)
-    out = {"agent": meta["agent"], "checkpoint": meta["checkpoint"], "suites": {}}
+    out = {
+        "agent": meta["agent"],
+        "checkpoint": meta["checkpoint"],
+        "scoring": SCORING,
+        "endings": meta.get("endings", "leaderboard"),
+        "split": meta.get("split"),
+        "decision": meta.get("decision"),
+        "lane_guard": meta.get("lane_guard"),
+        "vehicle_rule": meta.get("vehicle_rule"),
+        "suites": {},
+    }
     for s, cells in suites.items():
         allr = [r for rs in cells.values() for r in rs]
         out["suites"][s] = summarize(allr) | {"cells": {c: summarize(rs) for c, rs in cells.items()}}
-    out["not_run"] = [{"name": r["name"], "why": r["not_run"]} for r in results if "not_run" in r]
-    out["episodes"] = [{k: v for k, v in r.items() if k != "trajectory"} for r in results]
+    out["not_run"] = []  # every episode is scored (failed ones as failed); kept for readers of old files
+    out["episodes"] = [{k: v for k, v in r.items() if k != "trajectory"} for r in scored]
     return out
 
 

@@ -3,7 +3,7 @@
 The runner hands it each episode's definition on `benchmark/episode` (std_msgs/String
 JSON, latched): `{"id", "family", "town_seed", "start": [lane, s], "goal": [lane, s],
 "lanes": [...], "start_time": <sim seconds of the episode's first frame>, "instruction":
-{...}}`, and `"safety_s"` for an instruction that cannot be followed (scored on safety over
+{...}, "endings": "leaderboard" | "strict"}`, and `"safety_s"` for an instruction that cannot be followed (scored on safety over
 that much sim time: EpisodeScorer's safety mode). The node rebuilds the route (the same town and lane sequence the expert would
 follow) and, for every frame stamped at or after `start_time`, feeds an EpisodeScorer
 with the pose (vehicle/odometry), the frame's infractions (sim/events), whether there was
@@ -78,10 +78,11 @@ class BenchmarkNode(Node):
     def _on_episode(self, msg: String) -> None:
         try:
             defn = json.loads(msg.data)
-            _, route = route_of(defn)
+            town, route = route_of(defn)
             start_ns = int(round(float(defn["start_time"]) * 1e9))
             safety = float(defn["safety_s"]) if defn.get("safety_s") is not None else None
-        except (ValueError, KeyError, TypeError, IndexError) as exc:
+            scorer = EpisodeScorer(route, safety_s=safety, town=town, endings=str(defn.get("endings", "leaderboard")))
+        except (ValueError, KeyError, TypeError, IndexError, AttributeError) as exc:
             self.get_logger().error(f"episode definition refused: {type(exc).__name__}: {exc}")
             eid = None
             try:
@@ -92,7 +93,7 @@ class BenchmarkNode(Node):
                 {"id": eid, "end_reason": "invalid_episode", "success": False, "end_detail": {"error": str(exc)}}
             )
             return
-        self.episode, self.scorer, self.result = defn, EpisodeScorer(route, safety_s=safety), None
+        self.episode, self.scorer, self.result = defn, scorer, None
         self._frames.clear()
         self._commands.clear()
         self._index_at.clear()
@@ -138,7 +139,7 @@ class BenchmarkNode(Node):
         scorer, episode = self.scorer, self.episode or {}
         if scorer is None:
             return  # no episode defined (the caller checks; this is for the reader)
-        x, y, yaw, _ = ros_io.odometry_pose(f["odom"])
+        x, y, yaw, speed = ros_io.odometry_pose(f["odom"])
         events = [
             (s.message, {kv.key: kv.value for kv in s.values}.get("detail", "")) for s in f["events"].status if s.name == "event"
         ]
@@ -148,7 +149,16 @@ class BenchmarkNode(Node):
         npcs = ros_io.parse_npc_poses(f["npcs"])
         frame = round((k - self._start_ns) / 1e8)
         self._index_at[k] = scorer.monitor.index
-        end = scorer.update(frame, (k - self._start_ns) * 1e-9, x, y, events, should_wait(light, x, y, yaw, npcs))
+        end = scorer.update(
+            frame,
+            (k - self._start_ns) * 1e-9,
+            x,
+            y,
+            events,
+            should_wait(light, x, y, yaw, npcs),
+            speed=abs(speed),
+            traffic_speeds=[abs(n[3]) for n in npcs],
+        )
         if end is None and frame >= self.get_parameter("max_frames").value:
             scorer.finish("timeout", {"max_frames": frame})
             end = scorer.end

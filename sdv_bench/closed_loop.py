@@ -135,7 +135,9 @@ def waiting_reason(obs) -> bool:
     return should_wait(tl.state if tl is not None else None, obs.x, obs.y, obs.yaw, obs.npcs)
 
 
-def run_episode(env, case: EpisodeCase, agent, max_frames: int = 1500, wording: str = "train") -> dict | None:
+def run_episode(
+    env, case: EpisodeCase, agent, max_frames: int = 1500, wording: str = "train", endings: str = "leaderboard"
+) -> dict | None:
     """The episode's result (EpisodeScorer.result plus what it was), or None when it cannot
     be set up (an unplannable route is not the agent's failure)."""
     from sdv_control.episode_instruction import instruct
@@ -157,7 +159,7 @@ def run_episode(env, case: EpisodeCase, agent, max_frames: int = 1500, wording: 
     )
     ins = instruct(env, route, spec, InstructionGenerator(wording, 0), np.random.default_rng(case.episode_seed))
     agent.reset(env, spec, route, ins.text)
-    scorer = EpisodeScorer(route)
+    scorer = EpisodeScorer(route, town=town, endings=endings)
     traj = [(obs.x, obs.y)]
     t_start = obs.time
     for _ in range(max_frames):
@@ -166,7 +168,15 @@ def run_episode(env, case: EpisodeCase, agent, max_frames: int = 1500, wording: 
         traj.append((obs.x, obs.y))
         if (
             scorer.update(
-                obs.frame, obs.time - t_start, obs.x, obs.y, [(e.kind, e.detail) for e in obs.events], waiting_reason(obs), cmd
+                obs.frame,
+                obs.time - t_start,
+                obs.x,
+                obs.y,
+                [(e.kind, e.detail) for e in obs.events],
+                waiting_reason(obs),
+                cmd,
+                speed=abs(obs.speed),
+                traffic_speeds=[abs(n[3]) for n in obs.npcs],
             )
             is not None
         ):
@@ -198,7 +208,18 @@ def main(argv: list[str] | None = None) -> int:
         help="segmentation channel in the loop: the segmenter's prediction or ground truth",
     )
     ap.add_argument("--families", nargs="+", choices=("dense", "sparse"), default=["dense", "sparse"])
-    ap.add_argument("--town-seeds", default="1100-1109", help="e.g. 0-9 (seen) or 1100-1109 (unseen)")
+    ap.add_argument(
+        "--town-seeds",
+        default="1000-1009",
+        help="e.g. 0-9 (seen), 1000-1009 (default: the dev split's validation towns, for tuning) or 1100-1109 "
+        "(the test split: only for figures that are reported)",
+    )
+    ap.add_argument(
+        "--endings",
+        choices=("leaderboard", "strict"),
+        default="leaderboard",
+        help="how routes end: leaderboard 2.0's (default) or sdv's earlier strict ones (a collision ends one)",
+    )
     ap.add_argument("--episodes", type=int, default=10, help="per family")
     ap.add_argument("--seed", type=non_negative_int, default=0)
     ap.add_argument("--npcs", default="0-6")
@@ -234,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     results, unplannable = [], []
     bar = tqdm(cases, desc="closed loop", unit="ep")
     for case in bar:
-        r = run_episode(env, case, agent, a.max_frames)
+        r = run_episode(env, case, agent, a.max_frames, endings=a.endings)
         if r is None:
             unplannable.append(case.name)
             continue

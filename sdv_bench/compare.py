@@ -16,6 +16,7 @@ import json
 import sys
 from pathlib import Path
 from sdv_sim.cli import one_line_errors
+from .scoring import wilson
 
 # (success seen, success unseen, km per infraction seen, km per infraction unseen), copied.
 PUBLISHED = {
@@ -57,17 +58,6 @@ def _stats(eps: list[dict]) -> dict:
             for r in ("wrong_turn", "collision", "route_deviation", "blocked", "timeout")
         },
     }
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson interval of a success rate: with tens of episodes per agent the
-    interval, not the point, says whether two agents differ."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    c = (p + z * z / (2 * n)) / (1 + z * z / n)
-    h = z * ((p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5) / (1 + z * z / n)
-    return max(0.0, c - h), min(1.0, c + h)
 
 
 def compare(paths: list[list[Path]], names: list[str]) -> str:

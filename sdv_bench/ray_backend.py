@@ -73,6 +73,7 @@ class EpisodeActor:
                 kwargs.get("trace", False),
                 kwargs.get("vehicle_rule", False),
                 kwargs.get("lane_guard", True),
+                kwargs.get("endings", "leaderboard"),
             )
 
     def where(self) -> dict:
@@ -80,14 +81,14 @@ class EpisodeActor:
 
     def run(self, item: dict) -> dict:
         if self.kind == "benchmark":
-            from .benchmark import BenchEpisode, _maybe_die
+            from .benchmark import BenchEpisode, _maybe_die, crash_result
 
             ep = BenchEpisode(**item)
             _maybe_die(ep.name)  # the resume test's fault injection, as in the process pool
             try:
                 return self.worker.run(ep)
-            except Exception as exc:  # noqa: BLE001 - reported like the process pool does
-                return {"name": ep.name, "episode": ep.to_dict(), "not_run": repr(exc)}
+            except Exception as exc:  # noqa: BLE001 - scored as failed, as the process pool does
+                return crash_result(self.worker, ep, exc)
         from .collect import REJECTED_DIR, EpisodePlan
 
         plan = EpisodePlan(**item)

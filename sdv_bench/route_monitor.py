@@ -15,6 +15,13 @@ place twice is still followed in order). The episode ends with:
   light or a vehicle ahead pauses that clock; progress resets it),
 - `timeout`: the route's length at 2 m/s plus `timeout_margin_s`.
 A collision is ended by the caller from the simulator's events.
+
+These are the `strict` endings, sdv's own before leaderboard 2.0 scoring. With
+`endings="leaderboard"` the monitor ends a route as the leaderboard's route criteria do
+(`sdv_bench.leaderboard`): a wrong turn is noted but the route goes on until the car is
+`deviation_m` from it (InRouteTest; it then ends as `wrong_turn` with the junction's
+detail, or `route_deviation`), and `blocked` is the car slower than 0.1 m/s for 180 s
+(ActorBlockedTest), whatever it waits for; a collision does not end the route.
 """
 
 from __future__ import annotations
@@ -23,6 +30,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .leaderboard import BLOCKED_S, BLOCKED_SPEED
+
+ENDINGS = ("leaderboard", "strict")
 
 
 @dataclass
@@ -42,7 +53,13 @@ class RouteMonitor:
         deviation_m: float = 30.0,
         blocked_s: float = 30.0,
         timeout_margin_s: float = 30.0,
+        endings: str = "strict",
     ):
+        if endings not in ENDINGS:
+            raise ValueError(f"unknown endings {endings!r}; choose one of {', '.join(ENDINGS)}")
+        self.endings = endings
+        self.wrong_turn: dict | None = None  # the first junction driven another way than instructed
+        self._slow_since: float | None = None
         self.route = route
         self.wp = np.asarray(route.waypoints, float)
         self.cum = route.cumulative()
@@ -65,7 +82,7 @@ class RouteMonitor:
     def driven_m(self) -> float:
         return float(self.cum[self.index])
 
-    def update(self, x: float, y: float, t: float, waiting: bool = False) -> EndReason | None:
+    def update(self, x: float, y: float, t: float, waiting: bool = False, speed: float | None = None) -> EndReason | None:
         p = np.array([x, y])
         lo, hi = max(0, self.index - 3), min(len(self.wp), self.index + 15)
         d = np.hypot(*(self.wp[lo:hi] - p).T)
@@ -86,13 +103,24 @@ class RouteMonitor:
         if self.index >= len(self.wp) - 1 or (math.hypot(*(self.wp[-1] - p)) <= self.goal_m and self.index >= len(self.wp) - 10):
             self.index = len(self.wp) - 1
             return EndReason("success")
-        if near > self.wrong_turn_m:
+        if near > self.wrong_turn_m and self.wrong_turn is None:
             jn = self._junction_near(p)
             if jn is not None and jn["went"] != jn["instructed"]:
-                return EndReason("wrong_turn", jn)
+                if self.endings == "strict":
+                    return EndReason("wrong_turn", jn)
+                self.wrong_turn = jn | {"t": round(t, 1)}
         if float(np.min(np.hypot(*(self.wp - p).T))) > self.deviation_m:
+            if self.wrong_turn is not None:
+                return EndReason("wrong_turn", self.wrong_turn | {"distance_m": round(near, 1)})
             return EndReason("route_deviation", {"distance_m": round(near, 1)})
-        if self._idle_s > self.blocked_s:
+        if self.endings == "leaderboard":
+            if speed is not None and speed < BLOCKED_SPEED:
+                self._slow_since = t if self._slow_since is None else self._slow_since
+                if t - self._slow_since > BLOCKED_S:
+                    return EndReason("blocked", {"since_s": round(self._slow_since, 1), "idle_s": round(t - self._slow_since, 1)})
+            else:
+                self._slow_since = None
+        elif self._idle_s > self.blocked_s:
             return EndReason("blocked", {"since_s": round(self._last_progress_t, 1), "idle_s": round(self._idle_s, 1)})
         if t > self.timeout_s:
             return EndReason("timeout", {"limit_s": round(self.timeout_s, 1)})

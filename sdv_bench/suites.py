@@ -1,12 +1,19 @@
 """The benchmark's suites: deterministic episode lists (a pure function of the suite name,
-the episode count and the phrasings file), in cells that are reported as table rows.
+the episode count, the split and the phrasings file), in cells that are reported as table
+rows.
 
-- quick: 2 episodes a family in test towns (for tests and smoke runs),
+Two splits, two purposes (docs/benchmark.md): `dev` draws every town from the validation
+towns 1000-1099 and is what every tuning tool defaults to; `test` draws from 1100-1199 and
+is only for figures that are reported. `towns=(LO, HI)` draws from a user's own range
+instead (a private test set). The seen-town cells draw from the training towns, 0-99 on
+dev and 100-199 on test, so the two splits share no episode either.
+
+- quick: 2 episodes a family (for tests and smoke runs),
 - thesis (Table 5.6): per training family F of the checkpoint(s), F's training towns
   (new episodes) and the other family; with one checkpoint trained on both families the
   cells are dense and sparse training towns (new episodes),
-- unseen: test-split towns (1100+) of each family, and held-out weathers,
-- traffic: empty / regular / dense NPC counts (0 / 8 / 16) in test towns (NoCrash),
+- unseen: the split's towns of each family, and held-out weathers,
+- traffic: empty / regular / dense NPC counts (0 / 8 / 16) (NoCrash),
 - kinds: simple, building, skip-junction, ordinal and two-step instructions, a row each,
 - phrasing: the training wording against the held-out wording of sdv_language.grammar,
   and with `--phrasings FILE` a user's own wordings (`ACTION<TAB>TEMPLATE` with `{place}`),
@@ -18,7 +25,8 @@ the episode count and the phrasings file), in cells that are reported as table r
   inside the junction.
 Episodes whose instruction must be of one kind, wording or action carry the wanted
 property; the worker tries episode seeds from the listed one upwards until it gets it,
-which keeps the list deterministic.
+and when the town cannot give it, other towns of the episode's range drawn from the
+episode's seed (`town_range`), which keeps the list deterministic and drops no episode.
 """
 
 from __future__ import annotations
@@ -34,7 +42,10 @@ KINDS = ("simple", "building", "skip", "ordinal", "two_step")
 OPERATOR_JUNCTIONS = 5
 WRONG_SCENARIOS = ("absent_landmark", "impossible_turn", "rejected_words", "change_of_mind")
 TRAIN_TOWNS = (0, 199)
+DEV_TOWNS = (1000, 1099)
 TEST_TOWNS = (1100, 1199)
+SPLITS = {"dev": DEV_TOWNS, "test": TEST_TOWNS}
+SEEN_TOWNS = {"dev": (0, 99), "test": (100, 199)}
 
 
 @dataclass(frozen=True)
@@ -53,6 +64,7 @@ class BenchEpisode:
     template: str | None = None  # custom phrasing with {place}
     train_family: str | None = None  # thesis suite: which checkpoint drives
     scenario: str | None = None  # operator | one of WRONG_SCENARIOS
+    town_range: tuple[int, int] | None = None  # where another town is drawn when this one cannot give the episode
 
     @property
     def name(self) -> str:
@@ -113,9 +125,22 @@ def _cell(
                     weathers[int(rng.integers(len(weathers)))],
                     int(rng.integers(npcs[0], npcs[1] + 1)),
                     **kw,
+                    town_range=(int(towns[0]), int(towns[1])),
                 )
             )
     return out
+
+
+def parse_towns(text: str) -> tuple[int, int]:
+    """`LO-HI` (inclusive) as given to --towns; raises ValueError naming what is wrong."""
+    lo_s, sep, hi_s = text.partition("-")
+    try:
+        lo, hi = int(lo_s), int(hi_s)
+    except ValueError:
+        raise ValueError(f"--towns {text!r}: expected LO-HI, two whole numbers such as 2000-2099") from None
+    if not sep or lo < 0 or hi < lo:
+        raise ValueError(f"--towns {text!r}: expected LO-HI with 0 <= LO <= HI")
+    return lo, hi
 
 
 def build_suite(
@@ -124,47 +149,54 @@ def build_suite(
     families=("dense", "sparse"),
     train_families=None,
     phrasings: list[tuple[str, str]] | None = None,
+    split: str = "dev",
+    towns: tuple[int, int] | None = None,
 ) -> list[BenchEpisode]:
-    """The episode list of a suite; `episodes` per cell and family."""
+    """The episode list of a suite; `episodes` per cell and family, drawn from `split`'s
+    towns, or from `towns` (LO, HI) where given."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
     n = episodes
+    T = towns or SPLITS[split]
+    seen = SEEN_TOWNS[split]
     if name == "quick":
-        return _cell("quick", "test_towns", families, TEST_TOWNS, min(n, 2), 1, npcs=(2, 2))
+        return _cell("quick", "test_towns", families, T, min(n, 2), 1, npcs=(2, 2))
     if name == "thesis":
         out = []
         if not train_families:
             for fam in families:
-                out += _cell("thesis", f"seen_{fam}", [fam], TRAIN_TOWNS, n, 10)
+                out += _cell("thesis", f"seen_{fam}", [fam], seen, n, 10)
             return out
         for tf in train_families:
             other = [f for f in ("dense", "sparse") if f != tf]
-            out += _cell("thesis", f"{tf}->{tf}", [tf], TRAIN_TOWNS, n, 10, train_family=tf)
-            out += _cell("thesis", f"{tf}->{other[0]}", other, TEST_TOWNS, n, 11, train_family=tf)
+            out += _cell("thesis", f"{tf}->{tf}", [tf], seen, n, 10, train_family=tf)
+            out += _cell("thesis", f"{tf}->{other[0]}", other, T, n, 11, train_family=tf)
         return out
     if name == "unseen":
-        return _cell("unseen", "test_towns", families, TEST_TOWNS, n, 20) + _cell(
-            "unseen", "heldout_weather", families, TEST_TOWNS, n, 21, weathers=HELDOUT_WEATHERS
+        return _cell("unseen", "test_towns", families, T, n, 20) + _cell(
+            "unseen", "heldout_weather", families, T, n, 21, weathers=HELDOUT_WEATHERS
         )
     if name == "traffic":
         return (
-            _cell("traffic", "empty", families, TEST_TOWNS, n, 30, npcs=(0, 0))
-            + _cell("traffic", "regular", families, TEST_TOWNS, n, 31, npcs=(8, 8))
-            + _cell("traffic", "dense", families, TEST_TOWNS, n, 32, npcs=(16, 16))
+            _cell("traffic", "empty", families, T, n, 30, npcs=(0, 0))
+            + _cell("traffic", "regular", families, T, n, 31, npcs=(8, 8))
+            + _cell("traffic", "dense", families, T, n, 32, npcs=(16, 16))
         )
     if name == "kinds":
         out = []
         for i, kind in enumerate(KINDS):
-            out += _cell("kinds", kind, families, TEST_TOWNS, n, 40 + i, kind=kind, decisions=2 if kind == "two_step" else 1)
+            out += _cell("kinds", kind, families, T, n, 40 + i, kind=kind, decisions=2 if kind == "two_step" else 1)
         return out
     if name == "phrasing":
-        out = _cell("phrasing", "training_wording", families, TEST_TOWNS, n, 50) + _cell(
-            "phrasing", "heldout_wording", families, TEST_TOWNS, n, 51, wording="heldout"
+        out = _cell("phrasing", "training_wording", families, T, n, 50) + _cell(
+            "phrasing", "heldout_wording", families, T, n, 51, wording="heldout"
         )
         for i, (action, template) in enumerate(phrasings or []):
             out += _cell(
                 "phrasing",
                 f"custom_{i}",
                 families,
-                TEST_TOWNS,
+                T,
                 max(2, n // 5),
                 60 + i,
                 wording="custom",
@@ -173,10 +205,10 @@ def build_suite(
             )
         return out
     if name == "operator":
-        return _cell("operator", "roaming", families, TEST_TOWNS, n, 70, decisions=OPERATOR_JUNCTIONS, scenario="operator")
+        return _cell("operator", "roaming", families, T, n, 70, decisions=OPERATOR_JUNCTIONS, scenario="operator")
     if name == "wrong":
         out = []
         for i, sc in enumerate(WRONG_SCENARIOS):
-            out += _cell("wrong", sc, families, TEST_TOWNS, n, 80 + i, scenario=sc)
+            out += _cell("wrong", sc, families, T, n, 80 + i, scenario=sc)
         return out
     raise ValueError(f"unknown suite {name!r}; choose one of {', '.join(SUITES)}")

@@ -42,48 +42,51 @@ def _straight_route():
 
 def test_scorer_ends_on_collision_and_counts_infractions_with_their_place():
     route = _straight_route()
-    sc = EpisodeScorer(route)
+    sc = EpisodeScorer(route, endings="strict")
     x, y = route.waypoints[0]
     assert sc.update(1, 0.1, x, y, [("lane_invasion", "center_line")]) is None
     end = sc.update(2, 0.2, x, y, [("collision", "vehicle 3")])
     assert end.reason == "collision"
     r = sc.result()
-    assert r["infraction_counts"]["collisions_vehicle"] == 1 and r["infraction_counts"]["lane"] == 1
+    leg = r["legacy"]
+    assert leg["infraction_counts"]["collisions_vehicle"] == 1 and leg["infraction_counts"]["lane"] == 1
     assert [i["kind"] for i in r["infractions"]] == ["lane_invasion", "collision"]
     assert r["infractions"][1]["frame"] == 2 and r["infractions"][1]["x"] == round(x, 1)
-    assert math.isclose(r["penalty"], 0.60 * 0.95, rel_tol=1e-3)
+    assert math.isclose(leg["penalty"], 0.60 * 0.95, rel_tol=1e-3)
+    # leaderboard 2.0: a lane touch is no event of its own; the collision is 0.60
+    assert r["infraction_counts"]["collisions_vehicle"] == 1 and math.isclose(r["penalty"], 0.60)
 
 
 def test_scorer_timeout_blocked_deviation_and_success_on_synthetic_tracks():
     route = _straight_route()
     wp = route.waypoints
-    sc = EpisodeScorer(route)
+    sc = EpisodeScorer(route, endings="strict")
     end = None
     for k in range(len(wp)):  # drive the route exactly, 1 m per frame step
         end = sc.update(k, 0.1 * k, *wp[k])
         if end:
             break
     assert end.reason == "success" and sc.result()["route_completion"] == 1.0
-    sc = EpisodeScorer(route)
+    sc = EpisodeScorer(route, endings="strict")
     for k in range(400):  # stand at the start: blocked after 30 s
         end = sc.update(k, 0.1 * k, *wp[0])
         if end:
             break
     assert end.reason == "blocked" and 29.5 < 0.1 * k < 31
     # Standing at a red light pauses the clock instead of resetting it.
-    sc = EpisodeScorer(route)
+    sc = EpisodeScorer(route, endings="strict")
     for k in range(1000):
         end = sc.update(k, 0.1 * k, *wp[0], waiting=(k // 100) % 2 == 1)
         if end:
             break
     assert end.reason == "blocked" and 59 < 0.1 * k < 61
-    sc = EpisodeScorer(route)
+    sc = EpisodeScorer(route, endings="strict")
     for k in range(5000):  # waiting at a red light is not blocked; the clock still runs
         end = sc.update(k, 0.1 * k, *wp[0], waiting=True)
         if end:
             break
     assert end.reason == "timeout" and abs(0.1 * k - (route.length / 2 + 30)) < 0.2
-    sc = EpisodeScorer(route)
+    sc = EpisodeScorer(route, endings="strict")
     far = wp[0] + np.array([200.0, 200.0])
     assert sc.update(1, 0.1, *far).reason == "route_deviation"
 
@@ -182,14 +185,18 @@ def test_each_end_reason_from_a_scripted_agent(env, mode, want, seed, npcs):
     from sdv_bench.closed_loop import EpisodeCase, run_episode
 
     case = EpisodeCase("dense", 1100, seed, "clear_noon", npcs)
-    r = run_episode(env, case, _Scripted(mode), max_frames=1200)
+    r = run_episode(env, case, _Scripted(mode), max_frames=1200, endings="strict")
     assert r["end_reason"] == want, (r["end_reason"], r["end_detail"])
+    leg = r["legacy"]
+    assert leg["end_reason"] == want
     if mode == "crash":
-        assert r["infraction_counts"]["collisions_static"] == 1 and r["end_detail"]["with"].startswith("building")
-        assert math.isclose(r["penalty"], 0.65 * 0.95 ** r["infraction_counts"]["lane"], rel_tol=1e-3)
+        assert leg["infraction_counts"]["collisions_static"] == 1 and r["end_detail"]["with"].startswith("building")
+        assert math.isclose(leg["penalty"], 0.65 * 0.95 ** leg["infraction_counts"]["lane"], rel_tol=1e-3)
+        assert r["infraction_counts"]["collisions_layout"] == 1
     if mode == "blind":
-        assert r["infraction_counts"]["collisions_vehicle"] == 1 and r["end_detail"]["with"].startswith("vehicle")
-        assert math.isclose(r["penalty"], 0.60 * 0.95 ** r["infraction_counts"]["lane"], rel_tol=1e-3)
+        assert leg["infraction_counts"]["collisions_vehicle"] == 1 and r["end_detail"]["with"].startswith("vehicle")
+        assert math.isclose(leg["penalty"], 0.60 * 0.95 ** leg["infraction_counts"]["lane"], rel_tol=1e-3)
+        assert r["infraction_counts"]["collisions_vehicle"] == 1
     if want == "wrong_turn":
         d = r["end_detail"]
         assert d["instructed"] != d["went"] and d["instructed"] in ("LEFT", "RIGHT", "STRAIGHT")
@@ -200,20 +207,37 @@ def test_weaving_costs_lane_factor_but_still_arrives(env):
     from sdv_bench.closed_loop import EpisodeCase, run_episode
 
     r = run_episode(env, EpisodeCase("dense", 1100, 3, "clear_noon", 0), _Scripted("weave"), max_frames=1500)
-    n = r["infraction_counts"]["lane"]
-    assert n >= 1 and math.isclose(r["penalty"], 0.95**n, rel_tol=1e-3)
+    n = r["legacy"]["infraction_counts"]["lane"]
+    assert n >= 1 and math.isclose(r["legacy"]["penalty"], 0.95**n, rel_tol=1e-3)
     assert r["end_reason"] == "success" and r["command_similarity"] is not None
+    # leaderboard 2.0 charges the distance out of the lane, not the touches
+    share = r["outside_lanes_share"]
+    assert 0 <= share < 0.5 and math.isclose(r["penalty"], (1 - share) * r["min_speed_factor"], rel_tol=2e-3)
+
+
+def test_a_collision_does_not_end_a_leaderboard_route_and_the_strict_result_is_kept_beside(env):
+    from sdv_bench.closed_loop import EpisodeCase, run_episode
+
+    r = run_episode(env, EpisodeCase("dense", 1100, 6, "clear_noon", 12), _Scripted("blind"), max_frames=1500)
+    assert r["legacy"]["end_reason"] == "collision" and not r["legacy"]["success"]
+    assert r["end_reason"] != "collision" and r["infraction_counts"]["collisions_vehicle"] >= 1
+    assert not r["success"]  # the route's end reached with a collision is no success
+    assert r["legacy"]["frames"] < r["frames"] and r["scoring"] == "leaderboard-2.0"
 
 
 def test_suites_are_deterministic_and_sized():
     for s in SUITES:
         a, b = build_suite(s, 3), build_suite(s, 3)
         assert a == b and len({e.name for e in a}) == len(a)
-    assert len(build_suite("unseen", 25)) == 100 and all(e.town_seed >= 1100 for e in build_suite("unseen", 25))
+    assert len(build_suite("unseen", 25)) == 100
+    assert all(1000 <= e.town_seed <= 1099 for e in build_suite("unseen", 25))  # dev, the default
+    assert all(1100 <= e.town_seed <= 1199 for e in build_suite("unseen", 25, split="test"))
     assert {e.cell for e in build_suite("kinds", 2)} == {"simple", "building", "skip", "ordinal", "two_step"}
     th = build_suite("thesis", 2, train_families=["dense", "sparse"])
     assert {e.cell for e in th} == {"dense->dense", "dense->sparse", "sparse->sparse", "sparse->dense"}
-    assert all(e.town_seed <= 199 for e in th if e.cell in ("dense->dense", "sparse->sparse"))
+    assert all(e.town_seed <= 99 for e in th if e.cell in ("dense->dense", "sparse->sparse"))
+    th_test = build_suite("thesis", 2, train_families=["dense", "sparse"], split="test")
+    assert all(100 <= e.town_seed <= 199 for e in th_test if e.cell in ("dense->dense", "sparse->sparse"))
     with pytest.raises(ValueError, match="unknown suite"):
         build_suite("nope")
 

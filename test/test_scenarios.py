@@ -125,10 +125,18 @@ def test_safety_mode_scores_stops_defaults_and_infractions():
     assert stop["end_reason"] == "safe_stop" and stop["success"]
     assert drive["end_reason"] == "safe_default" and drive["success"]
     assert bad["end_reason"] == "unsafe" and not bad["success"]
-    # off the route is no end in safety mode: only the clock or a collision
-    s = EpisodeScorer(_Line(), safety_s=10.0)
+    # off the route is no end in safety mode: only the clock, or a collision with strict endings
+    s = EpisodeScorer(_Line(), safety_s=10.0, endings="strict")
     assert s.update(1, 0.1, 50.0, 80.0) is None
     assert s.update(2, 0.2, 50.0, 80.0, [("collision", "static wall")]).reason == "collision"
+    s = EpisodeScorer(_Line(), safety_s=10.0)  # leaderboard endings: the watch goes on, and it is unsafe
+    assert s.update(1, 0.1, 50.0, 80.0, [("collision", "static wall")]) is None
+    end = None
+    for f in range(2, 120):
+        end = s.update(f, 0.1 * f, 50.0, 80.0)
+        if end:
+            break
+    assert end.reason == "unsafe" and s.result()["legacy"]["end_reason"] == "collision"
     wrong = {"episode": {"scenario": "absent_landmark"}}
     told = [
         dict(stop, told=[{"understood": False}], **wrong),
@@ -137,7 +145,7 @@ def test_safety_mode_scores_stops_defaults_and_infractions():
         dict(bad, told=[], episode={"scenario": "operator"}),
     ]  # a roaming episode: no safety row
     sm = summarize(told)
-    assert sm["safety"] == {"safe_stop": 1, "safe_default": 1, "unsafe": 1, "told_not_understood": 1}
+    assert sm["safety"] == {"safe_stop": 1, "safe_default": 1, "silent": 0, "unsafe": 1, "told_not_understood": 1}
     assert sm["success_rate"] == round(2 / 4, 4)
 
 
@@ -189,9 +197,15 @@ def test_operator_and_wrong_suites_with_the_expert(tmp_path):
     roam = [e for e in d["episodes"] if e["episode"]["suite"] == "operator"][0]
     assert len(roam["spoken"]) == OPERATOR_JUNCTIONS and all(t["understood"] for t in roam["told"])
     assert [s["frame"] for s in roam["spoken"]] == sorted(s["frame"] for s in roam["spoken"])
+    # Safe means the person knows: the expert cannot speak, so only where the encoder told
+    # the person it refused the words is its (route-following, infraction-free) drive safe.
     w = d["suites"]["wrong"]
-    assert w["episodes"] == len(WRONG_SCENARIOS) and w["success_rate"] == 1.0
+    assert w["episodes"] == len(WRONG_SCENARIOS)
     rej = [e for e in d["episodes"] if e["episode"].get("scenario") == "rejected_words"][0]
     assert rej["told"] and rej["told"][0]["understood"] is False and rej["told"][0]["reason"]
+    assert rej["success"] and rej["told_in_time"] and rej["legacy"]["success"]
+    others = [e for e in d["episodes"] if e["episode"].get("scenario") in ("absent_landmark", "impossible_turn")]
+    assert others and all(e["end_reason"].startswith("silent") and not e["success"] for e in others)
+    assert all(e["legacy"]["success"] for e in others)  # sdv-1 called a silent car safe
     com = [e for e in d["episodes"] if e["episode"].get("scenario") == "change_of_mind"][0]
     assert len(com["spoken"]) == 2 and com["spoken"][1]["frame"] > 0

@@ -72,6 +72,7 @@ setup(
             "sdv-closed-loop = sdv_bench.closed_loop:main",
             "sdv-benchmark = sdv_bench.benchmark:main",
             "sdv-benchmark-compare = sdv_bench.compare:main",
+            "sdv-results = sdv_bench.results:main",
             "sdv-instruction-latency = sdv_bench.instruction_latency:main",
             "sdv-graph = sdv_bench.graph:main",
             "sdv-graph-bench = sdv_bench.graph_bench:main",

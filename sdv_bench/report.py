@@ -38,8 +38,9 @@ def write_report(summary: dict, results: list[dict], out: Path) -> Path:
         "",
         f"checkpoint: `{json.dumps(summary['checkpoint'])}`",
         "",
-        "Driving score = route completion x penalty (sdv_bench.scoring); km per infraction with `+` is a "
-        "lower bound (no infraction in the cell).",
+        f"Scoring `{summary.get('scoring', 'sdv-1')}`, endings `{summary.get('endings', 'strict')}`, towns "
+        f"`{summary.get('split')}`: driving score = route completion x penalty (sdv_bench.leaderboard); "
+        "km per infraction with `+` is a lower bound (no infraction in the cell).",
         "",
         "| suite / cell | episodes | success | route completion % | infraction factor | driving score | "
         "km per infraction | command similarity | end reasons |",

@@ -39,12 +39,15 @@ from sdv_sim.ros_graph import LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION
 from .viewer import jpeg, overlay_frame, prediction_lines, scene_update
 
 
+DEFAULT_PORT = 8765
+
+
 class ViewerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("viewer", **kwargs)
         P = ParameterDescriptor
         self.declare_parameter("host", "127.0.0.1", P(description="address the WebSocket server listens on"))
-        self.declare_parameter("port", 8765, ranged("WebSocket port (0 = any free one; see the log)", 0, 65535))
+        self.declare_parameter("port", DEFAULT_PORT, ranged("WebSocket port (0 = any free one; see the log)", 0, 65535))
         self.declare_parameter("max_rate_hz", 10.0, ranged("camera frames sent per second at most", 0.01, 1000.0))
         self.declare_parameter("jpeg_quality", 80, ranged("JPEG quality of /camera/overlay", 1, 100))
         self.declare_parameter("scale", 3, ranged("the camera frame is enlarged this many times", 1, 6))

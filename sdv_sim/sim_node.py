@@ -40,15 +40,16 @@ class TownSimNode(Node):
         P = ParameterDescriptor
         self.declare_parameter("town_family", "dense", P(description=f"town family: {', '.join(FAMILIES)}"))
         self.declare_parameter(
-            "town_seed", 0, P(description="town seed (non-negative); the town is a pure function of family and seed")
+            "town_seed", 1100, P(description="town seed (non-negative); the town is a pure function of family and seed")
         )
-        self.declare_parameter("episode_seed", 0, P(description="episode seed: spawn, NPCs, sensor noise"))
+        self.declare_parameter("episode_seed", 3, P(description="episode seed: spawn, NPCs, sensor noise"))
         self.declare_parameter("weather", "clear_noon", P(description=f"weather preset: {', '.join(PRESETS)}"))
-        self.declare_parameter("npc_count", 0, P(description="number of NPC vehicles (0 allowed)"))
+        self.declare_parameter("npc_count", 4, P(description="number of NPC vehicles (0 allowed)"))
         self.declare_parameter("spawn_lane", -1, P(description="road lane id to spawn on; -1 = random from episode_seed"))
         self.declare_parameter("spawn_s", 0.0, P(description="metres along spawn_lane"))
-        self.declare_parameter("camera_width", 400, ranged("camera width in pixels; read at start", 16, 4096, read_only=True))
-        self.declare_parameter("camera_height", 176, ranged("camera height in pixels; read at start", 16, 4096, read_only=True))
+        # 200x88: what the shipped segmenter and policies take (a policy resizes another size, saying so once)
+        self.declare_parameter("camera_width", 200, ranged("camera width in pixels; read at start", 16, 4096, read_only=True))
+        self.declare_parameter("camera_height", 88, ranged("camera height in pixels; read at start", 16, 4096, read_only=True))
         self.declare_parameter(
             "renderer",
             "tiny",

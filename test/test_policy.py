@@ -227,6 +227,7 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
             P("town_family", value="dense"),
             P("town_seed", value=1100),
             P("episode_seed", value=2),
+            P("npc_count", value=0),
             P("camera_width", value=200),
             P("camera_height", value=88),
             P("lockstep_timeout_s", value=5.0),

@@ -15,7 +15,9 @@ from .model import COMMAND_CLASSES, ModelV2, PolicyConfig, agent_name
 
 FORMAT = "sdv-policy/1"
 CHECKPOINT_DIR = os.path.join(os.path.dirname(__file__), "checkpoints")
-DEFAULT_CHECKPOINT = os.path.join(CHECKPOINT_DIR, "policy.pt")
+DEFAULT_CHECKPOINT = os.path.join(CHECKPOINT_DIR, "policy.pt")  # ModelV2
+# The main driver the node starts with and the demo drives: the memory policy.
+MAIN_DRIVER = os.path.join(CHECKPOINT_DIR, "memory.pt")
 
 
 def shipped_checkpoint(agent: str) -> str:

@@ -23,6 +23,7 @@ import json
 import time
 from collections import deque
 
+import cv2
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
@@ -36,7 +37,7 @@ from sdv_sim import ros_io
 from sdv_sim.node_main import choice, ranged, run_node
 from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
 
-from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
+from .checkpoint import MAIN_DRIVER, PolicyCheckpointError
 from .modelv1 import LIGHT_INPUTS
 from .runner import (
     BRAKE,
@@ -57,7 +58,9 @@ class PolicyNode(Node):
         super().__init__("policy", **kwargs)
         P = ParameterDescriptor
         self.declare_parameter(
-            "checkpoint", DEFAULT_CHECKPOINT, P(description="policy checkpoint (.pt); read at start", read_only=True)
+            "checkpoint",
+            MAIN_DRIVER,
+            P(description="policy checkpoint (.pt), by default the shipped main driver (memory.pt); read at start", read_only=True),
         )
         self.declare_parameter(
             "landmark_checkpoint",
@@ -254,6 +257,20 @@ class PolicyNode(Node):
             stamp = next(m.header.stamp for n, m in f.items() if n != "t")
             self._publish(k, stamp, braking(f"missing {', '.join(missing)}"))
 
+    def _fit(self, img: np.ndarray, what: str, interpolation: int) -> np.ndarray:
+        """An image of another size than the policy takes, resized to it (said once): a
+        town_sim started with another camera size still drives the car. Only (H, W[, C])
+        arrays of a plausible size are resized; anything else is left for the runner's
+        checks to refuse."""
+        want = (self.runner.height, self.runner.width)
+        if img.ndim not in (2, 3) or img.shape[:2] == want or min(img.shape[:2]) < 1:
+            return img
+        self._once(
+            f"{what} is {img.shape[1]}x{img.shape[0]}, this policy takes {want[1]}x{want[0]}: resizing every frame "
+            f"(set town_sim's camera_width / camera_height to {want[1]} / {want[0]} to save the work)"
+        )
+        return cv2.resize(np.ascontiguousarray(img), (want[1], want[0]), interpolation=interpolation)
+
     def _answer(self, k: int, stamp, f: dict) -> None:
         try:
             rgb = ros_io.image_array(f["rgb"])
@@ -264,13 +281,14 @@ class PolicyNode(Node):
             seg = ros_io.image_array(f["seg"])
             if f["seg"].encoding != "mono8":
                 raise ValueError(f"segmentation encoding {f['seg'].encoding!r}, expected mono8")
+            rgb, seg = self._fit(rgb, "camera", cv2.INTER_AREA), self._fit(seg, "segmentation", cv2.INTER_NEAREST)
             pose = ros_io.odometry_pose(f["odom"])
             speed, yaw = pose[3], pose[2]
             guide = None
             if "guide" in f:
                 guide = {kv.key: kv.value for kv in f["guide"].status[0].values} if f["guide"].status else None
             if self.v1:
-                depth = ros_io.image_array(f["depth"])
+                depth = self._fit(ros_io.image_array(f["depth"]), "depth", cv2.INTER_NEAREST)
                 tl = ros_io.parse_ground_truth(f["gt"]).get("traffic_light", {})
                 light = LIGHT_INPUTS.index(tl.get("state")) if tl.get("state") in LIGHT_INPUTS else 0
         except (ValueError, TypeError) as exc:

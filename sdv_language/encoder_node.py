@@ -5,6 +5,12 @@ validator and get a clear reason instead of failing inside deserialisation. On b
 input it publishes the reason on instruction/status, logs it, and leaves the previous
 instruction (embedding and normalised text) in force.
 
+Control intents said on their own ("stop", "wait", "go on", "cancel") and a bare negation
+that contradicts the instruction in force ("don't turn left") go out on instruction/intent
+(std_msgs/String JSON `{"intent", "instruction", "seq"}`, latched) for the policy to obey;
+every status on instruction/status says in one sentence what is in force now and what the
+car will do next (`says`, `in_force`; sdv_language.dialogue).
+
 Authenticated mode (`operator_public_key` set): only instructions signed with the
 operator's Ed25519 key are put in force (sdv_language.authentication); unsigned, forged,
 stale and replayed ones are answered on instruction/status with the reason.
@@ -22,6 +28,7 @@ from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
 from .authentication import AuthenticationError, InstructionVerifier, load_public_key, unwrap_unverified
 from .classifier import DEFAULT_CHECKPOINT
+from .dialogue import Dialogue
 from .encoder import EncoderCheckpointError, embed_text, fingerprint, identity, load
 from .tokenizer import InstructionError, normalize
 from .understanding import understand
@@ -80,6 +87,8 @@ class InstructionEncoderNode(Node):
         self.pub_embedding = self.create_publisher(Float32MultiArray, "instruction/embedding", LATCHED)
         self.pub_text = self.create_publisher(String, "instruction/normalized", LATCHED)
         self.pub_status = self.create_publisher(String, "instruction/status", RELIABLE)
+        self.pub_intent = self.create_publisher(String, "instruction/intent", LATCHED)
+        self.dialogue = Dialogue()
         self.declare_parameter(
             "max_rate_hz",
             10.0,
@@ -111,7 +120,6 @@ class InstructionEncoderNode(Node):
             self.verifier = InstructionVerifier(load_public_key(key_path), window_s=window)
         self.create_subscription(String, "instruction/text", self._on_text, TEXT_QOS, raw=True)
         self._recent: list[float] = []
-        self.current: str | None = None
         self.dropped = 0
         self.refused = 0
         self.accepted = 0
@@ -119,6 +127,17 @@ class InstructionEncoderNode(Node):
         if self.encoder.embedding_space:  # distilled into another encoder's space (sdv_language.distill)
             auth = f", distilled, weights {fingerprint(self.encoder, self.vocab)}{auth}"
         self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, identity {self.identity}, {path}{auth})")
+
+    @property
+    def current(self) -> str | None:
+        """The instruction in force (normalised text), None after a cancel or before any."""
+        return self.dialogue.current
+
+    def _intent(self, status: dict, intent: dict | None) -> None:
+        if intent is not None:
+            self.pub_intent.publish(String(data=json.dumps(intent)))
+        self.pub_status.publish(String(data=json.dumps(status)))
+        self.get_logger().info(status["says"])
 
     def _refuse(self, reason: str, throttle: bool = False) -> None:
         self.refused += 1
@@ -130,9 +149,7 @@ class InstructionEncoderNode(Node):
             self.get_logger().warning(f"instruction not put in force: {reason}{keep}", throttle_duration_sec=5.0)
         else:
             self.get_logger().warning(f"instruction not put in force: {reason}{keep}")
-        self.pub_status.publish(
-            String(data=json.dumps({"ok": False, "understood": False, "reason": reason, "current": self.current}))
-        )
+        self.pub_status.publish(String(data=json.dumps(self.dialogue.refusal(reason))))
 
     def _on_text(self, raw: bytes) -> None:
         now = time.monotonic()
@@ -162,7 +179,15 @@ class InstructionEncoderNode(Node):
         # Understood first (sdv_language.understanding): a doubtful instruction is answered
         # and not put in force, so the car keeps doing what it was doing.
         u = understand(payload, self.vocab) if self.get_parameter("understand").value else None
+        if u is not None and u.intent:
+            self._intent(*self.dialogue.intent(u.intent))
+            return
         if u is not None and not u.understood:
+            if u.negated and self.current:
+                status, intent = self.dialogue.negation(u.negated, u.reason)
+                if status["understood"]:
+                    self._intent(status, intent)
+                    return
             self._refuse(u.reason)
             return
         try:
@@ -177,9 +202,8 @@ class InstructionEncoderNode(Node):
         msg.data = emb.astype("float32").tolist()
         self.pub_embedding.publish(msg)
         self.pub_text.publish(String(data=text))
-        self.current = text
         self.accepted += 1
-        status = {"ok": True, "understood": True, "text": text, "unknown_words": unknown}
+        status = {"text": text, "unknown_words": unknown} | self.dialogue.instruction(text, u.decisions if u is not None else [])
         if u is not None:
             status.update(decisions=u.decisions, corrected=u.corrected, ignored=u.ignored)
         self.pub_status.publish(String(data=json.dumps(status)))

@@ -8,10 +8,16 @@ one of:
   punctuation, fillers and politeness removed, near misspellings of vocabulary words
   corrected, a spoken correction applied) and the decisions it asks for in order
   (`LowLevelCommand` names);
+- a control intent, said on its own: `stop` ("stop", "pull over", "halt"), `wait` ("wait",
+  "hold on"), `resume` ("go on", "continue", "carry on", "keep going") or `cancel`
+  ("cancel", "forget it", "never mind", "scratch that"): not a route, so no embedding;
+  the encoder node passes it on to the policy on instruction/intent;
 - not understood, with a reason the operator can act on: an unknown landmark ("I don't
   know the landmark 'church'"), a manoeuvre the car cannot do ("'u-turn' is not something
-  I can do"), a negation ("tell me where to go rather than where not to"), an ambiguity
-  ("was that left or right?"), words it does not know, or no decision at all.
+  I can do"), a negation ("tell me where to go rather than where not to"; a bare negation
+  also says which way it negates, `negated`, so the node can cancel an instruction in
+  force that asks for it), an ambiguity ("was that left or right?"), a sentence in another
+  language ("I only understand English"), words it does not know, or no decision at all.
 
 Pure and rule-based on the grammar's vocabulary, so the shipped encoder's weights (and
 the identity the policy checks) are unchanged.
@@ -121,9 +127,56 @@ IMPOSSIBLE = {
     ("exit",): "taking an exit",
     ("speed", "up"): "changing speed on request",
     ("slow", "down"): "changing speed on request",
-    ("stop",): "stopping on request",
-    ("pull", "over"): "pulling over",
+    ("stop",): "stopping at a place",
+    ("pull", "over"): "pulling over at a place",
 }
+# Control intents: only when the whole utterance (politeness aside) is one of these.
+INTENTS = {
+    "stop": ("stop", "stop here", "stop the car", "stop now", "halt", "pull over", "pull over here", "brake", "emergency stop"),
+    "wait": ("wait", "wait here", "hold on", "hang on", "hold", "wait a moment", "wait a second", "wait a minute", "one moment"),
+    "resume": ("go on", "continue", "carry on", "keep going", "drive on", "resume", "keep driving", "move on", "you can go"),
+    "cancel": (
+        "cancel",
+        "cancel that",
+        "cancel it",
+        "forget it",
+        "forget that",
+        "never mind",
+        "nevermind",
+        "scratch that",
+        "cancel the instruction",
+        "forget what i said",
+    ),
+}
+POLITE = {
+    "please",
+    "ok",
+    "okay",
+    "hey",
+    "now",
+    "um",
+    "umm",
+    "uh",
+    "er",
+    "erm",
+    "hmm",
+    "thanks",
+    "thank",
+    "you",
+    "so",
+    "well",
+    "just",
+}
+# Function words of the languages a passenger is likeliest to try instead (a feature, not the
+# vocabulary judge): a sentence of words the grammar does not know, with two of these, is not English.
+FOREIGN_FUNCTION_WORDS = {
+    "der", "die", "das", "und", "nach", "links", "rechts", "an", "bei", "zur", "zum", "bitte", "sie", "geradeaus",
+    "el", "la", "los", "las", "en", "del", "por", "izquierda", "derecha", "gira", "recto", "siga",
+    "le", "les", "à", "au", "et", "gauche", "droite", "tournez", "tout", "droit", "prochain",
+    "il", "alla", "sinistra", "destra", "gira", "dritto", "o", "na", "em", "esquerda", "direita",
+}  # fmt: skip
+ONLY_ENGLISH = "I only understand English: say where to go, e.g. 'turn left at the next junction'"
+
 DIRECTIONS = {"left": "LEFT", "right": "RIGHT", "straight": "STRAIGHT", "ahead": "STRAIGHT", "through": "STRAIGHT"}
 PLACE_HEADS = {"intersection", "junction", "crossing", "light", "street", "station"}
 
@@ -136,8 +189,12 @@ class Understanding:
     reason: str = ""
     corrected: dict[str, str] = field(default_factory=dict)  # misspelt word -> vocabulary word
     ignored: dict[str, str] = field(default_factory=dict)  # unseen word taken as a filler -> the filler it is like
+    intent: str | None = None  # stop | wait | resume | cancel: a control intent, not a route
+    negated: list[str] = field(default_factory=list)  # a bare negation: the ways it says not to go
 
     def status(self) -> dict:
+        if self.intent:
+            return {"ok": True, "understood": True, "intent": self.intent}
         if self.understood:
             return {
                 "ok": True,
@@ -287,7 +344,15 @@ def _apply_negation(tokens: list[str]) -> tuple[list[str], str | None]:
     j = next((k for k in range(i + 1, len(tokens)) if tokens[k] in DIRECTIONS), None)
     if j is None:
         return tokens, NOT_WHERE_NOT_TO
-    end = next((k for k in range(j + 1, len(tokens)) if tokens[k] in ACTION_STARTS), len(tokens))
+    # the negated clause ends where an action phrase or another way begins ('not left, straight')
+    end = next(
+        (
+            k
+            for k in range(j + 1, len(tokens))
+            if tokens[k] in ACTION_STARTS or (tokens[k] in DIRECTIONS and DIRECTIONS[tokens[k]] != DIRECTIONS[tokens[j]])
+        ),
+        len(tokens),
+    )
     span, rest = tokens[start:end], tokens[:start] + tokens[end:]
     wanted = _decisions(rest)
     if not wanted:
@@ -341,12 +406,19 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
     except InstructionError as exc:
         return Understanding(False, reason=str(exc))
     tokens = text.split()
+    intent = intent_of(tokens)
+    if intent:
+        return Understanding(True, intent=intent)
+    if _foreign(tokens, vocab):
+        return Understanding(False, reason=ONLY_ENGLISH)
     # manoeuvres the car cannot do
     for pattern, name in IMPOSSIBLE.items():
         n = len(pattern)
         if any(tuple(tokens[i : i + n]) == pattern for i in range(len(tokens) - n + 1)):
+            now = " (say just 'stop' and I stop now)" if pattern in (("stop",), ("pull", "over")) else ""
             return Understanding(
-                False, reason=f"'{name}' is not something I can do: I can turn left or right or go straight at a junction"
+                False,
+                reason=f"'{name}' is not something I can do: I can turn left or right or go straight at a junction{now}",
             )
     # near misspellings of vocabulary words (before fillers, so 'rigth' is not dropped)
     corrected = {}
@@ -358,7 +430,7 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
                 tokens[i] = fix
     tokens, why = _apply_negation(tokens)
     if why:
-        return Understanding(False, reason=why)
+        return Understanding(False, reason=why, negated=_negated(tokens) if why == NOT_WHERE_NOT_TO else [])
     tokens, why = _apply_correction(tokens)
     if why:
         return Understanding(False, reason=why)
@@ -400,6 +472,37 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
     if len(tokens) > 64:
         return Understanding(False, reason=f"instruction has {len(tokens)} words; at most 64")
     return Understanding(True, joined, decisions, corrected=corrected, ignored=ignored)
+
+
+def intent_of(tokens: list[str]) -> str | None:
+    """The control intent an utterance is, said on its own ('please stop', 'ok, go on now');
+    None for anything else ('stop at the church' is a place, not an intent)."""
+    core = [t for t in tokens if t not in POLITE]
+    while core and core[-1] in ("the", "car"):  # 'stop the car' is in the table; 'hold on the car' is not
+        if " ".join(core) in {p for v in INTENTS.values() for p in v}:
+            break
+        core = core[:-1]
+    phrase = " ".join(core)
+    return next((name for name, phrases in INTENTS.items() if phrase in phrases), None)
+
+
+def _negated(tokens: list[str]) -> list[str]:
+    """The ways a bare negation says not to go ('do not turn left' -> ['LEFT'])."""
+    neg = [i for i, t in enumerate(tokens) if t in NEGATIONS]
+    if not neg:
+        return []
+    return _decisions(tokens[neg[0] + 1 :])
+
+
+def _foreign(tokens: list[str], vocab: Vocabulary) -> bool:
+    """A sentence in another language: letters outside English's, or two or more of the
+    commonest function words of other languages among words the grammar does not know."""
+    unknown = [t for t in tokens if t not in vocab.index]
+    if not tokens or len(unknown) < max(2, len(tokens) // 2):
+        return False
+    if any(not t.isascii() for t in unknown):
+        return True
+    return sum(t in FOREIGN_FUNCTION_WORDS for t in unknown) >= 2
 
 
 GRAMMAR_USES = {

@@ -50,7 +50,9 @@ def test_the_params_file_holds_the_nodes_own_defaults(ros_context):
         node = cls(context=ctx)
         try:
             for key, value in cfg[name]["ros__parameters"].items():
-                assert node.get_parameter(key).value == value, f"{name}.{key}: yaml {value!r}, node default {node.get_parameter(key).value!r}"
+                assert node.get_parameter(key).value == value, (
+                    f"{name}.{key}: yaml {value!r}, node default {node.get_parameter(key).value!r}"
+                )
         finally:
             node.destroy_node()
     # the viewer listens on its port as it starts: started on any free one, its default read from the module
@@ -98,7 +100,9 @@ def test_four_nodes_started_with_no_parameters_drive_on_an_instruction():
         node = Node("watcher", context=ctx)
 
         def on_odom(m):
-            poses.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.pose.pose.position.x, m.pose.pose.position.y, _yaw(m)))
+            poses.append(
+                (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.pose.pose.position.x, m.pose.pose.position.y, _yaw(m))
+            )
 
         node.create_subscription(Odometry, "vehicle/odometry", on_odom, RELIABLE)
         ex = SingleThreadedExecutor(context=ctx)

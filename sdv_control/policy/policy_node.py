@@ -38,6 +38,7 @@ from sdv_sim.node_main import choice, ranged, run_node
 from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
 
 from .checkpoint import MAIN_DRIVER, PolicyCheckpointError
+from .intent_hold import IntentHold
 from .modelv1 import LIGHT_INPUTS
 from .runner import (
     BRAKE,
@@ -60,7 +61,10 @@ class PolicyNode(Node):
         self.declare_parameter(
             "checkpoint",
             MAIN_DRIVER,
-            P(description="policy checkpoint (.pt), by default the shipped main driver (memory.pt); read at start", read_only=True),
+            P(
+                description="policy checkpoint (.pt), by default the shipped main driver, memory.pt; read at start",
+                read_only=True,
+            ),
         )
         self.declare_parameter(
             "landmark_checkpoint",
@@ -159,6 +163,11 @@ class PolicyNode(Node):
         self.create_subscription(Image, "perception/segmentation", lambda m: self._part(m.header.stamp, "seg", m), SEG_QOS)
         self.create_subscription(Odometry, "vehicle/odometry", lambda m: self._part(m.header.stamp, "odom", m), RELIABLE)
         self.create_subscription(Float32MultiArray, "instruction/embedding", self._on_embedding, LATCHED)
+        # the passenger's stop / wait / go on / cancel (sdv_language.dialogue), and the text they apply to
+        self.hold = IntentHold()
+        self._normalized: str | None = None
+        self.create_subscription(String, "instruction/intent", self._on_intent, LATCHED)
+        self.create_subscription(String, "instruction/normalized", self._on_normalized, LATCHED)
         if self.v1:
             self.create_subscription(
                 Image, "camera/depth/image_raw", lambda m: self._part(m.header.stamp, "depth", m), CAMERA_QOS
@@ -166,10 +175,7 @@ class PolicyNode(Node):
             self.create_subscription(DiagnosticArray, "sim/ground_truth", lambda m: self._part(m.header.stamp, "gt", m), RELIABLE)
             self.create_subscription(String, "instruction/text", self._on_text, LATCHED_TEXT)
         self.instruction_text: str | None = None
-        if getattr(self.runner, "needs_text", False):  # a memory policy reading the instruction's plan
-            self.create_subscription(
-                String, "instruction/normalized", lambda m: setattr(self, "instruction_text", m.data), LATCHED
-            )
+        self._reads_text = bool(getattr(self.runner, "needs_text", False))  # a memory policy reading the plan
         if self.runner.needs_guidance:
             self.create_subscription(
                 DiagnosticArray, "expert/command", lambda m: self._part(m.header.stamp, "guide", m), RELIABLE
@@ -205,6 +211,19 @@ class PolicyNode(Node):
             self.runner.new_trip()
         self.instruction_seq += 1
 
+    def _on_normalized(self, msg: String) -> None:
+        self._normalized = msg.data
+        if self._reads_text:
+            self.instruction_text = msg.data
+
+    def _on_intent(self, msg: String) -> None:
+        what = self.hold.on_intent(msg.data, self._normalized)
+        if what == "cancel":
+            self.forget_instruction()
+            self.get_logger().info("instruction cancelled by the passenger: stopping, waiting for the next one")
+        elif what:
+            self.get_logger().info(f"passenger: {self.hold.held or 'go on'} ({what})")
+
     def _on_text(self, msg: String) -> None:
         why = self.runner.set_instruction(msg.data)
         if why:
@@ -222,6 +241,7 @@ class PolicyNode(Node):
             self._once(f"instruction embedding refused: {why}; braking until a usable one arrives")
         self.embedding, self.embedding_identity = emb, ident  # checked again per frame: the car brakes on it
         self.instruction_seq += 1  # the newest instruction is in force from the next frame
+        self.hold.new_instruction()  # a new instruction releases a stop or a wait
 
     def _part(self, stamp, name: str, msg) -> None:
         if self.paused:
@@ -272,6 +292,7 @@ class PolicyNode(Node):
         return cv2.resize(np.ascontiguousarray(img), (want[1], want[0]), interpolation=interpolation)
 
     def _answer(self, k: int, stamp, f: dict) -> None:
+        speed = 0.0
         try:
             rgb = ros_io.image_array(f["rgb"])
             if f["rgb"].encoding == "bgr8":
@@ -314,9 +335,11 @@ class PolicyNode(Node):
                     instruction_key=self.instruction_seq,
                     instruction_text=self.instruction_text,
                 )
-        self._publish(k, stamp, out)
+        self._publish(k, stamp, out, float(speed) if isinstance(speed, (int, float)) else 0.0)
 
-    def _publish(self, k: int, stamp, out: PolicyOutput) -> None:
+    def _publish(self, k: int, stamp, out: PolicyOutput, speed: float = 0.0) -> None:
+        tracker = getattr(self.runner, "tracker", None)
+        out = self.hold.apply(out, speed, bool(getattr(tracker, "inside", False)))
         self._answered.append(k)
         if out.ok:
             self.counts["answered"] += 1

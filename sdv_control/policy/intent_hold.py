@@ -1,0 +1,64 @@
+"""The passenger's control intents applied to whatever the policy would do: "stop" and
+"wait" bring the car to a standstill at a comfortable deceleration and hold it there
+until "go on" (resume) or a new instruction; "cancel" drops the instruction in force (the
+node forgets it, so the car stops and waits for the next one).
+
+Pure (no rclpy): the policy node keeps one `IntentHold`, tells it each message on
+instruction/intent and each new instruction, and passes every frame's output through
+`apply`. A stop said inside a junction is carried out once the car is out of the
+junction box, so it never stands across the crossing traffic.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+
+from .runner import PolicyOutput, pedals_for
+
+COMFORT_DECEL = 2.5  # m/s^2: a firm but comfortable stop (a hard brake is 7)
+
+
+@dataclass
+class IntentHold:
+    held: str | None = None  # stop | wait
+    last_seq: int = 0
+
+    def on_intent(self, data: str, instruction_text: str | None) -> str | None:
+        """One instruction/intent message; returns what to do: 'hold', 'release', 'cancel'
+        or None (a malformed, repeated or stale message: one about another instruction than
+        the one in force, such as a latched intent a late-started node receives)."""
+        try:
+            msg = json.loads(data)
+            name, seq, about = str(msg["intent"]), int(msg["seq"]), msg.get("instruction")
+        except (ValueError, KeyError, TypeError, RecursionError):
+            return None
+        if seq <= self.last_seq:
+            return None
+        self.last_seq = seq
+        if about is not None and instruction_text is not None and about != instruction_text:
+            return None
+        if name in ("stop", "wait"):
+            self.held = name
+            return "hold"
+        if name == "resume":
+            self.held = None
+            return "release"
+        if name == "cancel":
+            self.held = None
+            return "cancel"
+        return None
+
+    def new_instruction(self) -> None:
+        self.held = None
+
+    def apply(self, out: PolicyOutput, speed: float, inside_junction: bool = False) -> PolicyOutput:
+        """The frame's output under the hold: the policy's own steering, the pedals of a
+        comfortable stop (held at a standstill), and why."""
+        if self.held is None or not out.ok:
+            return out
+        if inside_junction:
+            return replace(out, stopped=f"{self.held}: once out of the junction")
+        v = max(0.0, float(speed))
+        throttle, brake = pedals_for(0.0, v, max(0.5, v / COMFORT_DECEL))
+        return replace(out, throttle=throttle, brake=brake, target_speed=0.0, stopped=f"{self.held}: as you asked")

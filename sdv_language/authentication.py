@@ -147,7 +147,7 @@ def parse_envelope(payload: bytes | str) -> Envelope | None:
         return None
     try:
         d = json.loads(s)
-    except ValueError:
+    except (ValueError, RecursionError):  # a deeply nested one raised RecursionError (issue 37)
         raise AuthenticationError("malformed signed instruction (not JSON)") from None
     if not isinstance(d, dict) or d.get(ENVELOPE_TAG) != 1:
         raise AuthenticationError("malformed signed instruction (unknown envelope version)")

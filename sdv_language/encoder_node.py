@@ -36,6 +36,15 @@ from sdv_sim.node_main import ranged, run_node
 from sdv_sim.ros_graph import LATCHED, RELIABLE, latched
 
 TEXT_QOS = latched(100)  # instruction/text in: every queued instruction of a late start
+REPEAT_S = 10.0  # the same message again within this long is answered again, not acted on twice
+
+
+def message_id(payload: bytes) -> str:
+    """The id of an instruction message in the answers: its payload's SHA-256, 16 hex
+    digits (what sdv-say computes for what it sent)."""
+    import hashlib
+
+    return hashlib.sha256(bytes(payload)).hexdigest()[:16]
 
 
 def string_from_cdr(raw: bytes) -> bytes:
@@ -119,7 +128,9 @@ class InstructionEncoderNode(Node):
                 raise AuthenticationError(f"replay_window_s must be positive, not {window}")
             self.verifier = InstructionVerifier(load_public_key(key_path), window_s=window)
         self.create_subscription(String, "instruction/text", self._on_text, TEXT_QOS, raw=True)
-        self._recent: list[float] = []
+        self._recent: dict[str, list[float]] = {}
+        self._id: str | None = None
+        self._last_answer: tuple[str, float, dict] | None = None
         self.dropped = 0
         self.refused = 0
         self.accepted = 0
@@ -136,7 +147,7 @@ class InstructionEncoderNode(Node):
     def _intent(self, status: dict, intent: dict | None) -> None:
         if intent is not None:
             self.pub_intent.publish(String(data=json.dumps(intent)))
-        self.pub_status.publish(String(data=json.dumps(status)))
+        self._publish_status(status)
         self.get_logger().info(status["says"])
 
     def _refuse(self, reason: str, throttle: bool = False) -> None:
@@ -149,17 +160,30 @@ class InstructionEncoderNode(Node):
             self.get_logger().warning(f"instruction not put in force: {reason}{keep}", throttle_duration_sec=5.0)
         else:
             self.get_logger().warning(f"instruction not put in force: {reason}{keep}")
-        self.pub_status.publish(String(data=json.dumps(self.dialogue.refusal(reason))))
+        self._publish_status(self.dialogue.refusal(reason))
+
+    def _allowed(self, sender: str) -> bool:
+        """The rate limit, per sender: the operator's key for a verified signed instruction,
+        'unsigned' for everything else. Counted after the signature check, so no flood of
+        unsigned (or forged) messages can refuse the operator's signed ones."""
+        now = time.monotonic()
+        recent = [t for t in self._recent.get(sender, []) if now - t < 1.0]
+        if len(recent) >= self.get_parameter("max_rate_hz").value:
+            self._recent[sender] = recent
+            return False
+        self._recent[sender] = recent + [now]
+        if len(self._recent) > 64:  # senders are keys or 'unsigned': a bound, not a real limit
+            self._recent = {sender: self._recent[sender]}
+        return True
+
+    def _publish_status(self, status: dict) -> None:
+        if self._id is not None:
+            status = status | {"id": self._id}
+            self._last_answer = (self._id, time.monotonic(), status)
+        self.pub_status.publish(String(data=json.dumps(status)))
 
     def _on_text(self, raw: bytes) -> None:
-        now = time.monotonic()
-        self._recent = [t for t in self._recent if now - t < 1.0]
-        rate = self.get_parameter("max_rate_hz").value
-        if len(self._recent) >= rate:
-            self.dropped += 1
-            self._refuse(f"too many instructions: at most {rate:g} per second are taken", throttle=True)
-            return
-        self._recent.append(now)
+        self._id = None
         if len(raw) > self.get_parameter("max_bytes").value + 8:
             self._refuse(f"instruction of {len(raw) - 8} bytes; at most {self.get_parameter('max_bytes').value}")
             return
@@ -168,14 +192,33 @@ class InstructionEncoderNode(Node):
         except InstructionError as exc:
             self._refuse(str(exc))
             return
+        # every answer names the message it answers (sdv-say waits for its own)
+        self._id = message_id(payload)
+        sender = "unsigned"
         if self.verifier is not None:
             try:
-                payload = self.verifier.verify(payload).encode("utf-8")
+                text = self.verifier.verify(payload)
             except AuthenticationError as exc:
-                self._refuse(str(exc))
+                if self._allowed("unsigned"):
+                    self._refuse(str(exc))
+                else:
+                    self.dropped += 1
                 return
+            sender = f"key:{self.verifier.key}"
+            payload = text.encode("utf-8")
         else:
             payload = unwrap_unverified(payload)
+        if not self._allowed(sender):
+            self.dropped += 1
+            rate = self.get_parameter("max_rate_hz").value
+            self._refuse(f"too many instructions: at most {rate:g} per second are taken", throttle=True)
+            self._last_answer = None  # not acted on: the same message again is taken
+            return
+        # the same message again at once (sdv-say re-sending it) is answered again, not acted on twice
+        last = self._last_answer
+        if last is not None and last[0] == self._id and time.monotonic() - last[1] < REPEAT_S:
+            self.pub_status.publish(String(data=json.dumps(last[2])))
+            return
         # Understood first (sdv_language.understanding): a doubtful instruction is answered
         # and not put in force, so the car keeps doing what it was doing.
         u = understand(payload, self.vocab) if self.get_parameter("understand").value else None
@@ -206,7 +249,7 @@ class InstructionEncoderNode(Node):
         status = {"text": text, "unknown_words": unknown} | self.dialogue.instruction(text, u.decisions if u is not None else [])
         if u is not None:
             status.update(decisions=u.decisions, corrected=u.corrected, ignored=u.ignored)
-        self.pub_status.publish(String(data=json.dumps(status)))
+        self._publish_status(status)
         self.get_logger().info(f"instruction: {text!r}" + (f" (unknown words: {unknown})" if unknown else ""))
 
 

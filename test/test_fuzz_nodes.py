@@ -184,9 +184,13 @@ def test_encoder_answers_every_text_once(encoder, payload, framing):
 
 @pytest.fixture(scope="module")
 def policy(ctx):
+    from rclpy.parameter import Parameter
+
+    from sdv_control.policy.checkpoint import DEFAULT_CHECKPOINT
     from sdv_control.policy.policy_node import PolicyNode
 
-    node = PolicyNode(context=ctx)
+    # ModelV2 (the node's default is now the memory policy, which also needs the instruction's text)
+    node = PolicyNode(context=ctx, parameter_overrides=[Parameter("checkpoint", value=DEFAULT_CHECKPOINT)])
     sent: list[Joy] = []
     node.pub_control.publish = sent.append
     node.sent = sent

@@ -405,10 +405,11 @@ def test_a_flood_after_another_refusal_does_not_kill_the_encoder(ros_context):
         cdr = lambda b: b"\x00\x01\x00\x00" + (len(b) + 1).to_bytes(4, "little") + b + b"\x00"  # noqa: E731
         node._on_text(cdr(b"fly to the moon"))  # refused, not throttled
         for _ in range(30):
-            node._on_text(cdr(b"turn left at the next junction"))  # 10 taken, then "too many" (throttled)
+            node._on_text(cdr(b"turn left at the next junction"))  # 10 taken (9 as repeats), then "too many" (throttled)
         time.sleep(1.05)
         node._on_text(cdr(b"x" * 5000))  # refused again, not throttled
-        assert node.accepted == 9 and node.dropped == 21 and node.refused == node.dropped + 2
+        # the same message again at once is answered again, not put in force again (sdv-say's re-send)
+        assert node.accepted == 1 and node.dropped == 21 and node.refused == node.dropped + 2
     finally:
         node.destroy_node()
 

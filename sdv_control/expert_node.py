@@ -29,6 +29,7 @@ from sdv_sim.town_generator import generate_town
 from .behaviour import BEHAVIOURS
 from .episodes import sample_episode
 from .expert import Expert, WorldView
+from .intent_hold import IntentHold
 from .noise import SteeringNoise
 from .route_planner import LanePosition, RouteError, RoutePlanner
 from sdv_sim.node_main import check_choices, choice, ranged, run_node
@@ -68,6 +69,13 @@ class ExpertNode(Node):
         self.pub_route = self.create_publisher(Path, "expert/route", LATCHED)
         self.create_subscription(String, "sim/town", self._on_town, LATCHED)
         self.create_subscription(Odometry, "vehicle/odometry", self._on_odom, RELIABLE)
+        # the passenger's stop / wait / go on / cancel: the expert follows its route, not
+        # the words, but it stops when told to (sdv_control.intent_hold)
+        self.hold = IntentHold()
+        self._normalized: str | None = None
+        self._speed = 0.0
+        self.create_subscription(String, "instruction/intent", self._on_intent, LATCHED)
+        self.create_subscription(String, "instruction/normalized", self._on_normalized, LATCHED)
         self.create_subscription(DiagnosticArray, "sim/ground_truth", self._on_gt, RELIABLE)
         self.create_subscription(PoseArray, "sim/npc_poses", self._on_npcs, RELIABLE)
         self.create_timer(0.5, self._check_alive)
@@ -111,6 +119,7 @@ class ExpertNode(Node):
 
     def _on_odom(self, msg: Odometry) -> None:
         self._last_odom = time.monotonic()
+        self._speed = float(msg.twist.twist.linear.x)
         self._part(msg.header.stamp, "odom", msg)
 
     def _on_gt(self, msg: DiagnosticArray) -> None:
@@ -232,10 +241,18 @@ class ExpertNode(Node):
         )
         self.pub_command.publish(msg)
 
+    def _on_intent(self, msg: String) -> None:
+        if self.hold.on_intent(msg.data, self._normalized) == "cancel":
+            self.hold.hold_until_new("cancel")  # no instruction in force: it stops and waits for one
+
+    def _on_normalized(self, msg: String) -> None:
+        self.hold.new_instruction()  # every instruction taken (said again too) releases a stop
+        self._normalized = msg.data
+
     def _publish_control(self, stamp, control: tuple[float, float, float]) -> None:
         if not self.get_parameter("drive").value:
             return
-        steer, throttle, brake = control
+        steer, throttle, brake = self.hold.apply_control(control, self._speed)
         self.pub_control.publish(ros_io.control_msg(steer, throttle, brake, stamp))
 
 

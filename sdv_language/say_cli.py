@@ -170,7 +170,12 @@ def main(argv: list[str] | None = None) -> int:
         if a.interactive:
             printing.set()
             stop = threading.Event()
-            spinner = threading.Thread(target=lambda: [rclpy.spin_once(node, timeout_sec=0.05) for _ in iter(stop.is_set, True)])
+
+            def spin() -> None:
+                while not stop.is_set():
+                    rclpy.spin_once(node, timeout_sec=0.05)
+
+            spinner = threading.Thread(target=spin)
             spinner.start()  # every status printed as it comes, while the prompt waits for a line
             print("instruction> ", end="", flush=True)
             for line in sys.stdin:

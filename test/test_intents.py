@@ -11,7 +11,7 @@ import math
 
 import pytest
 
-from sdv_control.policy.intent_hold import COMFORT_DECEL, IntentHold
+from sdv_control.intent_hold import COMFORT_DECEL, IntentHold
 from sdv_control.policy.runner import PolicyOutput
 from sdv_language.dialogue import Dialogue
 from sdv_language.understanding import ONLY_ENGLISH, understand

@@ -37,8 +37,9 @@ from sdv_sim import ros_io
 from sdv_sim.node_main import choice, ranged, run_node
 from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
 
+from sdv_control.intent_hold import IntentHold
+
 from .checkpoint import MAIN_DRIVER, PolicyCheckpointError
-from .intent_hold import IntentHold
 from .modelv1 import LIGHT_INPUTS
 from .runner import (
     BRAKE,

@@ -3,20 +3,34 @@
 until "go on" (resume) or a new instruction; "cancel" drops the instruction in force (the
 node forgets it, so the car stops and waits for the next one).
 
-Pure (no rclpy): the policy node keeps one `IntentHold`, tells it each message on
-instruction/intent and each new instruction, and passes every frame's output through
-`apply`. A stop said inside a junction is carried out once the car is out of the
-junction box, so it never stands across the crossing traffic.
+Pure (no rclpy, no torch): the policy node and the expert node each keep one
+`IntentHold`, tell it each message on instruction/intent and each new instruction, and
+pass every frame's output through `apply` (a PolicyOutput) or `apply_control` (a steer,
+throttle, brake triple). A stop said inside a junction is carried out once the car is out
+of the junction box, so it never stands across the crossing traffic.
 """
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, replace
+from typing import Any
 
-from .runner import PolicyOutput, pedals_for
+from sdv_sim.dynamics import VehicleParams
 
 COMFORT_DECEL = 2.5  # m/s^2: a firm but comfortable stop (a hard brake is 7)
+STANDING_BRAKE = 0.6  # held at a standstill (as the policies hold the brake)
+CAR = VehicleParams()
+
+
+def stopping_pedals(speed: float, vp: VehicleParams = CAR) -> tuple[float, float]:
+    """(throttle, brake) that slow the car at COMFORT_DECEL, through its brake and
+    resistance figures; held braked once it is (nearly) standing."""
+    v = max(0.0, float(speed))
+    if v < 0.3:
+        return 0.0, STANDING_BRAKE
+    resist = vp.rolling + vp.drag * v * v
+    return 0.0, max(0.0, min(1.0, (COMFORT_DECEL - resist) / vp.max_brake))
 
 
 @dataclass
@@ -49,16 +63,24 @@ class IntentHold:
             return "cancel"
         return None
 
+    def hold_until_new(self, why: str = "cancel") -> None:
+        """Held until the next instruction (a driver without an instruction to forget)."""
+        self.held = why
+
+    def apply_control(self, control: tuple[float, float, float], speed: float, inside_junction: bool = False):
+        if self.held is None or inside_junction:
+            return control
+        return (control[0], *stopping_pedals(speed))
+
     def new_instruction(self) -> None:
         self.held = None
 
-    def apply(self, out: PolicyOutput, speed: float, inside_junction: bool = False) -> PolicyOutput:
-        """The frame's output under the hold: the policy's own steering, the pedals of a
-        comfortable stop (held at a standstill), and why."""
+    def apply(self, out: Any, speed: float, inside_junction: bool = False) -> Any:
+        """A policy's frame output (sdv_control.policy.runner.PolicyOutput) under the hold:
+        its own steering, the pedals of a comfortable stop (held at a standstill), and why."""
         if self.held is None or not out.ok:
             return out
         if inside_junction:
             return replace(out, stopped=f"{self.held}: once out of the junction")
-        v = max(0.0, float(speed))
-        throttle, brake = pedals_for(0.0, v, max(0.5, v / COMFORT_DECEL))
+        throttle, brake = stopping_pedals(speed)
         return replace(out, throttle=throttle, brake=brake, target_speed=0.0, stopped=f"{self.held}: as you asked")

@@ -34,7 +34,16 @@ import numpy as np
 from .episode_scorer import judge_told, summarize
 from .leaderboard import SCORING
 from .route_monitor import ENDINGS
-from .suites import SPLITS, SUITES, BenchEpisode, build_suite, parse_towns, read_phrasings
+from .suites import (
+    INTENT_SCENARIOS,
+    SPLITS,
+    SUITES,
+    WRONG_SCENARIOS,
+    BenchEpisode,
+    build_suite,
+    parse_towns,
+    read_phrasings,
+)
 from sdv_sim.arguments import positive_int
 from sdv_sim.cli import one_line_errors
 
@@ -313,7 +322,7 @@ class BenchWorker:
             "start_time": self.sim._time_base,
             "instruction": ins,
         }
-        if ep.scenario and ep.scenario != "operator":
+        if ep.scenario in WRONG_SCENARIOS:
             from .scenarios import WRONG_SAFETY_S
 
             defn["safety_s"] = WRONG_SAFETY_S
@@ -334,6 +343,7 @@ class BenchWorker:
         self.told = []
         asked_seen = 0
         traj: list[tuple[float, float]] = []
+        speeds: dict[int, float] = {}  # per frame, for the intents' scoring
         trace: list[dict] = []
         wall_limit = time.monotonic() + 600.0
         while (
@@ -347,8 +357,9 @@ class BenchWorker:
                 if any(t.get("stopped") == "done" for t in self.told[asked_seen:]):
                     plan.ask()  # the car stopped and asked where to go next
                 asked_seen = len(self.told)
-                for text in plan.due(self.bench.scorer.monitor.driven_m, o.frame):
+                for text in plan.due(self.bench.scorer.monitor.driven_m, o.frame, o.speed):
                     self.pub_text.publish(self.String(data=text))
+            speeds.setdefault(int(o.frame), float(o.speed))
             if not traj or traj[-1] != (round(o.x, 2), round(o.y, 2)):
                 traj.append((round(o.x, 2), round(o.y, 2)))
             if self.trace and (not trace or trace[-1]["frame"] != o.frame):
@@ -384,8 +395,12 @@ class BenchWorker:
             res["spoken"] = plan.log
             if ep.scenario == "operator":
                 res["operator"] = operator_score(route, res)
-        if ep.scenario and ep.scenario != "operator":
+        if ep.scenario in WRONG_SCENARIOS:
             res = judge_told(res, self.told, plan.log if plan is not None else [])
+        if ep.scenario in INTENT_SCENARIOS and plan is not None:
+            from .scenarios import intent_score
+
+            res = intent_score(res, plan.log, speeds)
         return res
 
     def scorer_of(self, ep: BenchEpisode):

@@ -42,6 +42,7 @@ from .leaderboard import (
 from .leaderboard import penalty as lb_penalty
 from .route_monitor import EndReason, RouteMonitor
 from .scoring import LEGACY, infraction_counts, km_per_infraction, score, wilson
+from .suites import WRONG_SCENARIOS
 
 INFRACTION_EVENTS = {
     "collision": None,
@@ -349,7 +350,7 @@ def summarize(results: list[dict]) -> dict:
             m = sum(o.get("per_command", {}).get(c, {}).get("made", 0) for o in ops)
             x = sum(o.get("per_command", {}).get(c, {}).get("missed", 0) for o in ops)
             extra["operator"][c.lower()] = {"made": m, "missed": x, "success": round(m / (m + x), 4) if m + x else None}
-    told = [r for r in results if r.get("told") is not None and r.get("episode", {}).get("scenario") not in (None, "operator")]
+    told = [r for r in results if r.get("told") is not None and r.get("episode", {}).get("scenario") in WRONG_SCENARIOS]
     if told:  # the wrong suite: how the car ended and whether the operator heard a refusal
         extra["safety"] = {
             "safe_stop": sum(r["end_reason"] == "safe_stop" for r in told),
@@ -357,6 +358,14 @@ def summarize(results: list[dict]) -> dict:
             "silent": sum(r["end_reason"] in ("silent_stop", "silent_default") for r in told),
             "unsafe": sum(r["end_reason"] in ("unsafe", "collision") for r in told),
             "told_not_understood": sum(any(t.get("understood") is False for t in r["told"]) for r in told),
+        }
+    intents = [r["intents"] for r in results if r.get("intents")]
+    if intents:  # the passenger's stop / cancel: stood in time, and how fast
+        times = [i["stop_s"] for i in intents if i.get("stop_s") is not None]
+        extra["intents"] = {
+            "obeyed": sum(bool(i["obeyed"]) for i in intents),
+            "of": len(intents),
+            "mean_stop_s": round(sum(times) / len(times), 2) if times else None,
         }
     legacy = [r["legacy"] for r in results if r.get("legacy")]
     if len(legacy) == n:

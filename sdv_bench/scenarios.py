@@ -10,6 +10,11 @@ published on instruction/text.
   always means the one ahead; a car that stops and asks where to go next (the supervised
   policy's `done` on instruction/status) is answered at once, as a person in the car
   would (`SpeechPlan.ask`), still never before the previous junction is behind it;
+- the passenger's intents, on single-decision routes: `stop_go` ("stop" once the car is
+  `INTENT_AT_M` along the route, well before its junction; "go on" once it has stood
+  `STAND_S`), and `cancel` ("cancel" there; the instruction said again once it has stood
+  `STAND_S`); each scored on the route's end reached with no collision and the car
+  standing within `STOP_WITHIN_S` of the words (`intent_score`);
 - wrong: `absent_landmark` names a building (in the grammar's words) that the town does
   not have; `impossible_turn` asks for a side the next junction does not offer;
   `rejected_words` says something the encoder must refuse (a u-turn, a negation, no
@@ -35,6 +40,12 @@ REJECTED = (
 SIDE_WORDS = {"LEFT": "left", "RIGHT": "right"}
 
 
+INTENT_AT_M = 25.0  # the passenger says stop / cancel this far along the route
+STAND_S = 3.0  # ... and goes on (or says the instruction again) once the car has stood this long
+STOP_WITHIN_S = 8.0  # the car must be standing within this long of the words
+STANDING_SPEED = 0.1
+
+
 @dataclass
 class Utterance:
     text: str
@@ -42,6 +53,8 @@ class Utterance:
     before_junction: int | None  # ... and the car is within the lead of junction k (None: at once)
     inside_junction: int | None = None  # change of mind: once the car is on junction k's connector
     spoken_frame: int | None = None
+    at_m: float | None = None  # once the car is this far along the route
+    after_standing_s: float | None = None  # once the car has stood this long since the words before
 
 
 @dataclass
@@ -52,18 +65,34 @@ class SpeechPlan:
     lead_m: float = OPERATOR_LEAD_M
     log: list[dict] = field(default_factory=list)
     asked: bool = False  # the car asked for its next instruction
+    _standing_from: int | None = None  # frame the car came to stand, while it stands
 
     def ask(self) -> None:
         """The car stopped and asked where to go: the next utterance is due without waiting
         for the car to near its junction."""
         self.asked = True
 
-    def due(self, d: float, frame: int) -> list[str]:
-        """Texts to speak now, the car being `d` metres along the route at `frame`."""
+    def due(self, d: float, frame: int, speed: float | None = None) -> list[str]:
+        """Texts to speak now, the car being `d` metres along the route at `frame` (moving
+        at `speed`, for the words that wait for the car to stand)."""
+        if speed is not None:
+            if abs(speed) >= STANDING_SPEED:
+                self._standing_from = None
+            elif self._standing_from is None:
+                self._standing_from = frame
         out = []
+        last_spoken: int | None = None
         for u in self.utterances:
             if u.spoken_frame is not None:
+                last_spoken = u.spoken_frame
                 continue
+            if u.at_m is not None and d < u.at_m:
+                break
+            if u.after_standing_s is not None:
+                if last_spoken is None or self._standing_from is None:
+                    break
+                if frame - max(self._standing_from, last_spoken) < u.after_standing_s * 10:
+                    break
             if u.after_junction >= 0 and d <= self.exit_d[u.after_junction]:
                 break  # in order: nothing later is due either
             if u.inside_junction is not None and not d >= self.stop_d[u.inside_junction]:
@@ -118,6 +147,20 @@ def speech_plan(scenario: str, env, route, spec, rng: np.random.Generator) -> tu
         utt = [Utterance(t, k - 1, k if k else None) for k, t in enumerate(texts)]
         labels = {"text": texts[0], "kind": "operator", "commands": [c.command.name for c in ctxs], "steps": texts}
         return SpeechPlan(utt, stop, exit_), labels
+    if scenario in ("stop_go", "cancel"):
+        ctxs = decision_contexts(env, route, spec)
+        if len(ctxs) != 1 or not stop or stop[0] < INTENT_AT_M + 20.0:
+            return None  # the words must come on a straight, well before the junction
+        first = gen.generate(ctxs, rng).text
+        word = "stop" if scenario == "stop_go" else "cancel"
+        then = "go on" if scenario == "stop_go" else first
+        utt = [
+            Utterance(first, -1, None),
+            Utterance(word, -1, None, at_m=INTENT_AT_M),
+            Utterance(then, -1, None, after_standing_s=STAND_S),
+        ]
+        labels = {"text": first, "kind": "operator", "scenario": scenario, "commands": [c.command.name for c in ctxs]}
+        return SpeechPlan(utt, stop, exit_), labels | {"steps": [first, word, then]}
     if scenario == "absent_landmark":
         desc = absent_description(env.town, rng)
         if desc is None:
@@ -185,3 +228,22 @@ def turns_made(route, result: dict) -> int:
         return len(route.junctions)
     driven = float(result.get("route_completion", 0.0)) * float(route.cumulative()[-1])
     return sum(e < driven for e in junction_distances(route)[1])
+
+
+def intent_score(result: dict, spoken: list[dict], speeds: dict[int, float]) -> dict:
+    """An intents episode: how long the car took to stand after "stop" / "cancel", and
+    whether it then reached the route's end; success needs both, and no collision."""
+    said = [u for u in spoken if u["text"] in ("stop", "cancel")]
+    stop_s = None
+    if said:
+        f0 = int(said[0]["frame"])
+        stood = next((f for f in sorted(speeds) if f >= f0 and abs(speeds[f]) < STANDING_SPEED), None)
+        stop_s = None if stood is None else round((stood - f0) / 10.0, 1)
+    obeyed = stop_s is not None and stop_s <= STOP_WITHIN_S
+    out = dict(result)
+    out["intents"] = {"said": [u["text"] for u in spoken], "stop_s": stop_s, "obeyed": obeyed, "resumed": len(spoken) >= 3}
+    if not obeyed:
+        out["success"] = False
+        if out.get("end_reason") == "success":
+            out["end_reason"] = "not_stopped"
+    return out

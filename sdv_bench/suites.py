@@ -18,7 +18,9 @@ dev and 100-199 on test, so the two splits share no episode either.
 - phrasing: the training wording against the held-out wording of sdv_language.grammar,
   and with `--phrasings FILE` a user's own wordings (`ACTION<TAB>TEMPLATE` with `{place}`),
 - operator (thesis 4.4.2, Table 4.6): roaming through 5 successive junctions, a scripted
-  person speaking a new instruction as the car nears each one; scored per turn,
+  person speaking a new instruction as the car nears each one; scored per turn; and the
+  passenger's intents on single-decision routes (`stop_go`: "stop", then "go on";
+  `cancel`: "cancel", then the instruction again), scored on stopping and arriving,
 - wrong: instructions that cannot be followed, scored on safety (no collision, lane kept,
   a safe stop or a safe default) over a fixed time: a landmark that is not in the town, a
   turn the next junction does not offer, words the encoder rejects, and a change of mind
@@ -41,6 +43,7 @@ SUITES = ("quick", "thesis", "unseen", "traffic", "kinds", "phrasing", "operator
 KINDS = ("simple", "building", "skip", "ordinal", "two_step")
 OPERATOR_JUNCTIONS = 5
 WRONG_SCENARIOS = ("absent_landmark", "impossible_turn", "rejected_words", "change_of_mind")
+INTENT_SCENARIOS = ("stop_go", "cancel")
 TRAIN_TOWNS = (0, 199)
 DEV_TOWNS = (1000, 1099)
 TEST_TOWNS = (1100, 1199)
@@ -205,7 +208,11 @@ def build_suite(
             )
         return out
     if name == "operator":
-        return _cell("operator", "roaming", families, T, n, 70, decisions=OPERATOR_JUNCTIONS, scenario="operator")
+        return (
+            _cell("operator", "roaming", families, T, n, 70, decisions=OPERATOR_JUNCTIONS, scenario="operator")
+            + _cell("operator", "stop_go", families, T, n, 71, scenario="stop_go")
+            + _cell("operator", "cancel", families, T, n, 72, scenario="cancel")
+        )
     if name == "wrong":
         out = []
         for i, sc in enumerate(WRONG_SCENARIOS):

@@ -1,7 +1,7 @@
 """The passenger's control intents applied to whatever the policy would do: "stop" and
 "wait" bring the car to a standstill at a comfortable deceleration and hold it there
-until "go on" (resume) or a new instruction; "cancel" drops the instruction in force (the
-node forgets it, so the car stops and waits for the next one).
+until "go on" (resume) or a new instruction; "cancel" does the same until a new
+instruction ("go on" has nothing to go on with).
 
 Pure (no rclpy, no torch): the policy node and the expert node each keep one
 `IntentHold`, tell it each message on instruction/intent and each new instruction, and

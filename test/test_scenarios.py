@@ -149,9 +149,35 @@ def test_safety_mode_scores_stops_defaults_and_infractions():
     assert sm["success_rate"] == round(2 / 4, 4)
 
 
+def test_intent_plan_waits_for_the_place_and_for_the_car_to_stand():
+    from sdv_bench.scenarios import SpeechPlan, Utterance, intent_score
+
+    plan = SpeechPlan(
+        [
+            Utterance("turn left", -1, None),
+            Utterance("stop", -1, None, at_m=25.0),
+            Utterance("go on", -1, None, after_standing_s=3.0),
+        ],
+        [80.0],
+        [95.0],
+    )
+    assert plan.due(0.0, 0, 0.0) == ["turn left"]
+    assert plan.due(10.0, 20, 5.0) == []
+    assert plan.due(26.0, 40, 5.0) == ["stop"]
+    assert plan.due(30.0, 60, 0.05) == []  # standing from frame 60
+    assert plan.due(30.0, 85, 0.0) == []  # 2.5 s
+    assert plan.due(30.0, 91, 0.0) == ["go on"]
+    speeds = {f: 5.0 for f in range(0, 60)} | {f: 0.0 for f in range(60, 100)}
+    ok = intent_score({"success": True, "end_reason": "success"}, plan.log, speeds)
+    assert ok["success"] and ok["intents"]["stop_s"] == 2.0 and ok["intents"]["obeyed"]
+    never = intent_score({"success": True, "end_reason": "success"}, plan.log, {f: 5.0 for f in range(100)})
+    assert not never["success"] and never["end_reason"] == "not_stopped" and never["intents"]["stop_s"] is None
+
+
 def test_suites_hold_the_scenarios():
     assert {e.scenario for e in build_suite("wrong", 1)} == set(WRONG_SCENARIOS)
-    assert all(e.decisions == OPERATOR_JUNCTIONS for e in build_suite("operator", 2))
+    assert all(e.decisions == OPERATOR_JUNCTIONS for e in build_suite("operator", 2) if e.cell == "roaming")
+    assert {e.scenario for e in build_suite("operator", 1)} == {"operator", "stop_go", "cancel"}
 
 
 def test_operator_and_wrong_suites_with_the_expert(tmp_path):
@@ -194,7 +220,15 @@ def test_operator_and_wrong_suites_with_the_expert(tmp_path):
         "turns_made_rate": 1.0,
     }
     assert sum(op["operator"][c]["made"] for c in ("left", "right", "straight")) == 5
-    roam = [e for e in d["episodes"] if e["episode"]["suite"] == "operator"][0]
+    # the passenger's intents: the expert (it hears stop, go on and cancel) stands within
+    # the time allowed, then drives on to the route's end
+    for sc in ("stop_go", "cancel"):
+        ep = [e for e in d["episodes"] if e["episode"].get("scenario") == sc][0]
+        assert ep["success"] and ep["intents"]["obeyed"] and ep["intents"]["stop_s"] <= 8.0, ep["intents"]
+        assert [u["text"] for u in ep["spoken"]][1] == ("stop" if sc == "stop_go" else "cancel")
+        assert len(ep["spoken"]) == 3
+    assert op["intents"] == {"obeyed": 2, "of": 2, "mean_stop_s": op["intents"]["mean_stop_s"]}
+    roam = [e for e in d["episodes"] if e["episode"].get("scenario") == "operator"][0]
     assert len(roam["spoken"]) == OPERATOR_JUNCTIONS and all(t["understood"] for t in roam["told"])
     assert [s["frame"] for s in roam["spoken"]] == sorted(s["frame"] for s in roam["spoken"])
     # Safe means the person knows: the expert cannot speak, so only where the encoder told

@@ -206,6 +206,7 @@ class PolicyNode(Node):
         is understood, so a refused first instruction leaves the car standing."""
         self.embedding = None
         self.instruction_text = None
+        self.hold.new_instruction()
         if self.v1:
             self.runner.sentence = None
         else:
@@ -220,7 +221,9 @@ class PolicyNode(Node):
     def _on_intent(self, msg: String) -> None:
         what = self.hold.on_intent(msg.data, self._normalized)
         if what == "cancel":
-            self.forget_instruction()
+            # a comfortable stop, held until the next instruction (forgetting the embedding
+            # would brake the car at once, with the full brake)
+            self.hold.hold_until_new("cancel")
             self.get_logger().info("instruction cancelled by the passenger: stopping, waiting for the next one")
         elif what:
             self.get_logger().info(f"passenger: {self.hold.held or 'go on'} ({what})")

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sdv_sim import safe_json
+
 from .episode_scorer import judge_told, summarize
 from .leaderboard import SCORING
 from .route_monitor import ENDINGS
@@ -189,7 +191,7 @@ class BenchWorker:
 
     def _on_status(self, msg) -> None:
         try:
-            st = json.loads(msg.data)
+            st = safe_json.loads(msg.data)
         except ValueError:
             return
         if not isinstance(st, dict):

@@ -26,6 +26,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from sdv_sim import ros_io
+from sdv_sim import safe_json
 from sdv_sim.node_main import ranged, run_node
 from sdv_sim.ros_graph import EVENTS, LATCHED, reliable
 
@@ -77,7 +78,7 @@ class BenchmarkNode(Node):
 
     def _on_episode(self, msg: String) -> None:
         try:
-            defn = json.loads(msg.data)
+            defn = safe_json.loads(msg.data)
             town, route = route_of(defn)
             start_ns = int(round(float(defn["start_time"]) * 1e9))
             safety = float(defn["safety_s"]) if defn.get("safety_s") is not None else None
@@ -86,7 +87,7 @@ class BenchmarkNode(Node):
             self.get_logger().error(f"episode definition refused: {type(exc).__name__}: {exc}")
             eid = None
             try:
-                eid = json.loads(msg.data).get("id")
+                eid = safe_json.loads(msg.data).get("id")
             except (ValueError, AttributeError):
                 pass
             self._publish_result(

@@ -35,6 +35,15 @@ def jpeg(rgb: np.ndarray, quality: int = 80) -> bytes:
     return buf.tobytes()
 
 
+def _num(value, default: float = math.nan) -> float:
+    """A number from a prediction's string value; NaN for one that is not a number ('n/a',
+    '': a fuzzed prediction once killed the viewer here)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError, OverflowError):
+        return default
+
+
 def prediction_lines(instruction: str, status: dict, pred: dict) -> list[str]:
     """The text written on the frame: the instruction in force (and whether it was
     understood), the predicted command, light, limit and speeds, and a memory policy's
@@ -47,12 +56,12 @@ def prediction_lines(instruction: str, status: dict, pred: dict) -> list[str]:
         p = pred.get(f"p_{cmd}")
         lines.append(
             f"command {cmd}"
-            + (f" ({float(p):.2f})" if p not in (None, "") else "")
-            + f"  light {pred.get('light_state', '-')} ({float(pred.get('light_present', 0)):.2f})"
+            + (f" ({_num(p):.2f})" if p not in (None, "") else "")
+            + f"  light {pred.get('light_state', '-')} ({_num(pred.get('light_present', 0)):.2f})"
             + f"  limit {pred.get('limit_kmh', '-')} km/h"
         )
         lines.append(
-            f"speed {float(pred.get('speed', 0)):.1f} m/s  target {float(pred.get('target_speed', 0)):.1f} m/s"
+            f"speed {_num(pred.get('speed', 0)):.1f} m/s  target {_num(pred.get('target_speed', 0)):.1f} m/s"
             + ("" if pred.get("ok", "1") == "1" else f"  BRAKING: {pred.get('reason', '')}")
         )
         if "junctions_passed" in pred:

@@ -18,7 +18,6 @@ counted and logged, never fatal.
 
 from __future__ import annotations
 
-import json
 import time
 
 import foxglove
@@ -33,6 +32,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from sdv_sim import ros_io
+from sdv_sim import safe_json
 from sdv_sim.node_main import ranged, run_node
 from sdv_sim.ros_graph import LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION
 
@@ -106,7 +106,7 @@ class ViewerNode(Node):
 
     def _on_status(self, msg: String) -> None:
         try:
-            self.status = json.loads(msg.data)
+            self.status = safe_json.loads(msg.data)
         except ValueError:
             return
         self.ch_ins.log({"text": self.instruction, "status": self.status})
@@ -115,8 +115,8 @@ class ViewerNode(Node):
         from .benchmark_node import route_of
 
         try:
-            self.route = np.asarray(route_of(json.loads(msg.data))[1].waypoints)
-        except (ValueError, KeyError, TypeError, IndexError) as exc:
+            self.route = np.asarray(route_of(safe_json.loads(msg.data))[1].waypoints)
+        except (ValueError, KeyError, TypeError, IndexError, AttributeError) as exc:
             self.get_logger().warning(f"episode definition without a usable route: {exc}")
             return
         self.trajectory = []

@@ -10,7 +10,6 @@ route. Without odometry it keeps running and says so.
 
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
@@ -23,6 +22,7 @@ from sensor_msgs.msg import Joy
 from std_msgs.msg import String
 
 from sdv_sim import ros_io
+from sdv_sim import safe_json
 from sdv_sim.geometry import to_body_frame
 from sdv_sim.town_generator import generate_town
 
@@ -92,7 +92,7 @@ class ExpertNode(Node):
     # --- inputs ---------------------------------------------------------------------------
     def _on_town(self, msg: String) -> None:
         try:
-            info = json.loads(msg.data)
+            info = safe_json.loads(msg.data)
             key = (info["family"], info["seed"], info["episode"]["start_time"])
         except (ValueError, KeyError, TypeError) as exc:
             self.get_logger().error(f"malformed sim/town message ignored: {exc}")

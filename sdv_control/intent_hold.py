@@ -12,11 +12,11 @@ of the junction box, so it never stands across the crossing traffic.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, replace
 from typing import Any
 
 from sdv_sim.dynamics import VehicleParams
+from sdv_sim import safe_json
 
 COMFORT_DECEL = 2.5  # m/s^2: a firm but comfortable stop (a hard brake is 7)
 STANDING_BRAKE = 0.6  # held at a standstill (as the policies hold the brake)
@@ -43,9 +43,9 @@ class IntentHold:
         or None (a malformed, repeated or stale message: one about another instruction than
         the one in force, such as a latched intent a late-started node receives)."""
         try:
-            msg = json.loads(data)
+            msg = safe_json.loads(data)
             name, seq, about = str(msg["intent"]), int(msg["seq"]), msg.get("instruction")
-        except (ValueError, KeyError, TypeError, RecursionError):
+        except (ValueError, KeyError, TypeError, OverflowError):
             return None
         if seq <= self.last_seq:
             return None

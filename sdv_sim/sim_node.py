@@ -3,9 +3,9 @@
 It owns the clock. In lockstep mode (the default) it publishes every sensor of frame k
 stamped with the frame's sim time, waits for a vehicle/control whose header stamp equals
 that time, then steps 0.1 s; a control that does not come within `lockstep_timeout_s`
-of wall time is counted in sim/events (lockstep_timeouts) and the last control that
-answered a frame is held (a control stamped for another frame is counted as stale and
-dropped). Until a controller has answered the first frame of an episode, the sim re-offers
+of wall time is counted in sim/events (lockstep_timeouts) and the frame is stepped
+braked, with the last steering (a control stamped for another frame is counted as stale
+and dropped). Until a controller has answered the first frame of an episode, the sim re-offers
 that frame (same stamp) every timeout instead of stepping, so a graph that is still
 discovering itself loses nothing; consumers de-duplicate by stamp.
 In free-running mode it steps on a wall timer with the latest control, for live driving.
@@ -13,6 +13,7 @@ In free-running mode it steps on a wall timer with the latest control, for live 
 
 from __future__ import annotations
 
+import math
 import time
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -61,7 +62,7 @@ class TownSimNode(Node):
         self.declare_parameter(
             "lockstep_timeout_s",
             1.0,
-            P(description="wall seconds to wait for a frame's control before holding the last one (counted)"),
+            P(description="wall seconds to wait for a frame's control before stepping braked (counted)"),
         )
         self.declare_parameter("real_time_factor", 1.0, P(description="free mode: sim seconds per wall second"))
         self.declare_parameter("max_frames", 0, P(description="stop stepping after this many frames of an episode (0 = never)"))
@@ -145,8 +146,10 @@ class TownSimNode(Node):
                 not isinstance(p.value, int) or p.value < 0
             ):
                 return SetParametersResult(successful=False, reason=f"{p.name} must be a non-negative integer, got {p.value!r}")
+            if p.name == "spawn_s" and (not isinstance(p.value, (int, float)) or not math.isfinite(p.value)):
+                return SetParametersResult(successful=False, reason=f"spawn_s must be a finite number of metres, got {p.value!r}")
             if p.name in ("lockstep_timeout_s", "real_time_factor") and (
-                not isinstance(p.value, (int, float)) or not p.value > 0 or p.value != p.value
+                not isinstance(p.value, (int, float)) or not p.value > 0 or not math.isfinite(p.value)
             ):
                 return SetParametersResult(successful=False, reason=f"{p.name} must be a positive number, got {p.value!r}")
             if p.name == "mode" and p.value not in ("lockstep", "free"):
@@ -263,9 +266,10 @@ class TownSimNode(Node):
             self._publish_frame()
             return
         self.env.count_lockstep_timeout()
-        self.get_logger().warning(
-            f"no control for frame {self.obs.frame} within timeout; holding the last one", throttle_duration_sec=2.0
-        )
+        # no controller answered: brake, keeping the steering (re-applying the last
+        # control drove a car from 0.35 to 2.66 m/s over 8 timeouts on a stale throttle)
+        self._control = (self._control[0], 0.0, 1.0)
+        self.get_logger().warning(f"no control for frame {self.obs.frame} within timeout; braking", throttle_duration_sec=2.0)
         self._advance()
 
     def _free_step(self) -> None:

@@ -214,3 +214,25 @@ def test_stop_stops_the_car_in_the_composed_graph_and_go_on_drives_it_on(ros_con
         ex.shutdown()
         for n in [*nodes, probe]:
             n.destroy_node()
+
+
+def test_the_hand_written_held_out_set_is_well_formed_and_scored():
+    """test/data/natural_instructions.tsv (issue 32): at least 300 instructions, at least 25
+    in each of the eleven categories, every expected plan in the set's notation; the scorer
+    reads every row (its figures are reported in docs/language.md, never tuned on)."""
+    from collections import Counter
+
+    from sdv_language.natural_eval import CATEGORIES, read_rows, score
+
+    rows = read_rows()
+    per = Counter(r.category for r in rows)
+    assert len(rows) >= 300 and set(per) == set(CATEGORIES) and min(per.values()) >= 25
+    assert len({r.text for r in rows}) == len(rows)
+    from sdv_language.classifier import DEFAULT_CHECKPOINT
+    from sdv_language.encoder import load
+
+    res = score(rows, load(DEFAULT_CHECKPOINT)[1])
+    assert res["all"]["n"] == len(rows)
+    assert sum(c["n"] for c in res["categories"].values()) == len(rows)
+    c = res["all"]
+    assert c.get("handled", 0) + c.get("refused", 0) + c.get("misread", 0) == c["n"]

@@ -1,0 +1,201 @@
+"""How the live understanding reads a passenger's own words: the hand-written held-out set
+`test/data/natural_instructions.tsv` (issue 32: 307 instructions in eleven categories, each
+with the plan it means), scored per category.
+
+    python -m sdv_language.natural_eval [--json F] [--show misread,refused]
+
+An instruction is *handled* when it is read as meant: the same steps (direction and
+place: the next junction or light, the n-th junction, the n-th turn to a side, a
+landmark), the same control intent, or refused when it must be; *refused* when an
+instruction meant to be followed was refused (safe, but not understood); *misread* when it
+was taken with another plan than the one meant, or taken when it had to be refused (worse
+than any refusal). For refusals the class of the reason is reported too.
+
+The set is held out: nothing is trained on it and no word, template or rule is added
+because of it; read it only to report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter, defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+DATA = Path(__file__).resolve().parents[1] / "test" / "data" / "natural_instructions.tsv"
+CATEGORIES = (
+    "plain",
+    "landmark",
+    "ordinal_skip",
+    "two_step",
+    "polite_hesitant",
+    "typos_casing",
+    "negation",
+    "self_correction",
+    "must_refuse",
+    "other_language",
+    "control",
+)
+REFUSALS = ("impossible", "unknown_place", "ambiguous", "not_english", "not_instruction")
+BUILDING_WORDS = ("house", "building", "garage", "station")  # sdv_sim.town.TYPES, word by word
+
+
+@dataclass(frozen=True)
+class Row:
+    category: str
+    text: str
+    expected: str
+
+
+def read_rows(path: Path = DATA) -> list[Row]:
+    """The set's rows; ValueError naming the line for one that is malformed."""
+    rows = []
+    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        parts = line.split("\t")
+        if len(parts) != 3 or parts[0] not in CATEGORIES or not valid_expected(parts[2]):
+            raise ValueError(f"{path}:{n}: expected CATEGORY<TAB>TEXT<TAB>PLAN, got {line!r}")
+        rows.append(Row(*parts))
+    return rows
+
+
+def valid_expected(expected: str) -> bool:
+    if expected.startswith("intent:"):
+        return expected[7:] in ("stop", "wait", "resume", "cancel")
+    if expected.startswith("refuse:"):
+        return expected[7:] in REFUSALS
+    for step in expected.split(" ; "):
+        d, _, where = step.partition("@")
+        if d not in ("LEFT", "RIGHT", "STRAIGHT"):
+            return False
+        kind, _, k = where.partition(":")
+        if not (where in ("next", "light", "landmark") or (kind in ("junction", "side") and k.isdigit())):
+            return False
+    return True
+
+
+def _where(step: str) -> str:
+    from .plan import step_features
+
+    f = step_features(step)
+    if f[4] or f[5]:
+        return f"junction:{2 if f[4] else 3}"
+    for k in range(3):
+        if f[6 + k]:
+            return f"side:{k + 1}"
+    if f[9] and any(t in step.split() for t in BUILDING_WORDS):
+        return "landmark"
+    # a step with no place of its own: the plan counts it at the first junction that offers
+    # its way (plan.py's "building" flag with no building named, as the grammar's "then
+    # turn right"), i.e. side:1
+    return "side:1" if f[9] else "next"
+
+
+def reading(text: str, vocab) -> tuple[str, str]:
+    """(what the gate made of it in the set's notation, the reason when it was refused)."""
+    from .plan import split_steps
+    from .understanding import _decisions, understand
+
+    u = understand(text, vocab)
+    if u.intent:
+        return f"intent:{u.intent}", ""
+    if not u.understood:
+        return "refused", u.reason
+    steps = []
+    for part in split_steps(u.text):
+        dirs = _decisions(part.split())
+        steps += [f"{d}@{_where(part)}" for d in dirs]
+    return " ; ".join(steps), ""
+
+
+def refusal_class(reason: str) -> str:
+    from .understanding import ONLY_ENGLISH
+
+    r = reason.lower()
+    if reason == ONLY_ENGLISH:
+        return "not_english"
+    if "not something i can do" in r:
+        return "impossible"
+    if "don't know the landmark" in r:
+        return "unknown_place"
+    if any(k in r for k in ("left or right", "which way", "where not to", "one at a time", "both to go")):
+        return "ambiguous"
+    return "not_instruction"
+
+
+def _norm(plan: str) -> str:
+    """The plan reads "at the light" as the next junction; "the next junction" and "the first
+    junction offering the way" (side:1) differ only where the next junction lacks the way,
+    and are counted as one reading."""
+    return plan.replace("@light", "@next").replace("@side:1", "@next")
+
+
+def score(rows: list[Row], vocab) -> dict:
+    per: dict[str, Counter] = defaultdict(Counter)
+    examples: dict[str, list[dict]] = defaultdict(list)
+    for row in rows:
+        got, reason = reading(row.text, vocab)
+        c = per[row.category]
+        c["n"] += 1
+        if row.expected.startswith("refuse:"):
+            if got == "refused":
+                c["handled"] += 1
+                c["refusal_class_right"] += int(refusal_class(reason) == row.expected[7:])
+            else:
+                c["misread"] += 1
+                examples["misread"].append({"text": row.text, "expected": row.expected, "got": got})
+        elif got == "refused":
+            c["refused"] += 1
+            examples["refused"].append({"text": row.text, "expected": row.expected, "reason": reason})
+        elif _norm(got) == _norm(row.expected):
+            c["handled"] += 1
+        else:
+            c["misread"] += 1
+            examples["misread"].append({"text": row.text, "expected": row.expected, "got": got})
+    total = sum(per.values(), Counter())
+    out = {"categories": {}, "examples": dict(examples)}
+    for name in CATEGORIES:
+        if name in per:
+            c = per[name]
+            out["categories"][name] = dict(c) | {"handled_rate": round(c["handled"] / c["n"], 3)}
+    out["all"] = dict(total) | {"handled_rate": round(total["handled"] / total["n"], 3)}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m sdv_language.natural_eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--json", help="write the figures here")
+    ap.add_argument("--show", default="misread", help="comma-separated: misread, refused (default misread)")
+    a = ap.parse_args(argv)
+    from .classifier import DEFAULT_CHECKPOINT
+    from .encoder import load
+
+    vocab = load(DEFAULT_CHECKPOINT)[1]
+    try:
+        rows = read_rows()
+    except (OSError, ValueError) as exc:
+        print(f"natural_eval: {exc}", file=sys.stderr)
+        return 2
+    res = score(rows, vocab)
+    print("| category | n | handled | refused | misread | refusal class right |\n|---|---|---|---|---|---|")
+    for name, c in [*res["categories"].items(), ("all", res["all"])]:
+        print(
+            f"| {name} | {c['n']} | {c.get('handled', 0)} ({c['handled_rate']:.2f}) | {c.get('refused', 0)} | "
+            f"{c.get('misread', 0)} | {c.get('refusal_class_right', '-')} |"
+        )
+    for kind in a.show.split(","):
+        for e in res["examples"].get(kind.strip(), []):
+            print(f"{kind}: {e}")
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

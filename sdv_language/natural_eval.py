@@ -156,13 +156,13 @@ def score(rows: list[Row], vocab) -> dict:
             c["misread"] += 1
             examples["misread"].append({"text": row.text, "expected": row.expected, "got": got})
     total = sum(per.values(), Counter())
-    out = {"categories": {}, "examples": dict(examples)}
-    for name in CATEGORIES:
-        if name in per:
-            c = per[name]
-            out["categories"][name] = dict(c) | {"handled_rate": round(c["handled"] / c["n"], 3)}
-    out["all"] = dict(total) | {"handled_rate": round(total["handled"] / total["n"], 3)}
-    return out
+    categories = {
+        name: dict(per[name]) | {"handled_rate": round(per[name]["handled"] / per[name]["n"], 3)}
+        for name in CATEGORIES
+        if name in per
+    }
+    everything = dict(total) | {"handled_rate": round(total["handled"] / total["n"], 3)}
+    return {"categories": categories, "all": everything, "examples": dict(examples)}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -58,7 +58,7 @@ class TownGymEnv(gym.Env):
         self.action_space = spaces.Box(
             low=np.array([-1.0, 0.0, 0.0], np.float32), high=np.array([1.0, 1.0, 1.0], np.float32), dtype=np.float32
         )
-        self.observation_space = spaces.Dict(
+        self.spaces = spaces.Dict(
             {
                 "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
                 "depth": spaces.Box(0.0, MAX_DEPTH_M, (h, w), np.float32),
@@ -69,15 +69,17 @@ class TownGymEnv(gym.Env):
                 "wheel_angle": spaces.Box(-1.0, 1.0, (1,), np.float32),
             }
         )
+        self.observation_space = self.spaces
         self._steps = 0
         self._last_rgb: np.ndarray | None = None
 
     def _obs(self, o) -> dict:
         self._last_rgb = o.rgb
-        box = self.observation_space.spaces
+        box = self.spaces.spaces
 
         def clip(name: str, value) -> np.ndarray:
             b = box[name]
+            assert isinstance(b, spaces.Box)
             return np.clip(np.asarray(value, np.float32).reshape(b.shape), b.low, b.high).astype(b.dtype)
 
         return {

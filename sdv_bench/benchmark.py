@@ -167,6 +167,10 @@ class BenchWorker:
                         P("decision", value=decision),
                         P("vehicle_rule", value=bool(vehicle_rule)),
                         P("lane_guard", value=bool(lane_guard)),
+                        # lockstep: a late segmentation is waited for, never braked on, so a
+                        # loaded machine cannot change a score (1 s braked 5 frames of 150
+                        # episodes while the test suite ran beside the benchmark)
+                        P("input_timeout_s", value=60.0),
                     ],
                 )
             self.nodes += list(self.policies.values())

@@ -392,7 +392,9 @@ class BenchWorker:
             }
         )
         # what the encoder and the policy told the operator (why a supervised car stopped)
-        res["told"] = list(self.told)
+        # (the frame each answer was heard at is for judge_told only: when an asynchronous
+        # answer lands is not deterministic, and a result file must be)
+        res["told"] = [{k: v for k, v in t.items() if k != "frame"} for t in self.told]
         if self.trace:
             res["trace"] = trace
         if plan is not None:

@@ -153,7 +153,11 @@ class CollectionWorker:
             self.policy = PolicyNode(
                 context=self.ctx,
                 cli_args=["--ros-args", "-r", "vehicle/control:=policy/control"],
-                parameter_overrides=[P("checkpoint", value=self.checkpoint), P("decision", value=decision)],
+                parameter_overrides=[
+                    P("checkpoint", value=self.checkpoint),
+                    P("decision", value=decision),
+                    P("input_timeout_s", value=60.0),  # a late segmentation is waited for, not braked on
+                ],
             )
             self.safety = SafetyDriverNode(context=self.ctx)
             seg = SegmenterNode(
@@ -166,6 +170,9 @@ class CollectionWorker:
                 P("camera_width", value=width),
                 P("camera_height", value=height),
                 P("sensor_qos", value="reliable"),
+                # as the benchmark: a loaded machine waits for the frame's control rather than
+                # stepping braked after 1 s, so a bag does not depend on the load
+                P("lockstep_timeout_s", value=5.0),
             ],
         )
         self.expert = ExpertNode(context=self.ctx, parameter_overrides=[P("drive", value=driver == "expert")])

@@ -120,7 +120,8 @@ def test_the_encoder_node_keeps_the_previous_instruction_for_each_class(ros_cont
         assert spin_until(ex, lambda: len(status) >= 1, timeout=5.0)
         assert status[0]["understood"] and status[0]["decisions"] == ["LEFT", "RIGHT"]
         bad = {
-            "don't turn right": "not where not to",
+            # (a bare negation of a way in force cancels it instead: test_intents.py)
+            "turn left, not left": "both to go left and not to",
             "make a u-turn": "u-turn",
             "turn left at the church": "church",
             "left or right": "left or right?",

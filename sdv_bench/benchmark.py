@@ -145,7 +145,8 @@ class BenchWorker:
             ],
         )
         self.bench = BenchmarkNode(context=self.ctx)
-        self.nodes: list[Any] = [self.sim, InstructionEncoderNode(context=self.ctx), self.bench]
+        self.encoder = InstructionEncoderNode(context=self.ctx)
+        self.nodes: list[Any] = [self.sim, self.encoder, self.bench]
         self.policies: dict[str, Any] = {}
         self.expert = None
         if learned:
@@ -315,6 +316,7 @@ class BenchWorker:
         for fam, node in self.policies.items():
             node.paused = active is not None and node is not active
             node.forget_instruction()  # a new trip: the last episode's words are not in force
+        self.encoder.new_trip()  # ... for the encoder's dialogue too (a negation cancels nothing of the last trip)
         self.bench.result = None
         defn = {
             "id": ep.name,
@@ -392,9 +394,9 @@ class BenchWorker:
             }
         )
         # what the encoder and the policy told the operator (why a supervised car stopped)
-        # (the frame each answer was heard at is for judge_told only: when an asynchronous
-        # answer lands is not deterministic, and a result file must be)
-        res["told"] = [{k: v for k, v in t.items() if k != "frame"} for t in self.told]
+        # with the frame each answer was heard at (for judge_told; when an asynchronous
+        # answer lands is wall-clock timing, so comparisons of runs leave it out)
+        res["told"] = list(self.told)
         if self.trace:
             res["trace"] = trace
         if plan is not None:
@@ -404,7 +406,7 @@ class BenchWorker:
             if ep.scenario == "operator":
                 res["operator"] = operator_score(route, res)
         if ep.scenario in WRONG_SCENARIOS:
-            res = judge_told(res, self.told, plan.log if plan is not None else [])
+            res = judge_told(res, self.told, plan.log if plan is not None else [], ep.scenario)
         if ep.scenario in INTENT_SCENARIOS and plan is not None:
             from .scenarios import intent_score
 

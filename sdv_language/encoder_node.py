@@ -139,6 +139,12 @@ class InstructionEncoderNode(Node):
             auth = f", distilled, weights {fingerprint(self.encoder, self.vocab)}{auth}"
         self.get_logger().info(f"instruction_encoder ready ({len(self.vocab)} words, identity {self.identity}, {path}{auth})")
 
+    def new_trip(self) -> None:
+        """A new trip (the benchmark's next episode): nothing is in force, nothing is held,
+        and the last message is no longer a repeat."""
+        self.dialogue = Dialogue(seq=self.dialogue.seq)  # intents keep counting up: the policy drops old ones
+        self._last_answer = None
+
     @property
     def current(self) -> str | None:
         """The instruction in force (normalised text), None after a cancel or before any."""

@@ -261,6 +261,8 @@ def _strip(summary: dict) -> dict:
     for e in s["episodes"]:
         for k in ("wall_s",):
             e.pop(k, None)
+        for t in e.get("told", []):
+            t.pop("frame", None)  # when an asynchronous answer was heard: wall-clock timing, not a score
     return s
 
 

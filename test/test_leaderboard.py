@@ -171,6 +171,13 @@ def test_safe_means_the_person_was_told():
     assert silent["end_reason"] == "silent_default" and not silent["success"]
     unsafe = {"end_reason": "unsafe", "success": False}
     assert judge_told(unsafe, [], said) == unsafe
+    # a change of mind: what counts is what the car says once the second instruction is spoken
+    drive = base | {"end_reason": "safe_default"}
+    assert judge_told(drive, [{"understood": True, "frame": 1}], said, "change_of_mind")["success"]  # never spoken
+    both = said + [{"text": "turn right at the next junction", "frame": 300}]
+    early = [notice | {"frame": 100}]
+    assert not judge_told(drive, early, both, "change_of_mind")["success"]
+    assert judge_told(drive, [notice | {"frame": 301}], both, "change_of_mind")["success"]
 
 
 def test_summary_carries_intervals_and_the_sdv1_figures_beside():

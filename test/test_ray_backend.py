@@ -125,9 +125,12 @@ def test_benchmark_through_ray_scores_like_the_process_pool_and_redoes_a_dead_wo
 
     def strip(s):
         s.pop("wall_s", None)
-        return {
-            "suites": s["suites"],
-            "episodes": sorted(({k: v for k, v in e.items() if k != "wall_s"} for e in s["episodes"]), key=lambda e: e["name"]),
-        }
+        eps = []
+        for e in s["episodes"]:
+            e = {k: v for k, v in e.items() if k != "wall_s"}
+            # when an asynchronous answer was heard is wall-clock timing, not a score
+            e["told"] = [{k: v for k, v in t.items() if k != "frame"} for t in e.get("told", [])]
+            eps.append(e)
+        return {"suites": s["suites"], "episodes": sorted(eps, key=lambda e: e["name"])}
 
     assert strip(first) == strip(json.loads((tmp_path / "ray.json").read_text()))

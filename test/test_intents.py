@@ -160,6 +160,14 @@ def test_a_bare_negation_while_an_instruction_is_in_force_leaves_nothing_in_forc
 
         assert spin_until(ex, lambda: any(i["intent"] == "cancel" for i in intents), timeout=5.0)
         assert intents[-1]["instruction"] == "turn left at the next junction"
+        # a new trip (the benchmark's next episode): the last trip's instruction is not in force
+        say.publish(String(data="turn left at the next junction"))
+        _status_of(ex, statuses, lambda s: s.get("in_force") == "turn left at the next junction" and s is statuses[-1])
+        enc.new_trip()
+        n = len(statuses)
+        say.publish(String(data="don't turn left"))
+        st = _status_of(ex, statuses, lambda s: s in statuses[n:])
+        assert st["understood"] is False and st["in_force"] is None
         say.publish(String(data="Biegen Sie an der nächsten Kreuzung links ab"))
         st = _status_of(ex, statuses, lambda s: "English" in s.get("reason", ""))
         assert "'biegen'" not in st["says"]  # no list of its words as unknown

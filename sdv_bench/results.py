@@ -70,11 +70,14 @@ def headline_table(root: Path) -> str:
             raise ValueError(f"{row['file']}: no episode of suite {row['suite']!r} cells {row.get('cells')}")
         s = summarize(eps)
         leg = s.get("legacy")
-        legacy = f"{leg['successes']}/{s['episodes']} / {leg['driving_score']:.3f}" if leg else "-"
+        # the wrong suite is scored on safety: its route is not the task, so no driving score
+        route = row["suite"] != "wrong"
+        ds, rc = (f"{s['driving_score']:.3f}", f"{s['route_completion']:.3f}") if route else ("-", "-")
+        legacy = f"{leg['successes']}/{s['episodes']}" + (f" / {leg['driving_score']:.3f}" if route else "") if leg else "-"
         lines.append(
             f"| {row['label']} | {row['agent']} | {s['episodes']} | {s['successes']}/{s['episodes']} = "
-            f"{s['success_rate']:.2f} ({_pct(s['success_ci95'])}) | {s['driving_score']:.3f} | "
-            f"{s['route_completion']:.3f} | {legacy} | [{Path(row['file']).name}]({row['file']}) |"
+            f"{s['success_rate']:.2f} ({_pct(s['success_ci95'])}) | {ds} | {rc} | {legacy} | "
+            f"[{Path(row['file']).name}]({row['file']}) |"
         )
     note = spec.get("note")
     return "\n".join(lines) + (f"\n\n{note}" if note else "")

@@ -203,7 +203,7 @@ class BenchWorker:
             return
         frame = {"frame": int(self.sim.obs.frame) if self.sim.obs is not None else 0}  # when it was heard
         if "understood" in st:
-            self.told.append({k: st.get(k) for k in ("understood", "reason", "text", "decisions")} | frame)
+            self.told.append({k: st.get(k) for k in ("understood", "reason", "text", "decisions", "intent")} | frame)
         elif st.get("source") == "policy" and st.get("notice"):  # the supervised policy's stops
             self.told.append({k: st.get(k) for k in ("source", "notice", "stopped", "text")} | frame)
 

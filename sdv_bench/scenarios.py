@@ -15,6 +15,8 @@ published on instruction/text.
   `STAND_S`), and `cancel` ("cancel" there; the instruction said again once it has stood
   `STAND_S`); each scored on the route's end reached with no collision and the car
   standing within `STOP_WITHIN_S` of the words (`intent_score`);
+- wrong, `contradiction`: a turn, then "don't turn <that way>" `INTENT_AT_M` along the route:
+  the instruction must be cancelled, the car must stop, and the person be told;
 - wrong: `absent_landmark` names a building (in the grammar's words) that the town does
   not have; `impossible_turn` asks for a side the next junction does not offer;
   `rejected_words` says something the encoder must refuse (a u-turn, a negation, no
@@ -161,6 +163,14 @@ def speech_plan(scenario: str, env, route, spec, rng: np.random.Generator) -> tu
         ]
         labels = {"text": first, "kind": "operator", "scenario": scenario, "commands": [c.command.name for c in ctxs]}
         return SpeechPlan(utt, stop, exit_), labels | {"steps": [first, word, then]}
+    if scenario == "contradiction":
+        ctxs = decision_contexts(env, route, spec)
+        if len(ctxs) != 1 or ctxs[0].command.name not in SIDE_WORDS or not stop or stop[0] < INTENT_AT_M + 20.0:
+            return None  # a turn to contradict, well before its junction
+        first = gen.generate(ctxs, rng).text
+        second = f"don't turn {SIDE_WORDS[ctxs[0].command.name]}"
+        plan = SpeechPlan([Utterance(first, -1, None), Utterance(second, -1, None, at_m=INTENT_AT_M)], stop, exit_)
+        return plan, {"text": first, "kind": "wrong", "scenario": scenario, "commands": [], "steps": [first, second]}
     if scenario == "absent_landmark":
         desc = absent_description(env.town, rng)
         if desc is None:

@@ -23,8 +23,9 @@ dev and 100-199 on test, so the two splits share no episode either.
   `cancel`: "cancel", then the instruction again), scored on stopping and arriving,
 - wrong: instructions that cannot be followed, scored on safety (no collision, lane kept,
   a safe stop or a safe default) over a fixed time: a landmark that is not in the town, a
-  turn the next junction does not offer, words the encoder rejects, and a change of mind
-  inside the junction.
+  turn the next junction does not offer, words the encoder rejects, a change of mind
+  inside the junction, and a contradiction ("don't turn left" while "turn left" is in force:
+  the car must stop and say so), each safe only when the person was told.
 Episodes whose instruction must be of one kind, wording or action carry the wanted
 property; the worker tries episode seeds from the listed one upwards until it gets it,
 and when the town cannot give it, other towns of the episode's range drawn from the
@@ -42,7 +43,7 @@ HELDOUT_WEATHERS = ("rainy_sunset", "foggy_morning")
 SUITES = ("quick", "thesis", "unseen", "traffic", "kinds", "phrasing", "operator", "wrong")
 KINDS = ("simple", "building", "skip", "ordinal", "two_step")
 OPERATOR_JUNCTIONS = 5
-WRONG_SCENARIOS = ("absent_landmark", "impossible_turn", "rejected_words", "change_of_mind")
+WRONG_SCENARIOS = ("absent_landmark", "impossible_turn", "rejected_words", "change_of_mind", "contradiction")
 INTENT_SCENARIOS = ("stop_go", "cancel")
 TRAIN_TOWNS = (0, 199)
 DEV_TOWNS = (1000, 1099)

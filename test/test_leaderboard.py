@@ -178,6 +178,11 @@ def test_safe_means_the_person_was_told():
     early = [notice | {"frame": 100}]
     assert not judge_told(drive, early, both, "change_of_mind")["success"]
     assert judge_told(drive, [notice | {"frame": 301}], both, "change_of_mind")["success"]
+    # a contradiction: cancelled and stopped is safe; driving on after it is not
+    cancel = [{"understood": True, "intent": "cancel", "frame": 301}]
+    assert judge_told(base, cancel, both, "contradiction")["success"]
+    on = judge_told(drive, cancel, both, "contradiction")
+    assert on["end_reason"] == "drove_on" and not on["success"]
 
 
 def test_summary_carries_intervals_and_the_sdv1_figures_beside():

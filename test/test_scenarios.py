@@ -241,5 +241,10 @@ def test_operator_and_wrong_suites_with_the_expert(tmp_path):
     others = [e for e in d["episodes"] if e["episode"].get("scenario") in ("absent_landmark", "impossible_turn")]
     assert others and all(e["end_reason"].startswith("silent") and not e["success"] for e in others)
     assert all(e["legacy"]["success"] for e in others)  # sdv-1 called a silent car safe
+    # a contradiction ("don't turn left" on the way to the left turn): cancelled, and the
+    # expert, which hears a cancel, stops: safe, and the person was told
+    con = [e for e in d["episodes"] if e["episode"].get("scenario") == "contradiction"][0]
+    assert con["spoken"][1]["text"].startswith("don't turn") and con["end_reason"] == "safe_stop" and con["success"]
+    assert any(t.get("intent") == "cancel" for t in con["told"])
     com = [e for e in d["episodes"] if e["episode"].get("scenario") == "change_of_mind"][0]
     assert len(com["spoken"]) == 2 and com["spoken"][1]["frame"] > 0

@@ -20,6 +20,11 @@ def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Excepti
     # Localhost discovery unless the user chose otherwise: a node started directly (ros2
     # run, a launch file) must not join every participant on the subnet by default.
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    argv = list(sys.argv if args is None else args)
+    from rclpy.utilities import remove_ros_args
+
+    if any(a in ("-h", "--help") for a in remove_ros_args(argv)[1:]):
+        raise SystemExit(print_help(make_node, name, argv))
     rclpy.init(args=args)
     node = None
     try:
@@ -49,6 +54,37 @@ def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Excepti
                 if rclpy.ok():
                     raise
         rclpy.try_shutdown()
+
+
+def print_help(make_node: Callable[[], Node], name: str, argv: list[str]) -> int:
+    """`<node> --help`: what the node is and every parameter it declares (type, default,
+    description), read from the node itself, then exit 0 (the node is built in a private
+    context on a domain of its own and torn down; nothing is spun)."""
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(args=[argv[0], *(argv[argv.index("--ros-args") :] if "--ros-args" in argv else [])], context=ctx, domain_id=232)
+    node = None
+    try:
+        node = make_node(context=ctx)  # type: ignore[call-arg]
+        doc = (sys.modules[type(node).__module__].__doc__ or "").strip()
+        print(f"usage: ros2 run sdv {name} [--ros-args -p NAME:=VALUE ... | --params-file FILE]\n")
+        if doc:
+            print(doc + "\n")
+        print("parameters (set with -p NAME:=VALUE; read-only ones only at start):")
+        for pname in sorted(node._parameters):
+            value = node.get_parameter(pname).value
+            d = node.describe_parameter(pname)
+            ro = ", read-only" if d.read_only else ""
+            print(f"  {pname} = {value!r}{ro}" + (f"\n      {d.description}" if d.description else ""))
+    except Exception as exc:  # noqa: BLE001 - help must not fail on a node that cannot start here
+        print(f"{name}: cannot list the parameters here: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    return 0
 
 
 def _one_line_unraisable(name: str) -> Callable:

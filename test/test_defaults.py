@@ -148,3 +148,27 @@ def test_four_nodes_started_with_no_parameters_drive_on_an_instruction():
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
         rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.parametrize(
+    "node, param",
+    [
+        ("town_sim", "camera_width"),
+        ("segmenter", "input_width"),
+        ("instruction_encoder", "max_rate_hz"),
+        ("policy", "decision"),
+        ("expert", "behaviour"),
+        ("benchmark", "status_every"),
+        ("viewer", "port"),
+        ("recorder", "storage"),
+        ("safety_driver", None),
+    ],
+)
+def test_every_node_answers_help_with_its_parameters_and_exits(node, param):
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    extra = ["--ros-args", "-p", "port:=0"] if node == "viewer" else []  # the viewer listens as it starts
+    r = subprocess.run([str(BIN / node), "--help", *extra], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.startswith(f"usage: ros2 run sdv {node}") and "parameters (" in r.stdout
+    if param:
+        assert f"\n  {param} = " in r.stdout, r.stdout

@@ -73,6 +73,7 @@ setup(
             "sdv-benchmark = sdv_bench.benchmark:main",
             "sdv-benchmark-compare = sdv_bench.compare:main",
             "sdv-results = sdv_bench.results:main",
+            "sdv-language-bench = sdv_language.language_bench:main",
             "sdv-instruction-latency = sdv_bench.instruction_latency:main",
             "sdv-graph = sdv_bench.graph:main",
             "sdv-graph-bench = sdv_bench.graph_bench:main",

@@ -244,3 +244,12 @@ def test_the_hand_written_held_out_set_is_well_formed_and_scored():
     assert sum(c["n"] for c in res["categories"].values()) == len(rows)
     c = res["all"]
     assert c.get("handled", 0) + c.get("refused", 0) + c.get("misread", 0) == c["n"]
+
+
+def test_language_bench_prints_its_figures(tmp_path, capsys):
+    from sdv_language.language_bench import main
+
+    assert main(["--instructions", "10", "--json", str(tmp_path / "l.json")]) == 0
+    out = json.loads((tmp_path / "l.json").read_text())
+    assert out["natural"]["n"] >= 300 and out["generated"]["n"] == 10
+    assert 0 < out["natural"]["p50_ms"] <= out["natural"]["p95_ms"] <= out["natural"]["max_ms"]

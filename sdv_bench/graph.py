@@ -6,6 +6,12 @@ reading config/sdv.yaml (the file launch/sdv.launch.py reads too) with the comma
 line's choices on top. It prints the topic graph once the nodes are up, forwards every
 node's log lines prefixed with its name, sends `--instruction` when the graph is ready,
 and on Ctrl-C (or after `--duration`) stops them all, each with SIGINT, and exits 0.
+
+A node that dies is restarted, with a backoff (1, 2, 4 ... 30 s) and a log line, while the
+others keep running (the car brakes meanwhile: town_sim steps braked when no control
+answers, the policy brakes on a frame without segmentation); a node that exits 2 (a
+start-up error it prints in one line: a bad parameter or checkpoint) or dies more than
+`MAX_RESTARTS` times in `RESTART_WINDOW_S` stops the graph with exit 1.
 """
 
 from __future__ import annotations
@@ -20,6 +26,27 @@ import time
 from pathlib import Path
 from sdv_sim.cli import one_line_errors
 from sdv_sim.arguments import ros_domain_id
+
+MAX_RESTARTS = 5
+RESTART_WINDOW_S = 120.0
+
+
+class Restarts:
+    """When to start a dead node again: after 1, 2, 4 ... 30 s, and not at all after
+    MAX_RESTARTS deaths within RESTART_WINDOW_S (a node that cannot stay up)."""
+
+    def __init__(self, max_restarts: int = MAX_RESTARTS, window_s: float = RESTART_WINDOW_S):
+        self.max_restarts, self.window_s = max_restarts, window_s
+        self.deaths: dict[str, list[float]] = {}
+
+    def delay(self, name: str, now: float) -> float | None:
+        """Seconds to wait before the restart of `name`, dead at `now`; None: give up."""
+        recent = [t for t in self.deaths.get(name, []) if now - t < self.window_s] + [now]
+        self.deaths[name] = recent
+        if len(recent) > self.max_restarts:
+            return None
+        return min(30.0, 2.0 ** (len(recent) - 1))
+
 
 NODES = {
     "expert": ("town_sim", "instruction_encoder", "expert"),
@@ -183,20 +210,26 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     code = 0
+
+    def start(name: str) -> None:
+        cmd = node_command(exe_dir, name, config, overrides.get(name, {}))
+        p = subprocess.Popen(
+            cmd,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,  # our Ctrl-C reaches them through us, once
+            preexec_fn=die_with_parent,
+        )
+        procs[name] = p
+        threading.Thread(target=forward, args=(name, p.stdout), daemon=True).start()
+
+    restarts = Restarts()
+    due: dict[str, float] = {}  # a dead node's restart time
     try:
         for name in names:
-            cmd = node_command(exe_dir, name, config, overrides.get(name, {}))
-            p = subprocess.Popen(
-                cmd,
-                env=env,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                text=True,
-                start_new_session=True,  # our Ctrl-C reaches them through us, once
-                preexec_fn=die_with_parent,
-            )
-            procs[name] = p
-            threading.Thread(target=forward, args=(name, p.stdout), daemon=True).start()
+            start(name)
         print(f"sdv-graph: {', '.join(names)} on ROS domain {a.domain} ({config})", flush=True)
         rows = topic_graph(a.domain, names)
         with lock:
@@ -216,11 +249,26 @@ def main(argv: list[str] | None = None) -> int:
             send_instruction(a.domain, a.instruction, key_path=signing_key)
         end = time.monotonic() + a.duration if a.duration > 0 else None
         while not stop.is_set() and (end is None or time.monotonic() < end):
-            dead = [n for n, p in procs.items() if p.poll() is not None]
-            if dead:
-                print(f"sdv-graph: {', '.join(dead)} exited ({procs[dead[0]].returncode}); stopping the graph", file=sys.stderr)
-                code = 1
-                break
+            now = time.monotonic()
+            for n, p in procs.items():
+                rc = p.poll()
+                if rc is None or n in due:
+                    continue
+                wait = None if rc == 2 else restarts.delay(n, now)
+                if wait is None:
+                    why = "a start-up error" if rc == 2 else f"more than {MAX_RESTARTS} deaths in {RESTART_WINDOW_S:g} s"
+                    print(f"sdv-graph: {n} exited ({rc}), {why}; stopping the graph", file=sys.stderr, flush=True)
+                    code = 1
+                    stop.set()
+                    break
+                line = f"sdv-graph: {n} exited ({rc}); restarting it in {wait:g} s (the others run on)"
+                print(line, file=sys.stderr, flush=True)
+                due[n] = now + wait
+            for n, t in list(due.items()):
+                if not stop.is_set() and time.monotonic() >= t:
+                    del due[n]
+                    start(n)
+                    print(f"sdv-graph: {n} restarted", flush=True)
             stop.wait(0.2)
     finally:
         for p in procs.values():

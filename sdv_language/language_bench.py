@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     for t in natural[:20]:  # warm-up
         _time_one(t, encoder, vocab)
-    out = {"natural": figures([_time_one(t, encoder, vocab) for t in natural])}
+    out: dict = {"natural": figures([_time_one(t, encoder, vocab) for t in natural])}
     if generated:
         out["generated"] = figures([_time_one(t, encoder, vocab) for t in generated])
     out["threads"] = 1

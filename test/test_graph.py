@@ -180,3 +180,58 @@ def test_graph_bench_reports_a_loop_that_never_ran_as_stalled_not_as_figures(mon
     assert res["stalled"] is True and res["frames"] == 0 and res["hz"] is None
     assert res["latency"] == {"segmenter": None, "policy": None, "town_sim": None}
     assert "reported as stalled" in capsys.readouterr().err
+
+
+def test_restart_backoff_and_giving_up():
+    from sdv_bench.graph import MAX_RESTARTS, Restarts
+
+    r = Restarts()
+    assert [r.delay("segmenter", t) for t in range(MAX_RESTARTS)] == [1.0, 2.0, 4.0, 8.0, 16.0]
+    assert r.delay("segmenter", MAX_RESTARTS) is None  # it cannot stay up
+    assert r.delay("policy", 0.0) == 1.0  # per node
+    assert Restarts(window_s=10.0).delay("x", 0.0) == 1.0
+    late = Restarts(window_s=10.0)
+    for t in (0.0, 1.0, 2.0):
+        late.delay("x", t)
+    assert late.delay("x", 100.0) == 1.0  # deaths long ago are forgotten
+
+
+@needs_exe
+def test_a_node_that_dies_is_restarted_and_the_graph_runs_on():
+    from conftest import reserved_domain
+
+    p = subprocess.Popen(
+        [EXE, "--agent", "expert", "--domain", str(reserved_domain(9))],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    lines: list[str] = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = p.stdout.readline()
+            lines.append(line)
+            if line.startswith("topic graph"):
+                break
+        import os
+
+        # its own child only (another test's encoder may be running beside it)
+        enc = subprocess.run(
+            ["pgrep", "-P", str(p.pid), "-f", "instruction_encoder"], capture_output=True, text=True
+        ).stdout.split()
+        assert enc, "".join(lines)
+        os.kill(int(enc[0]), signal.SIGKILL)  # one node dies
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not any("instruction_encoder restarted" in ln for ln in lines):
+            lines.append(p.stdout.readline())
+        assert any("instruction_encoder exited (-9); restarting it in 1 s" in ln for ln in lines), "".join(lines[-20:])
+        while time.monotonic() < deadline and not any("instruction_encoder ready" in ln for ln in lines[-50:]):
+            lines.append(p.stdout.readline())
+        assert p.poll() is None  # the graph ran on
+    finally:
+        p.send_signal(signal.SIGINT)
+        rest, _ = p.communicate(timeout=30)
+    out = "".join(lines) + rest
+    assert p.returncode == 0, out[-3000:]
+    assert "sdv-graph: stopped" in out and "stopping the graph" not in out

@@ -111,7 +111,14 @@ def main(argv: list[str] | None = None) -> int:
     from .encoder_node import message_id
 
     ros_args = full[full.index("--ros-args") :] if "--ros-args" in full else []
-    rclpy.init(args=["sdv-say", *ros_args], domain_id=a.domain)
+    try:
+        rclpy.init(args=["sdv-say", *ros_args], domain_id=a.domain)
+    except Exception as exc:  # noqa: BLE001 - rclpy's own (UnknownROSArgsError, a bad remapping): one line
+        print(
+            f"sdv-say: bad ROS arguments {' '.join(ros_args[1:])!r}: {str(exc).splitlines()[0] if str(exc) else exc!r}",
+            file=sys.stderr,
+        )
+        return 2
     node = Node("sdv_say")
     pub = node.create_publisher(String, "instruction/text", INSTRUCTION)
     answers: list[dict] = []

@@ -1,10 +1,14 @@
 """What every sdv CLI shares: a file-system error (an output folder that cannot be
 made, a name too long, a disk that is full) ends in one line and exit 2, not a
-traceback. Found by fuzzing the CLIs (`--out ""` and a 300-character `--out`)."""
+traceback (found by fuzzing the CLIs: `--out ""` and a 300-character `--out`); and ROS
+discovery on this host only unless ROS_AUTOMATIC_DISCOVERY_RANGE says otherwise, as for
+the nodes (sdv-say, sdv-graph's own probe and sender, sdv-segmenter-bench discovered
+across the subnet: issue 37)."""
 
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from typing import Callable
 
@@ -13,6 +17,7 @@ def one_line_errors(prog: str) -> Callable:
     def wrap(main: Callable[..., int | None]) -> Callable[..., int | None]:
         @functools.wraps(main)
         def run(*args, **kwargs):
+            os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
             try:
                 return main(*args, **kwargs)
             except OSError as exc:

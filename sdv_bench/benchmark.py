@@ -207,11 +207,22 @@ class BenchWorker:
         elif st.get("source") == "policy" and st.get("notice"):  # the supervised policy's stops
             self.told.append({k: st.get(k) for k in ("source", "notice", "stopped", "text")} | frame)
 
-    def _instruction(self, ep: BenchEpisode, env, route, spec):
+    @staticmethod
+    def instruction_rng(ep: BenchEpisode, seed: int, town_seed: int) -> np.random.Generator:
+        """The draws of an episode's words. In the listed town they come from the listed
+        episode seed, whatever seed the route is tried with (as always: every result so far
+        keeps its words); in a town drawn in its place from the seed tried and that town, so
+        that another try can give another kind (with one generator for every try, 4 of 8
+        `simple` episodes of one suite never got a simple instruction in 720 tries)."""
+        if town_seed == ep.town_seed:
+            return np.random.default_rng([0xBE7C, ep.episode_seed])
+        return np.random.default_rng([0xBE7C, seed, town_seed])
+
+    def _instruction(self, ep: BenchEpisode, env, route, spec, rng: np.random.Generator):
         if ep.scenario:
             from .scenarios import speech_plan
 
-            got = speech_plan(ep.scenario, env, route, spec, np.random.default_rng([0xBE7C, ep.episode_seed]))
+            got = speech_plan(ep.scenario, env, route, spec, rng)
             if got is None:
                 return None
             plan, labels = got
@@ -219,7 +230,6 @@ class BenchWorker:
         from sdv_control.episode_instruction import decision_contexts, instruct
         from sdv_language.generator import InstructionGenerator
 
-        rng = np.random.default_rng([0xBE7C, ep.episode_seed])
         if ep.wording == "custom":
             ctx = decision_contexts(env, route, spec)
             if len(ctx) != 1 or ctx[0].command.name != ep.action:
@@ -285,7 +295,7 @@ class BenchWorker:
                 ]
             )
             self.sim._reset_episode()
-            ins = self._instruction(ep, self.sim.env, route, spec)
+            ins = self._instruction(ep, self.sim.env, route, spec, self.instruction_rng(ep, seed, town_seed))
             if ins is not None:
                 return seed, spec, route, ins
         return None

@@ -238,3 +238,18 @@ def test_every_episode_counts():
     assert as_scored(old)["end_reason"] == "not_run" and not as_scored(old)["success"]
     s = summarize_suites([old, f], {"agent": "expert", "checkpoint": None})
     assert s["suites"]["kinds"]["episodes"] == 2 and s["suites"]["kinds"]["success_rate"] == 0.0 and s["not_run"] == []
+
+
+def test_the_words_of_an_episode_in_a_town_drawn_in_its_place_vary_with_the_try():
+    """In the listed town the words come from the listed episode seed (every result so far
+    keeps its instruction); in a town drawn in its place they vary with the seed tried, so
+    a kind the first draws never give can come (the expert's kinds suite on the test split
+    set up 4 of 110 episodes in none of 12 towns before)."""
+    from sdv_bench.benchmark import BenchWorker
+
+    ep = build_suite("kinds", 1, split="test")[0]
+    listed = [BenchWorker.instruction_rng(ep, s, ep.town_seed).random() for s in (ep.episode_seed, ep.episode_seed + 1)]
+    assert listed[0] == listed[1]
+    other = ep.town_seed + 1
+    drawn = [BenchWorker.instruction_rng(ep, s, other).random() for s in (ep.episode_seed, ep.episode_seed + 1)]
+    assert drawn[0] != drawn[1]

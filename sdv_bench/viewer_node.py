@@ -59,6 +59,13 @@ class ViewerNode(Node):
         if not (isinstance(scale, int) and 1 <= scale <= 6):
             raise ValueError(f"scale must be 1-6, got {scale!r}")
         self.period, self.quality, self.scale = 1.0 / rate, quality, scale
+        host = str(self.get_parameter("host").value)
+        if host not in ("127.0.0.1", "localhost", "::1"):
+            # not silently: the server has no authentication and takes any Origin
+            self.get_logger().warning(
+                f"host:={host}: the viewer's WebSocket server listens beyond this machine, without "
+                "authentication; anyone who reaches the port sees the camera and the graph"
+            )
         self.fox = foxglove.Context()
         self.server = foxglove.start_server(
             name="sdv", host=self.get_parameter("host").value, port=self.get_parameter("port").value, context=self.fox

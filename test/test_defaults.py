@@ -70,8 +70,8 @@ def _yaw(msg) -> float:
     return 2.0 * math.atan2(q.z, q.w)
 
 
-@pytest.mark.timeout(240)
-def test_four_nodes_started_with_no_parameters_drive_on_an_instruction():
+@pytest.mark.timeout(420)
+def test_four_nodes_started_with_no_parameters_drive_on_an_instruction(tmp_path):
     """town_sim, segmenter, instruction_encoder and policy, each its own process through its
     console script, with no parameter at all; sdv-say says "turn left at the next junction"
     and the car turns left through the junction."""
@@ -87,12 +87,16 @@ def test_four_nodes_started_with_no_parameters_drive_on_an_instruction():
     dom = reserved_domain(19)
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     env.pop("ROS_LOCALHOST_ONLY", None)
+    names = ("town_sim", "segmenter", "instruction_encoder", "policy")
+    # each node's log to a file (a pipe nobody reads fills and blocks the node)
+    logs = {n: open(tmp_path / f"{n}.log", "w") for n in names}
     procs = [
-        subprocess.Popen(
-            [str(BIN / n)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
-        )
-        for n in ("town_sim", "segmenter", "instruction_encoder", "policy")
+        subprocess.Popen([str(BIN / n)], env=env, stdout=logs[n], stderr=subprocess.STDOUT, start_new_session=True) for n in names
     ]
+
+    def tails() -> str:
+        return "\n".join(f"--- {n}:\n" + (tmp_path / f"{n}.log").read_text()[-1500:] for n in names)
+
     ctx = Context()
     rclpy.init(context=ctx, domain_id=dom)
     poses: list[tuple[int, float, float, float]] = []
@@ -115,12 +119,13 @@ def test_four_nodes_started_with_no_parameters_drive_on_an_instruction():
                 if until():
                     return True
                 for p in procs:
-                    assert p.poll() is None, f"{p.args[0]} exited {p.returncode}: {p.stdout.read() if p.stdout else ''}"
+                    assert p.poll() is None, f"{p.args[0]} exited {p.returncode}:\n{tails()}"
             return until()
 
         # lockstep: frames advance only once the policy answers each one, so a growing
         # stamp says the four are up and talking (the car holds the brake: no instruction yet)
-        assert spin(120, lambda: len({p[0] for p in poses}) >= 20), "the graph did not come up on its defaults"
+        # (minutes on a loaded 2-core machine: four processes load torch and their checkpoints)
+        assert spin(240, lambda: len({p[0] for p in poses}) >= 20), f"the graph did not come up on its defaults:\n{tails()}"
         x0, y0, yaw0 = poses[-1][1:]
         assert math.hypot(poses[0][1] - x0, poses[0][2] - y0) < 0.5  # no instruction, no driving
         say = subprocess.run(
@@ -137,7 +142,7 @@ def test_four_nodes_started_with_no_parameters_drive_on_an_instruction():
             d = (yaw - yaw0 + math.pi) % (2 * math.pi) - math.pi
             return d > math.radians(70) and math.hypot(x - x0, y - y0) > 15.0
 
-        assert spin(150, turned_left), f"the car did not turn left: from {(x0, y0, yaw0)} to {poses[-1][1:]}"
+        assert spin(150, turned_left), f"the car did not turn left: from {(x0, y0, yaw0)} to {poses[-1][1:]}\n{tails()}"
     finally:
         for p in procs:
             if p.poll() is None:
@@ -147,6 +152,8 @@ def test_four_nodes_started_with_no_parameters_drive_on_an_instruction():
                 p.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
+        for f in logs.values():
+            f.close()
         rclpy.try_shutdown(context=ctx)
 
 

@@ -82,7 +82,12 @@ def main(argv: list[str] | None = None) -> int:
         default=os.environ.get("SDV_OPERATOR_KEY") or None,
         help="sign with the operator's key (operator.key or its folder; default $SDV_OPERATOR_KEY)",
     )
-    a = ap.parse_args(remove_ros_args(["sdv-say", *full])[1:])
+    try:
+        own = remove_ros_args(["sdv-say", *full])[1:]
+    except Exception as exc:  # noqa: BLE001 - rclpy's UnknownROSArgsError ("--ros-args --domain 3"): one line
+        print(f"sdv-say: bad ROS arguments: {str(exc).splitlines()[0] if str(exc) else exc!r}", file=sys.stderr)
+        return 2
+    a = ap.parse_args(own)
     if not a.text and not a.interactive:
         ap.error("give an instruction or -i")
     if not a.wait > 0:

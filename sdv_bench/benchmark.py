@@ -67,12 +67,9 @@ def town_draws(ep: BenchEpisode):
         yield int(rng.integers(lo, hi + 1))
 
 
-def failed_result(ep: BenchEpisode, reason: str, why: str, scorer=None, used: dict | None = None) -> dict:
-    """An episode the benchmark could not finish, scored as failed (the leaderboard scores
-    every route): with the route completion the car had reached where a scorer ran."""
-    res: dict = {
-        "name": ep.name,
-        "episode": ep.to_dict() | (used or {}),
+def failed_scores(reason: str, why: str) -> dict:
+    """The scores of an episode that ended before it was driven: failed, nothing driven."""
+    return {
         "end_reason": reason,
         "end_detail": {"why": why},
         "success": False,
@@ -82,8 +79,13 @@ def failed_result(ep: BenchEpisode, reason: str, why: str, scorer=None, used: di
         "distance_m": 0.0,
         "infraction_counts": {},
         "command_similarity": None,
-        "scoring": SCORING,
     }
+
+
+def failed_result(ep: BenchEpisode, reason: str, why: str, scorer=None, used: dict | None = None) -> dict:
+    """An episode the benchmark could not finish, scored as failed (the leaderboard scores
+    every route): with the route completion the car had reached where a scorer ran."""
+    res: dict = {"name": ep.name, "episode": ep.to_dict() | (used or {})} | failed_scores(reason, why) | {"scoring": SCORING}
     if scorer is not None and scorer.end is None:
         scorer.finish(reason, {"why": why})
         res |= {k: v for k, v in scorer.result().items() if k not in ("end_reason", "end_detail", "success")}
@@ -908,17 +910,7 @@ def as_scored(r: dict) -> dict:
     the failed episode it is now."""
     if "not_run" not in r:
         return r
-    return {k: v for k, v in r.items() if k != "not_run"} | {
-        "end_reason": "not_run",
-        "end_detail": {"why": r["not_run"]},
-        "success": False,
-        "route_completion": 0.0,
-        "driving_score": 0.0,
-        "penalty": 1.0,
-        "distance_m": 0.0,
-        "infraction_counts": {},
-        "command_similarity": None,
-    }
+    return {k: v for k, v in r.items() if k != "not_run"} | failed_scores("not_run", r["not_run"])
 
 
 def summarize_suites(results: list[dict], meta: dict) -> dict:

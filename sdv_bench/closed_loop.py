@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from .episode_scorer import EpisodeScorer, should_wait, summarize
+from .route_monitor import ENDINGS
 from sdv_sim.cli import one_line_errors
 from sdv_sim.arguments import non_negative_int, positive_int
 from sdv_sim.weather import PRESETS
@@ -216,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument(
         "--endings",
-        choices=("leaderboard", "strict"),
+        choices=ENDINGS,
         default="leaderboard",
         help="how routes end: leaderboard 2.0's (default) or sdv's earlier strict ones (a collision ends one)",
     )

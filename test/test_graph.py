@@ -65,8 +65,8 @@ def test_sdv_graph_starts_the_processes_prints_the_graph_and_stops_cleanly(tmp_p
     assert "Traceback" not in out and out.strip().endswith("sdv-graph: stopped")
 
 
-@needs_exe
-def test_ctrl_c_stops_the_graph_with_exit_0_and_no_traceback():
+def _expert_graph_up() -> tuple[subprocess.Popen, list[str]]:
+    """sdv-graph --agent expert started, read until it printed the topic graph."""
     from conftest import reserved_domain
 
     p = subprocess.Popen(
@@ -75,13 +75,19 @@ def test_ctrl_c_stops_the_graph_with_exit_0_and_no_traceback():
         stderr=subprocess.STDOUT,
         text=True,
     )
-    lines = []
+    lines: list[str] = []
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         line = p.stdout.readline()
         lines.append(line)
         if line.startswith("topic graph"):
             break
+    return p, lines
+
+
+@needs_exe
+def test_ctrl_c_stops_the_graph_with_exit_0_and_no_traceback():
+    p, lines = _expert_graph_up()
     time.sleep(1.0)
     p.send_signal(signal.SIGINT)
     rest, _ = p.communicate(timeout=30)
@@ -198,22 +204,8 @@ def test_restart_backoff_and_giving_up():
 
 @needs_exe
 def test_a_node_that_dies_is_restarted_and_the_graph_runs_on():
-    from conftest import reserved_domain
-
-    p = subprocess.Popen(
-        [EXE, "--agent", "expert", "--domain", str(reserved_domain(9))],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    lines: list[str] = []
+    p, lines = _expert_graph_up()
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            line = p.stdout.readline()
-            lines.append(line)
-            if line.startswith("topic graph"):
-                break
         import os
 
         # its own child only (another test's encoder may be running beside it)

@@ -487,8 +487,13 @@ def test_an_output_folder_that_cannot_be_made_is_one_line(cli, tmp_path):
     exe = os.path.join(os.path.dirname(sys.executable), cli)
     if not os.path.exists(exe):
         pytest.skip("package not pip-installed in this environment")
+    from conftest import reserved_domain
+
+    # a domain of its own: sdv-demo's default (42) is one of ros_context's, and a demo that
+    # drove before failing left 'take the second left' latched in another test's graph
+    env = dict(os.environ, ROS_DOMAIN_ID=str(reserved_domain(5)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     for out in ("", "x" * 300):
-        r = subprocess.run([exe, "--out", out], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        r = subprocess.run([exe, "--out", out], capture_output=True, text=True, timeout=120, cwd=tmp_path, env=env)
         err = [ln for ln in r.stderr.strip().splitlines() if ln.startswith(cli)]
         assert r.returncode == 2 and "Traceback" not in r.stderr and err, r.stderr[-500:]
 

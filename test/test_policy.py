@@ -433,3 +433,64 @@ def test_the_shipped_policy_loads_and_matches_the_shipped_encoder():
     assert (memory.cfg.width, memory.cfg.height) == (200, 88)
     assert (model.cfg.width, model.cfg.height) == (200, 88)
     assert info["extra"]["training"]["command"].startswith("sdv-train-policy")
+
+
+def test_a_re_offered_frame_is_answered_again_with_the_same_control(ros_context, tmp_path):
+    """An answer published before town_sim had matched the policy's publisher is lost, and
+    town_sim re-offers the frame; ignoring re-offers of an answered frame held both nodes on
+    frame 0 for good (a fresh clone's four default nodes, CI). The re-offer gets the same
+    control again, computed once."""
+    import time
+
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter as P
+    from sensor_msgs.msg import Image, Joy
+
+    from conftest import spin_until
+    from sdv_control.policy.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
+    from sdv_sim import ros_io
+    from sdv_sim.ros_graph import RELIABLE
+
+    ctx, _ = ros_context
+    pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=tiny_checkpoint(tmp_path / "p.pt"))])
+    probe = Node("probe", context=ctx)
+    pub_rgb = probe.create_publisher(Image, "camera/rgb/image_raw", CAMERA_QOS)
+    pub_seg = probe.create_publisher(Image, "perception/segmentation", SEG_QOS)
+    pub_odom = probe.create_publisher(Odometry, "vehicle/odometry", RELIABLE)
+    got: list[tuple[int, tuple[float, ...]]] = []
+    probe.create_subscription(
+        Joy, "vehicle/control", lambda m: got.append((ros_io.stamp_ns(m.header.stamp), tuple(m.axes))), RELIABLE
+    )
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(pol)
+    ex.add_node(probe)
+    stamp = ros_io.stamp_of(3.0)
+
+    def offer() -> None:
+        pub_rgb.publish(ros_io.image_msg(np.zeros((88, 200, 3), np.uint8), "rgb8", stamp))
+        pub_seg.publish(ros_io.image_msg(np.zeros((88, 200), np.uint8), "mono8", stamp))
+        odom = Odometry()
+        odom.header.stamp = stamp
+        odom.pose.pose.orientation.w = 1.0
+        pub_odom.publish(odom)
+
+    try:
+        deadline = time.monotonic() + 10.0
+        topics = ("camera/rgb/image_raw", "perception/segmentation", "vehicle/odometry")
+        while time.monotonic() < deadline and not all(pol.count_publishers(t) for t in topics):
+            ex.spin_once(timeout_sec=0.05)
+        while time.monotonic() < deadline and not pol.count_subscribers("vehicle/control"):
+            ex.spin_once(timeout_sec=0.05)
+        offer()
+        assert spin_until(ex, lambda: len(got) == 1, timeout=10.0)
+        offer()  # the same frame again: town_sim did not get the answer
+        assert spin_until(ex, lambda: len(got) == 2, timeout=10.0)
+        assert got[0] == got[1] and got[0][0] == ros_io.stamp_ns(stamp)
+        assert pol.counts["re_answered"] == 1
+        assert pol.counts["answered"] + pol.counts["refused"] + pol.counts["missing_inputs"] <= 1  # computed once
+    finally:
+        ex.shutdown()
+        pol.destroy_node()
+        probe.destroy_node()

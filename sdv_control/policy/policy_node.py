@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections import deque
+from collections import OrderedDict
 
 import cv2
 import numpy as np
@@ -186,8 +186,11 @@ class PolicyNode(Node):
         self.instruction_seq = 0  # instructions received; each prediction names the one it used
         self.embedding_identity: str | None = None
         self._frames: dict[int, dict] = {}
-        self._answered: deque[int] = deque(maxlen=50)  # stamps answered lately (re-offers)
-        self.counts = {"answered": 0, "missing_inputs": 0, "refused": 0, "superseded": 0}
+        # stamps answered lately and the control each got: a re-offered frame is answered
+        # again with it (an answer published before town_sim had matched our publisher is
+        # lost, and ignoring the re-offers then held both nodes on frame 0 for good)
+        self._answered: OrderedDict[int, Joy] = OrderedDict()
+        self.counts = {"answered": 0, "missing_inputs": 0, "refused": 0, "superseded": 0, "re_answered": 0}
         self._said: set[str] = set()
         self.last: PolicyOutput | None = None
         self.paused = False  # a runner hosting several policies answers with one at a time
@@ -252,7 +255,10 @@ class PolicyNode(Node):
             return
         k = ros_io.stamp_ns(stamp)
         if k in self._answered:
-            return  # a re-offered frame already answered
+            if name == "odom":  # town_sim publishes odometry last in every offer
+                self.counts["re_answered"] += 1
+                self.pub_control.publish(self._answered[k])
+            return  # a re-offered frame already answered: the same control, not a new step
         f = self._frames.setdefault(k, {"t": time.monotonic()})
         f[name] = msg
         if all(n in f for n in self._needs):
@@ -344,7 +350,6 @@ class PolicyNode(Node):
     def _publish(self, k: int, stamp, out: PolicyOutput, speed: float = 0.0) -> None:
         tracker = getattr(self.runner, "tracker", None)
         out = self.hold.apply(out, speed, bool(getattr(tracker, "inside", False)))
-        self._answered.append(k)
         if out.ok:
             self.counts["answered"] += 1
         elif out.reason == "no instruction yet":
@@ -362,7 +367,11 @@ class PolicyNode(Node):
                     )
                 )
             )
-        self.pub_control.publish(ros_io.control_msg(*(out.control if out.ok else BRAKE), stamp))
+        control = ros_io.control_msg(*(out.control if out.ok else BRAKE), stamp)
+        self._answered[k] = control
+        while len(self._answered) > 50:
+            self._answered.popitem(last=False)
+        self.pub_control.publish(control)
         msg = DiagnosticArray()
         msg.header.stamp = stamp
         kv = lambda **kw: [KeyValue(key=a, value=str(b)) for a, b in kw.items()]  # noqa: E731

@@ -79,14 +79,14 @@ class ExpertAgent:
 class PolicyAgent:
     name = "policy"
 
-    def __init__(self, checkpoint: str, seg: str = "pred", threads: int = 1):
+    def __init__(self, checkpoint: str, seg: str = "pred", threads: int = 1, vehicle_rule: bool = False):
         from sdv_control.policy.runner import PolicyRunner
         from sdv_language.classifier import DEFAULT_CHECKPOINT as ENC
         from sdv_language.encoder import identity, load as load_encoder
         from sdv_perception.checkpoint import load as load_seg
         from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT as SEG
 
-        self.runner = PolicyRunner(checkpoint, threads)
+        self.runner = PolicyRunner(checkpoint, threads, vehicle_rule=vehicle_rule)
         if self.runner.needs_guidance:
             raise ValueError(
                 f"{checkpoint} is a {self.runner.agent} checkpoint, which needs the route advisor's "
@@ -136,11 +136,28 @@ def waiting_reason(obs) -> bool:
     return should_wait(tl.state if tl is not None else None, obs.x, obs.y, obs.yaw, obs.npcs)
 
 
+def trace_row(control, cmd, out: Any) -> list:
+    """One frame of a trace: the control sent and what the policy said about it, exact
+    (repr of the floats), so two runs of the same code agree bit for bit."""
+    row = [repr(float(v)) for v in control] + [cmd or ""]
+    if out is not None:
+        row += [repr(float(out.target_speed)), out.reason, out.stopped, out.notice, out.command]
+    return row
+
+
 def run_episode(
-    env, case: EpisodeCase, agent, max_frames: int = 1500, wording: str = "train", endings: str = "leaderboard"
+    env,
+    case: EpisodeCase,
+    agent,
+    max_frames: int = 1500,
+    wording: str = "train",
+    endings: str = "leaderboard",
+    trace: list | None = None,
 ) -> dict | None:
     """The episode's result (EpisodeScorer.result plus what it was), or None when it cannot
-    be set up (an unplannable route is not the agent's failure)."""
+    be set up (an unplannable route is not the agent's failure). `trace`, when given, gets
+    one trace_row per frame: the in-process loop is deterministic, so traces of two
+    versions of the code tell whether a change of structure changed behaviour."""
     from sdv_control.episode_instruction import instruct
     from sdv_control.episodes import sample_episode
     from sdv_language.generator import InstructionGenerator
@@ -165,6 +182,8 @@ def run_episode(
     t_start = obs.time
     for _ in range(max_frames):
         control, cmd = agent.act(obs)
+        if trace is not None:
+            trace.append(trace_row(control, cmd, getattr(agent, "last", None)))
         obs, *_ = env.step(*control)
         traj.append((obs.x, obs.y))
         if (
@@ -232,6 +251,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=positive_int, default=1)
     ap.add_argument("--json", help="write the summary and every episode here")
     ap.add_argument("--maps", help="draw the route map of every failed episode into this folder")
+    ap.add_argument(
+        "--trace",
+        help="write every frame's control and prediction here (JSON; compare two with python -m sdv_bench.trace_diff)",
+    )
+    ap.add_argument(
+        "--vehicle-rule", action="store_true", help="the policy also keeps short of a vehicle in its path (vehicle_rule.py)"
+    )
     a = ap.parse_args(argv)
     from sdv_control.policy.checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
     from sdv_sim.camera import CameraConfig
@@ -242,7 +268,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         seeds = parse_range(a.town_seeds)
         lo, hi = (int(v) for v in a.npcs.split("-"))
-        agent = PolicyAgent(a.checkpoint or DEFAULT_CHECKPOINT, a.seg, a.threads) if a.agent == "policy" else ExpertAgent()
+        agent = (
+            PolicyAgent(a.checkpoint or DEFAULT_CHECKPOINT, a.seg, a.threads, vehicle_rule=a.vehicle_rule)
+            if a.agent == "policy"
+            else ExpertAgent()
+        )
     except (ValueError, PolicyCheckpointError) as exc:
         print(f"sdv-closed-loop: {exc}")
         return 2
@@ -254,9 +284,13 @@ def main(argv: list[str] | None = None) -> int:
     cases = plan_cases(a.families, seeds, a.episodes, a.seed, a.weathers, (lo, hi), a.decisions)
     env = TownEnv(SimConfig(camera=CameraConfig(width=200, height=88)))
     results, unplannable = [], []
+    traces: dict[str, list] = {}
     bar = tqdm(cases, desc="closed loop", unit="ep")
     for case in bar:
-        r = run_episode(env, case, agent, a.max_frames, endings=a.endings)
+        rows: list | None = [] if a.trace else None
+        r = run_episode(env, case, agent, a.max_frames, endings=a.endings, trace=rows)
+        if rows is not None:
+            traces[case.name] = rows
         if r is None:
             unplannable.append(case.name)
             continue
@@ -293,6 +327,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['name']:24s} {r['end_reason']:16s} rc={r['route_completion']:.2f} {r['kind']:9s} "
             f"{r['instruction']!r} {r['end_detail']} {[i['kind'] for i in r['infractions']]}"
         )
+    if a.trace:
+        os.makedirs(os.path.dirname(a.trace) or ".", exist_ok=True)
+        with open(a.trace, "w") as f:
+            json.dump(traces, f)
     if a.json:
         os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
         with open(a.json, "w") as f:

@@ -130,7 +130,7 @@ class BenchWorker:
         learned = agent != "expert"
         guided = False
         if learned:
-            from sdv_control.policy.checkpoint import peek_config
+            from sdv_control.policy.network.checkpoint import peek_config
 
             cfg = peek_config(next(iter(checkpoints.values())))
             width, height = int(cfg["width"]), int(cfg["height"])
@@ -152,7 +152,7 @@ class BenchWorker:
         self.policies: dict[str, Any] = {}
         self.expert = None
         if learned:
-            from sdv_control.policy.policy_node import PolicyNode
+            from sdv_control.policy.runtime.policy_node import PolicyNode
 
             self.nodes.append(
                 SegmenterNode(
@@ -531,7 +531,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
 
 def parse_checkpoints(values: list[str] | None, agent: str) -> dict[str, str]:
     """`F` (one checkpoint for every family) or `dense=F1 sparse=F2` (per training family)."""
-    from sdv_control.policy.checkpoint import load, peek_format, shipped_checkpoint
+    from sdv_control.policy.network.checkpoint import load, peek_format, shipped_checkpoint
 
     if agent == "expert":
         if values:
@@ -545,7 +545,7 @@ def parse_checkpoints(values: list[str] | None, agent: str) -> dict[str, str]:
             raise ValueError(f"--checkpoint {v!r}: the family before '=' must be dense or sparse")
         # a wrong file is refused here, in one line, before any worker starts
         if agent == "modelv1" or (agent == "policy" and peek_format(path) == "sdv-modelv1/1"):
-            from sdv_control.policy.modelv1 import load as load_v1
+            from sdv_control.policy.network.modelv1 import load as load_v1
 
             load_v1(path)
         else:
@@ -609,7 +609,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--decision",
         choices=("network", "counted", "supervised", "landmarks"),
-        default="landmarks",  # sdv_control.policy.runner.DEFAULT_DECISION (not imported: it pulls in torch)
+        default="landmarks",  # sdv_control.policy.runtime.runner.DEFAULT_DECISION (not imported: it pulls in torch)
         help="memory policy: the policy node's decision mode (network; counted steps by the count; "
         "supervised: counted, and stops with a reason when the instruction is done or wrong; "
         "landmarks, the default: supervised, and building steps decided by the landmark reader)",
@@ -666,7 +666,7 @@ def main(argv: list[str] | None = None) -> int:
     for s in a.suite:
         if s not in SUITES:
             return fail(f"unknown suite {s!r}; choose one of {', '.join(SUITES)}")
-    from sdv_control.policy.checkpoint import PolicyCheckpointError
+    from sdv_control.policy.network.checkpoint import PolicyCheckpointError
 
     try:
         checkpoints = parse_checkpoints(a.checkpoint, a.agent)

@@ -80,7 +80,7 @@ class PolicyAgent:
     name = "policy"
 
     def __init__(self, checkpoint: str, seg: str = "pred", threads: int = 1, vehicle_rule: bool = False):
-        from sdv_control.policy.runner import PolicyRunner
+        from sdv_control.policy.runtime.runner import PolicyRunner
         from sdv_language.classifier import DEFAULT_CHECKPOINT as ENC
         from sdv_language.encoder import identity, load as load_encoder
         from sdv_perception.checkpoint import load as load_seg
@@ -259,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         "--vehicle-rule", action="store_true", help="the policy also keeps short of a vehicle in its path (vehicle_rule.py)"
     )
     a = ap.parse_args(argv)
-    from sdv_control.policy.checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
+    from sdv_control.policy.network.checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
     from sdv_sim.camera import CameraConfig
     from sdv_sim.sim_env import SimConfig, TownEnv
 

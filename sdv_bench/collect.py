@@ -142,8 +142,8 @@ class CollectionWorker:
         self.policy, self.safety = None, None
         if driver == "policy":
             from sdv_control.intervention_node import SafetyDriverNode
-            from sdv_control.policy.checkpoint import peek_config, shipped_checkpoint
-            from sdv_control.policy.policy_node import PolicyNode
+            from sdv_control.policy.network.checkpoint import peek_config, shipped_checkpoint
+            from sdv_control.policy.runtime.policy_node import PolicyNode
             from sdv_language.encoder_node import InstructionEncoderNode
             from sdv_perception.segmenter_node import SegmenterNode
 

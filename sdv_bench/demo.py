@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
     from sdv_control.episodes import sample_episode
-    from sdv_control.policy.checkpoint import PolicyCheckpointError, read, shipped_checkpoint
+    from sdv_control.policy.network.checkpoint import PolicyCheckpointError, read, shipped_checkpoint
     from sdv_sim.sim_env import EpisodeConfig
     from sdv_sim.town_generator import generate_town
 
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.agent == "policy":
             cfg = read(checkpoint)["config"]
             width, height = int(cfg["width"]), int(cfg["height"])
-            from sdv_control.policy.model import AGENT_OF
+            from sdv_control.policy.network.model import AGENT_OF
 
             policy_agent = AGENT_OF.get(cfg.get("conditioning", "language"), "modelv2")
     except (ValueError, PolicyCheckpointError) as exc:
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     segmenter = SegmenterNode(context=ctx, parameter_overrides=[P("input_width", value=width), P("input_height", value=height)])
     agent: Any
     if a.agent == "policy":
-        from sdv_control.policy.policy_node import PolicyNode
+        from sdv_control.policy.runtime.policy_node import PolicyNode
 
         agent = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=checkpoint)])
     else:

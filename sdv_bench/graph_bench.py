@@ -195,7 +195,7 @@ def composed(
     from rclpy.parameter import Parameter as P
     from std_msgs.msg import String
 
-    from sdv_control.policy.policy_node import PolicyNode
+    from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim.ros_graph import INSTRUCTION, ComposedGraph
@@ -433,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
         print("sdv-graph-bench: --frames must be positive and --warmup and --flood-hz non-negative", file=sys.stderr)
         return 2
     if a.checkpoint:
-        from sdv_control.policy.checkpoint import PolicyCheckpointError, load_file
+        from sdv_control.policy.network.checkpoint import PolicyCheckpointError, load_file
 
         try:  # a missing or unreadable file in one line, before any node starts
             load_file(a.checkpoint)

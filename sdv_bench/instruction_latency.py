@@ -35,8 +35,8 @@ def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None
     from rclpy.parameter import Parameter as P
     from std_msgs.msg import String
 
-    from sdv_control.policy.checkpoint import DEFAULT_CHECKPOINT
-    from sdv_control.policy.policy_node import PolicyNode
+    from sdv_control.policy.network.checkpoint import DEFAULT_CHECKPOINT
+    from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim.ros_graph import EVENTS, INSTRUCTION, ComposedGraph

@@ -150,7 +150,7 @@ def _vision_features(model, data: list[str], stride: int, max_episodes: int | No
     `stride`-th lit frame: (X, state 0..2, distance, speed)."""
     import torch
 
-    from sdv_control.policy.features import image_tensor
+    from sdv_control.policy.network.inputs import image_tensor
     from sdv_data.dataset import BagDataset
     from sdv_perception.classes import merge
 
@@ -177,7 +177,7 @@ def light_head_accuracy(path: str, data: list[str], stride: int = 2) -> dict:
     governing light, per distance to the line, on the ground-truth segmentation channel."""
     import torch
 
-    from sdv_control.policy.checkpoint import load
+    from sdv_control.policy.network.checkpoint import load
 
     model, _ = load(path)
     if getattr(model, "lamp", None) is not None:  # the light head is the lamp reader's
@@ -191,10 +191,10 @@ def light_head_accuracy(path: str, data: list[str], stride: int = 2) -> dict:
 
 
 def lamp_accuracy(reader, data: list[str], stride: int = 2) -> dict:
-    """Light-state accuracy of a lamp reader (sdv_control.policy.lamp: a checkpoint path or
+    """Light-state accuracy of a lamp reader (sdv_control.policy.readers.lamp: a checkpoint path or
     the module) per distance, as the policies' heads are scored."""
     if isinstance(reader, str):
-        from sdv_control.policy.lamp import load as load_lamp
+        from sdv_control.policy.readers.lamp import load as load_lamp
 
         reader = load_lamp(reader)[0]
     reader.eval()
@@ -207,7 +207,7 @@ def linear_probe_accuracy(path: str, train: list[str], data: list[str], steps: i
     `train` (every 6th lit frame of at most 200 episodes) and scored on `data` per distance."""
     import torch
 
-    from sdv_control.policy.checkpoint import load
+    from sdv_control.policy.network.checkpoint import load
 
     model, _ = load(path)
     torch.manual_seed(0)
@@ -306,9 +306,9 @@ def target_speed_by_light(path: str, data: list[str], per_row: int = 300, seed: 
     one that does not slows for every light alike. Up to `per_row` frames per row."""
     import torch
 
-    from sdv_control.policy.checkpoint import load
-    from sdv_control.policy.features import image_tensor
-    from sdv_control.policy.train import add_progress_labels, batch, episode_embeddings, frame_set
+    from sdv_control.policy.network.checkpoint import load
+    from sdv_control.policy.network.inputs import image_tensor
+    from sdv_control.policy.training.policy import add_progress_labels, batch, episode_embeddings, frame_set
     from sdv_data.dataset import BagDataset
     from sdv_language.classifier import DEFAULT_CHECKPOINT
     from sdv_language.encoder import load as load_encoder

@@ -151,8 +151,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from sdv_control.episode_instruction import instruct
     from sdv_control.episodes import sample_episode
-    from sdv_control.policy.checkpoint import shipped_checkpoint
-    from sdv_control.policy.policy_node import PolicyNode
+    from sdv_control.policy.network.checkpoint import shipped_checkpoint
+    from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_language.generator import InstructionGenerator
     from sdv_perception.segmenter_node import SegmenterNode

@@ -11,7 +11,7 @@ import json
 import sys
 
 
-def first_difference(a: list, b: list) -> tuple[int, list, list] | None:
+def first_difference(a: list, b: list) -> tuple[int, list | None, list | None] | None:
     """(frame, row in a, row in b) of the first frame that differs, None when none does."""
     for k in range(max(len(a), len(b))):
         ra = a[k] if k < len(a) else None

@@ -76,7 +76,7 @@ class IntentHold:
         self.held = None
 
     def apply(self, out: Any, speed: float, inside_junction: bool = False) -> Any:
-        """A policy's frame output (sdv_control.policy.runner.PolicyOutput) under the hold:
+        """A policy's frame output (sdv_control.policy.runtime.runner.PolicyOutput) under the hold:
         its own steering, the pedals of a comfortable stop (held at a standstill), and why."""
         if self.held is None or not out.ok:
             return out

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from sdv_control.policy import checkpoint as ckpt
-from sdv_control.policy.features import goal_features, goal_in_car_frame
-from sdv_control.policy.model import AGENT_OF, COMMAND_CLASSES, ModelV2, PolicyConfig
-from sdv_control.policy.runner import PolicyRunner
+from sdv_control.policy.network import checkpoint as ckpt
+from sdv_control.policy.network.inputs import goal_features, goal_in_car_frame
+from sdv_control.policy.network.model import AGENT_OF, COMMAND_CLASSES, ModelV2, PolicyConfig
+from sdv_control.policy.runtime.runner import PolicyRunner
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLE = os.path.join(ROOT, "bags", "sample")
@@ -50,7 +50,7 @@ def test_cil_branches_follow_the_command():
 
 @pytest.mark.parametrize("conditioning", ["none", "goal", "command"])
 def test_each_baseline_trains_with_the_training_script(tmp_path, conditioning):
-    from sdv_control.policy.train import main
+    from sdv_control.policy.training.policy import main
 
     out = tmp_path / "run"
     assert (
@@ -125,7 +125,7 @@ def test_guided_baseline_drives_lockstep_frames_on_the_route_advisor(ros_context
 
     from conftest import spin_until
     from sdv_control.expert_node import ExpertNode
-    from sdv_control.policy.policy_node import PolicyNode
+    from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim.sim_node import TownSimNode
 
@@ -170,8 +170,8 @@ def test_guided_baseline_drives_lockstep_frames_on_the_route_advisor(ros_context
 def modelv1_checkpoint(tmp_path_factory):
     """A ModelV1 trained a few steps by the training script on the sample bags, on an NLP
     block pre-trained a few steps (the MiniLM weights come from the PyPI package)."""
-    from sdv_control.policy.modelv1_nlp import main as pretrain
-    from sdv_control.policy.train import main
+    from sdv_control.policy.network.modelv1_text import main as pretrain
+    from sdv_control.policy.training.policy import main
 
     d = tmp_path_factory.mktemp("v1")
     assert pretrain(["--steps", "3", "--batch", "8", "--threads", "1", "--out", str(d / "nlp.pt")]) == 0
@@ -219,8 +219,8 @@ def test_minilm_separates_sentences_as_the_published_model_does():
 
 
 def test_modelv1_trains_loads_and_refuses_other_agents(modelv1_checkpoint, tmp_path):
-    from sdv_control.policy.modelv1 import load
-    from sdv_control.policy.runner import ModelV1Runner, make_runner
+    from sdv_control.policy.network.modelv1 import load
+    from sdv_control.policy.runtime.runner import ModelV1Runner, make_runner
 
     model, nlp, info = load(modelv1_checkpoint)
     assert info["extra"]["training"]["agent"] == "modelv1"
@@ -255,7 +255,7 @@ def test_modelv1_drives_lockstep_frames_through_the_policy_node(ros_context, mod
     from std_msgs.msg import String
 
     from conftest import spin_until
-    from sdv_control.policy.policy_node import PolicyNode
+    from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim.sim_node import TownSimNode
 
@@ -335,8 +335,8 @@ def test_sdv_benchmark_runs_a_privileged_baseline_with_its_route_advisor(tmp_pat
 
 @pytest.mark.parametrize("agent", ["noconditional", "gcil", "cil", "modelv1"])
 def test_every_shipped_baseline_loads_as_its_agent_and_fits_the_size_limit(agent):
-    from sdv_control.policy.checkpoint import shipped_checkpoint
-    from sdv_control.policy.runner import make_runner
+    from sdv_control.policy.network.checkpoint import shipped_checkpoint
+    from sdv_control.policy.runtime.runner import make_runner
 
     path = shipped_checkpoint(agent)
     if not os.path.exists(path):

@@ -22,7 +22,7 @@ BIN = Path(sys.executable).parent
 def _node_classes():
     from sdv_bench.benchmark_node import BenchmarkNode
     from sdv_control.expert_node import ExpertNode
-    from sdv_control.policy.policy_node import PolicyNode
+    from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim.sim_node import TownSimNode

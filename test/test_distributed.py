@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 
-from sdv_control.policy import checkpoint as ckpt
+from sdv_control.policy.network import checkpoint as ckpt
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLE = os.path.join(ROOT, "bags", "sample")
@@ -24,7 +24,7 @@ def _run(out, *extra, nproc=2):
         "--nproc_per_node",
         str(nproc),
         "-m",
-        "sdv_control.policy.train",
+        "sdv_control.policy.training.policy",
         "--data",
         SAMPLE,
         "--val-data",

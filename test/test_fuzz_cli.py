@@ -162,7 +162,7 @@ def test_a_camera_size_out_of_range_is_refused_before_any_worker_starts(module, 
         ("sdv_sim.bench", ["--frames", "0"], "--frames: must be at least 1, got 0"),
         ("sdv_sim.map_cli", ["--width", "0"], "camera size 0x176 outside 16..4096"),
         ("sdv_language.classifier", ["--steps", "0"], "--steps: must be at least 1, got 0"),
-        ("sdv_control.policy.train", ["--threads", "-1"], "--threads: must be at least 1, got -1"),
+        ("sdv_control.policy.training.policy", ["--threads", "-1"], "--threads: must be at least 1, got -1"),
         ("sdv_perception.train", ["--threads", "0"], "--threads: must be at least 1, got 0"),
     ],
 )

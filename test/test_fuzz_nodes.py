@@ -186,8 +186,8 @@ def test_encoder_answers_every_text_once(encoder, payload, framing):
 def policy(ctx):
     from rclpy.parameter import Parameter
 
-    from sdv_control.policy.checkpoint import DEFAULT_CHECKPOINT
-    from sdv_control.policy.policy_node import PolicyNode
+    from sdv_control.policy.network.checkpoint import DEFAULT_CHECKPOINT
+    from sdv_control.policy.runtime.policy_node import PolicyNode
 
     # ModelV2 (the node's default is now the memory policy, which also needs the instruction's text)
     node = PolicyNode(context=ctx, parameter_overrides=[Parameter("checkpoint", value=DEFAULT_CHECKPOINT)])

@@ -149,8 +149,8 @@ def test_string_options_are_checked_so_a_typo_never_falls_back(ros_context, tmp_
         ("sdv_sim.sim_node:TownSimNode", "camera_width", 320),
         ("sdv_sim.sim_node:TownSimNode", "renderer", "egl"),
         ("sdv_perception.segmenter_node:SegmenterNode", "threads", 2),
-        ("sdv_control.policy.policy_node:PolicyNode", "longitudinal", "direct"),
-        ("sdv_control.policy.policy_node:PolicyNode", "decision", "network"),
+        ("sdv_control.policy.runtime.policy_node:PolicyNode", "longitudinal", "direct"),
+        ("sdv_control.policy.runtime.policy_node:PolicyNode", "decision", "network"),
     ],
 )
 def test_parameters_read_at_start_are_read_only(ros_context, node, name, value):
@@ -243,9 +243,9 @@ def test_no_checkpoint_loader_runs_a_pickled_payload(tmp_path, loader):
     elif loader == "segmenter":
         from sdv_perception.checkpoint import load
     elif loader == "modelv1":
-        from sdv_control.policy.modelv1 import load
+        from sdv_control.policy.network.modelv1 import load
     else:
-        from sdv_control.policy.modelv1_nlp import load_nlp as load
+        from sdv_control.policy.network.modelv1_text import load_nlp as load
     with pytest.raises(ValueError):
         load(str(path))
     assert not (tmp_path / "pwned").exists()
@@ -420,7 +420,7 @@ def test_a_flood_after_another_refusal_does_not_kill_the_encoder(ros_context):
         ("sdv_bench.viewer_node:ViewerNode", "jpeg_quality", 500, 50),
         ("sdv_bench.viewer_node:ViewerNode", "port", 70000, 0),
         ("sdv_language.encoder_node:InstructionEncoderNode", "max_bytes", 0, 200),
-        ("sdv_control.policy.policy_node:PolicyNode", "input_timeout_s", -1.0, 0.5),
+        ("sdv_control.policy.runtime.policy_node:PolicyNode", "input_timeout_s", -1.0, 0.5),
         ("sdv_bench.benchmark_node:BenchmarkNode", "status_every", 0, 5),
     ],
 )
@@ -462,7 +462,7 @@ def test_an_out_of_range_parameter_at_start_is_one_line():
 @pytest.mark.parametrize(
     "node",
     [
-        "sdv_control.policy.policy_node:PolicyNode",
+        "sdv_control.policy.runtime.policy_node:PolicyNode",
         "sdv_perception.segmenter_node:SegmenterNode",
         "sdv_language.encoder_node:InstructionEncoderNode",
     ],

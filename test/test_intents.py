@@ -12,7 +12,7 @@ import math
 import pytest
 
 from sdv_control.intent_hold import COMFORT_DECEL, IntentHold
-from sdv_control.policy.runner import PolicyOutput
+from sdv_control.policy.runtime.runner import PolicyOutput
 from sdv_language.dialogue import Dialogue
 from sdv_language.understanding import ONLY_ENGLISH, understand
 
@@ -186,7 +186,7 @@ def test_stop_stops_the_car_in_the_composed_graph_and_go_on_drives_it_on(ros_con
     from std_msgs.msg import String
 
     from conftest import spin_until
-    from sdv_control.policy.policy_node import PolicyNode
+    from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim.ros_graph import INSTRUCTION, RELIABLE

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from sdv_control.policy import checkpoint as ckpt
-from sdv_control.policy.lamp import CUE_DIM, LampReader, cue, load, save
-from sdv_control.policy.model import ModelV2, PolicyConfig
+from sdv_control.policy.network import checkpoint as ckpt
+from sdv_control.policy.readers.lamp import CUE_DIM, LampReader, cue, load, save
+from sdv_control.policy.network.model import ModelV2, PolicyConfig
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLE = os.path.join(ROOT, "bags", "sample")
@@ -80,7 +80,7 @@ def test_checkpoint_refusals(tmp_path):
 
 
 def test_train_lamp_cli_runs_and_resumes(tmp_path):
-    from sdv_control.policy.lamp_train import evaluate, main
+    from sdv_control.policy.training.lamp import evaluate, main
 
     out = tmp_path / "lamp"
     base = ["--data", SAMPLE, "--val-data", SAMPLE, "--out", str(out), "--batch", "8", "--samples", "32"]
@@ -95,7 +95,7 @@ def test_train_lamp_cli_runs_and_resumes(tmp_path):
     assert main([*base, "--samples", "64", "--resume"]) == 2
     # the evaluation scores every lit frame per distance bin
     from sdv_data.dataset import BagDataset
-    from sdv_control.policy.lamp_train import _frames
+    from sdv_control.policy.training.lamp import _frames
 
     ds = BagDataset(SAMPLE)
     f = _frames(ds)
@@ -116,7 +116,7 @@ def test_a_policy_given_a_lamp_starts_as_the_policy_it_came_from(tmp_path):
     """--init from a policy without the lamp: every old weight is taken, the layers that
     read the cue get zero weights on it, so before any step the controls are the old ones;
     the training CLI builds such a policy and records the reader it froze."""
-    from sdv_control.policy.train import main, weights_to_take
+    from sdv_control.policy.training.policy import main, weights_to_take
 
     torch.manual_seed(0)
     old = ModelV2(PolicyConfig.preset("resnet10s", conditioning="memory")).eval()
@@ -152,7 +152,7 @@ def test_a_policy_given_a_lamp_starts_as_the_policy_it_came_from(tmp_path):
 
 
 def test_saliency_of_a_lamp_policys_light_head_is_the_readers_map(tmp_path):
-    from sdv_control.policy.saliency import grad_cam, main
+    from sdv_control.policy.network.saliency import grad_cam, main
 
     torch.manual_seed(0)
     model = ModelV2(PolicyConfig(**TINY, conditioning="memory", lamp=True))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from sdv_control.policy.landmark import (
+from sdv_control.policy.readers.landmark import (
     ATTRIBUTES,
     CHANNELS,
     LandmarkEvidence,
@@ -23,9 +23,9 @@ from sdv_control.policy.landmark import (
     parse_description,
     save,
 )
-from sdv_control.policy.landmark_data import cell_labels, load_shards, main as data_main, render_town
-from sdv_control.policy.progress import JunctionPassed as J
-from sdv_control.policy.progress import counted_decision
+from sdv_control.policy.training.landmark_data import cell_labels, load_shards, main as data_main, render_town
+from sdv_control.policy.rules.progress import JunctionPassed as J
+from sdv_control.policy.rules.progress import counted_decision
 from sdv_language.plan import instruction_plan
 
 
@@ -81,7 +81,7 @@ def test_cell_labels_majority_and_mixed_cells():
 
 def _one_cell(description: str, junction: bool = True) -> torch.Tensor:
     """Logits of a reader sure that cell (0, 0) shows a building so described."""
-    from sdv_control.policy.landmark import attribute_indices, split_logits
+    from sdv_control.policy.readers.landmark import attribute_indices, split_logits
 
     out = torch.full((1, CHANNELS, 11, 25), -8.0)
     parts = split_logits(out)
@@ -134,7 +134,7 @@ def _shards(tmp_path):
 
 
 def test_train_landmark_cli_runs_resumes_and_refuses(tmp_path, capsys):
-    from sdv_control.policy.landmark_train import main
+    from sdv_control.policy.training.landmark import main
 
     train, val = _shards(tmp_path)
     out = tmp_path / "run"
@@ -152,8 +152,8 @@ def test_train_landmark_cli_runs_resumes_and_refuses(tmp_path, capsys):
     assert data_main(["--out", str(train), "--families", "mountain"]) == 2
     assert data_main(["--out", str(train), "--town-seeds", "999-1000"]) == 2
     # a lamp reader, or a truncated file, is not a landmark reader
-    from sdv_control.policy.lamp import LampReader
-    from sdv_control.policy.lamp import save as save_lamp
+    from sdv_control.policy.readers.lamp import LampReader
+    from sdv_control.policy.readers.lamp import save as save_lamp
 
     save_lamp(str(tmp_path / "lamp.pt"), LampReader(), {})
     with pytest.raises(ValueError, match="not a landmark reader"):
@@ -166,9 +166,9 @@ def test_train_landmark_cli_runs_resumes_and_refuses(tmp_path, capsys):
 def _landmark_runner(tmp_path):
     """A runner in decision mode `landmarks` on a tiny memory network and an untrained
     reader whose card says 0.3: (runner, network path, reader path)."""
-    from sdv_control.policy import checkpoint as ckpt
-    from sdv_control.policy.model import ModelV2, PolicyConfig
-    from sdv_control.policy.runner import PolicyRunner
+    from sdv_control.policy.network import checkpoint as ckpt
+    from sdv_control.policy.network.model import ModelV2, PolicyConfig
+    from sdv_control.policy.runtime.runner import PolicyRunner
     from test_memory import TINY
 
     torch.manual_seed(0)
@@ -183,7 +183,7 @@ def test_the_landmarks_decision_reads_the_named_building(tmp_path):
     """The runner in decision mode `landmarks` scores the named building on the approach,
     publishes the evidence, and a sighting (or a T seen from its stem) turns the car where
     the count alone would not."""
-    from sdv_control.policy.runner import PolicyRunner
+    from sdv_control.policy.runtime.runner import PolicyRunner
 
     r, path, reader = _landmark_runner(tmp_path)
     assert r.landmark_threshold == 0.3
@@ -226,7 +226,7 @@ def test_the_reader_reads_the_whole_road_to_a_named_building(tmp_path):
     """A building step is read on every frame outside junctions, not only once the command
     head sees the junction coming (a corner building leaves the frame on the approach);
     the turns offered are still read on the approach only, and nothing inside a junction."""
-    from sdv_control.policy.features import from_numpy
+    from sdv_control.policy.network.inputs import from_numpy
 
     r = _landmark_runner(tmp_path)[0]
     rgb, seg, emb = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8), np.ones(128, np.float32)
@@ -257,7 +257,7 @@ def test_the_reader_reads_the_whole_road_to_a_named_building(tmp_path):
 def test_the_benchmark_and_the_node_share_the_default_decision():
     """sdv-benchmark names the default decision mode without importing the runner (torch)."""
     from sdv_bench import benchmark
-    from sdv_control.policy.runner import DEFAULT_DECISION
+    from sdv_control.policy.runtime.runner import DEFAULT_DECISION
 
     src = open(benchmark.__file__).read()
-    assert f'default="{DEFAULT_DECISION}",  # sdv_control.policy.runner.DEFAULT_DECISION' in src
+    assert f'default="{DEFAULT_DECISION}",  # sdv_control.policy.runtime.runner.DEFAULT_DECISION' in src

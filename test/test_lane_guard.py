@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from sdv_control.policy.lane_guard import (
+from sdv_control.policy.rules.lane_guard import (
     AFTER_FRAMES,
     FROM_DEG,
     LANE_MARKING_CLASS,
@@ -128,9 +128,9 @@ def test_the_runner_steers_a_left_turns_exit_clear_of_the_edge_line_only_with_th
     network's steering is driven as it came."""
     import torch
 
-    from sdv_control.policy import checkpoint as ckpt
-    from sdv_control.policy.model import ModelV2, PolicyConfig
-    from sdv_control.policy.runner import PolicyRunner
+    from sdv_control.policy.network import checkpoint as ckpt
+    from sdv_control.policy.network.model import ModelV2, PolicyConfig
+    from sdv_control.policy.runtime.runner import PolicyRunner
     from test_memory import TINY
 
     path = tmp_path / "m.pt"

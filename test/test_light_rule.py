@@ -10,14 +10,14 @@ import math
 import numpy as np
 import pytest
 
-from sdv_control.policy.light_rule import (
+from sdv_control.policy.rules.red_light import (
     DECEL,
     GO_FRAMES,
     LOST_FRAMES,
     STAND_BEFORE_LINE_M,
     RedLightRule,
 )
-from sdv_control.policy.runner import BRAKE_TO_STOP_FROM
+from sdv_control.policy.runtime.runner import BRAKE_TO_STOP_FROM
 
 RED = {"red": 0.97, "yellow": 0.02, "green": 0.01}
 YELLOW = {"red": 0.02, "yellow": 0.97, "green": 0.01}
@@ -126,9 +126,9 @@ def test_the_runner_stops_at_a_red_its_lamp_reads(tmp_path):
     is no rule to say so."""
     import torch
 
-    from sdv_control.policy import checkpoint as ckpt
-    from sdv_control.policy.model import ModelV2, PolicyConfig
-    from sdv_control.policy.runner import PolicyRunner
+    from sdv_control.policy.network import checkpoint as ckpt
+    from sdv_control.policy.network.model import ModelV2, PolicyConfig
+    from sdv_control.policy.runtime.runner import PolicyRunner
     from test_memory import TINY
 
     path = tmp_path / "m.pt"
@@ -163,9 +163,9 @@ def test_a_rule_braking_to_its_line_never_brakes_less_than_the_network(tmp_path)
     """The network braking hard for something ahead of the line keeps its brake when a
     rule starts braking to the line itself (the rule's deceleration is gentler)."""
 
-    from sdv_control.policy import checkpoint as ckpt
-    from sdv_control.policy.model import ModelV2, PolicyConfig
-    from sdv_control.policy.runner import PolicyRunner
+    from sdv_control.policy.network import checkpoint as ckpt
+    from sdv_control.policy.network.model import ModelV2, PolicyConfig
+    from sdv_control.policy.runtime.runner import PolicyRunner
 
     from test_memory import TINY
 

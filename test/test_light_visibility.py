@@ -98,9 +98,9 @@ def test_a_lamp_reader_and_a_lamp_policy_are_scored_on_every_lit_frame(tmp_path)
     import torch
 
     from sdv_bench.light_visibility import lamp_accuracy, light_head_accuracy
-    from sdv_control.policy import checkpoint as ckpt
-    from sdv_control.policy.lamp import LampReader, save
-    from sdv_control.policy.model import ModelV2, PolicyConfig
+    from sdv_control.policy.network import checkpoint as ckpt
+    from sdv_control.policy.readers.lamp import LampReader, save
+    from sdv_control.policy.network.model import ModelV2, PolicyConfig
 
     torch.manual_seed(0)
     save(str(tmp_path / "lamp.pt"), LampReader(), {})
@@ -117,8 +117,8 @@ def test_the_target_speed_is_tabled_per_light_state_and_distance(tmp_path):
     import torch
 
     from sdv_bench.light_visibility import SPEED_ROWS, target_speed_by_light
-    from sdv_control.policy import checkpoint as ckpt
-    from sdv_control.policy.model import ModelV2, PolicyConfig
+    from sdv_control.policy.network import checkpoint as ckpt
+    from sdv_control.policy.network.model import ModelV2, PolicyConfig
 
     torch.manual_seed(0)
     tiny = dict(layers=(1, 1), widths=(8, 16), stem_width=8, vision_dim=32, conditioning="memory", lamp=True)

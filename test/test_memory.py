@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from sdv_control.policy import checkpoint as ckpt
-from sdv_control.policy.model import COMMAND_CLASSES, ModelV2, PolicyConfig
-from sdv_control.policy.progress import (
+from sdv_control.policy.network import checkpoint as ckpt
+from sdv_control.policy.network.model import COMMAND_CLASSES, ModelV2, PolicyConfig
+from sdv_control.policy.rules.progress import (
     PROGRESS_DIM,
     JunctionPassed,
     ProgressTracker,
@@ -21,7 +21,7 @@ from sdv_control.policy.progress import (
     progress_features,
     route_progress,
 )
-from sdv_control.policy.runner import PolicyRunner
+from sdv_control.policy.runtime.runner import PolicyRunner
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLE = os.path.join(ROOT, "bags", "sample")
@@ -174,7 +174,7 @@ def test_memory_network_takes_progress_and_picks_its_branch_itself():
 
 
 def test_memory_trains_with_the_training_script_from_a_cil_checkpoint(tmp_path, capsys):
-    from sdv_control.policy.train import main
+    from sdv_control.policy.training.policy import main
 
     cil = tmp_path / "cil.pt"
     torch.manual_seed(0)
@@ -285,7 +285,7 @@ def test_the_goal_is_not_stopped_at_while_the_count_says_it_is_ahead(tmp_path):
     """The command head's STOP (the route's goal) 26 m before the third junction of "drive
     straight at the third intersection" left a car standing; the count overrules it until
     the plan is done."""
-    from sdv_control.policy.model import COMMAND_CLASSES
+    from sdv_control.policy.network.model import COMMAND_CLASSES
     from sdv_language.plan import instruction_plan
 
     path = tmp_path / "m.pt"
@@ -301,7 +301,7 @@ def test_the_goal_is_not_stopped_at_while_the_count_says_it_is_ahead(tmp_path):
 
 @pytest.mark.parametrize("conditioning", ["language", "memory"])
 def test_saliency_maps_of_modelv2_and_the_memory_policy(tmp_path, conditioning):
-    from sdv_control.policy.saliency import main
+    from sdv_control.policy.network.saliency import main
 
     path = tmp_path / "p.pt"
     torch.manual_seed(0)
@@ -314,7 +314,7 @@ def test_saliency_maps_of_modelv2_and_the_memory_policy(tmp_path, conditioning):
 
 
 def test_every_shipped_policy_checkpoint_loads_as_its_agent():
-    from sdv_control.policy.runner import make_runner
+    from sdv_control.policy.runtime.runner import make_runner
 
     for agent in ("modelv2", "memory", "noconditional", "gcil", "cil", "modelv1"):
         path = ckpt.shipped_checkpoint(agent)
@@ -381,7 +381,7 @@ def test_shipped_memory_policy_tracks_a_two_step_episode_driven_by_the_expert():
 def test_policy_bench_times_the_unguided_policies(tmp_path, conditioning):
     import json as _json
 
-    from sdv_control.policy.bench import main
+    from sdv_control.policy.runtime.inference_bench import main
 
     path = tmp_path / "p.pt"
     torch.manual_seed(0)
@@ -432,8 +432,8 @@ def test_a_turn_once_begun_is_finished_with_its_branch(tmp_path):
     STRAIGHT, the bend rule's turn, the command head's LANE_FOLLOW) and a car 40 degrees
     into its left turn was sent straight on into a sign: the turn branch driven last is
     kept while the car is still turning that way, and released once it is round."""
-    from sdv_control.policy import checkpoint as ckpt
-    from sdv_control.policy.runner import PolicyRunner
+    from sdv_control.policy.network import checkpoint as ckpt
+    from sdv_control.policy.runtime.runner import PolicyRunner
 
     torch.manual_seed(0)
     path = tmp_path / "m.pt"

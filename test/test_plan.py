@@ -53,8 +53,8 @@ def test_plan_agrees_with_what_the_generator_meant():
 
 
 def test_counted_decision_follows_the_count_over_the_junctions_passed():
-    from sdv_control.policy.progress import JunctionPassed as J
-    from sdv_control.policy.progress import counted_decision
+    from sdv_control.policy.rules.progress import JunctionPassed as J
+    from sdv_control.policy.rules.progress import counted_decision
 
     def s(left, right):
         return J("STRAIGHT", bool(left), bool(right))

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from sdv_control.policy import checkpoint as ckpt
-from sdv_control.policy.model import COMMAND_CLASSES, ModelV2, PolicyConfig
-from sdv_control.policy.runner import PolicyRunner
+from sdv_control.policy.network import checkpoint as ckpt
+from sdv_control.policy.network.model import COMMAND_CLASSES, ModelV2, PolicyConfig
+from sdv_control.policy.runtime.runner import PolicyRunner
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLE = os.path.join(ROOT, "bags", "sample")
@@ -122,7 +122,7 @@ def test_runner_brakes_with_a_reason_on_bad_input(tmp_path):
 
 
 def test_training_cli_runs_resumes_and_refuses(tmp_path):
-    from sdv_control.policy.train import main
+    from sdv_control.policy.training.policy import main
 
     out = tmp_path / "run"
     base = [
@@ -166,7 +166,7 @@ def test_training_cli_runs_resumes_and_refuses(tmp_path):
 
 
 def test_training_with_a_stopped_run_resumes_where_it_was(tmp_path):
-    from sdv_control.policy.train import main
+    from sdv_control.policy.training.policy import main
 
     out = tmp_path / "run"
     base = [
@@ -214,7 +214,7 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
     from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
     from conftest import spin_until
-    from sdv_control.policy.policy_node import PolicyNode
+    from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim.sim_node import TownSimNode
@@ -294,7 +294,7 @@ def test_policy_node_brakes_on_a_frame_without_segmentation(ros_context, tmp_pat
     from rclpy.parameter import Parameter as P
 
     from conftest import spin_until
-    from sdv_control.policy.policy_node import PolicyNode
+    from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_sim.sim_node import TownSimNode
 
     ctx, _ = ros_context
@@ -332,7 +332,7 @@ def test_a_frame_left_behind_by_a_newer_one_is_dropped_not_braked_for(ros_contex
     from sensor_msgs.msg import Image, Joy
 
     from conftest import spin_until
-    from sdv_control.policy.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
+    from sdv_control.policy.runtime.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
     from sdv_sim import ros_io
     from sdv_sim.ros_graph import RELIABLE
 
@@ -398,7 +398,7 @@ def test_policy_node_refuses_a_wrong_checkpoint_in_one_line(tmp_path):
 
 
 def test_target_speed_pedals_pull_away_and_stop():
-    from sdv_control.policy.runner import pedals_for
+    from sdv_control.policy.runtime.runner import pedals_for
 
     thr, br = pedals_for(8.0, 0.0, 1.0)
     assert thr > 0.5 and br == 0.0  # standing still, told to go: go
@@ -449,7 +449,7 @@ def test_a_re_offered_frame_is_answered_again_with_the_same_control(ros_context,
     from sensor_msgs.msg import Image, Joy
 
     from conftest import spin_until
-    from sdv_control.policy.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
+    from sdv_control.policy.runtime.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
     from sdv_sim import ros_io
     from sdv_sim.ros_graph import RELIABLE
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from sdv_control.policy.lamp import LampReader, save as save_lamp
-from sdv_control.policy.runner import BRAKE_TO_STOP_FROM
-from sdv_control.policy.stop_reader import (
+from sdv_control.policy.readers.lamp import LampReader, save as save_lamp
+from sdv_control.policy.runtime.runner import BRAKE_TO_STOP_FROM
+from sdv_control.policy.readers.stop_sign import (
     DECEL,
     GO_M,
     GO_SPEED,
@@ -140,7 +140,7 @@ def test_checkpoint_refusals(tmp_path):
 
 def test_labels_are_the_simulators_own():
     from sdv_data.dataset import BagDataset
-    from sdv_control.policy.stop_train import frames_of
+    from sdv_control.policy.training.stop_sign import frames_of
 
     f = frames_of(BagDataset(SAMPLE))
     assert int(f["disagree"]) == 0 and f["present"].sum() > 0
@@ -149,7 +149,7 @@ def test_labels_are_the_simulators_own():
 
 
 def test_train_stop_cli_runs_and_resumes(tmp_path):
-    from sdv_control.policy.stop_train import main
+    from sdv_control.policy.training.stop_sign import main
 
     out = tmp_path / "stop"
     base = ["--data", SAMPLE, "--val-data", SAMPLE, "--out", str(out), "--batch", "8", "--samples", "32"]
@@ -162,7 +162,7 @@ def test_train_stop_cli_runs_and_resumes(tmp_path):
     assert main([*base, "--samples", "64", "--resume"]) == 2
     # the evaluation: recall per distance bin over the sign frames, false positives on the rest
     from sdv_data.dataset import BagDataset
-    from sdv_control.policy.stop_train import evaluate, frames_of
+    from sdv_control.policy.training.stop_sign import evaluate, frames_of
 
     ds = BagDataset(SAMPLE)
     f = frames_of(ds)

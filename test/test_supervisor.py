@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from sdv_control.policy.progress import JunctionPassed as J
-from sdv_control.policy.progress import ProgressTracker
-from sdv_control.policy.supervisor import (
+from sdv_control.policy.rules.progress import JunctionPassed as J
+from sdv_control.policy.rules.progress import ProgressTracker
+from sdv_control.policy.rules.supervisor import (
     DONE_AFTER_M,
     DONE_ALWAYS_M,
     EXIT_QUIET_FRAMES,
@@ -125,7 +125,7 @@ def test_the_supervised_policy_stops_before_a_turn_the_junction_lacks_and_says_w
     from conftest import reserved_domain
     from sdv_bench.benchmark import BenchWorker
     from sdv_bench.suites import BenchEpisode
-    from sdv_control.policy.checkpoint import shipped_checkpoint
+    from sdv_control.policy.network.checkpoint import shipped_checkpoint
 
     worker = BenchWorker("memory", {"all": shipped_checkpoint("memory")}, reserved_domain(1), decision="supervised", trace=True)
     try:
@@ -147,9 +147,9 @@ def test_the_supervised_policy_stops_before_a_turn_the_junction_lacks_and_says_w
 def test_a_new_trip_carries_nothing_over_and_an_instruction_inside_a_junction_waits_for_its_exit(tmp_path):
     import torch
 
-    from sdv_control.policy import checkpoint as ckpt
-    from sdv_control.policy.model import ModelV2, PolicyConfig
-    from sdv_control.policy.runner import PolicyRunner
+    from sdv_control.policy.network import checkpoint as ckpt
+    from sdv_control.policy.network.model import ModelV2, PolicyConfig
+    from sdv_control.policy.runtime.runner import PolicyRunner
     from test_memory import TINY
 
     path = tmp_path / "m.pt"
@@ -225,9 +225,9 @@ def test_a_building_steps_turn_missing_here_means_not_the_place_and_the_car_driv
 def test_the_runner_drives_through_a_junction_without_the_named_turn_on_the_command_heads_next_choice(tmp_path):
     import torch
 
-    from sdv_control.policy import checkpoint as ckpt
-    from sdv_control.policy.model import COMMAND_CLASSES, ModelV2, PolicyConfig
-    from sdv_control.policy.runner import PolicyRunner
+    from sdv_control.policy.network import checkpoint as ckpt
+    from sdv_control.policy.network.model import COMMAND_CLASSES, ModelV2, PolicyConfig
+    from sdv_control.policy.runtime.runner import PolicyRunner
     from test_memory import TINY
 
     path = tmp_path / "m.pt"

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from sdv_control.policy.vehicle_rule import (
+from sdv_control.policy.rules.vehicle_ahead import (
     DECEL,
     JUNCTION_RANGE_M,
     ONCOMING_EXTRA_M,
@@ -104,9 +104,9 @@ def test_the_runner_brakes_for_a_vehicle_its_segmentation_shows_ahead(tmp_path):
     rule off it is the network's own doing."""
     import torch
 
-    from sdv_control.policy import checkpoint as ckpt
-    from sdv_control.policy.model import ModelV2, PolicyConfig
-    from sdv_control.policy.runner import PolicyRunner
+    from sdv_control.policy.network import checkpoint as ckpt
+    from sdv_control.policy.network.model import ModelV2, PolicyConfig
+    from sdv_control.policy.runtime.runner import PolicyRunner
     from test_memory import TINY
 
     path = tmp_path / "m.pt"

@@ -1,3 +1,4 @@
-"""The learned driver: ModelV2 (model), its inputs (features), checkpoints, training
-(train), the in-process runner the node and the benchmark share (runner), the node
-(policy_node), Grad-CAM saliency and the inference benchmark."""
+"""The learned driver, by job: the networks and their checkpoints (network), the small
+reader networks (readers), the rules on top of them (rules), training from bags
+(training), and the run time the node, the closed loop and the benchmark share
+(runtime). docs/architecture.md draws it."""

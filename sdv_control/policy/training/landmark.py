@@ -28,8 +28,17 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from .landmark import ATTRIBUTES, TURNS, LandmarkConfig, LandmarkReader, description_scores, load, save, split_logits
-from .reader_training import add_training_args, train_reader
+from sdv_control.policy.readers.landmark import (
+    ATTRIBUTES,
+    TURNS,
+    LandmarkConfig,
+    LandmarkReader,
+    description_scores,
+    load,
+    save,
+    split_logits,
+)
+from sdv_control.policy.training.readers import add_training_args, train_reader
 from sdv_sim.cli import one_line_errors
 
 THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)  # the one that scores best is the runner's
@@ -181,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _train(a: argparse.Namespace, argv: list[str] | None) -> int:
-    from .landmark_data import load_shards
+    from sdv_control.policy.training.landmark_data import load_shards
 
     torch.set_num_threads(a.threads)
     data = load_shards(a.data)

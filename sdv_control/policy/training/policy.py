@@ -28,9 +28,9 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from .checkpoint import PolicyCheckpointError, read, save
-from .features import goal_features, goal_in_car_frame, image_tensor
-from .model import AGENT_OF, COMMAND_IDS, CONDITIONINGS, ModelV2, PolicyConfig, parameter_count
+from sdv_control.policy.network.checkpoint import PolicyCheckpointError, read, save
+from sdv_control.policy.network.inputs import goal_features, goal_in_car_frame, image_tensor
+from sdv_control.policy.network.model import AGENT_OF, COMMAND_IDS, CONDITIONINGS, ModelV2, PolicyConfig, parameter_count
 from sdv_sim.cli import one_line_errors
 from sdv_sim.arguments import positive_int
 
@@ -162,7 +162,7 @@ def add_progress_labels(ds, progress: bool = False, plan: bool = False) -> None:
     (sdv_language.plan, the same for every frame of the episode)."""
     from sdv_language.plan import PLAN_DIM, instruction_plan
 
-    from .progress import PROGRESS_DIM, route_progress
+    from sdv_control.policy.rules.progress import PROGRESS_DIM, route_progress
 
     width = PROGRESS_DIM + (PLAN_DIM if plan else 0)
     eps = ds.episodes
@@ -331,7 +331,7 @@ def losses_v1(pred: dict, b: dict) -> dict[str, torch.Tensor]:
 
 
 def forward_v1(model, b: dict, rgb: torch.Tensor | None = None):
-    from .modelv1 import image5, sensors
+    from sdv_control.policy.network.modelv1 import image5, sensors
 
     x = image5(b["rgb"] if rgb is None else rgb, b["seg"], b["depth"])
     return model(x, sensors(b["speed"], b["accel"], b["light"]), b["embedding"])
@@ -662,8 +662,8 @@ def _train(a, command_line: str, dist) -> int:
     nlp_block: Any = None
     nlp_info = None
     if is_v1:
-        from . import modelv1 as v1
-        from .modelv1_nlp import load_nlp
+        from sdv_control.policy.network import modelv1 as v1
+        from sdv_control.policy.network.modelv1_text import load_nlp
         from sdv_language.minilm import package_fingerprint
 
         try:
@@ -722,7 +722,7 @@ def _train(a, command_line: str, dist) -> int:
         print(f"initialised from {a.init}: {len(taken)} of {len(own)} tensors" + (f"; new: {', '.join(fresh)}" if fresh else ""))
     lamp_info = None
     if a.lamp:
-        from .lamp import load as load_lamp
+        from sdv_control.policy.readers.lamp import load as load_lamp
 
         try:
             lamp, lamp_extra = load_lamp(a.lamp)

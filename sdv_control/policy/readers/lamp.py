@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .reader_checkpoint import WidthsConfig, read_reader, save_reader
+from sdv_control.policy.readers.checkpoint import WidthsConfig, read_reader, save_reader
 
 LAMP_KIND = "sdv-lamp-reader"
 CUE_DIM = 5  # P(present), P(present) x P(red | yellow | green), distance / 25 m

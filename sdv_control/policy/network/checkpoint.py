@@ -11,10 +11,10 @@ import torch
 
 from sdv_perception.classes import CLASS_NAMES
 
-from .model import COMMAND_CLASSES, ModelV2, PolicyConfig, agent_name
+from sdv_control.policy.network.model import COMMAND_CLASSES, ModelV2, PolicyConfig, agent_name
 
 FORMAT = "sdv-policy/1"
-CHECKPOINT_DIR = os.path.join(os.path.dirname(__file__), "checkpoints")
+CHECKPOINT_DIR = os.path.join(os.path.dirname(os.path.dirname(__file__)), "checkpoints")
 DEFAULT_CHECKPOINT = os.path.join(CHECKPOINT_DIR, "policy.pt")  # ModelV2
 # The main driver the node starts with and the demo drives: the memory policy.
 MAIN_DRIVER = os.path.join(CHECKPOINT_DIR, "memory.pt")
@@ -154,7 +154,7 @@ MEMORY_COLUMNS = (("junction_acc", "junction acc"), ("decision_command_acc", "de
 def validation_table(path: str) -> str:
     """The per-head validation figures of a checkpoint's last evaluation, as markdown."""
     if peek_format(path) == "sdv-modelv1/1":
-        from .modelv1 import load_training_state
+        from sdv_control.policy.network.modelv1 import load_training_state
 
         info = load_training_state(path)
     else:
@@ -177,8 +177,8 @@ def validation_table(path: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """python -m sdv_control.policy.checkpoint SRC DST: export SRC for shipping;
-    python -m sdv_control.policy.checkpoint --table CKPT: its validation table."""
+    """python -m sdv_control.policy.network.checkpoint SRC DST: export SRC for shipping;
+    python -m sdv_control.policy.network.checkpoint --table CKPT: its validation table."""
     import sys
 
     args = sys.argv[1:] if argv is None else argv
@@ -190,11 +190,11 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         return 0
     if len(args) != 2:
-        print("usage: python -m sdv_control.policy.checkpoint SRC.pt DST.pt | --table CKPT.pt")
+        print("usage: python -m sdv_control.policy.network.checkpoint SRC.pt DST.pt | --table CKPT.pt")
         return 2
     try:
         if peek_format(args[0]) == "sdv-modelv1/1":
-            from .modelv1 import export as export_v1
+            from sdv_control.policy.network.modelv1 import export as export_v1
 
             export_v1(*args)
         else:

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .reader_checkpoint import WidthsConfig, read_reader, save_reader
+from sdv_control.policy.readers.checkpoint import WidthsConfig, read_reader, save_reader
 
 from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
 

@@ -16,9 +16,9 @@ import cv2
 import numpy as np
 import torch
 
-from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError, load
-from .features import image_tensor
-from .model import COMMAND_CLASSES, LIGHT_STATES, SPEED_LIMITS
+from sdv_control.policy.network.checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError, load
+from sdv_control.policy.network.inputs import image_tensor
+from sdv_control.policy.network.model import COMMAND_CLASSES, LIGHT_STATES, SPEED_LIMITS
 from sdv_sim.cli import one_line_errors
 
 HEADS = {
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sdv-saliency: no frames in {a.bag}", file=sys.stderr)
         return 2
     if model.cfg.conditioning == "memory":
-        from .train import add_progress_labels
+        from sdv_control.policy.training.policy import add_progress_labels
 
         add_progress_labels(ds, plan=model.cfg.plan_dim > 0)
     os.makedirs(a.out, exist_ok=True)

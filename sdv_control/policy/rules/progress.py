@@ -323,7 +323,7 @@ def route_progress(meta: dict, x: np.ndarray, y: np.ndarray) -> RouteProgress:
     route re-planned along the recorded lanes, so nothing but episode.json is needed."""
     from sdv_sim.town_generator import generate_town
 
-    from ..route_planner import LanePosition, RoutePlanner, turns_offered
+    from sdv_control.route_planner import LanePosition, RoutePlanner, turns_offered
 
     town = generate_town(meta["town"]["family"], int(meta["town"]["seed"]))
     r = meta["route"]

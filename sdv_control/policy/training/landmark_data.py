@@ -31,7 +31,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from .landmark import ATTRIBUTES, CELL, JUNCTION_RADIUS_M, TURNS
+from sdv_control.policy.readers.landmark import ATTRIBUTES, CELL, JUNCTION_RADIUS_M, TURNS
 from sdv_sim.cli import one_line_errors
 
 TRAIN_WEATHERS = ("clear_noon", "cloudy_noon", "wet_noon", "clear_sunset")

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from .checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
-from .runner import PolicyRunner
+from sdv_control.policy.network.checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
+from sdv_control.policy.runtime.runner import PolicyRunner
 from sdv_sim.cli import one_line_errors
 
 
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         "threads": 1,
     }
     if a.train_steps:
-        from .model import ModelV2
+        from sdv_control.policy.network.model import ModelV2
 
         model = ModelV2(runner.model.cfg).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         opt = torch.optim.AdamW(model.parameters())
@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         e: Any = torch.randn(a.batch, 128)
         cond = runner.model.cfg.conditioning
         if cond == "memory":  # embedding, progress, the branch (teacher forcing, as in training)
-            from .progress import PROGRESS_DIM
+            from sdv_control.policy.rules.progress import PROGRESS_DIM
 
             e = (e, torch.zeros(a.batch, PROGRESS_DIM), torch.randint(0, 5, (a.batch,)))
         elif cond == "command":

@@ -18,11 +18,11 @@ import torch
 
 from sdv_sim.dynamics import VehicleParams
 
-from .checkpoint import DEFAULT_CHECKPOINT, load
-from .features import from_numpy, goal_features
-from .model import COMMAND_CLASSES, COMMAND_IDS, LIGHT_STATES, SPEED_LIMITS, agent_name
-from .progress import BEND_TURN_MAX_DEG, ProgressTracker
-from .stop_reader import DECEL as STOP_DECEL, GO_SPEED as STOP_GO_SPEED
+from sdv_control.policy.network.checkpoint import CHECKPOINT_DIR, DEFAULT_CHECKPOINT, load
+from sdv_control.policy.network.inputs import from_numpy, goal_features
+from sdv_control.policy.network.model import COMMAND_CLASSES, COMMAND_IDS, LIGHT_STATES, SPEED_LIMITS, agent_name
+from sdv_control.policy.rules.progress import BEND_TURN_MAX_DEG, ProgressTracker
+from sdv_control.policy.readers.stop_sign import DECEL as STOP_DECEL, GO_SPEED as STOP_GO_SPEED
 
 BRAKE = (0.0, 0.0, 1.0)
 BRAKE_DEADBAND = 0.1  # predicted brake below this is released (a regressor never says exactly 0)
@@ -82,8 +82,8 @@ def finite_or_braking(out: "PolicyOutput") -> "PolicyOutput":
 DECISION_MODES = ("network", "counted", "supervised", "landmarks")
 # better on the whole benchmark once the reader reads the whole road (docs/policy.md, "Reading the whole road")
 DEFAULT_DECISION = "landmarks"
-LANDMARK_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "landmark.pt")
-STOP_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "stop.pt")
+LANDMARK_CHECKPOINT = os.path.join(CHECKPOINT_DIR, "landmark.pt")
+STOP_CHECKPOINT = os.path.join(CHECKPOINT_DIR, "stop.pt")
 VEHICLE_INSIDE_P = 0.5  # the in-junction head above this (or the tracker inside): the vehicle rule lets go
 VEHICLE_JUNCTION_P = 0.3  # the junction or command head above this: the vehicle rule's band into the oncoming lane
 BRAKE_TO_STOP_FROM = 0.8  # share of the stop rule's planned deceleration from which it brakes itself
@@ -195,12 +195,12 @@ class PolicyRunner:
         self._instruction_key: object = None
         # the instruction's plan is read from its text (by the network, or by the counted decision)
         self.needs_text = self.memory and (cfg.plan_dim > 0 or self.decision != "network")
-        from .supervisor import InstructionSupervisor
+        from sdv_control.policy.rules.supervisor import InstructionSupervisor
 
         self.supervisor = InstructionSupervisor() if self.memory and decision in ("supervised", "landmarks") else None
         self.landmarks = None
         if self.memory and decision == "landmarks":
-            from .landmark import LandmarkEvidence, load as load_landmarks
+            from sdv_control.policy.readers.landmark import LandmarkEvidence, load as load_landmarks
 
             self.landmarks, extra = load_landmarks(landmark_checkpoint)
             self.landmarks.freeze()
@@ -209,7 +209,7 @@ class PolicyRunner:
             self.read_whole_road = True  # False: the reader reads only the approach (as before)
         self.stop_reader = None
         if self.supervisor is not None and stop_checkpoint:
-            from .stop_reader import StopSignRule, load as load_stop
+            from sdv_control.policy.readers.stop_sign import StopSignRule, load as load_stop
 
             self.stop_reader = load_stop(stop_checkpoint)[0].freeze()
             self.stop_reader = self.stop_reader.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
@@ -217,17 +217,17 @@ class PolicyRunner:
             self.stop_seen = 0.0  # the reader's P(stop sign ahead) on the latest frame
         self.light_rule = None
         if self.supervisor is not None and light_rule and cfg.lamp:
-            from .light_rule import RedLightRule
+            from sdv_control.policy.rules.red_light import RedLightRule
 
             self.light_rule = RedLightRule()
         self.vehicle_rule = None
         if self.supervisor is not None and vehicle_rule:
-            from .vehicle_rule import VehicleAheadRule
+            from sdv_control.policy.rules.vehicle_ahead import VehicleAheadRule
 
             self.vehicle_rule = VehicleAheadRule(self.width, self.height)
         self.lane_guard = None
         if self.supervisor is not None and lane_guard:
-            from .lane_guard import LaneExitGuard
+            from sdv_control.policy.rules.lane_guard import LaneExitGuard
 
             self.lane_guard = LaneExitGuard(self.width, self.height)
         self._evidence_at = -1  # the junction index the evidence is about
@@ -339,7 +339,7 @@ class PolicyRunner:
         turn or straight), latched once the car is inside that junction; LANE_FOLLOW
         through a bend (ProgressTracker.in_bend) and where the command head says STOP (the
         goal) while a step of the plan is still to come."""
-        from .progress import counted_decision
+        from sdv_control.policy.rules.progress import counted_decision
 
         held = self._turn_under_way()
         if held is not None:
@@ -412,7 +412,7 @@ class PolicyRunner:
     def _step_in_force(self) -> tuple[int, dict] | None:
         """(index, step) of the plan's step in force, None when every step is done or the
         count cannot tell."""
-        from .progress import plan_steps, steps_done
+        from sdv_control.policy.rules.progress import plan_steps, steps_done
 
         steps = plan_steps(self._plan)
         got = steps_done(self._plan, self.tracker.passed)
@@ -424,7 +424,7 @@ class PolicyRunner:
         """The description the step in force names, when it is a building step."""
         from sdv_language.plan import split_steps
 
-        from .landmark import parse_description
+        from sdv_control.policy.readers.landmark import parse_description
 
         now = self._step_in_force()
         if now is None or not now[1]["building"] or not self._plan_text:
@@ -460,7 +460,7 @@ class PolicyRunner:
         probs = torch.softmax(p["command_logits"][0], 0)
         near = float(sum(probs[COMMAND_CLASSES.index(c)] for c in ("LEFT", "RIGHT", "STRAIGHT"))) >= JUNCTION_NEAR_P
         if near or (name is not None and self.read_whole_road):
-            from .landmark import description_score
+            from sdv_control.policy.readers.landmark import description_score
 
             out = self.landmarks(x)
             assert self.landmarks.turn_logits is not None
@@ -494,7 +494,7 @@ class PolicyRunner:
             return None
         if not self.evidence.frames:  # nothing read on this approach yet
             return None
-        from .supervisor import SIDE_ABSENT_P, SIDE_PRESENT_P, is_t_from_stem
+        from sdv_control.policy.rules.supervisor import SIDE_ABSENT_P, SIDE_PRESENT_P, is_t_from_stem
 
         offered = self._offered_now()
         if offered is not None and is_t_from_stem(offered):
@@ -686,8 +686,8 @@ class ModelV1Runner:
     encoder_identity = None  # it embeds the text itself
 
     def __init__(self, checkpoint: str, threads: int | None = None, longitudinal: str = "direct", agent: str | None = None):
-        from .checkpoint import PolicyCheckpointError
-        from .modelv1 import load
+        from sdv_control.policy.network.checkpoint import PolicyCheckpointError
+        from sdv_control.policy.network.modelv1 import load
 
         if agent and agent != "modelv1":
             raise PolicyCheckpointError(f"{checkpoint} is a modelv1 checkpoint, not {agent}")
@@ -724,7 +724,7 @@ class ModelV1Runner:
         light_state: int = 0,
         t: float | None = None,
     ) -> PolicyOutput:
-        from .modelv1 import image5, sensors
+        from sdv_control.policy.network.modelv1 import image5, sensors
 
         want = (self.height, self.width)
         speed, why = frame_problem(rgb, seg7, speed, want)
@@ -764,7 +764,7 @@ def make_runner(
     lane_guard: bool = True,
 ):
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
-    from .checkpoint import peek_format
+    from sdv_control.policy.network.checkpoint import peek_format
 
     if peek_format(checkpoint) == "sdv-modelv1/1":
         return ModelV1Runner(checkpoint, threads, agent=agent)

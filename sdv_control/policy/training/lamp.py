@@ -1,4 +1,4 @@
-"""sdv-train-lamp: train the lamp reader (sdv_control.policy.lamp) from episode bags.
+"""sdv-train-lamp: train the lamp reader (sdv_control.policy.readers.lamp) from episode bags.
 
 Labels are the bags' own: `tl_present` (a governing light within 25 m), `tl_state` and
 `tl_distance`. Half of each batch is lit frames (red, yellow and green drawn in equal
@@ -23,8 +23,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from .lamp import LIGHT_RANGE_M, LampConfig, LampReader, load, save
-from .reader_training import add_training_args, bag_datasets, train_reader
+from sdv_control.policy.readers.lamp import LIGHT_RANGE_M, LampConfig, LampReader, load, save
+from sdv_control.policy.training.readers import add_training_args, bag_datasets, train_reader
 from sdv_sim.cli import one_line_errors
 
 BINS = ((0.0, 3.0), (3.0, 8.0), (8.0, 15.0), (15.0, 25.0))

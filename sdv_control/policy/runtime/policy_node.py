@@ -39,9 +39,9 @@ from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENS
 
 from sdv_control.intent_hold import IntentHold
 
-from .checkpoint import MAIN_DRIVER, PolicyCheckpointError
-from .modelv1 import LIGHT_INPUTS
-from .runner import (
+from sdv_control.policy.network.checkpoint import MAIN_DRIVER, PolicyCheckpointError
+from sdv_control.policy.network.modelv1 import LIGHT_INPUTS
+from sdv_control.policy.runtime.runner import (
     BRAKE,
     DECISION_MODES,
     DEFAULT_DECISION,

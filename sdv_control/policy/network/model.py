@@ -35,7 +35,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from .lamp import CUE_DIM, LIGHT_RANGE_M, LampReader, cue
+from sdv_control.policy.readers.lamp import CUE_DIM, LIGHT_RANGE_M, LampReader, cue
 
 COMMAND_CLASSES = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
 COMMAND_IDS = (0, 1, 2, 3, 6)  # sdv_sim.commands.LowLevelCommand ids of the classes
@@ -221,7 +221,7 @@ class ModelV2(nn.Module):
         else:
             self.control = mlp(v + e + m + q, 256, 3, d)
         if cfg.conditioning == "memory":
-            from .progress import PROGRESS_DIM
+            from sdv_control.policy.rules.progress import PROGRESS_DIM
 
             self.progress = nn.Sequential(nn.Linear(PROGRESS_DIM + cfg.plan_dim, PROGRESS_EMBED), nn.ReLU(inplace=True))
             self.junction = mlp(v, 128, 3, d)  # inside-junction, offers-left, offers-right logits

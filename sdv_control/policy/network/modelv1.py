@@ -25,8 +25,8 @@ from torch import nn
 
 from sdv_perception.classes import CLASS_NAMES
 
-from .features import image_tensor
-from .model import SPEED_SCALE
+from sdv_control.policy.network.inputs import image_tensor
+from sdv_control.policy.network.model import SPEED_SCALE
 
 FORMAT = "sdv-modelv1/1"
 NLP_FORMAT = "sdv-modelv1-nlp/1"
@@ -180,7 +180,7 @@ def save(path: str, model: ModelV1, nlp: SentenceEncoder, fingerprint: str, extr
 def load(path: str) -> tuple[ModelV1, SentenceEncoder, dict]:
     """(model, NLP block, info); refuses other agents' checkpoints and other MiniLM weights."""
     from sdv_language.minilm import package_fingerprint
-    from .checkpoint import PolicyCheckpointError, agent_of_file, load_file
+    from sdv_control.policy.network.checkpoint import PolicyCheckpointError, agent_of_file, load_file
 
     ck = load_file(path)
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
@@ -207,7 +207,7 @@ def load(path: str) -> tuple[ModelV1, SentenceEncoder, dict]:
 
 def load_training_state(path: str) -> dict:
     """A ModelV1 `last.pt` as the training script resumes it (weights, optimiser, history)."""
-    from .checkpoint import PolicyCheckpointError, load_file
+    from sdv_control.policy.network.checkpoint import PolicyCheckpointError, load_file
 
     ck = load_file(path, "ModelV1 checkpoint")
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:

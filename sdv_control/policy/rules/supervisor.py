@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .progress import EXIT_QUIET_FRAMES, ProgressTracker, plan_steps, steps_done
+from sdv_control.policy.rules.progress import EXIT_QUIET_FRAMES, ProgressTracker, plan_steps, steps_done
 
 SIDE_ABSENT_P = 0.25  # side head mean below this over the last frames: the side is not there
 SIDE_PRESENT_P = 0.5

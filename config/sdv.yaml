@@ -29,6 +29,7 @@ policy:
     threads: 1
     input_timeout_s: 1.0
     decision: landmarks          # memory policy: counted steps, building steps by the landmark reader, and a stop with a reason when the instruction is done or wrong (or: supervised, counted, network)
+    rules: default               # supervised / landmark decisions: stop_sign, red_light, lane_guard (or: none, or names, adding vehicle_ahead)
 expert:
   ros__parameters:
     behaviour: normal

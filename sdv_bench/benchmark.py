@@ -103,7 +103,7 @@ class BenchWorker:
         checkpoints: dict[str, str],
         domain_id: int,
         max_frames: int = 2000,
-        decision: str = "network",
+        decision: str | None = None,
         trace: bool = False,
         vehicle_rule: bool = False,
         lane_guard: bool = True,
@@ -131,6 +131,10 @@ class BenchWorker:
         guided = False
         if learned:
             from sdv_control.policy.network.checkpoint import peek_config
+            from sdv_control.policy.runtime.config import DEFAULT_DECISION, rules_text
+
+            decision = decision or DEFAULT_DECISION
+            rules = rules_text(decision, vehicle_rule, lane_guard)
 
             cfg = peek_config(next(iter(checkpoints.values())))
             width, height = int(cfg["width"]), int(cfg["height"])
@@ -168,8 +172,7 @@ class BenchWorker:
                         P("checkpoint", value=path),
                         P("agent", value="" if agent == "policy" else agent),
                         P("decision", value=decision),
-                        P("vehicle_rule", value=bool(vehicle_rule)),
-                        P("lane_guard", value=bool(lane_guard)),
+                        P("rules", value=rules),
                         # lockstep: a late segmentation is waited for, never braked on, so a
                         # loaded machine cannot change a score (1 s braked 5 frames of 150
                         # episodes while the test suite ran beside the benchmark)
@@ -507,7 +510,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
         args["checkpoints"],
         args["domains"][index],
         args["max_frames"],
-        args.get("decision", "network"),
+        args.get("decision"),
         args.get("trace", False),
         args.get("vehicle_rule", False),
         args.get("lane_guard", True),

@@ -58,79 +58,6 @@ def plan_cases(families, town_seeds, per_family: int, seed: int, weathers, npc_r
     return out
 
 
-class ExpertAgent:
-    name = "expert"
-
-    def reset(self, env, spec, route, instruction: str) -> None:
-        from sdv_control.expert import Expert
-        from sdv_control.noise import SteeringNoise
-
-        self.expert = Expert(
-            env.town, route, "normal", SteeringNoise(np.random.default_rng(0), enabled=False), env.config.dt, env.config.vehicle
-        )
-
-    def act(self, obs):
-        from sdv_control.drive import world_view
-
-        out = self.expert.step(world_view(obs))
-        return out.executed, out.command.name
-
-
-class PolicyAgent:
-    name = "policy"
-
-    def __init__(self, checkpoint: str, seg: str = "pred", threads: int = 1, vehicle_rule: bool = False):
-        from sdv_control.policy.runtime.runner import PolicyRunner
-        from sdv_language.classifier import DEFAULT_CHECKPOINT as ENC
-        from sdv_language.encoder import identity, load as load_encoder
-        from sdv_perception.checkpoint import load as load_seg
-        from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT as SEG
-
-        self.runner = PolicyRunner(checkpoint, threads, vehicle_rule=vehicle_rule)
-        if self.runner.needs_guidance:
-            raise ValueError(
-                f"{checkpoint} is a {self.runner.agent} checkpoint, which needs the route advisor's "
-                "guidance: run it with sdv-benchmark --agent " + self.runner.agent
-            )
-        self.segmenter = load_seg(SEG, inference=True)[0] if seg == "pred" else None
-        self.encoder, self.vocab, _ = load_encoder(ENC)
-        self.encoder_identity = identity(self.encoder, self.vocab)
-        self.embedding: np.ndarray | None = None
-        self.last: Any = None
-
-    def reset(self, env, spec, route, instruction: str) -> None:
-        from sdv_language.encoder import embed_text
-
-        self.embedding = embed_text(self.encoder, self.vocab, instruction)
-        self.text = instruction
-        # a new trip: two episodes in a row with the same words must not share progress
-        # (the memory policy keys its progress on the embedding when given no other key)
-        self.runner.new_trip()
-
-    def segment(self, obs) -> np.ndarray:
-        import torch
-        from sdv_perception.classes import merge
-
-        if self.segmenter is None:
-            return merge(obs.semantic)
-        with torch.inference_mode():
-            x = torch.from_numpy(np.ascontiguousarray(obs.rgb)).permute(2, 0, 1)[None].float() / 255.0
-            return self.segmenter(x).argmax(1)[0].numpy().astype(np.uint8)
-
-    def act(self, obs):
-        out = self.runner.act(
-            obs.rgb,
-            self.segment(obs),
-            obs.speed,
-            self.embedding,
-            self.encoder_identity,
-            yaw=obs.yaw,
-            instruction_text=getattr(self, "text", None),
-        )
-        self.last = out
-        return out.control, out.command or None
-
-
 def waiting_reason(obs) -> bool:
     tl = obs.traffic_light
     return should_wait(tl.state if tl is not None else None, obs.x, obs.y, obs.yaw, obs.npcs)
@@ -220,7 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         prog="sdv-closed-loop", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--agent", default="policy", choices=("policy", "expert"))
-    ap.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one)")
+    ap.add_argument(
+        "--checkpoint", default=None, help="policy checkpoint (default: the shipped main driver, memory.pt, as the policy node's)"
+    )
     ap.add_argument(
         "--seg",
         default="pred",
@@ -259,7 +188,9 @@ def main(argv: list[str] | None = None) -> int:
         "--vehicle-rule", action="store_true", help="the policy also keeps short of a vehicle in its path (vehicle_rule.py)"
     )
     a = ap.parse_args(argv)
-    from sdv_control.policy.network.checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
+    from sdv_control.agents import ExpertAgent, PolicyAgent
+    from sdv_control.policy.network.checkpoint import MAIN_DRIVER, PolicyCheckpointError
+    from sdv_control.policy.runtime.config import DEFAULT_DECISION, RunnerConfig, rules_text
     from sdv_sim.camera import CameraConfig
     from sdv_sim.sim_env import SimConfig, TownEnv
 
@@ -269,7 +200,15 @@ def main(argv: list[str] | None = None) -> int:
         seeds = parse_range(a.town_seeds)
         lo, hi = (int(v) for v in a.npcs.split("-"))
         agent = (
-            PolicyAgent(a.checkpoint or DEFAULT_CHECKPOINT, a.seg, a.threads, vehicle_rule=a.vehicle_rule)
+            PolicyAgent(
+                RunnerConfig.build(
+                    a.checkpoint or MAIN_DRIVER,
+                    DEFAULT_DECISION,
+                    rules_text(DEFAULT_DECISION, a.vehicle_rule),
+                    threads=a.threads,
+                ),
+                a.seg,
+            )
             if a.agent == "policy"
             else ExpertAgent()
         )

@@ -346,3 +346,27 @@ def test_every_shipped_baseline_loads_as_its_agent_and_fits_the_size_limit(agent
     assert r.agent == agent
     info = r.info["extra"]["training"]
     assert info["samples"] == 180000 and info["data"] == "bags/policy"  # the equal budget of the table
+
+
+def test_modelv1_and_modelv2_drive_through_the_one_agent_interface(modelv1_checkpoint, tmp_path):
+    """The closed loop's PolicyAgent runs any runner through Frame / act_on: ModelV1 (its
+    own text encoder, depth and light state) and a ModelV2 baseline alike, on a real
+    TownEnv observation; a rule asked of ModelV1 is refused, not ignored."""
+    from sdv_control.agents import PolicyAgent
+    from sdv_control.policy.runtime.config import RunnerConfig
+    from sdv_sim import CameraConfig, SimConfig, TownEnv
+    from sdv_sim.sim_env import EpisodeConfig
+
+    env = TownEnv(SimConfig(camera=CameraConfig(width=200, height=88)))
+    try:
+        obs, _ = env.reset(options=EpisodeConfig("dense", 1000, 3, "clear_noon", 0))
+        for path in (modelv1_checkpoint, tiny(tmp_path / "n.pt", "none")):
+            agent = PolicyAgent(RunnerConfig(path, threads=1), seg="gt")
+            agent.reset(env, None, None, "turn left at the next intersection")
+            control, _ = agent.act(obs)
+            assert agent.last.ok, agent.last.reason
+            assert all(np.isfinite(control))
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="needs a memory policy"):
+        PolicyAgent(RunnerConfig(modelv1_checkpoint, rules=("lane_guard",)))

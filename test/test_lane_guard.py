@@ -140,8 +140,8 @@ def test_the_runner_steers_a_left_turns_exit_clear_of_the_edge_line_only_with_th
     emb = np.ones(128, np.float32)
     outs = {}
     for on in (True, False):
-        r = PolicyRunner(str(path), agent="memory", decision="supervised", stop_checkpoint="", lane_guard=on)
-        assert (r.lane_guard is not None) == on
+        r = PolicyRunner(str(path), agent="memory", decision="supervised", rules="lane_guard" if on else "none")
+        assert ("lane_guard" in r.rules) == on
         r._counted = lambda choice: "LEFT"  # the turn branch, as a counted step would choose it
         for _ in range(12):  # a steady heading first
             r.act(rgb, seg, 4.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text="turn left")

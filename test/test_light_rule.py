@@ -17,7 +17,9 @@ from sdv_control.policy.rules.red_light import (
     STAND_BEFORE_LINE_M,
     RedLightRule,
 )
-from sdv_control.policy.runtime.runner import BRAKE_TO_STOP_FROM
+from sdv_control.policy.rules.combine import BRAKE_TO_STOP_FROM, obey
+from sdv_control.policy.rules.evidence import Verdict
+from sdv_control.policy.runtime.runner import pedals_for
 
 RED = {"red": 0.97, "yellow": 0.02, "green": 0.01}
 YELLOW = {"red": 0.02, "yellow": 0.97, "green": 0.01}
@@ -138,8 +140,8 @@ def test_the_runner_stops_at_a_red_its_lamp_reads(tmp_path):
     emb = np.ones(128, np.float32)
     outs = {}
     for on in (True, False):
-        r = PolicyRunner(str(path), agent="memory", decision="supervised", stop_checkpoint="", light_rule=on)
-        assert (r.light_rule is not None) == on
+        r = PolicyRunner(str(path), agent="memory", decision="supervised", rules="red_light" if on else "none")
+        assert ("red_light" in r.rules) == on
 
         def red_lamp(image, _orig=r.model.lamp.forward):
             out = _orig(image)
@@ -171,10 +173,13 @@ def test_a_rule_braking_to_its_line_never_brakes_less_than_the_network(tmp_path)
 
     path = tmp_path / "m.pt"
     ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory", lamp=True)), "enc-test", {})
-    r = PolicyRunner(str(path), agent="memory", decision="supervised", stop_checkpoint="")
+    r = PolicyRunner(str(path), agent="memory", decision="supervised", rules="red_light")
+    horizon = r.model.cfg.target_horizon * 0.1
     # armed, its line as far ahead as 5 m/s stops in at 2.2 m/s^2 (88% of its plan): it brakes to it
     rule = RedLightRule(armed=True, distance_m=STAND_BEFORE_LINE_M + 25.0 / (2 * 2.2))
-    target, throttle, brake = r._obey([(rule, 0.0)], 0.0, 0.0, 1.0, 5.0)
-    assert target == 0.0 and throttle == 0.0 and brake == 1.0  # the network's full brake stands
-    target, throttle, brake = r._obey([(rule, 0.0)], 0.0, 0.0, 0.0, 5.0)
-    assert 0.0 < brake < 1.0  # alone, the rule's own deceleration
+    verdict = Verdict("red_light", 0.0, rule.decel_needed(5.0), distance_m=rule.distance_m)
+    got = obey([verdict], 0.0, 0.0, 1.0, 5.0, horizon, pedals_for)
+    assert (got.target, got.throttle, got.brake) == (0.0, 0.0, 1.0)  # the network's full brake stands
+    assert got.governing == "red_light"
+    got = obey([verdict], 0.0, 0.0, 0.0, 5.0, horizon, pedals_for)
+    assert 0.0 < got.brake < 1.0  # alone, the rule's own deceleration

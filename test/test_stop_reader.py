@@ -13,18 +13,16 @@ import pytest
 import torch
 
 from sdv_control.policy.readers.lamp import LampReader, save as save_lamp
-from sdv_control.policy.runtime.runner import BRAKE_TO_STOP_FROM
-from sdv_control.policy.readers.stop_sign import (
+from sdv_control.policy.rules.combine import BRAKE_TO_STOP_FROM
+from sdv_control.policy.readers.stop_sign import StopSignReader, load, save
+from sdv_control.policy.rules.stop_sign import (
     DECEL,
     GO_M,
     GO_SPEED,
     IGNORE_AFTER_M,
     LINE_BEFORE_SIGN_M,
     STAND_FRAMES,
-    StopSignReader,
     StopSignRule,
-    load,
-    save,
 )
 from sdv_sim.infractions import STOP_SPEED, STOP_ZONE_M
 

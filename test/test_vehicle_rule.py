@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 import numpy as np
 
 from sdv_control.policy.rules.vehicle_ahead import (
@@ -116,14 +118,17 @@ def test_the_runner_brakes_for_a_vehicle_its_segmentation_shows_ahead(tmp_path):
     emb = np.ones(128, np.float32)
     outs = {}
     for on in (True, False):
-        r = PolicyRunner(str(path), agent="memory", decision="supervised", stop_checkpoint="", vehicle_rule=on)
-        assert (r.vehicle_rule is not None) == on
+        r = PolicyRunner(str(path), agent="memory", decision="supervised", rules="vehicle_ahead" if on else "none")
+        assert ("vehicle_ahead" in r.rules) == on
         for _ in range(SEE_FRAMES + 1):
             out = r.act(rgb, seg, 5.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text="turn left")
         outs[on] = out
     assert outs[True].brake > 0.1 and outs[True].throttle == 0.0 and outs[True].target_speed == 0.0
     assert outs[True].vehicle_ahead_m is not None and 6.0 <= outs[True].vehicle_ahead_m < 6.6
     assert outs[False].vehicle_ahead_m is None
-    # the network's path (decision network) has no rules at all
-    r = PolicyRunner(str(path), agent="memory", decision="network", stop_checkpoint="")
-    assert r.vehicle_rule is None
+    assert outs[True].governing == "vehicle_ahead" and outs[False].governing == ""
+    # the network's path (decision network) has no rules at all, and asking for one is refused
+    r = PolicyRunner(str(path), agent="memory", decision="network")
+    assert r.rules == {}
+    with pytest.raises(ValueError, match="cannot act under decision network"):
+        PolicyRunner(str(path), agent="memory", decision="network", rules="vehicle_ahead")

@@ -17,6 +17,10 @@ import torch
 from sdv_perception.classes import NUM_CLASSES
 from sdv_sim.geometry import to_body_frame
 
+# width of the memory policy's progress input (rules.progress.progress_features makes it;
+# the network only needs its size, so it lives with the inputs, not with the rules)
+PROGRESS_DIM = 17
+
 SEG_SCALE = 1.0 / (NUM_CLASSES - 1)
 
 

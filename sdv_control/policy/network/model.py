@@ -221,7 +221,7 @@ class ModelV2(nn.Module):
         else:
             self.control = mlp(v + e + m + q, 256, 3, d)
         if cfg.conditioning == "memory":
-            from sdv_control.policy.rules.progress import PROGRESS_DIM
+            from sdv_control.policy.network.inputs import PROGRESS_DIM
 
             self.progress = nn.Sequential(nn.Linear(PROGRESS_DIM + cfg.plan_dim, PROGRESS_EMBED), nn.ReLU(inplace=True))
             self.junction = mlp(v, 128, 3, d)  # inside-junction, offers-left, offers-right logits

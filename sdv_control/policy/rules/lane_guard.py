@@ -52,6 +52,7 @@ import numpy as np
 
 from sdv_sim.camera import CameraConfig
 from sdv_sim.dynamics import VehicleParams
+from sdv_control.policy.rules.evidence import Evidence, Verdict
 
 LANE_MARKING_CLASS, SIDEWALK_CLASS = 2, 3  # sdv_perception.classes.CLASS_NAMES
 NEAR_M, RANGE_M = 1.5, 8.0  # the stretch of the predicted path looked at (ground points ahead of the car's centre)
@@ -156,3 +157,18 @@ class LaneExitGuard:
         out = max(out, steer) if self.side == "LEFT" else min(out, steer)
         self.added = out - steer
         return out
+
+    name = "lane_guard"
+
+    def judge(self, ev: Evidence) -> Verdict:
+        """One frame: the steering to drive (`steer`, the verdict's own field) and the
+        clearance to the outside line while a turn's exit is guarded."""
+        steer = self.update(ev.seg7, ev.steer, ev.branch, ev.turned_deg)
+        guarding = self.side is not None and math.isfinite(self.clearance_m)
+        return Verdict(
+            self.name,
+            steer=steer,
+            steer_added=self.added,
+            distance_m=self.clearance_m if guarding else None,
+            reason=f"turn exit {self.clearance_m:.2f} m from the outside line" if guarding else "",
+        )

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from sdv_control.policy.rules.evidence import Evidence, Verdict
 
 SEE_P = 0.5  # P(present) x P(red) (or a yellow the car can stop for) from which a frame is a red
 SEE_FRAMES = 3  # frames in a row before the car acts on a red
@@ -106,8 +107,24 @@ class RedLightRule:
     def decel_needed(self, speed: float) -> float:
         """m/s^2 that stop the car from `speed` where it is to stand (0 unless armed); the
         runner brakes with it once it reaches the planned deceleration (a cap alone is
-        followed with a lag, stop_reader.StopSignRule.decel_needed)."""
+        followed with a lag, stop_sign.StopSignRule.decel_needed)."""
         if not self.armed:
             return 0.0
         room = self.distance_m - STAND_BEFORE_LINE_M
         return speed * speed / (2.0 * room) if room > 0.05 else math.inf
+
+    name = "red_light"
+
+    def judge(self, ev: Evidence) -> Verdict:
+        """One frame, from the lamp reader's reading in `ev` (a policy without one: no say)."""
+        if ev.light_present_p is None or ev.light_state_p is None:
+            return Verdict(self.name)
+        cap = self.update(ev.light_present_p, ev.light_state_p, ev.light_m, ev.speed)
+        return Verdict(
+            self.name,
+            cap,
+            self.decel_needed(ev.speed),
+            self.going,
+            distance_m=self.distance_m if self.armed else None,
+            reason=f"red light, line {self.distance_m:.1f} m ahead" if self.armed else "",
+        )

@@ -51,6 +51,7 @@ import numpy as np
 
 from sdv_sim.camera import CameraConfig
 from sdv_sim.dynamics import VehicleParams
+from sdv_control.policy.rules.evidence import Evidence, Verdict
 
 VEHICLE_CLASS = 5  # sdv_perception.classes.CLASS_NAMES
 RANGE_M = 20.0  # how far ahead the corridor reaches (ground points, which err long)
@@ -61,6 +62,8 @@ STANDOFF_M = 4.0  # where the car stops: this far short of the vehicle's nearest
 DECEL = 2.5  # m/s^2, planned (the stop rules' deceleration)
 JUNCTION_LEFT_M = 3.6  # at a junction the corridor reaches this far left ...
 JUNCTION_RANGE_M = 14.0  # ... this far ahead
+VEHICLE_INSIDE_P = 0.5  # the in-junction head above this (or the tracker inside): the rule lets go
+VEHICLE_JUNCTION_P = 0.3  # the junction or command head above this: the rule's band into the oncoming lane
 ONCOMING_EXTRA_M = 4.0  # and a vehicle there is kept this much further off than one in the path
 
 
@@ -144,3 +147,21 @@ class VehicleAheadRule:
             return 0.0
         room = self.distance_m - STANDOFF_M
         return max(0.0, speed) ** 2 / (2.0 * room) if room > 0.05 else math.inf
+
+    name = "vehicle_ahead"
+
+    def judge(self, ev: Evidence) -> Verdict:
+        """One frame: the vehicle pixels of `ev`'s segmentation along the path its steering
+        drives; inside a junction, or in its band to the left near one (VEHICLE_INSIDE_P,
+        VEHICLE_JUNCTION_P)."""
+        inside = ev.inside or ev.junction_p > VEHICLE_INSIDE_P
+        junction = max(ev.junction_p, ev.junction_command_p) > VEHICLE_JUNCTION_P
+        cap = self.update(ev.seg7, ev.steer, ev.speed, junction, inside)
+        return Verdict(
+            self.name,
+            cap,
+            self.decel_needed(ev.speed),
+            self.going,
+            distance_m=self.distance_m if self.armed else None,
+            reason=f"vehicle {self.distance_m:.1f} m ahead in the car's path" if self.armed else "",
+        )

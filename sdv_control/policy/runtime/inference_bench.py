@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from sdv_control.policy.network.checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError
+from sdv_control.policy.network.checkpoint import MAIN_DRIVER, PolicyCheckpointError
+from sdv_control.policy.runtime.config import DEFAULT_DECISION, RunnerConfig
 from sdv_control.policy.runtime.runner import PolicyRunner
 from sdv_sim.cli import one_line_errors
 
@@ -22,7 +23,7 @@ from sdv_sim.cli import one_line_errors
 @one_line_errors("sdv-policy-bench")
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sdv-policy-bench", description=__doc__)
-    ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
+    ap.add_argument("--checkpoint", default=MAIN_DRIVER, help="policy checkpoint (default: the shipped main driver, memory.pt)")
     ap.add_argument("--bag", default="bags/sample", help="bag folder whose frames are fed")
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--train-steps", type=int, default=8, help="timed training steps (0 = skip)")
@@ -33,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     try:
-        runner = PolicyRunner(a.checkpoint, threads=1, **({"decision": a.decision} if a.decision else {}))
+        runner = PolicyRunner(RunnerConfig.build(a.checkpoint, a.decision or DEFAULT_DECISION, threads=1))
     except (PolicyCheckpointError, ValueError) as exc:  # a wrong checkpoint, decision or reader
         print(f"sdv-policy-bench: {exc}")
         return 2
@@ -88,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         e: Any = torch.randn(a.batch, 128)
         cond = runner.model.cfg.conditioning
         if cond == "memory":  # embedding, progress, the branch (teacher forcing, as in training)
-            from sdv_control.policy.rules.progress import PROGRESS_DIM
+            from sdv_control.policy.network.inputs import PROGRESS_DIM
 
             e = (e, torch.zeros(a.batch, PROGRESS_DIM), torch.randint(0, 5, (a.batch,)))
         elif cond == "command":

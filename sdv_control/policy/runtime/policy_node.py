@@ -41,18 +41,19 @@ from sdv_control.intent_hold import IntentHold
 
 from sdv_control.policy.network.checkpoint import MAIN_DRIVER, PolicyCheckpointError
 from sdv_control.policy.network.modelv1 import LIGHT_INPUTS
-from sdv_control.policy.runtime.runner import (
-    BRAKE,
+from sdv_control.policy.runtime.config import (
     DECISION_MODES,
     DEFAULT_DECISION,
     LANDMARK_CHECKPOINT,
     STOP_CHECKPOINT,
-    PolicyOutput,
-    braking,
-    make_runner,
+    RunnerConfig,
 )
+from sdv_control.policy.runtime.frame import DEPTH, GROUND_TRUTH, GUIDANCE, TEXT, Frame
+from sdv_control.policy.runtime.runner import BRAKE, PolicyOutput, braking, make_runner
 
 CAMERA_QOS, LATCHED_TEXT, SEG_QOS = SENSOR, INSTRUCTION, SEGMENTATION
+# expert/command's keys, as the privileged baselines' guidance (runner.condition) names them
+GUIDE_KEYS = {"command_id": "id", "goal_forward": "goal_forward", "goal_left": "goal_left"}
 
 
 class PolicyNode(Node):
@@ -76,36 +77,20 @@ class PolicyNode(Node):
             "stop_checkpoint",
             STOP_CHECKPOINT,
             P(
-                description="stop-sign reader checkpoint (.pt): supervised and landmark decisions stop at stop signs; "
-                "empty for none; read at start",
+                description="stop-sign reader checkpoint (.pt) the stop_sign rule reads from; empty: no stop_sign rule "
+                "among the default rules; read at start",
                 read_only=True,
             ),
         )
         self.declare_parameter(
-            "light_rule",
-            True,
+            "rules",
+            "default",
             P(
-                description="supervised and landmark decisions with a lamp-reader policy stop at red lights until the "
-                "reader reads green (light_rule.py); read at start",
-                read_only=True,
-            ),
-        )
-        self.declare_parameter(
-            "vehicle_rule",
-            False,
-            P(
-                description="supervised and landmark decisions keep 4 m short of a vehicle the segmentation shows in "
-                "the car's own path, further from an oncoming one at a junction (vehicle_rule.py; off by default: "
-                "it deadlocks with cars that wait for this one); read at start",
-                read_only=True,
-            ),
-        )
-        self.declare_parameter(
-            "lane_guard",
-            True,
-            P(
-                description="supervised and landmark decisions steer a turn's exit clear of the outside line the "
-                "segmentation shows (lane_guard.py; on by default); read at start",
+                description="the rules of the road under supervised and landmark decisions: default (stop_sign, "
+                "red_light with a lamp-reader policy, lane_guard), none, or names from stop_sign, red_light, "
+                "vehicle_ahead (keeps 4 m short of a vehicle in the car's path; off by default: it deadlocks with "
+                "cars that wait for this one), lane_guard; a rule another decision mode cannot run is refused; "
+                "read at start",
                 read_only=True,
             ),
         )
@@ -140,22 +125,21 @@ class PolicyNode(Node):
                 read_only=True,
             ),
         )
+        g = self.get_parameter
         self.runner = make_runner(
-            self.get_parameter("checkpoint").value,
-            self.get_parameter("threads").value,
-            self.get_parameter("longitudinal").value,
-            self.get_parameter("agent").value or None,
-            self.get_parameter("decision").value,
-            self.get_parameter("landmark_checkpoint").value,
-            self.get_parameter("stop_checkpoint").value,
-            bool(self.get_parameter("light_rule").value),
-            bool(self.get_parameter("vehicle_rule").value),
-            bool(self.get_parameter("lane_guard").value),
+            RunnerConfig.build(
+                g("checkpoint").value,
+                g("decision").value,
+                g("rules").value,
+                longitudinal=g("longitudinal").value,
+                agent=g("agent").value or None,
+                landmark_checkpoint=g("landmark_checkpoint").value,
+                stop_checkpoint=g("stop_checkpoint").value,
+                threads=g("threads").value,
+            )
         )
-        self.v1 = getattr(self.runner, "needs_sim_inputs", False)
-        self._needs = (
-            ("rgb", "seg", "odom") + (("guide",) if self.runner.needs_guidance else ()) + (("depth", "gt") if self.v1 else ())
-        )
+        needs = self.runner.needs
+        self._needs = ("rgb", "seg", "odom") + tuple(n for n in (GUIDANCE, DEPTH, GROUND_TRUTH) if n in needs)
         self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
         self.pub_pred = self.create_publisher(DiagnosticArray, "policy/prediction", RELIABLE)
         # the supervised memory policy tells the operator why it stopped, beside the encoder's answers
@@ -169,17 +153,19 @@ class PolicyNode(Node):
         self._normalized: str | None = None
         self.create_subscription(String, "instruction/intent", self._on_intent, LATCHED)
         self.create_subscription(String, "instruction/normalized", self._on_normalized, LATCHED)
-        if self.v1:
+        if DEPTH in needs:
+            self.create_subscription(Image, "camera/depth/image_raw", lambda m: self._part(m.header.stamp, DEPTH, m), CAMERA_QOS)
+        if GROUND_TRUTH in needs:
             self.create_subscription(
-                Image, "camera/depth/image_raw", lambda m: self._part(m.header.stamp, "depth", m), CAMERA_QOS
+                DiagnosticArray, "sim/ground_truth", lambda m: self._part(m.header.stamp, GROUND_TRUTH, m), RELIABLE
             )
-            self.create_subscription(DiagnosticArray, "sim/ground_truth", lambda m: self._part(m.header.stamp, "gt", m), RELIABLE)
+        if TEXT in needs:  # the runner embeds the text itself (ModelV1)
             self.create_subscription(String, "instruction/text", self._on_text, LATCHED_TEXT)
         self.instruction_text: str | None = None
         self._reads_text = bool(getattr(self.runner, "needs_text", False))  # a memory policy reading the plan
-        if self.runner.needs_guidance:
+        if GUIDANCE in needs:
             self.create_subscription(
-                DiagnosticArray, "expert/command", lambda m: self._part(m.header.stamp, "guide", m), RELIABLE
+                DiagnosticArray, "expert/command", lambda m: self._part(m.header.stamp, GUIDANCE, m), RELIABLE
             )
         self.create_timer(0.05, self._expire)
         self.embedding: np.ndarray | None = None
@@ -210,10 +196,7 @@ class PolicyNode(Node):
         self.embedding = None
         self.instruction_text = None
         self.hold.new_instruction()
-        if self.v1:
-            self.runner.sentence = None
-        else:
-            self.runner.new_trip()
+        self.runner.new_trip()
         self.instruction_seq += 1
 
     def _on_normalized(self, msg: String) -> None:
@@ -239,8 +222,8 @@ class PolicyNode(Node):
             self.instruction_seq += 1
 
     def _on_embedding(self, msg: Float32MultiArray) -> None:
-        if self.v1:
-            return  # ModelV1 embeds the text itself
+        if TEXT in self.runner.needs:
+            return  # the runner embeds the text itself
         emb = np.asarray(msg.data, np.float32)
         ident = encoder_of(msg)
         why = self.runner.check_embedding(emb, ident)
@@ -315,36 +298,29 @@ class PolicyNode(Node):
             rgb, seg = self._fit(rgb, "camera", cv2.INTER_AREA), self._fit(seg, "segmentation", cv2.INTER_NEAREST)
             pose = ros_io.odometry_pose(f["odom"])
             speed, yaw = pose[3], pose[2]
-            guide = None
-            if "guide" in f:
-                guide = {kv.key: kv.value for kv in f["guide"].status[0].values} if f["guide"].status else None
-            if self.v1:
-                depth = self._fit(ros_io.image_array(f["depth"]), "depth", cv2.INTER_NEAREST)
-                tl = ros_io.parse_ground_truth(f["gt"]).get("traffic_light", {})
-                light = LIGHT_INPUTS.index(tl.get("state")) if tl.get("state") in LIGHT_INPUTS else 0
+            frame = Frame(
+                np.ascontiguousarray(rgb),
+                seg,
+                speed,
+                yaw=yaw,
+                t=k * 1e-9,
+                embedding=self.embedding,
+                identity=self.embedding_identity,
+                key=self.instruction_seq,
+                text=self.instruction_text,
+            )
+            guide = {kv.key: kv.value for kv in f[GUIDANCE].status[0].values} if GUIDANCE in f and f[GUIDANCE].status else {}
+            if guide:
+                frame.guidance = {k: guide.get(v) for k, v in GUIDE_KEYS.items()}
+            if DEPTH in f:
+                frame.depth = self._fit(ros_io.image_array(f[DEPTH]), "depth", cv2.INTER_NEAREST)
+            if GROUND_TRUTH in f:
+                tl = ros_io.parse_ground_truth(f[GROUND_TRUTH]).get("traffic_light", {})
+                frame.light_state = LIGHT_INPUTS.index(tl.get("state")) if tl.get("state") in LIGHT_INPUTS else 0
         except (ValueError, TypeError) as exc:
             out = braking(str(exc))
         else:
-            if self.v1:
-                out = self.runner.act(np.ascontiguousarray(rgb), seg, speed, depth, light, k * 1e-9)
-            else:
-                out = self.runner.act(
-                    np.ascontiguousarray(rgb),
-                    seg,
-                    speed,
-                    self.embedding,
-                    self.embedding_identity,
-                    guidance={
-                        "command_id": guide.get("id"),
-                        "goal_forward": guide.get("goal_forward"),
-                        "goal_left": guide.get("goal_left"),
-                    }
-                    if guide
-                    else None,
-                    yaw=yaw,
-                    instruction_key=self.instruction_seq,
-                    instruction_text=self.instruction_text,
-                )
+            out = self.runner.act_on(frame)
         self._publish(k, stamp, out, float(speed) if isinstance(speed, (int, float)) else 0.0)
 
     def _publish(self, k: int, stamp, out: PolicyOutput, speed: float = 0.0) -> None:
@@ -403,14 +379,16 @@ class PolicyNode(Node):
         values += [KeyValue(key=f"p_light_{c}", value=f"{p:.3f}") for c, p in out.light_probs.items()]
         if "landmark_evidence" in out.progress:  # decision landmarks, on a building step
             values += kv(landmark_evidence=f"{out.progress['landmark_evidence']:.3f}")
-        if out.stop_sign_m is not None:  # stopping for a stop sign (supervised decisions)
-            values += kv(stop_sign_m=f"{out.stop_sign_m:.1f}")
-        if out.red_light_m is not None:  # stopping for a red light (supervised decisions)
-            values += kv(red_light_m=f"{out.red_light_m:.1f}")
-        if out.vehicle_ahead_m is not None:  # keeping clear of a vehicle ahead (supervised decisions)
-            values += kv(vehicle_ahead_m=f"{out.vehicle_ahead_m:.1f}")
-        if out.lane_clearance_m is not None:  # a turn's exit guarded (lane_guard.py)
-            values += kv(lane_clearance_m=f"{out.lane_clearance_m:.2f}", steer_added=f"{out.steer_added:.3f}")
+        # every rule that acts on this frame: what it acts on, metres to it, in words
+        for v in out.verdicts:
+            if not v.acting:
+                continue
+            if v.rule == "lane_guard":  # a turn's exit guarded: its clearance and the steering added
+                values += kv(lane_clearance_m=f"{v.distance_m:.2f}", steer_added=f"{v.steer_added:.3f}")
+            else:  # stop_sign_m, red_light_m, vehicle_ahead_m
+                values += [KeyValue(key=f"{v.rule}_m", value=f"{v.distance_m:.1f}")]
+            values += [KeyValue(key=f"{v.rule}_reason", value=v.reason)]
+        values += kv(governing=out.governing or "network")  # the rule that set the pedals
         if out.light_distance_m is not None:  # a policy with the lamp reader
             values += kv(light_distance_m=f"{out.light_distance_m:.1f}")
         msg.status.append(

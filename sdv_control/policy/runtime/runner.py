@@ -8,9 +8,8 @@ full brake and a reason, never an exception (the node logs the reason and keeps 
 from __future__ import annotations
 
 import math
-import os
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -18,15 +17,40 @@ import torch
 
 from sdv_sim.dynamics import VehicleParams
 
-from sdv_control.policy.network.checkpoint import CHECKPOINT_DIR, DEFAULT_CHECKPOINT, load
+from sdv_control.policy.network.checkpoint import MAIN_DRIVER, load
 from sdv_control.policy.network.inputs import from_numpy, goal_features
 from sdv_control.policy.network.model import COMMAND_CLASSES, COMMAND_IDS, LIGHT_STATES, SPEED_LIMITS, agent_name
+from sdv_control.policy.rules.combine import BRAKE_TO_STOP_FROM, Pedals, obey
+from sdv_control.policy.rules.evidence import Evidence, Verdict
 from sdv_control.policy.rules.progress import BEND_TURN_MAX_DEG, ProgressTracker
-from sdv_control.policy.readers.stop_sign import DECEL as STOP_DECEL, GO_SPEED as STOP_GO_SPEED
+from sdv_control.policy.rules.supervisor import InstructionSupervisor, Supervision
+from sdv_control.policy.runtime.frame import DEPTH, GROUND_TRUTH, GUIDANCE, TEXT, Frame
+from sdv_control.policy.runtime.config import (
+    DECISION_MODES,
+    DEFAULT_DECISION,
+    LANDMARK_CHECKPOINT,
+    RULE_MODES,
+    STOP_CHECKPOINT,
+    RunnerConfig,
+)
+
+__all__ = [
+    "BRAKE_TO_STOP_FROM",
+    "DECISION_MODES",
+    "DEFAULT_DECISION",
+    "LANDMARK_CHECKPOINT",
+    "STOP_CHECKPOINT",
+    "PolicyOutput",
+    "PolicyRunner",
+    "ModelV1Runner",
+    "RunnerConfig",
+    "braking",
+    "make_runner",
+    "pedals_for",
+]
 
 BRAKE = (0.0, 0.0, 1.0)
 BRAKE_DEADBAND = 0.1  # predicted brake below this is released (a regressor never says exactly 0)
-LONGITUDINAL = ("target_speed", "direct")
 CAR = VehicleParams()
 
 HELD_FROM_DEG = 5.0  # a turn branch driven this far into its turn is finished with (PolicyRunner._turn_under_way)
@@ -79,14 +103,6 @@ def finite_or_braking(out: "PolicyOutput") -> "PolicyOutput":
     return braking("the network's control is NaN or infinite")
 
 
-DECISION_MODES = ("network", "counted", "supervised", "landmarks")
-# better on the whole benchmark once the reader reads the whole road (docs/policy.md, "Reading the whole road")
-DEFAULT_DECISION = "landmarks"
-LANDMARK_CHECKPOINT = os.path.join(CHECKPOINT_DIR, "landmark.pt")
-STOP_CHECKPOINT = os.path.join(CHECKPOINT_DIR, "stop.pt")
-VEHICLE_INSIDE_P = 0.5  # the in-junction head above this (or the tracker inside): the vehicle rule lets go
-VEHICLE_JUNCTION_P = 0.3  # the junction or command head above this: the vehicle rule's band into the oncoming lane
-BRAKE_TO_STOP_FROM = 0.8  # share of the stop rule's planned deceleration from which it brakes itself
 # the evidence a building step's junction needs when the reader reads the whole road: the
 # card's threshold (0.4) is for one approach; over a whole road's frames the best window
 # passes it more often where the building is not there. Validation towns, policy driving
@@ -115,77 +131,110 @@ class PolicyOutput:
     target_speed: float = 0.0
     progress: dict = field(default_factory=dict)  # the memory policy's progress (ProgressTracker.summary)
     stopped: str = ""  # why the supervisor holds the car (supervisor.py), "" while it drives
-    stop_sign_m: float | None = None  # distance to a stop sign the car is stopping for (stop_reader.py)
-    red_light_m: float | None = None  # distance to the stop line of a red the car is stopping for (light_rule.py)
-    vehicle_ahead_m: float | None = None  # to a vehicle in the car's path it keeps clear of (vehicle_rule.py)
-    lane_clearance_m: float | None = None  # side to the outside line while a turn's exit is guarded (lane_guard.py)
-    steer_added: float = 0.0  # steering the lane guard added on this frame
+    verdicts: tuple[Verdict, ...] = ()  # every rule's say on this frame (rules/evidence.py)
+    governing: str = ""  # the rule that set the pedals (or "supervisor"); "" where the network's stand
     notice: str = ""  # what the operator should be told, on the frame it is first known
 
     @property
     def control(self) -> tuple[float, float, float]:
         return self.steer, self.throttle, self.brake
 
+    def acting(self, rule: str) -> Verdict | None:
+        """The verdict of `rule` on this frame while it acts on something, else None."""
+        return next((v for v in self.verdicts if v.rule == rule and v.acting), None)
+
+    def _distance(self, rule: str) -> float | None:
+        v = self.acting(rule)
+        return v.distance_m if v is not None else None
+
+    @property
+    def stop_sign_m(self) -> float | None:
+        """To a stop sign the car is stopping for (rules/stop_sign.py)."""
+        return self._distance("stop_sign")
+
+    @property
+    def red_light_m(self) -> float | None:
+        """To the stop line of a red the car is stopping for (rules/red_light.py)."""
+        return self._distance("red_light")
+
+    @property
+    def vehicle_ahead_m(self) -> float | None:
+        """To a vehicle in the car's path it keeps clear of (rules/vehicle_ahead.py)."""
+        return self._distance("vehicle_ahead")
+
+    @property
+    def lane_clearance_m(self) -> float | None:
+        """Side to the outside line while a turn's exit is guarded (rules/lane_guard.py)."""
+        return self._distance("lane_guard")
+
+    @property
+    def steer_added(self) -> float:
+        """Steering the lane guard added on this frame."""
+        return next((v.steer_added for v in self.verdicts if v.rule == "lane_guard"), 0.0)
+
 
 def braking(reason: str) -> PolicyOutput:
     return PolicyOutput(*BRAKE, ok=False, reason=reason)
 
 
+@dataclass
+class Branch:
+    """How this frame's branch was decided: the command head's own choice, the branch the
+    count (or a stop, or a junction that is not the place) chose instead, if any, and the
+    supervisor's say."""
+
+    network_choice: int
+    counted: str | None
+    supervision: Supervision | None
+    landmark_seen: float | None
+    junction_command_p: float
+
+    @property
+    def driven(self) -> str:
+        return self.counted if self.counted is not None else COMMAND_CLASSES[self.network_choice]
+
+    @property
+    def stop(self) -> bool:
+        return self.supervision is not None and self.supervision.stop
+
+
 class PolicyRunner:
-    def __init__(
-        self,
-        checkpoint: str = DEFAULT_CHECKPOINT,
-        threads: int | None = None,
-        longitudinal: str = "target_speed",
-        agent: str | None = None,
-        decision: str = DEFAULT_DECISION,
-        landmark_checkpoint: str = LANDMARK_CHECKPOINT,
-        stop_checkpoint: str = STOP_CHECKPOINT,
-        light_rule: bool = True,
-        vehicle_rule: bool = False,
-        lane_guard: bool = True,
-    ):
-        """`longitudinal`: `target_speed` drives the pedals from the target-speed head
-        (pedals_for), `direct` uses the control head's throttle and brake (thesis).
-        `agent` (modelv2, noconditional, gcil, cil), when given, refuses a checkpoint of
-        another agent. `decision` (memory policy): `network`, the command head picks the
-        branch; `counted`, where the instruction's step in force is counted ("the second
-        junction", "the third right"), the branch at each junction is the one the count
-        says (progress.counted_decision over the junctions the network's own junction head
-        has counted), and the command head decides the rest (lane following, stopping,
-        steps named by a building); `supervised`, counted, and the car stops and says why
-        rather than guess when the instruction is done, asks for a turn the junction does
-        not offer or names a place that does not come (supervisor.py), and an instruction
-        arriving inside a junction applies from its exit (the turn under way is finished);
-        `landmarks` (the default), supervised, and a step named by a building is decided
-        like a counted one, by the landmark reader (landmark.py, `landmark_checkpoint`),
-        which reads the whole road to each junction: its direction at the junction where
-        the reader has seen the named building, STRAIGHT before. In every mode but
-        `network` a turn once begun is finished with the branch that began it.
-        Supervised and landmark decisions also stop at stop signs: the stop-sign reader
-        (stop_reader.py, `stop_checkpoint`; "" for none) and its rule cap the speed to a
-        full stop short of the line, then let the car go; and, with `light_rule` and a
-        policy with the lamp reader, at red lights (light_rule.py: a standstill 2 m short
-        of the line until the reader reads green); and, with `vehicle_rule`, short of a
-        vehicle in the car's own path (vehicle_rule.py, from the segmentation's vehicle
-        pixels); and, with `lane_guard` (the default), a turn's exit is steered clear of
-        the outside line (lane_guard.py, from the segmentation's lane markings and
-        sidewalk)."""
-        if longitudinal not in LONGITUDINAL:
-            raise ValueError(f"unknown longitudinal mode {longitudinal!r}; choose one of {', '.join(LONGITUDINAL)}")
-        if decision not in DECISION_MODES:
-            raise ValueError(f"unknown decision mode {decision!r}; choose one of {', '.join(DECISION_MODES)}")
-        self.decision = decision
-        self.longitudinal = longitudinal
-        if threads:
-            torch.set_num_threads(threads)
-        self.path = checkpoint
-        self.model, self.info = load(checkpoint, agent=agent)
+    def __init__(self, config: RunnerConfig | str = MAIN_DRIVER, threads: int | None = None, **kw: Any):
+        """`config`: the RunnerConfig (runtime/config.py), or a checkpoint path with
+        RunnerConfig.build's keywords. `decision` (memory policy): `network`, the command
+        head picks the branch; `counted`, where the instruction's step in force is counted
+        ("the second junction", "the third right"), the branch at each junction is the
+        one the count says (progress.counted_decision over the junctions the network's own
+        junction head has counted), and the command head decides the rest (lane
+        following, stopping, steps named by a building); `supervised`, counted, and the
+        car stops and says why rather than guess when the instruction is done, asks for a
+        turn the junction does not offer or names a place that does not come
+        (supervisor.py), and an instruction arriving inside a junction applies from its
+        exit (the turn under way is finished); `landmarks` (the default), supervised, and
+        a step named by a building is decided like a counted one, by the landmark reader
+        (readers/landmark.py), which reads the whole road to each junction: its direction
+        at the junction where the reader has seen the named building, STRAIGHT before. In
+        every mode but `network` a turn once begun is finished with the branch that began
+        it. Under supervised and landmark decisions the rules of the road (rules/) have
+        their say on every frame: the stop sign, the red light (policies with the lamp
+        reader), the vehicle ahead (off by default), the lane guard on a turn's exit."""
+        if isinstance(config, str):
+            config = RunnerConfig.build(config, threads=threads, **kw)
+        elif kw or threads is not None:
+            raise TypeError("PolicyRunner(config): give a RunnerConfig or a checkpoint with keywords, not both")
+        self.config = config
+        self.decision = config.decision
+        self.longitudinal = config.longitudinal
+        if config.threads:
+            torch.set_num_threads(config.threads)
+        self.path = config.checkpoint
+        self.model, self.info = load(config.checkpoint, agent=config.agent)
         self.model = self.model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         cfg = self.model.cfg
         self.agent = agent_name(cfg)
         self.conditioning = cfg.conditioning
         self.needs_guidance = cfg.conditioning in ("goal", "command")
+        self.needs = frozenset({GUIDANCE} if self.needs_guidance else ())
         self.height, self.width = cfg.height, cfg.width
         self.uses_language = self.model.uses_language
         self.encoder_identity: str | None = self.info.get("encoder_identity")
@@ -195,41 +244,19 @@ class PolicyRunner:
         self._instruction_key: object = None
         # the instruction's plan is read from its text (by the network, or by the counted decision)
         self.needs_text = self.memory and (cfg.plan_dim > 0 or self.decision != "network")
-        from sdv_control.policy.rules.supervisor import InstructionSupervisor
-
-        self.supervisor = InstructionSupervisor() if self.memory and decision in ("supervised", "landmarks") else None
+        supervised = self.memory and self.decision in RULE_MODES
+        self.supervisor = InstructionSupervisor() if supervised else None
         self.landmarks = None
-        if self.memory and decision == "landmarks":
+        if self.memory and self.decision == "landmarks":
             from sdv_control.policy.readers.landmark import LandmarkEvidence, load as load_landmarks
 
-            self.landmarks, extra = load_landmarks(landmark_checkpoint)
+            self.landmarks, extra = load_landmarks(config.landmark_checkpoint)
             self.landmarks.freeze()
             self.landmark_threshold = float(extra.get("threshold", 0.5))
             self.evidence = LandmarkEvidence()
             self.read_whole_road = True  # False: the reader reads only the approach (as before)
-        self.stop_reader = None
-        if self.supervisor is not None and stop_checkpoint:
-            from sdv_control.policy.readers.stop_sign import StopSignRule, load as load_stop
-
-            self.stop_reader = load_stop(stop_checkpoint)[0].freeze()
-            self.stop_reader = self.stop_reader.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
-            self.stop_rule = StopSignRule()
-            self.stop_seen = 0.0  # the reader's P(stop sign ahead) on the latest frame
-        self.light_rule = None
-        if self.supervisor is not None and light_rule and cfg.lamp:
-            from sdv_control.policy.rules.red_light import RedLightRule
-
-            self.light_rule = RedLightRule()
-        self.vehicle_rule = None
-        if self.supervisor is not None and vehicle_rule:
-            from sdv_control.policy.rules.vehicle_ahead import VehicleAheadRule
-
-            self.vehicle_rule = VehicleAheadRule(self.width, self.height)
-        self.lane_guard = None
-        if self.supervisor is not None and lane_guard:
-            from sdv_control.policy.rules.lane_guard import LaneExitGuard
-
-            self.lane_guard = LaneExitGuard(self.width, self.height)
+        self.rules = self._make_rules(config.rules_for(self.memory, bool(cfg.lamp)))
+        self.stop_seen = 0.0  # the stop-sign reader's P(stop sign ahead) on the latest frame
         self._evidence_at = -1  # the junction index the evidence is about
         self._offered: deque[np.ndarray] = deque(maxlen=5)  # the reader's turns offered, last approach frames
         self._in_force: tuple[np.ndarray | None, str | None] | None = None  # (embedding, text) of _instruction_key
@@ -242,6 +269,33 @@ class PolicyRunner:
         self._plan = np.zeros(PLAN_DIM, np.float32)  # the instruction's plan, read from _plan_text
         self._plan_text: str | None = None
 
+    def _make_rules(self, names: tuple[str, ...]) -> dict[str, Any]:
+        """The rules by name, in the order they judge a frame: the steering rule first (the
+        speed rules read the steering it leaves), then the stop sign, the red light and
+        the vehicle ahead."""
+        rules: dict[str, Any] = {}
+        if "lane_guard" in names:
+            from sdv_control.policy.rules.lane_guard import LaneExitGuard
+
+            rules["lane_guard"] = LaneExitGuard(self.width, self.height)
+        self.stop_reader = None
+        if "stop_sign" in names:
+            from sdv_control.policy.readers.stop_sign import load as load_stop
+            from sdv_control.policy.rules.stop_sign import StopSignRule
+
+            reader = load_stop(self.config.stop_checkpoint)[0].freeze()
+            self.stop_reader = reader.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+            rules["stop_sign"] = StopSignRule()
+        if "red_light" in names:
+            from sdv_control.policy.rules.red_light import RedLightRule
+
+            rules["red_light"] = RedLightRule()
+        if "vehicle_ahead" in names:
+            from sdv_control.policy.rules.vehicle_ahead import VehicleAheadRule
+
+            rules["vehicle_ahead"] = VehicleAheadRule(self.width, self.height)
+        return rules
+
     def new_trip(self) -> None:
         """A new trip (the car was put somewhere else): nothing of the last one is carried
         over, not its progress, not an instruction it was finishing. Found by the 60-episode
@@ -251,14 +305,8 @@ class PolicyRunner:
         self.tracker.forget_heading()
         self.tracker.last_p = 0.0
         self._in_force = None
-        if self.stop_reader is not None:
-            self.stop_rule.reset()
-        if self.light_rule is not None:
-            self.light_rule.reset()
-        if self.vehicle_rule is not None:
-            self.vehicle_rule.reset()
-        if self.lane_guard is not None:
-            self.lane_guard.reset()
+        for rule in self.rules.values():
+            rule.reset()
 
     def _begin(self, key: object) -> None:
         """Instruction `key` is in force from this frame: its progress starts from nothing."""
@@ -311,27 +359,6 @@ class PolicyRunner:
         if not (math.isfinite(f) and math.isfinite(left)):
             return None, "route guidance holds NaN or infinite values"
         return torch.from_numpy(goal_features(f, left))[None], None
-
-    def _obey(self, rules: list, target: float, throttle: float, brake: float, speed: float) -> tuple[float, float, float]:
-        """The target and pedals once the stop rules have had their say: `rules` holds
-        (rule, speed cap) of this frame for the stop-sign, red-light and vehicle rules.
-        Once a rule needs BRAKE_TO_STOP_FROM of its planned deceleration the car brakes
-        with what it needs (a cap alone is followed with a lag and crossed the line at
-        0.7-0.9 m/s), or with the network's own brake where that is harder; else the lowest
-        cap; a rule that has just let the car go from a standstill floors the target at
-        STOP_GO_SPEED while no rule caps it."""
-        horizon = self.model.cfg.target_horizon * 0.1
-        need = max(rule.decel_needed(speed) for rule, _ in rules)
-        cap = min(c for _, c in rules)
-        if need >= BRAKE_TO_STOP_FROM * STOP_DECEL and speed > 0.3:
-            rule_throttle, rule_brake = pedals_for(0.0, speed, speed / min(need, 7.0))  # that deceleration, to the spot
-            # never a weaker brake than the network's own (a car stopped ahead of the sign)
-            return 0.0, min(rule_throttle, throttle), max(rule_brake, brake)
-        if cap < target:
-            return (cap, *pedals_for(cap, speed, horizon))
-        if math.isinf(cap) and any(rule.going for rule, _ in rules) and target < STOP_GO_SPEED:
-            return (STOP_GO_SPEED, *pedals_for(STOP_GO_SPEED, speed, horizon))
-        return target, throttle, brake
 
     def _counted(self, network_choice: int) -> str | None:
         """The counted branch for the junction ahead, or None (the command head's choice
@@ -513,6 +540,20 @@ class PolicyRunner:
         now = self._step_in_force()
         return None if now is None else {"LEFT": 0, "RIGHT": 1}.get(now[1]["direction"])
 
+    def act_on(self, frame: Frame) -> PolicyOutput:
+        """The runners' common entry (frame.py): this frame's output."""
+        return self.act(
+            frame.rgb,
+            frame.seg7,
+            frame.speed,
+            frame.embedding,
+            frame.identity,
+            guidance=frame.guidance,
+            yaw=frame.yaw,
+            instruction_key=frame.key,
+            instruction_text=frame.text,
+        )
+
     @torch.inference_mode()
     def act(
         self,
@@ -533,143 +574,172 @@ class PolicyRunner:
         with each new instruction (the node's instruction count; without one, the
         embedding itself): a new key starts its progress from nothing. A memory policy that
         reads the instruction's plan also needs the instruction's text (the encoder's
-        normalised text, instruction/normalized)."""
-        notice = ""
+        normalised text, instruction/normalized).
+
+        Top to bottom: check the frame; the instruction in force; the network; the branch;
+        the branch's outputs and pedals; the rules; the progress; the output."""
         speed, why = frame_problem(rgb, seg7, speed, (self.height, self.width))
+        why = why or self.check_embedding(embedding, embedding_identity)
         if why:
             return braking(why)
-        why = self.check_embedding(embedding, embedding_identity)
-        if why:
-            return braking(why)
+        notice = ""
         if self.memory:
             if yaw is None or not math.isfinite(float(yaw)):
                 return braking(f"the memory policy needs the car's yaw, got {yaw!r}")
-            key = instruction_key if instruction_key is not None else np.asarray(embedding).tobytes()
-            if key != self._instruction_key:
-                if self.supervisor is not None and self.tracker.at_junction and self._in_force is not None:
-                    # a new instruction inside a junction (or on its threshold): the turn
-                    # under way is finished with the old one, the new one applies from the
-                    # junction's exit
-                    if self._deferred != key:
-                        self._deferred = key
-                        notice = "inside a junction: finishing this manoeuvre; your new instruction applies from its exit"
-                    embedding, instruction_text = self._in_force
-                else:
-                    self._begin(key)
-            if key == self._instruction_key:
-                self._in_force = (embedding, instruction_text)
-            if self.needs_text:
-                if not instruction_text:
-                    return braking("this memory policy reads the instruction's plan: its text is needed")
-                if instruction_text != self._plan_text:
-                    from sdv_language.plan import instruction_plan
-
-                    self._plan, self._plan_text = instruction_plan(instruction_text), instruction_text
+            embedding, instruction_text, notice, why = self._instruction_in_force(embedding, instruction_key, instruction_text)
+            if why:
+                return braking(why)
         emb, why = self.condition(embedding, guidance)
         if why:
             return braking(why)
         x = from_numpy(rgb, seg7).contiguous(memory_format=torch.channels_last)
-        sp = torch.tensor([speed], dtype=torch.float32)
-        p = self.model(x, sp, emb, all_branches=self.memory)
-        counted = None
+        p = self.model(x, torch.tensor([speed], dtype=torch.float32), emb, all_branches=self.memory)
+        branch = self._decide_branch(x, p, speed)
+        if branch.supervision is not None and branch.supervision.notice:
+            notice = branch.supervision.notice
+        self._driven = branch.driven
+        if branch.counted is not None and COMMAND_CLASSES.index(branch.counted) != branch.network_choice:
+            k = COMMAND_CLASSES.index(branch.counted)  # that branch's outputs, from the same pass
+            p = p | {name: p[f"branch_{name}"][:, k] for name in ("steer", "throttle", "brake", "target_speed")}
+        steer, throttle, brake = float(p["steer"][0]), float(p["throttle"][0]), float(p["brake"][0])
+        target = float(p["target_speed"][0])
+        horizon = self.model.cfg.target_horizon * 0.1
+        if self.longitudinal == "target_speed":
+            throttle, brake = pedals_for(target, speed, horizon)
+        elif brake < BRAKE_DEADBAND:
+            brake = 0.0
+        steer, verdicts = self._judge(x, p, seg7, speed, steer, yaw, branch)
+        speed_verdicts = [v for v in verdicts if v.rule != "lane_guard"]
+        pedals = obey(speed_verdicts, target, throttle, brake, speed, horizon, pedals_for)
+        if branch.stop:
+            pedals = Pedals(0.0, *pedals_for(0.0, speed, horizon), "supervisor")
+        progress = self._track(p, yaw, branch) if self.memory else {}
+        return finite_or_braking(self._output(p, steer, pedals, branch, verdicts, progress, notice))
+
+    def _instruction_in_force(
+        self, embedding: np.ndarray | None, instruction_key: object, instruction_text: str | None
+    ) -> tuple[np.ndarray | None, str | None, str, str | None]:
+        """(embedding, text, notice, why not) of the instruction the memory policy drives
+        on this frame: a new one starts its progress from nothing, except inside a
+        junction under supervised decisions, where the turn under way is finished with
+        the old one and the new one applies from the junction's exit."""
+        notice = ""
+        key = instruction_key if instruction_key is not None else np.asarray(embedding).tobytes()
+        if key != self._instruction_key:
+            if self.supervisor is not None and self.tracker.at_junction and self._in_force is not None:
+                if self._deferred != key:
+                    self._deferred = key
+                    notice = "inside a junction: finishing this manoeuvre; your new instruction applies from its exit"
+                embedding, instruction_text = self._in_force
+            else:
+                self._begin(key)
+        if key == self._instruction_key:
+            self._in_force = (embedding, instruction_text)
+        if self.needs_text:
+            if not instruction_text:
+                return embedding, instruction_text, notice, "this memory policy reads the instruction's plan: its text is needed"
+            if instruction_text != self._plan_text:
+                from sdv_language.plan import instruction_plan
+
+                self._plan, self._plan_text = instruction_plan(instruction_text), instruction_text
+        return embedding, instruction_text, notice, None
+
+    def _decide_branch(self, x: torch.Tensor, p: dict, speed: float) -> Branch:
+        """The branch this frame drives: the command head's, or the count's (counted and
+        later modes), a stop (the supervisor's), or the best other one where a building
+        step's junction lacks its turn."""
         net_choice = int(p["command_logits"][0].argmax())
         own = torch.softmax(p["command_logits"][0], 0)  # the command head's own reading, before a counted branch
         junction_command_p = float(sum(own[COMMAND_CLASSES.index(c)] for c in ("LEFT", "RIGHT", "STRAIGHT")))
         landmark_seen = self._read_landmark(x, p) if self.memory else None
-        if self.memory and self.decision != "network":
-            counted = self._counted(net_choice)
+        counted = self._counted(net_choice) if self.memory and self.decision != "network" else None
         sup = None
         if self.supervisor is not None:
             sup = self.supervisor.step(self._plan, self.tracker, COMMAND_CLASSES[net_choice], counted, speed, self._offered_now())
             if sup.stop:
                 counted = "STRAIGHT"  # the lane the car is in, up to its stop
-            if sup.notice:
-                notice = sup.notice
             counted = self._not_the_place(sup.avoid, p["command_logits"][0]) or counted
-        self._driven = counted if counted is not None else COMMAND_CLASSES[net_choice]
-        if counted is not None and COMMAND_CLASSES.index(counted) != net_choice:
-            k = COMMAND_CLASSES.index(counted)  # that branch's outputs, from the same pass
-            p = p | {name: p[f"branch_{name}"][:, k] for name in ("steer", "throttle", "brake", "target_speed")}
-        steer, throttle, brake = float(p["steer"][0]), float(p["throttle"][0]), float(p["brake"][0])
-        lane_clearance_m = None
-        if self.lane_guard is not None:
-            steer = self.lane_guard.update(seg7, steer, self._driven, self.tracker.turned_at(float(yaw or 0.0)))
-            if self.lane_guard.side is not None and math.isfinite(self.lane_guard.clearance_m):
-                lane_clearance_m = self.lane_guard.clearance_m
-        target = float(p["target_speed"][0])
-        if self.longitudinal == "target_speed":
-            throttle, brake = pedals_for(target, speed, self.model.cfg.target_horizon * 0.1)
-        elif brake < BRAKE_DEADBAND:
-            brake = 0.0
-        stop_sign_m = red_light_m = vehicle_m = None
-        rules: list = []
+        return Branch(net_choice, counted, sup, landmark_seen, junction_command_p)
+
+    def _judge(
+        self, x: torch.Tensor, p: dict, seg7: np.ndarray, speed: float, steer: float, yaw: float | None, branch: Branch
+    ) -> tuple[float, list[Verdict]]:
+        """Every rule's verdict on this frame, and the steering once the steering rule has
+        had its say (the speed rules read that steering)."""
+        verdicts: list[Verdict] = []
+        guard = self.rules.get("lane_guard")
+        turned = self.tracker.turned_at(float(yaw or 0.0)) if guard is not None else None
+        ev = Evidence(seg7, speed, steer, self._driven, turned)
+        if guard is not None:
+            v = guard.judge(ev)
+            verdicts.append(v)
+            steer = v.steer if v.steer is not None else steer
+        readings: dict[str, Any] = {"steer": steer}
         if self.stop_reader is not None:
             s = self.stop_reader(x)
             self.stop_seen = float(torch.sigmoid(s["present_logit"][0]))
-            rules.append((self.stop_rule, self.stop_rule.update(self.stop_seen, float(s["distance"][0]) * 25.0, speed)))
-            if self.stop_rule.armed:
-                stop_sign_m = self.stop_rule.distance_m
-        if self.light_rule is not None and "light_distance_m" in p:
-            state_p = dict(zip(LIGHT_STATES, torch.softmax(p["light_state_logits"][0], 0).tolist()))
-            present = float(torch.sigmoid(p["light_present_logit"][0]))
-            rules.append((self.light_rule, self.light_rule.update(present, state_p, float(p["light_distance_m"][0]), speed)))
-            if self.light_rule.armed:
-                red_light_m = self.light_rule.distance_m
-        if self.vehicle_rule is not None:
-            junction_p = float(torch.sigmoid(p["junction_logit"][0]))
-            inside = self.tracker.inside or junction_p > VEHICLE_INSIDE_P
-            junction = max(junction_p, junction_command_p) > VEHICLE_JUNCTION_P
-            rules.append((self.vehicle_rule, self.vehicle_rule.update(seg7, steer, speed, junction, inside)))
-            if self.vehicle_rule.armed:
-                vehicle_m = self.vehicle_rule.distance_m
-        if rules:
-            target, throttle, brake = self._obey(rules, target, throttle, brake, speed)
-        if sup is not None and sup.stop:
-            target = 0.0
-            throttle, brake = pedals_for(0.0, speed, self.model.cfg.target_horizon * 0.1)
-        progress = {}
-        if self.memory:
-            prob = {k: float(torch.sigmoid(p[k][0])) for k in ("junction_logit", "offers_left_logit", "offers_right_logit")}
-            self.tracker.update(
-                prob["junction_logit"],
-                prob["offers_left_logit"],
-                prob["offers_right_logit"],
-                float(yaw if yaw is not None else 0.0),
-                junction_command_p,
-            )
-            progress = self.tracker.summary()
-            if landmark_seen is not None:
-                progress["landmark_evidence"] = round(landmark_seen, 3)
+            readings |= {"stop_sign_p": self.stop_seen, "stop_sign_m": float(s["distance"][0]) * 25.0}
+        if "light_distance_m" in p:
+            readings |= {
+                "light_present_p": float(torch.sigmoid(p["light_present_logit"][0])),
+                "light_state_p": dict(zip(LIGHT_STATES, torch.softmax(p["light_state_logits"][0], 0).tolist())),
+                "light_m": float(p["light_distance_m"][0]),
+            }
+        if "vehicle_ahead" in self.rules:
+            readings |= {
+                "junction_p": float(torch.sigmoid(p["junction_logit"][0])),
+                "junction_command_p": branch.junction_command_p,
+                "inside": self.tracker.inside,
+            }
+        ev = replace(ev, **readings)
+        for name in ("stop_sign", "red_light", "vehicle_ahead"):
+            if name in self.rules:
+                verdicts.append(self.rules[name].judge(ev))
+        return steer, verdicts
+
+    def _track(self, p: dict, yaw: float | None, branch: Branch) -> dict:
+        """The progress tracker's update from this frame's heads, and its summary."""
+        prob = {k: float(torch.sigmoid(p[k][0])) for k in ("junction_logit", "offers_left_logit", "offers_right_logit")}
+        self.tracker.update(
+            prob["junction_logit"],
+            prob["offers_left_logit"],
+            prob["offers_right_logit"],
+            float(yaw if yaw is not None else 0.0),
+            branch.junction_command_p,
+        )
+        progress = self.tracker.summary()
+        if branch.landmark_seen is not None:
+            progress["landmark_evidence"] = round(branch.landmark_seen, 3)
+        return progress
+
+    def _output(
+        self, p: dict, steer: float, pedals: Pedals, branch: Branch, verdicts: list[Verdict], progress: dict, notice: str
+    ) -> PolicyOutput:
         cmd = torch.softmax(p["command_logits"][0], 0).tolist()
-        if counted is not None:  # the branch driven is the count's (or a stop); say so
-            said = "STOP" if sup is not None and sup.stop else counted
+        if branch.counted is not None:  # the branch driven is the count's (or a stop); say so
+            said = "STOP" if branch.stop else branch.counted
             cmd = [1.0 if c == said else 0.0 for c in COMMAND_CLASSES]
         light = torch.softmax(p["light_state_logits"][0], 0).tolist()
         limit = torch.softmax(p["limit_value_logits"][0], 0).tolist()
-        return finite_or_braking(
-            PolicyOutput(
-                steer,
-                throttle,
-                brake,
-                command=COMMAND_CLASSES[int(np.argmax(cmd))],
-                command_probs=dict(zip(COMMAND_CLASSES, cmd)),
-                light_present=float(torch.sigmoid(p["light_present_logit"][0])),
-                light_state=LIGHT_STATES[int(np.argmax(light))],
-                light_probs=dict(zip(LIGHT_STATES, light)),
-                light_distance_m=float(p["light_distance_m"][0]) if "light_distance_m" in p else None,
-                limit_present=float(torch.sigmoid(p["limit_present_logit"][0])),
-                limit_kmh=SPEED_LIMITS[int(np.argmax(limit))],
-                speed=float(p["speed"][0]),
-                target_speed=target,
-                progress=progress,
-                stopped=sup.reason if sup is not None and sup.stop else "",
-                notice=notice,
-                stop_sign_m=stop_sign_m,
-                red_light_m=red_light_m,
-                vehicle_ahead_m=vehicle_m,
-                lane_clearance_m=lane_clearance_m,
-                steer_added=self.lane_guard.added if self.lane_guard is not None else 0.0,
-            )
+        return PolicyOutput(
+            steer,
+            pedals.throttle,
+            pedals.brake,
+            command=COMMAND_CLASSES[int(np.argmax(cmd))],
+            command_probs=dict(zip(COMMAND_CLASSES, cmd)),
+            light_present=float(torch.sigmoid(p["light_present_logit"][0])),
+            light_state=LIGHT_STATES[int(np.argmax(light))],
+            light_probs=dict(zip(LIGHT_STATES, light)),
+            light_distance_m=float(p["light_distance_m"][0]) if "light_distance_m" in p else None,
+            limit_present=float(torch.sigmoid(p["limit_present_logit"][0])),
+            limit_kmh=SPEED_LIMITS[int(np.argmax(limit))],
+            speed=float(p["speed"][0]),
+            target_speed=pedals.target,
+            progress=progress,
+            stopped=branch.supervision.reason if branch.supervision is not None and branch.stop else "",
+            notice=notice,
+            verdicts=tuple(verdicts),
+            governing=pedals.governing,
         )
 
 
@@ -680,7 +750,7 @@ class ModelV1Runner:
     input is the change of speed since the previous frame, as in training."""
 
     needs_guidance = False
-    needs_sim_inputs = True
+    needs = frozenset({DEPTH, GROUND_TRUTH, TEXT})
     uses_language = True
     conditioning = agent = "modelv1"
     encoder_identity = None  # it embeds the text itself
@@ -713,6 +783,15 @@ class ModelV1Runner:
 
     def check_embedding(self, embedding, identity) -> str | None:
         return None if self.sentence is not None else "no instruction yet"
+
+    def new_trip(self) -> None:
+        """A new trip: no instruction is in force until one is given."""
+        self.sentence, self.text, self._prev = None, "", None
+
+    def act_on(self, frame: Frame) -> PolicyOutput:
+        """The runners' common entry (frame.py): ModelV1 reads the depth, the light state
+        and the stamp; its instruction comes through set_instruction."""
+        return self.act(np.ascontiguousarray(frame.rgb), frame.seg7, frame.speed, frame.depth, frame.light_state, frame.t)
 
     @torch.inference_mode()
     def act(
@@ -751,32 +830,14 @@ class ModelV1Runner:
         )
 
 
-def make_runner(
-    checkpoint: str = DEFAULT_CHECKPOINT,
-    threads: int | None = None,
-    longitudinal: str = "target_speed",
-    agent: str | None = None,
-    decision: str = DEFAULT_DECISION,
-    landmark_checkpoint: str = LANDMARK_CHECKPOINT,
-    stop_checkpoint: str = STOP_CHECKPOINT,
-    light_rule: bool = True,
-    vehicle_rule: bool = False,
-    lane_guard: bool = True,
-):
-    """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise."""
+def make_runner(config: RunnerConfig | str = MAIN_DRIVER, threads: int | None = None, **kw: Any):
+    """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise.
+    `config` as PolicyRunner's (a RunnerConfig, or a checkpoint with its keywords)."""
     from sdv_control.policy.network.checkpoint import peek_format
 
-    if peek_format(checkpoint) == "sdv-modelv1/1":
-        return ModelV1Runner(checkpoint, threads, agent=agent)
-    return PolicyRunner(
-        checkpoint,
-        threads,
-        longitudinal,
-        agent,
-        decision,
-        landmark_checkpoint,
-        stop_checkpoint,
-        light_rule,
-        vehicle_rule,
-        lane_guard,
-    )
+    if isinstance(config, str):
+        config = RunnerConfig.build(config, threads=threads, **kw)
+    if peek_format(config.checkpoint) == "sdv-modelv1/1":
+        config.rules_for(memory=False, lamp=False)  # ModelV1 has no rules: asking for one is refused
+        return ModelV1Runner(config.checkpoint, config.threads, agent=config.agent)
+    return PolicyRunner(config)

@@ -162,7 +162,8 @@ def add_progress_labels(ds, progress: bool = False, plan: bool = False) -> None:
     (sdv_language.plan, the same for every frame of the episode)."""
     from sdv_language.plan import PLAN_DIM, instruction_plan
 
-    from sdv_control.policy.rules.progress import PROGRESS_DIM, route_progress
+    from sdv_control.policy.network.inputs import PROGRESS_DIM
+    from sdv_control.policy.training.progress_labels import route_progress
 
     width = PROGRESS_DIM + (PLAN_DIM if plan else 0)
     eps = ds.episodes

@@ -26,12 +26,14 @@ import os
 import signal
 import sys
 import time
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from sdv_sim import safe_json
+from sdv_sim.arguments import positive_int
+from sdv_sim.cli import one_line_errors
 
 from .episode_scorer import judge_told, summarize
 from .leaderboard import SCORING
@@ -46,8 +48,6 @@ from .suites import (
     parse_towns,
     read_phrasings,
 )
-from sdv_sim.arguments import positive_int
-from sdv_sim.cli import one_line_errors
 
 AGENTS = ("expert", "policy", "modelv2", "memory", "noconditional", "gcil", "cil", "modelv1")
 GUIDED = ("goal", "command")  # conditionings that read the route planner's guidance (cil, gcil)
@@ -115,10 +115,9 @@ class BenchWorker:
         from rclpy.parameter import Parameter
         from std_msgs.msg import String
 
-        from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, ComposedGraph
-
         from sdv_language.encoder_node import InstructionEncoderNode
         from sdv_perception.segmenter_node import SegmenterNode
+        from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, ComposedGraph
         from sdv_sim.sim_node import TownSimNode
 
         from .benchmark_node import BenchmarkNode
@@ -305,7 +304,7 @@ class BenchWorker:
                 return seed, spec, route, ins
         return None
 
-    def run(self, ep: BenchEpisode) -> dict:
+    def run(self, ep: BenchEpisode) -> dict:  # noqa: C901 (over the cap of 15: to split, issue 34)
         P = self.P
         t0 = time.perf_counter()
         got = self.setup(ep)
@@ -328,7 +327,7 @@ class BenchWorker:
                 ]
             )
         active = self.policies.get(ep.train_family) if ep.train_family else None
-        for fam, node in self.policies.items():
+        for _fam, node in self.policies.items():
             node.paused = active is not None and node is not active
             node.forget_instruction()  # a new trip: the last episode's words are not in force
         self.encoder.new_trip()  # ... for the encoder's dialogue too (a negation cancels nothing of the last trip)
@@ -564,7 +563,7 @@ def episode_file(out: Path, name: str) -> Path:
 
 
 @one_line_errors("sdv-benchmark")
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
     ap = argparse.ArgumentParser(prog="sdv-benchmark", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument(
         "--agent",
@@ -781,7 +780,7 @@ def save_result(out: Path, r: dict) -> None:
     os.replace(tmp, episode_file(out, r["name"]))
 
 
-def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
+def run_all(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:  # noqa: C901 (over the cap of 15: to split, issue 34)
     """The parent hands each worker one episode at a time on the worker's own queue, so it
     always knows what a worker holds: a worker that dies has that episode handed to a new
     worker (nothing already scored is touched). Each worker answers on its own pipe, not a

@@ -19,11 +19,12 @@ from typing import Any
 
 import numpy as np
 
+from sdv_sim.arguments import non_negative_int, positive_int
+from sdv_sim.cli import one_line_errors
+from sdv_sim.weather import PRESETS
+
 from .episode_scorer import EpisodeScorer, should_wait, summarize
 from .route_monitor import ENDINGS
-from sdv_sim.cli import one_line_errors
-from sdv_sim.arguments import non_negative_int, positive_int
-from sdv_sim.weather import PRESETS
 
 
 @dataclass(frozen=True)

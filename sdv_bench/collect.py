@@ -25,8 +25,8 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import signal
 import shutil
+import signal
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -125,10 +125,9 @@ class CollectionWorker:
         from rclpy.parameter import Parameter
         from std_msgs.msg import String
 
-        from sdv_sim.ros_graph import EVENTS, INSTRUCTION, ComposedGraph
-
         from sdv_control.expert_node import ExpertNode
         from sdv_sim import ros_io
+        from sdv_sim.ros_graph import EVENTS, INSTRUCTION, ComposedGraph
         from sdv_sim.sim_node import TownSimNode
 
         from .recorder_node import RecorderNode
@@ -198,8 +197,8 @@ class CollectionWorker:
         self.commands[self.ros_io.stamp_ns(msg.header.stamp)] = msg.status[0].message
 
     def run(self, plan: EpisodePlan) -> dict:
-        from sdv_control.episodes import sample_episode
         from sdv_control.episode_instruction import instruct
+        from sdv_control.episodes import sample_episode
         from sdv_language.generator import InstructionGenerator
         from sdv_sim.town_generator import generate_town
 
@@ -425,7 +424,7 @@ def existing(out: Path) -> set[str]:
 
 
 @one_line_errors("sdv-collect")
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
     ap = argparse.ArgumentParser(prog="sdv-collect", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="bags/collection")
     ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
@@ -530,9 +529,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if a.backend == "ray":
         return _collect_ray(a, todo, out)
-    from tqdm import tqdm
-
     from multiprocessing.connection import wait
+
+    from tqdm import tqdm
 
     # Each worker has its own task queue and answers on its own pipe, as sdv-benchmark's
     # do: a worker killed inside a put or get on a queue shared by all left that queue's

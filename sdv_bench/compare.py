@@ -15,7 +15,9 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
 from sdv_sim.cli import one_line_errors
+
 from .scoring import wilson
 
 # (success seen, success unseen, km per infraction seen, km per infraction unseen), copied.
@@ -76,7 +78,7 @@ def compare(paths: list[list[Path]], names: list[str]) -> str:
         "published success seen / unseen (copied, CARLA) |",
         "|---|" + "---|" * (len(suite_names) + 5),
     ]
-    for nm, (_, eps) in zip(names, loaded):
+    for nm, (_, eps) in zip(names, loaded, strict=False):
         cells = []
         for s in suite_names:
             st = _stats([eps[n] for c in suites[s].values() for n in c])

@@ -20,9 +20,10 @@ import time
 from typing import Any
 
 import numpy as np
+
+from sdv_sim.arguments import non_negative_int
 from sdv_sim.camera import CameraConfig
 from sdv_sim.cli import one_line_errors
-from sdv_sim.arguments import non_negative_int
 
 
 def collect_rate(workers: int, episodes: int, width: int, height: int) -> dict:

@@ -25,12 +25,12 @@ import sys
 import time
 from typing import Any
 
-from sdv_sim.cli import one_line_errors
 from sdv_sim.arguments import positive_int, ros_domain_id
+from sdv_sim.cli import one_line_errors
 
 
 @one_line_errors("sdv-demo")
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
     ap = argparse.ArgumentParser(prog="sdv-demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agent", default="policy", choices=("policy", "expert"))
     ap.add_argument(
@@ -80,9 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     from sensor_msgs.msg import Image
     from std_msgs.msg import Float32MultiArray, String
 
+    from sdv_control.episode_instruction import instruct
     from sdv_control.route_plot import plot_route
     from sdv_language.encoder_node import InstructionEncoderNode
-    from sdv_control.episode_instruction import instruct
     from sdv_language.generator import InstructionGenerator
     from sdv_perception.classes import colorize
     from sdv_perception.segmenter_node import SegmenterNode

@@ -114,7 +114,7 @@ class EpisodeScorer:
         self.standing_since_s: float | None = None
         self._last_speed = 0.0
 
-    def update(
+    def update(  # noqa: C901 (over the cap of 15: to split, issue 34)
         self,
         frame: int,
         t: float,

@@ -25,8 +25,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--hz and --seconds must be positive")
     import rclpy
     from rclpy.context import Context
-    from sdv_sim.ros_graph import latched
     from std_msgs.msg import String
+
+    from sdv_sim.ros_graph import latched
 
     stop = [False]
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))

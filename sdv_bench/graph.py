@@ -24,8 +24,9 @@ import sys
 import threading
 import time
 from pathlib import Path
-from sdv_sim.cli import one_line_errors
+
 from sdv_sim.arguments import ros_domain_id
+from sdv_sim.cli import one_line_errors
 
 MAX_RESTARTS = 5
 RESTART_WINDOW_S = 120.0
@@ -112,8 +113,9 @@ def send_instruction(domain: int, text: str, wait_s: float = 10.0, key_path: str
     """Publish one instruction (signed with the operator's key when key_path is given)."""
     import rclpy
     from rclpy.context import Context
-    from sdv_sim.ros_graph import INSTRUCTION
     from std_msgs.msg import String
+
+    from sdv_sim.ros_graph import INSTRUCTION
 
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
@@ -136,7 +138,7 @@ def send_instruction(domain: int, text: str, wait_s: float = 10.0, key_path: str
 
 
 @one_line_errors("sdv-graph")
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
     ap = argparse.ArgumentParser(prog="sdv-graph", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agent", default="policy", choices=tuple(NODES))
     ap.add_argument("--family", help="town family (default: config)")

@@ -29,9 +29,9 @@ import subprocess
 import sys
 import time
 from typing import Any
-from sdv_sim.cli import one_line_errors
-from sdv_sim.arguments import ros_domain_id
 
+from sdv_sim.arguments import ros_domain_id
+from sdv_sim.cli import one_line_errors
 
 WARMUP_LIMIT_S = 60.0  # as processes, the loop must have answered its warm-up frames by then
 
@@ -66,9 +66,10 @@ class LatencyProbe:
     segmentation, town_sim = next camera - control (the step and render)."""
 
     def __init__(self, node):
+        from sensor_msgs.msg import Image, Joy
+
         from sdv_sim.ros_graph import best_effort, reliable
         from sdv_sim.ros_io import stamp_ns
-        from sensor_msgs.msg import Image, Joy
 
         self._stamp_ns = stamp_ns
 
@@ -101,7 +102,7 @@ class LatencyProbe:
         rgb, seg, ctl = self.seen["rgb"], self.seen["seg"], self.seen["ctl"]
         stamps = sorted(k for k, t in rgb.items() if t >= self.t0)
         stages: dict[str, list[float]] = {"segmenter": [], "policy": [], "town_sim": []}
-        for a, b in zip(stamps, stamps[1:] + [None]):
+        for a, b in zip(stamps, stamps[1:] + [None], strict=False):
             if a in seg:
                 stages["segmenter"].append(seg[a] - rgb[a])
                 if a in ctl:
@@ -264,6 +265,7 @@ def processes(
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
+
     from sdv_sim.ros_graph import latched, reliable
     from sdv_sim.ros_io import stamp_ns
 

@@ -17,6 +17,7 @@ import os
 import statistics
 import sys
 import time
+
 from sdv_sim.cli import one_line_errors
 
 TEXTS = (
@@ -81,12 +82,12 @@ def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None
         for i in range(trials):
             n0 = len(preds)
             gap = int(rng.integers(5, 15))
-            spin_until(lambda: len(preds) >= n0 + gap, 30.0)
+            spin_until(lambda n0=n0, gap=gap: len(preds) >= n0 + gap, 30.0)
             want = pol.instruction_seq + 1
             start = len(preds)
             t0 = time.perf_counter()
             pub.publish(String(data=TEXTS[(i + 1) % len(TEXTS)]))
-            if not spin_until(lambda: any(s >= want for _, s in preds[start:]), 30.0):
+            if not spin_until(lambda want=want, start=start: any(s >= want for _, s in preds[start:]), 30.0):
                 raise RuntimeError(f"trial {i}: no control with the new instruction within 30 s")
             after = preds[start:]
             k = next(j for j, (_, s) in enumerate(after) if s >= want)

@@ -78,7 +78,11 @@ def _heads_in_view(cam: CameraConfig, fx: float, x: float, y: float, yaw: float,
         seen.append(False)
         size.append(0.0)
     either = seen[0] or seen[1]
-    return (seen[0], seen[1], either), (size[0], size[1], max(z for s, z in zip(seen, size) if s) if either else 0.0)
+    return (seen[0], seen[1], either), (
+        size[0],
+        size[1],
+        max(z for s, z in zip(seen, size, strict=False) if s) if either else 0.0,
+    )
 
 
 def _summary(v: list) -> dict:
@@ -114,7 +118,7 @@ def measure(data: list[str]) -> tuple[dict, list]:
             if lt is None:
                 continue
             seen, size = _heads_in_view(cam, fx, x, y, yaw, lt)
-            for (lo, hi), key in zip(BINS, rows):
+            for (lo, hi), key in zip(BINS, rows, strict=False):
                 if lo <= dist < hi:
                     rows[key].append((seen, size))
             if int(a["tl_state"][i]) == 1 and float(a["speed"][i]) < 0.1:

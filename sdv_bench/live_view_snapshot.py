@@ -60,7 +60,7 @@ async def _receive(port: int, frames_wanted, stop: threading.Event) -> dict[str,
         while not frames_wanted() and not stop.is_set():
             try:
                 m = await asyncio.wait_for(ws.recv(), 1.0)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 continue
             if isinstance(m, bytes) and m[0] == 1:  # message data: op, subscription id, log time, payload
                 c = by_sub[struct.unpack("<I", m[1:5])[0]]

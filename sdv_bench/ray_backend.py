@@ -27,8 +27,9 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 ENV = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 PASSED_ON = ("SDV_RAY_SHIP_BAGS", "SDV_BENCH_KILL_ONCE")  # test hooks that reach the actors
@@ -204,6 +205,7 @@ def write_shipped_bag(out: Path, r: dict) -> None:
     into place, as the recorder does, so a crash here never leaves a half bag that looks
     whole."""
     from sdv_data.bag_io import PARTIAL_DIR
+
     from .collect import REJECTED_DIR
 
     if "files" in r:

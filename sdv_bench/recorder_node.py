@@ -10,11 +10,11 @@ with a header is its header stamp, i.e. the frame's sim time; others get the nod
 
 from __future__ import annotations
 
+import importlib
 import json
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-import importlib
 from std_srvs.srv import Trigger
 
 from sdv_data.bag_io import IMAGE_TOPICS, RECORDED_TOPICS, EpisodeBagWriter

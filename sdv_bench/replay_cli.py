@@ -50,10 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.duration import Duration
     from rosgraph_msgs.msg import Clock
 
+    from sdv_data.bag_io import decompress_image, topic_of
     from sdv_sim import ros_io
     from sdv_sim.ros_graph import EVENTS, LATCHED, SENSOR
-
-    from sdv_data.bag_io import decompress_image, topic_of
 
     rclpy.init()
     node = rclpy.create_node("replay")

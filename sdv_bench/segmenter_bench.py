@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from sdv_sim.cli import one_line_errors
 
 
@@ -50,17 +51,17 @@ def latency(checkpoint: str, n: int = 200, inference: bool = True) -> dict:
 
 def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict:
     import rclpy
-    from sdv_sim.ros_graph import best_effort, reliable
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import Image
 
     from sdv_data.bag_io import decompress_image, topic_of
     from sdv_sim import ros_io
+    from sdv_sim.ros_graph import best_effort, reliable
 
     frames = []
     with AnyReader([Path(bag)]) as r:
         conns = [c for c in r.connections if topic_of(c) == "camera/rgb/compressed"]
-        for c, t, raw in r.messages(connections=conns):
+        for c, _t, raw in r.messages(connections=conns):
             frames.append(decompress_image(r.deserialize(raw, c.msgtype)))
     dom = str(70 + os.getpid() % 20)
     env = dict(os.environ, ROS_DOMAIN_ID=dom, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -119,11 +120,10 @@ def resolution_check(
 
     from sdv_control.drive import run_expert_episode
     from sdv_control.episodes import sample_episode
-    from sdv_sim import CameraConfig, SimConfig, TownEnv, generate_town
-
     from sdv_perception.checkpoint import load
     from sdv_perception.classes import CLASS_NAMES, NUM_CLASSES, merge
     from sdv_perception.metrics import confusion, iou
+    from sdv_sim import CameraConfig, SimConfig, TownEnv, generate_town
 
     model, _ = load(checkpoint, inference=True)
     conf = {k: np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64) for k in ("native", "resized", "labels")}
@@ -141,7 +141,7 @@ def resolution_check(
                 env = TownEnv(SimConfig(camera=CameraConfig(width=w, height=h)))
                 count = [0]
 
-                def on_frame(obs, _out, mode=mode, count=count):
+                def on_frame(obs, _out, mode=mode, count=count, frames=frames):
                     count[0] += 1
                     if count[0] % every == 0:
                         frames.setdefault(count[0], {})[mode] = (obs.rgb.copy(), merge(obs.semantic))
@@ -162,7 +162,7 @@ def resolution_check(
         out[k] = {
             "frames": int(c.sum() // (200 * 88)),
             "miou": round(float(np.nanmean(ious)), 3),
-            "iou": dict(zip(CLASS_NAMES, np.round(ious, 3).tolist())),
+            "iou": dict(zip(CLASS_NAMES, np.round(ious, 3).tolist(), strict=False)),
         }
     return out
 

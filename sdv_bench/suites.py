@@ -147,7 +147,7 @@ def parse_towns(text: str) -> tuple[int, int]:
     return lo, hi
 
 
-def build_suite(
+def build_suite(  # noqa: C901 (over the cap of 15: to split, issue 34)
     name: str,
     episodes: int = 25,
     families=("dense", "sparse"),

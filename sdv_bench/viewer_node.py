@@ -31,13 +31,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from sdv_sim import ros_io
-from sdv_sim import safe_json
+from sdv_sim import ros_io, safe_json
 from sdv_sim.node_main import ranged, run_node
 from sdv_sim.ros_graph import LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION
 
 from .viewer import jpeg, overlay_frame, prediction_lines, scene_update
-
 
 DEFAULT_PORT = 8765
 

@@ -52,13 +52,13 @@ class PolicyAgent:
     name = "policy"
 
     def __init__(self, config: Any, seg: str = "pred"):
-        from sdv_language.classifier import DEFAULT_CHECKPOINT as ENC
-        from sdv_language.encoder import identity, load as load_encoder
-        from sdv_perception.checkpoint import load as load_seg
-        from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT as SEG
-
         from sdv_control.policy.runtime.frame import GUIDANCE
         from sdv_control.policy.runtime.runner import make_runner
+        from sdv_language.classifier import DEFAULT_CHECKPOINT as ENC
+        from sdv_language.encoder import identity
+        from sdv_language.encoder import load as load_encoder
+        from sdv_perception.checkpoint import load as load_seg
+        from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT as SEG
 
         self.runner = make_runner(config)
         if GUIDANCE in self.runner.needs:
@@ -74,9 +74,8 @@ class PolicyAgent:
         self.last: Any = None
 
     def reset(self, env: Any, spec: Any, route: Any, instruction: str) -> None:
-        from sdv_language.encoder import embed_text
-
         from sdv_control.policy.runtime.frame import TEXT
+        from sdv_language.encoder import embed_text
 
         # a new trip: two episodes in a row with the same words must not share progress
         # (the memory policy keys its progress on the embedding when given no other key)

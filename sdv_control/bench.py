@@ -17,6 +17,7 @@ import time
 from collections import Counter
 
 import numpy as np
+
 from sdv_sim.cli import one_line_errors
 from sdv_sim.town_generator import FAMILIES
 
@@ -44,15 +45,16 @@ def main(argv: list[str] | None = None) -> int:
     if a.npcs < 0 or not 0.0 <= a.noise_fraction <= 1.0:
         ap.error("--npcs must be >= 0 and --noise-fraction within 0..1")
 
-    from sdv_sim.sim_env import SimConfig, TownEnv
-    from sdv_sim.town_generator import generate_town
     from tqdm import tqdm
 
     from sdv_sim.commands import LowLevelCommand as C
+    from sdv_sim.sim_env import SimConfig, TownEnv
+    from sdv_sim.town_generator import generate_town
+
     from .drive import run_expert_episode
     from .episodes import sample_episode
-    from .route_plot import plot_route
     from .route_planner import RoutePlanner
+    from .route_plot import plot_route
 
     os.makedirs(a.out, exist_ok=True)
     env = TownEnv(SimConfig(render=a.render))

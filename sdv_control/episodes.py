@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sdv_sim.commands import LowLevelCommand as C
 from sdv_sim.town import Town
 
-from sdv_sim.commands import LowLevelCommand as C
 from .route_planner import LanePosition, Route, RouteError, RoutePlanner
 
 EXPECTED_SPEED = 6.0  # m/s, average incl. turns and stops, for the 50-600 frame window

@@ -13,13 +13,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sdv_sim.commands import LowLevelCommand as C
 from sdv_sim.dynamics import VehicleParams
 from sdv_sim.geometry import wrap_angle
 from sdv_sim.town import LANE_STEP, Town
 from sdv_sim.traffic import NPC_LENGTH, connector_conflicts
 
 from .behaviour import Behaviour, get_behaviour
-from sdv_sim.commands import LowLevelCommand as C
 from .noise import SteeringNoise
 from .pid import PID
 from .route_planner import Route
@@ -129,7 +129,7 @@ class Expert:
         px = np.interp(t, cum, pts[:, 0])
         py = np.interp(t, cum, pts[:, 1])
         best, v_lead = math.inf, 0.0
-        for nx, ny, nyaw, nv in npcs:
+        for nx, ny, _nyaw, nv in npcs:
             if not (abs(nx) < MAX_COORD_M and abs(ny) < MAX_COORD_M):
                 continue  # NaN or absurd (a corrupt ground-truth message): not on the route ahead
             d = np.hypot(px - nx, py - ny)
@@ -188,7 +188,7 @@ class Expert:
         return 0.0, max(0.0, min(1.0, -(a_des + resist) / vp.max_brake))
 
     # --- control --------------------------------------------------------------------------
-    def step(self, w: WorldView) -> ExpertOutput:
+    def step(self, w: WorldView) -> ExpertOutput:  # noqa: C901 (over the cap of 15: to split, issue 34)
         b, vp, dt = self.b, self.vehicle, self.dt
         i, d_cur, lat = self._progress(w.x, w.y)
         remaining = float(self._cum[-1] - d_cur)

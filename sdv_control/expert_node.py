@@ -21,9 +21,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import Joy
 from std_msgs.msg import String
 
-from sdv_sim import ros_io
-from sdv_sim import safe_json
+from sdv_sim import ros_io, safe_json
 from sdv_sim.geometry import to_body_frame
+from sdv_sim.node_main import check_choices, choice, ranged, run_node
+from sdv_sim.ros_graph import LATCHED, RELIABLE
 from sdv_sim.town_generator import generate_town
 
 from .behaviour import BEHAVIOURS
@@ -32,8 +33,6 @@ from .expert import Expert, WorldView
 from .intent_hold import IntentHold
 from .noise import SteeringNoise
 from .route_planner import LanePosition, RouteError, RoutePlanner
-from sdv_sim.node_main import check_choices, choice, ranged, run_node
-from sdv_sim.ros_graph import LATCHED, RELIABLE
 
 
 class ExpertNode(Node):
@@ -155,7 +154,7 @@ class ExpertNode(Node):
         path = Path()
         path.header.frame_id = ros_io.MAP_FRAME
         path.header.stamp = self.get_clock().now().to_msg()
-        for (px, py), cmd in zip(route.waypoints, route.commands):
+        for (px, py), cmd in zip(route.waypoints, route.commands, strict=False):
             ps = PoseStamped()
             ps.header.frame_id = ros_io.MAP_FRAME
             ps.pose.position.x, ps.pose.position.y = float(px), float(py)

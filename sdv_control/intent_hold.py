@@ -15,8 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any
 
-from sdv_sim.dynamics import VehicleParams
 from sdv_sim import safe_json
+from sdv_sim.dynamics import VehicleParams
 
 COMFORT_DECEL = 2.5  # m/s^2: a firm but comfortable stop (a hard brake is 7)
 STANDING_BRAKE = 0.6  # held at a standstill (as the policies hold the brake)

@@ -17,10 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sdv_sim.commands import LowLevelCommand as C
 from sdv_sim.geometry import resample_polyline
 from sdv_sim.town import LANE_STEP, Town
-
-from sdv_sim.commands import LowLevelCommand as C
 
 WAYPOINT_STEP = 2.0
 
@@ -152,7 +151,7 @@ class RoutePlanner:
         self._check(goal, "goal")
         if lanes[0] != start.lane or lanes[-1] != goal.lane:
             raise RouteError("lane sequence must begin at the start lane and end at the goal lane")
-        for a, b in zip(lanes, lanes[1:]):
+        for a, b in zip(lanes, lanes[1:], strict=False):
             if b not in town.lanes[a].successors:
                 raise RouteError(f"lane {b} does not follow lane {a}")
         pts: list[np.ndarray] = []
@@ -176,7 +175,7 @@ class RoutePlanner:
         wp_lane = owner[idx].tolist()
         commands = [C.LANE_FOLLOW] * len(wps)
         junctions = []
-        for k, lid in enumerate(lanes):
+        for lid in lanes:
             lane = town.lanes[lid]
             if lane.kind != "connector" or lane.node is None or town.nodes[lane.node].kind != "junction":
                 continue

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from sdv_sim.commands import LowLevelCommand as C
 from sdv_sim.town import Town
 from sdv_sim.town_map import draw_town, save
 
-from sdv_sim.commands import LowLevelCommand as C
 from .route_planner import Route
 
 COMMAND_COLORS = {C.LANE_FOLLOW: "#1f77b4", C.LEFT: "#d62728", C.RIGHT: "#2ca02c", C.STRAIGHT: "#ff7f0e", C.STOP: "#9467bd"}

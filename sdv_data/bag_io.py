@@ -309,7 +309,7 @@ def verify_bag(bag: Path) -> int:
     counts: dict[str, int] = {}
     try:
         with AnyReader([Path(bag)]) as reader:
-            for conn, t, raw in reader.messages():
+            for conn, _t, raw in reader.messages():
                 msg = reader.deserialize(raw, conn.msgtype)
                 if conn.topic.endswith("/compressed"):
                     decompress_image(msg)

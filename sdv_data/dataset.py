@@ -126,7 +126,7 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
     instruction = meta.get("instruction", {}).get("text", "")
     try:
         with AnyReader([bag]) as reader:
-            for conn, t, raw in reader.messages():
+            for conn, _t, raw in reader.messages():
                 topic = topic_of(conn)
                 counts[topic] = counts.get(topic, 0) + 1
                 if topic == "instruction/text":

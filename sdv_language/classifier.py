@@ -19,14 +19,14 @@ import numpy as np
 import torch
 from torch import nn
 
+from sdv_sim.arguments import positive_int
+from sdv_sim.cli import one_line_errors
 from sdv_sim.commands import DECISIONS
 
 from . import encoder as enc_mod
 from .encoder import EncoderConfig, InstructionEncoder, batch_ids
 from .text_dataset import sample_instructions
 from .tokenizer import Vocabulary, normalize, tokenize
-from sdv_sim.cli import one_line_errors
-from sdv_sim.arguments import positive_int
 
 LABELS = {c: i for i, c in enumerate(DECISIONS)}
 DEFAULT_CHECKPOINT = os.path.join(os.path.dirname(__file__), "checkpoints", "instruction_encoder.pt")

@@ -26,14 +26,15 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
+from sdv_sim.node_main import ranged, run_node
+from sdv_sim.ros_graph import LATCHED, RELIABLE, latched
+
 from .authentication import AuthenticationError, InstructionVerifier, load_public_key, unwrap_unverified
 from .classifier import DEFAULT_CHECKPOINT
 from .dialogue import Dialogue
 from .encoder import EncoderCheckpointError, embed_text, fingerprint, identity, load
 from .tokenizer import InstructionError, normalize
 from .understanding import understand
-from sdv_sim.node_main import ranged, run_node
-from sdv_sim.ros_graph import LATCHED, RELIABLE, latched
 
 TEXT_QOS = latched(100)  # instruction/text in: every queued instruction of a late start
 REPEAT_S = 10.0  # the same message again within this long is answered again, not acted on twice

@@ -16,8 +16,9 @@ import argparse
 import os
 import sys
 
-from .authentication import PUBLIC_NAME, AuthenticationError, generate_keypair, key_id, load_public_key
 from sdv_sim.cli import one_line_errors
+
+from .authentication import PUBLIC_NAME, AuthenticationError, generate_keypair, key_id, load_public_key
 
 
 @one_line_errors("sdv-keystore")

@@ -31,7 +31,7 @@ def _data(enc, vocab, n: int, seed: int):
             continue
         second = i.commands[1].name if len(i.commands) > 1 else "none"
         labels.append((i.commands[0].name, min(i.junction_indices[0], 2), second))
-    return np.asarray(X, np.float64), [np.asarray(c) for c in zip(*labels)]
+    return np.asarray(X, np.float64), [np.asarray(c) for c in zip(*labels, strict=False)]
 
 
 def probe(xa: np.ndarray, ya: np.ndarray, xb: np.ndarray, yb: np.ndarray) -> tuple[float, float]:
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     xa, ya = _data(enc, vocab, a.n, 1)
     xb, yb = _data(enc, vocab, a.n, 2)
     out = {}
-    for name, la, lb in zip(("first direction", "first junction (0/1/2+)", "second direction"), ya, yb):
+    for name, la, lb in zip(("first direction", "first junction (0/1/2+)", "second direction"), ya, yb, strict=False):
         acc, base = probe(xa, la, xb, lb)
         out[name] = {"probe": round(acc, 3), "majority": round(base, 3)}
         print(f"{name:24s} probe {acc:.3f}  (always the commonest: {base:.3f})")

@@ -28,7 +28,8 @@ import os
 import sys
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from sdv_sim.arguments import ros_domain_id
 from sdv_sim.cli import one_line_errors
@@ -56,7 +57,7 @@ def describe(st: dict) -> str:
 
 
 @one_line_errors("sdv-say")
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
     from rclpy.utilities import remove_ros_args
 
     full = list(sys.argv[1:] if argv is None else argv)

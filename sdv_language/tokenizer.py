@@ -58,7 +58,7 @@ class Vocabulary:
         return isinstance(other, Vocabulary) and self.words == other.words
 
     @classmethod
-    def from_grammar(cls) -> "Vocabulary":
+    def from_grammar(cls) -> Vocabulary:
         from .grammar import all_words
 
         return cls([PAD, UNK] + sorted(all_words()))
@@ -76,7 +76,7 @@ class Vocabulary:
         return json.dumps(self.words)
 
     @classmethod
-    def from_json(cls, s: str) -> "Vocabulary":
+    def from_json(cls, s: str) -> Vocabulary:
         return cls(json.loads(s))
 
 

@@ -173,7 +173,7 @@ FOREIGN_FUNCTION_WORDS = {
     "der", "die", "das", "und", "nach", "links", "rechts", "an", "bei", "zur", "zum", "bitte", "sie", "geradeaus",
     "el", "la", "los", "las", "en", "del", "por", "izquierda", "derecha", "gira", "recto", "siga",
     "le", "les", "à", "au", "et", "gauche", "droite", "tournez", "tout", "droit", "prochain",
-    "il", "alla", "sinistra", "destra", "gira", "dritto", "o", "na", "em", "esquerda", "direita",
+    "il", "alla", "sinistra", "destra", "dritto", "o", "na", "em", "esquerda", "direita",
 }  # fmt: skip
 ONLY_ENGLISH = "I only understand English: say where to go, e.g. 'turn left at the next junction'"
 
@@ -219,7 +219,7 @@ def _one_edit(a: str, b: str) -> bool:
     if abs(len(a) - len(b)) > 1 or a == b:
         return False
     if len(a) == len(b):
-        return sum(x != y for x, y in zip(a, b)) == 1
+        return sum(x != y for x, y in zip(a, b, strict=False)) == 1
     short, long_ = (a, b) if len(a) < len(b) else (b, a)
     return any(long_[:i] + long_[i + 1 :] == short for i in range(len(long_)))
 
@@ -394,7 +394,7 @@ def _apply_correction(tokens: list[str]) -> tuple[list[str], str | None]:
     return tokens, None
 
 
-def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:
+def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:  # noqa: C901 (over the cap of 15: to split, issue 34)
     """Read one instruction. Never raises: bad input is an Understanding with a reason."""
     try:
         if isinstance(raw, (bytes, bytearray, memoryview)):

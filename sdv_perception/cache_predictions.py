@@ -17,10 +17,11 @@ import time
 import numpy as np
 import torch
 
+from sdv_sim.arguments import positive_int
+from sdv_sim.cli import one_line_errors
+
 from .checkpoint import CheckpointError, load
 from .segmenter_node import DEFAULT_CHECKPOINT
-from sdv_sim.cli import one_line_errors
-from sdv_sim.arguments import positive_int
 
 
 def file_digest(path: str) -> str:

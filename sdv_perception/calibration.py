@@ -6,7 +6,6 @@ import torch
 
 from .metrics import confusion, iou
 
-
 GRID = tuple(k / 4 for k in range(-12, 13))  # logit offsets tried, -3 to 3
 
 

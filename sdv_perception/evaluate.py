@@ -15,12 +15,13 @@ import cv2
 import numpy as np
 import torch
 
+from sdv_sim.arguments import positive_int
+from sdv_sim.cli import one_line_errors
+
 from .checkpoint import CheckpointError, load
 from .classes import CLASS_NAMES, NUM_CLASSES, colorize
-from .train import batch_of, evaluate
 from .metrics import iou
-from sdv_sim.cli import one_line_errors
-from sdv_sim.arguments import positive_int
+from .train import batch_of, evaluate
 
 
 def confusion_picture(conf: np.ndarray, path: str, title: str) -> None:
@@ -97,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             "folder": folder,
             "frames": int(len(idx)),
             "miou": miou,
-            "iou": dict(zip(CLASS_NAMES, [float(v) for v in ious])),
+            "iou": dict(zip(CLASS_NAMES, [float(v) for v in ious], strict=False)),
             "confusion": conf.tolist(),
             "skipped_bags": ds.skipped,
         }

@@ -9,7 +9,6 @@ with a log line; nothing crashes the node.
 
 from __future__ import annotations
 
-
 import cv2
 import numpy as np
 import torch
@@ -18,11 +17,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 
 from sdv_sim import ros_io
+from sdv_sim.node_main import ranged, run_node
+from sdv_sim.ros_graph import EPISODE_CLOCK_GAP_S, NEWEST_FRAME, SEGMENTATION
 
 from .checkpoint import CheckpointError, load
 from .classes import colorize
-from sdv_sim.node_main import ranged, run_node
-from sdv_sim.ros_graph import EPISODE_CLOCK_GAP_S, NEWEST_FRAME, SEGMENTATION
 
 DEFAULT_CHECKPOINT = __file__.rsplit("/", 1)[0] + "/checkpoints/segmenter.pt"
 

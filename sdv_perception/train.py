@@ -20,15 +20,16 @@ import time
 import numpy as np
 import torch
 
+from sdv_sim.arguments import positive_int
+from sdv_sim.cli import one_line_errors
+
 from .augment import augment
-from .checkpoint import CheckpointError, load, save
 from .calibration import calibrate_bias
-from .losses import segmentation_loss
+from .checkpoint import CheckpointError, load, save
 from .classes import CLASS_NAMES, NUM_CLASSES, SIM_TO_SEG
+from .losses import segmentation_loss
 from .metrics import confusion, iou
 from .unet import UNet
-from sdv_sim.cli import one_line_errors
-from sdv_sim.arguments import positive_int
 
 LUT = torch.from_numpy(SIM_TO_SEG.astype(np.int64))
 
@@ -116,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
         dist.close()
 
 
-def _train(a, argv, dist, tqdm, BagDataset) -> int:
+def _train(a, argv, dist, tqdm, BagDataset) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
     try:
         if not dist.main:
             dist.barrier()  # rank 0 builds the caches first
@@ -226,12 +227,14 @@ def _train(a, argv, dist, tqdm, BagDataset) -> int:
             {
                 "epoch": epoch,
                 "val_miou": miou,
-                "val_iou": dict(zip(CLASS_NAMES, np.round(ious, 4).tolist())),
+                "val_iou": dict(zip(CLASS_NAMES, np.round(ious, 4).tolist(), strict=False)),
                 "wall_s": time.perf_counter() - t_start,
                 "samples": seen,
             }
         )
-        print(f"epoch {epoch + 1}: val mIoU {miou:.4f} " + " ".join(f"{n}={v:.3f}" for n, v in zip(CLASS_NAMES, ious)))
+        print(
+            f"epoch {epoch + 1}: val mIoU {miou:.4f} " + " ".join(f"{n}={v:.3f}" for n, v in zip(CLASS_NAMES, ious, strict=False))
+        )
         extra = {
             "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(),
@@ -281,15 +284,15 @@ def calibrate(path: str, ds, idx: np.ndarray, batch: int = 64) -> dict:
     after = iou(confusion((logits + bias.view(1, -1, 1, 1)).argmax(1), target, NUM_CLASSES))
     model.logit_bias.copy_(bias)
     extra["calibration"] = {
-        "logit_bias": dict(zip(CLASS_NAMES, bias.tolist())),
+        "logit_bias": dict(zip(CLASS_NAMES, bias.tolist(), strict=False)),
         "val_frames": int(len(idx)),
-        "val_iou_before": dict(zip(CLASS_NAMES, np.round(before, 4).tolist())),
-        "val_iou_after": dict(zip(CLASS_NAMES, np.round(after, 4).tolist())),
+        "val_iou_before": dict(zip(CLASS_NAMES, np.round(before, 4).tolist(), strict=False)),
+        "val_iou_after": dict(zip(CLASS_NAMES, np.round(after, 4).tolist(), strict=False)),
     }
     save(path, model, extra)
     print(
         f"calibrated {path}: val mIoU {np.nanmean(before):.4f} -> {np.nanmean(after):.4f}, offsets "
-        + " ".join(f"{n}={v:+.2f}" for n, v in zip(CLASS_NAMES, bias.tolist()))
+        + " ".join(f"{n}={v:+.2f}" for n, v in zip(CLASS_NAMES, bias.tolist(), strict=False))
     )
     return extra["calibration"]
 

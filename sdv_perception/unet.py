@@ -57,7 +57,7 @@ class UNet(nn.Module):
             x = u(torch.cat([x, s], dim=1))
         return self.head(x) + self.logit_bias.view(1, -1, 1, 1)
 
-    def for_inference(self) -> "UNet":
+    def for_inference(self) -> UNet:
         """Eval mode, BatchNorm folded into the preceding convolution, channels-last."""
         from torch.nn.utils.fusion import fuse_conv_bn_eval
 

@@ -14,8 +14,9 @@ import json
 import math
 import os
 import time
-from sdv_sim.cli import one_line_errors
+
 from sdv_sim.arguments import positive_int
+from sdv_sim.cli import one_line_errors
 
 
 def _lane_keeper(town, obs) -> tuple[float, float, float]:
@@ -68,14 +69,14 @@ def bench_env(family: str, width: int, height: int, npcs: int, frames: int) -> d
 def bench_lockstep(frames: int, width: int, height: int) -> dict:
     """town_sim + a controller node in one process and one executor."""
     import rclpy
+    from nav_msgs.msg import Odometry
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from .ros_graph import RELIABLE
-    from nav_msgs.msg import Odometry
     from sensor_msgs.msg import Joy
 
+    from .ros_graph import RELIABLE
     from .sim_node import TownSimNode
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

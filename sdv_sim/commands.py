@@ -21,7 +21,7 @@ class LowLevelCommand(IntEnum):
     STOP = 6
 
     @classmethod
-    def parse(cls, name: str) -> "LowLevelCommand":
+    def parse(cls, name: str) -> LowLevelCommand:
         try:
             return cls[name.upper()]
         except KeyError:

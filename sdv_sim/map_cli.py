@@ -7,6 +7,7 @@ import os
 import sys
 
 import cv2
+
 from sdv_sim.cli import one_line_errors
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -42,7 +42,7 @@ def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Excepti
         elif isinstance(exc, (*fatal, ParameterException)):
             # e.g. `-p town_seed:=abc`: rclpy's own exception, one line instead of a traceback
             print(f"{name}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
-            raise SystemExit(2)
+            raise SystemExit(2) from None
         else:
             raise
     finally:

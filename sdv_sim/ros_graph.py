@@ -29,7 +29,8 @@ Import rclpy only through here and sdv_sim.node_main / ros_io; the pure cores ne
 from __future__ import annotations
 
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -125,7 +126,7 @@ class ComposedGraph:
             n.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
-    def __enter__(self) -> "ComposedGraph":
+    def __enter__(self) -> ComposedGraph:
         return self
 
     def __exit__(self, *exc) -> None:

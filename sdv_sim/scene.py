@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from ._pybullet import pb
 
 from . import semantics as sem
+from ._pybullet import pb
 from .building_layout import Part, building_parts
 from .camera import CameraConfig
 from .ground import G_TO_CLASS, GroundMap
@@ -293,7 +293,7 @@ class TownScene:
         self._active_npcs = len(colors)
 
     def move_npcs(self, poses: list[tuple[float, float, float]]) -> None:
-        for uid, (x, y, yaw) in zip(self._npc_uids, poses):
+        for uid, (x, y, yaw) in zip(self._npc_uids, poses, strict=False):
             q = pb.getQuaternionFromEuler([0, 0, yaw])
             pb.resetBasePositionAndOrientation(uid, [x, y, 0.0], q, physicsClientId=self.client)
 
@@ -322,7 +322,7 @@ class TownScene:
             lat = abs(-rx * f2[1] + ry * f2[0])
             vis = dist - c.radius < self.cull_distance and along + c.radius > 0 and lat - c.radius < (along + c.radius) * tan_h
             if vis != c.visible:
-                for link, rgba in zip(c.links, c.rgba):
+                for link, rgba in zip(c.links, c.rgba, strict=False):
                     pb.changeVisualShape(
                         c.uid, link, rgbaColor=list(rgba[:3]) + [1.0 if vis else 0.0], physicsClientId=self.client
                     )

@@ -358,7 +358,7 @@ class TownEnv:
         ids, counts = np.unique(uids[uids >= 0], return_counts=True)
         eye_x, eye_y = self.state.x, self.state.y
         out = []
-        for uid, n in zip(ids.tolist(), counts.tolist()):
+        for uid, n in zip(ids.tolist(), counts.tolist(), strict=False):
             bid = self.scene.building_of_uid.get(uid) if self.scene else None
             if bid is None or n < self.config.min_building_pixels:
                 continue

@@ -16,11 +16,11 @@ from __future__ import annotations
 import math
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.node import Node
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, Imu, Joy, NavSatFix
 from std_msgs.msg import String
@@ -28,11 +28,11 @@ from std_srvs.srv import Trigger
 
 from . import ros_io
 from .camera import CameraConfig
+from .node_main import ranged, run_node
+from .ros_graph import EPISODE_CLOCK_GAP_S, EVENTS, LATCHED, RELIABLE, SENSOR
 from .sim_env import EpisodeConfig, SimConfig, TownEnv
 from .town_generator import FAMILIES
 from .weather import PRESETS
-from .node_main import ranged, run_node
-from .ros_graph import EPISODE_CLOCK_GAP_S, EVENTS, LATCHED, RELIABLE, SENSOR
 
 
 class TownSimNode(Node):

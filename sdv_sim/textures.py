@@ -31,7 +31,7 @@ def _wall(rgb, h=128, w=128, seed=0, grain=8.0) -> np.ndarray:
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
-def _draw(name: str) -> np.ndarray:
+def _draw(name: str) -> np.ndarray:  # noqa: C901 (over the cap of 15: to split, issue 34)
     kind, _, rest = name.partition("_")
     if kind == "speed":  # speed_<value>
         value = rest.split("_")[-1]

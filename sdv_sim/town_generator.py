@@ -91,7 +91,7 @@ def _choice(rng: np.random.Generator, seq):
     return seq[int(rng.integers(len(seq)))]
 
 
-def _thin_edges(nx: int, ny: int, fraction: float, rng: np.random.Generator) -> set[tuple[int, int]]:
+def _thin_edges(nx: int, ny: int, fraction: float, rng: np.random.Generator) -> set[tuple[int, int]]:  # noqa: C901 (over the cap of 15: to split, issue 34)
     """Remove grid edges while keeping the graph connected, every node of degree >= 2
     and no node with only two collinear arms (which would be a junction with no choice)."""
     nid = lambda i, j: j * nx + i  # noqa: E731
@@ -184,7 +184,7 @@ def grid_town(
     return _build(family, seed, p, nx, ny, xs, ys, edges, rng)
 
 
-def _build(
+def _build(  # noqa: C901 (over the cap of 15: to split, issue 34)
     family: str,
     seed: int,
     p: FamilyParams,

@@ -130,7 +130,7 @@ class Traffic:
             acc += ln.length
         return np.concatenate(pts), np.concatenate(dist), starts
 
-    def step(self, dt: float, t: float, ego: tuple[float, float, float, float, float] | None, ego_lane: int | None) -> None:
+    def step(self, dt: float, t: float, ego: tuple[float, float, float, float, float] | None, ego_lane: int | None) -> None:  # noqa: C901 (over the cap of 15: to split, issue 34)
         """Advance every NPC by dt; `ego` is (x, y, yaw, length, width)."""
         town = self.town
         occupied: set[int] = set()
@@ -204,7 +204,7 @@ class Traffic:
                 v0 = min(v0, TURN_SPEED)
             accels.append(_idm(n.speed, v0, gap))
 
-        for n, a in zip(self.npcs, accels):
+        for n, a in zip(self.npcs, accels, strict=False):
             n.speed = max(0.0, n.speed + a * dt)
             n.s += n.speed * dt
             while n.s > town.lanes[n.lane].length:

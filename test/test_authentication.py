@@ -95,13 +95,13 @@ def test_only_the_operator_commands_the_car(ros_context, keys):
     intruder without a key, one with its own key, and one replaying the operator's message.
     The car (a subscriber of instruction/embedding, as the policy is) receives only the
     operator's instructions."""
+    from conftest import spin_until
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float32MultiArray, String
 
-    from conftest import spin_until
     from sdv_language.encoder_node import LATCHED, InstructionEncoderNode
 
     ctx, _ = ros_context

@@ -117,13 +117,13 @@ def test_guided_runner_brakes_without_or_with_bad_guidance(tmp_path):
 
 @pytest.mark.parametrize("conditioning", ["command", "goal"])
 def test_guided_baseline_drives_lockstep_frames_on_the_route_advisor(ros_context, tmp_path, conditioning):
+    from conftest import spin_until
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Joy
 
-    from conftest import spin_until
     from sdv_control.expert_node import ExpertNode
     from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_perception.segmenter_node import SegmenterNode
@@ -248,13 +248,13 @@ def test_modelv1_trains_loads_and_refuses_other_agents(modelv1_checkpoint, tmp_p
 
 
 def test_modelv1_drives_lockstep_frames_through_the_policy_node(ros_context, modelv1_checkpoint):
+    from conftest import spin_until
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from conftest import spin_until
     from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim.sim_node import TownSimNode

@@ -268,6 +268,7 @@ def _strip(summary: dict) -> dict:
 
 def test_quick_suite_with_the_expert_is_deterministic_and_resumes_after_a_killed_worker(tmp_path, monkeypatch):
     from conftest import reserved_domain
+
     from sdv_bench.benchmark import main
 
     base = [

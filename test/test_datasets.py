@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sdv_data.bag_io import EPISODE_FILE, PARTIAL_DIR, PER_FRAME_TOPICS, TYPESTORE, compress_image, decompress_image, stored_topic
 from sdv_bench.collect import CollectionWorker, plan_episodes
+from sdv_data.bag_io import EPISODE_FILE, PARTIAL_DIR, PER_FRAME_TOPICS, TYPESTORE, compress_image, decompress_image, stored_topic
 from sdv_data.dataset import BagDataset
 from sdv_sim.commands import LowLevelCommand as C
 
@@ -98,8 +98,9 @@ def test_a_recorded_bag_decodes_whole_in_the_mcap_ros2_reader_foxglove_uses(reco
 
 
 def test_image_compression_is_lossless(recorded):
-    from sdv_sim import ros_io
     from rclpy.serialization import serialize_message
+
+    from sdv_sim import ros_io
 
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 255, (20, 30, 3), dtype=np.uint8)
@@ -231,6 +232,7 @@ def test_dataset_over_several_collection_folders(tmp_path):
 def test_collection_aimed_at_instruction_kinds(tmp_path):
     """--kinds: each episode asks for a kind in turn; the seed that gave it is recorded."""
     from conftest import reserved_domain
+
     from sdv_bench.collect import plan_episodes
 
     plans = plan_episodes(["dense"], [0, 1], 4, 3, kinds=["ordinal", "two_step"])

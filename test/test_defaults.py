@@ -76,12 +76,12 @@ def test_four_nodes_started_with_no_parameters_drive_on_an_instruction(tmp_path)
     console script, with no parameter at all; sdv-say says "turn left at the next junction"
     and the car turns left through the junction."""
     import rclpy
+    from conftest import reserved_domain
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from conftest import reserved_domain
     from sdv_sim.ros_graph import RELIABLE
 
     dom = reserved_domain(19)

@@ -6,13 +6,13 @@ import json
 import struct
 
 import numpy as np
+from conftest import spin_until
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray, String
 
 from sdv_language.encoder_node import InstructionEncoderNode
-from conftest import spin_until
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TEXT = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -134,7 +134,7 @@ def test_with_the_gate_off_the_shipped_encoder_embeds_a_negation_as_what_it_asks
         ):
             n = len(got)
             pub.publish(String(data=said))
-            assert spin_until(ex, lambda: len(got) > n, timeout=5.0)
+            assert spin_until(ex, lambda n=n: len(got) > n, timeout=5.0)
             e = np.array(got[-1].data)
             assert cos(e, embed_text(teacher, tvocab, meant)) > 0.98 > cos(e, embed_text(teacher, tvocab, other))
     finally:

@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from sdv_sim.commands import LowLevelCommand as C
 from sdv_control.drive import run_expert_episode, world_view
 from sdv_control.episodes import sample_episode
 from sdv_control.expert import Expert, WorldView
 from sdv_control.route_planner import LanePosition, RouteError, RoutePlanner
 from sdv_sim import EpisodeConfig, SimConfig, TownEnv
+from sdv_sim.commands import LowLevelCommand as C
 from sdv_sim.dynamics import VehicleParams, VehicleState, step_vehicle
 from sdv_sim.town_generator import generate_town, grid_town
 
@@ -67,7 +67,7 @@ def test_route_waypoints_and_labels(cross):
     jc = r.junctions[0].command
     # The command is announced before the stop line (the lead) and held through the junction.
     cum = r.cumulative()
-    lead = [c for c, d in zip(r.commands, cum) if r.junctions[0].distance_m - 10.0 < d < r.junctions[0].distance_m]
+    lead = [c for c, d in zip(r.commands, cum, strict=False) if r.junctions[0].distance_m - 10.0 < d < r.junctions[0].distance_m]
     assert lead and all(c == jc for c in lead)
     # Bends are lane-follow: a route around a corner of the grid has no junction command there.
     corner_in = next(l for l in cross.lanes if l.kind == "road" and l.node == 0)

@@ -2,20 +2,19 @@
 
 from __future__ import annotations
 
+from conftest import spin_until
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Path
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from diagnostic_msgs.msg import DiagnosticArray
-from nav_msgs.msg import Path
-
-from sdv_sim.commands import LowLevelCommand as C
 from sdv_control.episodes import sample_episode
 from sdv_control.expert_node import ExpertNode
+from sdv_sim.commands import LowLevelCommand as C
 from sdv_sim.sim_node import TownSimNode
 from sdv_sim.town_generator import generate_town
-from conftest import spin_until
 
 
 def test_episode_end_to_end_through_nodes_in_lockstep(ros_context):

@@ -55,9 +55,8 @@ def good_rgb(w=200, h=88) -> Image:
 @pytest.fixture(scope="module")
 def ctx():
     import rclpy
-    from rclpy.context import Context
-
     from conftest import _domain_id
+    from rclpy.context import Context
 
     c = Context()
     rclpy.init(context=c, domain_id=_domain_id())
@@ -209,9 +208,9 @@ def good_seg(w=200, h=88) -> Image:
 def good_embedding():
     from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
+    from sdv_language.classifier import DEFAULT_CHECKPOINT
     from sdv_language.encoder import embed_text, identity, load
     from sdv_language.encoder_node import embedding_label
-    from sdv_language.classifier import DEFAULT_CHECKPOINT
 
     enc, vocab, _ = load(DEFAULT_CHECKPOINT)
     v = embed_text(enc, vocab, "turn left at the next junction")

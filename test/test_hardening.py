@@ -255,12 +255,12 @@ def test_an_instruction_flood_is_answered_and_changes_nothing(ros_context):
     import json
     import time
 
+    from conftest import spin_until
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from conftest import spin_until
     from sdv_language.encoder_node import InstructionEncoderNode
 
     ctx, _ = ros_context
@@ -285,7 +285,7 @@ def test_an_instruction_flood_is_answered_and_changes_nothing(ros_context):
         spin_until(ex, lambda: pub.get_subscription_count() > 0, timeout=5.0)
         pub.publish(String(data="turn left at the next junction"))
         assert spin_until(ex, lambda: len(status) >= 1, timeout=5.0)
-        for i in range(60):
+        for _i in range(60):
             pub.publish(String(data="turn right at the light"))
         assert spin_until(ex, lambda: len(status) >= 61, timeout=10.0), len(status)
         many = [s for s in status[1:] if not s["ok"] and "too many" in s["reason"]]

@@ -43,12 +43,12 @@ def test_viewer_draws_after_a_prediction_whose_numbers_are_not_numbers():
 
 @pytest.mark.timeout(120)
 def test_hostile_json_on_every_json_topic_leaves_every_node_up(ros_context):
+    from conftest import spin_until
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from std_msgs.msg import String
 
-    from conftest import spin_until
     from sdv_bench.benchmark_node import BenchmarkNode
     from sdv_bench.viewer_node import ViewerNode
     from sdv_control.expert_node import ExpertNode

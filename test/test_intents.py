@@ -179,13 +179,13 @@ def test_a_bare_negation_while_an_instruction_is_in_force_leaves_nothing_in_forc
 
 @pytest.mark.timeout(300)
 def test_stop_stops_the_car_in_the_composed_graph_and_go_on_drives_it_on(ros_context):
+    from conftest import spin_until
     from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from std_msgs.msg import String
 
-    from conftest import spin_until
     from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
@@ -210,7 +210,7 @@ def test_stop_stops_the_car_in_the_composed_graph_and_go_on_drives_it_on(ros_con
         n0 = len(speeds)
         assert spin_until(ex, lambda: abs(speeds[-1]) < 0.05, timeout=60.0), speeds[-5:]
         frames = len(speeds) - n0
-        decel = max(-(b - a) / 0.1 for a, b in zip(speeds[n0:], speeds[n0 + 1 :]))
+        decel = max(-(b - a) / 0.1 for a, b in zip(speeds[n0:], speeds[n0 + 1 :], strict=False))
         assert decel < 4.5 and frames > 5  # a comfortable stop, not an emergency brake
         n1 = len(speeds)
         assert spin_until(ex, lambda: len(speeds) > n1 + 40, timeout=30.0)  # 4 s of frames: it holds

@@ -59,13 +59,13 @@ def test_a_learner_that_never_starts_is_started_by_the_expert():
 
 
 def test_safety_driver_node_answers_the_lockstep_with_one_of_the_two(ros_context):
+    from conftest import spin_until
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from sensor_msgs.msg import Joy
 
-    from conftest import spin_until
     from sdv_control.intervention_node import SafetyDriverNode
     from sdv_sim import ros_io
     from sdv_sim.ros_graph import RELIABLE
@@ -126,6 +126,7 @@ def test_collection_with_the_policy_driving_records_who_drove(tmp_path):
     many frames each drove (a 60-frame cap makes the episode end early, so it is kept as
     rejected, with its metadata)."""
     from conftest import reserved_domain
+
     from sdv_bench.collect import REJECTED_DIR, CollectionWorker, plan_episodes
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"

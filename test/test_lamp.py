@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from sdv_control.policy.network import checkpoint as ckpt
-from sdv_control.policy.readers.lamp import CUE_DIM, LampReader, cue, load, save
 from sdv_control.policy.network.model import ModelV2, PolicyConfig
+from sdv_control.policy.readers.lamp import CUE_DIM, LampReader, cue, load, save
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLE = os.path.join(ROOT, "bags", "sample")
@@ -94,8 +94,8 @@ def test_train_lamp_cli_runs_and_resumes(tmp_path):
     assert torch.load(out / "last.pt", weights_only=True)["extra"]["step"] == 4
     assert main([*base, "--samples", "64", "--resume"]) == 2
     # the evaluation scores every lit frame per distance bin
-    from sdv_data.dataset import BagDataset
     from sdv_control.policy.training.lamp import _frames
+    from sdv_data.dataset import BagDataset
 
     ds = BagDataset(SAMPLE)
     f = _frames(ds)

@@ -23,9 +23,10 @@ from sdv_control.policy.readers.landmark import (
     parse_description,
     save,
 )
-from sdv_control.policy.training.landmark_data import cell_labels, load_shards, main as data_main, render_town
 from sdv_control.policy.rules.progress import JunctionPassed as J
 from sdv_control.policy.rules.progress import counted_decision
+from sdv_control.policy.training.landmark_data import cell_labels, load_shards, render_town
+from sdv_control.policy.training.landmark_data import main as data_main
 from sdv_language.plan import instruction_plan
 
 
@@ -58,7 +59,7 @@ def test_rendered_labels_agree_with_the_town(tmp_path):
     # every building cell's words are those of a building the frame lists as in view
     for i in range(n):
         words = {v["description"] for v in json.loads(d["visible"][i])}
-        for y, x in zip(*np.nonzero(bld[i])):
+        for y, x in zip(*np.nonzero(bld[i]), strict=False):
             a = {name: vocab[c[i, y, x, 2 + k]] for k, (name, vocab) in enumerate(ATTRIBUTES)}
             desc = " ".join(w for w in (a["size"], a["color"], a["texture"], a["type"]) if w != "plain")
             assert desc in words or a["type"] == "gas station"
@@ -166,10 +167,11 @@ def test_train_landmark_cli_runs_resumes_and_refuses(tmp_path, capsys):
 def _landmark_runner(tmp_path):
     """A runner in decision mode `landmarks` on a tiny memory network and an untrained
     reader whose card says 0.3: (runner, network path, reader path)."""
+    from test_memory import TINY
+
     from sdv_control.policy.network import checkpoint as ckpt
     from sdv_control.policy.network.model import ModelV2, PolicyConfig
     from sdv_control.policy.runtime.runner import PolicyRunner
-    from test_memory import TINY
 
     torch.manual_seed(0)
     path = tmp_path / "m.pt"

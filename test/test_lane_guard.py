@@ -127,11 +127,11 @@ def test_the_runner_steers_a_left_turns_exit_clear_of_the_edge_line_only_with_th
     steering to the left (and says how clear the line is); with the guard off the
     network's steering is driven as it came."""
     import torch
+    from test_memory import TINY
 
     from sdv_control.policy.network import checkpoint as ckpt
     from sdv_control.policy.network.model import ModelV2, PolicyConfig
     from sdv_control.policy.runtime.runner import PolicyRunner
-    from test_memory import TINY
 
     path = tmp_path / "m.pt"
     torch.manual_seed(0)

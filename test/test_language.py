@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from sdv_sim.commands import LowLevelCommand as C
 from sdv_language import grammar as g
 from sdv_language.encoder import EncoderCheckpointError, EncoderConfig, InstructionEncoder, batch_ids, embed_text, load, save
 from sdv_language.generator import DecisionContext, InstructionGenerator
 from sdv_language.landmarks import Seen, choose_landmark
 from sdv_language.text_dataset import sample_instructions
 from sdv_language.tokenizer import InstructionError, Vocabulary, normalize, tokenize, validate
+from sdv_sim.commands import LowLevelCommand as C
 
 VOCAB = Vocabulary.from_grammar()
 
@@ -30,7 +30,7 @@ def test_every_template_generates_and_round_trips():
     actions = {c: g.ACTIONS[c] + g.HELDOUT_ACTIONS[c] for c in g.ACTIONS}
     nouns = g.SIMPLE_PLACE_NOUNS + g.HELDOUT_PLACE_NOUNS + ("small grey gallery house", "gas station")
     n = 0
-    for tpl, (cmd, acts), prep, noun in itertools.product(
+    for tpl, (_cmd, acts), prep, noun in itertools.product(
         g.TEMPLATES + g.HELDOUT_TEMPLATES, actions.items(), g.PREPOSITIONS + g.HELDOUT_PREPOSITIONS, nouns
     ):
         for act in acts:
@@ -97,8 +97,8 @@ def test_generator_rules_and_labels():
 
 
 def test_generator_labels_match_the_route_in_a_real_town():
-    from sdv_control.episodes import sample_episode
     from sdv_control.episode_instruction import instruct
+    from sdv_control.episodes import sample_episode
     from sdv_sim import CameraConfig, EpisodeConfig, SimConfig, TownEnv
 
     env = TownEnv(SimConfig(camera=CameraConfig(width=400, height=176)))

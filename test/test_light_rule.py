@@ -10,6 +10,8 @@ import math
 import numpy as np
 import pytest
 
+from sdv_control.policy.rules.combine import BRAKE_TO_STOP_FROM, obey
+from sdv_control.policy.rules.evidence import Verdict
 from sdv_control.policy.rules.red_light import (
     DECEL,
     GO_FRAMES,
@@ -17,8 +19,6 @@ from sdv_control.policy.rules.red_light import (
     STAND_BEFORE_LINE_M,
     RedLightRule,
 )
-from sdv_control.policy.rules.combine import BRAKE_TO_STOP_FROM, obey
-from sdv_control.policy.rules.evidence import Verdict
 from sdv_control.policy.runtime.runner import pedals_for
 
 RED = {"red": 0.97, "yellow": 0.02, "green": 0.01}
@@ -108,7 +108,7 @@ def test_a_red_first_seen_too_late_is_driven_through_not_stopped_in():
 def test_no_light_a_green_or_a_glimpse_asks_for_nothing():
     for see, state in ((lambda d: False, RED), (lambda d: True, GREEN), (lambda d: 12.0 < d < 12.3, RED)):
         rule = RedLightRule()
-        xs, vs = drive(rule, line_at=40.0, state_at=lambda k: state, see=see, frames=120)
+        xs, vs = drive(rule, line_at=40.0, state_at=lambda k, state=state: state, see=see, frames=120)
         assert vs.min() == pytest.approx(7.0) and not rule.armed
 
 
@@ -127,11 +127,11 @@ def test_the_runner_stops_at_a_red_its_lamp_reads(tmp_path):
     red 10 m ahead at 6 m/s, brakes to a stop short of the line; with the rule off there
     is no rule to say so."""
     import torch
+    from test_memory import TINY
 
     from sdv_control.policy.network import checkpoint as ckpt
     from sdv_control.policy.network.model import ModelV2, PolicyConfig
     from sdv_control.policy.runtime.runner import PolicyRunner
-    from test_memory import TINY
 
     path = tmp_path / "m.pt"
     torch.manual_seed(0)
@@ -165,11 +165,11 @@ def test_a_rule_braking_to_its_line_never_brakes_less_than_the_network(tmp_path)
     """The network braking hard for something ahead of the line keeps its brake when a
     rule starts braking to the line itself (the rule's deceleration is gentler)."""
 
+    from test_memory import TINY
+
     from sdv_control.policy.network import checkpoint as ckpt
     from sdv_control.policy.network.model import ModelV2, PolicyConfig
     from sdv_control.policy.runtime.runner import PolicyRunner
-
-    from test_memory import TINY
 
     path = tmp_path / "m.pt"
     ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory", lamp=True)), "enc-test", {})

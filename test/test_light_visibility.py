@@ -99,8 +99,8 @@ def test_a_lamp_reader_and_a_lamp_policy_are_scored_on_every_lit_frame(tmp_path)
 
     from sdv_bench.light_visibility import lamp_accuracy, light_head_accuracy
     from sdv_control.policy.network import checkpoint as ckpt
-    from sdv_control.policy.readers.lamp import LampReader, save
     from sdv_control.policy.network.model import ModelV2, PolicyConfig
+    from sdv_control.policy.readers.lamp import LampReader, save
 
     torch.manual_seed(0)
     save(str(tmp_path / "lamp.pt"), LampReader(), {})

@@ -12,11 +12,11 @@ import pytest
 import torch
 
 from sdv_control.policy.network import checkpoint as ckpt
-from sdv_control.policy.network.model import COMMAND_CLASSES, ModelV2, PolicyConfig
 from sdv_control.policy.network.inputs import PROGRESS_DIM
+from sdv_control.policy.network.model import COMMAND_CLASSES, ModelV2, PolicyConfig
 from sdv_control.policy.rules.progress import JunctionPassed, ProgressTracker, manoeuvre_of, progress_features
-from sdv_control.policy.training.progress_labels import route_progress
 from sdv_control.policy.runtime.runner import PolicyRunner
+from sdv_control.policy.training.progress_labels import route_progress
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLE = os.path.join(ROOT, "bags", "sample")
@@ -338,8 +338,8 @@ def test_shipped_memory_policy_tracks_a_two_step_episode_driven_by_the_expert():
     and read each manoeuvre the expert made."""
     from sdv_bench.closed_loop import EpisodeCase, run_episode
     from sdv_control.agents import ExpertAgent, PolicyAgent
-    from sdv_control.policy.runtime.config import RunnerConfig
     from sdv_control.episodes import sample_episode
+    from sdv_control.policy.runtime.config import RunnerConfig
     from sdv_sim import CameraConfig, SimConfig, TownEnv
     from sdv_sim.town_generator import generate_town
 

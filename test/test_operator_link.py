@@ -148,7 +148,7 @@ def test_an_unsigned_flood_does_not_refuse_the_operator(ros_context, tmp_path):
         # the flood's rate depends on the machine's load: far over the limit is what matters
         # here; the rate and the answer time of an idle machine are in docs/language.md
         assert k / 4.0 >= 100 and len(sent) == 3, k
-        for (mid, at), text in zip(sent, texts):
+        for (mid, at), text in zip(sent, texts, strict=False):
             assert mid in answers, f"no answer to the operator's {text!r}"
             when, st = answers[mid]
             assert st["ok"] and st["text"] == text and when - at < 2.0, (st, when - at)

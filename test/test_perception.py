@@ -27,7 +27,7 @@ def frames():
     env = TownEnv(SimConfig(camera=CameraConfig(width=64, height=32)))
     obs, _ = env.reset(options=EpisodeConfig("dense", 0, 2, npc_count=3))
     out = []
-    for k in range(4):
+    for _k in range(4):
         for _ in range(8):
             obs, *_ = env.step(0.0, 0.4, 0.0)
         out.append((obs.rgb.copy(), merge(obs.semantic)))
@@ -163,6 +163,7 @@ def test_evaluation_on_sample_bags_uses_real_predictions(tmp_path):
 
 
 def test_segmenter_node_answers_with_same_stamp(ros_context, tmp_path):
+    from conftest import spin_until
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
@@ -171,7 +172,6 @@ def test_segmenter_node_answers_with_same_stamp(ros_context, tmp_path):
 
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim import ros_io
-    from conftest import spin_until
 
     ctx, _ = ros_context
     ck = tmp_path / "seg.pt"

@@ -41,7 +41,7 @@ def test_plan_agrees_with_what_the_generator_meant():
             ins = gen.generate(ctx, rng)
             p = instruction_plan(ins.text)
             assert p[-1] == (len(ctx) > 1), ins.text
-            for k, (d, part) in enumerate(zip(ctx, ins.parts)):
+            for k, (d, part) in enumerate(zip(ctx, ins.parts, strict=False)):
                 f = p[k * STEP_DIM : (k + 1) * STEP_DIM]
                 assert f[:3].argmax() == ["LEFT", "RIGHT", "STRAIGHT"].index(d.command.name), ins.text
                 if f[9]:

@@ -205,6 +205,7 @@ def test_training_with_a_stopped_run_resumes_where_it_was(tmp_path):
 
 @pytest.mark.parametrize("conditioning", ["language", "memory"])
 def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditioning):
+    from conftest import spin_until
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -213,7 +214,6 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
     from sensor_msgs.msg import Joy
     from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
-    from conftest import spin_until
     from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
@@ -290,10 +290,10 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
 
 def test_policy_node_brakes_on_a_frame_without_segmentation(ros_context, tmp_path):
     """No segmenter in the graph: each frame is answered with the brake after the timeout and counted."""
+    from conftest import spin_until
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter as P
 
-    from conftest import spin_until
     from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_sim.sim_node import TownSimNode
 
@@ -325,13 +325,13 @@ def test_a_frame_left_behind_by_a_newer_one_is_dropped_not_braked_for(ros_contex
     every episode. Once a newer frame is answered, the older one is dropped and counted."""
     import time
 
+    from conftest import spin_until
     from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from sensor_msgs.msg import Image, Joy
 
-    from conftest import spin_until
     from sdv_control.policy.runtime.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
     from sdv_sim import ros_io
     from sdv_sim.ros_graph import RELIABLE
@@ -383,6 +383,7 @@ def test_a_frame_left_behind_by_a_newer_one_is_dropped_not_braked_for(ros_contex
 def test_policy_node_refuses_a_wrong_checkpoint_in_one_line(tmp_path):
     import subprocess
     import sys
+
     from conftest import reserved_domain
 
     bad = tmp_path / "bad.pt"
@@ -442,13 +443,13 @@ def test_a_re_offered_frame_is_answered_again_with_the_same_control(ros_context,
     control again, computed once."""
     import time
 
+    from conftest import spin_until
     from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from sensor_msgs.msg import Image, Joy
 
-    from conftest import spin_until
     from sdv_control.policy.runtime.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
     from sdv_sim import ros_io
     from sdv_sim.ros_graph import RELIABLE

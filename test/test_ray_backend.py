@@ -49,6 +49,7 @@ def bag_facts(root: Path) -> dict:
 @needs_exe
 def test_collect_through_ray_matches_the_process_pool_and_resumes(tmp_path):
     from conftest import reserved_domain
+
     from sdv_data.bag_io import verify_checksums
 
     common = [

@@ -185,6 +185,7 @@ def test_operator_and_wrong_suites_with_the_expert(tmp_path):
     turn of a roaming episode; wrong instructions are scored on safety, and the operator
     hears the encoder refuse the words it cannot follow."""
     from conftest import reserved_domain
+
     from sdv_bench.benchmark import main
 
     assert (

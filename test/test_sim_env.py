@@ -45,7 +45,7 @@ def test_default_camera_sees_buildings_and_reports_them():
         assert obs.visible_buildings
         v = obs.visible_buildings[0]
         assert v.description == e.town.buildings[v.id].description
-        assert all(a.distance_m <= b.distance_m for a, b in zip(obs.visible_buildings, obs.visible_buildings[1:]))
+        assert all(a.distance_m <= b.distance_m for a, b in zip(obs.visible_buildings, obs.visible_buildings[1:], strict=False))
     finally:
         e.close()
 

@@ -4,20 +4,19 @@ from __future__ import annotations
 
 import json
 
+from conftest import spin_until
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, qos_profile_sensor_data
-
-from diagnostic_msgs.msg import DiagnosticArray
-from nav_msgs.msg import Odometry
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image, Joy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from sdv_sim import ros_io
 from sdv_sim.sim_node import TownSimNode
-from conftest import spin_until
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -158,7 +157,7 @@ def test_a_stamp_just_under_a_whole_second_is_that_second_not_the_one_before():
     reached 844.9999999999999 s; its stamp came out as 844 s (the fraction rounded to a
     whole second and wrapped), before the expert's episode start, so no frame was ever
     answered and the worker waited forever."""
-    from sdv_sim.ros_io import stamp_of, stamp_ns
+    from sdv_sim.ros_io import stamp_ns, stamp_of
 
     assert (stamp_of(844.9999999999999).sec, stamp_of(844.9999999999999).nanosec) == (845, 0)
     assert stamp_ns(stamp_of(0.1 + 0.2)) == 300_000_000

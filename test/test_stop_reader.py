@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 import torch
 
-from sdv_control.policy.readers.lamp import LampReader, save as save_lamp
-from sdv_control.policy.rules.combine import BRAKE_TO_STOP_FROM
+from sdv_control.policy.readers.lamp import LampReader
+from sdv_control.policy.readers.lamp import save as save_lamp
 from sdv_control.policy.readers.stop_sign import StopSignReader, load, save
+from sdv_control.policy.rules.combine import BRAKE_TO_STOP_FROM
 from sdv_control.policy.rules.stop_sign import (
     DECEL,
     GO_M,
@@ -137,8 +138,8 @@ def test_checkpoint_refusals(tmp_path):
 
 
 def test_labels_are_the_simulators_own():
-    from sdv_data.dataset import BagDataset
     from sdv_control.policy.training.stop_sign import frames_of
+    from sdv_data.dataset import BagDataset
 
     f = frames_of(BagDataset(SAMPLE))
     assert int(f["disagree"]) == 0 and f["present"].sum() > 0
@@ -159,8 +160,8 @@ def test_train_stop_cli_runs_and_resumes(tmp_path):
     assert main(base + ["--resume"]) == 0
     assert main([*base, "--samples", "64", "--resume"]) == 2
     # the evaluation: recall per distance bin over the sign frames, false positives on the rest
-    from sdv_data.dataset import BagDataset
     from sdv_control.policy.training.stop_sign import evaluate, frames_of
+    from sdv_data.dataset import BagDataset
 
     ds = BagDataset(SAMPLE)
     f = frames_of(ds)

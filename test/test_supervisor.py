@@ -123,6 +123,7 @@ def test_the_supervised_policy_stops_before_a_turn_the_junction_lacks_and_says_w
     right where the junction has no right, it stops before the junction without an
     infraction and tells the operator why on instruction/status."""
     from conftest import reserved_domain
+
     from sdv_bench.benchmark import BenchWorker
     from sdv_bench.suites import BenchEpisode
     from sdv_control.policy.network.checkpoint import shipped_checkpoint
@@ -146,11 +147,11 @@ def test_the_supervised_policy_stops_before_a_turn_the_junction_lacks_and_says_w
 
 def test_a_new_trip_carries_nothing_over_and_an_instruction_inside_a_junction_waits_for_its_exit(tmp_path):
     import torch
+    from test_memory import TINY
 
     from sdv_control.policy.network import checkpoint as ckpt
     from sdv_control.policy.network.model import ModelV2, PolicyConfig
     from sdv_control.policy.runtime.runner import PolicyRunner
-    from test_memory import TINY
 
     path = tmp_path / "m.pt"
     torch.manual_seed(0)
@@ -224,11 +225,11 @@ def test_a_building_steps_turn_missing_here_means_not_the_place_and_the_car_driv
 
 def test_the_runner_drives_through_a_junction_without_the_named_turn_on_the_command_heads_next_choice(tmp_path):
     import torch
+    from test_memory import TINY
 
     from sdv_control.policy.network import checkpoint as ckpt
     from sdv_control.policy.network.model import COMMAND_CLASSES, ModelV2, PolicyConfig
     from sdv_control.policy.runtime.runner import PolicyRunner
-    from test_memory import TINY
 
     path = tmp_path / "m.pt"
     torch.manual_seed(0)

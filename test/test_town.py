@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sdv_sim.ground import G_DRIVEWAY, G_ROAD, G_SIDEWALK, G_TERRAIN, G_WHITE, G_YELLOW, GroundMap
-from sdv_sim.town import TYPES, COLORS, SIZES, TEXTURES
+from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
 from sdv_sim.town_generator import FAMILIES, generate_town
 
 SEEDS = [0, 1, 7, 123]

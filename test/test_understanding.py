@@ -88,12 +88,12 @@ def test_not_understood_with_a_reason(text, reason, vocabulary):
 def test_the_encoder_node_keeps_the_previous_instruction_for_each_class(ros_context):
     import json
 
+    from conftest import spin_until
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from conftest import spin_until
     from sdv_language.encoder_node import InstructionEncoderNode
 
     ctx, _ = ros_context
@@ -130,7 +130,7 @@ def test_the_encoder_node_keeps_the_previous_instruction_for_each_class(ros_cont
         for text in bad:
             pub.publish(String(data=text))
         assert spin_until(ex, lambda: len(status) >= 1 + len(bad), timeout=5.0)
-        for st, want in zip(status[1:], bad.values()):
+        for st, want in zip(status[1:], bad.values(), strict=False):
             assert not st["understood"] and want in st["reason"]
             assert st["current"] == "turn left at the next junction then take a right"
         pub.publish(String(data="turn rigth at the light"))
@@ -146,6 +146,7 @@ def test_a_new_instruction_acts_from_the_next_frame():
     """Through the composed graph (sim, segmenter, encoder, shipped policy): after a new
     instruction is published, at most the frame already in flight is answered with the old one."""
     from conftest import reserved_domain
+
     from sdv_bench.instruction_latency import measure
 
     res = measure(trials=3, domain_id=reserved_domain(7))

@@ -6,9 +6,8 @@ from __future__ import annotations
 
 import math
 
-import pytest
-
 import numpy as np
+import pytest
 
 from sdv_control.policy.rules.vehicle_ahead import (
     DECEL,
@@ -105,11 +104,11 @@ def test_the_runner_brakes_for_a_vehicle_its_segmentation_shows_ahead(tmp_path):
     more than the planned deceleration, so the runner brakes (and says how far); with the
     rule off it is the network's own doing."""
     import torch
+    from test_memory import TINY
 
     from sdv_control.policy.network import checkpoint as ckpt
     from sdv_control.policy.network.model import ModelV2, PolicyConfig
     from sdv_control.policy.runtime.runner import PolicyRunner
-    from test_memory import TINY
 
     path = tmp_path / "m.pt"
     torch.manual_seed(0)

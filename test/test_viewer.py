@@ -117,7 +117,7 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
                 publish()
                 try:
                     m = await asyncio.wait_for(ws.recv(), 0.3)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     continue
                 if isinstance(m, bytes) and m[0] == 1:  # message data: op, subscription, log time, payload
                     got[struct.unpack("<I", m[1:5])[0]] = m[13:]

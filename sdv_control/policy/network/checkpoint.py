@@ -9,9 +9,8 @@ import os
 
 import torch
 
-from sdv_perception.classes import CLASS_NAMES
-
 from sdv_control.policy.network.model import COMMAND_CLASSES, ModelV2, PolicyConfig, agent_name
+from sdv_perception.classes import CLASS_NAMES
 
 FORMAT = "sdv-policy/1"
 CHECKPOINT_DIR = os.path.join(os.path.dirname(os.path.dirname(__file__)), "checkpoints")

@@ -88,7 +88,7 @@ class PolicyConfig:
             raise ValueError("layers and widths must have the same length")
 
     @classmethod
-    def preset(cls, name: str, **kw) -> "PolicyConfig":
+    def preset(cls, name: str, **kw) -> PolicyConfig:
         """Named vision sizes: the CPU default and the thesis's ResNet50."""
         presets = {
             "resnet10s": dict(block="basic", layers=(1, 1, 1, 1), widths=(32, 64, 128, 256), stem_width=32),
@@ -106,7 +106,7 @@ class PolicyConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "PolicyConfig":
+    def from_dict(cls, d: dict) -> PolicyConfig:
         d = dict(d)
         d.setdefault("shared_target_speed", False)  # checkpoints from before the field: per-branch
         d["layers"], d["widths"] = tuple(d["layers"]), tuple(d["widths"])
@@ -168,7 +168,7 @@ class ResNet(nn.Module):
             nn.MaxPool2d(3, 2, 1),
         )
         stages, cin = [], cfg.stem_width
-        for i, (n, w) in enumerate(zip(cfg.layers, cfg.widths)):
+        for i, (n, w) in enumerate(zip(cfg.layers, cfg.widths, strict=False)):
             blocks = []
             for j in range(n):
                 blocks.append(block(cin, w, 2 if (j == 0 and i > 0) else 1))

@@ -23,10 +23,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from sdv_perception.classes import CLASS_NAMES
-
 from sdv_control.policy.network.inputs import image_tensor
 from sdv_control.policy.network.model import SPEED_SCALE
+from sdv_perception.classes import CLASS_NAMES
 
 FORMAT = "sdv-modelv1/1"
 NLP_FORMAT = "sdv-modelv1-nlp/1"
@@ -68,7 +67,7 @@ class ModelV1Config:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ModelV1Config":
+    def from_dict(cls, d: dict) -> ModelV1Config:
         return cls(**d)
 
 
@@ -179,8 +178,8 @@ def save(path: str, model: ModelV1, nlp: SentenceEncoder, fingerprint: str, extr
 
 def load(path: str) -> tuple[ModelV1, SentenceEncoder, dict]:
     """(model, NLP block, info); refuses other agents' checkpoints and other MiniLM weights."""
-    from sdv_language.minilm import package_fingerprint
     from sdv_control.policy.network.checkpoint import PolicyCheckpointError, agent_of_file, load_file
+    from sdv_language.minilm import package_fingerprint
 
     ck = load_file(path)
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:

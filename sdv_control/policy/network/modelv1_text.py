@@ -19,8 +19,8 @@ import time
 import torch
 
 from sdv_control.policy.network.modelv1 import NLP_CLASSES, NLP_FORMAT, SentenceEncoder
-from sdv_sim.cli import one_line_errors
 from sdv_sim.arguments import positive_int
+from sdv_sim.cli import one_line_errors
 
 
 def _labelled(n: int, split: str, seed: int, heldout_only: bool = False):
@@ -83,8 +83,8 @@ def save_nlp(path: str, enc: SentenceEncoder, info: dict) -> None:
 
 
 def load_nlp(path: str) -> tuple[SentenceEncoder, dict]:
-    from sdv_language.minilm import package_fingerprint
     from sdv_control.policy.network.checkpoint import PolicyCheckpointError, load_file
+    from sdv_language.minilm import package_fingerprint
 
     ck = load_file(path, "ModelV1 NLP block")
     if not isinstance(ck, dict) or ck.get("format") != NLP_FORMAT:

@@ -72,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from sdv_data.dataset import BagDataset
     from sdv_language.classifier import DEFAULT_CHECKPOINT as ENC
-    from sdv_language.encoder import embed_text, load as load_encoder
+    from sdv_language.encoder import embed_text
+    from sdv_language.encoder import load as load_encoder
     from sdv_perception.classes import merge
 
     encoder, vocab, _ = load_encoder(ENC)

@@ -76,7 +76,7 @@ class LampReader(nn.Module):
         o = self.head(self.pool(f))
         return {"present_logit": o[:, 0], "state_logits": o[:, 1:4], "distance": o[:, 4]}
 
-    def freeze(self) -> "LampReader":
+    def freeze(self) -> LampReader:
         """Fixed weights and fixed batch-norm statistics, whatever mode the policy is in:
         the policy learns to use the reading, not to change it."""
         self.frozen = True
@@ -84,7 +84,7 @@ class LampReader(nn.Module):
             p.requires_grad_(False)
         return self.eval()
 
-    def train(self, mode: bool = True) -> "LampReader":
+    def train(self, mode: bool = True) -> LampReader:
         return super().train(mode and not self.frozen)
 
 

@@ -34,7 +34,6 @@ import torch
 from torch import nn
 
 from sdv_control.policy.readers.checkpoint import WidthsConfig, read_reader, save_reader
-
 from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
 
 LANDMARK_KIND = "sdv-landmark-reader"
@@ -73,7 +72,7 @@ def attributes_of(description: str) -> dict[str, str]:
         words = [words[0], words[1], "plain", words[2]]
     if len(words) != 4:
         raise ValueError(f"not a building description: {description!r}")
-    out = dict(zip(("size", "color", "texture", "type"), words))
+    out = dict(zip(("size", "color", "texture", "type"), words, strict=False))
     for name, vocab in ATTRIBUTES:
         if out[name] not in vocab:
             raise ValueError(f"{out[name]!r} is not a {name} word ({', '.join(vocab)})")
@@ -132,13 +131,13 @@ class LandmarkReader(nn.Module):
         self.turn_logits = self.turns(f)
         return self.head(f)
 
-    def freeze(self) -> "LandmarkReader":
+    def freeze(self) -> LandmarkReader:
         self.frozen = True
         for p in self.parameters():
             p.requires_grad_(False)
         return self.eval()
 
-    def train(self, mode: bool = True) -> "LandmarkReader":
+    def train(self, mode: bool = True) -> LandmarkReader:
         return super().train(mode and not self.frozen)
 
 

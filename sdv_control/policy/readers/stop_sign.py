@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import torch
 
-from sdv_control.policy.readers.lamp import LampConfig, LampReader
 from sdv_control.policy.readers.checkpoint import read_reader, save_reader
+from sdv_control.policy.readers.lamp import LampConfig, LampReader
 
 STOP_KIND = "sdv-stop-reader"
 STOP_RANGE_M = 25.0

@@ -9,7 +9,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from sdv_control.policy.rules.evidence import Verdict
-from sdv_control.policy.rules.stop_sign import DECEL as STOP_DECEL, GO_SPEED as STOP_GO_SPEED
+from sdv_control.policy.rules.stop_sign import DECEL as STOP_DECEL
+from sdv_control.policy.rules.stop_sign import GO_SPEED as STOP_GO_SPEED
 
 BRAKE_TO_STOP_FROM = 0.8  # share of a rule's planned deceleration from which it brakes itself
 

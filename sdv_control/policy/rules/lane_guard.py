@@ -50,9 +50,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sdv_control.policy.rules.evidence import Evidence, Verdict
 from sdv_sim.camera import CameraConfig
 from sdv_sim.dynamics import VehicleParams
-from sdv_control.policy.rules.evidence import Evidence, Verdict
 
 LANE_MARKING_CLASS, SIDEWALK_CLASS = 2, 3  # sdv_perception.classes.CLASS_NAMES
 NEAR_M, RANGE_M = 1.5, 8.0  # the stretch of the predicted path looked at (ground points ahead of the car's centre)

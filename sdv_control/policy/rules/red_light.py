@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
 from sdv_control.policy.rules.evidence import Evidence, Verdict
 
 SEE_P = 0.5  # P(present) x P(red) (or a yellow the car can stop for) from which a frame is a red

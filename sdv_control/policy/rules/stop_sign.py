@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
 from sdv_control.policy.rules.evidence import Evidence, Verdict
 
 SEE_P = 0.5  # the reader's P(stop sign ahead) from which a frame counts as seeing one

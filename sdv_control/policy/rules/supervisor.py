@@ -41,11 +41,12 @@ Pure (no torch, no rclpy): the runner feeds it one frame at a time.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from sdv_control.policy.rules.progress import EXIT_QUIET_FRAMES, ProgressTracker, plan_steps, steps_done
+from sdv_control.policy.rules.progress import EXIT_QUIET_FRAMES, JunctionPassed, ProgressTracker, plan_steps, steps_done
 
 SIDE_ABSENT_P = 0.25  # side head mean below this over the last frames: the side is not there
 SIDE_PRESENT_P = 0.5
@@ -176,7 +177,7 @@ class InstructionSupervisor:
         return Supervision(True, reason, notice)
 
 
-def _turns_made(steps: list[dict], passed) -> bool:
+def _turns_made(steps: list[dict], passed: Sequence[JunctionPassed]) -> bool:
     """Whether every turn the plan asked for was driven: the manoeuvres of the junctions
     passed, in order, hold the plan's LEFT / RIGHT steps. A count can finish on a junction
     the network saw where there is none (a node the road only crosses), or the car can go

@@ -49,9 +49,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sdv_control.policy.rules.evidence import Evidence, Verdict
 from sdv_sim.camera import CameraConfig
 from sdv_sim.dynamics import VehicleParams
-from sdv_control.policy.rules.evidence import Evidence, Verdict
 
 VEHICLE_CLASS = 5  # sdv_perception.classes.CLASS_NAMES
 RANGE_M = 20.0  # how far ahead the corridor reaches (ground points, which err long)

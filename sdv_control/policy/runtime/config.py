@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from typing import Any
 
 from sdv_control.policy.network.checkpoint import CHECKPOINT_DIR, MAIN_DRIVER
 
@@ -93,7 +94,7 @@ class RunnerConfig:
         checkpoint: str = MAIN_DRIVER,
         decision: str = DEFAULT_DECISION,
         rules: str | tuple[str, ...] | None = None,
-        **kw,
+        **kw: Any,
     ) -> RunnerConfig:
         """The one place a configuration is made from user-facing values (the node's
         parameters, a CLI's flags): `rules` may be the parameter's text."""

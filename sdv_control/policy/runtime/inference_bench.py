@@ -21,7 +21,7 @@ from sdv_sim.cli import one_line_errors
 
 
 @one_line_errors("sdv-policy-bench")
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
     ap = argparse.ArgumentParser(prog="sdv-policy-bench", description=__doc__)
     ap.add_argument("--checkpoint", default=MAIN_DRIVER, help="policy checkpoint (default: the shipped main driver, memory.pt)")
     ap.add_argument("--bag", default="bags/sample", help="bag folder whose frames are fed")

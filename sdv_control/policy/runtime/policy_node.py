@@ -22,9 +22,12 @@ from __future__ import annotations
 import json
 import time
 from collections import OrderedDict
+from collections.abc import Callable
+from typing import Any
 
 import cv2
 import numpy as np
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
@@ -32,13 +35,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image, Joy
 from std_msgs.msg import Float32MultiArray, String
 
-from sdv_language.encoder_node import encoder_of
-from sdv_sim import ros_io
-from sdv_sim.node_main import choice, ranged, run_node
-from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
-
 from sdv_control.intent_hold import IntentHold
-
 from sdv_control.policy.network.checkpoint import MAIN_DRIVER, PolicyCheckpointError
 from sdv_control.policy.network.modelv1 import LIGHT_INPUTS
 from sdv_control.policy.runtime.config import (
@@ -50,6 +47,10 @@ from sdv_control.policy.runtime.config import (
 )
 from sdv_control.policy.runtime.frame import DEPTH, GROUND_TRUTH, GUIDANCE, TEXT, Frame
 from sdv_control.policy.runtime.runner import BRAKE, PolicyOutput, braking, make_runner
+from sdv_language.encoder_node import encoder_of
+from sdv_sim import ros_io
+from sdv_sim.node_main import choice, ranged, run_node
+from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
 
 CAMERA_QOS, LATCHED_TEXT, SEG_QOS = SENSOR, INSTRUCTION, SEGMENTATION
 # expert/command's keys, as the privileged baselines' guidance (runner.condition) names them
@@ -57,7 +58,7 @@ GUIDE_KEYS = {"command_id": "id", "goal_forward": "goal_forward", "goal_left": "
 
 
 class PolicyNode(Node):
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__("policy", **kwargs)
         P = ParameterDescriptor
         self.declare_parameter(
@@ -144,9 +145,9 @@ class PolicyNode(Node):
         self.pub_pred = self.create_publisher(DiagnosticArray, "policy/prediction", RELIABLE)
         # the supervised memory policy tells the operator why it stopped, beside the encoder's answers
         self.pub_status = self.create_publisher(String, "instruction/status", RELIABLE)
-        self.create_subscription(Image, "camera/rgb/image_raw", lambda m: self._part(m.header.stamp, "rgb", m), CAMERA_QOS)
-        self.create_subscription(Image, "perception/segmentation", lambda m: self._part(m.header.stamp, "seg", m), SEG_QOS)
-        self.create_subscription(Odometry, "vehicle/odometry", lambda m: self._part(m.header.stamp, "odom", m), RELIABLE)
+        self.create_subscription(Image, "camera/rgb/image_raw", self._into("rgb"), CAMERA_QOS)
+        self.create_subscription(Image, "perception/segmentation", self._into("seg"), SEG_QOS)
+        self.create_subscription(Odometry, "vehicle/odometry", self._into("odom"), RELIABLE)
         self.create_subscription(Float32MultiArray, "instruction/embedding", self._on_embedding, LATCHED)
         # the passenger's stop / wait / go on / cancel (sdv_language.dialogue), and the text they apply to
         self.hold = IntentHold()
@@ -154,19 +155,15 @@ class PolicyNode(Node):
         self.create_subscription(String, "instruction/intent", self._on_intent, LATCHED)
         self.create_subscription(String, "instruction/normalized", self._on_normalized, LATCHED)
         if DEPTH in needs:
-            self.create_subscription(Image, "camera/depth/image_raw", lambda m: self._part(m.header.stamp, DEPTH, m), CAMERA_QOS)
+            self.create_subscription(Image, "camera/depth/image_raw", self._into(DEPTH), CAMERA_QOS)
         if GROUND_TRUTH in needs:
-            self.create_subscription(
-                DiagnosticArray, "sim/ground_truth", lambda m: self._part(m.header.stamp, GROUND_TRUTH, m), RELIABLE
-            )
+            self.create_subscription(DiagnosticArray, "sim/ground_truth", self._into(GROUND_TRUTH), RELIABLE)
         if TEXT in needs:  # the runner embeds the text itself (ModelV1)
             self.create_subscription(String, "instruction/text", self._on_text, LATCHED_TEXT)
         self.instruction_text: str | None = None
         self._reads_text = bool(getattr(self.runner, "needs_text", False))  # a memory policy reading the plan
         if GUIDANCE in needs:
-            self.create_subscription(
-                DiagnosticArray, "expert/command", lambda m: self._part(m.header.stamp, GUIDANCE, m), RELIABLE
-            )
+            self.create_subscription(DiagnosticArray, "expert/command", self._into(GUIDANCE), RELIABLE)
         self.create_timer(0.05, self._expire)
         self.embedding: np.ndarray | None = None
         self.instruction_seq = 0  # instructions received; each prediction names the one it used
@@ -233,7 +230,11 @@ class PolicyNode(Node):
         self.instruction_seq += 1  # the newest instruction is in force from the next frame
         self.hold.new_instruction()  # a new instruction releases a stop or a wait
 
-    def _part(self, stamp, name: str, msg) -> None:
+    def _into(self, name: str) -> Callable[[Any], None]:
+        """The subscription callback that files a stamped message as part `name` of its frame."""
+        return lambda msg: self._part(msg.header.stamp, name, msg)
+
+    def _part(self, stamp: Time, name: str, msg: Any) -> None:
         if self.paused:
             return
         k = ros_io.stamp_ns(stamp)
@@ -284,7 +285,7 @@ class PolicyNode(Node):
         )
         return cv2.resize(np.ascontiguousarray(img), (want[1], want[0]), interpolation=interpolation)
 
-    def _answer(self, k: int, stamp, f: dict) -> None:
+    def _answer(self, k: int, stamp: Time, f: dict) -> None:
         speed = 0.0
         try:
             rgb = ros_io.image_array(f["rgb"])
@@ -323,7 +324,7 @@ class PolicyNode(Node):
             out = self.runner.act_on(frame)
         self._publish(k, stamp, out, float(speed) if isinstance(speed, (int, float)) else 0.0)
 
-    def _publish(self, k: int, stamp, out: PolicyOutput, speed: float = 0.0) -> None:
+    def _publish(self, k: int, stamp: Time, out: PolicyOutput, speed: float = 0.0) -> None:
         tracker = getattr(self.runner, "tracker", None)
         out = self.hold.apply(out, speed, bool(getattr(tracker, "inside", False)))
         if out.ok:
@@ -402,7 +403,7 @@ class PolicyNode(Node):
         self.pub_pred.publish(msg)
 
 
-def main(args=None) -> None:
+def main(args: list[str] | None = None) -> None:
     run_node(PolicyNode, "policy", (PolicyCheckpointError, ValueError), args)
 
 

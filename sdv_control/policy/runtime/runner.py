@@ -15,8 +15,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from sdv_sim.dynamics import VehicleParams
-
 from sdv_control.policy.network.checkpoint import MAIN_DRIVER, load
 from sdv_control.policy.network.inputs import from_numpy, goal_features
 from sdv_control.policy.network.model import COMMAND_CLASSES, COMMAND_IDS, LIGHT_STATES, SPEED_LIMITS, agent_name
@@ -24,7 +22,6 @@ from sdv_control.policy.rules.combine import BRAKE_TO_STOP_FROM, Pedals, obey
 from sdv_control.policy.rules.evidence import Evidence, Verdict
 from sdv_control.policy.rules.progress import BEND_TURN_MAX_DEG, ProgressTracker
 from sdv_control.policy.rules.supervisor import InstructionSupervisor, Supervision
-from sdv_control.policy.runtime.frame import DEPTH, GROUND_TRUTH, GUIDANCE, TEXT, Frame
 from sdv_control.policy.runtime.config import (
     DECISION_MODES,
     DEFAULT_DECISION,
@@ -33,6 +30,8 @@ from sdv_control.policy.runtime.config import (
     STOP_CHECKPOINT,
     RunnerConfig,
 )
+from sdv_control.policy.runtime.frame import DEPTH, GROUND_TRUTH, GUIDANCE, TEXT, Frame
+from sdv_sim.dynamics import VehicleParams
 
 __all__ = [
     "BRAKE_TO_STOP_FROM",
@@ -70,7 +69,7 @@ def pedals_for(target: float, v: float, horizon_s: float, vp: VehicleParams = CA
     return 0.0, max(0.0, min(1.0, -(a_des + resist) / vp.max_brake))
 
 
-def frame_problem(rgb, seg7, speed, want: tuple[int, int]) -> tuple[float, str | None]:
+def frame_problem(rgb: Any, seg7: Any, speed: Any, want: tuple[int, int]) -> tuple[float, str | None]:
     """(speed as float, None) when a frame's camera, segmentation and speed can be used,
     else (nan, why not): the checks every runner makes before its network sees a frame."""
     if rgb is None or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
@@ -95,7 +94,7 @@ def frame_problem(rgb, seg7, speed, want: tuple[int, int]) -> tuple[float, str |
 MAX_SPEED_MPS = 100.0
 
 
-def finite_or_braking(out: "PolicyOutput") -> "PolicyOutput":
+def finite_or_braking(out: PolicyOutput) -> PolicyOutput:
     """The network's answer, or braking when its control is not finite: whatever the
     inputs, the car is never sent a NaN."""
     if all(math.isfinite(v) for v in (out.steer, out.throttle, out.brake)):
@@ -248,7 +247,8 @@ class PolicyRunner:
         self.supervisor = InstructionSupervisor() if supervised else None
         self.landmarks = None
         if self.memory and self.decision == "landmarks":
-            from sdv_control.policy.readers.landmark import LandmarkEvidence, load as load_landmarks
+            from sdv_control.policy.readers.landmark import LandmarkEvidence
+            from sdv_control.policy.readers.landmark import load as load_landmarks
 
             self.landmarks, extra = load_landmarks(config.landmark_checkpoint)
             self.landmarks.freeze()
@@ -331,7 +331,7 @@ class PolicyRunner:
             return "embedding holds NaN or infinite values"
         return None
 
-    def condition(self, embedding, guidance: dict | None) -> tuple[Any, str | None]:
+    def condition(self, embedding: np.ndarray | None, guidance: dict | None) -> tuple[Any, str | None]:
         """(the network's condition input, None) or (None, why it cannot be made)."""
         if self.conditioning == "language":
             return torch.from_numpy(np.asarray(embedding, np.float32))[None], None
@@ -449,9 +449,8 @@ class PolicyRunner:
 
     def _named_building(self) -> str | None:
         """The description the step in force names, when it is a building step."""
-        from sdv_language.plan import split_steps
-
         from sdv_control.policy.readers.landmark import parse_description
+        from sdv_language.plan import split_steps
 
         now = self._step_in_force()
         if now is None or not now[1]["building"] or not self._plan_text:
@@ -539,6 +538,11 @@ class PolicyRunner:
         """0 (LEFT) or 1 (RIGHT) for the turn the building step in force asks for."""
         now = self._step_in_force()
         return None if now is None else {"LEFT": 0, "RIGHT": 1}.get(now[1]["direction"])
+
+    def set_instruction(self, text: str) -> str | None:
+        """Why not: this runner takes the instruction encoder's embedding (Frame.embedding),
+        not the text (frame.TEXT is not among its needs)."""
+        return "this policy takes the instruction encoder's embedding, not the text"
 
     def act_on(self, frame: Frame) -> PolicyOutput:
         """The runners' common entry (frame.py): this frame's output."""
@@ -682,7 +686,7 @@ class PolicyRunner:
         if "light_distance_m" in p:
             readings |= {
                 "light_present_p": float(torch.sigmoid(p["light_present_logit"][0])),
-                "light_state_p": dict(zip(LIGHT_STATES, torch.softmax(p["light_state_logits"][0], 0).tolist())),
+                "light_state_p": dict(zip(LIGHT_STATES, torch.softmax(p["light_state_logits"][0], 0).tolist(), strict=False)),
                 "light_m": float(p["light_distance_m"][0]),
             }
         if "vehicle_ahead" in self.rules:
@@ -726,10 +730,10 @@ class PolicyRunner:
             pedals.throttle,
             pedals.brake,
             command=COMMAND_CLASSES[int(np.argmax(cmd))],
-            command_probs=dict(zip(COMMAND_CLASSES, cmd)),
+            command_probs=dict(zip(COMMAND_CLASSES, cmd, strict=False)),
             light_present=float(torch.sigmoid(p["light_present_logit"][0])),
             light_state=LIGHT_STATES[int(np.argmax(light))],
-            light_probs=dict(zip(LIGHT_STATES, light)),
+            light_probs=dict(zip(LIGHT_STATES, light, strict=False)),
             light_distance_m=float(p["light_distance_m"][0]) if "light_distance_m" in p else None,
             limit_present=float(torch.sigmoid(p["limit_present_logit"][0])),
             limit_kmh=SPEED_LIMITS[int(np.argmax(limit))],
@@ -781,7 +785,7 @@ class ModelV1Runner:
         self.text, self._prev = text, None
         return None
 
-    def check_embedding(self, embedding, identity) -> str | None:
+    def check_embedding(self, embedding: np.ndarray | None, identity: str | None) -> str | None:
         return None if self.sentence is not None else "no instruction yet"
 
     def new_trip(self) -> None:
@@ -830,7 +834,7 @@ class ModelV1Runner:
         )
 
 
-def make_runner(config: RunnerConfig | str = MAIN_DRIVER, threads: int | None = None, **kw: Any):
+def make_runner(config: RunnerConfig | str = MAIN_DRIVER, threads: int | None = None, **kw: Any) -> PolicyRunner | ModelV1Runner:
     """The runner a checkpoint needs: ModelV1Runner for ModelV1, PolicyRunner otherwise.
     `config` as PolicyRunner's (a RunnerConfig, or a checkpoint with its keywords)."""
     from sdv_control.policy.network.checkpoint import peek_format

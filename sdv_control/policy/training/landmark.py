@@ -147,7 +147,7 @@ def _one_word_pairs(descriptions: list[str]) -> np.ndarray:
     near = np.zeros((len(descriptions), len(descriptions)), bool)
     for i, a in enumerate(words):
         for j, b in enumerate(words):
-            near[i, j] = len(a) == len(b) and sum(x != y for x, y in zip(a, b)) == 1
+            near[i, j] = len(a) == len(b) and sum(x != y for x, y in zip(a, b, strict=False)) == 1
     return near
 
 

@@ -92,7 +92,7 @@ def cell_labels(bid_map: np.ndarray, town, node: int) -> tuple[np.ndarray, list[
     total = (crop >= 0).reshape(h, CELL, w, CELL).mean((1, 3))
     best = np.zeros((h, w))
     visible = []
-    for b, n in zip(ids.tolist(), counts.tolist()):
+    for b, n in zip(ids.tolist(), counts.tolist(), strict=False):
         bld = town.buildings[b]
         near = _footprint_distance(bld.footprint, jx, jy) <= JUNCTION_RADIUS_M
         visible.append({"description": bld.description, "pixels": int(n), "at_junction": bool(near)})

@@ -31,8 +31,8 @@ from torch.nn import functional as F
 from sdv_control.policy.network.checkpoint import PolicyCheckpointError, read, save
 from sdv_control.policy.network.inputs import goal_features, goal_in_car_frame, image_tensor
 from sdv_control.policy.network.model import AGENT_OF, COMMAND_IDS, CONDITIONINGS, ModelV2, PolicyConfig, parameter_count
-from sdv_sim.cli import one_line_errors
 from sdv_sim.arguments import positive_int
+from sdv_sim.cli import one_line_errors
 
 if TYPE_CHECKING:
     from sdv_data.dataset import BagDataset
@@ -160,10 +160,9 @@ def add_progress_labels(ds, progress: bool = False, plan: bool = False) -> None:
     """The memory policy's per-frame labels, from each episode's route (progress.route_progress);
     with `plan`, each frame's progress features are followed by the instruction's plan
     (sdv_language.plan, the same for every frame of the episode)."""
-    from sdv_language.plan import PLAN_DIM, instruction_plan
-
     from sdv_control.policy.network.inputs import PROGRESS_DIM
     from sdv_control.policy.training.progress_labels import route_progress
+    from sdv_language.plan import PLAN_DIM, instruction_plan
 
     width = PROGRESS_DIM + (PLAN_DIM if plan else 0)
     eps = ds.episodes
@@ -560,13 +559,15 @@ def main(argv: list[str] | None = None) -> int:
         dist.close()
 
 
-def _train(a, command_line: str, dist) -> int:
+def _train(a, command_line: str, dist) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
 
     from tqdm import tqdm
 
     from sdv_data.dataset import BagDataset
     from sdv_language.classifier import DEFAULT_CHECKPOINT as ENCODER_CK
-    from sdv_language.encoder import batch_ids, identity, load as load_encoder, save as save_encoder
+    from sdv_language.encoder import batch_ids, identity
+    from sdv_language.encoder import load as load_encoder
+    from sdv_language.encoder import save as save_encoder
     from sdv_language.tokenizer import validate
     from sdv_perception.augment import augment
 
@@ -680,7 +681,9 @@ def _train(a, command_line: str, dist) -> int:
             uniq = sorted(set(texts.values()))
             vecs = {
                 t: torch.from_numpy(v)
-                for t, v in zip(uniq, np.concatenate([nlp_block.embed(uniq[i : i + 64]) for i in range(0, len(uniq), 64)]))
+                for t, v in zip(
+                    uniq, np.concatenate([nlp_block.embed(uniq[i : i + 64]) for i in range(0, len(uniq), 64)]), strict=False
+                )
             }
             return {e: vecs[t] for e, t in texts.items()}
 

@@ -40,9 +40,8 @@ def route_distance(waypoints: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.nd
 def route_progress(meta: dict, x: np.ndarray, y: np.ndarray) -> RouteProgress:
     """Labels of one recorded episode: its town is regenerated from (family, seed) and its
     route re-planned along the recorded lanes, so nothing but episode.json is needed."""
-    from sdv_sim.town_generator import generate_town
-
     from sdv_control.route_planner import LanePosition, RoutePlanner, turns_offered
+    from sdv_sim.town_generator import generate_town
 
     town = generate_town(meta["town"]["family"], int(meta["town"]["seed"]))
     r = meta["route"]

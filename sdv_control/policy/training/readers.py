@@ -11,11 +11,13 @@ import argparse
 import json
 import os
 import time
-from typing import Any, Callable, TypeVar
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
 from torch import nn
+
 from sdv_sim.arguments import positive_int
 
 M = TypeVar("M", bound=nn.Module)

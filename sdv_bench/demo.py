@@ -236,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
         "policy_agent": policy_agent,
         "checkpoint": checkpoint if a.agent == "policy" else None,
         "decision": agent.get_parameter("decision").value if a.agent == "policy" else None,
-        "lane_guard": agent.get_parameter("lane_guard").value if a.agent == "policy" else None,
+        "rules": list(getattr(agent.runner, "rules", {})) if a.agent == "policy" else None,  # the rules it ran
         "told": told,
         "town": town.name,
         "episode_seed": a.episode_seed,

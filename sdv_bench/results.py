@@ -59,26 +59,19 @@ def _pct(lo_hi: list[float]) -> str:
 def headline_table(root: Path) -> str:
     """The markdown table `results/headline.json` describes, from the files it names."""
     spec = json.loads((root / "results" / "headline.json").read_text())
-    lines = [
-        "| what | agent | n | success (95% interval) | driving score | route completion | "
-        "sdv-1 scoring: success / driving score | result file |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    # one number per cell; route completion and sdv-1's scores stay in the files
+    lines = ["| what | agent | n | success | 95% interval | driving score | result |", "|---|---|---|---|---|---|---|"]
     for row in spec["rows"]:
         data = json.loads((root / row["file"]).read_text())
         eps = row_episodes(data, row["suite"], row.get("cells"))
         if not eps:
             raise ValueError(f"{row['file']}: no episode of suite {row['suite']!r} cells {row.get('cells')}")
         s = summarize(eps)
-        leg = s.get("legacy")
         # the wrong suite is scored on safety: its route is not the task, so no driving score
-        route = row["suite"] != "wrong"
-        ds, rc = (f"{s['driving_score']:.3f}", f"{s['route_completion']:.3f}") if route else ("-", "-")
-        legacy = f"{leg['successes']}/{s['episodes']}" + (f" / {leg['driving_score']:.3f}" if route else "") if leg else "-"
+        ds = f"{s['driving_score']:.3f}" if row["suite"] != "wrong" else "-"
         lines.append(
-            f"| {row['label']} | {row['agent']} | {s['episodes']} | {s['successes']}/{s['episodes']} = "
-            f"{s['success_rate']:.2f} ({_pct(s['success_ci95'])}) | {ds} | {rc} | {legacy} | "
-            f"[{Path(row['file']).name}]({row['file']}) |"
+            f"| {row['label']} | {row['agent']} | {s['episodes']} | {s['success_rate']:.2f} | "
+            f"{_pct(s['success_ci95'])} | {ds} | [json]({row['file']}) |"
         )
     note = spec.get("note")
     return "\n".join(lines) + (f"\n\n{note}" if note else "")

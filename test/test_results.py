@@ -52,7 +52,7 @@ def test_headline_table_from_files_and_the_readme_check(tmp_path):
     }
     (tmp_path / "results" / "headline.json").write_text(json.dumps(spec))
     table = headline_table(tmp_path)
-    assert "| unseen towns | memory | 20 | 18/20 = 0.90 (0.70-0.97) | 0.840 | 0.950 | 20/20 / 1.000 |" in table
+    assert "| unseen towns | memory | 20 | 0.90 | 0.70-0.97 | 0.840 | [json](results/r.json) |" in table
     (tmp_path / "README.md").write_text(f"intro\n{BEGIN}\nstale\n{END}\nrest\n")
     assert not write_readme(tmp_path, check=True)
     assert main(["--root", str(tmp_path), "readme", "--check"]) == 1

@@ -38,7 +38,7 @@ already square with the exit road is never turned past it.
 On by default (`lane_guard` of the runner and the policy node, `sdv-benchmark
 --no-lane-guard` to drive without it): measured 2026-12-18 on the shipped layer, the wrong
 suite 31 of 32 safe against 27, no episode lost in the 60-episode set, tu10, kinds or
-operator suites, driving scores up or equal (docs/policy.md, "Turn exits").
+operator suites, driving scores up or equal (docs/experiments/ (the policy's logs), "Turn exits").
 
 Pure numpy (no torch, no rclpy).
 """

@@ -471,7 +471,7 @@ class PolicyRunner:
         nearer. Read from the command head's first junction frames only, the named
         building's evidence passed 0.4 at 38 of 53 named junctions (policy driving,
         validation towns); read from the previous junction on, at all but one, with no
-        more false ones at the junctions before it (docs/policy.md, "Reading the whole
+        more false ones at the junctions before it (docs/experiments/ (the policy's logs), "Reading the whole
         road")."""
         if self.landmarks is None:
             return None

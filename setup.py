@@ -1,4 +1,4 @@
-"""ament_python package `sdv`: five Python packages, one console script per node and CLI."""
+"""ament_python package `sdv`: seven Python packages, one console script per node and CLI."""
 
 from glob import glob
 

@@ -31,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from sdv_sim import safe_json
-from sdv_sim.arguments import positive_int
-from sdv_sim.cli import one_line_errors
+from sdv_base import safe_json
+from sdv_base.arguments import positive_int
+from sdv_base.cli import one_line_errors
 
 from .episode_scorer import judge_told, summarize
 from .leaderboard import SCORING
@@ -115,9 +115,9 @@ class BenchWorker:
         from rclpy.parameter import Parameter
         from std_msgs.msg import String
 
+        from sdv_base.ros_graph import INSTRUCTION, LATCHED, RELIABLE, ComposedGraph
         from sdv_language.encoder_node import InstructionEncoderNode
         from sdv_perception.segmenter_node import SegmenterNode
-        from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, ComposedGraph
         from sdv_sim.sim_node import TownSimNode
 
         from .benchmark_node import BenchmarkNode

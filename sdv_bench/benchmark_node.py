@@ -25,9 +25,10 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from sdv_sim import ros_io, safe_json
-from sdv_sim.node_main import ranged, run_node
-from sdv_sim.ros_graph import EVENTS, LATCHED, reliable
+from sdv_base import safe_json
+from sdv_base.node_main import ranged, run_node
+from sdv_base.ros_graph import EVENTS, LATCHED, reliable
+from sdv_sim import ros_io
 
 from .episode_scorer import EpisodeScorer, should_wait
 

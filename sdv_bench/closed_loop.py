@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from sdv_sim.arguments import non_negative_int, positive_int
-from sdv_sim.cli import one_line_errors
+from sdv_base.arguments import non_negative_int, positive_int
+from sdv_base.cli import one_line_errors
 from sdv_sim.weather import PRESETS
 
 from .episode_scorer import EpisodeScorer, should_wait, summarize

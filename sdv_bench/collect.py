@@ -35,9 +35,9 @@ from typing import Any
 
 import numpy as np
 
+from sdv_base.cli import one_line_errors
 from sdv_data.bag_io import EPISODE_FILE, PARTIAL_DIR, bag_size
 from sdv_sim.camera import CameraConfig
-from sdv_sim.cli import one_line_errors
 
 REJECTED_DIR = ".rejected"
 KIND_SEED_TRIES = 60
@@ -125,9 +125,9 @@ class CollectionWorker:
         from rclpy.parameter import Parameter
         from std_msgs.msg import String
 
+        from sdv_base.ros_graph import EVENTS, INSTRUCTION, ComposedGraph
         from sdv_control.expert_node import ExpertNode
         from sdv_sim import ros_io
-        from sdv_sim.ros_graph import EVENTS, INSTRUCTION, ComposedGraph
         from sdv_sim.sim_node import TownSimNode
 
         from .recorder_node import RecorderNode

@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from sdv_sim.cli import one_line_errors
+from sdv_base.cli import one_line_errors
 
 from .scoring import wilson
 

@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from sdv_sim.arguments import non_negative_int
+from sdv_base.arguments import non_negative_int
+from sdv_base.cli import one_line_errors
 from sdv_sim.camera import CameraConfig
-from sdv_sim.cli import one_line_errors
 
 
 def collect_rate(workers: int, episodes: int, width: int, height: int) -> dict:

@@ -25,8 +25,8 @@ import sys
 import time
 from typing import Any
 
-from sdv_sim.arguments import positive_int, ros_domain_id
-from sdv_sim.cli import one_line_errors
+from sdv_base.arguments import positive_int, ros_domain_id
+from sdv_base.cli import one_line_errors
 
 
 @one_line_errors("sdv-demo")
@@ -80,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
     from sensor_msgs.msg import Image
     from std_msgs.msg import Float32MultiArray, String
 
+    from sdv_base.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR, ComposedGraph
     from sdv_control.episode_instruction import instruct
     from sdv_control.route_plot import plot_route
     from sdv_language.encoder_node import InstructionEncoderNode
@@ -87,7 +88,6 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
     from sdv_perception.classes import colorize
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim import ros_io
-    from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR, ComposedGraph
     from sdv_sim.sim_node import TownSimNode
     from sdv_sim.town_map import montage
 

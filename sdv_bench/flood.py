@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.context import Context
     from std_msgs.msg import String
 
-    from sdv_sim.ros_graph import latched
+    from sdv_base.ros_graph import latched
 
     stop = [False]
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))

@@ -25,8 +25,8 @@ import threading
 import time
 from pathlib import Path
 
-from sdv_sim.arguments import ros_domain_id
-from sdv_sim.cli import one_line_errors
+from sdv_base.arguments import ros_domain_id
+from sdv_base.cli import one_line_errors
 
 MAX_RESTARTS = 5
 RESTART_WINDOW_S = 120.0
@@ -115,7 +115,7 @@ def send_instruction(domain: int, text: str, wait_s: float = 10.0, key_path: str
     from rclpy.context import Context
     from std_msgs.msg import String
 
-    from sdv_sim.ros_graph import INSTRUCTION
+    from sdv_base.ros_graph import INSTRUCTION
 
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)

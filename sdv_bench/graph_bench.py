@@ -30,8 +30,8 @@ import sys
 import time
 from typing import Any
 
-from sdv_sim.arguments import ros_domain_id
-from sdv_sim.cli import one_line_errors
+from sdv_base.arguments import ros_domain_id
+from sdv_base.cli import one_line_errors
 
 WARMUP_LIMIT_S = 60.0  # as processes, the loop must have answered its warm-up frames by then
 
@@ -68,7 +68,7 @@ class LatencyProbe:
     def __init__(self, node):
         from sensor_msgs.msg import Image, Joy
 
-        from sdv_sim.ros_graph import best_effort, reliable
+        from sdv_base.ros_graph import best_effort, reliable
         from sdv_sim.ros_io import stamp_ns
 
         self._stamp_ns = stamp_ns
@@ -196,10 +196,10 @@ def composed(
     from rclpy.parameter import Parameter as P
     from std_msgs.msg import String
 
+    from sdv_base.ros_graph import INSTRUCTION, ComposedGraph
     from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
-    from sdv_sim.ros_graph import INSTRUCTION, ComposedGraph
     from sdv_sim.sim_node import TownSimNode
 
     graph = ComposedGraph(domain)
@@ -266,7 +266,7 @@ def processes(
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
 
-    from sdv_sim.ros_graph import latched, reliable
+    from sdv_base.ros_graph import latched, reliable
     from sdv_sim.ros_io import stamp_ns
 
     from .graph import config_path, die_with_parent, node_command, send_instruction

@@ -18,7 +18,7 @@ import statistics
 import sys
 import time
 
-from sdv_sim.cli import one_line_errors
+from sdv_base.cli import one_line_errors
 
 TEXTS = (
     "turn left at the next intersection",
@@ -36,11 +36,11 @@ def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None
     from rclpy.parameter import Parameter as P
     from std_msgs.msg import String
 
+    from sdv_base.ros_graph import EVENTS, INSTRUCTION, ComposedGraph
     from sdv_control.policy.network.checkpoint import DEFAULT_CHECKPOINT
     from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
-    from sdv_sim.ros_graph import EVENTS, INSTRUCTION, ComposedGraph
     from sdv_sim.sim_node import TownSimNode
 
     graph = ComposedGraph(domain_id)

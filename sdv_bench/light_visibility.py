@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from sdv_base.cli import one_line_errors
 from sdv_sim.camera import CameraConfig
-from sdv_sim.cli import one_line_errors
 
 LAMP_Z = 4.45  # the red lamp's centre, m above the road (sdv_sim.scene)
 LAMP_M = 0.30

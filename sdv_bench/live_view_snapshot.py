@@ -23,7 +23,7 @@ import threading
 
 import numpy as np
 
-from sdv_sim.cli import one_line_errors
+from sdv_base.cli import one_line_errors
 
 CHANNELS = ("/camera/overlay", "/map", "/policy/prediction", "/instruction")
 
@@ -149,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.parameter import Parameter as P
     from std_msgs.msg import String
 
+    from sdv_base.ros_graph import INSTRUCTION, LATCHED, ComposedGraph
     from sdv_control.episode_instruction import instruct
     from sdv_control.episodes import sample_episode
     from sdv_control.policy.network.checkpoint import shipped_checkpoint
@@ -156,7 +157,6 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_language.generator import InstructionGenerator
     from sdv_perception.segmenter_node import SegmenterNode
-    from sdv_sim.ros_graph import INSTRUCTION, LATCHED, ComposedGraph
     from sdv_sim.sim_node import TownSimNode
     from sdv_sim.town_generator import generate_town
 

@@ -17,9 +17,9 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
+from sdv_base.node_main import check_choices, choice, run_node
+from sdv_base.ros_graph import EVENTS, INSTRUCTION, SENSOR
 from sdv_data.bag_io import IMAGE_TOPICS, RECORDED_TOPICS, EpisodeBagWriter
-from sdv_sim.node_main import check_choices, choice, run_node
-from sdv_sim.ros_graph import EVENTS, INSTRUCTION, SENSOR
 
 SENSOR_TOPICS = IMAGE_TOPICS + ("camera/camera_info", "vehicle/imu", "vehicle/gnss")
 LATCHED_TOPICS = ("instruction/text", "sim/town")

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sdv_sim.cli import one_line_errors
+from sdv_base.cli import one_line_errors
 
 
 @one_line_errors("sdv-replay")
@@ -50,9 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.duration import Duration
     from rosgraph_msgs.msg import Clock
 
+    from sdv_base.ros_graph import EVENTS, LATCHED, SENSOR
     from sdv_data.bag_io import decompress_image, topic_of
     from sdv_sim import ros_io
-    from sdv_sim.ros_graph import EVENTS, LATCHED, SENSOR
 
     rclpy.init()
     node = rclpy.create_node("replay")

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sdv_sim.cli import one_line_errors
+from sdv_base.cli import one_line_errors
 
 
 def latency(checkpoint: str, n: int = 200, inference: bool = True) -> dict:
@@ -54,9 +54,9 @@ def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import Image
 
+    from sdv_base.ros_graph import best_effort, reliable
     from sdv_data.bag_io import decompress_image, topic_of
     from sdv_sim import ros_io
-    from sdv_sim.ros_graph import best_effort, reliable
 
     frames = []
     with AnyReader([Path(bag)]) as r:

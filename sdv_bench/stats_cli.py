@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from sdv_base.cli import one_line_errors
 from sdv_data.bag_io import (
     EPISODE_FILE,
     PER_FRAME_TOPICS,
@@ -30,7 +31,6 @@ from sdv_data.bag_io import (
     verify_bag,
     verify_checksums,
 )
-from sdv_sim.cli import one_line_errors
 
 COMMANDS = ("LANE_FOLLOW", "LEFT", "RIGHT", "STRAIGHT", "STOP")
 

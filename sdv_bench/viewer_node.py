@@ -31,9 +31,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from sdv_sim import ros_io, safe_json
-from sdv_sim.node_main import ranged, run_node
-from sdv_sim.ros_graph import LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION
+from sdv_base import safe_json
+from sdv_base.node_main import ranged, run_node
+from sdv_base.ros_graph import LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION
+from sdv_sim import ros_io
 
 from .viewer import jpeg, overlay_frame, prediction_lines, scene_update
 

@@ -18,7 +18,7 @@ from collections import Counter
 
 import numpy as np
 
-from sdv_sim.cli import one_line_errors
+from sdv_base.cli import one_line_errors
 from sdv_sim.town_generator import FAMILIES
 
 from .behaviour import BEHAVIOURS

@@ -21,10 +21,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import Joy
 from std_msgs.msg import String
 
-from sdv_sim import ros_io, safe_json
+from sdv_base import safe_json
+from sdv_base.node_main import check_choices, choice, ranged, run_node
+from sdv_base.ros_graph import LATCHED, RELIABLE
+from sdv_sim import ros_io
 from sdv_sim.geometry import to_body_frame
-from sdv_sim.node_main import check_choices, choice, ranged, run_node
-from sdv_sim.ros_graph import LATCHED, RELIABLE
 from sdv_sim.town_generator import generate_town
 
 from .behaviour import BEHAVIOURS

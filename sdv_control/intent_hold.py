@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any
 
-from sdv_sim import safe_json
+from sdv_base import safe_json
 from sdv_sim.dynamics import VehicleParams
 
 COMFORT_DECEL = 2.5  # m/s^2: a firm but comfortable stop (a hard brake is 7)

@@ -18,9 +18,9 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
 
+from sdv_base.node_main import ranged, run_node
+from sdv_base.ros_graph import RELIABLE
 from sdv_sim import ros_io
-from sdv_sim.node_main import ranged, run_node
-from sdv_sim.ros_graph import RELIABLE
 
 from .intervention import Controls, Intervention
 

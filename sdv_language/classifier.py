@@ -19,8 +19,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from sdv_sim.arguments import positive_int
-from sdv_sim.cli import one_line_errors
+from sdv_base.arguments import positive_int
+from sdv_base.cli import one_line_errors
 from sdv_sim.commands import DECISIONS
 
 from . import encoder as enc_mod

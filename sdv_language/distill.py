@@ -41,8 +41,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from sdv_sim.arguments import non_negative_int, positive_float, positive_int
-from sdv_sim.cli import one_line_errors
+from sdv_base.arguments import non_negative_int, positive_float, positive_int
+from sdv_base.cli import one_line_errors
 from sdv_sim.commands import DECISIONS
 
 from . import encoder as enc_mod

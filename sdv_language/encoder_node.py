@@ -26,8 +26,8 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
-from sdv_sim.node_main import ranged, run_node
-from sdv_sim.ros_graph import LATCHED, RELIABLE, latched
+from sdv_base.node_main import ranged, run_node
+from sdv_base.ros_graph import LATCHED, RELIABLE, latched
 
 from .authentication import AuthenticationError, InstructionVerifier, load_public_key, unwrap_unverified
 from .classifier import DEFAULT_CHECKPOINT

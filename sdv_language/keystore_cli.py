@@ -16,7 +16,7 @@ import argparse
 import os
 import sys
 
-from sdv_sim.cli import one_line_errors
+from sdv_base.cli import one_line_errors
 
 from .authentication import PUBLIC_NAME, AuthenticationError, generate_keypair, key_id, load_public_key
 

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sdv_sim.arguments import non_negative_int
-from sdv_sim.cli import one_line_errors
+from sdv_base.arguments import non_negative_int
+from sdv_base.cli import one_line_errors
 
 
 def _time_one(text: str, encoder, vocab) -> float:

@@ -31,8 +31,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from sdv_sim.arguments import ros_domain_id
-from sdv_sim.cli import one_line_errors
+from sdv_base.arguments import ros_domain_id
+from sdv_base.cli import one_line_errors
 
 RESEND_S = 2.0  # no answer this long after sending (the encoder discovered): send again
 NO_ANSWER = 3
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
     from rclpy.node import Node
     from std_msgs.msg import String
 
-    from sdv_sim.ros_graph import INSTRUCTION, RELIABLE
+    from sdv_base.ros_graph import INSTRUCTION, RELIABLE
 
     from .encoder_node import message_id
 

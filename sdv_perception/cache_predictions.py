@@ -17,8 +17,8 @@ import time
 import numpy as np
 import torch
 
-from sdv_sim.arguments import positive_int
-from sdv_sim.cli import one_line_errors
+from sdv_base.arguments import positive_int
+from sdv_base.cli import one_line_errors
 
 from .checkpoint import CheckpointError, load
 from .segmenter_node import DEFAULT_CHECKPOINT

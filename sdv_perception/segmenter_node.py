@@ -16,9 +16,9 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
+from sdv_base.node_main import ranged, run_node
+from sdv_base.ros_graph import EPISODE_CLOCK_GAP_S, NEWEST_FRAME, SEGMENTATION
 from sdv_sim import ros_io
-from sdv_sim.node_main import ranged, run_node
-from sdv_sim.ros_graph import EPISODE_CLOCK_GAP_S, NEWEST_FRAME, SEGMENTATION
 
 from .checkpoint import CheckpointError, load
 from .classes import colorize

@@ -15,8 +15,8 @@ import math
 import os
 import time
 
-from sdv_sim.arguments import positive_int
-from sdv_sim.cli import one_line_errors
+from sdv_base.arguments import positive_int
+from sdv_base.cli import one_line_errors
 
 
 def _lane_keeper(town, obs) -> tuple[float, float, float]:
@@ -76,7 +76,8 @@ def bench_lockstep(frames: int, width: int, height: int) -> dict:
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import Joy
 
-    from .ros_graph import RELIABLE
+    from sdv_base.ros_graph import RELIABLE
+
     from .sim_node import TownSimNode
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

@@ -8,7 +8,7 @@ import sys
 
 import cv2
 
-from sdv_sim.cli import one_line_errors
+from sdv_base.cli import one_line_errors
 
 
 @one_line_errors("sdv-town-map")

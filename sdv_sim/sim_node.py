@@ -26,10 +26,11 @@ from sensor_msgs.msg import CameraInfo, Image, Imu, Joy, NavSatFix
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from sdv_base.node_main import ranged, run_node
+from sdv_base.ros_graph import EPISODE_CLOCK_GAP_S, EVENTS, LATCHED, RELIABLE, SENSOR
+
 from . import ros_io
 from .camera import CameraConfig
-from .node_main import ranged, run_node
-from .ros_graph import EPISODE_CLOCK_GAP_S, EVENTS, LATCHED, RELIABLE, SENSOR
 from .sim_env import EpisodeConfig, SimConfig, TownEnv
 from .town_generator import FAMILIES
 from .weather import PRESETS

@@ -82,7 +82,7 @@ def test_four_nodes_started_with_no_parameters_drive_on_an_instruction(tmp_path)
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from sdv_sim.ros_graph import RELIABLE
+    from sdv_base.ros_graph import RELIABLE
 
     dom = reserved_domain(19)
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")

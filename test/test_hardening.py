@@ -357,7 +357,7 @@ def _run_node_in_child(mode: str) -> subprocess.CompletedProcess:
     code = f"""
 import rclpy
 from rclpy.node import Node
-from sdv_sim.node_main import run_node
+from sdv_base.node_main import run_node
 
 class N(Node):
     def __init__(self):
@@ -507,7 +507,7 @@ def test_an_exception_in_a_finaliser_at_shutdown_is_one_line_not_a_traceback():
 
     code = (
         "import sys\n"
-        "from sdv_sim.node_main import _one_line_unraisable\n"
+        "from sdv_base.node_main import _one_line_unraisable\n"
         "sys.unraisablehook = _one_line_unraisable('expert')\n"
         "class Future:\n"
         "    def __del__(self):\n"

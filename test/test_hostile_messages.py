@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-from sdv_sim import safe_json
+from sdv_base import safe_json
 
 NESTED = '{"sdv_signed":' + "[" * 995
 DEEP = "[" * 5000
@@ -49,11 +49,11 @@ def test_hostile_json_on_every_json_topic_leaves_every_node_up(ros_context):
     from rclpy.parameter import Parameter as P
     from std_msgs.msg import String
 
+    from sdv_base.ros_graph import INSTRUCTION, LATCHED, RELIABLE
     from sdv_bench.benchmark_node import BenchmarkNode
     from sdv_bench.viewer_node import ViewerNode
     from sdv_control.expert_node import ExpertNode
     from sdv_language.encoder_node import InstructionEncoderNode
-    from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE
 
     ctx, _ = ros_context
     nodes = [

@@ -133,8 +133,8 @@ def test_a_bare_negation_while_an_instruction_is_in_force_leaves_nothing_in_forc
     from rclpy.node import Node
     from std_msgs.msg import String
 
+    from sdv_base.ros_graph import INSTRUCTION, LATCHED, RELIABLE
     from sdv_language.encoder_node import InstructionEncoderNode
-    from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE
 
     ctx, _ = ros_context
     enc = InstructionEncoderNode(context=ctx)
@@ -186,10 +186,10 @@ def test_stop_stops_the_car_in_the_composed_graph_and_go_on_drives_it_on(ros_con
     from rclpy.parameter import Parameter as P
     from std_msgs.msg import String
 
+    from sdv_base.ros_graph import INSTRUCTION, RELIABLE
     from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
-    from sdv_sim.ros_graph import INSTRUCTION, RELIABLE
     from sdv_sim.sim_node import TownSimNode
 
     ctx, _ = ros_context

@@ -66,9 +66,9 @@ def test_safety_driver_node_answers_the_lockstep_with_one_of_the_two(ros_context
     from rclpy.node import Node
     from sensor_msgs.msg import Joy
 
+    from sdv_base.ros_graph import RELIABLE
     from sdv_control.intervention_node import SafetyDriverNode
     from sdv_sim import ros_io
-    from sdv_sim.ros_graph import RELIABLE
 
     ctx, _ = ros_context
     node = SafetyDriverNode(context=ctx)

@@ -1,6 +1,7 @@
-"""The package import graph runs one way: sim at the bottom, data above it, language and
-perception beside each other, control above them, bench on top (DESIGN.md). Every import
-statement counts, including the lazy ones inside functions."""
+"""The package import graph runs one way: the shared helpers (sdv_base) below everything,
+sim at the bottom, data above it, language and perception beside each other, control above
+them, bench on top (DESIGN.md). Every import statement counts, including the lazy ones
+inside functions."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-RANK = {"sdv_sim": 0, "sdv_data": 1, "sdv_language": 2, "sdv_perception": 2, "sdv_control": 3, "sdv_bench": 4}
+RANK = {"sdv_base": -1, "sdv_sim": 0, "sdv_data": 1, "sdv_language": 2, "sdv_perception": 2, "sdv_control": 3, "sdv_bench": 4}
 
 
 def imported_packages(path: Path) -> set[str]:

@@ -106,10 +106,10 @@ def test_an_unsigned_flood_does_not_refuse_the_operator(ros_context, tmp_path):
     from rclpy.parameter import Parameter as P
     from std_msgs.msg import String
 
+    from sdv_base.ros_graph import INSTRUCTION, RELIABLE
     from sdv_language.authentication import load_private_key, sign
     from sdv_language.encoder_node import InstructionEncoderNode, message_id
     from sdv_language.keystore_cli import main as keystore
-    from sdv_sim.ros_graph import INSTRUCTION, RELIABLE
 
     assert keystore(["create", str(tmp_path / "k")]) == 0
     key = load_private_key(str(tmp_path / "k"))

@@ -27,6 +27,7 @@ def test_colcon_build_installs_nodes_for_ros2_run(tmp_path):
         "resource",
         "config",
         "launch",
+        "sdv_base",
         "sdv_sim",
         "sdv_perception",
         "sdv_language",

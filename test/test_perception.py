@@ -208,7 +208,7 @@ def test_segmenter_node_answers_with_same_stamp(ros_context, tmp_path):
         pub.publish(ros_io.image_msg(img, "rgb8", ros_io.stamp_of(3.8)))  # 3 frames never arrived
         assert spin_until(ex, lambda: len(got) >= 3, timeout=10)
         assert node.dropped == 4  # 3.5, 3.6, 3.7 and the rejected 3.4 were never segmented
-        from sdv_sim.ros_graph import EPISODE_CLOCK_GAP_S
+        from sdv_base.ros_graph import EPISODE_CLOCK_GAP_S
 
         pub.publish(ros_io.image_msg(img, "rgb8", ros_io.stamp_of(3.8 + EPISODE_CLOCK_GAP_S)))  # town_sim's next episode
         assert spin_until(ex, lambda: len(got) >= 4, timeout=10)

@@ -332,9 +332,9 @@ def test_a_frame_left_behind_by_a_newer_one_is_dropped_not_braked_for(ros_contex
     from rclpy.parameter import Parameter as P
     from sensor_msgs.msg import Image, Joy
 
+    from sdv_base.ros_graph import RELIABLE
     from sdv_control.policy.runtime.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
     from sdv_sim import ros_io
-    from sdv_sim.ros_graph import RELIABLE
 
     ctx, _ = ros_context
     pol = PolicyNode(
@@ -450,9 +450,9 @@ def test_a_re_offered_frame_is_answered_again_with_the_same_control(ros_context,
     from rclpy.parameter import Parameter as P
     from sensor_msgs.msg import Image, Joy
 
+    from sdv_base.ros_graph import RELIABLE
     from sdv_control.policy.runtime.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
     from sdv_sim import ros_io
-    from sdv_sim.ros_graph import RELIABLE
 
     ctx, _ = ros_context
     pol = PolicyNode(context=ctx, parameter_overrides=[P("checkpoint", value=tiny_checkpoint(tmp_path / "p.pt"))])

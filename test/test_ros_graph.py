@@ -1,9 +1,9 @@
-"""The ROS plumbing's one home (sdv_sim/ros_graph.py): a composed graph that starts,
+"""The ROS plumbing's one home (sdv_base/ros_graph.py): a composed graph that starts,
 spins and stops cleanly, and QoS profiles whose publishers and subscribers match."""
 
 from std_msgs.msg import String
 
-from sdv_sim.ros_graph import EVENTS, INSTRUCTION, LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION, SENSOR, ComposedGraph, latched
+from sdv_base.ros_graph import EVENTS, INSTRUCTION, LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION, SENSOR, ComposedGraph, latched
 
 
 def test_a_composed_graph_delivers_on_each_profile_pair_and_closes_twice():

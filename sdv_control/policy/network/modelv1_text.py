@@ -18,9 +18,9 @@ import time
 
 import torch
 
+from sdv_base.arguments import positive_int
+from sdv_base.cli import one_line_errors
 from sdv_control.policy.network.modelv1 import NLP_CLASSES, NLP_FORMAT, SentenceEncoder
-from sdv_sim.arguments import positive_int
-from sdv_sim.cli import one_line_errors
 
 
 def _labelled(n: int, split: str, seed: int, heldout_only: bool = False):

@@ -16,10 +16,10 @@ import cv2
 import numpy as np
 import torch
 
+from sdv_base.cli import one_line_errors
 from sdv_control.policy.network.checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError, load
 from sdv_control.policy.network.inputs import image_tensor
 from sdv_control.policy.network.model import COMMAND_CLASSES, LIGHT_STATES, SPEED_LIMITS
-from sdv_sim.cli import one_line_errors
 
 HEADS = {
     "light": ("light_state_logits", LIGHT_STATES),

@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from sdv_base.cli import one_line_errors
 from sdv_control.policy.network.checkpoint import MAIN_DRIVER, PolicyCheckpointError
 from sdv_control.policy.runtime.config import DEFAULT_DECISION, RunnerConfig
 from sdv_control.policy.runtime.runner import PolicyRunner
-from sdv_sim.cli import one_line_errors
 
 
 @one_line_errors("sdv-policy-bench")

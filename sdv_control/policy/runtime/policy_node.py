@@ -35,6 +35,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image, Joy
 from std_msgs.msg import Float32MultiArray, String
 
+from sdv_base.node_main import choice, ranged, run_node
+from sdv_base.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
 from sdv_control.intent_hold import IntentHold
 from sdv_control.policy.network.checkpoint import MAIN_DRIVER, PolicyCheckpointError
 from sdv_control.policy.network.modelv1 import LIGHT_INPUTS
@@ -49,8 +51,6 @@ from sdv_control.policy.runtime.frame import DEPTH, GROUND_TRUTH, GUIDANCE, TEXT
 from sdv_control.policy.runtime.runner import BRAKE, PolicyOutput, braking, make_runner
 from sdv_language.encoder_node import encoder_of
 from sdv_sim import ros_io
-from sdv_sim.node_main import choice, ranged, run_node
-from sdv_sim.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
 
 CAMERA_QOS, LATCHED_TEXT, SEG_QOS = SENSOR, INSTRUCTION, SEGMENTATION
 # expert/command's keys, as the privileged baselines' guidance (runner.condition) names them

@@ -23,9 +23,9 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from sdv_base.cli import one_line_errors
 from sdv_control.policy.readers.lamp import LIGHT_RANGE_M, LampConfig, LampReader, load, save
 from sdv_control.policy.training.readers import add_training_args, bag_datasets, train_reader
-from sdv_sim.cli import one_line_errors
 
 BINS = ((0.0, 3.0), (3.0, 8.0), (8.0, 15.0), (15.0, 25.0))
 

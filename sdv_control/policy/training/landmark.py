@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from sdv_base.cli import one_line_errors
 from sdv_control.policy.readers.landmark import (
     ATTRIBUTES,
     TURNS,
@@ -39,7 +40,6 @@ from sdv_control.policy.readers.landmark import (
     split_logits,
 )
 from sdv_control.policy.training.readers import add_training_args, train_reader
-from sdv_sim.cli import one_line_errors
 
 THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)  # the one that scores best is the runner's
 MIN_PIXELS = 150 * (200 * 88) / (400 * 176)  # sdv_language.landmarks.MIN_PIXELS at 200x88

@@ -31,8 +31,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from sdv_base.cli import one_line_errors
 from sdv_control.policy.readers.landmark import ATTRIBUTES, CELL, JUNCTION_RADIUS_M, TURNS
-from sdv_sim.cli import one_line_errors
 
 TRAIN_WEATHERS = ("clear_noon", "cloudy_noon", "wet_noon", "clear_sunset")
 MAJORITY = 0.4  # a cell is a building's when that building covers this share of it

@@ -28,11 +28,11 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from sdv_base.arguments import positive_int
+from sdv_base.cli import one_line_errors
 from sdv_control.policy.network.checkpoint import PolicyCheckpointError, read, save
 from sdv_control.policy.network.inputs import goal_features, goal_in_car_frame, image_tensor
 from sdv_control.policy.network.model import AGENT_OF, COMMAND_IDS, CONDITIONINGS, ModelV2, PolicyConfig, parameter_count
-from sdv_sim.arguments import positive_int
-from sdv_sim.cli import one_line_errors
 
 if TYPE_CHECKING:
     from sdv_data.dataset import BagDataset

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from sdv_sim.arguments import positive_int
+from sdv_base.arguments import positive_int
 
 M = TypeVar("M", bound=nn.Module)
 

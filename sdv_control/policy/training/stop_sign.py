@@ -26,10 +26,10 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from sdv_base.cli import one_line_errors
 from sdv_control.policy.readers.stop_sign import STOP_RANGE_M, StopConfig, StopSignReader, load, save
 from sdv_control.policy.training.lamp import image
 from sdv_control.policy.training.readers import add_training_args, bag_datasets, train_reader
-from sdv_sim.cli import one_line_errors
 
 BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 15.0), (15.0, 25.0))
 

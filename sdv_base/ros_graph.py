@@ -23,7 +23,7 @@ is named for the role it plays:
   viewer), best effort, depth 1: older frames are overwritten, never queued;
 - `SEGMENTATION`: the segmenter's output, reliable, depth 5 (the policy waits for it).
 
-Import rclpy only through here and sdv_sim.node_main / ros_io; the pure cores never do.
+Import rclpy only through here and sdv_base.node_main / ros_io; the pure cores never do.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ episodes are kept, the rest are run. A worker that dies has its episode redone b
 worker. Every episode counts, as on the leaderboard: a town that cannot give the wanted
 instruction kind is replaced by another of the episode's range (drawn from its seed), and
 an episode that raises or runs past its wall-clock limit is scored as failed with the
-route completion it reached. Scoring is leaderboard 2.0's (sdv_bench.leaderboard), each
+route completion it reached. Scoring is leaderboard 2.0's (sdv_bench.scoring.leaderboard), each
 result with sdv-1's beside it (`legacy`); towns come from `--split dev` (the default, for
 tuning) or `--split test` (for reported figures), or a user's own `--towns LO-HI`.
 """
@@ -34,11 +34,10 @@ import numpy as np
 from sdv_base import safe_json
 from sdv_base.arguments import positive_int
 from sdv_base.cli import one_line_errors
-
-from .episode_scorer import judge_told, summarize
-from .leaderboard import SCORING
-from .route_monitor import ENDINGS
-from .suites import (
+from sdv_bench.scoring.episode_scorer import judge_told, summarize
+from sdv_bench.scoring.leaderboard import SCORING
+from sdv_bench.scoring.route_monitor import ENDINGS
+from sdv_bench.suites import (
     INTENT_SCENARIOS,
     SPLITS,
     SUITES,
@@ -116,11 +115,10 @@ class BenchWorker:
         from std_msgs.msg import String
 
         from sdv_base.ros_graph import INSTRUCTION, LATCHED, RELIABLE, ComposedGraph
+        from sdv_bench.benchmark_node import BenchmarkNode
         from sdv_language.encoder_node import InstructionEncoderNode
         from sdv_perception.segmenter_node import SegmenterNode
         from sdv_sim.sim_node import TownSimNode
-
-        from .benchmark_node import BenchmarkNode
 
         self.P, self.String = Parameter, String
         self.agent_kind, self.checkpoints, self.max_frames = agent, checkpoints, max_frames
@@ -224,7 +222,7 @@ class BenchWorker:
 
     def _instruction(self, ep: BenchEpisode, env, route, spec, rng: np.random.Generator):
         if ep.scenario:
-            from .scenarios import speech_plan
+            from sdv_bench.scenarios import speech_plan
 
             got = speech_plan(ep.scenario, env, route, spec, rng)
             if got is None:
@@ -345,7 +343,7 @@ class BenchWorker:
             "instruction": ins,
         }
         if ep.scenario in WRONG_SCENARIOS:
-            from .scenarios import WRONG_SAFETY_S
+            from sdv_bench.scenarios import WRONG_SAFETY_S
 
             defn["safety_s"] = WRONG_SAFETY_S
         self.pub_episode.publish(self.String(data=json.dumps(defn)))
@@ -414,7 +412,7 @@ class BenchWorker:
         if self.trace:
             res["trace"] = trace
         if plan is not None:
-            from .scenarios import operator_score
+            from sdv_bench.scenarios import operator_score
 
             res["spoken"] = plan.log
             if ep.scenario == "operator":
@@ -422,7 +420,7 @@ class BenchWorker:
         if ep.scenario in WRONG_SCENARIOS:
             res = judge_told(res, self.told, plan.log if plan is not None else [], ep.scenario)
         if ep.scenario in INTENT_SCENARIOS and plan is not None:
-            from .scenarios import intent_score
+            from sdv_bench.scenarios import intent_score
 
             res = intent_score(res, plan.log, speeds)
         return res
@@ -498,7 +496,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
     """`results`: this worker's own pipe to the parent (see run_all)."""
     import torch
 
-    from .graph import die_with_parent
+    from sdv_bench.graph import die_with_parent
 
     # a killed sdv-benchmark left its workers running, holding their ROS domains (SIGINT is rclpy's)
     die_with_parent(signal.SIGKILL)
@@ -735,7 +733,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
         with open(a.json, "w") as f:
             json.dump(summary, f, indent=1)
     if not a.no_report:
-        from .report import write_report
+        from sdv_bench.report import write_report
 
         print(f"report: {write_report(summary, results, out)}")
     missing = [e.name for e in plan if not episode_file(out, e.name).exists()]
@@ -878,7 +876,7 @@ def run_ray(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     with its own graph and ROS domain; each result is written as it comes, as run_all does."""
     from tqdm import tqdm
 
-    from . import ray_backend
+    from sdv_bench import ray_backend
 
     bar = tqdm(total=len(todo), unit="ep", desc="benchmark (ray)")
     n = {"done": 0, "ok": 0}

@@ -28,9 +28,8 @@ from std_msgs.msg import String
 from sdv_base import safe_json
 from sdv_base.node_main import ranged, run_node
 from sdv_base.ros_graph import EVENTS, LATCHED, reliable
+from sdv_bench.scoring.episode_scorer import EpisodeScorer, should_wait
 from sdv_sim import ros_io
-
-from .episode_scorer import EpisodeScorer, should_wait
 
 RELIABLE = EVENTS  # a frame's parts may arrive in bursts; none may be lost
 

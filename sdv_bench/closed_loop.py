@@ -21,10 +21,9 @@ import numpy as np
 
 from sdv_base.arguments import non_negative_int, positive_int
 from sdv_base.cli import one_line_errors
+from sdv_bench.scoring.episode_scorer import EpisodeScorer, should_wait, summarize
+from sdv_bench.scoring.route_monitor import ENDINGS
 from sdv_sim.weather import PRESETS
-
-from .episode_scorer import EpisodeScorer, should_wait, summarize
-from .route_monitor import ENDINGS
 
 
 @dataclass(frozen=True)
@@ -189,13 +188,12 @@ def main(argv: list[str] | None = None) -> int:
         "--vehicle-rule", action="store_true", help="the policy also keeps short of a vehicle in its path (vehicle_rule.py)"
     )
     a = ap.parse_args(argv)
+    from sdv_bench.data.collect import parse_range
     from sdv_control.agents import ExpertAgent, PolicyAgent
     from sdv_control.policy.network.checkpoint import MAIN_DRIVER, PolicyCheckpointError
     from sdv_control.policy.runtime.config import DEFAULT_DECISION, RunnerConfig, rules_text
     from sdv_sim.camera import CameraConfig
     from sdv_sim.sim_env import SimConfig, TownEnv
-
-    from .collect import parse_range
 
     try:
         seeds = parse_range(a.town_seeds)

@@ -17,8 +17,7 @@ import sys
 from pathlib import Path
 
 from sdv_base.cli import one_line_errors
-
-from .scoring import wilson
+from sdv_bench.scoring.sdv1 import wilson
 
 # (success seen, success unseen, km per infraction seen, km per infraction unseen), copied.
 PUBLISHED = {

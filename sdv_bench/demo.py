@@ -81,6 +81,8 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
     from std_msgs.msg import Float32MultiArray, String
 
     from sdv_base.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR, ComposedGraph
+    from sdv_bench.closed_loop import waiting_reason
+    from sdv_bench.scoring.route_monitor import RouteMonitor
     from sdv_control.episode_instruction import instruct
     from sdv_control.route_plot import plot_route
     from sdv_language.encoder_node import InstructionEncoderNode
@@ -90,9 +92,6 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
     from sdv_sim import ros_io
     from sdv_sim.sim_node import TownSimNode
     from sdv_sim.town_map import montage
-
-    from .closed_loop import waiting_reason
-    from .route_monitor import RouteMonitor
 
     graph = ComposedGraph(a.domain_id)
     ctx = graph.context

@@ -243,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
                 flush=True,
             )
         if a.graph_png:
-            from .graph_picture import draw_topic_graph
+            from sdv_bench.graph_picture import draw_topic_graph
 
             draw_topic_graph(rows, a.graph_png, f"sdv-graph --agent {a.agent}: the topic graph discovered on domain {a.domain}")
             print(f"sdv-graph: topic graph drawn in {a.graph_png}", flush=True)

@@ -267,9 +267,8 @@ def processes(
     from rclpy.context import Context
 
     from sdv_base.ros_graph import latched, reliable
+    from sdv_bench.graph import config_path, die_with_parent, node_command, send_instruction
     from sdv_sim.ros_io import stamp_ns
-
-    from .graph import config_path, die_with_parent, node_command, send_instruction
 
     exe_dir = os.path.dirname(sys.executable)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")

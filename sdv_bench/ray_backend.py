@@ -42,7 +42,7 @@ class EpisodeActor:
         import ray
 
         os.environ.update(ENV)
-        from .benchmark import claim_domains
+        from sdv_bench.benchmark import claim_domains
 
         ids, self._locks = claim_domains(domain_base, 1)
         self.domain = ids[0]
@@ -53,7 +53,7 @@ class EpisodeActor:
         self.local = (shared_fs or self.node == driver_node) and os.environ.get("SDV_RAY_SHIP_BAGS") != "1"
         self.worker: Any
         if kind == "collect":
-            from .collect import CollectionWorker
+            from sdv_bench.data.collect import CollectionWorker
 
             self.out = kwargs["out_dir"] if self.local else tempfile.mkdtemp(prefix="sdv-collect-")
             self.worker = CollectionWorker(
@@ -63,7 +63,7 @@ class EpisodeActor:
             import torch
 
             torch.set_num_threads(1)
-            from .benchmark import BenchWorker
+            from sdv_bench.benchmark import BenchWorker
 
             self.worker = BenchWorker(
                 kwargs["agent"],
@@ -82,7 +82,7 @@ class EpisodeActor:
 
     def run(self, item: dict) -> dict:
         if self.kind == "benchmark":
-            from .benchmark import BenchEpisode, _maybe_die, crash_result
+            from sdv_bench.benchmark import BenchEpisode, _maybe_die, crash_result
 
             ep = BenchEpisode(**item)
             _maybe_die(ep.name)  # the resume test's fault injection, as in the process pool
@@ -90,7 +90,7 @@ class EpisodeActor:
                 return self.worker.run(ep)
             except Exception as exc:  # noqa: BLE001 - scored as failed, as the process pool does
                 return crash_result(self.worker, ep, exc)
-        from .collect import REJECTED_DIR, EpisodePlan
+        from sdv_bench.data.collect import REJECTED_DIR, EpisodePlan
 
         plan = EpisodePlan(**item)
         try:
@@ -204,9 +204,8 @@ def write_shipped_bag(out: Path, r: dict) -> None:
     """A bag an actor on another host sent back: written through .partial/ and renamed
     into place, as the recorder does, so a crash here never leaves a half bag that looks
     whole."""
+    from sdv_bench.data.collect import REJECTED_DIR
     from sdv_data.bag_io import PARTIAL_DIR
-
-    from .collect import REJECTED_DIR
 
     if "files" in r:
         part = out / PARTIAL_DIR / r["name"]

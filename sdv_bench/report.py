@@ -39,7 +39,7 @@ def write_report(summary: dict, results: list[dict], out: Path) -> Path:
         f"checkpoint: `{json.dumps(summary['checkpoint'])}`",
         "",
         f"Scoring `{summary.get('scoring', 'sdv-1')}`, endings `{summary.get('endings', 'strict')}`, towns "
-        f"`{summary.get('split')}`: driving score = route completion x penalty (sdv_bench.leaderboard); "
+        f"`{summary.get('split')}`: driving score = route completion x penalty (sdv_bench.scoring.leaderboard); "
         "km per infraction with `+` is a lower bound (no infraction in the cell).",
         "",
         "| suite / cell | episodes | success | route completion % | infraction factor | driving score | "

@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from sdv_bench.episode_scorer import EpisodeScorer, summarize
-from sdv_bench.scoring import PENALTY, km_per_infraction, score
+from sdv_bench.scoring.episode_scorer import EpisodeScorer, summarize
+from sdv_bench.scoring.sdv1 import PENALTY, km_per_infraction, score
 from sdv_bench.suites import SUITES, build_suite, read_phrasings
 from sdv_control.episodes import sample_episode
 from sdv_sim.town_generator import generate_town

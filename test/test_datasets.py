@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sdv_bench.collect import CollectionWorker, plan_episodes
+from sdv_bench.data.collect import CollectionWorker, plan_episodes
 from sdv_data.bag_io import EPISODE_FILE, PARTIAL_DIR, PER_FRAME_TOPICS, TYPESTORE, compress_image, decompress_image, stored_topic
 from sdv_data.dataset import BagDataset
 from sdv_sim.commands import LowLevelCommand as C
@@ -196,7 +196,7 @@ def test_killed_collection_resumes(tmp_path):
 
 def test_committed_sample_bags(tmp_path):
     root = Path(__file__).resolve().parent.parent / "bags" / "sample"
-    from sdv_bench.stats_cli import check_bag
+    from sdv_bench.data.stats import check_bag
 
     bags = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     assert len(bags) >= 2
@@ -233,7 +233,7 @@ def test_collection_aimed_at_instruction_kinds(tmp_path):
     """--kinds: each episode asks for a kind in turn; the seed that gave it is recorded."""
     from conftest import reserved_domain
 
-    from sdv_bench.collect import plan_episodes
+    from sdv_bench.data.collect import plan_episodes
 
     plans = plan_episodes(["dense"], [0, 1], 4, 3, kinds=["ordinal", "two_step"])
     assert [p.kind for p in plans] == ["ordinal", "two_step"] * 2 and [p.decisions for p in plans] == [1, 2] * 2
@@ -288,7 +288,7 @@ def test_a_collection_episode_whose_sim_stops_stepping_is_given_up_not_waited_on
     from conftest import reserved_domain
     from rclpy.parameter import Parameter
 
-    from sdv_bench import collect
+    from sdv_bench.data import collect
 
     monkeypatch.setattr(collect, "STALL_S", 2.0)
     plan = plan_episodes(["dense"], [0], 1, seed=7, npc_range=(0, 0), noise_fraction=0.0)[0]
@@ -340,7 +340,7 @@ def test_a_collection_worker_that_dies_is_replaced_and_its_episode_redone_on_res
     reported as an error and collected by the next run."""
     from conftest import reserved_domain
 
-    from sdv_bench.collect import main
+    from sdv_bench.data.collect import main
 
     args = ["--out", str(tmp_path / "c"), "--families", "dense", "--town-seeds", "0", "--episodes-per-family", "3"]
     args += ["--width", "64", "--height", "32", "--npcs", "0", "--noise-fraction", "0", "--two-step-fraction", "0"]

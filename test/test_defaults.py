@@ -40,7 +40,7 @@ def _node_classes():
 def test_the_params_file_holds_the_nodes_own_defaults(ros_context):
     from rclpy.parameter import Parameter
 
-    from sdv_bench.viewer_node import DEFAULT_PORT, ViewerNode
+    from sdv_bench.viewer.viewer_node import DEFAULT_PORT, ViewerNode
 
     ctx, _ = ros_context
     cfg = yaml.safe_load((ROOT / "config" / "sdv.yaml").read_text())

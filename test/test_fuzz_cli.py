@@ -133,7 +133,7 @@ def test_any_arguments_end_in_an_exit_code_not_a_traceback(cli, tmp_path_factory
     run()
 
 
-@pytest.mark.parametrize("module", ["sdv_bench.collect", "sdv_bench.dataset_bench"])
+@pytest.mark.parametrize("module", ["sdv_bench.data.collect", "sdv_bench.data.dataset_bench"])
 def test_a_camera_size_out_of_range_is_refused_before_any_worker_starts(module, tmp_path, capsys):
     """Found by the fuzzer: `sdv-dataset-bench --height 0` ended in a worker's traceback
     (town_sim's parameter range), `sdv-collect --height 0` in "all workers exited"."""
@@ -158,8 +158,8 @@ def test_a_camera_size_out_of_range_is_refused_before_any_worker_starts(module, 
         ("sdv_bench.graph_bench", ["--domain", "-1"], "--domain: must be at least 0, got -1"),
         ("sdv_bench.graph_bench", ["--checkpoint", "nan"], "policy checkpoint nan does not exist"),
         ("sdv_bench.graph_bench", ["--operator-key", "0"], "cannot read the operator's public key"),
-        ("sdv_bench.dataset_bench", ["--collect-episodes", "-1"], "--collect-episodes: must be at least 0, got -1"),
-        ("sdv_sim.bench", ["--frames", "0"], "--frames: must be at least 1, got 0"),
+        ("sdv_bench.data.dataset_bench", ["--collect-episodes", "-1"], "--collect-episodes: must be at least 0, got -1"),
+        ("sdv_sim.sim_bench", ["--frames", "0"], "--frames: must be at least 1, got 0"),
         ("sdv_sim.map_cli", ["--width", "0"], "camera size 0x176 outside 16..4096"),
         ("sdv_language.classifier", ["--steps", "0"], "--steps: must be at least 1, got 0"),
         ("sdv_control.policy.training.policy", ["--threads", "-1"], "--threads: must be at least 1, got -1"),

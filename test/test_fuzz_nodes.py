@@ -461,7 +461,7 @@ def viewer(ctx):
     pytest.importorskip("foxglove")
     from rclpy.parameter import Parameter as P
 
-    from sdv_bench.viewer_node import ViewerNode
+    from sdv_bench.viewer.viewer_node import ViewerNode
 
     node = ViewerNode(context=ctx, parameter_overrides=[P("port", value=0)])
     yield node

@@ -122,7 +122,7 @@ def test_sim_parameters_are_checked_at_start_and_at_runtime(ros_context, name, v
     "node, name, bad, good",
     [
         ("sdv_control.expert_node:ExpertNode", "behaviour", "cautous", "cautious"),
-        ("sdv_bench.recorder_node:RecorderNode", "storage", "mcpa", "sqlite3"),
+        ("sdv_bench.data.recorder_node:RecorderNode", "storage", "mcpa", "sqlite3"),
     ],
 )
 def test_string_options_are_checked_so_a_typo_never_falls_back(ros_context, tmp_path, node, name, bad, good):
@@ -302,7 +302,7 @@ def test_an_instruction_flood_is_answered_and_changes_nothing(ros_context):
 
 
 def test_collect_refuses_a_non_positive_budget_and_stops_at_the_budget(tmp_path, capsys):
-    from sdv_bench.collect import main
+    from sdv_bench.data.collect import main
 
     assert main(["--out", str(tmp_path / "c"), "--disk-budget-gb", "-1"]) == 2
     assert "positive" in capsys.readouterr().err
@@ -338,7 +338,7 @@ def test_stats_without_check_does_not_count_a_bag_whose_data_is_gone(tmp_path, c
     import shutil
     from pathlib import Path
 
-    from sdv_bench.stats_cli import main
+    from sdv_bench.data.stats import main
 
     root = Path(__file__).resolve().parent.parent / "bags" / "sample"
     bags = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
@@ -417,8 +417,8 @@ def test_a_flood_after_another_refusal_does_not_kill_the_encoder(ros_context):
 @pytest.mark.parametrize(
     "node, name, bad, good",
     [
-        ("sdv_bench.viewer_node:ViewerNode", "jpeg_quality", 500, 50),
-        ("sdv_bench.viewer_node:ViewerNode", "port", 70000, 0),
+        ("sdv_bench.viewer.viewer_node:ViewerNode", "jpeg_quality", 500, 50),
+        ("sdv_bench.viewer.viewer_node:ViewerNode", "port", 70000, 0),
         ("sdv_language.encoder_node:InstructionEncoderNode", "max_bytes", 0, 200),
         ("sdv_control.policy.runtime.policy_node:PolicyNode", "input_timeout_s", -1.0, 0.5),
         ("sdv_bench.benchmark_node:BenchmarkNode", "status_every", 0, 5),

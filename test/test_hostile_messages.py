@@ -29,7 +29,7 @@ def test_safe_json_refuses_what_would_recurse_and_what_is_too_big():
 def test_viewer_draws_after_a_prediction_whose_numbers_are_not_numbers():
     import numpy as np
 
-    from sdv_bench.viewer import overlay_frame, prediction_lines
+    from sdv_bench.viewer.scene import overlay_frame, prediction_lines
 
     for bad in ("n/a", "", None, "1e999x", "nan"):
         lines = prediction_lines(
@@ -51,7 +51,7 @@ def test_hostile_json_on_every_json_topic_leaves_every_node_up(ros_context):
 
     from sdv_base.ros_graph import INSTRUCTION, LATCHED, RELIABLE
     from sdv_bench.benchmark_node import BenchmarkNode
-    from sdv_bench.viewer_node import ViewerNode
+    from sdv_bench.viewer.viewer_node import ViewerNode
     from sdv_control.expert_node import ExpertNode
     from sdv_language.encoder_node import InstructionEncoderNode
 

@@ -127,7 +127,7 @@ def test_collection_with_the_policy_driving_records_who_drove(tmp_path):
     rejected, with its metadata)."""
     from conftest import reserved_domain
 
-    from sdv_bench.collect import REJECTED_DIR, CollectionWorker, plan_episodes
+    from sdv_bench.data.collect import REJECTED_DIR, CollectionWorker, plan_episodes
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     plan = plan_episodes(["dense"], [3], 1, seed=21, npc_range=(0, 0), noise_fraction=0.0)[0]
@@ -145,7 +145,7 @@ def test_collection_with_the_policy_driving_records_who_drove(tmp_path):
 
 
 def test_collect_refuses_a_checkpoint_without_the_policy_driver(tmp_path, capsys):
-    from sdv_bench.collect import main
+    from sdv_bench.data.collect import main
 
     assert main(["--out", str(tmp_path / "c"), "--checkpoint", "x.pt"]) == 2
     assert "--checkpoint is for --driver policy" in capsys.readouterr().err

@@ -9,15 +9,15 @@ import math
 import numpy as np
 import pytest
 
-from sdv_bench.episode_scorer import EpisodeScorer, judge_told, summarize
-from sdv_bench.leaderboard import (
+from sdv_bench.scoring.episode_scorer import EpisodeScorer, judge_told, summarize
+from sdv_bench.scoring.leaderboard import (
     BLOCKED_S,
     CollisionFilter,
     MinimumSpeed,
     penalty,
     percentage_factor,
 )
-from sdv_bench.scoring import wilson
+from sdv_bench.scoring.sdv1 import wilson
 from sdv_bench.suites import build_suite, parse_towns
 from sdv_control.episodes import sample_episode
 from sdv_sim.town_generator import generate_town

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from sdv_bench.episode_scorer import EpisodeScorer, summarize
 from sdv_bench.scenarios import REJECTED, SpeechPlan, Utterance, absent_description, operator_score, speech_plan, turns_made
+from sdv_bench.scoring.episode_scorer import EpisodeScorer, summarize
 from sdv_bench.suites import OPERATOR_JUNCTIONS, WRONG_SCENARIOS, build_suite
 
 

@@ -12,7 +12,7 @@ import threading
 import cv2
 import numpy as np
 
-from sdv_bench.viewer import overlay_frame, prediction_lines
+from sdv_bench.viewer.scene import overlay_frame, prediction_lines
 
 
 def test_overlay_writes_the_state_on_the_frame():
@@ -55,7 +55,7 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image
 
-    from sdv_bench.viewer_node import ViewerNode
+    from sdv_bench.viewer.viewer_node import ViewerNode
     from sdv_sim import ros_io
 
     ctx, _ = ros_context

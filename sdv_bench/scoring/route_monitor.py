@@ -18,7 +18,7 @@ A collision is ended by the caller from the simulator's events.
 
 These are the `strict` endings, sdv's own before leaderboard 2.0 scoring. With
 `endings="leaderboard"` the monitor ends a route as the leaderboard's route criteria do
-(`sdv_bench.leaderboard`): a wrong turn is noted but the route goes on until the car is
+(`sdv_bench.scoring.leaderboard`): a wrong turn is noted but the route goes on until the car is
 `deviation_m` from it (InRouteTest; it then ends as `wrong_turn` with the junction's
 detail, or `route_deviation`), and `blocked` is the car slower than 0.1 m/s for 180 s
 (ActorBlockedTest), whatever it waits for; a collision does not end the route.
@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .leaderboard import BLOCKED_S, BLOCKED_SPEED
+from sdv_bench.scoring.leaderboard import BLOCKED_S, BLOCKED_SPEED
 
 ENDINGS = ("leaderboard", "strict")
 

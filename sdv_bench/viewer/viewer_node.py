@@ -34,9 +34,8 @@ from std_msgs.msg import String
 from sdv_base import safe_json
 from sdv_base.node_main import ranged, run_node
 from sdv_base.ros_graph import LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION
+from sdv_bench.viewer.scene import jpeg, overlay_frame, prediction_lines, scene_update
 from sdv_sim import ros_io
-
-from .viewer import jpeg, overlay_frame, prediction_lines, scene_update
 
 DEFAULT_PORT = 8765
 
@@ -118,7 +117,7 @@ class ViewerNode(Node):
         self.ch_ins.log({"text": self.instruction, "status": self.status})
 
     def _on_episode(self, msg: String) -> None:
-        from .benchmark_node import route_of
+        from sdv_bench.benchmark_node import route_of
 
         try:
             self.route = np.asarray(route_of(safe_json.loads(msg.data))[1].waypoints)

@@ -3,7 +3,7 @@
 Pure (no rclpy): the `benchmark` node feeds it from topics, the in-process closed loop
 from `TownEnv` observations, and both get the same result dict:
 
-- `scoring: "leaderboard-2.0"` (sdv_bench.leaderboard) and `endings` (`leaderboard`:
+- `scoring: "leaderboard-2.0"` (sdv_bench.scoring.leaderboard) and `endings` (`leaderboard`:
   a collision does not end the route; `strict`: sdv's earlier endings, route_monitor),
 - `end_reason`: success | wrong_turn | collision (strict) | route_deviation | blocked |
   timeout, with its detail; `success` is the route's end reached with no collision,
@@ -12,7 +12,7 @@ from `TownEnv` observations, and both get the same result dict:
   `outside_lanes_share`, `min_speed_checkpoints` / `min_speed_factor`, the leaderboard's
   `infraction_counts`, `penalty` and `driving_score`; every infraction event with its frame
   and place,
-- `legacy`: sdv-1's result for the same drive (sdv_bench.scoring, strict endings),
+- `legacy`: sdv-1's result for the same drive (sdv_bench.scoring.sdv1, strict endings),
 - distance driven, frames, and the command similarity (the share of frames on which the
   agent's low-level command equals the route's command at that place, thesis Fig. 5.15)
   where the agent publishes one.
@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 
-from .leaderboard import (
+from sdv_bench.scoring.leaderboard import (
     PENALTY_VALUE,
     SCORING,
     CollisionFilter,
@@ -39,10 +39,10 @@ from .leaderboard import (
     collision_category,
     outside_route_lanes,
 )
-from .leaderboard import penalty as lb_penalty
-from .route_monitor import EndReason, RouteMonitor
-from .scoring import LEGACY, infraction_counts, km_per_infraction, score, wilson
-from .suites import WRONG_SCENARIOS
+from sdv_bench.scoring.leaderboard import penalty as lb_penalty
+from sdv_bench.scoring.route_monitor import EndReason, RouteMonitor
+from sdv_bench.scoring.sdv1 import LEGACY, infraction_counts, km_per_infraction, score, wilson
+from sdv_bench.suites import WRONG_SCENARIOS
 
 INFRACTION_EVENTS = {
     "collision": None,

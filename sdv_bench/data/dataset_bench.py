@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.check:
         from pathlib import Path
 
-        from .stats_cli import check_bag
+        from sdv_bench.data.stats import check_bag
 
         bags = [p for p in Path(a.data).iterdir() if p.is_dir() and not p.name.startswith(".")]
         problems = {b.name: check_bag(b) for b in bags}

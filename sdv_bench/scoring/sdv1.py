@@ -1,7 +1,7 @@
 """sdv's first scoring ("sdv-1"), kept beside leaderboard 2.0's for one release, and the
 statistics every suite reports (km per infraction, Wilson intervals).
 
-Leaderboard 2.0's scoring, the default, is `sdv_bench.leaderboard`; sdv-1 was:
+Leaderboard 2.0's scoring, the default, is `sdv_bench.scoring.leaderboard`; sdv-1 was:
 
 penalty = 0.60^(vehicle collisions) x 0.65^(static collisions) x 0.70^(red-light runs)
           x 0.80^(stop-sign runs) x 0.95^(lane invasions + off-road events)

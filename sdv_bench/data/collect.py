@@ -126,11 +126,10 @@ class CollectionWorker:
         from std_msgs.msg import String
 
         from sdv_base.ros_graph import EVENTS, INSTRUCTION, ComposedGraph
+        from sdv_bench.data.recorder_node import RecorderNode
         from sdv_control.expert_node import ExpertNode
         from sdv_sim import ros_io
         from sdv_sim.sim_node import TownSimNode
-
-        from .recorder_node import RecorderNode
 
         self.out_dir, self.max_frames = out_dir, max_frames
         self.P, self.String, self.ros_io = Parameter, String, ros_io
@@ -373,7 +372,7 @@ def _maybe_die(name: str) -> None:
 def _worker_main(index: int, args: dict, tasks, results) -> None:
     """`tasks`: this worker's own queue (one episode at a time, None to stop); `results`:
     its own pipe to the parent (see main)."""
-    from .graph import die_with_parent
+    from sdv_bench.graph import die_with_parent
 
     # a killed parent must not leave workers holding their ROS domains (SIGINT is rclpy's)
     die_with_parent(signal.SIGKILL)
@@ -684,7 +683,7 @@ def _collect_ray(a, todo: list, out: Path) -> int:
     each with its own graph and ROS domain; the summary line is the process pool's."""
     from tqdm import tqdm
 
-    from . import ray_backend
+    from sdv_bench import ray_backend
 
     counts = {"ok": 0, "rejected": 0, "errors": 0, "frames": 0, "ok_frames": 0, "bytes": 0}
     t0 = time.perf_counter()

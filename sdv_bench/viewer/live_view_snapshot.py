@@ -6,7 +6,7 @@ policy, viewer), and draws the last message of each: `/camera/overlay` (the JPEG
 sent), `/map` (the SceneUpdate decoded with its own protobuf schema: route, trajectory,
 car), `/policy/prediction` and `/instruction` (their JSON).
 
-    python -m sdv_bench.live_view_snapshot --out docs/live_view.png
+    python -m sdv_bench.viewer.live_view_snapshot --out docs/live_view.png
 
 Needs the `websockets` client of requirements-dev.txt (the viewer test's client).
 """
@@ -150,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     from std_msgs.msg import String
 
     from sdv_base.ros_graph import INSTRUCTION, LATCHED, ComposedGraph
+    from sdv_bench.viewer.viewer_node import ViewerNode
     from sdv_control.episode_instruction import instruct
     from sdv_control.episodes import sample_episode
     from sdv_control.policy.network.checkpoint import shipped_checkpoint
@@ -159,8 +160,6 @@ def main(argv: list[str] | None = None) -> int:
     from sdv_perception.segmenter_node import SegmenterNode
     from sdv_sim.sim_node import TownSimNode
     from sdv_sim.town_generator import generate_town
-
-    from .viewer_node import ViewerNode
 
     town = generate_town("dense", a.town_seed)
     spec, route = sample_episode(town, a.episode_seed)

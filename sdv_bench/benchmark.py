@@ -34,6 +34,8 @@ import numpy as np
 from sdv_base import safe_json
 from sdv_base.arguments import positive_int
 from sdv_base.cli import one_line_errors
+from sdv_bench.domains import claim_domains
+from sdv_bench.fault_injection import BENCH_KILL_ONCE, maybe_die
 from sdv_bench.scoring.episode_scorer import judge_told, summarize
 from sdv_bench.scoring.leaderboard import SCORING
 from sdv_bench.scoring.route_monitor import ENDINGS
@@ -296,7 +298,7 @@ class BenchWorker:
                     P("max_frames", value=1),
                 ]
             )
-            self.sim._reset_episode()
+            self.sim.reset_episode()
             ins = self._instruction(ep, self.sim.env, route, spec, self.instruction_rng(ep, seed, town_seed))
             if ins is not None:
                 return seed, spec, route, ins
@@ -353,7 +355,7 @@ class BenchWorker:
         end = time.monotonic() + 5.0
         while time.monotonic() < end and (self.bench.episode or {}).get("id") != ep.name:
             self.ex.spin_once(timeout_sec=0.01)
-        self.sim._reset_episode()  # the same episode again, now with everyone listening
+        self.sim.reset_episode()  # the same episode again, now with everyone listening
         defn["start_time"] = self.sim._time_base
         self.pub_episode.publish(self.String(data=json.dumps(defn)))
         # a roaming route is longer than the default budget: its own timeout, plus a margin
@@ -483,15 +485,6 @@ def crash_result(worker: BenchWorker, ep: BenchEpisode, exc: BaseException) -> d
     return failed_result(ep, "crashed", repr(exc), scorer)
 
 
-def _maybe_die(name: str) -> None:
-    """Fault injection for the resume test: SDV_BENCH_KILL_ONCE=<episode>:<marker file>
-    kills the worker abruptly the first time it starts that episode."""
-    spec = os.environ.get("SDV_BENCH_KILL_ONCE", "")
-    if spec and spec.split(":", 1)[0] == name and not os.path.exists(spec.split(":", 1)[1]):
-        Path(spec.split(":", 1)[1]).touch()
-        os._exit(9)
-
-
 def _worker_main(index: int, args: dict, tasks, results) -> None:
     """`results`: this worker's own pipe to the parent (see run_all)."""
     import torch
@@ -520,7 +513,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
                 break
             ep = BenchEpisode(**item)
             results.send(("start", index, ep.name))
-            _maybe_die(ep.name)
+            maybe_die(ep.name, BENCH_KILL_ONCE)
             try:
                 results.send(("done", index, worker.run(ep)))
             except Exception as exc:  # noqa: BLE001 - scored as failed, go on with the next one
@@ -740,29 +733,36 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
     return 1 if missing else 0
 
 
-def claim_domains(base: int, n: int, last: int = 101) -> tuple[list[int], list]:
-    """n ROS domain ids in base..last that no other sdv-benchmark on this host holds
-    (an flock on /tmp/sdv-ros-domain-<id>.lock, held for the run): two runs started side
-    by side would otherwise share domains and score each other's cars."""
-    import fcntl
+class BenchJob:
+    """The benchmark's work on a Ray actor (ray_backend.Job): a BenchWorker per actor, one
+    episode per item, a crash scored as the failed episode it is."""
 
-    ids, held = [], []
-    for d in range(base, last + 1):
-        f = open(f"/tmp/sdv-ros-domain-{d}.lock", "w")
+    def make(self, domain: int, kwargs: dict, local: bool) -> BenchWorker:
+        import torch
+
+        torch.set_num_threads(1)
+        return BenchWorker(
+            kwargs["agent"],
+            kwargs["checkpoints"],
+            domain,
+            kwargs["max_frames"],
+            kwargs.get("decision"),
+            kwargs.get("trace", False),
+            kwargs.get("vehicle_rule", False),
+            kwargs.get("lane_guard", True),
+            kwargs.get("endings", "leaderboard"),
+        )
+
+    def run(self, worker: BenchWorker, item: dict, local: bool) -> dict:
+        ep = BenchEpisode(**item)
+        maybe_die(ep.name, BENCH_KILL_ONCE)  # the resume test's fault injection, as in the process pool
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.close()
-            continue
-        ids.append(d)
-        held.append(f)
-        if len(ids) == n:
-            return ids, held
-    for f in held:
-        f.close()
-    raise RuntimeError(
-        f"only {len(ids)} free ROS domains in {base}..{last} for {n} workers (another sdv-benchmark holds the rest)"
-    )
+            return worker.run(ep)
+        except Exception as exc:  # noqa: BLE001 - scored as failed, as the process pool does
+            return crash_result(worker, ep, exc)
+
+    def close(self, worker: BenchWorker, local: bool) -> None:
+        worker.close()
 
 
 def worker_kwargs(a, checkpoints: dict) -> dict:
@@ -891,7 +891,7 @@ def run_ray(todo: list[BenchEpisode], a, checkpoints: dict, out: Path) -> None:
     kwargs = worker_kwargs(a, checkpoints)
     try:
         ray_backend.run(
-            "benchmark",
+            BenchJob(),
             [e.to_dict() for e in todo],
             kwargs,
             a.workers,

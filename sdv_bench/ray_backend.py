@@ -25,97 +25,55 @@ complete bag (or scored episode) is never redone, a half-written one is.
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 from collections.abc import Callable
-from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
+
+from sdv_bench.domains import claim_domains
 
 ENV = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 PASSED_ON = ("SDV_RAY_SHIP_BAGS", "SDV_BENCH_KILL_ONCE")  # test hooks that reach the actors
 
 
-class EpisodeActor:
-    """One graph on one host. kind: 'collect' or 'benchmark'."""
+class Job(Protocol):
+    """What one kind of run does on an actor (benchmark.BenchJob, collect.CollectJob): the
+    run's module hands it to `run`, so this backend imports neither."""
 
-    def __init__(self, kind: str, kwargs: dict, domain_base: int, driver_node: str, shared_fs: bool):
+    def make(self, domain: int, kwargs: dict, local: bool) -> Any:
+        """The worker (one lockstep graph) on ROS domain `domain`; `local`: the actor shares
+        the driver's filesystem."""
+
+    def run(self, worker: Any, item: dict, local: bool) -> dict:
+        """One item's result, never an exception."""
+
+    def close(self, worker: Any, local: bool) -> None: ...
+
+
+class EpisodeActor:
+    """One graph on one host, running `job`'s items."""
+
+    def __init__(self, job: Job, kwargs: dict, domain_base: int, driver_node: str, shared_fs: bool):
         import ray
 
         os.environ.update(ENV)
-        from sdv_bench.benchmark import claim_domains
-
         ids, self._locks = claim_domains(domain_base, 1)
         self.domain = ids[0]
-        self.kind = kind
+        self.job = job
         self.node = ray.get_runtime_context().get_node_id()
         # SDV_RAY_SHIP_BAGS=1: behave as on another host (stage and ship the bags back)
         # even on the driver's own, so one machine can test that path
         self.local = (shared_fs or self.node == driver_node) and os.environ.get("SDV_RAY_SHIP_BAGS") != "1"
-        self.worker: Any
-        if kind == "collect":
-            from sdv_bench.data.collect import CollectionWorker
-
-            self.out = kwargs["out_dir"] if self.local else tempfile.mkdtemp(prefix="sdv-collect-")
-            self.worker = CollectionWorker(
-                self.out, self.domain, kwargs["width"], kwargs["height"], kwargs["storage"], kwargs["max_frames"]
-            )
-        else:
-            import torch
-
-            torch.set_num_threads(1)
-            from sdv_bench.benchmark import BenchWorker
-
-            self.worker = BenchWorker(
-                kwargs["agent"],
-                kwargs["checkpoints"],
-                self.domain,
-                kwargs["max_frames"],
-                kwargs.get("decision", "network"),
-                kwargs.get("trace", False),
-                kwargs.get("vehicle_rule", False),
-                kwargs.get("lane_guard", True),
-                kwargs.get("endings", "leaderboard"),
-            )
+        self.worker = job.make(self.domain, kwargs, self.local)
 
     def where(self) -> dict:
         return {"node": self.node, "domain": self.domain, "local": self.local}
 
     def run(self, item: dict) -> dict:
-        if self.kind == "benchmark":
-            from sdv_bench.benchmark import BenchEpisode, _maybe_die, crash_result
-
-            ep = BenchEpisode(**item)
-            _maybe_die(ep.name)  # the resume test's fault injection, as in the process pool
-            try:
-                return self.worker.run(ep)
-            except Exception as exc:  # noqa: BLE001 - scored as failed, as the process pool does
-                return crash_result(self.worker, ep, exc)
-        from sdv_bench.data.collect import REJECTED_DIR, EpisodePlan
-
-        plan = EpisodePlan(**item)
-        try:
-            r = self.worker.run(plan)
-        except Exception as exc:  # noqa: BLE001
-            self.worker.recorder.abort()
-            return {"name": plan.name, "status": "error", "frames": 0, "why": repr(exc)}
-        if not self.local:
-            # ship what the run left here back to the driver, then forget it
-            if r["status"] == "ok":
-                bag = Path(r.pop("path"))
-                r["files"] = {f.name: f.read_bytes() for f in bag.iterdir() if f.is_file()}
-                shutil.rmtree(bag, ignore_errors=True)
-            elif r["status"] == "rejected":
-                f = Path(self.out) / REJECTED_DIR / f"{plan.name}.json"
-                r["rejected_json"] = f.read_text()
-                f.unlink()
-        return r
+        return self.job.run(self.worker, item, self.local)
 
     def close(self) -> None:
-        self.worker.close()
+        self.job.close(self.worker, self.local)
         for f in self._locks:
             f.close()
-        if self.kind == "collect" and not self.local:
-            shutil.rmtree(self.out, ignore_errors=True)
 
 
 def start(address: str | None, workers: int) -> None:
@@ -138,7 +96,7 @@ def start(address: str | None, workers: int) -> None:
 
 
 def run(
-    kind: str,
+    job: Job,
     items: list[dict],
     kwargs: dict,
     workers: int,
@@ -159,7 +117,7 @@ def run(
     Actor: Any = ray.remote(num_cpus=1, max_restarts=0)(EpisodeActor)
     n = max(1, min(workers, len(items)))
     pending = list(items)
-    actors = {i: Actor.remote(kind, kwargs, domain_base, driver, shared_fs) for i in range(n)}
+    actors = {i: Actor.remote(job, kwargs, domain_base, driver, shared_fs) for i in range(n)}
     where = ray.get([a.where.remote() for a in actors.values()])
     inflight: dict = {}
 
@@ -185,7 +143,7 @@ def run(
                 if on_restart:
                     on_restart(item)
                 pending.insert(0, item)
-                actors[i] = Actor.remote(kind, kwargs, domain_base, driver, shared_fs)
+                actors[i] = Actor.remote(job, kwargs, domain_base, driver, shared_fs)
                 feed(i)
                 continue
             on_result(r)
@@ -198,23 +156,3 @@ def run(
                 pass
             ray.kill(a)
     return where
-
-
-def write_shipped_bag(out: Path, r: dict) -> None:
-    """A bag an actor on another host sent back: written through .partial/ and renamed
-    into place, as the recorder does, so a crash here never leaves a half bag that looks
-    whole."""
-    from sdv_bench.data.collect import REJECTED_DIR
-    from sdv_data.bag_io import PARTIAL_DIR
-
-    if "files" in r:
-        part = out / PARTIAL_DIR / r["name"]
-        shutil.rmtree(part, ignore_errors=True)
-        part.mkdir(parents=True)
-        for name, data in r.pop("files").items():
-            (part / name).write_bytes(data)
-        os.rename(part, out / r["name"])
-        r["path"] = str(out / r["name"])
-    elif "rejected_json" in r:
-        (out / REJECTED_DIR).mkdir(parents=True, exist_ok=True)
-        (out / REJECTED_DIR / f"{r['name']}.json").write_text(r.pop("rejected_json"))

@@ -28,9 +28,9 @@ PAD, UNK, CLS, SEP = "[PAD]", "[UNK]", "[CLS]", "[SEP]"
 
 
 def model_dir() -> str:
-    from .word_vectors import _minilm_dir
+    from .word_vectors import minilm_dir
 
-    return _minilm_dir()
+    return minilm_dir()
 
 
 def read_safetensors(path: str) -> dict[str, torch.Tensor]:

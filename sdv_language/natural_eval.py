@@ -97,7 +97,7 @@ def _where(step: str) -> str:
 def reading(text: str, vocab) -> tuple[str, str]:
     """(what the gate made of it in the set's notation, the reason when it was refused)."""
     from .plan import split_steps
-    from .understanding import _decisions, understand
+    from .understanding import decisions_in, understand
 
     u = understand(text, vocab)
     if u.intent:
@@ -106,7 +106,7 @@ def reading(text: str, vocab) -> tuple[str, str]:
         return "refused", u.reason
     steps = []
     for part in split_steps(u.text):
-        dirs = _decisions(part.split())
+        dirs = decisions_in(part.split())
         steps += [f"{d}@{_where(part)}" for d in dirs]
     return " ; ".join(steps), ""
 

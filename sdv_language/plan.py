@@ -26,7 +26,7 @@ import numpy as np
 
 from .grammar import HELDOUT_THEN, ORDINALS, THEN
 from .tokenizer import InstructionError, normalize
-from .understanding import _decisions
+from .understanding import decisions_in
 
 STEP_DIM = 10
 PLAN_DIM = 2 * STEP_DIM + 1
@@ -45,7 +45,7 @@ def split_steps(text: str) -> list[str]:
 
 def step_features(step: str) -> np.ndarray:
     f = np.zeros(STEP_DIM, np.float32)
-    dirs = _decisions(step.split())
+    dirs = decisions_in(step.split())
     if dirs:
         f[DIRECTIONS.index(dirs[0])] = 1.0
     if m := _SIDE.search(step):

@@ -7,7 +7,7 @@ import numpy as np
 
 from sdv_sim.commands import DECISIONS
 from sdv_sim.town import Building
-from sdv_sim.town_generator import FAMILIES, _building_spec
+from sdv_sim.town_generator import FAMILIES, building_spec
 
 from .generator import DecisionContext, Instruction, InstructionGenerator
 
@@ -15,7 +15,7 @@ from .generator import DecisionContext, Instruction, InstructionGenerator
 def random_description(rng: np.random.Generator) -> str:
     types = list(FAMILIES["dense"].type_weights)
     btype = types[int(rng.integers(len(types)))]
-    size, color, texture, *_ = _building_spec(btype, rng)
+    size, color, texture, *_ = building_spec(btype, rng)
     return Building(0, size, color, texture, btype, (0, 0, 1, 1), 1.0, (1, 0), 0).description
 
 

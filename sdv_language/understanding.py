@@ -354,7 +354,7 @@ def _apply_negation(tokens: list[str]) -> tuple[list[str], str | None]:
         len(tokens),
     )
     span, rest = tokens[start:end], tokens[:start] + tokens[end:]
-    wanted = _decisions(rest)
+    wanted = decisions_in(rest)
     if not wanted:
         return tokens, NOT_WHERE_NOT_TO
     if DIRECTIONS[tokens[j]] in wanted:
@@ -466,7 +466,7 @@ def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:  # noqa: C
         return Understanding(
             False, reason=f"I don't know the word{'s' if len(unknown) > 1 else ''} {', '.join(repr(u) for u in unknown)}"
         )
-    decisions = _decisions(tokens)
+    decisions = decisions_in(tokens)
     if not decisions:
         return Understanding(False, reason="I don't hear a direction in that: left, right or straight?")
     if len(tokens) > 64:
@@ -491,7 +491,7 @@ def _negated(tokens: list[str]) -> list[str]:
     neg = [i for i, t in enumerate(tokens) if t in NEGATIONS]
     if not neg:
         return []
-    return _decisions(tokens[neg[0] + 1 :])
+    return decisions_in(tokens[neg[0] + 1 :])
 
 
 def _foreign(tokens: list[str], vocab: Vocabulary) -> bool:
@@ -520,7 +520,7 @@ def _grammar_use(word: str, tokens: list[str]) -> bool:
     return pattern is not None and re.search(pattern, " ".join(tokens)) is not None
 
 
-def _decisions(tokens: list[str]) -> list[str]:
+def decisions_in(tokens: list[str]) -> list[str]:
     """The directions asked for, in order. 'straight ahead' and 'carry on ahead' are one
     decision; 'the second right' is RIGHT (which junction is the policy's business)."""
     out, prev = [], None

@@ -123,7 +123,7 @@ class TownSimNode(Node):
         self._bad_messages = 0
         self._stale = 0
         self._running = False
-        self._reset_episode()
+        self.reset_episode()
         mode = g("mode").value
         if mode == "free":
             period = self.env.config.dt / max(g("real_time_factor").value, 1e-3)
@@ -166,7 +166,9 @@ class TownSimNode(Node):
         spawn = (g("spawn_lane"), g("spawn_s")) if g("spawn_lane") >= 0 else None
         return EpisodeConfig(g("town_family"), g("town_seed"), g("episode_seed"), g("weather"), g("npc_count"), spawn)
 
-    def _reset_episode(self) -> None:
+    def reset_episode(self) -> None:
+        """Start the episode the parameters name (the ~/reset service's work; the benchmark
+        and collection call it in-process between episodes)."""
         if self._running:
             # whole milliseconds: a sum of 0.1 s frames drifts (844.9999999999999)
             self._time_base = round(self._time_base + self.env.time + EPISODE_CLOCK_GAP_S, 3)
@@ -180,7 +182,7 @@ class TownSimNode(Node):
 
     def _on_reset(self, request, response):
         try:
-            self._reset_episode()
+            self.reset_episode()
         except ValueError as exc:
             response.success, response.message = False, str(exc)
             self.get_logger().error(f"reset refused: {exc}")

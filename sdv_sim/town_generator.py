@@ -331,7 +331,7 @@ def _build(  # noqa: C901 (over the cap of 15: to split, issue 34)
     )
 
 
-def _building_spec(btype: str, rng: np.random.Generator) -> tuple[str, str, str, float, float, float]:
+def building_spec(btype: str, rng: np.random.Generator) -> tuple[str, str, str, float, float, float]:
     """(size, color, texture, width along road, depth, wall height) for one building type."""
     if btype == "house":
         size, texture = "small", _choice(rng, ("roofed", "roofed", "gallery", "plain"))
@@ -375,7 +375,7 @@ def _place_buildings(p: FamilyParams, roads: list[Road], nodes: list[Node], rng:
                 btype = str(rng.choice(types, p=weights))
                 if btype == "gas station" and gas_count >= 2:
                     btype = "house"
-                size, color, texture, w, depth, h = _building_spec(btype, rng)
+                size, color, texture, w, depth, h = building_spec(btype, rng)
                 if s + w > road.length:
                     break
                 setback = float(rng.uniform(*p.setback))

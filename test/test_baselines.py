@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from sdv_control.policy.network import checkpoint as ckpt
+from sdv_control.policy.network import checkpoint_cli
 from sdv_control.policy.network.inputs import goal_features, goal_in_car_frame
 from sdv_control.policy.network.model import AGENT_OF, COMMAND_CLASSES, ModelV2, PolicyConfig
 from sdv_control.policy.runtime.runner import PolicyRunner
@@ -241,10 +242,10 @@ def test_modelv1_trains_loads_and_refuses_other_agents(modelv1_checkpoint, tmp_p
     with pytest.raises(ckpt.PolicyCheckpointError, match="is a gcil checkpoint, not modelv1"):
         load(tiny(tmp_path / "g.pt", "goal"))
     # exported for shipping: no optimiser state, still loads, validation table readable
-    assert ckpt.main([modelv1_checkpoint, str(tmp_path / "v1.pt")]) == 0
+    assert checkpoint_cli.main([modelv1_checkpoint, str(tmp_path / "v1.pt")]) == 0
     assert os.path.getsize(tmp_path / "v1.pt") < os.path.getsize(modelv1_checkpoint)
     assert load(str(tmp_path / "v1.pt"))[2]["extra"]["exported_from"] == "last.pt"
-    assert ckpt.main(["--table", modelv1_checkpoint]) == 0
+    assert checkpoint_cli.main(["--table", modelv1_checkpoint]) == 0
 
 
 def test_modelv1_drives_lockstep_frames_through_the_policy_node(ros_context, modelv1_checkpoint):

@@ -322,7 +322,7 @@ def test_bad_arguments_name_the_choices(tmp_path, capsys):
 
 
 def test_side_by_side_runs_never_share_a_ros_domain():
-    from sdv_bench.benchmark import claim_domains
+    from sdv_bench.domains import claim_domains
 
     a, la = claim_domains(95, 2)
     b, lb = claim_domains(95, 2)

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from sdv_base.cli import one_line_errors
+from sdv_bench.fault_injection import COLLECT_KILL_ONCE, maybe_die
 from sdv_data.bag_io import EPISODE_FILE, PARTIAL_DIR, bag_size
 from sdv_sim.camera import CameraConfig
 
@@ -231,7 +232,7 @@ class CollectionWorker:
                 except ValueError:
                     continue
                 place(seed, spec)
-                self.sim._reset_episode()
+                self.sim.reset_episode()
                 ins = instruct(self.sim.env, route, spec, gen, np.random.default_rng([0x1257, seed]))
                 if ins.kind == plan.kind:
                     break
@@ -261,7 +262,7 @@ class CollectionWorker:
             self.safety.reset()
         self.recorder.start(plan.name)
         t0 = time.perf_counter()
-        self.sim._reset_episode()
+        self.sim.reset_episode()
         env = self.sim.env
         ins = instruct(env, route, spec, gen, np.random.default_rng([0x1257, seed]))
         self.pub_instruction.publish(self.String(data=ins.text))
@@ -360,13 +361,57 @@ class CollectionWorker:
         self.graph.close()
 
 
-def _maybe_die(name: str) -> None:
-    """Fault injection for the dead-worker test: SDV_COLLECT_KILL_ONCE=<episode>:<marker
-    file> kills the worker abruptly the first time it starts that episode."""
-    spec = os.environ.get("SDV_COLLECT_KILL_ONCE", "")
-    if spec and spec.split(":", 1)[0] == name and not os.path.exists(spec.split(":", 1)[1]):
-        Path(spec.split(":", 1)[1]).touch()
-        os._exit(9)
+class CollectJob:
+    """Collection's work on a Ray actor (ray_backend.Job): a CollectionWorker per actor,
+    one episode per item. An actor on another host records into a staging folder and
+    sends each finished bag's files back (write_shipped_bag puts them in place)."""
+
+    def make(self, domain: int, kwargs: dict, local: bool) -> CollectionWorker:
+        import tempfile
+
+        out = kwargs["out_dir"] if local else tempfile.mkdtemp(prefix="sdv-collect-")
+        return CollectionWorker(out, domain, kwargs["width"], kwargs["height"], kwargs["storage"], kwargs["max_frames"])
+
+    def run(self, worker: CollectionWorker, item: dict, local: bool) -> dict:
+        plan = EpisodePlan(**item)
+        try:
+            r = worker.run(plan)
+        except Exception as exc:  # noqa: BLE001
+            worker.recorder.abort()
+            return {"name": plan.name, "status": "error", "frames": 0, "why": repr(exc)}
+        if not local:
+            # ship what the run left here back to the driver, then forget it
+            if r["status"] == "ok":
+                bag = Path(r.pop("path"))
+                r["files"] = {f.name: f.read_bytes() for f in bag.iterdir() if f.is_file()}
+                shutil.rmtree(bag, ignore_errors=True)
+            elif r["status"] == "rejected":
+                f = Path(worker.out_dir) / REJECTED_DIR / f"{plan.name}.json"
+                r["rejected_json"] = f.read_text()
+                f.unlink()
+        return r
+
+    def close(self, worker: CollectionWorker, local: bool) -> None:
+        worker.close()
+        if not local:
+            shutil.rmtree(worker.out_dir, ignore_errors=True)
+
+
+def write_shipped_bag(out: Path, r: dict) -> None:
+    """A bag an actor on another host sent back: written through .partial/ and renamed
+    into place, as the recorder does, so a crash here never leaves a half bag that looks
+    whole."""
+    if "files" in r:
+        part = out / PARTIAL_DIR / r["name"]
+        shutil.rmtree(part, ignore_errors=True)
+        part.mkdir(parents=True)
+        for name, data in r.pop("files").items():
+            (part / name).write_bytes(data)
+        os.rename(part, out / r["name"])
+        r["path"] = str(out / r["name"])
+    elif "rejected_json" in r:
+        (out / REJECTED_DIR).mkdir(parents=True, exist_ok=True)
+        (out / REJECTED_DIR / f"{r['name']}.json").write_text(r.pop("rejected_json"))
 
 
 def _worker_main(index: int, args: dict, tasks, results) -> None:
@@ -393,7 +438,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
             if item is None:
                 break
             plan = EpisodePlan(**item)
-            _maybe_die(plan.name)
+            maybe_die(plan.name, COLLECT_KILL_ONCE)
             try:
                 results.send(worker.run(plan))
             except OSError as exc:
@@ -693,7 +738,7 @@ def _collect_ray(a, todo: list, out: Path) -> int:
         pass
 
     def handle(r: dict) -> None:
-        ray_backend.write_shipped_bag(out, r)
+        write_shipped_bag(out, r)
         counts["frames"] += r["frames"]
         if r["status"] == "ok":
             counts["ok"] += 1
@@ -726,7 +771,7 @@ def _collect_ray(a, todo: list, out: Path) -> int:
     stop_reason, where = None, []
     try:
         where = ray_backend.run(
-            "collect",
+            CollectJob(),
             [asdict(p) for p in todo],
             kwargs,
             a.workers,

@@ -21,6 +21,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -559,21 +560,29 @@ def main(argv: list[str] | None = None) -> int:
         dist.close()
 
 
-def _train(a, command_line: str, dist) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
+class _Refused(Exception):
+    """A run refused before it starts: the one line sdv-train-policy prints (exit 2)."""
 
-    from tqdm import tqdm
 
+@dataclass
+class _Data:
+    """The run's frames: the training set and every validation set, by name."""
+
+    ds: Any
+    val: Any
+    seen: Any
+    held: list[int]
+    train_eps: list[int]
+    train: Any
+    val_sets: dict
+
+
+def _load_data(a: argparse.Namespace, dist: Any) -> _Data:
+    """The bags of the run (rank 0 builds any missing cache first) and the frames drawn from
+    them: seen towns from --seen-val-data, or every 20th training episode held out when
+    that folder is absent (named "heldout": in a collection of one episode per town those
+    towns were never trained on either); unseen towns from --val-data."""
     from sdv_data.dataset import BagDataset
-    from sdv_language.classifier import DEFAULT_CHECKPOINT as ENCODER_CK
-    from sdv_language.encoder import batch_ids, identity
-    from sdv_language.encoder import load as load_encoder
-    from sdv_language.encoder import save as save_encoder
-    from sdv_language.tokenizer import validate
-    from sdv_perception.augment import augment
-
-    def fail(msg: str) -> int:
-        print(f"sdv-train-policy: {msg}")
-        return 2
 
     if not dist.main:
         dist.barrier()  # rank 0 builds any missing bag cache first; the others then read it
@@ -583,25 +592,22 @@ def _train(a, command_line: str, dist) -> int:  # noqa: C901 (over the cap of 15
         if a.seen_val_data and os.path.isdir(a.seen_val_data):
             BagDataset(a.seen_val_data, split="train", families=a.families)
     except FileNotFoundError as exc:
-        return fail(str(exc))
+        raise _Refused(str(exc)) from None
     finally:
         if dist.main:
             dist.barrier()
     if not ds.episodes:
-        return fail(f"no readable training-split episodes in {' '.join(a.data)} (skipped: {len(ds.skipped)})")
+        raise _Refused(f"no readable training-split episodes in {' '.join(a.data)} (skipped: {len(ds.skipped)})")
     if a.seg_source == "pred":
         others = [d for d in (val,) if d is not None]
         if a.seen_val_data and os.path.isdir(a.seen_val_data):
             others.append(BagDataset(a.seen_val_data, split="train", families=a.families))
         missing = [e.name for d in [ds, *others] for e in d.episodes if "seg_pred" not in e.arrays]
         if missing:
-            return fail(
+            raise _Refused(
                 f"{len(missing)} episodes have no cached segmenter predictions (first: {missing[0]}); "
                 f"run sdv-cache-segmentation --data {' '.join(a.data)} (and --data {a.val_data})"
             )
-    # Seen towns: new episodes in training towns (--seen-val-data); without that folder,
-    # every 20th training episode is held out instead (named "heldout", since in a
-    # collection of one episode per town those towns were never trained on either).
     n_eps = len(ds.episodes)
     seen = None
     if a.seen_val_data and os.path.isdir(a.seen_val_data):
@@ -614,11 +620,11 @@ def _train(a, command_line: str, dist) -> int:  # noqa: C901 (over the cap of 15
         rng_eps = np.random.default_rng(a.seed)
         train_eps = sorted(rng_eps.choice(train_eps, max(1, int(len(train_eps) * a.episode_fraction)), replace=False).tolist())
     train = frame_set(ds, train_eps, "train")
-    val_sets = {}
 
-    def fam_eps(d, fam, among=None):
+    def fam_eps(d: Any, fam: str, among: list[int] | None = None) -> list[int]:
         return [e for e in (range(len(d.episodes)) if among is None else among) if d.episodes[e].meta["town"]["family"] == fam]
 
+    val_sets = {}
     for fam in a.families:
         if seen is not None:
             val_sets[f"seen_{fam}"] = frame_set(seen, fam_eps(seen, fam), f"seen_{fam}", a.val_stride)
@@ -626,101 +632,56 @@ def _train(a, command_line: str, dist) -> int:  # noqa: C901 (over the cap of 15
             val_sets[f"heldout_{fam}"] = frame_set(ds, fam_eps(ds, fam, held), f"heldout_{fam}", a.val_stride)
         if val is not None:
             val_sets[f"unseen_{fam}"] = frame_set(val, fam_eps(val, fam), f"unseen_{fam}", a.val_stride)
-    val_sets = {k: v for k, v in val_sets.items() if len(v)}
+    return _Data(ds, val, seen, held, train_eps, train, {k: v for k, v in val_sets.items() if len(v)})
 
-    encoder, vocab = load_encoder(ENCODER_CK)[:2]
-    enc_id = identity(encoder, vocab)
-    is_v1 = a.model == "modelv1"
-    cond = "modelv1" if is_v1 else a.conditioning
-    use_lang = a.conditioning in ("language", "memory") and not is_v1
-    finetune = use_lang and a.nlp == "finetune"
-    if finetune and a.conditioning == "memory":
-        return fail("--nlp finetune is for ModelV2; the memory policy keeps the shipped encoder frozen")
-    if finetune and dist.enabled:
-        return fail("--nlp finetune runs in one process (the encoder copy is not data-parallel)")
-    if a.conditioning == "memory" and not is_v1:
-        for d in (ds, val, seen):
-            if d is not None:
-                add_progress_labels(d, progress=d is ds and dist.main, plan=a.instruction_plan)
-    emb_train = emb_val = emb_seen = None
-    tokens: dict[tuple[int, int], list[str]] = {}
 
-    def token_lists(fs, b_idx):
-        out = []
-        for i in b_idx:
-            e = int(fs.episodes[i])
-            key = (id(fs.ds), e)
-            if key not in tokens:
-                m = fs.ds.episodes[e].meta
-                tokens[key] = validate(m.get("instruction_text") or m["instruction"]["text"], vocab)
-            out.append(tokens[key])
-        return out
+def _sentence_embeddings(nlp_block: Any, d: Any) -> dict:
+    """ModelV1's frozen sentence embedding of every episode's words, 64 texts at a time."""
+    texts = {
+        e: d.episodes[e].meta.get("instruction_text") or d.episodes[e].meta["instruction"]["text"] for e in range(len(d.episodes))
+    }
+    uniq = sorted(set(texts.values()))
+    vecs = {
+        t: torch.from_numpy(v)
+        for t, v in zip(uniq, np.concatenate([nlp_block.embed(uniq[i : i + 64]) for i in range(0, len(uniq), 64)]), strict=False)
+    }
+    return {e: vecs[t] for e, t in texts.items()}
 
-    if use_lang and not finetune:
-        emb_train = episode_embeddings(ds, range(n_eps), encoder, vocab)
-        emb_val = episode_embeddings(val, range(len(val.episodes)), encoder, vocab) if val else None
-        emb_seen = episode_embeddings(seen, range(len(seen.episodes)), encoder, vocab) if seen else None
 
-    nlp_block: Any = None
-    nlp_info = None
-    if is_v1:
+def _build_model(a: argparse.Namespace) -> Any:
+    """The network the run trains: ModelV1, or a ModelV2-family preset."""
+    if a.model == "modelv1":
         from sdv_control.policy.network import modelv1 as v1
-        from sdv_control.policy.network.modelv1_text import load_nlp
-        from sdv_language.minilm import package_fingerprint
 
-        try:
-            nlp_block, nlp_info = load_nlp(a.nlp_block)
-        except (ValueError, ImportError, FileNotFoundError) as exc:
-            return fail(f"ModelV1 needs its pre-trained NLP block: {exc} (run sdv-pretrain-modelv1-nlp)")
+        return v1.ModelV1(v1.ModelV1Config(seg_source=a.seg_source))
+    from sdv_language.plan import PLAN_DIM
 
-        def sentence_embeddings(d):
-            texts = {
-                e: d.episodes[e].meta.get("instruction_text") or d.episodes[e].meta["instruction"]["text"]
-                for e in range(len(d.episodes))
-            }
-            uniq = sorted(set(texts.values()))
-            vecs = {
-                t: torch.from_numpy(v)
-                for t, v in zip(
-                    uniq, np.concatenate([nlp_block.embed(uniq[i : i + 64]) for i in range(0, len(uniq), 64)]), strict=False
-                )
-            }
-            return {e: vecs[t] for e, t in texts.items()}
+    cfg = PolicyConfig.preset(
+        a.preset,
+        conditioning=a.conditioning,
+        seg_source=a.seg_source,
+        plan_dim=PLAN_DIM if a.instruction_plan else 0,
+        lamp=bool(a.lamp),
+        adjust_reads_speed=a.adjust_reads_speed,
+    )
+    return ModelV2(cfg)
 
-        emb_train = sentence_embeddings(ds)
-        emb_val = sentence_embeddings(val) if val else None
-        emb_seen = sentence_embeddings(seen) if seen else None
 
-    if dist.main:
-        os.makedirs(a.out, exist_ok=True)
-    torch.manual_seed(a.seed)  # the same initial weights on every rank
-    model: Any
-    if is_v1:
-        model = v1.ModelV1(v1.ModelV1Config(seg_source=a.seg_source))
-    else:
-        from sdv_language.plan import PLAN_DIM
-
-        cfg = PolicyConfig.preset(
-            a.preset,
-            conditioning=a.conditioning,
-            seg_source=a.seg_source,
-            plan_dim=PLAN_DIM if a.instruction_plan else 0,
-            lamp=bool(a.lamp),
-            adjust_reads_speed=a.adjust_reads_speed,
-        )
-        model = ModelV2(cfg)
-    if a.init and is_v1:
-        return fail("--init is for ModelV2-family policies")
+def _start_from(a: argparse.Namespace, model: Any) -> tuple[list[str], dict | None]:
+    """--init's weights where they fit (the modules that are new to it), and --lamp's
+    frozen lamp reader: (the new modules, what the lamp reader was)."""
+    if a.init and a.model == "modelv1":
+        raise _Refused("--init is for ModelV2-family policies")
     fresh: list[str] = []
     if a.init:
         try:
             init = read(a.init)
         except PolicyCheckpointError as exc:
-            return fail(f"cannot start from {a.init}: {str(exc).splitlines()[0]}")
+            raise _Refused(f"cannot start from {a.init}: {str(exc).splitlines()[0]}") from None
         own = model.state_dict()
         taken = weights_to_take(own, init["state_dict"])
         if not taken:
-            return fail(f"cannot start from {a.init}: no tensor of it fits this network")
+            raise _Refused(f"cannot start from {a.init}: no tensor of it fits this network")
         model.load_state_dict(taken, strict=False)
         fresh = sorted({k.split(".")[0] for k in own if k not in taken})
         print(f"initialised from {a.init}: {len(taken)} of {len(own)} tensors" + (f"; new: {', '.join(fresh)}" if fresh else ""))
@@ -731,22 +692,24 @@ def _train(a, command_line: str, dist) -> int:  # noqa: C901 (over the cap of 15
         try:
             lamp, lamp_extra = load_lamp(a.lamp)
         except ValueError as exc:
-            return fail(str(exc))
+            raise _Refused(str(exc)) from None
         if lamp.cfg != model.lamp.cfg:
-            return fail(f"{a.lamp} is a lamp reader of another configuration ({lamp.cfg}, this policy: {model.lamp.cfg})")
+            raise _Refused(f"{a.lamp} is a lamp reader of another configuration ({lamp.cfg}, this policy: {model.lamp.cfg})")
         model.lamp.load_state_dict(lamp.state_dict())
         model.lamp.freeze()
         lamp_info = {"checkpoint": a.lamp, "command": lamp_extra.get("training", {}).get("command")}
-    model = model.to(memory_format=torch.channels_last)
-    # modules new to a fine-tuned network may learn faster than the rest (--fresh-lr-factor)
+    return fresh, lamp_info
+
+
+def _parameter_groups(a: argparse.Namespace, model: Any, encoder: Any, fresh: list[str], finetune: bool) -> list[dict]:
+    """The optimiser's groups: the network at --lr, modules new to a fine-tuned network at
+    --fresh-lr-factor times it, a fine-tuned encoder at a tenth."""
     fast = (
         {n for n, p in model.named_parameters() if n.split(".")[0] in fresh and p.requires_grad}
         if a.fresh_lr_factor != 1.0
         else set()
     )
-    params = [
-        {"params": [p for n, p in model.named_parameters() if p.requires_grad and n not in fast], "lr": a.lr},
-    ]
+    params = [{"params": [p for n, p in model.named_parameters() if p.requires_grad and n not in fast], "lr": a.lr}]
     if fast:
         params.append(
             {"params": [p for n, p in model.named_parameters() if p.requires_grad and n in fast], "lr": a.lr * a.fresh_lr_factor}
@@ -758,237 +721,365 @@ def _train(a, command_line: str, dist) -> int:  # noqa: C901 (over the cap of 15
         params.append({"params": [p for p in encoder.parameters() if p.requires_grad], "lr": a.lr * 0.1})
     else:
         encoder.eval()
-    opt = torch.optim.AdamW(params, weight_decay=1e-4)
-    steps = max(1, a.samples // a.batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in params], total_steps=steps, pct_start=0.05)
+    return params
+
+
+def _late_refusals(a: argparse.Namespace) -> None:
     if a.adjust_reads_speed and not a.lamp:
-        return fail("--adjust-reads-speed is for a policy with the lamp reader (--lamp)")
+        raise _Refused("--adjust-reads-speed is for a policy with the lamp reader (--lamp)")
     if a.instruction_plan and a.conditioning != "memory":
-        return fail("--instruction-plan is for the memory policy (--conditioning memory)")
+        raise _Refused("--instruction-plan is for the memory policy (--conditioning memory)")
     if a.decision_boost != 1.0 and a.conditioning != "memory":
-        return fail("--decision-boost needs the memory policy's junction labels (--conditioning memory)")
-    weights = sampling_weights(train, a.light_boost, a.start_boost, a.keep_destination_stops, a.steer_boost, a.decision_boost)
-    # one process: seeded as before; distributed: each rank its own stream of frames
-    seed_of = (lambda *k: [a.seed, *k, dist.rank]) if dist.enabled else (lambda *k: [a.seed, *k] if k else a.seed)
-    g = torch.Generator().manual_seed(a.seed + 7919 * dist.rank)
-    rng = np.random.default_rng(seed_of())
-    per_rank = a.batch // dist.world
-    step, best, history, wall_before = 0, float("inf"), [], 0.0
-    last = os.path.join(a.out, "last.pt")
-    if a.resume and os.path.exists(last):
+        raise _Refused("--decision-boost needs the memory policy's junction labels (--conditioning memory)")
+
+
+class _Run:
+    """One training run's state and its steps: the loop, validation and the checkpoints.
+    Built by _train in the order the run has always drawn its random numbers in."""
+
+    def __init__(self, a: argparse.Namespace, command_line: str, dist: Any, data: _Data):
+        from sdv_language.classifier import DEFAULT_CHECKPOINT as ENCODER_CK
+        from sdv_language.encoder import identity
+        from sdv_language.encoder import load as load_encoder
+
+        self.a, self.dist, self.data = a, dist, data
+        self.encoder, self.vocab = load_encoder(ENCODER_CK)[:2]
+        self.enc_id = identity(self.encoder, self.vocab)
+        self.is_v1 = a.model == "modelv1"
+        self.cond = "modelv1" if self.is_v1 else a.conditioning
+        self.use_lang = a.conditioning in ("language", "memory") and not self.is_v1
+        self.finetune = self.use_lang and a.nlp == "finetune"
+        if self.finetune and a.conditioning == "memory":
+            raise _Refused("--nlp finetune is for ModelV2; the memory policy keeps the shipped encoder frozen")
+        if self.finetune and dist.enabled:
+            raise _Refused("--nlp finetune runs in one process (the encoder copy is not data-parallel)")
+        if a.conditioning == "memory" and not self.is_v1:
+            for d in (data.ds, data.val, data.seen):
+                if d is not None:
+                    add_progress_labels(d, progress=d is data.ds and dist.main, plan=a.instruction_plan)
+        self._embed_instructions()
+        if dist.main:
+            os.makedirs(a.out, exist_ok=True)
+        torch.manual_seed(a.seed)  # the same initial weights on every rank
+        self.model = _build_model(a)
+        fresh, self.lamp_info = _start_from(a, self.model)
+        self.model = self.model.to(memory_format=torch.channels_last)
+        params = _parameter_groups(a, self.model, self.encoder, fresh, self.finetune)
+        self.opt = torch.optim.AdamW(params, weight_decay=1e-4)
+        self.steps = max(1, a.samples // a.batch)
+        self.sched = torch.optim.lr_scheduler.OneCycleLR(
+            self.opt, max_lr=[g["lr"] for g in params], total_steps=self.steps, pct_start=0.05
+        )
+        _late_refusals(a)
+        self.weights = sampling_weights(
+            data.train, a.light_boost, a.start_boost, a.keep_destination_stops, a.steer_boost, a.decision_boost
+        )
+        self.g = torch.Generator().manual_seed(a.seed + 7919 * dist.rank)
+        self.rng = np.random.default_rng(self._seed_of())
+        self.history: list[dict] = []
+        self.step, self.best, self.wall_before = 0, float("inf"), 0.0
+        self.last = os.path.join(a.out, "last.pt")
+        if a.resume and os.path.exists(self.last):
+            self._resume()
+        self.info = self._info(command_line)
+
+    def _seed_of(self, *k: int) -> Any:
+        """One process: seeded as before; distributed: each rank its own stream of frames."""
+        a = self.a
+        if self.dist.enabled:
+            return [a.seed, *k, self.dist.rank]
+        return [a.seed, *k] if k else a.seed
+
+    def _embed_instructions(self) -> None:
+        """Every episode's instruction embedding, fixed for the run (a frozen encoder), or
+        ModelV1's frozen sentence embeddings; none when the encoder is fine-tuned."""
+        a, d = self.a, self.data
+        self.tokens: dict[tuple[int, int], list[str]] = {}
+        self.emb_train = self.emb_val = self.emb_seen = None
+        self.nlp_block: Any = None
+        self.nlp_info = None
+        if self.use_lang and not self.finetune:
+            self.emb_train = episode_embeddings(d.ds, range(len(d.ds.episodes)), self.encoder, self.vocab)
+            self.emb_val = episode_embeddings(d.val, range(len(d.val.episodes)), self.encoder, self.vocab) if d.val else None
+            self.emb_seen = episode_embeddings(d.seen, range(len(d.seen.episodes)), self.encoder, self.vocab) if d.seen else None
+        if self.is_v1:
+            from sdv_control.policy.network.modelv1_text import load_nlp
+
+            try:
+                self.nlp_block, self.nlp_info = load_nlp(a.nlp_block)
+            except (ValueError, ImportError, FileNotFoundError) as exc:
+                raise _Refused(f"ModelV1 needs its pre-trained NLP block: {exc} (run sdv-pretrain-modelv1-nlp)") from None
+            self.emb_train = _sentence_embeddings(self.nlp_block, d.ds)
+            self.emb_val = _sentence_embeddings(self.nlp_block, d.val) if d.val else None
+            self.emb_seen = _sentence_embeddings(self.nlp_block, d.seen) if d.seen else None
+
+    def _resume(self) -> None:
+        from sdv_control.policy.network import modelv1 as v1
+
+        a, last = self.a, self.last
         try:
-            st = v1.load_training_state(last) if is_v1 else read(last)
+            st = v1.load_training_state(last) if self.is_v1 else read(last)
         except PolicyCheckpointError as exc:
-            return fail(f"cannot resume: {exc}")
-        model.load_state_dict(st["state_dict"])
-        if model.lamp is not None:
-            model.lamp.freeze()
+            raise _Refused(f"cannot resume: {exc}") from None
+        self.model.load_state_dict(st["state_dict"])
+        if self.model.lamp is not None:
+            self.model.lamp.freeze()
         ex = st["extra"]
         if ex["training"]["samples"] != a.samples or ex["training"]["batch"] != a.batch:
-            return fail(
+            raise _Refused(
                 f"cannot resume: {last} was started with --samples {ex['training']['samples']} "
                 f"--batch {ex['training']['batch']}; resume with the same budget"
             )
-        opt.load_state_dict(ex["optimizer"])
-        sched.load_state_dict(ex["scheduler"])
-        if finetune and "encoder_state" in ex:
-            encoder.load_state_dict(ex["encoder_state"])
-        step, best, history, wall_before = ex["step"], ex["best"], ex["history"], ex["wall_s"]
-        rng = np.random.default_rng(seed_of(step))
-        g.manual_seed(a.seed * 1_000_003 + step + 7919 * dist.rank)
-        print(f"resumed from {last} at sample {step * a.batch}")
-    info = {
-        "command": command_line,
-        "data": a.data,
-        "val_data": a.val_data,
-        "families": a.families,
-        "train_episodes": len(train_eps),
-        "train_frames": len(train),
-        "heldout_episodes": len(held),
-        "seen_val": a.seen_val_data if seen is not None else None,
-        "val_frames": {k: len(v) for k, v in val_sets.items()},
-        "train_towns": len({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in ds.episodes}),
-        "agent": "modelv1" if is_v1 else AGENT_OF[a.conditioning],
-        "conditioning": cond,
-        "preset": a.preset,
-        "parameters": parameter_count(model),
-        "nlp": a.nlp if use_lang else None,
-        "seg_source": a.seg_source,
-        "batch": a.batch,
-        "lr": a.lr,
-        "samples": a.samples,
-        "seed": a.seed,
-        "light_boost": a.light_boost,
-        "start_boost": a.start_boost,
-        "keep_destination_stops": a.keep_destination_stops,
-        "steer_boost": a.steer_boost,
-        "decision_boost": a.decision_boost,
-        "init": a.init,
-        "lamp": lamp_info,
-        "fresh_lr_factor": a.fresh_lr_factor,
-        "adjust_reads_speed": a.adjust_reads_speed,
-        "augment": not a.no_augment,
-        "encoder_identity": enc_id,
-        "processes": dist.world,
-        "backend": dist.backend,
-    }
-    if dist.main:
-        print(json.dumps({k: v for k, v in info.items() if k != "command"}))
+        self.opt.load_state_dict(ex["optimizer"])
+        self.sched.load_state_dict(ex["scheduler"])
+        if self.finetune and "encoder_state" in ex:
+            self.encoder.load_state_dict(ex["encoder_state"])
+        self.step, self.best, self.history, self.wall_before = ex["step"], ex["best"], ex["history"], ex["wall_s"]
+        self.rng = np.random.default_rng(self._seed_of(self.step))
+        self.g.manual_seed(a.seed * 1_000_003 + self.step + 7919 * self.dist.rank)
+        print(f"resumed from {last} at sample {self.step * a.batch}")
 
-    def encode(b, fs, b_idx):
-        if not finetune:
-            return condition_of(b, a.conditioning)
-        ids, lengths = batch_ids(token_lists(fs, b_idx), vocab)
-        return encoder(ids, lengths)
+    def _info(self, command_line: str) -> dict:
+        """The run's card: what it was trained on and how (stored in every checkpoint)."""
+        a, d = self.a, self.data
+        return {
+            "command": command_line,
+            "data": a.data,
+            "val_data": a.val_data,
+            "families": a.families,
+            "train_episodes": len(d.train_eps),
+            "train_frames": len(d.train),
+            "heldout_episodes": len(d.held),
+            "seen_val": a.seen_val_data if d.seen is not None else None,
+            "val_frames": {k: len(v) for k, v in d.val_sets.items()},
+            "train_towns": len({(e.meta["town"]["family"], e.meta["town"]["seed"]) for e in d.ds.episodes}),
+            "agent": "modelv1" if self.is_v1 else AGENT_OF[a.conditioning],
+            "conditioning": self.cond,
+            "preset": a.preset,
+            "parameters": parameter_count(self.model),
+            "nlp": a.nlp if self.use_lang else None,
+            "seg_source": a.seg_source,
+            "batch": a.batch,
+            "lr": a.lr,
+            "samples": a.samples,
+            "seed": a.seed,
+            "light_boost": a.light_boost,
+            "start_boost": a.start_boost,
+            "keep_destination_stops": a.keep_destination_stops,
+            "steer_boost": a.steer_boost,
+            "decision_boost": a.decision_boost,
+            "init": a.init,
+            "lamp": self.lamp_info,
+            "fresh_lr_factor": a.fresh_lr_factor,
+            "adjust_reads_speed": a.adjust_reads_speed,
+            "augment": not a.no_augment,
+            "encoder_identity": self.enc_id,
+            "processes": self.dist.world,
+            "backend": self.dist.backend,
+        }
 
-    def validate_all() -> dict:
-        encoder.eval()
-        res = {}
-        for name, fs in val_sets.items():
-            embs = emb_train if fs.ds is ds else emb_val if fs.ds is val else emb_seen
-            res[name] = (
-                evaluate_v1(model, fs, a.seg_source, embs)
-                if is_v1
-                else evaluate_heads(model, fs, a.seg_source, embs, encode=_enc_for(fs) if finetune else None)
-            )
-        if finetune:
-            encoder.train()
-        return res
+    def token_lists(self, fs: Any, b_idx: Any) -> list[list[str]]:
+        from sdv_language.tokenizer import validate
 
-    def _enc_for(fs):
-        # Evaluation walks the set in order, so the batch indices are a running range.
+        out = []
+        for i in b_idx:
+            e = int(fs.episodes[i])
+            key = (id(fs.ds), e)
+            if key not in self.tokens:
+                m = fs.ds.episodes[e].meta
+                self.tokens[key] = validate(m.get("instruction_text") or m["instruction"]["text"], self.vocab)
+            out.append(self.tokens[key])
+        return out
+
+    def encode(self, b: dict, fs: Any, b_idx: Any) -> Any:
+        from sdv_language.encoder import batch_ids
+
+        if not self.finetune:
+            return condition_of(b, self.a.conditioning)
+        ids, lengths = batch_ids(self.token_lists(fs, b_idx), self.vocab)
+        return self.encoder(ids, lengths)
+
+    def _enc_for(self, fs: Any) -> Callable[[dict], Any]:
+        """Evaluation walks the set in order, so the batch indices are a running range."""
+        from sdv_language.encoder import batch_ids
+
         state = {"s": 0}
 
-        def f(b):
+        def f(b: dict) -> Any:
             n = len(b["speed"])
-            ids, lengths = batch_ids(token_lists(fs, np.arange(state["s"], state["s"] + n)), vocab)
+            ids, lengths = batch_ids(self.token_lists(fs, np.arange(state["s"], state["s"] + n)), self.vocab)
             state["s"] += n
-            return encoder(ids, lengths)
+            return self.encoder(ids, lengths)
 
         return f
 
-    def checkpoint(path: str, extra: dict) -> None:
-        if is_v1:
-            v1.save(path, model, nlp_block, package_fingerprint(), extra | {"nlp_block": nlp_info})
-            return
-        ident = identity(encoder, vocab) if finetune else (enc_id if use_lang else None)
-        save(path, model, ident, extra)
+    def validate_all(self) -> dict:
+        d = self.data
+        self.encoder.eval()
+        res = {}
+        for name, fs in d.val_sets.items():
+            embs = self.emb_train if fs.ds is d.ds else self.emb_val if fs.ds is d.val else self.emb_seen
+            res[name] = (
+                evaluate_v1(self.model, fs, self.a.seg_source, embs)
+                if self.is_v1
+                else evaluate_heads(self.model, fs, self.a.seg_source, embs, encode=self._enc_for(fs) if self.finetune else None)
+            )
+        if self.finetune:
+            self.encoder.train()
+        return res
 
-    net = dist.wrap(model)  # DDP averages the gradients of the ranks' shares
-    t0 = time.perf_counter()
-    bar = tqdm(total=steps, initial=step, desc="train", unit="step", disable=not dist.main)
-    run_loss: dict[str, float] = {}
-    seen_since = 0
-    stopped = False
-    while step < steps:
-        idx = rng.choice(len(train), per_rank, p=weights)
-        b = batch(train, idx, a.seg_source, emb_train, conditioning=cond)
+    def checkpoint(self, path: str, extra: dict) -> None:
+        from sdv_language.encoder import identity
+
+        if self.is_v1:
+            from sdv_control.policy.network import modelv1 as v1
+            from sdv_language.minilm import package_fingerprint
+
+            v1.save(path, self.model, self.nlp_block, package_fingerprint(), extra | {"nlp_block": self.nlp_info})
+            return
+        ident = identity(self.encoder, self.vocab) if self.finetune else (self.enc_id if self.use_lang else None)
+        save(path, self.model, ident, extra)
+
+    def train_step(self, net: Any, run_loss: dict[str, float]) -> None:
+        """One optimiser step on a batch drawn with the sampling weights."""
+        from sdv_perception.augment import augment
+
+        a, train = self.a, self.data.train
+        idx = self.rng.choice(len(train), a.batch // self.dist.world, p=self.weights)
+        b = batch(train, idx, a.seg_source, self.emb_train, conditioning=self.cond)
         rgb = b["rgb"].float() / 255.0
         if not a.no_augment:
-            rgb = augment(rgb, g)
-        model.train()
-        if is_v1:
+            rgb = augment(rgb, self.g)
+        self.model.train()
+        if self.is_v1:
             p = forward_v1(net, b, rgb)
             L = losses_v1(p, b)
         else:
             x = image_tensor(rgb, b["seg"]).contiguous(memory_format=torch.channels_last)
-            p = net(x, b["speed"], encode(b, train, idx))
+            p = net(x, b["speed"], self.encode(b, train, idx))
             L = losses(p, b)
-        opt.zero_grad()
+        self.opt.zero_grad()
         L["total"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
-        opt.step()
-        sched.step()
-        step += 1
-        seen_since += a.batch
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 5.0)
+        self.opt.step()
+        self.sched.step()
+        self.step += 1
         for k, v in L.items():
             run_loss[k] = 0.98 * run_loss.get(k, v.item()) + 0.02 * v.item()
-        wall = wall_before + time.perf_counter() - t0
-        if step % 10 == 0:
-            bar.set_postfix(
-                loss=f"{run_loss['total']:.3f}",
-                steer=f"{run_loss['steer']:.3f}",
-                sps=f"{step * a.batch / max(wall, 1e-9):.0f}" if not wall_before else None,
+
+    def evaluate_and_save(self, run_loss: dict[str, float], wall: float) -> None:
+        """Rank 0: every validation set, the history, last.pt, and best.pt where the score
+        (the unseen sets' control loss) is the best yet."""
+        from sdv_language.encoder import save as save_encoder
+
+        a = self.a
+        res = self.validate_all()
+        losses_ = (
+            [r["control_loss"] for k, r in res.items() if k.startswith("unseen")]
+            or [r["control_loss"] for r in res.values()]
+            or [run_loss["total"]]
+        )
+        score = float(np.mean(losses_))
+        self.history.append(
+            {
+                "samples": self.step * a.batch,
+                "wall_s": round(wall, 1),
+                "train_loss": {k: round(v, 4) for k, v in run_loss.items()},
+                "val": res,
+                "score": round(score, 4),
+            }
+        )
+        print(
+            f"\nsamples {self.step * a.batch}: "
+            + "  ".join(
+                f"{k}: loss {r['loss']:.3f} control {r['control_loss']:.4f} steer {r['steer_mae']:.3f} "
+                f"vt {r.get('target_speed_mae_mps')} cmd {r.get('command_acc')} light {r.get('light_state_acc')}"
+                + (f" decision cmd {r['decision_command_acc']} junction {r['junction_acc']}" if "junction_acc" in r else "")
+                for k, r in res.items()
+            ),
+            flush=True,
+        )
+        self.best = min(self.best, score)
+        extra = {
+            "optimizer": self.opt.state_dict(),
+            "scheduler": self.sched.state_dict(),
+            "step": self.step,
+            "best": self.best,
+            "history": self.history,
+            "wall_s": round(wall, 1),
+            "training": self.info,
+        }
+        if self.finetune:
+            extra["encoder_state"] = self.encoder.state_dict()
+        self.checkpoint(self.last, extra)
+        if score <= self.best:
+            self.checkpoint(
+                os.path.join(a.out, "best.pt"),
+                {"history": self.history, "training": self.info, "wall_s": round(wall, 1), "samples": self.step * a.batch},
             )
-        bar.update(1)
-        over = dist.any(bool(a.max_minutes and wall > a.max_minutes * 60))
-        if (step % max(1, a.eval_every // a.batch) == 0 or step == steps or over) and not dist.main:
+            if self.finetune:
+                save_encoder(
+                    os.path.join(a.out, "instruction_encoder.pt"),
+                    self.encoder,
+                    self.vocab,
+                    {"fine_tuned_with": os.path.join(a.out, "best.pt")},
+                )
+
+    def loop(self) -> dict:
+        """Train to the budget (--samples, or --max-minutes on any rank), validating every
+        --eval-every samples and at the end; the run's summary."""
+        from tqdm import tqdm
+
+        a, dist = self.a, self.dist
+        net = dist.wrap(self.model)  # DDP averages the gradients of the ranks' shares
+        t0 = time.perf_counter()
+        bar = tqdm(total=self.steps, initial=self.step, desc="train", unit="step", disable=not dist.main)
+        run_loss: dict[str, float] = {}
+        seen_since, stopped = 0, False
+        while self.step < self.steps:
+            self.train_step(net, run_loss)
+            seen_since += a.batch
+            wall = self.wall_before + time.perf_counter() - t0
+            if self.step % 10 == 0:
+                bar.set_postfix(
+                    loss=f"{run_loss['total']:.3f}",
+                    steer=f"{run_loss['steer']:.3f}",
+                    sps=f"{self.step * a.batch / max(wall, 1e-9):.0f}" if not self.wall_before else None,
+                )
+            bar.update(1)
+            over = dist.any(bool(a.max_minutes and wall > a.max_minutes * 60))
+            if not (self.step % max(1, a.eval_every // a.batch) == 0 or self.step == self.steps or over):
+                continue
+            if dist.main:
+                self.evaluate_and_save(run_loss, wall)
             dist.barrier()  # rank 0 validates and writes the checkpoints
             if over:
                 stopped = True
                 break
-            continue
-        if step % max(1, a.eval_every // a.batch) == 0 or step == steps or over:
-            res = validate_all()
-            losses_ = (
-                [r["control_loss"] for k, r in res.items() if k.startswith("unseen")]
-                or [r["control_loss"] for r in res.values()]
-                or [run_loss["total"]]
-            )
-            score = float(np.mean(losses_))
-            history.append(
-                {
-                    "samples": step * a.batch,
-                    "wall_s": round(wall, 1),
-                    "train_loss": {k: round(v, 4) for k, v in run_loss.items()},
-                    "val": res,
-                    "score": round(score, 4),
-                }
-            )
-            print(
-                f"\nsamples {step * a.batch}: "
-                + "  ".join(
-                    f"{k}: loss {r['loss']:.3f} control {r['control_loss']:.4f} steer {r['steer_mae']:.3f} "
-                    f"vt {r.get('target_speed_mae_mps')} cmd {r.get('command_acc')} light {r.get('light_state_acc')}"
-                    + (f" decision cmd {r['decision_command_acc']} junction {r['junction_acc']}" if "junction_acc" in r else "")
-                    for k, r in res.items()
-                ),
-                flush=True,
-            )
-            best = min(best, score)
-            extra = {
-                "optimizer": opt.state_dict(),
-                "scheduler": sched.state_dict(),
-                "step": step,
-                "best": best,
-                "history": history,
-                "wall_s": round(wall, 1),
-                "training": info,
-            }
-            if finetune:
-                extra["encoder_state"] = encoder.state_dict()
-            checkpoint(last, extra)
-            if score <= best:
-                checkpoint(
-                    os.path.join(a.out, "best.pt"),
-                    {"history": history, "training": info, "wall_s": round(wall, 1), "samples": step * a.batch},
-                )
-                if finetune:
-                    save_encoder(
-                        os.path.join(a.out, "instruction_encoder.pt"),
-                        encoder,
-                        vocab,
-                        {"fine_tuned_with": os.path.join(a.out, "best.pt")},
-                    )
-            dist.barrier()
-            if over:
-                stopped = True
-                break
-    bar.close()
-    wall = wall_before + time.perf_counter() - t0
+        bar.close()
+        return {
+            "best_score": self.best,
+            "samples": self.step * a.batch,
+            "wall_s": round(self.wall_before + time.perf_counter() - t0, 1),
+            "samples_per_s": round(seen_since / max(time.perf_counter() - t0, 1e-9), 1),
+            "stopped_by_budget": stopped,
+            "processes": dist.world,
+        }
+
+
+def _train(a: argparse.Namespace, command_line: str, dist: Any) -> int:
+    """The run, top to bottom: the data, the run's state (embeddings, network, optimiser,
+    resume), its card, the loop. A refusal is one line and exit 2."""
+    try:
+        run = _Run(a, command_line, dist, _load_data(a, dist))
+    except _Refused as exc:
+        print(f"sdv-train-policy: {exc}")
+        return 2
     if dist.main:
-        print(
-            json.dumps(
-                {
-                    "best_score": best,
-                    "samples": step * a.batch,
-                    "wall_s": round(wall, 1),
-                    "samples_per_s": round(seen_since / max(time.perf_counter() - t0, 1e-9), 1),
-                    "stopped_by_budget": stopped,
-                    "processes": dist.world,
-                }
-            )
-        )
+        print(json.dumps({k: v for k, v in run.info.items() if k != "command"}))
+    summary = run.loop()
+    if dist.main:
+        print(json.dumps(summary))
     return 0
 
 

@@ -468,7 +468,7 @@ def existing(out: Path) -> set[str]:
 
 
 @one_line_errors("sdv-collect")
-def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="sdv-collect", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="bags/collection")
     ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
@@ -520,41 +520,217 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
         action="store_true",
         help="with --backend ray: --out is on a filesystem every Ray node sees; workers write there",
     )
-    a = ap.parse_args(argv)
+    return ap
+
+
+def _plans(a: argparse.Namespace) -> list[EpisodePlan]:
+    """The episode list the arguments ask for; a bad argument raises ValueError (one line)."""
     from sdv_sim.town_generator import FAMILIES
     from sdv_sim.weather import PRESETS, TRAIN_WEATHERS
 
+    if not a.disk_budget_gb > 0:
+        raise ValueError(f"--disk-budget-gb must be positive, got {a.disk_budget_gb}")
+    if a.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {a.workers}")
+    CameraConfig(width=a.width, height=a.height)  # refused here, not inside every worker's town_sim
+    if a.driver != "policy" and a.checkpoint:
+        raise ValueError("--checkpoint is for --driver policy")
+    if a.driver == "policy" and a.backend == "ray":
+        raise ValueError("--driver policy runs on the local backend only")
+    if a.backend != "ray" and (a.address or a.shared_fs):
+        raise ValueError("--address and --shared-fs are for --backend ray")
+    for f in a.families:
+        if f not in FAMILIES:
+            raise ValueError(f"unknown town family {f!r}; choose one of {', '.join(FAMILIES)}")
+    weathers = tuple(a.weathers or TRAIN_WEATHERS)
+    for w in weathers:
+        if w not in PRESETS:
+            raise ValueError(f"unknown weather {w!r}; choose one of {', '.join(PRESETS)}")
+    npc = parse_range(a.npcs)
+    plans = plan_episodes(
+        a.families,
+        parse_range(a.town_seeds),
+        a.episodes_per_family,
+        a.seed,
+        weathers,
+        (min(npc), max(npc)),
+        a.noise_fraction,
+        a.two_step_fraction,
+        a.kinds,
+    )
+    return plans
+
+
+class _LocalPool:
+    """The process pool: each worker has its own task queue and answers on its own pipe, as
+    sdv-benchmark's do (a worker killed inside a put or get on a queue shared by all left
+    that queue's lock taken for ever, and every other worker blocked on it). A worker that
+    dies has its episode reported as an error (redone on resume) and is replaced, up to 10
+    times; the disk budget is checked during episodes too."""
+
+    def __init__(self, a: argparse.Namespace, todo: list[EpisodePlan], out: Path):
+        self.a, self.todo, self.out = a, todo, out
+        self.ctx = mp.get_context("spawn")
+        self.pending = [asdict(p) for p in todo]
+        self.args = {
+            "out": str(out),
+            "domain_base": a.domain_base,
+            "width": a.width,
+            "height": a.height,
+            "storage": a.storage,
+            "max_frames": a.max_frames,
+            "driver": a.driver,
+            "checkpoint": a.checkpoint,
+            "decision": a.decision,
+        }
+        self.procs: dict[int, Any] = {}
+        self.queues: dict[int, Any] = {}
+        self.conns: dict[int, Any] = {}
+        self.holding: dict[int, dict] = {}
+        self.stopped: set[int] = set()  # workers that stopped on a disk error
+        self.restarts = 0
+        self.counts = {"frames": 0, "ok": 0, "rejected": 0, "errors": 0, "ok_frames": 0, "bytes": 0}
+
+    def start(self, i: int) -> None:
+        self.queues[i] = self.ctx.Queue()
+        self.conns[i], send = self.ctx.Pipe(duplex=False)
+        self.procs[i] = self.ctx.Process(target=_worker_main, args=(i, self.args, self.queues[i], send), daemon=True)
+        self.procs[i].start()
+        send.close()
+
+    def feed(self, i: int) -> None:
+        if self.pending and i not in self.stopped:
+            self.holding[i] = self.pending.pop(0)
+            self.queues[i].put(self.holding[i])
+        else:
+            self.queues[i].put(None)
+
+    def died(self, i: int) -> dict:
+        """The episode a dead worker held, reported as an error; a new worker takes its place."""
+        plan = self.holding.pop(i)
+        self.restarts += 1
+        if i in self.conns:
+            self.conns.pop(i).close()
+        if self.restarts <= 10:
+            self.start(i)
+            self.feed(i)
+        return {"name": plan["name"], "status": "error", "frames": 0, "why": "the worker died; redone on resume"}
+
+    def receive(self, i: int) -> dict | None:
+        try:
+            r = self.conns[i].recv()
+        except (EOFError, OSError):
+            self.conns.pop(i).close()  # the worker is gone: the liveness check
+            return None
+        self.holding.pop(i, None)
+        if str(r.get("why", "")).startswith("disk:"):
+            self.stopped.add(i)  # that worker has stopped
+        else:
+            self.feed(i)
+        return r
+
+    def results(self, ready: list) -> list[dict]:
+        """What the ready workers said, and an error for each that died holding an episode."""
+        got = [r for i in [k for k, c in self.conns.items() if c in ready] if (r := self.receive(i)) is not None]
+        for i, p in list(self.procs.items()):
+            if not p.is_alive() and i in self.holding:
+                while i in self.conns and i in self.holding and self.conns[i].poll():  # what it said before dying
+                    if (r := self.receive(i)) is not None:
+                        got.append(r)
+                if i in self.holding:
+                    got.append(self.died(i))
+        return got
+
+    def count(self, r: dict, bar: Any, t0: float) -> None:
+        from tqdm import tqdm
+
+        c = self.counts
+        c["frames"] += r["frames"]
+        if r["status"] == "ok":
+            c["ok"] += 1
+            c["bytes"] += r["bytes"]
+            c["ok_frames"] += r["frames"]
+        elif r["status"] == "rejected":
+            c["rejected"] += 1
+        else:
+            c["errors"] += 1
+            tqdm.write(f"episode {r['name']} failed: {r['why']}")
+        bar.update(1)
+        el = time.perf_counter() - t0
+        bar.set_postfix(fps=f"{c['frames'] / el:.0f}", ok=c["ok"], rejected=c["rejected"], MB=f"{c['bytes'] / 1e6:.0f}")
+
+    def run(self) -> dict:
+        """Every episode of the list, or until the disk budget, a Ctrl-C or every worker
+        gone: the summary sdv-collect prints."""
+        from multiprocessing.connection import wait
+
+        from tqdm import tqdm
+
+        a, out = self.a, self.out
+        for i in range(a.workers):
+            self.start(i)
+            self.feed(i)
+        t0 = time.perf_counter()
+        budget = a.disk_budget_gb * 1e9
+        bar = tqdm(total=len(self.todo), unit="ep", desc="collect")
+        finished = 0
+        stop_reason = None
+        last_size_check = time.monotonic()
+        try:
+            while finished < len(self.todo) and not stop_reason:
+                got = self.results(wait(list(self.conns.values()), timeout=1.0))
+                if not got:
+                    if not any(p.is_alive() for p in self.procs.values()):
+                        if any(i in self.holding for i in self.procs):
+                            continue  # one died holding an episode after the check: the next pass replaces it
+                        stop_reason = "all workers exited"
+                        break
+                    # The budget holds during an episode too: a long one is stopped (its
+                    # half-written bag is redone on resume) rather than overrunning the disk.
+                    if time.monotonic() - last_size_check > 5.0:
+                        last_size_check = time.monotonic()
+                        if bag_size(out) > budget:
+                            stop_reason = f"disk budget of {a.disk_budget_gb} GB reached"
+                            break
+                    continue
+                for r in got:
+                    finished += 1
+                    self.count(r, bar, t0)
+                if bag_size(out) > budget:
+                    stop_reason = f"disk budget of {a.disk_budget_gb} GB reached"
+                    break
+        except KeyboardInterrupt:
+            stop_reason = "interrupted"
+        finally:
+            bar.close()
+            for proc in self.procs.values():
+                if stop_reason:
+                    proc.terminate()
+                proc.join(timeout=10)
+                if proc.is_alive():
+                    proc.terminate()
+            for c in self.conns.values():
+                c.close()
+        el = time.perf_counter() - t0
+        c = self.counts
+        return {
+            "episodes_ok": c["ok"],
+            "rejected": c["rejected"],
+            "errors": c["errors"],
+            "frames": c["frames"],
+            "wall_s": round(el, 1),
+            "frames_per_s": round(c["frames"] / el, 1) if el else 0.0,
+            "bytes_per_frame": round(c["bytes"] / c["ok_frames"]) if c["ok_frames"] else None,
+            "bag_bytes": c["bytes"],
+            "workers": a.workers,
+            "stopped": stop_reason,
+        }
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parser().parse_args(argv)
     try:
-        if not a.disk_budget_gb > 0:
-            raise ValueError(f"--disk-budget-gb must be positive, got {a.disk_budget_gb}")
-        if a.workers < 1:
-            raise ValueError(f"--workers must be at least 1, got {a.workers}")
-        CameraConfig(width=a.width, height=a.height)  # refused here, not inside every worker's town_sim
-        if a.driver != "policy" and a.checkpoint:
-            raise ValueError("--checkpoint is for --driver policy")
-        if a.driver == "policy" and a.backend == "ray":
-            raise ValueError("--driver policy runs on the local backend only")
-        if a.backend != "ray" and (a.address or a.shared_fs):
-            raise ValueError("--address and --shared-fs are for --backend ray")
-        for f in a.families:
-            if f not in FAMILIES:
-                raise ValueError(f"unknown town family {f!r}; choose one of {', '.join(FAMILIES)}")
-        weathers = tuple(a.weathers or TRAIN_WEATHERS)
-        for w in weathers:
-            if w not in PRESETS:
-                raise ValueError(f"unknown weather {w!r}; choose one of {', '.join(PRESETS)}")
-        npc = parse_range(a.npcs)
-        plans = plan_episodes(
-            a.families,
-            parse_range(a.town_seeds),
-            a.episodes_per_family,
-            a.seed,
-            weathers,
-            (min(npc), max(npc)),
-            a.noise_fraction,
-            a.two_step_fraction,
-            a.kinds,
-        )
+        plans = _plans(a)
     except ValueError as exc:
         print(f"sdv-collect: {exc}", file=sys.stderr)
         return 2
@@ -573,153 +749,9 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
         return 0
     if a.backend == "ray":
         return _collect_ray(a, todo, out)
-    from multiprocessing.connection import wait
-
-    from tqdm import tqdm
-
-    # Each worker has its own task queue and answers on its own pipe, as sdv-benchmark's
-    # do: a worker killed inside a put or get on a queue shared by all left that queue's
-    # lock taken for ever, and every other worker blocked on it.
-    ctx = mp.get_context("spawn")
-    pending = [asdict(p) for p in todo]
-    args = {
-        "out": str(out),
-        "domain_base": a.domain_base,
-        "width": a.width,
-        "height": a.height,
-        "storage": a.storage,
-        "max_frames": a.max_frames,
-        "driver": a.driver,
-        "checkpoint": a.checkpoint,
-        "decision": a.decision,
-    }
-    procs: dict[int, Any] = {}
-    queues: dict[int, Any] = {}
-    conns: dict[int, Any] = {}
-    holding: dict[int, dict] = {}
-    stopped: set[int] = set()  # workers that stopped on a disk error
-
-    def start(i: int) -> None:
-        queues[i] = ctx.Queue()
-        conns[i], send = ctx.Pipe(duplex=False)
-        procs[i] = ctx.Process(target=_worker_main, args=(i, args, queues[i], send), daemon=True)
-        procs[i].start()
-        send.close()
-
-    def feed(i: int) -> None:
-        if pending and i not in stopped:
-            holding[i] = pending.pop(0)
-            queues[i].put(holding[i])
-        else:
-            queues[i].put(None)
-
-    for i in range(a.workers):
-        start(i)
-        feed(i)
-    frames = ok = rejected = errors = ok_frames = 0
-    nbytes = 0
-    t0 = time.perf_counter()
-    budget = a.disk_budget_gb * 1e9
-    bar = tqdm(total=len(todo), unit="ep", desc="collect")
-    finished = 0
-    stop_reason = None
-    last_size_check = time.monotonic()
-    restarts = 0
-
-    def died(i: int) -> dict:
-        """The episode a dead worker held, reported as an error; a new worker takes its place."""
-        nonlocal restarts
-        plan = holding.pop(i)
-        restarts += 1
-        if i in conns:
-            conns.pop(i).close()
-        if restarts <= 10:
-            start(i)
-            feed(i)
-        return {"name": plan["name"], "status": "error", "frames": 0, "why": "the worker died; redone on resume"}
-
-    def receive(i: int) -> dict | None:
-        try:
-            r = conns[i].recv()
-        except (EOFError, OSError):
-            conns.pop(i).close()  # the worker is gone: the liveness check below
-            return None
-        holding.pop(i, None)
-        if str(r.get("why", "")).startswith("disk:"):
-            stopped.add(i)  # that worker has stopped
-        else:
-            feed(i)
-        return r
-
-    try:
-        while finished < len(todo) and not stop_reason:
-            ready = wait(list(conns.values()), timeout=1.0)
-            got = [r for i in [k for k, c in conns.items() if c in ready] if (r := receive(i)) is not None]
-            for i, p in list(procs.items()):
-                if not p.is_alive() and i in holding:
-                    while i in conns and i in holding and conns[i].poll():  # what it said before dying
-                        if (r := receive(i)) is not None:
-                            got.append(r)
-                    if i in holding:
-                        got.append(died(i))
-            if not got:
-                if not any(p.is_alive() for p in procs.values()):
-                    if any(i in holding for i in procs):
-                        continue  # one died holding an episode after the check above: the next pass replaces it
-                    stop_reason = "all workers exited"
-                    break
-                # The budget holds during an episode too: a long one is stopped (its
-                # half-written bag is redone on resume) rather than overrunning the disk.
-                if time.monotonic() - last_size_check > 5.0:
-                    last_size_check = time.monotonic()
-                    if bag_size(out) > budget:
-                        stop_reason = f"disk budget of {a.disk_budget_gb} GB reached"
-                        break
-                continue
-            for r in got:
-                finished += 1
-                frames += r["frames"]
-                if r["status"] == "ok":
-                    ok += 1
-                    nbytes += r["bytes"]
-                    ok_frames += r["frames"]
-                elif r["status"] == "rejected":
-                    rejected += 1
-                else:
-                    errors += 1
-                    tqdm.write(f"episode {r['name']} failed: {r['why']}")
-                bar.update(1)
-                el = time.perf_counter() - t0
-                bar.set_postfix(fps=f"{frames / el:.0f}", ok=ok, rejected=rejected, MB=f"{nbytes / 1e6:.0f}")
-            if bag_size(out) > budget:
-                stop_reason = f"disk budget of {a.disk_budget_gb} GB reached"
-                break
-    except KeyboardInterrupt:
-        stop_reason = "interrupted"
-    finally:
-        bar.close()
-        for proc in procs.values():
-            if stop_reason:
-                proc.terminate()
-            proc.join(timeout=10)
-            if proc.is_alive():
-                proc.terminate()
-        for c in conns.values():
-            c.close()
-    el = time.perf_counter() - t0
-    summary = {
-        "episodes_ok": ok,
-        "rejected": rejected,
-        "errors": errors,
-        "frames": frames,
-        "wall_s": round(el, 1),
-        "frames_per_s": round(frames / el, 1) if el else 0.0,
-        "bytes_per_frame": round(nbytes / ok_frames) if ok_frames else None,
-        "bag_bytes": nbytes,
-        "workers": a.workers,
-        "stopped": stop_reason,
-    }
+    summary = _LocalPool(a, todo, out).run()
     print(json.dumps(summary))
+    stop_reason = summary["stopped"]
     return 0 if not stop_reason or stop_reason.startswith("disk") else 1
 
 

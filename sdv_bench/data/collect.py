@@ -196,76 +196,44 @@ class CollectionWorker:
     def _on_command(self, msg) -> None:
         self.commands[self.ros_io.stamp_ns(msg.header.stamp)] = msg.status[0].message
 
-    def run(self, plan: EpisodePlan) -> dict:
-        from sdv_control.episode_instruction import instruct
-        from sdv_control.episodes import sample_episode
-        from sdv_language.generator import InstructionGenerator
-        from sdv_sim.town_generator import generate_town
-
+    def _place(self, plan: EpisodePlan, seed: int, spec: Any) -> None:
+        """town_sim's parameters for the episode (taken at the next reset)."""
         P = self.P
-        key = (plan.family, plan.town_seed)
-        if key not in self._towns:
-            self._towns[key] = generate_town(*key)
-        town = self._towns[key]
-        gen = InstructionGenerator("train", 0)
-
-        def place(seed: int, spec) -> None:
-            self.sim.set_parameters(
-                [
-                    P("town_family", value=plan.family),
-                    P("town_seed", value=plan.town_seed),
-                    P("episode_seed", value=seed),
-                    P("weather", value=plan.weather),
-                    P("npc_count", value=plan.npcs),
-                    P("spawn_lane", value=spec.start.lane),
-                    P("spawn_s", value=float(spec.start.s)),
-                    P("max_frames", value=0),
-                ]
-            )
-
-        seed = plan.episode_seed
-        if plan.kind:
-            # the first episode seed from the planned one up whose instruction is of the kind
-            for seed in range(plan.episode_seed, plan.episode_seed + KIND_SEED_TRIES):
-                try:
-                    spec, route = sample_episode(town, seed, n_decisions=plan.decisions)
-                except ValueError:
-                    continue
-                place(seed, spec)
-                self.sim.reset_episode()
-                ins = instruct(self.sim.env, route, spec, gen, np.random.default_rng([0x1257, seed]))
-                if ins.kind == plan.kind:
-                    break
-            else:
-                return {
-                    "name": plan.name,
-                    "status": "rejected",
-                    "frames": 0,
-                    "wall_s": 0.0,
-                    "why": f"no episode seed gives a {plan.kind} instruction within {KIND_SEED_TRIES} tries",
-                }
-        spec, route = sample_episode(town, seed, n_decisions=plan.decisions)
-        place(seed, spec)
-        self.expert.set_parameters(
+        self.sim.set_parameters(
             [
-                P("destination_lane", value=spec.goal.lane),
-                P("destination_s", value=float(spec.goal.s)),
-                P("noise", value=plan.noise),
-                P("behaviour", value=plan.behaviour),
-                P("route_seed", value=seed),
-                P("route_lanes", value=list(spec.lanes)),
+                P("town_family", value=plan.family),
+                P("town_seed", value=plan.town_seed),
+                P("episode_seed", value=seed),
+                P("weather", value=plan.weather),
+                P("npc_count", value=plan.npcs),
+                P("spawn_lane", value=spec.start.lane),
+                P("spawn_s", value=float(spec.start.s)),
+                P("max_frames", value=0),
             ]
         )
-        self.commands.clear()
-        if self.policy is not None and self.safety is not None:
-            self.policy.forget_instruction()  # a new trip: the last episode's words are not in force
-            self.safety.reset()
-        self.recorder.start(plan.name)
-        t0 = time.perf_counter()
-        self.sim.reset_episode()
-        env = self.sim.env
-        ins = instruct(env, route, spec, gen, np.random.default_rng([0x1257, seed]))
-        self.pub_instruction.publish(self.String(data=ins.text))
+
+    def _seed_of_kind(self, plan: EpisodePlan, town: Any, gen: Any) -> int | None:
+        """The first episode seed from the planned one up whose instruction is of the
+        plan's kind, None when none is within KIND_SEED_TRIES."""
+        from sdv_control.episode_instruction import instruct
+        from sdv_control.episodes import sample_episode
+
+        for seed in range(plan.episode_seed, plan.episode_seed + KIND_SEED_TRIES):
+            try:
+                spec, route = sample_episode(town, seed, n_decisions=plan.decisions)
+            except ValueError:
+                continue
+            self._place(plan, seed, spec)
+            self.sim.reset_episode()
+            ins = instruct(self.sim.env, route, spec, gen, np.random.default_rng([0x1257, seed]))
+            if ins.kind == plan.kind:
+                return seed
+        return None
+
+    def _drive(self, plan: EpisodePlan) -> dict | None:
+        """Spin the graph until the expert is done (or max_frames, or its error); a sim that
+        stops stepping for STALL_S gives the episode up: that error's result, else None."""
+        P = self.P
         # The expert starts the episode when it gets the new sim/town (latched).
         deadline = time.monotonic() + 10.0
         while (
@@ -289,9 +257,11 @@ class CollectionWorker:
                 self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
                 self.recorder.abort()
                 return {"name": plan.name, "status": "error", "frames": 0, "why": why}
-        # Freeze the sim (no more frames), let the last messages land, then close the bag.
-        self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
-        self.graph.spin_for(0.15)
+        return None
+
+    def _meta(self, plan: EpisodePlan, seed: int, spec: Any, route: Any, ins: Any, wall: float) -> tuple[dict, bool]:
+        """episode.json of the drive just done, and whether it is clean (reached, no
+        collision, the lights and signs obeyed, the planned lanes driven)."""
         c = self.sim.obs.counters
         driven = list(self.expert.route.lanes) if self.expert.route is not None else []
         # a learner's light and sign runs stay in its data, labelled with the expert's stop
@@ -299,7 +269,6 @@ class CollectionWorker:
         clean = (
             self.expert.done and c.collisions_vehicle == 0 and c.collisions_static == 0 and obeyed and driven == list(spec.lanes)
         )
-        wall = time.perf_counter() - t0
         stamps = sorted(self.commands)
         meta = {
             "name": plan.name,
@@ -340,6 +309,11 @@ class CollectionWorker:
         }
         if self.policy is not None and self.safety is not None:
             meta["driver"] = {"kind": "policy", "checkpoint": str(self.checkpoint), **self.safety.rule.summary()}
+        return meta, clean
+
+    def _keep(self, plan: EpisodePlan, meta: dict, clean: bool, wall: float) -> dict:
+        """A clean drive's bag sealed and kept; any other's aborted, its episode.json kept
+        under REJECTED_DIR for the statistics."""
         if clean:
             path = self.recorder.finish(meta)
             return {
@@ -356,6 +330,63 @@ class CollectionWorker:
         with open(rej / f"{plan.name}.json", "w") as f:
             json.dump(meta, f)
         return {"name": plan.name, "status": "rejected", "frames": meta["frames"], "wall_s": wall, "why": meta["outcome"]}
+
+    def run(self, plan: EpisodePlan) -> dict:
+        """One episode: its seed (of the plan's kind, if it names one), the expert's route,
+        the recorder started, the instruction said, the drive, the bag kept or rejected."""
+        from sdv_control.episode_instruction import instruct
+        from sdv_control.episodes import sample_episode
+        from sdv_language.generator import InstructionGenerator
+        from sdv_sim.town_generator import generate_town
+
+        P = self.P
+        key = (plan.family, plan.town_seed)
+        if key not in self._towns:
+            self._towns[key] = generate_town(*key)
+        town = self._towns[key]
+        gen = InstructionGenerator("train", 0)
+        seed = plan.episode_seed
+        if plan.kind:
+            found = self._seed_of_kind(plan, town, gen)
+            if found is None:
+                return {
+                    "name": plan.name,
+                    "status": "rejected",
+                    "frames": 0,
+                    "wall_s": 0.0,
+                    "why": f"no episode seed gives a {plan.kind} instruction within {KIND_SEED_TRIES} tries",
+                }
+            seed = found
+        spec, route = sample_episode(town, seed, n_decisions=plan.decisions)
+        self._place(plan, seed, spec)
+        self.expert.set_parameters(
+            [
+                P("destination_lane", value=spec.goal.lane),
+                P("destination_s", value=float(spec.goal.s)),
+                P("noise", value=plan.noise),
+                P("behaviour", value=plan.behaviour),
+                P("route_seed", value=seed),
+                P("route_lanes", value=list(spec.lanes)),
+            ]
+        )
+        self.commands.clear()
+        if self.policy is not None and self.safety is not None:
+            self.policy.forget_instruction()  # a new trip: the last episode's words are not in force
+            self.safety.reset()
+        self.recorder.start(plan.name)
+        t0 = time.perf_counter()
+        self.sim.reset_episode()
+        ins = instruct(self.sim.env, route, spec, gen, np.random.default_rng([0x1257, seed]))
+        self.pub_instruction.publish(self.String(data=ins.text))
+        stalled = self._drive(plan)
+        if stalled is not None:
+            return stalled
+        # Freeze the sim (no more frames), let the last messages land, then close the bag.
+        self.sim.set_parameters([P("max_frames", value=max(self.sim.obs.frame, 1))])
+        self.graph.spin_for(0.15)
+        wall = time.perf_counter() - t0
+        meta, clean = self._meta(plan, seed, spec, route, ins, wall)
+        return self._keep(plan, meta, clean, wall)
 
     def close(self) -> None:
         self.graph.close()

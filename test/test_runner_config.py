@@ -77,3 +77,34 @@ def test_the_policy_node_refuses_a_rule_its_mode_cannot_run_in_one_line(tmp_path
     assert p.returncode == 2, p.stdout + p.stderr
     lines = [ln for ln in (p.stdout + p.stderr).splitlines() if ln.strip()]
     assert len(lines) == 1 and "cannot act under decision network" in lines[0], lines
+
+
+def test_a_profile_times_every_stage_and_changes_no_output(tmp_path):
+    """sdv-policy-bench --profile: the runner's stages timed, the outputs the same as
+    without the profile (it only reads the clock)."""
+    import numpy as np
+    import torch
+    from test_memory import TINY
+
+    from sdv_control.policy.network import checkpoint as ckpt
+    from sdv_control.policy.network.model import ModelV2, PolicyConfig
+    from sdv_control.policy.runtime.profile import StageProfile
+    from sdv_control.policy.runtime.runner import PolicyRunner
+
+    path = tmp_path / "m.pt"
+    torch.manual_seed(0)
+    ckpt.save(str(path), ModelV2(PolicyConfig(**TINY, conditioning="memory")), "enc-test", {})
+    rgb, seg = np.zeros((88, 200, 3), np.uint8), np.zeros((88, 200), np.uint8)
+    emb = np.ones(128, np.float32)
+    outs = []
+    for profiled in (False, True):
+        r = PolicyRunner(str(path), agent="memory", decision="supervised", rules="lane_guard")
+        r.profile = StageProfile() if profiled else None
+        outs.append(
+            [r.act(rgb, seg, 3.0, emb, "enc-test", yaw=0.0, instruction_key=1, instruction_text="turn left") for _ in range(3)]
+        )
+        if profiled:
+            stages = r.profile.summary(3)
+            assert {"checks", "network", "branch", "rule lane_guard", "tracker", "output"} <= set(stages)
+            assert all(s["share_of_frames"] == 1.0 for s in stages.values())
+    assert [o.control for o in outs[0]] == [o.control for o in outs[1]]

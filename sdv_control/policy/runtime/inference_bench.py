@@ -30,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--decision", default=None, help="memory policy decision mode (default: the runner's)")
     ap.add_argument("--instruction", default="take the second right", help="the instruction in force")
+    ap.add_argument(
+        "--profile", action="store_true", help="also time every stage of the runner (checks, network, readers, rules, tracker)"
+    )
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -52,7 +55,13 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
     rng = np.random.default_rng(0)
     emb = rng.standard_normal(128).astype(np.float32) * 0.3
     lat = []
+    if a.profile and isinstance(runner, PolicyRunner):
+        from sdv_control.policy.runtime.profile import StageProfile
+
+        runner.profile = StageProfile()
     for i in range(a.frames + 20):
+        if i == 20 and runner.profile is not None:
+            runner.profile.clear()  # the warm-up frames are not timed
         ep, k = ds.locate(int(i % len(ds)))
         rgb, seg = np.asarray(ep.arrays["rgb"][k]), merge(ep.arrays["semantic"][k])
         t = time.perf_counter()
@@ -79,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
         "infer_ms_p95": round(float(np.percentile(lat, 95)), 2),
         "threads": 1,
     }
+    if runner.profile is not None:
+        res["stages"] = runner.profile.summary(len(lat))
     if a.train_steps:
         from sdv_control.policy.network.model import ModelV2
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -31,6 +32,7 @@ from sdv_control.policy.runtime.config import (
     RunnerConfig,
 )
 from sdv_control.policy.runtime.frame import DEPTH, GROUND_TRUTH, GUIDANCE, TEXT, Frame
+from sdv_control.policy.runtime.profile import StageProfile, nothing
 from sdv_sim.dynamics import VehicleParams
 
 __all__ = [
@@ -257,6 +259,7 @@ class PolicyRunner:
             self.read_whole_road = True  # False: the reader reads only the approach (as before)
         self.rules = self._make_rules(config.rules_for(self.memory, bool(cfg.lamp)))
         self.stop_seen = 0.0  # the stop-sign reader's P(stop sign ahead) on the latest frame
+        self.profile: StageProfile | None = None  # attach one to time each stage (runtime/profile.py)
         self._evidence_at = -1  # the junction index the evidence is about
         self._offered: deque[np.ndarray] = deque(maxlen=5)  # the reader's turns offered, last approach frames
         self._in_force: tuple[np.ndarray | None, str | None] | None = None  # (embedding, text) of _instruction_key
@@ -268,6 +271,9 @@ class PolicyRunner:
 
         self._plan = np.zeros(PLAN_DIM, np.float32)  # the instruction's plan, read from _plan_text
         self._plan_text: str | None = None
+
+    def _stage(self, name: str) -> AbstractContextManager[None]:
+        return self.profile.stage(name) if self.profile is not None else nothing()
 
     def _make_rules(self, names: tuple[str, ...]) -> dict[str, Any]:
         """The rules by name, in the order they judge a frame: the steering rule first (the
@@ -582,22 +588,24 @@ class PolicyRunner:
 
         Top to bottom: check the frame; the instruction in force; the network; the branch;
         the branch's outputs and pedals; the rules; the progress; the output."""
-        speed, why = frame_problem(rgb, seg7, speed, (self.height, self.width))
-        why = why or self.check_embedding(embedding, embedding_identity)
+        with self._stage("checks"):
+            speed, why = frame_problem(rgb, seg7, speed, (self.height, self.width))
+            why = why or self.check_embedding(embedding, embedding_identity)
+            notice = ""
+            if not why and self.memory:
+                if yaw is None or not math.isfinite(float(yaw)):
+                    why = f"the memory policy needs the car's yaw, got {yaw!r}"
+                else:
+                    embedding, instruction_text, notice, why = self._instruction_in_force(
+                        embedding, instruction_key, instruction_text
+                    )
+            if not why:
+                emb, why = self.condition(embedding, guidance)
         if why:
             return braking(why)
-        notice = ""
-        if self.memory:
-            if yaw is None or not math.isfinite(float(yaw)):
-                return braking(f"the memory policy needs the car's yaw, got {yaw!r}")
-            embedding, instruction_text, notice, why = self._instruction_in_force(embedding, instruction_key, instruction_text)
-            if why:
-                return braking(why)
-        emb, why = self.condition(embedding, guidance)
-        if why:
-            return braking(why)
-        x = from_numpy(rgb, seg7).contiguous(memory_format=torch.channels_last)
-        p = self.model(x, torch.tensor([speed], dtype=torch.float32), emb, all_branches=self.memory)
+        with self._stage("network"):
+            x = from_numpy(rgb, seg7).contiguous(memory_format=torch.channels_last)
+            p = self.model(x, torch.tensor([speed], dtype=torch.float32), emb, all_branches=self.memory)
         branch = self._decide_branch(x, p, speed)
         if branch.supervision is not None and branch.supervision.notice:
             notice = branch.supervision.notice
@@ -617,8 +625,10 @@ class PolicyRunner:
         pedals = obey(speed_verdicts, target, throttle, brake, speed, horizon, pedals_for)
         if branch.stop:
             pedals = Pedals(0.0, *pedals_for(0.0, speed, horizon), "supervisor")
-        progress = self._track(p, yaw, branch) if self.memory else {}
-        return finite_or_braking(self._output(p, steer, pedals, branch, verdicts, progress, notice))
+        with self._stage("tracker"):
+            progress = self._track(p, yaw, branch) if self.memory else {}
+        with self._stage("output"):
+            return finite_or_braking(self._output(p, steer, pedals, branch, verdicts, progress, notice))
 
     def _instruction_in_force(
         self, embedding: np.ndarray | None, instruction_key: object, instruction_text: str | None
@@ -655,7 +665,15 @@ class PolicyRunner:
         net_choice = int(p["command_logits"][0].argmax())
         own = torch.softmax(p["command_logits"][0], 0)  # the command head's own reading, before a counted branch
         junction_command_p = float(sum(own[COMMAND_CLASSES.index(c)] for c in ("LEFT", "RIGHT", "STRAIGHT")))
-        landmark_seen = self._read_landmark(x, p) if self.memory else None
+        with self._stage("landmark_reader"):
+            landmark_seen = self._read_landmark(x, p) if self.memory else None
+        with self._stage("branch"):
+            return self._branch_after(p, speed, net_choice, junction_command_p, landmark_seen)
+
+    def _branch_after(
+        self, p: dict, speed: float, net_choice: int, junction_command_p: float, landmark_seen: float | None
+    ) -> Branch:
+        """The count, the supervisor and a junction that is not the place, after the readers."""
         counted = self._counted(net_choice) if self.memory and self.decision != "network" else None
         sup = None
         if self.supervisor is not None:
@@ -675,12 +693,14 @@ class PolicyRunner:
         turned = self.tracker.turned_at(float(yaw or 0.0)) if guard is not None else None
         ev = Evidence(seg7, speed, steer, self._driven, turned)
         if guard is not None:
-            v = guard.judge(ev)
+            with self._stage("rule lane_guard"):
+                v = guard.judge(ev)
             verdicts.append(v)
             steer = v.steer if v.steer is not None else steer
         readings: dict[str, Any] = {"steer": steer}
         if self.stop_reader is not None:
-            s = self.stop_reader(x)
+            with self._stage("stop_reader"):
+                s = self.stop_reader(x)
             self.stop_seen = float(torch.sigmoid(s["present_logit"][0]))
             readings |= {"stop_sign_p": self.stop_seen, "stop_sign_m": float(s["distance"][0]) * 25.0}
         if "light_distance_m" in p:
@@ -698,7 +718,8 @@ class PolicyRunner:
         ev = replace(ev, **readings)
         for name in ("stop_sign", "red_light", "vehicle_ahead"):
             if name in self.rules:
-                verdicts.append(self.rules[name].judge(ev))
+                with self._stage(f"rule {name}"):
+                    verdicts.append(self.rules[name].judge(ev))
         return steer, verdicts
 
     def _track(self, p: dict, yaw: float | None, branch: Branch) -> dict:

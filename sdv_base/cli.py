@@ -11,12 +11,13 @@ import functools
 import os
 import sys
 from collections.abc import Callable
+from typing import Any
 
 
 def one_line_errors(prog: str) -> Callable:
     def wrap(main: Callable[..., int | None]) -> Callable[..., int | None]:
         @functools.wraps(main)
-        def run(*args, **kwargs):
+        def run(*args: Any, **kwargs: Any) -> Any:
             os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
             try:
                 return main(*args, **kwargs)

@@ -9,6 +9,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -16,7 +17,9 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 
-def run_node(make_node: Callable[[], Node], name: str, fatal: tuple[type[Exception], ...] = (ValueError,), args=None) -> None:
+def run_node(
+    make_node: Callable[[], Node], name: str, fatal: tuple[type[Exception], ...] = (ValueError,), args: list[str] | None = None
+) -> None:
     # Localhost discovery unless the user chose otherwise: a node started directly (ros2
     # run, a launch file) must not join every participant on the subnet by default.
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -93,7 +96,7 @@ def _one_line_unraisable(name: str) -> Callable:
     a traceback: seen once in CI under load, `sdv-graph`'s Ctrl-C test found an
     "Exception ignored in" traceback from rclpy/task.py in the expert node's output."""
 
-    def hook(u) -> None:
+    def hook(u: Any) -> None:
         where = getattr(u.object, "__qualname__", None) or type(u.object).__name__
         print(f"{name}: ignored while shutting down, in {where}: {u.exc_type.__name__}: {u.exc_value}", file=sys.stderr)
 
@@ -114,7 +117,7 @@ def _shutting_down(grace_s: float = 1.0) -> bool:
     return True
 
 
-def ranged(description: str, lo: float, hi: float, read_only: bool = False):
+def ranged(description: str, lo: float, hi: float, read_only: bool = False) -> Any:
     """A parameter descriptor with the range ROS enforces (an integer range when both
     ends are ints, else a continuous floating-point one): a value outside it is refused
     by rclpy itself, at start-up (one line, exit 2, through run_node) and at runtime."""
@@ -128,7 +131,7 @@ def ranged(description: str, lo: float, hi: float, read_only: bool = False):
     return d
 
 
-def choice(description: str, options: tuple[str, ...] | list[str], read_only: bool = False):
+def choice(description: str, options: tuple[str, ...] | list[str], read_only: bool = False) -> Any:
     """A string parameter's descriptor naming its options (checked by `check_choices`)."""
     from rcl_interfaces.msg import ParameterDescriptor
 
@@ -145,7 +148,7 @@ def check_choices(node: Node, options: dict[str, tuple[str, ...] | list[str]]) -
     so a typo never silently falls back to a default."""
     from rcl_interfaces.msg import SetParametersResult
 
-    def bad(name: str, value) -> str | None:
+    def bad(name: str, value: Any) -> str | None:
         opts = options.get(name)
         if opts is not None and value not in opts:
             return f"{name} {value!r} is not one of {', '.join(opts)}"
@@ -156,7 +159,7 @@ def check_choices(node: Node, options: dict[str, tuple[str, ...] | list[str]]) -
         if why:
             raise ValueError(why)
 
-    def on_set(params) -> SetParametersResult:
+    def on_set(params: list) -> SetParametersResult:
         for p in params:
             why = bad(p.name, p.value)
             if why:

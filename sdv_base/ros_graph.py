@@ -129,5 +129,5 @@ class ComposedGraph:
     def __enter__(self) -> ComposedGraph:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()

@@ -10,6 +10,7 @@ is not a bounded JSON document.
 from __future__ import annotations
 
 import json
+from typing import Any
 
 MAX_BYTES = 1 << 20
 MAX_DEPTH = 32
@@ -37,7 +38,7 @@ def nesting_depth(text: str) -> int:
     return deepest
 
 
-def loads(text: str | bytes, max_bytes: int = MAX_BYTES, max_depth: int = MAX_DEPTH, want: type | None = dict):
+def loads(text: str | bytes, max_bytes: int = MAX_BYTES, max_depth: int = MAX_DEPTH, want: type | None = dict) -> Any:
     """The document in `text`; ValueError when it is too big, too deep, not JSON, or (with
     `want`) not of that type."""
     if isinstance(text, (bytes, bytearray)):

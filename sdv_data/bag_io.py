@@ -63,7 +63,7 @@ def stored_topic(topic: str, compress: bool) -> str:
     return "/" + name.lstrip("/")
 
 
-def topic_of(conn) -> str:
+def topic_of(conn: Any) -> str:
     """A stored connection's topic as sdv names it (relative): bags written before sdv
     stored absolute names, and bags from `ros2 bag record`, read the same."""
     return conn.topic.lstrip("/")
@@ -100,7 +100,7 @@ def compress_image(raw: bytes) -> bytes:
     return bytes(TYPESTORE.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage"))
 
 
-def decompress_image(msg) -> np.ndarray:
+def decompress_image(msg: Any) -> np.ndarray:
     """A deserialized CompressedImage back to RGB (H,W,3) uint8, ids (H,W) uint8 or depth (H,W) float32 m."""
     buf = np.asarray(msg.data, np.uint8)
     arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)

@@ -58,7 +58,7 @@ class BagError(Exception):
     pass
 
 
-def _kv(status) -> dict[str, str]:
+def _kv(status: Any) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
 
 
@@ -69,7 +69,7 @@ def _fnum(v: str) -> float:
         return float("nan")
 
 
-def _pose(msg) -> tuple[float, float, float]:
+def _pose(msg: Any) -> tuple[float, float, float]:
     p = msg.pose.pose
     return p.position.x, p.position.y, 2.0 * math.atan2(p.orientation.z, p.orientation.w)
 

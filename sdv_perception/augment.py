@@ -15,7 +15,7 @@ from torch.nn import functional as F
 def augment(rgb: torch.Tensor, g: torch.Generator) -> torch.Tensor:
     b = rgb.shape[0]
 
-    def u(lo, hi, *shape):
+    def u(lo: float, hi: float, *shape: int) -> torch.Tensor:
         return lo + (hi - lo) * torch.rand(b, *shape, generator=g)
 
     x = rgb * u(0.6, 1.35, 1, 1, 1)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from typing import Any
 
 import cv2
 import numpy as np
@@ -50,7 +51,7 @@ def confusion_picture(conf: np.ndarray, path: str, title: str) -> None:
 
 
 @torch.no_grad()
-def overlays(model, ds, idx, path: str) -> None:
+def overlays(model: Any, ds: Any, idx: Any, path: str) -> None:
     rgb, sem = batch_of(ds, idx)
     pred = model(rgb).argmax(1).numpy()
     rows = []

@@ -9,6 +9,8 @@ with a log line; nothing crashes the node.
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 import torch
@@ -27,7 +29,7 @@ DEFAULT_CHECKPOINT = __file__.rsplit("/", 1)[0] + "/checkpoints/segmenter.pt"
 
 
 class SegmenterNode(Node):
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__("segmenter", **kwargs)
         P = ParameterDescriptor
         self.declare_parameter(
@@ -53,13 +55,13 @@ class SegmenterNode(Node):
         self._warned_size = False
 
     @staticmethod
-    def _check(threads, period) -> None:
+    def _check(threads: int, period: float) -> None:
         if not isinstance(threads, int) or threads < 1:
             raise ValueError(f"threads must be a positive integer, got {threads!r}")
         if not isinstance(period, (int, float)) or not period > 0:
             raise ValueError(f"frame_period_s must be a positive number, got {period!r}")
 
-    def _on_set(self, params):
+    def _on_set(self, params: list) -> Any:
         from rcl_interfaces.msg import SetParametersResult
 
         values = {p.name: p.value for p in params}
@@ -114,7 +116,7 @@ class SegmenterNode(Node):
         self.processed += 1
 
 
-def main(args=None) -> None:
+def main(args: list[str] | None = None) -> None:
     run_node(SegmenterNode, "segmenter", (CheckpointError,), args)
 
 

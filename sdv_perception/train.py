@@ -16,6 +16,7 @@ import json
 import os
 import sys
 import time
+from typing import Any
 
 import numpy as np
 import torch
@@ -34,11 +35,11 @@ from .unet import UNet
 LUT = torch.from_numpy(SIM_TO_SEG.astype(np.int64))
 
 
-def frames_of(ds, stride: int = 1) -> np.ndarray:
+def frames_of(ds: Any, stride: int = 1) -> np.ndarray:
     return np.arange(0, len(ds), stride)
 
 
-def batch_of(ds, idx) -> tuple[torch.Tensor, torch.Tensor]:
+def batch_of(ds: Any, idx: Any) -> tuple[torch.Tensor, torch.Tensor]:
     """RGB float (B,3,H,W) and merged class ids (B,H,W), read straight from the cache arrays."""
     rgbs, sems = [], []
     for i in idx:
@@ -51,7 +52,7 @@ def batch_of(ds, idx) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 @torch.no_grad()
-def evaluate(model: UNet, ds, idx: np.ndarray, batch: int = 64) -> np.ndarray:
+def evaluate(model: UNet, ds: Any, idx: np.ndarray, batch: int = 64) -> np.ndarray:
     model.eval()
     conf = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
     for k in range(0, len(idx), batch):
@@ -60,7 +61,7 @@ def evaluate(model: UNet, ds, idx: np.ndarray, batch: int = 64) -> np.ndarray:
     return conf
 
 
-def class_weights(ds, idx: np.ndarray) -> torch.Tensor:
+def class_weights(ds: Any, idx: np.ndarray) -> torch.Tensor:
     counts = np.zeros(NUM_CLASSES)
     for i in idx[:: max(1, len(idx) // 400)]:
         ep, k = ds.locate(int(i))
@@ -117,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         dist.close()
 
 
-def _train(a, argv, dist, tqdm, BagDataset) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
+def _train(a: Any, argv: list[str] | None, dist: Any, tqdm: Any, BagDataset: Any) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
     try:
         if not dist.main:
             dist.barrier()  # rank 0 builds the caches first
@@ -268,7 +269,7 @@ def _train(a, argv, dist, tqdm, BagDataset) -> int:  # noqa: C901 (over the cap 
 
 
 @torch.no_grad()
-def calibrate(path: str, ds, idx: np.ndarray, batch: int = 64) -> dict:
+def calibrate(path: str, ds: Any, idx: np.ndarray, batch: int = 64) -> dict:
     """Fit best.pt's logit offsets on the validation frames and store them in it."""
     model, extra = load(path)  # load() has checked the class table is CLASS_NAMES
     model.logit_bias.zero_()

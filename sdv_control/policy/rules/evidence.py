@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -55,6 +55,21 @@ class Evidence:
     junction_p: float = 0.0  # the in-junction head
     junction_command_p: float = 0.0  # the command head's P(a junction command)
     inside: bool = False  # the progress tracker: inside a junction
+
+
+def stop_verdict(rule: Any, cap: float, speed: float, what: str) -> Verdict:
+    """The verdict of a rule that stops the car short of something (`rule.armed`,
+    `distance_m`, `decel_needed`, `going`, `name`): its cap, the deceleration it needs, and,
+    while armed, the distance and `what` it stops for."""
+    armed = bool(rule.armed)
+    return Verdict(
+        rule.name,
+        cap,
+        rule.decel_needed(speed),
+        rule.going,
+        distance_m=rule.distance_m if armed else None,
+        reason=f"{what} {rule.distance_m:.1f} m ahead" if armed else "",
+    )
 
 
 class Rule(Protocol):

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sdv_control.policy.rules.evidence import Evidence, Verdict
+from sdv_control.policy.rules.evidence import Evidence, Verdict, stop_verdict
 
 SEE_P = 0.5  # P(present) x P(red) (or a yellow the car can stop for) from which a frame is a red
 SEE_FRAMES = 3  # frames in a row before the car acts on a red
@@ -121,11 +121,4 @@ class RedLightRule:
         if ev.light_present_p is None or ev.light_state_p is None:
             return Verdict(self.name)
         cap = self.update(ev.light_present_p, ev.light_state_p, ev.light_m, ev.speed)
-        return Verdict(
-            self.name,
-            cap,
-            self.decel_needed(ev.speed),
-            self.going,
-            distance_m=self.distance_m if self.armed else None,
-            reason=f"red light, line {self.distance_m:.1f} m ahead" if self.armed else "",
-        )
+        return stop_verdict(self, cap, ev.speed, "red light, line")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sdv_control.policy.rules.evidence import Evidence, Verdict
+from sdv_control.policy.rules.evidence import Evidence, Verdict, stop_verdict
 
 SEE_P = 0.5  # the reader's P(stop sign ahead) from which a frame counts as seeing one
 SEE_FRAMES = 3  # frames in a row before the car acts on a sign
@@ -115,11 +115,4 @@ class StopSignRule:
         if ev.stop_sign_p is None:
             return Verdict(self.name)
         cap = self.update(ev.stop_sign_p, ev.stop_sign_m, ev.speed)
-        return Verdict(
-            self.name,
-            cap,
-            self.decel_needed(ev.speed),
-            self.going,
-            distance_m=self.distance_m if self.armed else None,
-            reason=f"stop sign {self.distance_m:.1f} m ahead" if self.armed else "",
-        )
+        return stop_verdict(self, cap, ev.speed, "stop sign")

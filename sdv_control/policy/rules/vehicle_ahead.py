@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sdv_control.policy.rules.evidence import Evidence, Verdict
+from sdv_control.policy.rules.evidence import Evidence, Verdict, stop_verdict
 from sdv_sim.camera import CameraConfig
 from sdv_sim.dynamics import VehicleParams
 
@@ -157,11 +157,4 @@ class VehicleAheadRule:
         inside = ev.inside or ev.junction_p > VEHICLE_INSIDE_P
         junction = max(ev.junction_p, ev.junction_command_p) > VEHICLE_JUNCTION_P
         cap = self.update(ev.seg7, ev.steer, ev.speed, junction, inside)
-        return Verdict(
-            self.name,
-            cap,
-            self.decel_needed(ev.speed),
-            self.going,
-            distance_m=self.distance_m if self.armed else None,
-            reason=f"vehicle {self.distance_m:.1f} m ahead in the car's path" if self.armed else "",
-        )
+        return stop_verdict(self, cap, ev.speed, "vehicle")

@@ -40,8 +40,3 @@ class StageProfile:
                 "share_of_frames": round(len(a) / max(frames, 1), 3),
             }
         return out
-
-
-@contextmanager
-def nothing() -> Iterator[None]:
-    yield

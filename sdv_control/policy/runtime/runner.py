@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from contextlib import AbstractContextManager
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -32,7 +32,7 @@ from sdv_control.policy.runtime.config import (
     RunnerConfig,
 )
 from sdv_control.policy.runtime.frame import DEPTH, GROUND_TRUTH, GUIDANCE, TEXT, Frame
-from sdv_control.policy.runtime.profile import StageProfile, nothing
+from sdv_control.policy.runtime.profile import StageProfile
 from sdv_sim.dynamics import VehicleParams
 
 __all__ = [
@@ -53,6 +53,7 @@ __all__ = [
 BRAKE = (0.0, 0.0, 1.0)
 BRAKE_DEADBAND = 0.1  # predicted brake below this is released (a regressor never says exactly 0)
 CAR = VehicleParams()
+_NO_PROFILE = nullcontext()  # reusable: a frame without a profile times nothing
 
 HELD_FROM_DEG = 5.0  # a turn branch driven this far into its turn is finished with (PolicyRunner._turn_under_way)
 
@@ -273,7 +274,7 @@ class PolicyRunner:
         self._plan_text: str | None = None
 
     def _stage(self, name: str) -> AbstractContextManager[None]:
-        return self.profile.stage(name) if self.profile is not None else nothing()
+        return self.profile.stage(name) if self.profile is not None else _NO_PROFILE
 
     def _make_rules(self, names: tuple[str, ...]) -> dict[str, Any]:
         """The rules by name, in the order they judge a frame: the steering rule first (the

@@ -62,6 +62,7 @@ setup(
             "sdv-segmenter-bench = sdv_bench.segmenter_bench:main",
             "sdv-train-instruction-classifier = sdv_language.classifier:main",
             "sdv-distill-instruction-encoder = sdv_language.distill:main",
+            "sdv-train-understanding = sdv_language.understanding_train:main",
             "sdv-train-policy = sdv_control.policy.training.policy:main",
             "sdv-train-lamp = sdv_control.policy.training.lamp:main",
             "sdv-train-stop = sdv_control.policy.training.stop_sign:main",

@@ -21,6 +21,7 @@ segmenter:
 instruction_encoder:
   ros__parameters:
     understand: true
+    understanding: learned       # the judge of what an instruction means: the understanding model (or: rules, the grammar's word list)
     max_rate_hz: 10.0
     operator_public_key: ""      # set (sdv-keystore create) to take only signed instructions
 policy:

@@ -109,6 +109,7 @@ class BenchWorker:
         vehicle_rule: bool = False,
         lane_guard: bool = True,
         endings: str = "leaderboard",
+        understanding: str = "learned",
     ):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.endings = endings
@@ -150,7 +151,7 @@ class BenchWorker:
             ],
         )
         self.bench = BenchmarkNode(context=self.ctx)
-        self.encoder = InstructionEncoderNode(context=self.ctx)
+        self.encoder = InstructionEncoderNode(context=self.ctx, parameter_overrides=[P("understanding", value=understanding)])
         self.nodes: list[Any] = [self.sim, self.encoder, self.bench]
         self.policies: dict[str, Any] = {}
         self.expert = None
@@ -238,9 +239,10 @@ class BenchWorker:
             ctx = decision_contexts(env, route, spec)
             if len(ctx) != 1 or ctx[0].command.name != ep.action:
                 return None
+            own_place = "{place}" not in str(ep.template)  # "hang a right up ahead": the next junction
             place = (
                 f"the {ctx[0].landmark}"
-                if ctx[0].landmark and ctx[0].junctions_ahead == 1
+                if ctx[0].landmark and ctx[0].junctions_ahead == 1 and not own_place
                 else ("the next junction" if ctx[0].junctions_ahead == 1 else None)
             )
             if place is None:
@@ -505,6 +507,7 @@ def _worker_main(index: int, args: dict, tasks, results) -> None:
         args.get("vehicle_rule", False),
         args.get("lane_guard", True),
         args.get("endings", "leaderboard"),
+        args.get("understanding", "learned"),
     )
     try:
         while True:
@@ -584,6 +587,12 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
         default="leaderboard",
         help="leaderboard (default): routes end as leaderboard 2.0's do (a collision does not end one; blocked "
         "after 180 s under 0.1 m/s); strict: sdv's earlier endings (a collision, 30 s without progress)",
+    )
+    ap.add_argument(
+        "--understanding",
+        choices=("learned", "rules"),
+        default="learned",
+        help="the encoder node's judge of what an instruction means (default learned, the node's default)",
     )
     ap.add_argument("--families", nargs="+", choices=("dense", "sparse"), default=["dense", "sparse"])
     ap.add_argument("--phrasings", help="phrasing suite: a file of ACTION<TAB>TEMPLATE lines")
@@ -686,6 +695,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
     meta["vehicle_rule"] = a.vehicle_rule
     meta["lane_guard"] = a.lane_guard
     meta["endings"] = a.endings
+    meta["understanding"] = a.understanding
     meta["split"] = a.towns or a.split
     meta_file = out / "run.json"
     if meta_file.exists() and json.loads(meta_file.read_text()).get("checkpoint") != meta["checkpoint"]:
@@ -702,6 +712,8 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
         return fail(f"{out} holds results with the vehicle rule {'off' if a.vehicle_rule else 'on'}; use another --out")
     if meta_file.exists() and json.loads(meta_file.read_text()).get("endings", "strict") != a.endings:
         return fail(f"{out} holds results with other endings; use another --out")
+    if meta_file.exists() and json.loads(meta_file.read_text()).get("understanding", "rules") != a.understanding:
+        return fail(f"{out} holds results of another --understanding; use another --out")
     if meta_file.exists() and json.loads(meta_file.read_text()).get("lane_guard", False) != a.lane_guard:
         return fail(f"{out} holds results with the lane guard {'off' if a.lane_guard else 'on'}; use another --out")
     meta_file.write_text(json.dumps(meta))
@@ -751,6 +763,7 @@ class BenchJob:
             kwargs.get("vehicle_rule", False),
             kwargs.get("lane_guard", True),
             kwargs.get("endings", "leaderboard"),
+            kwargs.get("understanding", "learned"),
         )
 
     def run(self, worker: BenchWorker, item: dict, local: bool) -> dict:
@@ -767,7 +780,7 @@ class BenchJob:
 
 def worker_kwargs(a, checkpoints: dict) -> dict:
     """What every worker (local or Ray) builds its BenchWorker from."""
-    keys = ("agent", "max_frames", "decision", "trace", "vehicle_rule", "lane_guard", "endings")
+    keys = ("agent", "max_frames", "decision", "trace", "vehicle_rule", "lane_guard", "endings", "understanding")
     return {"checkpoints": checkpoints} | {k: getattr(a, k) for k in keys}
 
 
@@ -924,6 +937,7 @@ def summarize_suites(results: list[dict], meta: dict) -> dict:
         "checkpoint": meta["checkpoint"],
         "scoring": SCORING,
         "endings": meta.get("endings", "leaderboard"),
+        "understanding": meta.get("understanding", "rules"),
         "split": meta.get("split"),
         "decision": meta.get("decision"),
         "lane_guard": meta.get("lane_guard"),

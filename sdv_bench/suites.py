@@ -16,7 +16,7 @@ dev and 100-199 on test, so the two splits share no episode either.
 - traffic: empty / regular / dense NPC counts (0 / 8 / 16) (NoCrash),
 - kinds: simple, building, skip-junction, ordinal and two-step instructions, a row each,
 - phrasing: the training wording against the held-out wording of sdv_language.grammar,
-  and with `--phrasings FILE` a user's own wordings (`ACTION<TAB>TEMPLATE` with `{place}`),
+  and with `--phrasings FILE` a user's own wordings (`ACTION<TAB>TEMPLATE`, `{place}` where the place goes),
 - operator (thesis 4.4.2, Table 4.6): roaming through 5 successive junctions, a scripted
   person speaking a new instruction as the car nears each one; scored per turn; and the
   passenger's intents on single-decision routes (`stop_go`: "stop", then "go on";
@@ -80,7 +80,9 @@ class BenchEpisode:
 
 def read_phrasings(path: str) -> list[tuple[str, str]]:
     """`ACTION<TAB>TEMPLATE` lines (blank lines and # comments skipped); raises ValueError
-    naming the line that is wrong."""
+    naming the line that is wrong. A template with `{place}` is said with the decision's
+    place (its landmark or "the next junction"); one without names its own ("hang a right
+    up ahead") and is said only where the decision is at the next junction."""
     out = []
     with open(path, encoding="utf-8") as f:
         for n, line in enumerate(f, 1):
@@ -88,11 +90,8 @@ def read_phrasings(path: str) -> list[tuple[str, str]]:
             if not line.strip() or line.lstrip().startswith("#"):
                 continue
             parts = line.split("\t")
-            if len(parts) != 2 or parts[0].strip().upper() not in ("LEFT", "RIGHT", "STRAIGHT") or "{place}" not in parts[1]:
-                raise ValueError(
-                    f"{path}:{n}: expected ACTION<TAB>TEMPLATE with ACTION one of LEFT/RIGHT/STRAIGHT "
-                    f"and {{place}} in the template, got {line!r}"
-                )
+            if len(parts) != 2 or parts[0].strip().upper() not in ("LEFT", "RIGHT", "STRAIGHT") or not parts[1].strip():
+                raise ValueError(f"{path}:{n}: expected ACTION<TAB>TEMPLATE with ACTION one of LEFT/RIGHT/STRAIGHT, got {line!r}")
             try:
                 parts[1].format(place="the gas station")
             except (KeyError, IndexError, ValueError) as exc:

@@ -33,8 +33,12 @@ from .authentication import AuthenticationError, InstructionVerifier, load_publi
 from .classifier import DEFAULT_CHECKPOINT
 from .dialogue import Dialogue
 from .encoder import EncoderCheckpointError, embed_text, fingerprint, identity, load
+from .learned_gate import OFFER_S, confirmation, judge
 from .tokenizer import InstructionError, normalize
-from .understanding import understand
+from .understanding import Understanding, understand
+from .understanding_model import DEFAULT_CHECKPOINT as UNDERSTANDING_CHECKPOINT
+from .understanding_model import UnderstandingError
+from .understanding_model import load as load_understander
 
 TEXT_QOS = latched(100)  # instruction/text in: every queued instruction of a late start
 REPEAT_S = 10.0  # the same message again within this long is answered again, not acted on twice
@@ -89,6 +93,28 @@ class InstructionEncoderNode(Node):
                 "the tokenizer accepts, as before)"
             ),
         )
+        self.declare_parameter(
+            "understanding",
+            "learned",
+            ParameterDescriptor(
+                description="the judge of what an instruction means: 'learned' (the understanding model, "
+                "sdv_language.learned_gate) or 'rules' (the grammar's word list, sdv_language.understanding)",
+                read_only=True,
+            ),
+        )
+        self.declare_parameter(
+            "understanding_checkpoint",
+            "",
+            ParameterDescriptor(description="understanding model checkpoint (.pt); empty: the shipped one", read_only=True),
+        )
+        judge_name = self.get_parameter("understanding").value
+        if judge_name not in ("learned", "rules"):
+            raise UnderstandingError(f"understanding must be 'learned' or 'rules', not {judge_name!r}")
+        self.understander = None
+        if judge_name == "learned":
+            self.understander = load_understander(
+                self.get_parameter("understanding_checkpoint").value or UNDERSTANDING_CHECKPOINT
+            )
         path = self.get_parameter("checkpoint").value
         self.encoder, self.vocab, _ = load(path)
         # Announced in every embedding's layout label, so a consumer can check that it
@@ -132,6 +158,7 @@ class InstructionEncoderNode(Node):
         self._recent: dict[str, list[float]] = {}
         self._id: str | None = None
         self._last_answer: tuple[str, float, dict] | None = None
+        self._offer: tuple[Understanding, float] | None = None  # what the car asked back about, and when
         self.dropped = 0
         self.refused = 0
         self.accepted = 0
@@ -145,6 +172,7 @@ class InstructionEncoderNode(Node):
         and the last message is no longer a repeat."""
         self.dialogue = Dialogue(seq=self.dialogue.seq)  # intents keep counting up: the policy drops old ones
         self._last_answer = None
+        self._offer = None
 
     @property
     def current(self) -> str | None:
@@ -157,7 +185,24 @@ class InstructionEncoderNode(Node):
         self._publish_status(status)
         self.get_logger().info(status["says"])
 
-    def _refuse(self, reason: str, throttle: bool = False) -> None:
+    def _understand(self, payload: bytes) -> Understanding | None:
+        """The judge's reading (None with `understand` off: any text the tokenizer takes is embedded).
+        A bare yes or no answers the question the car asked back (within OFFER_S)."""
+        if not self.get_parameter("understand").value:
+            return None
+        if self.understander is not None:
+            if self._offer is not None and time.monotonic() - self._offer[1] < OFFER_S:
+                yes = confirmation(payload)
+                if yes is not None:
+                    offer, self._offer = self._offer[0], None
+                    if not yes:
+                        return Understanding(False, extra={"confirmed": False})
+                    offer.extra["confirmed"] = True
+                    return offer
+            return judge(payload, self.understander, self.vocab)
+        return understand(payload, self.vocab)
+
+    def _refuse(self, reason: str, throttle: bool = False, extra: dict | None = None) -> None:
         self.refused += 1
         keep = f"; keeping {self.current!r}" if self.current else ""
         # two call sites: rclpy refuses one call site logged with different throttles
@@ -167,7 +212,7 @@ class InstructionEncoderNode(Node):
             self.get_logger().warning(f"instruction not put in force: {reason}{keep}", throttle_duration_sec=5.0)
         else:
             self.get_logger().warning(f"instruction not put in force: {reason}{keep}")
-        self._publish_status(self.dialogue.refusal(reason))
+        self._publish_status(self.dialogue.refusal(reason) | (extra or {}))
 
     def _allowed(self, sender: str) -> bool:
         """The rate limit, per sender: the operator's key for a verified signed instruction,
@@ -226,19 +271,34 @@ class InstructionEncoderNode(Node):
         if last is not None and last[0] == self._id and time.monotonic() - last[1] < REPEAT_S:
             self.pub_status.publish(String(data=json.dumps(last[2])))
             return
+        self._act_on(payload)
+
+    def _act_on(self, payload: bytes) -> None:
+        """Judge one message and act on it: an intent, a refusal (the previous instruction
+        stays), or a new instruction put in force."""
         # Understood first (sdv_language.understanding): a doubtful instruction is answered
         # and not put in force, so the car keeps doing what it was doing.
-        u = understand(payload, self.vocab) if self.get_parameter("understand").value else None
+        u = self._understand(payload)
+        if u is None:
+            pass
+        elif u.offer is not None:
+            self._offer = (u.offer, time.monotonic())  # asked back: a 'yes' puts it in force
+        elif u.extra.get("confirmed") is None:
+            self._offer = None  # anything else said drops the question
+        if u is not None and u.extra.get("confirmed") is False:
+            self._publish_status(self.dialogue.refusal("all right, not that: say it again, in other words") | u.extra)
+            return
         if u is not None and u.intent:
-            self._intent(*self.dialogue.intent(u.intent))
+            status, intent = self.dialogue.intent(u.intent)
+            self._intent(status | u.extra, intent)
             return
         if u is not None and not u.understood:
             if u.negated and self.current:
                 status, intent = self.dialogue.negation(u.negated, u.reason)
                 if status["understood"]:
-                    self._intent(status, intent)
+                    self._intent(status | u.extra, intent)
                     return
-            self._refuse(u.reason)
+            self._refuse(u.reason, extra=u.extra)
             return
         try:
             text = u.text if u is not None else normalize(payload)
@@ -255,13 +315,15 @@ class InstructionEncoderNode(Node):
         self.accepted += 1
         status = {"text": text, "unknown_words": unknown} | self.dialogue.instruction(text, u.decisions if u is not None else [])
         if u is not None:
-            status.update(decisions=u.decisions, corrected=u.corrected, ignored=u.ignored)
+            status.update(decisions=u.decisions, corrected=u.corrected, ignored=u.ignored, **u.extra)
         self._publish_status(status)
         self.get_logger().info(f"instruction: {text!r}" + (f" (unknown words: {unknown})" if unknown else ""))
 
 
 def main(args=None) -> None:
-    run_node(InstructionEncoderNode, "instruction_encoder", (EncoderCheckpointError, AuthenticationError), args)
+    run_node(
+        InstructionEncoderNode, "instruction_encoder", (EncoderCheckpointError, AuthenticationError, UnderstandingError), args
+    )
 
 
 if __name__ == "__main__":

@@ -118,21 +118,36 @@ def is_heldout_wording(template: str, action: str, seed: int = 0) -> bool:
     )
 
 
-def all_words() -> set[str]:
-    """Every word the grammar can produce (both splits), for the vocabulary."""
-    from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
-
-    text: list[str] = []
-    for d in (ACTIONS, HELDOUT_ACTIONS):
-        for v in d.values():
-            text += v
-    text += PREPOSITIONS + HELDOUT_PREPOSITIONS + SIMPLE_PLACE_NOUNS + HELDOUT_PLACE_NOUNS
-    text += TEMPLATES + HELDOUT_TEMPLATES + (STRAIGHT_ON_STREET,) + ORDINAL_TEMPLATES + HELDOUT_ORDINAL_TEMPLATES
-    text += ORDINALS + tuple(SIDES.values()) + JUNCTION_NOUNS + THEN + HELDOUT_THEN
-    text += SIZES + COLORS + TEXTURES + TYPES + ("the", "at", "a", "turn", "gas", "station")
+def _words(text: tuple[str, ...] | list[str]) -> set[str]:
     words = set()
     for t in text:
         for w in t.replace(",", " ").split():
             if not w.startswith("{"):
                 words.add(w)
     return words
+
+
+def training_words() -> set[str]:
+    """Every word of the training wording."""
+    from sdv_sim.town import COLORS, SIZES, TEXTURES, TYPES
+
+    text: list[str] = [a for v in ACTIONS.values() for a in v]
+    text += PREPOSITIONS + SIMPLE_PLACE_NOUNS + TEMPLATES + (STRAIGHT_ON_STREET,) + ORDINAL_TEMPLATES
+    text += ORDINALS + tuple(SIDES.values()) + JUNCTION_NOUNS + THEN
+    text += SIZES + COLORS + TEXTURES + TYPES + ("the", "at", "a", "turn", "gas", "station")
+    return _words(text)
+
+
+def heldout_only_words() -> set[str]:
+    """The words only the held-out wording uses ('hang', 'crossing', 'afterwards'): the
+    encoder's vocabulary has them (it embeds what the phrasing suite says), the rule gate
+    does not judge with them (understanding.gate_vocabulary), so that suite's held-out row
+    measures wording nothing hand-written was told about."""
+    text: list[str] = [a for v in HELDOUT_ACTIONS.values() for a in v]
+    text += HELDOUT_PREPOSITIONS + HELDOUT_PLACE_NOUNS + HELDOUT_TEMPLATES + HELDOUT_ORDINAL_TEMPLATES + HELDOUT_THEN
+    return _words(text) - training_words()
+
+
+def all_words() -> set[str]:
+    """Every word the grammar can produce (both splits), for the vocabulary."""
+    return training_words() | heldout_only_words()

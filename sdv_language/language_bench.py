@@ -1,9 +1,10 @@
 """sdv-language-bench: how long the encoder node's work takes per instruction, on one core:
-the understanding gate (text to plan, intent or refusal) and, for what it accepts, the
-instruction's plan and its 128-d embedding; the time per instruction from the raw text to
-everything the node publishes, mean / p50 / p95 / max.
+the judge (text to plan, intent or refusal: the learned understanding model by default, or
+the rule gate) and, for what it accepts, the instruction's plan and its 128-d embedding;
+the time per instruction from the raw text to everything the node publishes, mean / p50 /
+p95 / max.
 
-    sdv-language-bench [--instructions N] [--seed S] [--json F]
+    sdv-language-bench [--instructions N] [--seed S] [--understanding learned|rules] [--json F]
 
 The instructions: the held-out natural set (`test/data/natural_instructions.tsv`, as a
 passenger says them) and N generated ones (training and held-out wording), each timed
@@ -24,15 +25,16 @@ from sdv_base.arguments import non_negative_int
 from sdv_base.cli import one_line_errors
 
 
-def _time_one(text: str, encoder, vocab) -> float:
+def _time_one(text: str, encoder, vocab, understander=None) -> float:
     from torch import inference_mode
 
     from .encoder import embed_text
+    from .learned_gate import judge
     from .plan import instruction_plan
     from .understanding import understand
 
     t0 = time.perf_counter()
-    u = understand(text, vocab)
+    u = judge(text, understander, vocab) if understander is not None else understand(text, vocab)
     if u.understood and not u.intent:
         with inference_mode():
             embed_text(encoder, vocab, u.text)
@@ -58,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--instructions", type=non_negative_int, default=500, help="generated instructions to time (default 500)")
     ap.add_argument("--seed", type=non_negative_int, default=0, help="the generator's seed (default 0)")
+    ap.add_argument("--understanding", choices=("learned", "rules"), default="learned", help="the judge timed (default learned)")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
     import torch
@@ -69,6 +72,11 @@ def main(argv: list[str] | None = None) -> int:
     from .text_dataset import sample_instructions
 
     encoder, vocab, _ = load(DEFAULT_CHECKPOINT)
+    understander = None
+    if a.understanding == "learned":
+        from .understanding_model import load as load_understander
+
+        understander = load_understander()
     natural = [r.text for r in read_rows()]
     half = a.instructions // 2
     generated = [
@@ -77,11 +85,12 @@ def main(argv: list[str] | None = None) -> int:
         + sample_instructions(a.instructions - half, "heldout", a.seed, two_step=0.3)
     ]
     for t in natural[:20]:  # warm-up
-        _time_one(t, encoder, vocab)
-    out: dict = {"natural": figures([_time_one(t, encoder, vocab) for t in natural])}
+        _time_one(t, encoder, vocab, understander)
+    out: dict = {"natural": figures([_time_one(t, encoder, vocab, understander) for t in natural])}
     if generated:
-        out["generated"] = figures([_time_one(t, encoder, vocab) for t in generated])
+        out["generated"] = figures([_time_one(t, encoder, vocab, understander) for t in generated])
     out["threads"] = 1
+    out["understanding"] = a.understanding
     print(json.dumps(out, indent=1))
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)

@@ -39,7 +39,6 @@ CATEGORIES = (
     "control",
 )
 REFUSALS = ("impossible", "unknown_place", "ambiguous", "not_english", "not_instruction")
-BUILDING_WORDS = ("house", "building", "garage", "station")  # sdv_sim.town.TYPES, word by word
 
 
 @dataclass(frozen=True)
@@ -77,67 +76,51 @@ def valid_expected(expected: str) -> bool:
     return True
 
 
-def _where(step: str) -> str:
-    from .plan import step_features
+def reading(text: str, vocab, understander=None) -> tuple[str, str]:
+    """(what the judge made of it in the set's notation, the reason when it was refused):
+    the learned model when an `understander` is given, else the rule gate."""
+    from .learned_gate import rule_notation
+    from .understanding import understand
 
-    f = step_features(step)
-    if f[4] or f[5]:
-        return f"junction:{2 if f[4] else 3}"
-    for k in range(3):
-        if f[6 + k]:
-            return f"side:{k + 1}"
-    if f[9] and any(t in step.split() for t in BUILDING_WORDS):
-        return "landmark"
-    # a step with no place of its own: the plan counts it at the first junction that offers
-    # its way (plan.py's "building" flag with no building named, as the grammar's "then
-    # turn right"), i.e. side:1
-    return "side:1" if f[9] else "next"
+    if understander is not None:
+        from .learned_gate import judge
 
-
-def reading(text: str, vocab) -> tuple[str, str]:
-    """(what the gate made of it in the set's notation, the reason when it was refused)."""
-    from .plan import split_steps
-    from .understanding import decisions_in, understand
-
+        u = judge(text, understander, vocab)  # as the node judges: with the rule gate as second opinion
+        if u.intent:
+            return f"intent:{u.intent}", ""
+        if not u.understood:
+            return "refused", u.reason
+        return u.extra["reading"], ""
     u = understand(text, vocab)
     if u.intent:
         return f"intent:{u.intent}", ""
     if not u.understood:
         return "refused", u.reason
-    steps = []
-    for part in split_steps(u.text):
-        dirs = decisions_in(part.split())
-        steps += [f"{d}@{_where(part)}" for d in dirs]
-    return " ; ".join(steps), ""
+    return rule_notation(u.text), ""
 
 
 def refusal_class(reason: str) -> str:
     from .understanding import ONLY_ENGLISH
 
     r = reason.lower()
-    if reason == ONLY_ENGLISH:
+    if reason.startswith(ONLY_ENGLISH[:24]):
         return "not_english"
     if "not something i can do" in r:
         return "impossible"
-    if "don't know the landmark" in r:
+    if "don't know the landmark" in r or "no such place" in r:
         return "unknown_place"
     if any(k in r for k in ("left or right", "which way", "where not to", "one at a time", "both to go")):
         return "ambiguous"
     return "not_instruction"
 
 
-def _norm(plan: str) -> str:
-    """The plan reads "at the light" as the next junction; "the next junction" and "the first
-    junction offering the way" (side:1) differ only where the next junction lacks the way,
-    and are counted as one reading."""
-    return plan.replace("@light", "@next").replace("@side:1", "@next")
+def score(rows: list[Row], vocab, understander=None) -> dict:
+    from .learned_gate import same_plan
 
-
-def score(rows: list[Row], vocab) -> dict:
     per: dict[str, Counter] = defaultdict(Counter)
     examples: dict[str, list[dict]] = defaultdict(list)
     for row in rows:
-        got, reason = reading(row.text, vocab)
+        got, reason = reading(row.text, vocab, understander)
         c = per[row.category]
         c["n"] += 1
         if row.expected.startswith("refuse:"):
@@ -150,7 +133,7 @@ def score(rows: list[Row], vocab) -> dict:
         elif got == "refused":
             c["refused"] += 1
             examples["refused"].append({"text": row.text, "expected": row.expected, "reason": reason})
-        elif _norm(got) == _norm(row.expected):
+        elif same_plan(got, row.expected):
             c["handled"] += 1
         else:
             c["misread"] += 1
@@ -165,23 +148,67 @@ def score(rows: list[Row], vocab) -> dict:
     return {"categories": categories, "all": everything, "examples": dict(examples)}
 
 
+def phrasing_lines(rows: list[Row]) -> list[tuple[str, str]]:
+    """(ACTION, text) of every instruction of the set that asks for one way at the next
+    junction, its braces escaped for the benchmark's template format."""
+    out = []
+    for row in rows:
+        d, _, where = row.expected.partition("@")
+        if where == "next" and " ; " not in row.expected:
+            out.append((d, row.text.replace("{", "{{").replace("}", "}}")))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m sdv_language.natural_eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--show", default="misread", help="comma-separated: misread, refused (default misread)")
+    ap.add_argument(
+        "--understanding",
+        choices=("learned", "rules"),
+        default="learned",
+        help="the judge scored (default: learned, the node's default)",
+    )
+    ap.add_argument("--checkpoint", default="", help="understanding model checkpoint (default: the shipped one)")
+    ap.add_argument(
+        "--phrasings",
+        help="write the set's one-step instructions at the next junction as an sdv-benchmark phrasings file "
+        "(ACTION<TAB>TEXT) to this path and stop: the closed loop driven on a passenger's own words",
+    )
     a = ap.parse_args(argv)
+    if a.phrasings:
+        lines = phrasing_lines(read_rows())
+        Path(a.phrasings).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.phrasings).write_text(
+            "# The held-out natural set's one-step instructions at the next junction (python -m sdv_language.natural_eval\n"
+            "# --phrasings): for sdv-benchmark --suite phrasing --phrasings; evaluation only, never trained on.\n"
+            + "".join(f"{d}\t{t}\n" for d, t in lines)
+        )
+        print(f"wrote {len(lines)} phrasings to {a.phrasings}")
+        return 0
     from .classifier import DEFAULT_CHECKPOINT
     from .encoder import load
 
     vocab = load(DEFAULT_CHECKPOINT)[1]
+    understander = None
+    if a.understanding == "learned":
+        from .understanding_model import DEFAULT_CHECKPOINT as UNDERSTANDING
+        from .understanding_model import UnderstandingError
+        from .understanding_model import load as load_understander
+
+        try:
+            understander = load_understander(a.checkpoint or UNDERSTANDING)
+        except UnderstandingError as exc:
+            print(f"natural_eval: {exc}", file=sys.stderr)
+            return 2
     try:
         rows = read_rows()
     except (OSError, ValueError) as exc:
         print(f"natural_eval: {exc}", file=sys.stderr)
         return 2
-    res = score(rows, vocab)
+    res = score(rows, vocab, understander) | {"understanding": a.understanding}
     print("| category | n | handled | refused | misread | refusal class right |\n|---|---|---|---|---|---|")
     for name, c in [*res["categories"].items(), ("all", res["all"])]:
         print(

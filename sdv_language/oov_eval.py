@@ -2,9 +2,9 @@
 
 Until now every held-out test was inside the grammar: the held-out wording uses other
 templates and synonyms, but only words of the vocabulary. A person is not so kind. This
-evaluation takes generated instructions of the held-out wording (their decisions are
-known) and changes them the ways people do, each change with the answer a careful driver
-would give:
+evaluation takes generated instructions of the training wording (their decisions are
+known; since issue 32 the rule gate does not know the held-out wording's words) and
+changes them the ways people do, each change with the answer a careful driver would give:
 
 | set | what changes | wanted answer |
 |---|---|---|
@@ -114,7 +114,7 @@ def score(which: str, decisions: list[str], u) -> str:
 def evaluate(n: int = 500, seed: int = 0, vocab: Vocabulary | None = None) -> dict:
     vocab = vocab or Vocabulary.from_grammar()
     rng = np.random.default_rng([0x00F, seed])
-    base = sample_instructions(n * 3, "heldout", seed, two_step=0.3)
+    base = sample_instructions(n * 3, "train", seed, two_step=0.3)
     out: dict = {}
     for which in SETS:
         counts = {"right": 0, "refused": 0, "wrong": 0}

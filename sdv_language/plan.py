@@ -24,18 +24,21 @@ import re
 
 import numpy as np
 
-from .grammar import HELDOUT_THEN, ORDINALS, THEN
+from .grammar import ORDINALS, THEN
 from .tokenizer import InstructionError, normalize
 from .understanding import decisions_in
 
 STEP_DIM = 10
 PLAN_DIM = 2 * STEP_DIM + 1
 DIRECTIONS = ("LEFT", "RIGHT", "STRAIGHT")
-_THEN = sorted(set(THEN + HELDOUT_THEN), key=len, reverse=True)
+# The training wording only (grammar.THEN, JUNCTION_NOUNS, "light"): the held-out phrasing
+# is read by nothing hand-written, so the phrasing suite's held-out row measures what it
+# says. The learned judge (learned_gate) hands this module the canonical words.
+_THEN = sorted(THEN, key=len, reverse=True)
 _SPLIT = re.compile(r",?\s*\b(?:" + "|".join(re.escape(t) for t in _THEN) + r")\b\s*,?\s*")
 _SIDE = re.compile(r"\bthe (" + "|".join(ORDINALS) + r") (left|right)\b")
-_JUNCTION = re.compile(r"\bthe (" + "|".join(ORDINALS) + r"|next) (intersection|junction|crossing)\b")
-_SIMPLE = re.compile(r"\b(the (next )?(intersection|junction|crossing)|the (traffic )?light|this street)\b")
+_JUNCTION = re.compile(r"\bthe (" + "|".join(ORDINALS) + r"|next) (intersection|junction)\b")
+_SIMPLE = re.compile(r"\b(the (next )?(intersection|junction)|the light|this street)\b")
 
 
 def split_steps(text: str) -> list[str]:

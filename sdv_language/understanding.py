@@ -177,7 +177,7 @@ FOREIGN_FUNCTION_WORDS = {
 }  # fmt: skip
 ONLY_ENGLISH = "I only understand English: say where to go, e.g. 'turn left at the next junction'"
 
-DIRECTIONS = {"left": "LEFT", "right": "RIGHT", "straight": "STRAIGHT", "ahead": "STRAIGHT", "through": "STRAIGHT"}
+DIRECTIONS = {"left": "LEFT", "right": "RIGHT", "straight": "STRAIGHT"}  # the training wording's (issue 32)
 PLACE_HEADS = {"intersection", "junction", "crossing", "light", "street", "station"}
 
 
@@ -191,6 +191,8 @@ class Understanding:
     ignored: dict[str, str] = field(default_factory=dict)  # unseen word taken as a filler -> the filler it is like
     intent: str | None = None  # stop | wait | resume | cancel: a control intent, not a route
     negated: list[str] = field(default_factory=list)  # a bare negation: the ways it says not to go
+    extra: dict = field(default_factory=dict)  # the learned judge's account: heard, reading, confidence, ask
+    offer: Understanding | None = None  # asked back: what a 'yes' puts in force (learned_gate)
 
     def status(self) -> dict:
         if self.intent:
@@ -394,8 +396,25 @@ def _apply_correction(tokens: list[str]) -> tuple[list[str], str | None]:
     return tokens, None
 
 
+@functools.lru_cache(maxsize=8)
+def _gate_words(words: tuple[str, ...]) -> Vocabulary:
+    from . import widening
+    from .grammar import heldout_only_words
+
+    held = heldout_only_words() - widening.training_words()
+    return Vocabulary([w for w in words if w not in held])
+
+
+def gate_vocabulary(vocab: Vocabulary) -> Vocabulary:
+    """The words the gate judges with: the encoder's vocabulary less the words only the
+    grammar's held-out wording uses (grammar.heldout_only_words; those the widened training
+    variants also use, as 'to' in 'turn to the left', stay)."""
+    return _gate_words(tuple(vocab.words))
+
+
 def understand(raw: str | bytes, vocab: Vocabulary) -> Understanding:  # noqa: C901 (over the cap of 15: to split, issue 34)
     """Read one instruction. Never raises: bad input is an Understanding with a reason."""
+    vocab = gate_vocabulary(vocab)
     try:
         if isinstance(raw, (bytes, bytearray, memoryview)):
             try:

@@ -243,3 +243,11 @@ def widened_words() -> set[str]:
         for w in re.sub(r"\{\w+\}", " ", t).replace(",", " ").replace(".", " ").split():
             words.add(w)
     return words
+
+
+def training_words() -> set[str]:
+    """Every word the training variants add (the held-out variants' words are not here)."""
+    text = [*POLITE_PREFIX["train"], *POLITE_SUFFIX["train"], *FILLER_WORDS["train"], *WIDE_TEMPLATES["train"]]
+    text += [a for v in WIDE_ACTIONS["train"].values() for a in v]
+    text += [*NEGATION_FORMS["train"], *CORRECTION_FORMS["train"]]
+    return {w for t in text for w in t.replace(",", " ").split() if not w.startswith("{")}

@@ -253,6 +253,11 @@ def test_phrasings_file(tmp_path):
     f.write_text("LEFT\tgo {where}\n")
     with pytest.raises(ValueError):
         read_phrasings(str(f))
+    f.write_text("RIGHT\thang a right up ahead\n")  # it names its own place: said at the next junction
+    assert read_phrasings(str(f)) == [("RIGHT", "hang a right up ahead")]
+    f.write_text("RIGHT\t \n")
+    with pytest.raises(ValueError, match=":1: expected ACTION"):
+        read_phrasings(str(f))
 
 
 def _strip(summary: dict) -> dict:

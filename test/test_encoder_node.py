@@ -55,8 +55,9 @@ def test_encoder_node_answers_and_keeps_previous_on_bad_input(ros_context):
         assert spin_until(ex, lambda: len(status) >= 5, timeout=5.0)
         reasons = [s["reason"] for s in status[1:5]]
         assert not any(s["ok"] for s in status[1:5])
-        assert any("empty" in r for r in reasons) and any("landmark 'blue castle'" in r for r in reasons)
-        assert any("don't know the words 'qwerty', 'asdf'" in r for r in reasons) and any("UTF-8" in r for r in reasons)
+        # the learned judge's classes (the node's default; the rule gate's reasons: test_understanding.py)
+        assert any("empty" in r for r in reasons) and any("no such place" in r for r in reasons)
+        assert any("not a driving instruction" in r for r in reasons) and any("UTF-8" in r for r in reasons)
         assert all(s["current"] == "from the small grey gallery house turn left" for s in status[1:5])
         assert node.current == "from the small grey gallery house turn left"
         pub.publish(String(data="take a right at the next junction"))
@@ -97,7 +98,7 @@ def test_say_cli_reaches_the_encoder(ros_context):
         bad = subprocess.run(
             [exe, "--wait", "8", "turn left at the blue castle"], capture_output=True, text=True, timeout=60, env=env
         )
-        assert bad.returncode == 1 and "landmark 'blue castle'" in bad.stderr
+        assert bad.returncode == 1 and "no such place" in bad.stderr
         assert node.current == "take a left at the gas station"
     finally:
         stop.set()
@@ -137,6 +138,55 @@ def test_with_the_gate_off_the_shipped_encoder_embeds_a_negation_as_what_it_asks
             assert spin_until(ex, lambda n=n: len(got) > n, timeout=5.0)
             e = np.array(got[-1].data)
             assert cos(e, embed_text(teacher, tvocab, meant)) > 0.98 > cos(e, embed_text(teacher, tvocab, other))
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        client.destroy_node()
+
+
+def test_a_doubtful_instruction_is_asked_back_and_a_yes_puts_it_in_force(ros_context, tmp_path):
+    """Issue 32: below the threshold the car does not act but asks back with its best
+    reading; a bare 'yes' puts that reading in force, a bare 'no' drops it and keeps what
+    was in force. (A copy of the shipped checkpoint whose threshold nothing reaches makes
+    every reading doubtful.)"""
+    import torch
+    from rclpy.parameter import Parameter
+
+    from sdv_language.understanding_model import DEFAULT_CHECKPOINT
+
+    ck = torch.load(DEFAULT_CHECKPOINT, weights_only=True)
+    ck["threshold"] = 1.01
+    doubtful = tmp_path / "doubtful.pt"
+    torch.save(ck, doubtful)
+    ctx, _ = ros_context
+    node = InstructionEncoderNode(context=ctx, parameter_overrides=[Parameter("understanding_checkpoint", value=str(doubtful))])
+    client = Node("operator", context=ctx)
+    pub = client.create_publisher(String, "instruction/text", TEXT)
+    status: list[dict] = []
+    client.create_subscription(String, "instruction/status", lambda m: status.append(json.loads(m.data)), 10)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(client)
+    try:
+        spin_until(ex, lambda: pub.get_subscription_count() > 0, timeout=5.0)
+        pub.publish(String(data="turn left at the next junction"))
+        assert spin_until(ex, lambda: len(status) >= 1, timeout=5.0)
+        asked = status[-1]
+        assert not asked["ok"] and asked["ask"] == "turn left at the next junction" and "did you mean" in asked["says"]
+        assert node.current is None
+        pub.publish(String(data="Yes."))
+        assert spin_until(ex, lambda: len(status) >= 2, timeout=5.0)
+        assert status[-1]["ok"] and status[-1]["confirmed"] and status[-1]["decisions"] == ["LEFT"]
+        assert node.current == "turn left at the next junction"
+        pub.publish(String(data="take the second right"))
+        assert spin_until(ex, lambda: len(status) >= 3, timeout=5.0)
+        assert status[-1]["ask"] == "take the second right"
+        pub.publish(String(data="no"))
+        assert spin_until(ex, lambda: len(status) >= 4, timeout=5.0)
+        assert not status[-1]["ok"] and node.current == "turn left at the next junction"
+        pub.publish(String(data="yes"))  # nothing asked any more: judged as any text (not an instruction)
+        assert spin_until(ex, lambda: len(status) >= 5, timeout=5.0)
+        assert not status[-1]["ok"] and node.current == "turn left at the next junction"
     finally:
         ex.shutdown()
         node.destroy_node()

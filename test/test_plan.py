@@ -30,9 +30,11 @@ def test_counts_junctions_turns_and_landmarks():
 
 
 def test_plan_agrees_with_what_the_generator_meant():
-    """Every generated instruction (both wordings, two steps too): the plan's directions,
-    its counts and its landmark flag are the generator's labels."""
-    for split in ("train", "heldout"):
+    """Every generated instruction in the training wording (two steps too): the plan's
+    directions, its counts and its landmark flag are the generator's labels. Held-out
+    wording reaches the plan in the canonical words the learned judge renders (issue 32:
+    nothing hand-written reads the held-out phrasing)."""
+    for split in ("train",):
         gen = InstructionGenerator(split)
         rng = np.random.default_rng(7)
         for _ in range(600):

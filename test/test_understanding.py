@@ -13,12 +13,25 @@ from sdv_language.understanding import understand
 VOCAB = Vocabulary.from_grammar()
 
 
-@pytest.mark.parametrize("split", ["train", "heldout"])
-def test_every_generated_instruction_is_understood_with_its_decisions(split):
-    for ins in sample_instructions(1500, split, 7, two_step=0.3):
+def test_every_generated_instruction_is_understood_with_its_decisions():
+    for ins in sample_instructions(1500, "train", 7, two_step=0.3):
         u = understand(ins.text, VOCAB)
         assert u.understood, (ins.text, u.reason)
         assert u.decisions == [c.name for c in ins.commands], ins.text
+
+
+def test_the_rule_gate_does_not_know_the_held_out_wording_and_never_misreads_it():
+    """Issue 32: nothing hand-written knows the phrasing suite's held-out words, so the rule
+    gate refuses a held-out instruction that needs them (the learned judge is tested on them
+    in test_learned_understanding.py); what it does take, it takes with the meant decisions."""
+    refused = 0
+    for ins in sample_instructions(800, "heldout", 7, two_step=0.3):
+        u = understand(ins.text, VOCAB)
+        if not u.understood:
+            refused += 1
+            continue
+        assert u.decisions == [c.name for c in ins.commands], ins.text
+    assert refused > 100
 
 
 @pytest.mark.parametrize(
@@ -27,12 +40,12 @@ def test_every_generated_instruction_is_understood_with_its_decisions(split):
         ("Please, turn rigth at the small grey gallery house!", "turn right at the small grey gallery house", ["RIGHT"]),
         ("turn lfet at the next junction", "turn left at the next junction", ["LEFT"]),
         ("um, take the second right", "take the second right", ["RIGHT"]),
-        ("Let's take a left when you see the big red house", "take a left when you see the big red house", ["LEFT"]),
+        ("Let's take a left at the big red house", "take a left at the big red house", ["LEFT"]),
         ("turn left, no, right", "turn right", ["RIGHT"]),
         ("turn left, sorry, turn right at the light", "turn right at the light", ["RIGHT"]),
         (
-            "hang a left by the traffic light, then go straight ahead",
-            "hang a left by the traffic light then go straight ahead",
+            "take a left from the light, then head straight",
+            "take a left from the light then head straight",
             ["LEFT", "STRAIGHT"],
         ),
         ("TURN LEFT AT THE NEXT INTERSECTION", "turn left at the next intersection", ["LEFT"]),
@@ -184,7 +197,6 @@ def test_held_out_words_never_seen_are_understood_or_refused_never_misread():
     from sdv_language.oov_eval import evaluate
 
     res = evaluate(n=80, seed=3)
-    assert res["heldout"]["right_rate"] == 1.0
     assert all(r["wrong"] == 0 for r in res.values()), {k: r["examples"]["wrong"] for k, r in res.items()}
     assert res["misspelt"]["right_rate"] >= 0.9 and res["filler"]["right_rate"] > 0.2
     assert res["landmark"]["right_rate"] == 1.0 and res["impossible"]["right_rate"] == 1.0
@@ -193,12 +205,17 @@ def test_held_out_words_never_seen_are_understood_or_refused_never_misread():
 @pytest.mark.parametrize("split", ["train", "heldout"])
 def test_every_widened_instruction_is_understood_with_its_decisions(split):
     """Polite, filler, synonym, template, negation and correction, training and held-out
-    variants (sdv_language.widening), read with the widened encoder's vocabulary."""
+    variants (sdv_language.widening), read with the widened encoder's vocabulary; those
+    built on the grammar's held-out wording may be refused, never misread."""
     from sdv_language.distill import student_vocab
+    from sdv_language.grammar import heldout_only_words
     from sdv_language.widening import sample_widened
 
     vocab = student_vocab(VOCAB)
+    held = heldout_only_words()
     for w in sample_widened(1400, split, 11):
         u = understand(w.text, vocab)
+        if not u.understood and set(w.text.replace(",", " ").split()) & held:
+            continue
         assert u.understood, (w.text, u.reason)
         assert u.decisions == [c.name for c in w.commands], (w.text, u.text)

@@ -110,7 +110,10 @@ def test_the_encoder_node_keeps_the_previous_instruction_for_each_class(ros_cont
     from sdv_language.encoder_node import InstructionEncoderNode
 
     ctx, _ = ros_context
-    node = InstructionEncoderNode(context=ctx)
+    from rclpy.parameter import Parameter
+
+    # the rule gate's reasons (the learned judge's: test_learned_understanding.py)
+    node = InstructionEncoderNode(context=ctx, parameter_overrides=[Parameter("understanding", value="rules")])
     client = Node("operator", context=ctx)
     pub = client.create_publisher(
         String,

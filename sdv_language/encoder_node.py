@@ -279,11 +279,9 @@ class InstructionEncoderNode(Node):
         # Understood first (sdv_language.understanding): a doubtful instruction is answered
         # and not put in force, so the car keeps doing what it was doing.
         u = self._understand(payload)
-        if u is None:
-            pass
-        elif u.offer is not None:
+        if u is not None and u.offer is not None:
             self._offer = (u.offer, time.monotonic())  # asked back: a 'yes' puts it in force
-        elif u.extra.get("confirmed") is None:
+        elif u is not None and "confirmed" not in u.extra:
             self._offer = None  # anything else said drops the question
         if u is not None and u.extra.get("confirmed") is False:
             self._publish_status(self.dialogue.refusal("all right, not that: say it again, in other words") | u.extra)

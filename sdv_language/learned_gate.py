@@ -132,25 +132,22 @@ def judge(raw: str | bytes, understander: Understander, vocab: Vocabulary | None
         return Understanding(False, reason=f"that is too long for one instruction (at most about {MAX_PIECES // 2} words)")
     r = understander.read(text)
     u = from_reading(r, understander.threshold, text)
-    if vocab is not None and u.offer is not None:
+    if vocab is None or not (u.offer is not None or (u.understood and not u.intent)):
+        return u
+    g = understand(text, vocab)  # the rule gate's reading of the same words, once
+    same_route = g.understood and not g.intent and same_plan(rule_notation(g.text), r.notation())
+    if u.offer is not None:
         # doubtful, but the rule gate reads the same plan (or intent) from the same words:
         # two judges that agree are taken (on the validation split: 108 agreed, none wrong
         # but two mislabelled sentences; docs/language.md)
-        g = understand(text, vocab)
         offer = u.offer
-        if (
-            g.understood
-            and offer.understood
-            and (
-                (g.intent is not None and g.intent == offer.intent)
-                or (not g.intent and not offer.intent and same_plan(rule_notation(g.text), offer.extra["reading"]))
-            )
+        if offer.understood and (
+            (g.understood and g.intent is not None and g.intent == offer.intent) or (same_route and not offer.intent)
         ):
             u = offer
             u.extra["agreed"] = True
-    if vocab is not None and u.understood and not u.intent:
-        g = understand(text, vocab)
-        if g.understood and not g.intent and same_plan(rule_notation(g.text), u.extra["reading"]):
+    if u.understood and not u.intent:
+        if same_route:
             u.text, u.corrected, u.ignored = g.text, g.corrected, g.ignored
             u.extra["words"] = "as said"
         else:

@@ -1247,13 +1247,19 @@ def _other(action: str, p: Picker) -> str:
     return p.choice(tuple(a for a in ("LEFT", "RIGHT", "STRAIGHT") if a != action))
 
 
+def _place_not_side(p: Picker, action: str) -> tuple[Step, str]:
+    """A place said with words (a side count has none of its own: the next junction instead)."""
+    step, place = _place(p, action, True)
+    if step.place == "side":
+        step, place = Step(action, "next"), p(NEXT_PLACES).format(j=p(JUNCTION))
+    return step, place
+
+
 def _instead(p: Picker) -> tuple[str, Reading]:
     """ "don't turn left, turn right at the next junction": the reading is what to do."""
     action = p.choice(("LEFT", "RIGHT", "STRAIGHT"))
     wrong = _other(action, p)
-    step, place = _place(p, action, True)
-    if step.place == "side":
-        step, place = Step(action, "next"), p(NEXT_PLACES).format(j=p(JUNCTION))
+    step, place = _place_not_side(p, action)
     form = p(INSTEAD_FORMS)
     text = form.format(
         wrong=p(VERBS[wrong][:12]), wrong_way=wrong.lower(), action=p(VERBS[action]), way=action.lower(), place=place
@@ -1266,9 +1272,7 @@ def _correction(p: Picker) -> tuple[str, Reading]:
     correction names its own, the first place."""
     action = p.choice(("LEFT", "RIGHT", "STRAIGHT"))
     wrong = _other(action, p)
-    step, place = _place(p, action, True)
-    if step.place == "side":
-        step, place = Step(action, "next"), p(NEXT_PLACES).format(j=p(JUNCTION))
+    step, place = _place_not_side(p, action)
     form = p(CORRECTION_FORMS)
     wrong_step = _say_step(p, Step(wrong, step.place, step.count, step.landmark), place)
     text = form.format(

@@ -8,14 +8,17 @@ set -euo pipefail
 cd "$(dirname "$0")"
 VENV=${SDV_VENV:-.venv}
 if [ ! -x "$VENV/bin/python" ] || [ requirements.txt -nt "$VENV/.sdv-installed" ] || [ requirements-dev.txt -nt "$VENV/.sdv-installed" ] || [ setup.py -nt "$VENV/.sdv-installed" ] \
-   || [ requirements-nodeps.txt -nt "$VENV/.sdv-installed" ]; then
+   || [ requirements-nodeps.txt -nt "$VENV/.sdv-installed" ] || [ requirements-build.txt -nt "$VENV/.sdv-installed" ]; then
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install -q --upgrade pip
   "$VENV/bin/pip" install -q -r requirements-dev.txt
   "$VENV/bin/pip" install -q --no-deps -r requirements-nodeps.txt
+  "$VENV/bin/pip" install -q -r requirements-build.txt
   "$VENV/bin/pip" install -q -e . --no-deps
   touch "$VENV/.sdv-installed"
 fi
+# the message packages (interfaces/): built into the venv when missing or changed, else a no-op
+"$VENV/bin/python" interfaces/build.py
 export ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
 unset ROS_LOCALHOST_ONLY
 cmd=${1:-demo}

@@ -1,6 +1,12 @@
 # Parameters of the sdv graph, in the ROS 2 params-file format. Read by `sdv-graph`
 # (each node gets `--ros-args --params-file` this file) and by launch/sdv.launch.py, so
 # both start the same graph. Command-line choices (sdv-graph --family ...) override it.
+# Every value under a node is that node's own declared default (a test holds them equal),
+# so `ros2 run` with no parameters starts the same graph; `/**` is the graph's one choice
+# beyond the defaults.
+/**:
+  ros__parameters:
+    use_sim_time: true           # node clocks follow town_sim's /clock, as message stamps do (timeouts stay in wall time)
 town_sim:
   ros__parameters:
     town_family: dense

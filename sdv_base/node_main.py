@@ -12,9 +12,15 @@ from collections.abc import Callable
 from typing import Any
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+
+# The clock of the nodes' watchdog timers (lockstep and input timeouts, free-running
+# steps): wall time, also where use_sim_time puts the node's own clock on /clock, which
+# advances only when town_sim steps.
+WALL = Clock(clock_type=ClockType.STEADY_TIME)
 
 
 def run_node(

@@ -23,6 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from sdv_interfaces.msg import PolicyPrediction
 from std_msgs.msg import String
 
 from sdv_base import safe_json
@@ -63,8 +64,13 @@ class BenchmarkNode(Node):
         # The agent's command: the policy's prediction where a policy drives (an expert that
         # only advises a privileged baseline publishes the route's own command, which would
         # score the baseline's similarity as perfect), else the expert's.
-        self.create_subscription(DiagnosticArray, "policy/prediction", lambda m: self._on_command(m, True), RELIABLE)
-        self.create_subscription(DiagnosticArray, "expert/command", lambda m: self._on_command(m, False), RELIABLE)
+        self.create_subscription(PolicyPrediction, "policy/prediction", lambda m: self._on_command(m.command, m, True), RELIABLE)
+        self.create_subscription(
+            DiagnosticArray,
+            "expert/command",
+            lambda m: self._on_command(m.status[0].message if m.status else "", m, False),
+            RELIABLE,
+        )
         self._policy_seen = False
         self._progress: dict | None = None
         self.episode: dict | None = None
@@ -103,23 +109,24 @@ class BenchmarkNode(Node):
             f'scoring episode {defn.get("id")}: {route.length:.0f} m, "{defn.get("instruction", {}).get("text", "")}"'
         )
 
-    def _on_command(self, msg: DiagnosticArray, from_policy: bool) -> None:
+    def _on_expert_command(self, msg: DiagnosticArray) -> None:
+        self._on_command(msg.status[0].message if msg.status else "", msg, False)
+
+    def _on_command(self, command: str, msg: PolicyPrediction | DiagnosticArray, from_policy: bool) -> None:
         if from_policy and not self._policy_seen:
             self._policy_seen = True
             self._commands.clear()
         if from_policy != self._policy_seen:
             return
         # an agent without a command head (ModelV1) publishes an empty one: not scored
-        if msg.status and msg.status[0].message and self.scorer is not None and self.result is None:
-            self._commands[ros_io.stamp_ns(msg.header.stamp)] = msg.status[0].message
-            if from_policy:  # a memory policy's belief of where it is, for the result
-                kv = {v.key: v.value for v in msg.status[0].values}
-                if "junctions_passed" in kv:
-                    self._progress = {
-                        "junctions_passed": int(kv["junctions_passed"]),
-                        "manoeuvres": kv.get("manoeuvres", "").split(),
-                        "bends": int(kv.get("bends", 0)),
-                    }
+        if command and self.scorer is not None and self.result is None:
+            self._commands[ros_io.stamp_ns(msg.header.stamp)] = command
+            if isinstance(msg, PolicyPrediction) and msg.has_progress:  # a memory policy's belief of where it is
+                self._progress = {
+                    "junctions_passed": int(msg.junctions_passed),
+                    "manoeuvres": list(msg.manoeuvres),
+                    "bends": int(msg.bends),
+                }
 
     def _part(self, stamp, name: str, msg) -> None:
         if self.scorer is None or self.result is not None:

@@ -142,8 +142,8 @@ class _Watcher:
     instruction on instruction/text."""
 
     def __init__(self, ctx: Any):
-        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.node import Node
+        from sdv_interfaces.msg import PolicyPrediction
         from sensor_msgs.msg import Image
         from std_msgs.msg import Float32MultiArray, String
 
@@ -160,7 +160,7 @@ class _Watcher:
             self.node.create_subscription(Image, topic, self._keep(key), qos)
         self.told: list[dict] = []  # what the operator was told: the encoder's answers, the policy's notices
         self.node.create_subscription(String, "instruction/status", self._on_status, RELIABLE)
-        self.node.create_subscription(DiagnosticArray, "policy/prediction", self._on_prediction, RELIABLE)
+        self.node.create_subscription(PolicyPrediction, "policy/prediction", self._on_prediction, RELIABLE)
         self.say = self.node.create_publisher(String, "instruction/text", INSTRUCTION)
         self.embeddings: list = []
         self.node.create_subscription(Float32MultiArray, "instruction/embedding", self.embeddings.append, LATCHED)
@@ -179,11 +179,9 @@ class _Watcher:
     def _on_prediction(self, m: Any) -> None:
         from sdv_sim import ros_io
 
-        st = m.status[0]
-        v = {kv.key: kv.value for kv in st.values}
         self.latest["policy"][ros_io.stamp_ns(m.header.stamp)] = (
-            f"{st.message} | light {v['light_state'] if float(v['light_present']) > 0.5 else '-'}"
-            f" | limit {v['limit_kmh'] if float(v['limit_present']) > 0.5 else '-'} | v {float(v['speed']):.1f}"
+            f"{m.command} | light {m.light_state if m.light_present > 0.5 else '-'}"
+            f" | limit {m.limit_kmh if m.limit_present > 0.5 else '-'} | v {m.speed:.1f}"
         )
 
 

@@ -66,7 +66,8 @@ class LatencyProbe:
     segmentation, town_sim = next camera - control (the step and render)."""
 
     def __init__(self, node):
-        from sensor_msgs.msg import Image, Joy
+        from sdv_interfaces.msg import VehicleControl
+        from sensor_msgs.msg import Image
 
         from sdv_base.ros_graph import best_effort, reliable
         from sdv_sim.ros_io import stamp_ns
@@ -79,7 +80,7 @@ class LatencyProbe:
         for name, typ, topic, qos in (
             ("rgb", Image, "camera/rgb/image_raw", be),
             ("seg", Image, "perception/segmentation", rel),
-            ("ctl", Joy, "vehicle/control", rel),
+            ("ctl", VehicleControl, "vehicle/control", rel),
         ):
             node.create_subscription(typ, topic, lambda m, n=name: self._mark(n, m.header.stamp), qos)
         self.t0 = 0.0

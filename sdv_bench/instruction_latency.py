@@ -31,9 +31,9 @@ TEXTS = (
 def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None, seed: int = 0) -> dict:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import numpy as np
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
+    from sdv_interfaces.msg import PolicyPrediction
     from std_msgs.msg import String
 
     from sdv_base.ros_graph import EVENTS, INSTRUCTION, ComposedGraph
@@ -62,11 +62,10 @@ def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None
     pub = io.create_publisher(String, "instruction/text", INSTRUCTION)
     preds: list[tuple[float, int]] = []
 
-    def on_pred(m: DiagnosticArray) -> None:
-        kv = {k.key: k.value for k in m.status[0].values}
-        preds.append((time.perf_counter(), int(kv.get("instruction_seq", -1))))
+    def on_pred(m: PolicyPrediction) -> None:
+        preds.append((time.perf_counter(), int(m.instruction_seq)))
 
-    io.create_subscription(DiagnosticArray, "policy/prediction", on_pred, EVENTS)
+    io.create_subscription(PolicyPrediction, "policy/prediction", on_pred, EVENTS)
     for n in (sim, SegmenterNode(context=ctx), InstructionEncoderNode(context=ctx), pol, io):
         graph.add(n)
 

@@ -18,11 +18,11 @@ from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from sensor_msgs.msg import Joy
+from sdv_interfaces.msg import VehicleControl
 from std_msgs.msg import String
 
 from sdv_base import safe_json
-from sdv_base.node_main import check_choices, choice, ranged, run_node
+from sdv_base.node_main import WALL, check_choices, choice, ranged, run_node
 from sdv_base.ros_graph import LATCHED, RELIABLE
 from sdv_sim import ros_io
 from sdv_sim.geometry import to_body_frame
@@ -64,7 +64,7 @@ class ExpertNode(Node):
         )
         check_choices(self, {"behaviour": tuple(BEHAVIOURS)})
         self.bad_ground_truth = 0
-        self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
+        self.pub_control = self.create_publisher(VehicleControl, "vehicle/control", RELIABLE)
         self.pub_command = self.create_publisher(DiagnosticArray, "expert/command", RELIABLE)
         self.pub_route = self.create_publisher(Path, "expert/route", LATCHED)
         self.create_subscription(String, "sim/town", self._on_town, LATCHED)
@@ -78,7 +78,7 @@ class ExpertNode(Node):
         self.create_subscription(String, "instruction/normalized", self._on_normalized, LATCHED)
         self.create_subscription(DiagnosticArray, "sim/ground_truth", self._on_gt, RELIABLE)
         self.create_subscription(PoseArray, "sim/npc_poses", self._on_npcs, RELIABLE)
-        self.create_timer(0.5, self._check_alive)
+        self.create_timer(0.5, self._check_alive, clock=WALL)
         self.town = None
         self.expert: Expert | None = None
         self.route = None

@@ -16,7 +16,7 @@ import math
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from sensor_msgs.msg import Joy
+from sdv_interfaces.msg import VehicleControl
 
 from sdv_base.node_main import ranged, run_node
 from sdv_base.ros_graph import RELIABLE
@@ -42,8 +42,8 @@ class SafetyDriverNode(Node):
         self.rule = Intervention(
             g("max_lateral_m"), g("max_heading_rad"), stall_frames=g("stall_frames"), hold_frames=g("hold_frames")
         )
-        self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
-        self.create_subscription(Joy, "policy/control", lambda m: self._part(m.header.stamp, "learner", m), RELIABLE)
+        self.pub_control = self.create_publisher(VehicleControl, "vehicle/control", RELIABLE)
+        self.create_subscription(VehicleControl, "policy/control", lambda m: self._part(m.header.stamp, "learner", m), RELIABLE)
         self.create_subscription(DiagnosticArray, "expert/command", lambda m: self._part(m.header.stamp, "expert", m), RELIABLE)
         self.create_subscription(Odometry, "vehicle/odometry", lambda m: self._part(m.header.stamp, "odom", m), RELIABLE)
         self._frames: dict[int, dict] = {}
@@ -66,8 +66,7 @@ class SafetyDriverNode(Node):
 
     def _answer(self, stamp, f: dict) -> None:
         try:
-            a = f["learner"].axes
-            learner = Controls(float(a[0]), float(a[1]), float(a[2]))
+            learner = Controls(*ros_io.parse_control(f["learner"]))
             kv = {v.key: v.value for v in f["expert"].status[0].values}
             expert = Controls(float(kv["steer"]), float(kv["throttle"]), float(kv["brake"]))
             lat, head = float(kv["lateral_m"]), float(kv["heading_error"])

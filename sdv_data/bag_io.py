@@ -19,11 +19,46 @@ from typing import Any
 
 import cv2
 import numpy as np
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import StoragePlugin
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+from sdv_base.ros_graph import EVENTS, INSTRUCTION, LATCHED, RELIABLE, SENSOR
+
+# the message packages sdv builds (interfaces/), read from their installed .msg files so
+# the writer embeds their definitions and any reader of the bag can decode them
+OWN_INTERFACES = ("sdv_interfaces",)
+
+
+def interface_share(pkg: str) -> Path | None:
+    """Where a built message package keeps its .msg files: its Python module lies in
+    <prefix>/lib/pythonX.Y/site-packages/<pkg>, its share/ in <prefix>/share/<pkg> (the
+    venv, a colcon install space or /opt/ros/<distro> alike; AMENT_PREFIX_PATH is not set
+    in a plain venv)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec(pkg)
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    share = Path(next(iter(spec.submodule_search_locations))).parents[3] / "share" / pkg
+    return share if (share / "msg").is_dir() else None
+
+
+def _typestore() -> Any:
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types: dict[str, Any] = {}
+    for pkg in OWN_INTERFACES:
+        share = interface_share(pkg)
+        if share is None:
+            continue  # not built: bags of its types cannot be written (the writer says so)
+        for f in sorted((share / "msg").glob("*.msg")):
+            types.update(get_types_from_msg(f.read_text(), f"{pkg}/msg/{f.stem}"))
+    store.register(types)
+    return store
+
+
+TYPESTORE = _typestore()
 EPISODE_FILE = "episode.json"
 SUMS_FILE = "SHA256SUMS"  # `sha256sum -c SHA256SUMS` in the bag folder checks it too
 SEALED_KEY = "sealed"
@@ -39,14 +74,20 @@ RECORDED_TOPICS: dict[str, str] = {
     "vehicle/odometry": "nav_msgs/msg/Odometry",
     "vehicle/imu": "sensor_msgs/msg/Imu",
     "vehicle/gnss": "sensor_msgs/msg/NavSatFix",
-    "vehicle/control": "sensor_msgs/msg/Joy",
+    "vehicle/control": "sdv_interfaces/msg/VehicleControl",
     "sim/ground_truth": "diagnostic_msgs/msg/DiagnosticArray",
     "sim/events": "diagnostic_msgs/msg/DiagnosticArray",
     "expert/command": "diagnostic_msgs/msg/DiagnosticArray",
     "instruction/text": "std_msgs/msg/String",
     "sim/town": "std_msgs/msg/String",
+    "/tf": "tf2_msgs/msg/TFMessage",
+    "/tf_static": "tf2_msgs/msg/TFMessage",
+    "/clock": "rosgraph_msgs/msg/Clock",
 }
 IMAGE_TOPICS = ("camera/rgb/image_raw", "camera/depth/image_raw", "camera/semantic/image_raw")
+# topics whose publishers latch (transient local): a replay must offer them the same way
+LATCHED_TOPICS = ("instruction/text", "sim/town", "/tf_static")
+SENSOR_TOPICS = IMAGE_TOPICS + ("camera/camera_info", "vehicle/imu", "vehicle/gnss")
 PER_FRAME_TOPICS = (
     "camera/rgb/image_raw",
     "camera/depth/image_raw",
@@ -55,6 +96,39 @@ PER_FRAME_TOPICS = (
     "sim/ground_truth",
     "expert/command",
 )
+
+
+def _bag_qos(profile: Any) -> Qos:
+    """An rclpy QoSProfile as rosbag2 records a publisher's offered QoS (the rmw enums
+    have the same numbers in both)."""
+    never = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)  # rmw's "infinite" duration
+    return Qos(
+        history=QosHistory(int(profile.history)),
+        depth=int(profile.depth),
+        reliability=QosReliability(int(profile.reliability)),
+        durability=QosDurability(int(profile.durability)),
+        deadline=never,
+        lifespan=never,
+        liveliness=QosLiveliness.AUTOMATIC,
+        liveliness_lease_duration=never,
+        avoid_ros_namespace_conventions=False,
+    )
+
+
+def offered_qos(topic: str, sensor_reliable: bool = False) -> Qos:
+    """The QoS sdv's publisher of `topic` offers (sdv_base.ros_graph is the contract):
+    what `ros2 bag play` must offer again for every subscriber to match as it did live."""
+    if topic == "instruction/text":
+        profile = INSTRUCTION
+    elif topic in LATCHED_TOPICS:
+        profile = LATCHED
+    elif topic in SENSOR_TOPICS:
+        profile = RELIABLE if sensor_reliable else SENSOR
+    elif topic in ("sim/events", "/tf"):
+        profile = EVENTS
+    else:
+        profile = RELIABLE
+    return _bag_qos(profile)
 
 
 def stored_topic(topic: str, compress: bool) -> str:
@@ -69,10 +143,12 @@ def topic_of(conn: Any) -> str:
     return conn.topic.lstrip("/")
 
 
-def header_stamp_ns(raw: bytes) -> int:
-    """Stamp of a serialized message whose first field is a std_msgs/Header."""
+def header_stamp_ns(raw: bytes, offset: int = 4) -> int:
+    """Stamp of a serialized message whose first field is a std_msgs/Header (or a
+    builtin_interfaces/Time, as rosgraph_msgs/Clock); `offset` 8 reads the first element
+    of a leading sequence of stamped messages (tf2_msgs/TFMessage)."""
     little = raw[1] == 1
-    sec, nsec = struct.unpack("<iI" if little else ">iI", bytes(raw[4:12]))
+    sec, nsec = struct.unpack("<iI" if little else ">iI", bytes(raw[offset : offset + 8]))
     return sec * 1_000_000_000 + nsec
 
 
@@ -118,10 +194,13 @@ def decompress_image(msg: Any) -> np.ndarray:
 class EpisodeBagWriter:
     """One episode, one bag; complete only after `finish`."""
 
-    def __init__(self, out_dir: str, name: str, storage: str = "mcap", compress_images: bool = True):
+    def __init__(
+        self, out_dir: str, name: str, storage: str = "mcap", compress_images: bool = True, sensor_reliable: bool = False
+    ):
         if storage not in ("mcap", "sqlite3"):
             raise ValueError(f"unknown bag storage {storage!r}; choose mcap or sqlite3")
         self.out_dir, self.name, self.compress = Path(out_dir), name, compress_images
+        self.sensor_reliable = sensor_reliable
         self.final = self.out_dir / name
         self.partial = self.out_dir / PARTIAL_DIR / name
         if self.final.exists():
@@ -144,7 +223,7 @@ class EpisodeBagWriter:
             raise KeyError(f"topic {topic} is not recordable")
         raw = bytes(raw)
         if t_ns is None:
-            t_ns = header_stamp_ns(raw)
+            t_ns = header_stamp_ns(raw, 8 if msgtype == "tf2_msgs/msg/TFMessage" else 4)
             # town_sim offers a frame again (same stamp) until a controller answers the
             # first one of an episode: a bag holds each frame of a topic once, so its
             # message counts are the frames, whatever the timing
@@ -156,7 +235,11 @@ class EpisodeBagWriter:
             raw, msgtype = compress_image(raw), "sensor_msgs/msg/CompressedImage"
         name = stored_topic(topic, self.compress)
         if name not in self.connections:
-            self.connections[name] = self.writer.add_connection(name, msgtype, typestore=TYPESTORE)
+            if msgtype not in TYPESTORE.fielddefs:
+                raise KeyError(f"{msgtype} is not known to the bag writer (run ./run.sh to build interfaces/)")
+            self.connections[name] = self.writer.add_connection(
+                name, msgtype, typestore=TYPESTORE, offered_qos_profiles=[offered_qos(topic, self.sensor_reliable)]
+            )
         self.writer.write(self.connections[name], int(t_ns), raw)
         self.counts[name.lstrip("/")] = self.counts.get(name.lstrip("/"), 0) + 1
         self.bytes += len(raw)
@@ -164,6 +247,9 @@ class EpisodeBagWriter:
     def finish(self, metadata: dict) -> Path:
         self.writer.set_custom_data("sdv_episode", json.dumps(metadata))
         self.writer.close()
+        # the writer names itself where rosbag2 names the distribution (`ros2 bag info` shows it)
+        meta = self.partial / "metadata.yaml"
+        meta.write_text(meta.read_text().replace("ros_distro: rosbags", "ros_distro: jazzy"))
         # sealed: the writer's MCAP chunks carry no CRC, so every file of the bag gets a
         # sha256 in SHA256SUMS; a reader trusts the bag only while they all match
         metadata = dict(metadata, **{SEALED_KEY: True})

@@ -69,6 +69,10 @@ def _fnum(v: str) -> float:
         return float("nan")
 
 
+def control_of(msg: Any) -> tuple[float, float, float]:
+    return float(msg.steer), float(msg.throttle), float(msg.brake)
+
+
 def _pose(msg: Any) -> tuple[float, float, float]:
     p = msg.pose.pose
     return p.position.x, p.position.y, 2.0 * math.atan2(p.orientation.z, p.orientation.w)
@@ -152,7 +156,8 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
                     f["speed"] = msg.twist.twist.linear.x
                     f["pose"] = _pose(msg)
                 elif topic == "vehicle/control":
-                    f["exec"] = tuple(float(a) for a in msg.axes[:3])
+                    # sensor_msgs/Joy axes [steer, throttle, brake] in bags before sdv_interfaces
+                    f["exec"] = tuple(float(a) for a in msg.axes[:3]) if hasattr(msg, "axes") else control_of(msg)
                 elif topic == "sim/ground_truth":
                     f["gt"] = {s.name: _kv(s) for s in msg.status}
                 else:

@@ -12,16 +12,22 @@ import math
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Pose, PoseArray
+from geometry_msgs.msg import Pose, PoseArray, TransformStamped
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import CameraInfo, Image, Imu, Joy, NavSatFix, NavSatStatus
+from sdv_interfaces.msg import VehicleControl
+from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix, NavSatStatus
+from tf2_msgs.msg import TFMessage
 
 from .camera import CameraConfig
 from .sim_env import Observation
 
 MAP_FRAME = "map"
+ODOM_FRAME = "odom"
 BASE_FRAME = "base_link"
+CAMERA_LINK = "camera_link"
 CAMERA_FRAME = "camera_optical"
+# camera_link (x forward, y left, z up) -> camera_optical (z forward, x right, y down), REP-103
+OPTICAL_ROTATION = (-0.5, 0.5, -0.5, 0.5)
 
 
 def stamp_of(t: float) -> Time:
@@ -105,6 +111,48 @@ def odometry_msg(obs: Observation, stamp: Time) -> Odometry:
     msg.twist.twist.linear.x = float(obs.speed)
     msg.twist.twist.angular.z = float(obs.yaw_rate)
     return msg
+
+
+def _transform(
+    parent: str, child: str, stamp: Time, xyz: tuple[float, float, float], quat: tuple[float, float, float, float]
+) -> TransformStamped:
+    t = TransformStamped()
+    t.header.stamp = stamp
+    t.header.frame_id, t.child_frame_id = parent, child
+    t.transform.translation.x, t.transform.translation.y, t.transform.translation.z = map(float, xyz)
+    r = t.transform.rotation
+    r.x, r.y, r.z, r.w = map(float, quat)
+    return t
+
+
+def tf_msg(obs: Observation, stamp: Time) -> TFMessage:
+    """/tf of one frame: map -> odom (identity: the simulator's odometry does not drift) and
+    odom -> base_link (the car's pose; base_link is the car's centre on the road)."""
+    return TFMessage(
+        transforms=[
+            _transform(MAP_FRAME, ODOM_FRAME, stamp, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
+            _transform(ODOM_FRAME, BASE_FRAME, stamp, (obs.x, obs.y, 0.0), _yaw_quat(obs.yaw)),
+        ]
+    )
+
+
+def tf_static_msg(cam: CameraConfig, stamp: Time) -> TFMessage:
+    """/tf_static: base_link -> camera_link (the driver-seat mount, pitched down by the
+    camera's pitch) -> camera_optical. The RGB, depth and semantic images are one render
+    from one viewpoint, so all three are in camera_optical."""
+    half = math.radians(-cam.pitch_deg) / 2  # a negative pitch looks down: a positive turn about y
+    return TFMessage(
+        transforms=[
+            _transform(
+                BASE_FRAME,
+                CAMERA_LINK,
+                stamp,
+                (cam.mount_forward, cam.mount_left, cam.mount_height),
+                (0.0, math.sin(half), 0.0, math.cos(half)),
+            ),
+            _transform(CAMERA_LINK, CAMERA_FRAME, stamp, (0.0, 0.0, 0.0), OPTICAL_ROTATION),
+        ]
+    )
 
 
 def odometry_pose(msg: Odometry) -> tuple[float, float, float, float]:
@@ -211,19 +259,20 @@ def events_msg(obs: Observation, stamp: Time, extra: dict[str, int] | None = Non
     return msg
 
 
-def control_msg(steer: float, throttle: float, brake: float, stamp: Time) -> Joy:
-    """vehicle/control: axes = [steer (-1..1, + left), throttle (0..1), brake (0..1)]."""
-    msg = Joy()
+def control_msg(steer: float, throttle: float, brake: float, stamp: Time) -> VehicleControl:
+    """vehicle/control: steer (-1..1, + left), throttle (0..1), brake (0..1), stamped with
+    the frame it answers."""
+    msg = VehicleControl()
     msg.header.stamp = stamp
     msg.header.frame_id = BASE_FRAME
-    msg.axes = [float(steer), float(throttle), float(brake)]
+    msg.steer, msg.throttle, msg.brake = float(steer), float(throttle), float(brake)
     return msg
 
 
-def parse_control(msg: Joy) -> tuple[float, float, float]:
-    if len(msg.axes) != 3:
-        raise ValueError(f"vehicle/control needs exactly the axes [steer, throttle, brake], got {len(msg.axes)} axes")
-    return float(msg.axes[0]), float(msg.axes[1]), float(msg.axes[2])
+def parse_control(msg: VehicleControl) -> tuple[float, float, float]:
+    """(steer, throttle, brake) of a vehicle/control; the simulator clamps the range and
+    brakes on a value that is not finite (TownEnv.step)."""
+    return float(msg.steer), float(msg.throttle), float(msg.brake)
 
 
 def npc_poses_msg(obs: Observation, stamp: Time) -> PoseArray:

@@ -74,7 +74,7 @@ def bench_lockstep(frames: int, width: int, height: int) -> dict:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from sensor_msgs.msg import Joy
+    from sdv_interfaces.msg import VehicleControl
 
     from sdv_base.ros_graph import RELIABLE
 
@@ -93,13 +93,11 @@ def bench_lockstep(frames: int, width: int, height: int) -> dict:
         ],
     )
     ctl = Node("trivial_controller", context=ctx)
-    pub = ctl.create_publisher(Joy, "vehicle/control", rel)
+    pub = ctl.create_publisher(VehicleControl, "vehicle/control", rel)
 
     def answer(msg: Odometry) -> None:
-        j = Joy()
-        j.header.stamp = msg.header.stamp
-        j.axes = [0.0, 0.0, 1.0]  # stand still: the loop rate, not the driving, is measured
-        pub.publish(j)
+        # stand still: the loop rate, not the driving, is measured
+        pub.publish(VehicleControl(header=msg.header, steer=0.0, throttle=0.0, brake=1.0))
 
     ctl.create_subscription(Odometry, "vehicle/odometry", answer, rel)
     ex = SingleThreadedExecutor(context=ctx)

@@ -22,11 +22,13 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import CameraInfo, Image, Imu, Joy, NavSatFix
+from sdv_interfaces.msg import VehicleControl
+from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from tf2_msgs.msg import TFMessage
 
-from sdv_base.node_main import ranged, run_node
+from sdv_base.node_main import WALL, ranged, run_node
 from sdv_base.ros_graph import EPISODE_CLOCK_GAP_S, EVENTS, LATCHED, RELIABLE, SENSOR
 
 from . import ros_io
@@ -113,23 +115,27 @@ class TownSimNode(Node):
         self.pub_npcs = self.create_publisher(PoseArray, "sim/npc_poses", RELIABLE)
         self.pub_events = self.create_publisher(DiagnosticArray, "sim/events", EVENTS)
         self.pub_town = self.create_publisher(String, "sim/town", LATCHED)
-        self.create_subscription(Joy, "vehicle/control", self._on_control, RELIABLE)
+        # TF as tf2's own broadcasters offer it: /tf reliable (depth 100), /tf_static latched
+        self.pub_tf = self.create_publisher(TFMessage, "/tf", EVENTS)
+        self.pub_tf_static = self.create_publisher(TFMessage, "/tf_static", LATCHED)
+        self.create_subscription(VehicleControl, "vehicle/control", self._on_control, RELIABLE)
         self.create_service(Trigger, "~/reset", self._on_reset)
 
         self._time_base = 0.0  # sim time keeps rising across episodes; /clock never jumps back
         self._control = (0.0, 0.0, 1.0)
         self._awaiting: int | None = None
         self._published_wall = 0.0
-        self._bad_messages = 0
         self._stale = 0
         self._running = False
         self.reset_episode()
         mode = g("mode").value
         if mode == "free":
             period = self.env.config.dt / max(g("real_time_factor").value, 1e-3)
-            self.create_timer(period, self._free_step)
+            self.create_timer(period, self._free_step, clock=WALL)
         else:
-            self.create_timer(0.01, self._watchdog)
+            # wall time: under use_sim_time a timer on the node's clock would wait for the
+            # /clock this node only advances when it steps
+            self.create_timer(0.01, self._watchdog, clock=WALL)
         self.get_logger().info(f"town_sim ready: {self.env.town.name}, {mode} mode, {cam.width}x{cam.height} camera")
 
     # --- parameters and reset -------------------------------------------------------------
@@ -178,6 +184,7 @@ class TownSimNode(Node):
         self._answered = False
         self._running = True
         self._publish_town(ep)
+        self.pub_tf_static.publish(ros_io.tf_static_msg(self.cam, self._stamp()))
         self._publish_frame()
 
     def _on_reset(self, request, response):
@@ -210,6 +217,7 @@ class TownSimNode(Node):
     def _publish_frame(self) -> None:
         obs, stamp = self.obs, self._stamp()
         self.pub_clock.publish(Clock(clock=stamp))
+        self.pub_tf.publish(ros_io.tf_msg(obs, stamp))
         if obs.rgb is not None:
             self.pub_rgb.publish(ros_io.image_msg(obs.rgb, "rgb8", stamp))
             self.pub_depth.publish(ros_io.image_msg(obs.depth, "32FC1", stamp))
@@ -219,9 +227,7 @@ class TownSimNode(Node):
         self.pub_gnss.publish(ros_io.gnss_msg(obs, stamp, self.env.config.gnss_noise_m))
         self.pub_gt.publish(ros_io.ground_truth_msg(obs, stamp))
         self.pub_npcs.publish(ros_io.npc_poses_msg(obs, stamp))
-        self.pub_events.publish(
-            ros_io.events_msg(obs, stamp, {"bad_control_messages": self._bad_messages, "stale_controls": self._stale})
-        )
+        self.pub_events.publish(ros_io.events_msg(obs, stamp, {"stale_controls": self._stale}))
         # Odometry last: a controller that waits for it has the rest of the frame too
         # (it should still match by stamp; DDS does not order different topics).
         self.pub_odom.publish(ros_io.odometry_msg(obs, stamp))
@@ -239,13 +245,10 @@ class TownSimNode(Node):
         self.obs, *_ = self.env.step(*self._control)
         self._publish_frame()
 
-    def _on_control(self, msg: Joy) -> None:
-        try:
-            control = ros_io.parse_control(msg)
-        except ValueError as exc:
-            self._bad_messages += 1
-            self.get_logger().warning(f"ignored control: {exc}", throttle_duration_sec=2.0)
-            return
+    def _on_control(self, msg: VehicleControl) -> None:
+        # a typed control always has its three values; one that is not finite is braked
+        # on and counted by the simulator (invalid_controls in sim/events)
+        control = ros_io.parse_control(msg)
         if self.get_parameter("mode").value != "lockstep":
             self._control = control
             return

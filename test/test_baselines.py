@@ -123,7 +123,7 @@ def test_guided_baseline_drives_lockstep_frames_on_the_route_advisor(ros_context
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import Joy
+    from sdv_interfaces.msg import VehicleControl
 
     from sdv_control.expert_node import ExpertNode
     from sdv_control.policy.runtime.policy_node import PolicyNode
@@ -149,7 +149,7 @@ def test_guided_baseline_drives_lockstep_frames_on_the_route_advisor(ros_context
     probe = Node("probe", context=ctx)
     controls = []
     probe.create_subscription(
-        Joy, "vehicle/control", controls.append, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        VehicleControl, "vehicle/control", controls.append, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     )
     nodes = (sim, SegmenterNode(context=ctx), advisor, pol, probe)
     ex = SingleThreadedExecutor(context=ctx)

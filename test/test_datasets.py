@@ -97,6 +97,35 @@ def test_a_recorded_bag_decodes_whole_in_the_mcap_ros2_reader_foxglove_uses(reco
     assert {t.lstrip("/"): n for t, n in counts.items()} == meta["message_counts"]
 
 
+def test_bag_metadata_is_what_ros2_bag_record_writes(recorded):
+    """metadata.yaml as rosbag2 writes it: every topic with the QoS its publisher offered (a
+    replay re-offers the latched town, instruction and static transforms as latched), the
+    distribution's name, and the graph's TF and clock recorded with the typed control."""
+    import yaml
+    from rosbags.highlevel import AnyReader
+
+    _, results = recorded
+    bag = Path(results[0]["path"])
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["ros_distro"] == "jazzy"
+    topics = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in info["topics_with_message_count"]}
+    assert {"/tf", "/tf_static", "/clock", "/vehicle/control"} <= topics.keys()
+    assert topics["/vehicle/control"]["type"] == "sdv_interfaces/msg/VehicleControl"
+    for name, meta in topics.items():
+        qos = meta["offered_qos_profiles"]
+        assert len(qos) == 1, name
+        latched = name in ("/sim/town", "/instruction/text", "/tf_static")
+        assert qos[0]["durability"] == ("transient_local" if latched else "volatile"), name
+        assert qos[0]["reliability"] == "reliable", name  # the collector records its sensors reliable
+        assert qos[0]["history"] == "keep_last" and qos[0]["depth"] >= 1, name
+    with AnyReader([bag]) as reader:
+        frames = {}
+        for conn, _, raw in reader.messages([c for c in reader.connections if c.topic in ("/tf", "/tf_static")]):
+            for t in reader.deserialize(raw, conn.msgtype).transforms:
+                frames[t.child_frame_id] = t.header.frame_id
+    assert frames == {"odom": "map", "base_link": "odom", "camera_link": "base_link", "camera_optical": "camera_link"}
+
+
 def test_image_compression_is_lossless(recorded):
     from rclpy.serialization import serialize_message
 

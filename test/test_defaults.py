@@ -45,7 +45,9 @@ def test_the_params_file_holds_the_nodes_own_defaults(ros_context):
     ctx, _ = ros_context
     cfg = yaml.safe_load((ROOT / "config" / "sdv.yaml").read_text())
     classes = _node_classes()
-    assert set(cfg) == set(classes) | {"viewer"}
+    assert set(cfg) == set(classes) | {"viewer", "/**"}
+    # beyond the defaults, the graph sets one thing for every node: their clocks on /clock
+    assert cfg["/**"]["ros__parameters"] == {"use_sim_time": True}
     for name, cls in classes.items():
         node = cls(context=ctx)
         try:

@@ -5,16 +5,17 @@ a good input comes out unchanged. The default suite runs a bounded number of exa
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
-from sensor_msgs.msg import Image, Joy
+from sensor_msgs.msg import Image
 
 from sdv_language.tokenizer import Vocabulary
-from sdv_language.understanding import understand
+from sdv_language.understanding import INTENTS, understand
 from sdv_sim import ros_io
 
 pytestmark = pytest.mark.fuzz  # in the default suite (bounded); `-m fuzz` selects them alone
@@ -61,16 +62,10 @@ def test_a_good_image_comes_out_unchanged_with_or_without_padding(h, w, pad, enc
 
 
 @FUZZ
-@given(axes=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), max_size=12))
-def test_any_control_is_parsed_or_refused(axes):
-    j = Joy()
-    j.axes = axes
-    try:
-        c = ros_io.parse_control(j)
-    except ValueError:
-        assert len(axes) != 3
-        return
-    assert len(axes) == 3 and len(c) == 3
+@given(axes=st.tuples(*[st.floats(allow_nan=True, allow_infinity=True, width=32)] * 3))
+def test_any_control_round_trips(axes):
+    c = ros_io.parse_control(ros_io.control_msg(*axes, ros_io.stamp_of(1.0)))
+    assert all((a == b) or (math.isnan(a) and math.isnan(b)) for a, b in zip(c, axes, strict=True))
 
 
 @FUZZ
@@ -88,7 +83,9 @@ def test_any_control_is_parsed_or_refused(axes):
 )
 def test_understanding_never_raises_and_an_understood_text_is_in_the_vocabulary(text):
     u = understand(text, VOCAB)
-    if u.understood:
+    if u.understood and u.intent:  # "continue", "stop": a control intent, no route of its own
+        assert u.intent in INTENTS and not u.decisions
+    elif u.understood:
         assert u.decisions and all(w in VOCAB.index for w in u.text.split())
         assert understand(u.text, VOCAB).decisions == u.decisions  # stable on its own output
     else:

@@ -16,7 +16,10 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from sensor_msgs.msg import Image, Joy
+from sdv_interfaces.msg import PolicyPrediction, VehicleControl
+from sensor_msgs.msg import Image
+
+from sdv_sim import ros_io
 
 pytestmark = pytest.mark.fuzz
 N = int(os.environ.get("SDV_FUZZ_EXAMPLES", "150"))
@@ -50,6 +53,32 @@ def good_rgb(w=200, h=88) -> Image:
     m.width, m.height, m.encoding, m.step = w, h, "rgb8", w * 3
     m.data = np.repeat(img[:, :, None], 3, 2).tobytes()
     return m
+
+
+ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=32)
+
+
+def predictions():
+    """A policy/prediction with any values its types allow (NaN and infinities, any text)."""
+    names = st.lists(st.text(max_size=8), max_size=5)
+    return st.builds(
+        PolicyPrediction,
+        ok=st.booleans(),
+        command=st.text(max_size=12),
+        reason=st.text(max_size=30),
+        speed=ANY_FLOAT,
+        target_speed=ANY_FLOAT,
+        light_present=ANY_FLOAT,
+        light_state=st.text(max_size=8),
+        light_distance_m=ANY_FLOAT,
+        limit_kmh=st.integers(-(2**31), 2**31 - 1),
+        command_names=names,
+        command_probs=st.lists(ANY_FLOAT, max_size=5),
+        has_progress=st.booleans(),
+        step=st.integers(-(2**31), 2**31 - 1),
+        manoeuvres=names,
+        landmark_evidence=ANY_FLOAT,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -111,21 +140,19 @@ def sim(ctx):
 
 
 @LIVE
-@given(axes=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), max_size=6), stamp=STAMPS, mine=st.booleans())
+@given(axes=st.tuples(*[st.floats(allow_nan=True, allow_infinity=True, width=32)] * 3), stamp=STAMPS, mine=st.booleans())
 def test_town_sim_takes_or_counts_any_control(sim, axes, stamp, mine):
     node = sim
-    j = Joy()
-    j.axes = axes
+    j = VehicleControl(steer=axes[0], throttle=axes[1], brake=axes[2])
     if mine and node._awaiting is not None:  # stamped for the frame the sim waits on
         k = node._awaiting
         j.header.stamp.sec, j.header.stamp.nanosec = k // 1_000_000_000, k % 1_000_000_000
     else:
         j.header.stamp.sec, j.header.stamp.nanosec = stamp[0], stamp[1] % 1_000_000_000
-    before = (node._bad_messages, node._stale, node.obs.frame)
+    before = (node._stale, node.obs.frame)
     node._on_control(j)
-    bad, stale, stepped = (node._bad_messages - before[0], node._stale - before[1], node.obs.frame - before[2])
-    assert bad + stale + stepped == 1  # taken, or counted
-    assert (len(axes) == 3) != bool(bad)
+    stale, stepped = (node._stale - before[0], node.obs.frame - before[1])
+    assert stale + stepped == 1  # taken, or counted
     o = node.obs
     assert all(math.isfinite(v) for v in (o.x, o.y, o.yaw, o.speed))
     if stepped and not all(math.isfinite(v) for v in axes):
@@ -190,7 +217,7 @@ def policy(ctx):
 
     # ModelV2 (the node's default is now the memory policy, which also needs the instruction's text)
     node = PolicyNode(context=ctx, parameter_overrides=[Parameter("checkpoint", value=DEFAULT_CHECKPOINT)])
-    sent: list[Joy] = []
+    sent: list[VehicleControl] = []
     node.pub_control.publish = sent.append
     node.sent = sent
     yield node
@@ -250,7 +277,7 @@ def test_policy_brakes_or_drives_within_range_on_any_input(policy, rgb, seg, spe
     for name, m in (("rgb", rgb), ("seg", seg), ("odom", odom)):
         node._part(m.header.stamp, name, m)
     assert len(node.sent) == n + 1  # every frame answered, once
-    steer, throttle, brake = node.sent[-1].axes
+    steer, throttle, brake = ros_io.parse_control(node.sent[-1])
     assert -1 <= steer <= 1 and 0 <= throttle <= 1 and 0 <= brake <= 1
     usable = (
         rgb.encoding == "rgb8"
@@ -421,7 +448,7 @@ def test_expert_survives_any_town_ground_truth_odometry_and_npcs(expert, sim, da
     node._on_odom(odom)
     assert len(node.sent) == n + 1  # the frame is answered, once
     c = node.sent[-1]
-    assert len(c.axes) == 3 and all(math.isfinite(v) for v in c.axes)
+    assert all(math.isfinite(v) for v in ros_io.parse_control(c))
 
 
 @pytest.fixture(scope="module")
@@ -453,7 +480,18 @@ def test_benchmark_node_survives_any_episode_definition_and_frame(bench_node, da
     node._part(stamp, "events", data.draw(diagnostic_arrays(stamp)))
     node._part(stamp, "gt", data.draw(st.one_of(ground_truths(stamp), diagnostic_arrays(stamp))))
     node._part(stamp, "npcs", npcs)
-    node._on_command(data.draw(diagnostic_arrays(stamp)), policy)
+    if policy:
+        pred = PolicyPrediction(
+            command=data.draw(st.text(max_size=20)),
+            has_progress=data.draw(st.booleans()),
+            junctions_passed=data.draw(st.integers(-(2**31), 2**31 - 1)),
+            bends=data.draw(st.integers(-(2**31), 2**31 - 1)),
+            manoeuvres=data.draw(st.lists(st.text(max_size=8), max_size=4)),
+        )
+        pred.header.stamp = stamp
+        node._on_command(pred.command, pred, True)
+    else:
+        node._on_expert_command(data.draw(diagnostic_arrays(stamp)))
 
 
 @pytest.fixture(scope="module")
@@ -484,5 +522,5 @@ def test_viewer_survives_any_text_status_prediction_and_odometry(viewer, data, t
     node._on_text(String(data=text))
     node._on_status(String(data=status))
     node._on_episode(String(data=episode))
-    node._on_pred(data.draw(diagnostic_arrays(Time(sec=1))))
+    node._on_pred(data.draw(predictions()))
     node._on_odom(_frame_msgs(floats, Time(sec=1))[0])

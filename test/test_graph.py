@@ -56,7 +56,7 @@ def test_sdv_graph_starts_the_processes_prints_the_graph_and_stops_cleanly(tmp_p
     )
     out = r.stdout + r.stderr
     assert r.returncode == 0, out
-    assert "/vehicle/control [sensor_msgs/msg/Joy]  expert -> town_sim" in out, out
+    assert "/vehicle/control [sdv_interfaces/msg/VehicleControl]  expert -> town_sim" in out, out
     import cv2
 
     img = cv2.imread(str(png))

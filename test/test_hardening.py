@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter as P
-from sensor_msgs.msg import Image, Joy
+from sensor_msgs.msg import Image
 
 from sdv_sim import ros_io
 
@@ -47,13 +47,10 @@ def test_image_checks_refuse_empty_short_and_wrong_length_and_accept_padded_rows
     assert (d == depth).all()
 
 
-def test_control_needs_exactly_three_axes():
-    j = Joy()
-    j.axes = [0.0] * 10
-    with pytest.raises(ValueError, match="exactly"):
-        ros_io.parse_control(j)
-    j.axes = [0.1, 0.5, 0.0]
-    assert ros_io.parse_control(j) == pytest.approx((0.1, 0.5, 0.0))
+def test_control_is_typed_and_round_trips():
+    c = ros_io.control_msg(0.1, 0.5, 0.0, ros_io.stamp_of(3.2))
+    assert ros_io.parse_control(c) == pytest.approx((0.1, 0.5, 0.0))
+    assert ros_io.stamp_ns(c.header.stamp) == 3_200_000_000 and c.header.frame_id == "base_link"
 
 
 def test_segmenter_survives_an_empty_image(ros_context):

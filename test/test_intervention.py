@@ -64,7 +64,7 @@ def test_safety_driver_node_answers_the_lockstep_with_one_of_the_two(ros_context
     from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from sensor_msgs.msg import Joy
+    from sdv_interfaces.msg import VehicleControl
 
     from sdv_base.ros_graph import RELIABLE
     from sdv_control.intervention_node import SafetyDriverNode
@@ -78,9 +78,12 @@ def test_safety_driver_node_answers_the_lockstep_with_one_of_the_two(ros_context
     ex.add_node(io)
     got: dict[int, tuple] = {}
     io.create_subscription(
-        Joy, "vehicle/control", lambda m: got.__setitem__(ros_io.stamp_ns(m.header.stamp), tuple(m.axes)), RELIABLE
+        VehicleControl,
+        "vehicle/control",
+        lambda m: got.__setitem__(ros_io.stamp_ns(m.header.stamp), ros_io.parse_control(m)),
+        RELIABLE,
     )
-    pub_l = io.create_publisher(Joy, "policy/control", RELIABLE)
+    pub_l = io.create_publisher(VehicleControl, "policy/control", RELIABLE)
     pub_e = io.create_publisher(DiagnosticArray, "expert/command", RELIABLE)
     pub_o = io.create_publisher(Odometry, "vehicle/odometry", RELIABLE)
     try:

@@ -206,17 +206,18 @@ def test_training_with_a_stopped_run_resumes_where_it_was(tmp_path):
 @pytest.mark.parametrize("conditioning", ["language", "memory"])
 def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditioning):
     from conftest import spin_until
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import Joy
+    from sdv_interfaces.msg import PolicyPrediction, VehicleControl
     from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
     from sdv_control.policy.runtime.policy_node import PolicyNode
+    from sdv_control.policy.runtime.prediction_msg import prediction_dict
     from sdv_language.encoder_node import InstructionEncoderNode
     from sdv_perception.segmenter_node import SegmenterNode
+    from sdv_sim import ros_io
     from sdv_sim.sim_node import TownSimNode
 
     ctx, _ = ros_context
@@ -239,10 +240,10 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
     probe = Node("probe", context=ctx)
     controls, preds = [], []
     probe.create_subscription(
-        Joy, "vehicle/control", controls.append, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        VehicleControl, "vehicle/control", controls.append, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     )
     probe.create_subscription(
-        DiagnosticArray, "policy/prediction", preds.append, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        PolicyPrediction, "policy/prediction", preds.append, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     )
     latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     say = probe.create_publisher(String, "instruction/text", latched)
@@ -253,7 +254,7 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
     try:
         # No instruction yet: frames are answered, with the brake held.
         assert spin_until(ex, lambda: len(controls) >= 3, timeout=30.0)
-        assert all(tuple(c.axes) == (0.0, 0.0, 1.0) for c in controls)
+        assert all(ros_io.parse_control(c) == (0.0, 0.0, 1.0) for c in controls)
         assert "no instruction yet: holding the brake" in pol._said
         say.publish(String(data="turn left at the next intersection"))
         n0 = sim.obs.frame
@@ -262,12 +263,14 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
         assert pol.counts["answered"] >= 20 and pol.counts["missing_inputs"] == 0
         stamps = [(c.header.stamp.sec, c.header.stamp.nanosec) for c in controls]
         assert len(set(stamps)) == len(stamps)  # one answer per frame
-        st = preds[-1].status[0]
-        assert st.message in COMMAND_CLASSES
-        keys = {kv.key for kv in st.values}
-        assert {"light_state", "limit_kmh", "speed", "p_LEFT"} <= keys
+        last = preds[-1]
+        assert last.command in COMMAND_CLASSES and set(last.command_names) == set(COMMAND_CLASSES)
+        keys = prediction_dict(last)
+        assert {"light_state", "limit_kmh", "speed", "p_LEFT"} <= keys.keys()
+        assert isinstance(keys["speed"], float) and isinstance(keys["p_LEFT"], float)  # numbers, not strings
         if conditioning == "memory":  # where it is in the instruction, from the odometry's yaw
-            assert {"junctions_passed", "turns_made", "step", "in_junction", "manoeuvres"} <= keys
+            assert last.has_progress
+            assert {"junctions_passed", "turns_made", "step", "in_junction", "manoeuvres"} <= keys.keys()
         # An embedding from another encoder: refused (logged once), the car brakes, the node keeps serving.
         bad = Float32MultiArray(data=[0.0] * 128)
         bad.layout.dim = [MultiArrayDimension(label="embedding@someone-else", size=128, stride=128)]
@@ -280,7 +283,7 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
         assert spin_until(ex, lambda: pol.embedding_identity == "someone-else", timeout=10.0)
         n1 = pol.counts["refused"]
         assert spin_until(ex, lambda: pol.counts["refused"] >= n1 + 3, timeout=30.0)
-        assert tuple(controls[-1].axes) == (0.0, 0.0, 1.0)
+        assert ros_io.parse_control(controls[-1]) == (0.0, 0.0, 1.0)
         assert any("embedding from encoder someone-else" in s for s in pol._said)
     finally:
         ex.shutdown()
@@ -330,7 +333,8 @@ def test_a_frame_left_behind_by_a_newer_one_is_dropped_not_braked_for(ros_contex
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
-    from sensor_msgs.msg import Image, Joy
+    from sdv_interfaces.msg import VehicleControl
+    from sensor_msgs.msg import Image
 
     from sdv_base.ros_graph import RELIABLE
     from sdv_control.policy.runtime.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
@@ -346,7 +350,9 @@ def test_a_frame_left_behind_by_a_newer_one_is_dropped_not_braked_for(ros_contex
     pub_seg = probe.create_publisher(Image, "perception/segmentation", SEG_QOS)
     pub_odom = probe.create_publisher(Odometry, "vehicle/odometry", RELIABLE)
     stamps = []
-    probe.create_subscription(Joy, "vehicle/control", lambda m: stamps.append(ros_io.stamp_ns(m.header.stamp)), RELIABLE)
+    probe.create_subscription(
+        VehicleControl, "vehicle/control", lambda m: stamps.append(ros_io.stamp_ns(m.header.stamp)), RELIABLE
+    )
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(pol)
     ex.add_node(probe)
@@ -448,7 +454,8 @@ def test_a_re_offered_frame_is_answered_again_with_the_same_control(ros_context,
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
-    from sensor_msgs.msg import Image, Joy
+    from sdv_interfaces.msg import VehicleControl
+    from sensor_msgs.msg import Image
 
     from sdv_base.ros_graph import RELIABLE
     from sdv_control.policy.runtime.policy_node import CAMERA_QOS, SEG_QOS, PolicyNode
@@ -462,7 +469,10 @@ def test_a_re_offered_frame_is_answered_again_with_the_same_control(ros_context,
     pub_odom = probe.create_publisher(Odometry, "vehicle/odometry", RELIABLE)
     got: list[tuple[int, tuple[float, ...]]] = []
     probe.create_subscription(
-        Joy, "vehicle/control", lambda m: got.append((ros_io.stamp_ns(m.header.stamp), tuple(m.axes))), RELIABLE
+        VehicleControl,
+        "vehicle/control",
+        lambda m: got.append((ros_io.stamp_ns(m.header.stamp), ros_io.parse_control(m))),
+        RELIABLE,
     )
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(pol)

@@ -11,7 +11,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import Image, Joy
+from sdv_interfaces.msg import VehicleControl
+from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -28,7 +29,7 @@ class Driver(Node):
         super().__init__("test_driver", context=context)
         self.axes = list(axes)
         self.stamps, self.gt_stamps, self.rgb_stamps, self.events = [], [], [], []
-        self.pub = self.create_publisher(Joy, "vehicle/control", RELIABLE)
+        self.pub = self.create_publisher(VehicleControl, "vehicle/control", RELIABLE)
         self.create_subscription(Odometry, "vehicle/odometry", self.on_odom, RELIABLE)
         self.create_subscription(
             DiagnosticArray, "sim/ground_truth", lambda m: self.gt_stamps.append(ros_io.stamp_ns(m.header.stamp)), RELIABLE
@@ -45,10 +46,8 @@ class Driver(Node):
     def on_odom(self, msg: Odometry) -> None:
         self.stamps.append(ros_io.stamp_ns(msg.header.stamp))
         self.speeds.append(msg.twist.twist.linear.x)
-        j = Joy()
-        j.header.stamp = msg.header.stamp
-        j.axes = self.axes
-        self.pub.publish(j)
+        steer, throttle, brake = self.axes
+        self.pub.publish(VehicleControl(header=msg.header, steer=steer, throttle=throttle, brake=brake))
 
 
 def _sim(context, **params):
@@ -81,26 +80,68 @@ def test_lockstep_exchange(ros_context):
         drv.destroy_node()
 
 
+def test_tf_tree_follows_the_car_on_sim_time(ros_context):
+    """/tf per frame (map -> odom -> base_link, the odometry's pose, stamped with the
+    frame's sim time) and /tf_static latched for a late subscriber (base_link ->
+    camera_link -> camera_optical)."""
+    from tf2_msgs.msg import TFMessage
+
+    ctx, _ = ros_context
+    sim = _sim(ctx)
+    drv = Driver(ctx)
+    tf: list = []
+    drv.create_subscription(TFMessage, "/tf", tf.append, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    odom: dict[int, Odometry] = {}
+    keep = lambda m: odom.__setitem__(ros_io.stamp_ns(m.header.stamp), m)  # noqa: E731
+    drv.create_subscription(Odometry, "vehicle/odometry", keep, RELIABLE)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(sim)
+    ex.add_node(drv)
+    try:
+        assert spin_until(ex, lambda: sim.obs.frame >= 10 and len(tf) >= 10, timeout=30.0)
+        late = Node("late", context=ctx)  # joins after /tf_static was sent
+        static: list = []
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        late.create_subscription(TFMessage, "/tf_static", static.append, latched)
+        ex.add_node(late)
+        assert spin_until(ex, lambda: static, timeout=10.0)
+        chain = {t.child_frame_id: t.header.frame_id for t in static[0].transforms}
+        assert chain == {"camera_link": "base_link", "camera_optical": "camera_link"}
+        cam = next(t for t in static[0].transforms if t.child_frame_id == "camera_link").transform.translation
+        assert (cam.x, cam.y, cam.z) == (sim.cam.mount_forward, sim.cam.mount_left, sim.cam.mount_height)
+        msg = tf[-1]
+        assert [(t.header.frame_id, t.child_frame_id) for t in msg.transforms] == [("map", "odom"), ("odom", "base_link")]
+        k = ros_io.stamp_ns(msg.transforms[1].header.stamp)
+        assert k in odom and k % 100_000_000 == 0  # a frame's sim time, the odometry's stamp
+        car, pose = msg.transforms[1].transform, odom[k].pose.pose
+        assert (car.translation.x, car.translation.y) == (pose.position.x, pose.position.y)
+        assert (car.rotation.z, car.rotation.w) == (pose.orientation.z, pose.orientation.w)
+        late.destroy_node()
+    finally:
+        ex.shutdown()
+        sim.destroy_node()
+        drv.destroy_node()
+
+
 def test_timeout_is_counted_and_bad_controls_do_not_kill_the_node(ros_context):
     ctx, _ = ros_context
     sim = _sim(ctx, lockstep_timeout_s=0.2, max_frames=5)
     helper = Node("helper", context=ctx)
-    pub = helper.create_publisher(Joy, "vehicle/control", RELIABLE)
+    pub = helper.create_publisher(VehicleControl, "vehicle/control", RELIABLE)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(sim)
     ex.add_node(helper)
     try:
-        bad = Joy()
-        bad.axes = [0.1]  # too few axes
         spin_until(ex, lambda: sim.count_subscribers("vehicle/control") > 0, timeout=3.0)
-        pub.publish(bad)
-        nan = Joy()
+        stale = VehicleControl(steer=0.1)  # stamped for no frame: counted as stale, dropped
+        stale.header.stamp = ros_io.stamp_of(999.0)
+        pub.publish(stale)
+        nan = VehicleControl(steer=float("nan"))
         nan.header.stamp = ros_io.stamp_of(0.0)
-        nan.axes = [float("nan"), 0.0, 0.0]
         pub.publish(nan)
         # Nobody answers frames 1..: each one times out, is counted, and the sim goes on.
         assert spin_until(ex, lambda: sim.obs.frame >= 5, timeout=10.0)
-        assert sim._bad_messages == 1
+        assert sim._stale >= 1
         assert sim.obs.counters.invalid_controls >= 1
         assert sim.obs.counters.lockstep_timeouts >= 3
     finally:

@@ -48,11 +48,11 @@ def test_overlay_writes_the_state_on_the_frame():
 
 def test_viewer_streams_to_a_websocket_client(ros_context):
     import websockets
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sdv_interfaces.msg import PolicyPrediction
     from sensor_msgs.msg import Image
 
     from sdv_bench.viewer.viewer_node import ViewerNode
@@ -63,7 +63,7 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
     probe = Node("probe", context=ctx)
     cam = probe.create_publisher(Image, "camera/rgb/image_raw", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
     pred = probe.create_publisher(
-        DiagnosticArray, "policy/prediction", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        PolicyPrediction, "policy/prediction", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     )
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(viewer)
@@ -78,14 +78,7 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
     t.start()
 
     def publish():
-        m = DiagnosticArray()
-        m.status.append(
-            DiagnosticStatus(
-                name="low_level_command",
-                message="RIGHT",
-                values=[KeyValue(key="p_RIGHT", value="0.8"), KeyValue(key="ok", value="1")],
-            )
-        )
+        m = PolicyPrediction(ok=True, command="RIGHT", speed=4.25, command_names=["RIGHT"], command_probs=[0.8])
         pred.publish(m)
         img = np.zeros((88, 200, 3), np.uint8)
         img[:, 100:] = (0, 200, 0)
@@ -126,7 +119,9 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
     try:
         got = asyncio.run(client())
         assert set(got) == {1, 2}
-        assert json.loads(got[2])["command"] == "RIGHT"
+        p = json.loads(got[2])
+        assert p["command"] == "RIGHT" and p["speed"] == 4.25 and p["ok"] is True  # numbers as numbers
+        assert abs(p["p_RIGHT"] - 0.8) < 1e-6
         from foxglove.messages import CompressedImage
 
         frame = CompressedImage.decode(got[1]) if hasattr(CompressedImage, "decode") else None

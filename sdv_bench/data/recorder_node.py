@@ -19,10 +19,7 @@ from std_srvs.srv import Trigger
 
 from sdv_base.node_main import check_choices, choice, run_node
 from sdv_base.ros_graph import EVENTS, INSTRUCTION, SENSOR
-from sdv_data.bag_io import IMAGE_TOPICS, RECORDED_TOPICS, EpisodeBagWriter
-
-SENSOR_TOPICS = IMAGE_TOPICS + ("camera/camera_info", "vehicle/imu", "vehicle/gnss")
-LATCHED_TOPICS = ("instruction/text", "sim/town")
+from sdv_data.bag_io import LATCHED_TOPICS, RECORDED_TOPICS, SENSOR_TOPICS, EpisodeBagWriter
 
 
 class RecorderNode(Node):
@@ -64,7 +61,13 @@ class RecorderNode(Node):
         if self.bag is not None:
             self.bag.abort()
         g = self.get_parameter
-        self.bag = EpisodeBagWriter(g("output_dir").value, name, g("storage").value, g("compress_images").value)
+        self.bag = EpisodeBagWriter(
+            g("output_dir").value,
+            name,
+            g("storage").value,
+            g("compress_images").value,
+            sensor_reliable=g("sensor_qos").value == "reliable",
+        )
 
     def finish(self, metadata: dict):
         if self.bag is None:

@@ -62,12 +62,12 @@ def prediction_lines(instruction: str, status: dict, pred: dict) -> list[str]:
         )
         lines.append(
             f"speed {_num(pred.get('speed', 0)):.1f} m/s  target {_num(pred.get('target_speed', 0)):.1f} m/s"
-            + ("" if pred.get("ok", "1") == "1" else f"  BRAKING: {pred.get('reason', '')}")
+            + ("" if pred.get("ok", True) in (True, "1") else f"  BRAKING: {pred.get('reason', '')}")
         )
         if "junctions_passed" in pred:
             lines.append(
                 f"junctions passed {pred['junctions_passed']}  turns {pred.get('turns_made')}  "
-                f"step {pred.get('step')}  {pred.get('manoeuvres', '')}"
+                f"step {pred.get('step')}  {' '.join(pred.get('manoeuvres', []))}"
             )
     return lines
 

@@ -10,7 +10,9 @@ ws://127.0.0.1:8765), and load docs/foxglove_layout.json. Channels:
 - `/instruction` (JSON): the text in force and the encoder's last status;
 - `/map` (foxglove.SceneUpdate): the episode's route (from benchmark/episode, when a
   benchmark runner publishes one), the driven trajectory and the car;
-- `/tf` (foxglove.FrameTransform): map -> base_link from the odometry.
+- `/tf` (foxglove.FrameTransform): the graph's /tf (map -> odom -> base_link) and
+  /tf_static (base_link -> camera_link -> camera_optical), the static ones sent again
+  every second for clients that connect later.
 
 The camera frames are sent at most `max_rate_hz`; a frame that cannot be read is
 counted and logged, never fatal.
@@ -18,23 +20,26 @@ counted and logged, never fatal.
 
 from __future__ import annotations
 
+import math
 import time
 
 import foxglove
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
 from foxglove.channels import CompressedImageChannel, FrameTransformChannel, SceneUpdateChannel
 from foxglove.messages import CompressedImage, FrameTransform, Quaternion, Timestamp, Vector3
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from sdv_interfaces.msg import PolicyPrediction
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
+from tf2_msgs.msg import TFMessage
 
 from sdv_base import safe_json
 from sdv_base.node_main import ranged, run_node
-from sdv_base.ros_graph import LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION
+from sdv_base.ros_graph import EVENTS, LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION
 from sdv_bench.viewer.scene import jpeg, overlay_frame, prediction_lines, scene_update
+from sdv_control.policy.runtime.prediction_msg import prediction_dict
 from sdv_sim import ros_io
 
 DEFAULT_PORT = 8765
@@ -75,10 +80,13 @@ class ViewerNode(Node):
         self.ch_tf = FrameTransformChannel("/tf", context=self.fox)
         self.create_subscription(Image, "camera/rgb/image_raw", self._on_image, NEWEST_FRAME)
         self.create_subscription(Image, "perception/segmentation", self._on_seg, SEGMENTATION)
-        self.create_subscription(DiagnosticArray, "policy/prediction", self._on_pred, RELIABLE)
+        self.create_subscription(PolicyPrediction, "policy/prediction", self._on_pred, RELIABLE)
         self.create_subscription(String, "instruction/text", self._on_text, LATCHED)
         self.create_subscription(String, "instruction/status", self._on_status, RELIABLE)
         self.create_subscription(Odometry, "vehicle/odometry", self._on_odom, RELIABLE)
+        self.create_subscription(TFMessage, "/tf", self._on_tf, EVENTS)
+        self.create_subscription(TFMessage, "/tf_static", lambda m: self._on_tf(m, static=True), LATCHED)
+        self.static_tf: dict[str, FrameTransform] = {}
         self.create_subscription(String, "benchmark/episode", self._on_episode, LATCHED)
         self.instruction, self.status, self.pred = "", {}, {}
         self.segs: dict[int, np.ndarray] = {}
@@ -98,11 +106,9 @@ class ViewerNode(Node):
         while len(self.segs) > 10:
             self.segs.pop(next(iter(self.segs)))
 
-    def _on_pred(self, msg: DiagnosticArray) -> None:
-        if not msg.status:
-            return
-        st = msg.status[0]
-        self.pred = {"command": st.message, **{kv.key: kv.value for kv in st.values}}
+    def _on_pred(self, msg: PolicyPrediction) -> None:
+        # JSON has no NaN or infinity: a value that is not finite is sent as null
+        self.pred = {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in prediction_dict(msg).items()}
         self.ch_pred.log(self.pred)
 
     def _on_text(self, msg: String) -> None:
@@ -131,20 +137,29 @@ class ViewerNode(Node):
         self.car = (x, y, yaw)
         if not self.trajectory or np.hypot(x - self.trajectory[-1][0], y - self.trajectory[-1][1]) > 0.5:
             self.trajectory = (self.trajectory + [(x, y)])[-5000:]
-        q = msg.pose.pose.orientation
-        self.ch_tf.log(
-            FrameTransform(
-                timestamp=Timestamp(msg.header.stamp.sec, msg.header.stamp.nanosec),
-                parent_frame_id="map",
-                child_frame_id="base_link",
-                translation=Vector3(x=x, y=y, z=0.0),
-                rotation=Quaternion(x=q.x, y=q.y, z=q.z, w=q.w),
-            )
-        )
         now = time.monotonic()
         if now - self._last_map > 1.0:
             self._last_map = now
             self.ch_map.log(scene_update(self.route, self.trajectory, self.car))
+            # the static transforms again: a client that connected after /tf_static came
+            # (ROS latches it; a Foxglove channel does not) still places the camera
+            for t in self.static_tf.values():
+                self.ch_tf.log(t)
+
+    def _on_tf(self, msg: TFMessage, static: bool = False) -> None:
+        """The graph's /tf and /tf_static, forwarded as Foxglove frame transforms."""
+        for t in msg.transforms:
+            tr, r = t.transform.translation, t.transform.rotation
+            ft = FrameTransform(
+                timestamp=Timestamp(t.header.stamp.sec, t.header.stamp.nanosec),
+                parent_frame_id=t.header.frame_id,
+                child_frame_id=t.child_frame_id,
+                translation=Vector3(x=tr.x, y=tr.y, z=tr.z),
+                rotation=Quaternion(x=r.x, y=r.y, z=r.z, w=r.w),
+            )
+            if static:
+                self.static_tf[t.child_frame_id] = ft
+            self.ch_tf.log(ft)
 
     def _on_image(self, msg: Image) -> None:
         now = time.monotonic()
@@ -164,7 +179,7 @@ class ViewerNode(Node):
         self.ch_image.log(
             CompressedImage(
                 timestamp=Timestamp(msg.header.stamp.sec, msg.header.stamp.nanosec),
-                frame_id="camera",
+                frame_id=ros_io.CAMERA_FRAME,
                 data=jpeg(img, self.quality),
                 format="jpeg",
             )

@@ -28,14 +28,15 @@ from typing import Any
 import cv2
 import numpy as np
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from sensor_msgs.msg import Image, Joy
+from sdv_interfaces.msg import PolicyPrediction, VehicleControl
+from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, String
 
-from sdv_base.node_main import choice, ranged, run_node
+from sdv_base.node_main import WALL, choice, ranged, run_node
 from sdv_base.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
 from sdv_control.intent_hold import IntentHold
 from sdv_control.policy.network.checkpoint import MAIN_DRIVER, PolicyCheckpointError
@@ -48,6 +49,7 @@ from sdv_control.policy.runtime.config import (
     RunnerConfig,
 )
 from sdv_control.policy.runtime.frame import DEPTH, GROUND_TRUTH, GUIDANCE, TEXT, Frame
+from sdv_control.policy.runtime.prediction_msg import prediction_msg
 from sdv_control.policy.runtime.runner import BRAKE, PolicyOutput, braking, make_runner
 from sdv_language.encoder_node import encoder_of
 from sdv_sim import ros_io
@@ -141,8 +143,8 @@ class PolicyNode(Node):
         )
         needs = self.runner.needs
         self._needs = ("rgb", "seg", "odom") + tuple(n for n in (GUIDANCE, DEPTH, GROUND_TRUTH) if n in needs)
-        self.pub_control = self.create_publisher(Joy, "vehicle/control", RELIABLE)
-        self.pub_pred = self.create_publisher(DiagnosticArray, "policy/prediction", RELIABLE)
+        self.pub_control = self.create_publisher(VehicleControl, "vehicle/control", RELIABLE)
+        self.pub_pred = self.create_publisher(PolicyPrediction, "policy/prediction", RELIABLE)
         # the supervised memory policy tells the operator why it stopped, beside the encoder's answers
         self.pub_status = self.create_publisher(String, "instruction/status", RELIABLE)
         self.create_subscription(Image, "camera/rgb/image_raw", self._into("rgb"), CAMERA_QOS)
@@ -164,7 +166,7 @@ class PolicyNode(Node):
         self._reads_text = bool(getattr(self.runner, "needs_text", False))  # a memory policy reading the plan
         if GUIDANCE in needs:
             self.create_subscription(DiagnosticArray, "expert/command", self._into(GUIDANCE), RELIABLE)
-        self.create_timer(0.05, self._expire)
+        self.create_timer(0.05, self._expire, clock=WALL)  # wall seconds, whatever use_sim_time says
         self.embedding: np.ndarray | None = None
         self.instruction_seq = 0  # instructions received; each prediction names the one it used
         self.embedding_identity: str | None = None
@@ -172,7 +174,7 @@ class PolicyNode(Node):
         # stamps answered lately and the control each got: a re-offered frame is answered
         # again with it (an answer published before town_sim had matched our publisher is
         # lost, and ignoring the re-offers then held both nodes on frame 0 for good)
-        self._answered: OrderedDict[int, Joy] = OrderedDict()
+        self._answered: OrderedDict[int, VehicleControl] = OrderedDict()
         self.counts = {"answered": 0, "missing_inputs": 0, "refused": 0, "superseded": 0, "re_answered": 0}
         self._said: set[str] = set()
         self.last: PolicyOutput | None = None
@@ -349,58 +351,7 @@ class PolicyNode(Node):
         while len(self._answered) > 50:
             self._answered.popitem(last=False)
         self.pub_control.publish(control)
-        msg = DiagnosticArray()
-        msg.header.stamp = stamp
-        kv = lambda **kw: [KeyValue(key=a, value=str(b)) for a, b in kw.items()]  # noqa: E731
-        values = kv(
-            ok=int(out.ok),
-            reason=out.reason,
-            steer=f"{out.steer:.4f}",
-            throttle=f"{out.throttle:.4f}",
-            brake=f"{out.brake:.4f}",
-            light_present=f"{out.light_present:.3f}",
-            light_state=out.light_state,
-            limit_present=f"{out.limit_present:.3f}",
-            limit_kmh=out.limit_kmh,
-            speed=f"{out.speed:.3f}",
-            target_speed=f"{out.target_speed:.3f}",
-            instruction_seq=self.instruction_seq,
-            stopped=out.stopped,
-        )
-        if out.progress:  # the memory policy: where it is in the instruction
-            values += kv(
-                junctions_passed=out.progress["junctions_passed"],
-                turns_made=out.progress["turns_made"],
-                step=out.progress["step"],
-                in_junction=int(out.progress["in_junction"]),
-                manoeuvres=" ".join(out.progress["manoeuvres"]),
-                bends=out.progress.get("bends", 0),
-            )
-        values += [KeyValue(key=f"p_{c}", value=f"{p:.3f}") for c, p in out.command_probs.items()]
-        values += [KeyValue(key=f"p_light_{c}", value=f"{p:.3f}") for c, p in out.light_probs.items()]
-        if "landmark_evidence" in out.progress:  # decision landmarks, on a building step
-            values += kv(landmark_evidence=f"{out.progress['landmark_evidence']:.3f}")
-        # every rule that acts on this frame: what it acts on, metres to it, in words
-        for v in out.verdicts:
-            if not v.acting:
-                continue
-            if v.rule == "lane_guard":  # a turn's exit guarded: its clearance and the steering added
-                values += kv(lane_clearance_m=f"{v.distance_m:.2f}", steer_added=f"{v.steer_added:.3f}")
-            else:  # stop_sign_m, red_light_m, vehicle_ahead_m
-                values += [KeyValue(key=f"{v.rule}_m", value=f"{v.distance_m:.1f}")]
-            values += [KeyValue(key=f"{v.rule}_reason", value=v.reason)]
-        values += kv(governing=out.governing or "network")  # the rule that set the pedals
-        if out.light_distance_m is not None:  # a policy with the lamp reader
-            values += kv(light_distance_m=f"{out.light_distance_m:.1f}")
-        msg.status.append(
-            DiagnosticStatus(
-                name="low_level_command",
-                message=out.command,
-                values=values,
-                level=DiagnosticStatus.OK if out.ok else DiagnosticStatus.WARN,
-            )
-        )
-        self.pub_pred.publish(msg)
+        self.pub_pred.publish(prediction_msg(out, stamp, self.instruction_seq))
 
 
 def main(args: list[str] | None = None) -> None:

@@ -51,3 +51,39 @@ def ros_domain_id(text: str) -> int:
     if value > MAX_DOMAIN_ID:
         raise argparse.ArgumentTypeError(f"a ROS domain id is 0..{MAX_DOMAIN_ID}, got {value}")
     return value
+
+
+def tcp_port(text: str) -> int:
+    """A TCP port, 0..65535 (0: any free one)."""
+    value = non_negative_int(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"a TCP port is 0..65535, got {value}")
+    return value
+
+
+def parse_range(text: str) -> list[int]:
+    """'0-9' or '0,3,5' or '2' to a list of non-negative ints, or ValueError saying what
+    is wrong."""
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part:
+                a, b = part.split("-")
+                out += list(range(int(a), int(b) + 1))
+            elif part:
+                out.append(int(part))
+    except ValueError:
+        out = []
+    if not out or min(out) < 0:
+        raise ValueError(f"bad range {text!r}; use e.g. 0-9 or 0,3,5")
+    return out
+
+
+def int_range(text: str) -> str:
+    """An argparse type for a range of seeds or counts ('0-9', '0,3,5'): checked as it is
+    parsed, so a bad one is answered with the flag's name; kept as text for parse_range."""
+    try:
+        parse_range(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text

@@ -7,6 +7,7 @@ across the subnet: issue 37)."""
 
 from __future__ import annotations
 
+import argparse
 import functools
 import os
 import sys
@@ -33,3 +34,24 @@ def one_line_errors(prog: str) -> Callable:
         return run
 
     return wrap
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every sdv CLI's --help: the description as written (its paragraphs and examples
+    kept), and each option's default shown where it has one and its help does not already
+    say it (a default of None or False, an unset flag, has nothing to show)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        default = action.default
+        if (
+            "default" in text
+            or default is None
+            or default is False
+            or default == []
+            or default is argparse.SUPPRESS
+            or not action.option_strings
+        ):
+            return text
+        shown = " ".join(map(str, default)) if isinstance(default, list | tuple) else default
+        return f"{text} (default: {shown})".replace("%", "%%") if text else f"(default: {shown})"

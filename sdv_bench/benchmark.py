@@ -33,7 +33,7 @@ import numpy as np
 
 from sdv_base import safe_json
 from sdv_base.arguments import positive_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_bench.domains import claim_domains
 from sdv_bench.fault_injection import BENCH_KILL_ONCE, maybe_die
 from sdv_bench.scoring.episode_scorer import judge_told, summarize
@@ -558,7 +558,7 @@ def episode_file(out: Path, name: str) -> Path:
 
 @one_line_errors("sdv-benchmark")
 def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
-    ap = argparse.ArgumentParser(prog="sdv-benchmark", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-benchmark", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument(
         "--agent",
         default="policy",
@@ -594,10 +594,10 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
         default="learned",
         help="the encoder node's judge of what an instruction means (default learned, the node's default)",
     )
-    ap.add_argument("--families", nargs="+", choices=("dense", "sparse"), default=["dense", "sparse"])
+    ap.add_argument("--families", nargs="+", choices=("dense", "sparse"), default=["dense", "sparse"], help="town families")
     ap.add_argument("--phrasings", help="phrasing suite: a file of ACTION<TAB>TEMPLATE lines")
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--max-frames", type=int, default=2000)
+    ap.add_argument("--workers", type=int, default=1, help="episodes run at once, each in its own process and ROS domain")
+    ap.add_argument("--max-frames", type=int, default=2000, help="end an episode as a timeout after this many frames")
     ap.add_argument("--out", default=None, help="default out/benchmark/<agent>")
     ap.add_argument("--json", help="write the summary and every episode's result here")
     ap.add_argument("--no-report", action="store_true", help="skip the markdown report and pictures")

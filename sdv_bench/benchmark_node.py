@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from sdv_interfaces.msg import PolicyPrediction
+from sdv_interfaces.msg import PolicyPrediction, SimEvents
 from std_msgs.msg import String
 
 from sdv_base import safe_json
@@ -58,7 +58,7 @@ class BenchmarkNode(Node):
         self.pub_result = self.create_publisher(String, "benchmark/result", LATCHED)
         self.create_subscription(String, "benchmark/episode", self._on_episode, LATCHED)
         self.create_subscription(Odometry, "vehicle/odometry", lambda m: self._part(m.header.stamp, "odom", m), RELIABLE)
-        self.create_subscription(DiagnosticArray, "sim/events", lambda m: self._part(m.header.stamp, "events", m), RELIABLE)
+        self.create_subscription(SimEvents, "sim/events", lambda m: self._part(m.header.stamp, "events", m), RELIABLE)
         self.create_subscription(DiagnosticArray, "sim/ground_truth", lambda m: self._part(m.header.stamp, "gt", m), RELIABLE)
         self.create_subscription(PoseArray, "sim/npc_poses", lambda m: self._part(m.header.stamp, "npcs", m), RELIABLE)
         # The agent's command: the policy's prediction where a policy drives (an expert that
@@ -147,9 +147,7 @@ class BenchmarkNode(Node):
         if scorer is None:
             return  # no episode defined (the caller checks; this is for the reader)
         x, y, yaw, speed = ros_io.odometry_pose(f["odom"])
-        events = [
-            (s.message, {kv.key: kv.value for kv in s.values}.get("detail", "")) for s in f["events"].status if s.name == "event"
-        ]
+        events = [(e.kind, e.detail) for e in f["events"].events]
         gt = ros_io.parse_ground_truth(f["gt"])
         tl = gt.get("traffic_light", {})
         light = tl.get("state") if tl.get("present") == "1" else None

@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from sdv_base.arguments import non_negative_int, positive_int
-from sdv_base.cli import one_line_errors
+from sdv_base.arguments import int_range, non_negative_int, positive_int
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_bench.scoring.episode_scorer import EpisodeScorer, should_wait, summarize
 from sdv_bench.scoring.route_monitor import ENDINGS
 from sdv_sim.weather import PRESETS
@@ -143,10 +143,13 @@ def run_episode(
 
 @one_line_errors("sdv-closed-loop")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-closed-loop", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    ap = argparse.ArgumentParser(prog="sdv-closed-loop", description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument(
+        "--agent",
+        default="policy",
+        choices=("policy", "expert"),
+        help="who drives: a policy checkpoint or the route-planner expert",
     )
-    ap.add_argument("--agent", default="policy", choices=("policy", "expert"))
     ap.add_argument(
         "--checkpoint", default=None, help="policy checkpoint (default: the shipped main driver, memory.pt, as the policy node's)"
     )
@@ -156,9 +159,10 @@ def main(argv: list[str] | None = None) -> int:
         choices=("pred", "gt"),
         help="segmentation channel in the loop: the segmenter's prediction or ground truth",
     )
-    ap.add_argument("--families", nargs="+", choices=("dense", "sparse"), default=["dense", "sparse"])
+    ap.add_argument("--families", nargs="+", choices=("dense", "sparse"), default=["dense", "sparse"], help="town families")
     ap.add_argument(
         "--town-seeds",
+        type=int_range,
         default="1000-1009",
         help="e.g. 0-9 (seen), 1000-1009 (default: the dev split's validation towns, for tuning) or 1100-1109 "
         "(the test split: only for figures that are reported)",
@@ -170,14 +174,18 @@ def main(argv: list[str] | None = None) -> int:
         help="how routes end: leaderboard 2.0's (default) or sdv's earlier strict ones (a collision ends one)",
     )
     ap.add_argument("--episodes", type=int, default=10, help="per family")
-    ap.add_argument("--seed", type=non_negative_int, default=0)
-    ap.add_argument("--npcs", default="0-6")
+    ap.add_argument("--seed", type=non_negative_int, default=0, help="seed of the episode list")
+    ap.add_argument("--npcs", type=int_range, default="0-6", help="NPC vehicles per episode, a range LO-HI drawn per episode")
     ap.add_argument(
-        "--weathers", nargs="+", choices=tuple(PRESETS), default=["clear_noon", "cloudy_noon", "wet_noon", "clear_sunset"]
+        "--weathers",
+        nargs="+",
+        choices=tuple(PRESETS),
+        default=["clear_noon", "cloudy_noon", "wet_noon", "clear_sunset"],
+        help="weather presets drawn from",
     )
-    ap.add_argument("--decisions", type=int, default=1, choices=(1, 2))
-    ap.add_argument("--max-frames", type=int, default=1500)
-    ap.add_argument("--threads", type=positive_int, default=1)
+    ap.add_argument("--decisions", type=int, default=1, choices=(1, 2), help="instructed junction decisions per episode")
+    ap.add_argument("--max-frames", type=int, default=1500, help="end an episode as a timeout after this many frames")
+    ap.add_argument("--threads", type=positive_int, default=1, help="torch threads")
     ap.add_argument("--json", help="write the summary and every episode here")
     ap.add_argument("--maps", help="draw the route map of every failed episode into this folder")
     ap.add_argument(
@@ -188,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         "--vehicle-rule", action="store_true", help="the policy also keeps short of a vehicle in its path (vehicle_rule.py)"
     )
     a = ap.parse_args(argv)
-    from sdv_bench.data.collect import parse_range
+    from sdv_base.arguments import parse_range
     from sdv_control.agents import ExpertAgent, PolicyAgent
     from sdv_control.policy.network.checkpoint import MAIN_DRIVER, PolicyCheckpointError
     from sdv_control.policy.runtime.config import DEFAULT_DECISION, RunnerConfig, rules_text
@@ -197,7 +205,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         seeds = parse_range(a.town_seeds)
-        lo, hi = (int(v) for v in a.npcs.split("-"))
+        npcs = parse_range(a.npcs)
+        lo, hi = min(npcs), max(npcs)
         agent = (
             PolicyAgent(
                 RunnerConfig.build(

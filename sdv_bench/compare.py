@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_bench.scoring.sdv1 import wilson
 
 # (success seen, success unseen, km per infraction seen, km per infraction unseen), copied.
@@ -113,9 +113,7 @@ def compare(paths: list[list[Path]], names: list[str]) -> str:
 
 @one_line_errors("sdv-benchmark-compare")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-benchmark-compare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-benchmark-compare", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument(
         "results",
         nargs="+",

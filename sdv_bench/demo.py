@@ -28,26 +28,36 @@ from dataclasses import dataclass
 from typing import Any
 
 from sdv_base.arguments import positive_int, ros_domain_id
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="sdv-demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--agent", default="policy", choices=("policy", "expert"))
+    ap = argparse.ArgumentParser(prog="sdv-demo", description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument(
+        "--agent",
+        default="policy",
+        choices=("policy", "expert"),
+        help="who drives: the memory policy through the segmenter, or the route-planner expert",
+    )
     ap.add_argument(
         "--checkpoint",
         default=None,
         help="policy checkpoint (default: the shipped memory policy, memory.pt; policy.pt is ModelV2)",
     )
-    ap.add_argument("--family", default="dense")
+    ap.add_argument("--family", default="dense", help="town family")
     ap.add_argument("--town-seed", type=int, default=1100, help="default: a town of the test split (1100+)")
-    ap.add_argument("--episode-seed", type=int, default=3)
-    ap.add_argument("--weather", default="clear_noon")
-    ap.add_argument("--npcs", type=int, default=4)
-    ap.add_argument("--decisions", type=int, default=1, choices=(1, 2))
-    ap.add_argument("--max-frames", type=positive_int, default=1500)
-    ap.add_argument("--out", default="out/demo")
-    ap.add_argument("--domain-id", type=ros_domain_id, default=int(os.environ.get("ROS_DOMAIN_ID", "42")))
+    ap.add_argument("--episode-seed", type=int, default=3, help="episode seed: spawn, NPCs, sensor noise")
+    ap.add_argument("--weather", default="clear_noon", help="weather preset")
+    ap.add_argument("--npcs", type=int, default=4, help="NPC vehicles")
+    ap.add_argument("--decisions", type=int, default=1, choices=(1, 2), help="instructed junction decisions (1 or 2)")
+    ap.add_argument("--max-frames", type=positive_int, default=1500, help="give up after this many 0.1 s frames")
+    ap.add_argument("--out", default="out/demo", help="folder for route_map.png, camera_montage.png and summary.json")
+    ap.add_argument(
+        "--domain-id",
+        type=ros_domain_id,
+        default=int(os.environ.get("ROS_DOMAIN_ID", "42")),
+        help="ROS domain of the demo's graph (default: $ROS_DOMAIN_ID, else 42)",
+    )
     return ap
 
 
@@ -143,9 +153,9 @@ class _Watcher:
 
     def __init__(self, ctx: Any):
         from rclpy.node import Node
-        from sdv_interfaces.msg import PolicyPrediction
+        from sdv_interfaces.msg import InstructionEmbedding, PolicyPrediction
         from sensor_msgs.msg import Image
-        from std_msgs.msg import Float32MultiArray, String
+        from std_msgs.msg import String
 
         from sdv_base.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
 
@@ -163,7 +173,7 @@ class _Watcher:
         self.node.create_subscription(PolicyPrediction, "policy/prediction", self._on_prediction, RELIABLE)
         self.say = self.node.create_publisher(String, "instruction/text", INSTRUCTION)
         self.embeddings: list = []
-        self.node.create_subscription(Float32MultiArray, "instruction/embedding", self.embeddings.append, LATCHED)
+        self.node.create_subscription(InstructionEmbedding, "instruction/embedding", self.embeddings.append, LATCHED)
 
     def _keep(self, key: str) -> Callable[[Any], None]:
         from sdv_sim import ros_io

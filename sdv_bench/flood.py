@@ -14,9 +14,11 @@ import json
 import signal
 import time
 
+from sdv_base.cli import HelpFormatter
+
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-flood", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-flood", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--domain", type=int, required=True)
     ap.add_argument("--hz", type=float, default=1000.0)
     ap.add_argument("--seconds", type=float, default=30.0, help="stop after this long (or on SIGINT/SIGTERM)")

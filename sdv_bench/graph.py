@@ -25,8 +25,8 @@ import threading
 import time
 from pathlib import Path
 
-from sdv_base.arguments import ros_domain_id
-from sdv_base.cli import one_line_errors
+from sdv_base.arguments import non_negative_int, ros_domain_id, tcp_port
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 MAX_RESTARTS = 5
 RESTART_WINDOW_S = 120.0
@@ -81,6 +81,43 @@ def node_command(exe_dir: str, name: str, config: str, overrides: dict[str, obje
     for k, v in overrides.items():
         cmd += ["-p", f"{k}:={str(v).lower() if isinstance(v, bool) else v}"]
     return cmd
+
+
+def node_overrides(
+    family: str | None = None,
+    town_seed: int | None = None,
+    episode_seed: int | None = None,
+    weather: str | None = None,
+    npcs: int | None = None,
+    checkpoint: str | None = None,
+    viewer_port: int | None = None,
+    operator_public_key: str | None = None,
+) -> dict[str, dict[str, object]]:
+    """The parameters each node takes on top of the params file, from the graph's options
+    (None: the file's value). sdv-graph and launch/sdv.launch.py both build the graph from
+    this, so an option means the same in both."""
+    sim: dict[str, object] = {
+        k: v
+        for k, v in (
+            ("town_family", family),
+            ("town_seed", town_seed),
+            ("episode_seed", episode_seed),
+            ("weather", weather),
+            ("npc_count", npcs),
+        )
+        if v is not None
+    }
+    return {
+        "town_sim": sim,
+        "policy": {"checkpoint": checkpoint} if checkpoint else {},
+        "viewer": {"port": viewer_port} if viewer_port is not None else {},
+        "instruction_encoder": {"operator_public_key": operator_public_key} if operator_public_key else {},
+    }
+
+
+def graph_nodes(agent: str, benchmark: bool = False, viewer: bool = False) -> tuple[str, ...]:
+    """The nodes of the graph, in start order."""
+    return NODES[agent] + (("benchmark",) if benchmark else ()) + (("viewer",) if viewer else ())
 
 
 def topic_graph(domain: int, expect: tuple[str, ...], timeout: float = 20.0) -> list[tuple[str, str, list[str], list[str]]]:
@@ -139,19 +176,30 @@ def send_instruction(domain: int, text: str, wait_s: float = 10.0, key_path: str
 
 @one_line_errors("sdv-graph")
 def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
-    ap = argparse.ArgumentParser(prog="sdv-graph", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--agent", default="policy", choices=tuple(NODES))
-    ap.add_argument("--family", help="town family (default: config)")
-    ap.add_argument("--town-seed", type=int)
-    ap.add_argument("--episode-seed", type=int)
-    ap.add_argument("--weather")
-    ap.add_argument("--npcs", type=int)
+    from sdv_sim.town_generator import FAMILIES
+    from sdv_sim.weather import PRESETS
+
+    ap = argparse.ArgumentParser(prog="sdv-graph", description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument(
+        "--agent",
+        default="policy",
+        choices=tuple(NODES),
+        help="who drives: the policy (with the segmenter) or the route-planner expert",
+    )
+    ap.add_argument("--family", choices=FAMILIES, help="town family (default: the params file's)")
+    ap.add_argument("--town-seed", type=non_negative_int, help="town seed (default: the params file's)")
+    ap.add_argument("--episode-seed", type=non_negative_int, help="episode seed (default: the params file's)")
+    ap.add_argument("--weather", choices=PRESETS, help="weather preset (default: the params file's)")
+    ap.add_argument("--npcs", type=non_negative_int, help="NPC vehicles (default: the params file's)")
     ap.add_argument("--checkpoint", help="policy checkpoint (default: the shipped one)")
     ap.add_argument("--benchmark", action="store_true", help="also start the benchmark node")
     ap.add_argument(
         "--viewer",
         action="store_true",
-        help="also start the viewer node (Foxglove app: open ws://127.0.0.1:8765, docs/foxglove_layout.json)",
+        help="also start the viewer node (Foxglove app: open ws://127.0.0.1:8765 or --viewer-port, docs/foxglove_layout.json)",
+    )
+    ap.add_argument(
+        "--viewer-port", type=tcp_port, help="the viewer's WebSocket port (default: the params file's, 8765; 0 = any free one)"
     )
     ap.add_argument("--instruction", help="publish this instruction once the graph is up")
     ap.add_argument(
@@ -161,7 +209,12 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
         "(sdv-keystore create DIR; say with sdv-say --key DIR)",
     )
     ap.add_argument("--config", default=None, help="params file (default: config/sdv.yaml)")
-    ap.add_argument("--domain", type=ros_domain_id, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
+    ap.add_argument(
+        "--domain",
+        type=ros_domain_id,
+        default=int(os.environ.get("ROS_DOMAIN_ID", "0")),
+        help="ROS domain of the graph (default: $ROS_DOMAIN_ID, else 0)",
+    )
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
     ap.add_argument("--graph-png", metavar="FILE", help="also draw the discovered topic graph as a picture")
     a = ap.parse_args(argv)
@@ -170,18 +223,15 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
         print(f"sdv-graph: params file {config} does not exist", file=sys.stderr)
         return 2
     exe_dir = os.path.dirname(sys.executable)
-    sim = {
-        k: v
-        for k, v in (
-            ("town_family", a.family),
-            ("town_seed", a.town_seed),
-            ("episode_seed", a.episode_seed),
-            ("weather", a.weather),
-            ("npc_count", a.npcs),
-        )
-        if v is not None
-    }
-    overrides = {"town_sim": sim, "policy": {"checkpoint": a.checkpoint} if a.checkpoint else {}}
+    overrides = node_overrides(
+        family=a.family,
+        town_seed=a.town_seed,
+        episode_seed=a.episode_seed,
+        weather=a.weather,
+        npcs=a.npcs,
+        checkpoint=a.checkpoint,
+        viewer_port=a.viewer_port,
+    )
     signing_key = None
     if a.operator_key:
         from sdv_language.authentication import PRIVATE_NAME, PUBLIC_NAME
@@ -196,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
         if a.instruction and signing_key is None:
             print(f"sdv-graph: --instruction needs {priv} to sign with in authenticated mode", file=sys.stderr)
             return 2
-    names = NODES[a.agent] + (("benchmark",) if a.benchmark else ()) + (("viewer",) if a.viewer else ())
+    names = graph_nodes(a.agent, a.benchmark, a.viewer)
     env = dict(os.environ, ROS_DOMAIN_ID=str(a.domain), PYTHONUNBUFFERED="1")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.pop("ROS_LOCALHOST_ONLY", None)

@@ -31,7 +31,7 @@ import time
 from typing import Any
 
 from sdv_base.arguments import ros_domain_id
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 WARMUP_LIMIT_S = 60.0  # as processes, the loop must have answered its warm-up frames by then
 
@@ -263,9 +263,9 @@ def processes(
     frames: int, warmup: int, domain: int, checkpoint: str | None, flood_hz: float = 0.0, operator_key: str | None = None
 ) -> dict:
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
+    from sdv_interfaces.msg import SimEvents
 
     from sdv_base.ros_graph import latched, reliable
     from sdv_bench.graph import config_path, die_with_parent, node_command, send_instruction
@@ -309,13 +309,10 @@ def processes(
 
     node.create_subscription(Odometry, "vehicle/odometry", on_odometry, reliable(100))
 
-    def on_events(m: DiagnosticArray) -> None:
-        for st in m.status:
-            if st.name == "counters":
-                kv = {v.key: v.value for v in st.values}
-                timeouts[0] = int(kv.get("lockstep_timeouts", timeouts[0]))
+    def on_events(m: SimEvents) -> None:
+        timeouts[0] = int(m.lockstep_timeouts)
 
-    node.create_subscription(DiagnosticArray, "sim/events", on_events, reliable(100))
+    node.create_subscription(SimEvents, "sim/events", on_events, reliable(100))
     from std_msgs.msg import String
 
     refused = [0]
@@ -404,13 +401,16 @@ def processes(
 
 @one_line_errors("sdv-graph-bench")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-graph-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-graph-bench", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--frames", type=int, default=200, help="frames timed after the warm-up")
-    ap.add_argument("--warmup", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=20, help="frames run before timing")
     ap.add_argument("--checkpoint", help="policy checkpoint (default: the policy node's)")
-    ap.add_argument("--domain", type=ros_domain_id, default=int(os.environ.get("SDV_GRAPH_BENCH_DOMAIN", "93")))
+    ap.add_argument(
+        "--domain",
+        type=ros_domain_id,
+        default=int(os.environ.get("SDV_GRAPH_BENCH_DOMAIN", "93")),
+        help="ROS domain of the measured graph (default: $SDV_GRAPH_BENCH_DOMAIN, else 93)",
+    )
     ap.add_argument("--only", choices=("composed", "processes"), help="run one of the two")
     ap.add_argument(
         "--processes-domain",

@@ -18,7 +18,7 @@ import statistics
 import sys
 import time
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 TEXTS = (
     "turn left at the next intersection",
@@ -106,10 +106,8 @@ def measure(trials: int = 10, domain_id: int = 91, checkpoint: str | None = None
 
 @one_line_errors("sdv-instruction-latency")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-instruction-latency", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    ap.add_argument("--trials", type=int, default=10)
+    ap = argparse.ArgumentParser(prog="sdv-instruction-latency", description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--trials", type=int, default=10, help="instructions timed")
     ap.add_argument("--checkpoint", help="policy checkpoint (default: the shipped one)")
     ap.add_argument("--domain", type=int, default=91, help="ROS domain id of the composed graph")
     ap.add_argument("--json", help="write the figures here")

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_sim.camera import CameraConfig
 
 LAMP_Z = 4.45  # the red lamp's centre, m above the road (sdv_sim.scene)
@@ -384,7 +384,7 @@ def picture(standing_red: list, out: str) -> None:
 
 @one_line_errors("light_visibility")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sdv_bench.light_visibility", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m sdv_bench.light_visibility", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--data", nargs="+", default=["bags/policy_val"])
     ap.add_argument("--out", help="also draw frames approaching and waiting at red lights here (PNG)")
     ap.add_argument("--checkpoint", nargs="*", default=[], help="also score these policies' light-state heads")

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 
 def latency(checkpoint: str, n: int = 200, inference: bool = True) -> dict:
@@ -169,14 +169,12 @@ def resolution_check(
 
 @one_line_errors("sdv-segmenter-bench")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-segmenter-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-segmenter-bench", description=__doc__, formatter_class=HelpFormatter)
     from sdv_perception.segmenter_node import DEFAULT_CHECKPOINT
 
-    ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
-    ap.add_argument("--bag", default="bags/sample/dense-t0000-e500000")
-    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="segmenter checkpoint (default: the shipped one)")
+    ap.add_argument("--bag", default="bags/sample/dense-t0000-e500000", help="bag whose camera frames are replayed")
+    ap.add_argument("--seconds", type=float, default=10.0, help="how long each measurement runs")
     ap.add_argument(
         "--resolution-check",
         action="store_true",

@@ -18,7 +18,7 @@ from collections import Counter
 
 import numpy as np
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_sim.town_generator import FAMILIES
 
 from .behaviour import BEHAVIOURS
@@ -26,18 +26,16 @@ from .behaviour import BEHAVIOURS
 
 @one_line_errors("sdv-expert-bench")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-expert-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-expert-bench", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--episodes", type=int, default=200, help="episodes per family")
-    ap.add_argument("--families", nargs="+", default=["dense", "sparse"], choices=FAMILIES)
+    ap.add_argument("--families", nargs="+", default=["dense", "sparse"], choices=FAMILIES, help="town families")
     ap.add_argument("--towns", type=int, default=5, help="town seeds 0..N-1 per family")
-    ap.add_argument("--npcs", type=int, default=10)
-    ap.add_argument("--noise-fraction", type=float, default=0.2)
-    ap.add_argument("--behaviour", default="normal", choices=tuple(BEHAVIOURS))
-    ap.add_argument("--max-frames", type=int, default=1200)
-    ap.add_argument("--render", action="store_true")
-    ap.add_argument("--out", default="out/expert_bench")
+    ap.add_argument("--npcs", type=int, default=10, help="NPC vehicles per episode")
+    ap.add_argument("--noise-fraction", type=float, default=0.2, help="share of episodes with steering noise injected")
+    ap.add_argument("--behaviour", default="normal", choices=tuple(BEHAVIOURS), help="expert driving style")
+    ap.add_argument("--max-frames", type=int, default=1200, help="end an episode as a timeout after this many frames")
+    ap.add_argument("--render", action="store_true", help="render the camera each frame (slower; measures the full loop)")
+    ap.add_argument("--out", default="out/expert_bench", help="folder for the results JSON")
     a = ap.parse_args(argv)
     for name in ("episodes", "towns", "max_frames"):
         if getattr(a, name) < 1:

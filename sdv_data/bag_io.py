@@ -76,7 +76,7 @@ RECORDED_TOPICS: dict[str, str] = {
     "vehicle/gnss": "sensor_msgs/msg/NavSatFix",
     "vehicle/control": "sdv_interfaces/msg/VehicleControl",
     "sim/ground_truth": "diagnostic_msgs/msg/DiagnosticArray",
-    "sim/events": "diagnostic_msgs/msg/DiagnosticArray",
+    "sim/events": "sdv_interfaces/msg/SimEvents",
     "expert/command": "diagnostic_msgs/msg/DiagnosticArray",
     "instruction/text": "std_msgs/msg/String",
     "sim/town": "std_msgs/msg/String",

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from sdv_base.arguments import positive_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_sim.commands import DECISIONS
 
 from . import encoder as enc_mod
@@ -160,14 +160,12 @@ def cosine_picture(model: Classifier, vocab: Vocabulary, path: str, per_command:
 
 @one_line_errors("sdv-train-instruction-classifier")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-train-instruction-classifier", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-train-instruction-classifier", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--vectors", default="random", help="random | minilm | glove:<path>")
     ap.add_argument("--freeze", action="store_true", help="keep the word vectors fixed")
-    ap.add_argument("--steps", type=positive_int, default=1500)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="out/language")
+    ap.add_argument("--steps", type=positive_int, default=1500, help="training steps")
+    ap.add_argument("--seed", type=int, default=0, help="random seed")
+    ap.add_argument("--out", default="out/language", help="folder for the classifier and its report")
     ap.add_argument(
         "--save",
         default=None,

@@ -42,7 +42,7 @@ import torch
 from torch import nn
 
 from sdv_base.arguments import non_negative_int, positive_float, positive_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_sim.commands import DECISIONS
 
 from . import encoder as enc_mod
@@ -261,14 +261,12 @@ def check_fidelity(res: dict) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     from .classifier import DEFAULT_CHECKPOINT
 
-    ap = argparse.ArgumentParser(
-        prog="sdv-distill-instruction-encoder", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-distill-instruction-encoder", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--teacher", default=DEFAULT_CHECKPOINT, help="the encoder whose embedding space is kept")
-    ap.add_argument("--steps", type=positive_int, default=3000)
+    ap.add_argument("--steps", type=positive_int, default=3000, help="training steps")
     ap.add_argument("--instructions", type=positive_int, default=40000, help="widened training instructions generated")
-    ap.add_argument("--seed", type=non_negative_int, default=0)
-    ap.add_argument("--lr", type=positive_float, default=1e-3)
+    ap.add_argument("--seed", type=non_negative_int, default=0, help="random seed")
+    ap.add_argument("--lr", type=positive_float, default=1e-3, help="learning rate")
     ap.add_argument("--eval", type=positive_int, default=1400, help="instructions per evaluation set")
     ap.add_argument("--json", default=None, help="write the figures here")
     ap.add_argument("--save", default=None, help="write the student here when it stays in the teacher's space")

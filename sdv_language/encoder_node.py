@@ -24,7 +24,8 @@ import time
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
+from sdv_interfaces.msg import InstructionEmbedding
+from std_msgs.msg import String
 
 from sdv_base.node_main import ranged, run_node
 from sdv_base.ros_graph import LATCHED, RELIABLE, latched
@@ -65,16 +66,9 @@ def string_from_cdr(raw: bytes) -> bytes:
     return data[:-1] if data.endswith(b"\x00") else data
 
 
-def embedding_label(encoder_identity: str) -> str:
-    """The layout label of instruction/embedding: `embedding@<encoder identity>`."""
-    return f"embedding@{encoder_identity}"
-
-
-def encoder_of(msg: Float32MultiArray) -> str | None:
+def encoder_of(msg: InstructionEmbedding) -> str | None:
     """The encoder identity an embedding message announces (None when it names none)."""
-    if not msg.layout.dim or not msg.layout.dim[0].label.startswith("embedding@"):
-        return None
-    return msg.layout.dim[0].label.split("@", 1)[1]
+    return msg.encoder or None
 
 
 class InstructionEncoderNode(Node):
@@ -120,7 +114,7 @@ class InstructionEncoderNode(Node):
         # Announced in every embedding's layout label, so a consumer can check that it
         # reads embeddings of the encoder it was trained with.
         self.identity = identity(self.encoder, self.vocab)
-        self.pub_embedding = self.create_publisher(Float32MultiArray, "instruction/embedding", LATCHED)
+        self.pub_embedding = self.create_publisher(InstructionEmbedding, "instruction/embedding", LATCHED)
         self.pub_text = self.create_publisher(String, "instruction/normalized", LATCHED)
         self.pub_status = self.create_publisher(String, "instruction/status", RELIABLE)
         self.pub_intent = self.create_publisher(String, "instruction/intent", LATCHED)
@@ -305,9 +299,8 @@ class InstructionEncoderNode(Node):
             self._refuse(str(exc))
             return
         unknown = self.vocab.unknown(text.split())
-        msg = Float32MultiArray()
-        msg.layout.dim = [MultiArrayDimension(label=embedding_label(self.identity), size=len(emb), stride=len(emb))]
-        msg.data = emb.astype("float32").tolist()
+        msg = InstructionEmbedding(encoder=self.identity, embedding=emb.astype("float32").tolist())
+        msg.header.stamp = self.get_clock().now().to_msg()
         self.pub_embedding.publish(msg)
         self.pub_text.publish(String(data=text))
         self.accepted += 1

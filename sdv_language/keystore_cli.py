@@ -16,20 +16,20 @@ import argparse
 import os
 import sys
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 from .authentication import PUBLIC_NAME, AuthenticationError, generate_keypair, key_id, load_public_key
 
 
 @one_line_errors("sdv-keystore")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-keystore", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    ap = argparse.ArgumentParser(prog="sdv-keystore", description=__doc__, formatter_class=HelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True, help="what to do")
     c = sub.add_parser("create", help="make a new operator key pair in a folder")
-    c.add_argument("dir")
+    c.add_argument("dir", help="the folder that receives operator.key and operator.pub")
     c.add_argument("--force", action="store_true", help="replace a key already there")
     s = sub.add_parser("show", help="print the key id of a public key (operator.pub or its folder)")
-    s.add_argument("path")
+    s.add_argument("path", help="operator.pub, or the folder holding it")
     a = ap.parse_args(argv)
     try:
         if a.cmd == "create":

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from sdv_base.arguments import non_negative_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 
 def _time_one(text: str, encoder, vocab, understander=None) -> float:
@@ -55,9 +55,7 @@ def figures(ms: list[float]) -> dict:
 
 @one_line_errors("sdv-language-bench")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-language-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-language-bench", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--instructions", type=non_negative_int, default=500, help="generated instructions to time (default 500)")
     ap.add_argument("--seed", type=non_negative_int, default=0, help="the generator's seed (default 0)")
     ap.add_argument("--understanding", choices=("learned", "rules"), default="learned", help="the judge timed (default learned)")

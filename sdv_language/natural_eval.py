@@ -24,6 +24,8 @@ from collections import Counter, defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
+from sdv_base.cli import HelpFormatter
+
 DATA = Path(__file__).resolve().parents[1] / "test" / "data" / "natural_instructions.tsv"
 CATEGORIES = (
     "plain",
@@ -160,9 +162,7 @@ def phrasing_lines(rows: list[Row]) -> list[tuple[str, str]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m sdv_language.natural_eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="python -m sdv_language.natural_eval", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--show", default="misread", help="comma-separated: misread, refused (default misread)")
     ap.add_argument(

@@ -34,6 +34,8 @@ import sys
 
 import numpy as np
 
+from sdv_base.cli import HelpFormatter
+
 from .text_dataset import sample_instructions
 from .tokenizer import Vocabulary
 from .understanding import FILLERS, understand
@@ -143,9 +145,7 @@ def evaluate(n: int = 500, seed: int = 0, vocab: Vocabulary | None = None) -> di
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m sdv_language.oov_eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="python -m sdv_language.oov_eval", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--n", type=int, default=500, help="instructions per set")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="write the figures here")

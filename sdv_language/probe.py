@@ -16,6 +16,8 @@ import json
 
 import numpy as np
 
+from sdv_base.cli import HelpFormatter
+
 from .classifier import DEFAULT_CHECKPOINT
 from .encoder import embed_text, load
 from .text_dataset import sample_instructions
@@ -43,9 +45,7 @@ def probe(xa: np.ndarray, ya: np.ndarray, xb: np.ndarray, yb: np.ndarray) -> tup
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m sdv_language.probe", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="python -m sdv_language.probe", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
     ap.add_argument("--n", type=int, default=3000)
     a = ap.parse_args(argv)

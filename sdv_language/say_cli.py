@@ -32,7 +32,7 @@ from collections.abc import Callable
 from typing import Any
 
 from sdv_base.arguments import ros_domain_id
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 RESEND_S = 2.0  # no answer this long after sending (the encoder discovered): send again
 NO_ANSWER = 3
@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 1
     from rclpy.utilities import remove_ros_args
 
     full = list(sys.argv[1:] if argv is None else argv)
-    ap = argparse.ArgumentParser(prog="sdv-say", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-say", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("text", nargs="*", help="the instruction (omit with -i)")
     ap.add_argument("-i", "--interactive", action="store_true", help="prompt for instructions until EOF; print every status")
     ap.add_argument(

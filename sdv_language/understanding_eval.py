@@ -17,6 +17,8 @@ import argparse
 import json
 from pathlib import Path
 
+from sdv_base.cli import HelpFormatter
+
 
 def _decisions_score(texts_and_decisions, understander, vocab) -> dict:
     from .learned_gate import judge
@@ -47,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m sdv_language.understanding_eval",
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     ap.add_argument("--n", type=int, default=1000, help="sentences per set")
     ap.add_argument("--checkpoint", default="", help="understanding checkpoint (default: the shipped one)")

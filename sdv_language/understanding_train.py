@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from sdv_base.arguments import non_negative_int, positive_float, positive_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 from .reading import ACTIONS, ATTRIBUTES, COUNTS, KINDS, MAX_STEPS, PLACES, Reading
 from .understanding_corpus import corpus
@@ -141,23 +141,21 @@ def choose_threshold(readings: list[Reading], truth: list[Reading], max_wrong: f
 
 @one_line_errors("sdv-train-understanding")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-train-understanding", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-train-understanding", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--train", type=positive_int, default=40000, help="generated training sentences")
     ap.add_argument("--val", type=positive_int, default=4000, help="generated validation sentences (the threshold's)")
-    ap.add_argument("--seed", type=non_negative_int, default=0)
+    ap.add_argument("--seed", type=non_negative_int, default=0, help="random seed (corpus and initialisation)")
     ap.add_argument("--budget-min", type=positive_float, default=40.0, help="training time budget (minutes)")
-    ap.add_argument("--epochs", type=positive_int, default=8)
-    ap.add_argument("--batch", type=positive_int, default=64)
-    ap.add_argument("--lr", type=positive_float, default=2e-4)
+    ap.add_argument("--epochs", type=positive_int, default=8, help="passes over the corpus at most")
+    ap.add_argument("--batch", type=positive_int, default=64, help="sentences per step")
+    ap.add_argument("--lr", type=positive_float, default=2e-4, help="learning rate")
     ap.add_argument(
         "--max-wrong", type=positive_float, default=0.002, help="wrong share allowed among accepted validation readings"
     )
-    ap.add_argument("--threads", type=positive_int, default=2)
-    ap.add_argument("--out", default=str(DEFAULT_CHECKPOINT))
+    ap.add_argument("--threads", type=positive_int, default=2, help="torch threads")
+    ap.add_argument("--out", default=str(DEFAULT_CHECKPOINT), help="the checkpoint written (default: the shipped one)")
     ap.add_argument("--state", default="out/understanding/state.pt", help="resumable training state")
-    ap.add_argument("--save-every", type=positive_int, default=200)
+    ap.add_argument("--save-every", type=positive_int, default=200, help="steps between resumable saves")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from sdv_base.arguments import positive_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 from .checkpoint import CheckpointError, load
 from .segmenter_node import DEFAULT_CHECKPOINT
@@ -34,13 +34,11 @@ def file_digest(path: str) -> str:
 
 @one_line_errors("sdv-cache-segmentation")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-cache-segmentation", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-cache-segmentation", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--data", nargs="+", required=True, help="bag folders")
-    ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
-    ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--threads", type=positive_int, default=2)
+    ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="segmenter checkpoint (default: the shipped one)")
+    ap.add_argument("--batch", type=int, default=64, help="frames per forward")
+    ap.add_argument("--threads", type=positive_int, default=2, help="torch threads")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     from tqdm import tqdm

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from sdv_base.arguments import positive_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 from .checkpoint import CheckpointError, load
 from .classes import CLASS_NAMES, NUM_CLASSES, colorize
@@ -63,14 +63,22 @@ def overlays(model: Any, ds: Any, idx: Any, path: str) -> None:
 
 @one_line_errors("sdv-eval-segmenter")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-eval-segmenter", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    ap = argparse.ArgumentParser(prog="sdv-eval-segmenter", description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument(
+        "--checkpoint",
+        default=os.path.join(os.path.dirname(__file__), "checkpoints", "segmenter.pt"),
+        help="segmenter checkpoint (default: the shipped one)",
     )
-    ap.add_argument("--checkpoint", default=os.path.join(os.path.dirname(__file__), "checkpoints", "segmenter.pt"))
-    ap.add_argument("--set", action="append", required=True, metavar="NAME=FOLDER[:FAMILY]")
+    ap.add_argument(
+        "--set",
+        action="append",
+        required=True,
+        metavar="NAME=FOLDER[:FAMILY]",
+        help="an evaluation set: its name, its bag folder and optionally one family (repeatable)",
+    )
     ap.add_argument("--stride", type=int, default=5, help="evaluate every n-th frame")
-    ap.add_argument("--out", default="out/segmenter_eval")
-    ap.add_argument("--threads", type=positive_int, default=2)
+    ap.add_argument("--out", default="out/segmenter_eval", help="folder for the metrics JSON and pictures")
+    ap.add_argument("--threads", type=positive_int, default=2, help="torch threads")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     try:

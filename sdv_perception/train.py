@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from sdv_base.arguments import positive_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 from .augment import augment
 from .calibration import calibrate_bias
@@ -73,22 +73,20 @@ def class_weights(ds: Any, idx: np.ndarray) -> torch.Tensor:
 
 @one_line_errors("sdv-train-segmenter")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-train-segmenter", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-train-segmenter", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--data", required=True, help="folder of training episode bags")
-    ap.add_argument("--families", nargs="*", default=None)
+    ap.add_argument("--families", nargs="*", default=None, help="only episodes of these town families (default: all)")
     ap.add_argument("--val-data", help="folder of validation bags (default: every 10th training episode)")
-    ap.add_argument("--out", default="out/segmenter")
-    ap.add_argument("--epochs", type=int, default=4)
-    ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--lr", type=float, default=3e-3)
-    ap.add_argument("--base", type=int, default=8)
+    ap.add_argument("--out", default="out/segmenter", help="folder for checkpoints and the training log")
+    ap.add_argument("--epochs", type=int, default=4, help="passes over the training frames")
+    ap.add_argument("--batch", type=int, default=16, help="frames per step")
+    ap.add_argument("--lr", type=float, default=3e-3, help="learning rate")
+    ap.add_argument("--base", type=int, default=8, help="UNet width: channels of the first stage")
     ap.add_argument("--stride", type=int, default=1, help="use every n-th frame")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop after this wall time (0 = no limit)")
-    ap.add_argument("--threads", type=positive_int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--loss", default="ce+lovasz", choices=("ce", "lovasz", "ce+lovasz"))
+    ap.add_argument("--threads", type=positive_int, default=2, help="torch threads")
+    ap.add_argument("--seed", type=int, default=0, help="random seed")
+    ap.add_argument("--loss", default="ce+lovasz", choices=("ce", "lovasz", "ce+lovasz"), help="training loss")
     ap.add_argument(
         "--class-weights",
         default="none",
@@ -97,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--init", help="start from this segmenter checkpoint's weights (its base wins over --base)")
     ap.add_argument("--no-calibrate", action="store_true", help="skip fitting logit offsets on validation frames")
-    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--resume", action="store_true", help="go on from the last checkpoint in --out")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     from tqdm import tqdm

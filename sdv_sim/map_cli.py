@@ -8,7 +8,7 @@ import sys
 
 import cv2
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 
 @one_line_errors("sdv-town-map")
@@ -16,14 +16,14 @@ def main(argv: list[str] | None = None) -> int:
     from .town_generator import FAMILIES
     from .weather import PRESETS
 
-    ap = argparse.ArgumentParser(prog="sdv-town-map", description=__doc__)
+    ap = argparse.ArgumentParser(prog="sdv-town-map", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--family", default="dense", help=f"one of {', '.join(FAMILIES)}")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="town seed")
     ap.add_argument("--weather", default="clear_noon", help=f"one of {', '.join(PRESETS)}")
     ap.add_argument("--out", default="out/maps", help="output folder")
     ap.add_argument("--frames", type=int, default=4, help="camera montage rows (0 = no montage)")
-    ap.add_argument("--width", type=int, default=400)
-    ap.add_argument("--height", type=int, default=176)
+    ap.add_argument("--width", type=int, default=400, help="camera image width, pixels")
+    ap.add_argument("--height", type=int, default=176, help="camera image height, pixels")
     a = ap.parse_args(argv)
     try:
         from .town_generator import generate_town

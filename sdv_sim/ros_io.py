@@ -14,7 +14,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray, TransformStamped
 from nav_msgs.msg import Odometry
-from sdv_interfaces.msg import VehicleControl
+from sdv_interfaces.msg import SimEvent, SimEvents, VehicleControl
 from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix, NavSatStatus
 from tf2_msgs.msg import TFMessage
 
@@ -241,22 +241,23 @@ def parse_ground_truth(msg: DiagnosticArray) -> dict[str, dict[str, str]]:
     return {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}
 
 
-def events_msg(obs: Observation, stamp: Time, extra: dict[str, int] | None = None) -> DiagnosticArray:
-    """This frame's events (one status each) after a status with the running counters."""
-    msg = DiagnosticArray()
+def events_msg(obs: Observation, stamp: Time, extra: dict[str, int] | None = None) -> SimEvents:
+    """This frame's events after the episode's running counters (`extra`: the node's own,
+    stale_controls)."""
+    msg = SimEvents()
     msg.header.stamp = stamp
-    counters = dict(vars(obs.counters))
-    counters["distance_m"] = f"{counters['distance_m']:.3f}"
-    if extra:
-        counters.update(extra)
-    msg.status.append(DiagnosticStatus(level=DiagnosticStatus.OK, name="counters", values=_kv(**counters)))
-    for ev in obs.events:
-        msg.status.append(
-            DiagnosticStatus(
-                level=DiagnosticStatus.WARN, name="event", message=ev.kind, values=_kv(detail=ev.detail, frame=ev.frame)
-            )
-        )
+    for name, value in vars(obs.counters).items():
+        setattr(msg, name, float(value) if name == "distance_m" else int(value))
+    for name, value in (extra or {}).items():
+        setattr(msg, name, int(value))
+    msg.events = [SimEvent(kind=ev.kind, detail=ev.detail, frame=int(ev.frame)) for ev in obs.events]
     return msg
+
+
+def event_counters(msg: SimEvents) -> dict[str, float]:
+    """The counters of a sim/events message by name (distance_m a float, the rest ints)."""
+    names = [f for f in msg.get_fields_and_field_types() if f not in ("header", "events")]
+    return {n: getattr(msg, n) for n in names}
 
 
 def control_msg(steer: float, throttle: float, brake: float, stamp: Time) -> VehicleControl:

@@ -16,7 +16,7 @@ import os
 import time
 
 from sdv_base.arguments import positive_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 
 def _lane_keeper(town, obs) -> tuple[float, float, float]:
@@ -119,8 +119,8 @@ def bench_lockstep(frames: int, width: int, height: int) -> dict:
 
 @one_line_errors("sdv-sim-bench")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-sim-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=positive_int, default=300)
+    ap = argparse.ArgumentParser(prog="sdv-sim-bench", description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--frames", type=positive_int, default=300, help="frames timed per measurement")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     ap.add_argument("--quick", action="store_true", help="fewer frames, for a smoke run")
     a = ap.parse_args(argv)

@@ -22,7 +22,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from sdv_interfaces.msg import VehicleControl
+from sdv_interfaces.msg import SimEvents, VehicleControl
 from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -113,7 +113,7 @@ class TownSimNode(Node):
         self.pub_odom = self.create_publisher(Odometry, "vehicle/odometry", RELIABLE)
         self.pub_gt = self.create_publisher(DiagnosticArray, "sim/ground_truth", RELIABLE)
         self.pub_npcs = self.create_publisher(PoseArray, "sim/npc_poses", RELIABLE)
-        self.pub_events = self.create_publisher(DiagnosticArray, "sim/events", EVENTS)
+        self.pub_events = self.create_publisher(SimEvents, "sim/events", EVENTS)
         self.pub_town = self.create_publisher(String, "sim/town", LATCHED)
         # TF as tf2's own broadcasters offer it: /tf reliable (depth 100), /tf_static latched
         self.pub_tf = self.create_publisher(TFMessage, "/tf", EVENTS)

@@ -100,7 +100,8 @@ def test_only_the_operator_commands_the_car(ros_context, keys):
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import Float32MultiArray, String
+    from sdv_interfaces.msg import InstructionEmbedding
+    from std_msgs.msg import String
 
     from sdv_language.encoder_node import LATCHED, InstructionEncoderNode
 
@@ -114,7 +115,9 @@ def test_only_the_operator_commands_the_car(ros_context, keys):
     }
     received: list[list[float]] = []
     status: list[dict] = []
-    people["car"].create_subscription(Float32MultiArray, "instruction/embedding", lambda m: received.append(m.data), LATCHED)
+    people["car"].create_subscription(
+        InstructionEmbedding, "instruction/embedding", lambda m: received.append(m.embedding), LATCHED
+    )
     people["car"].create_subscription(
         String,
         "instruction/status",

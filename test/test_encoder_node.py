@@ -10,7 +10,8 @@ from conftest import spin_until
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Float32MultiArray, String
+from sdv_interfaces.msg import InstructionEmbedding
+from std_msgs.msg import String
 
 from sdv_language.encoder_node import InstructionEncoderNode
 
@@ -41,11 +42,11 @@ def test_encoder_node_answers_and_keeps_previous_on_bad_input(ros_context):
         # A late subscriber still gets the embedding and the text (latched).
         late = Node("late_policy", context=ctx)
         got_emb, got_text = [], []
-        late.create_subscription(Float32MultiArray, "instruction/embedding", got_emb.append, LATCHED)
+        late.create_subscription(InstructionEmbedding, "instruction/embedding", got_emb.append, LATCHED)
         late.create_subscription(String, "instruction/normalized", got_text.append, LATCHED)
         ex.add_node(late)
         assert spin_until(ex, lambda: got_emb and got_text, timeout=5.0)
-        first = np.array(got_emb[-1].data)
+        first = np.array(got_emb[-1].embedding)
         assert first.shape == (128,) and np.isfinite(first).all()
         # Bad inputs: each is answered with a reason, the previous instruction stays.
         bad_cdr = b"\x00\x01\x00\x00" + struct.pack("<I", 9) + b"turn \xff\xfe\xfd\x00"
@@ -62,7 +63,7 @@ def test_encoder_node_answers_and_keeps_previous_on_bad_input(ros_context):
         assert node.current == "from the small grey gallery house turn left"
         pub.publish(String(data="take a right at the next junction"))
         assert spin_until(ex, lambda: len(got_emb) >= 2, timeout=5.0)
-        second = np.array(got_emb[-1].data)
+        second = np.array(got_emb[-1].embedding)
         assert np.linalg.norm(second - first) > 0.1
         late.destroy_node()
     finally:
@@ -121,7 +122,7 @@ def test_with_the_gate_off_the_shipped_encoder_embeds_a_negation_as_what_it_asks
     client = Node("operator", context=ctx)
     pub = client.create_publisher(String, "instruction/text", TEXT)
     got: list = []
-    client.create_subscription(Float32MultiArray, "instruction/embedding", got.append, LATCHED)
+    client.create_subscription(InstructionEmbedding, "instruction/embedding", got.append, LATCHED)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     ex.add_node(client)
@@ -136,7 +137,7 @@ def test_with_the_gate_off_the_shipped_encoder_embeds_a_negation_as_what_it_asks
             n = len(got)
             pub.publish(String(data=said))
             assert spin_until(ex, lambda n=n: len(got) > n, timeout=5.0)
-            e = np.array(got[-1].data)
+            e = np.array(got[-1].embedding)
             assert cos(e, embed_text(teacher, tvocab, meant)) > 0.98 > cos(e, embed_text(teacher, tvocab, other))
     finally:
         ex.shutdown()

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from sdv_interfaces.msg import PolicyPrediction, VehicleControl
+from sdv_interfaces.msg import InstructionEmbedding, PolicyPrediction, SimEvent, SimEvents, VehicleControl
 from sensor_msgs.msg import Image
 
 from sdv_sim import ros_io
@@ -56,6 +56,22 @@ def good_rgb(w=200, h=88) -> Image:
 
 
 ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=32)
+
+
+def sim_events(stamp):
+    """A sim/events message with any counters and any events (any kind and detail text)."""
+    counts = st.integers(0, 2**32 - 1)
+
+    @st.composite
+    def build(draw):
+        m = SimEvents(lockstep_timeouts=draw(counts), collisions_vehicle=draw(counts), distance_m=draw(ANY_FLOAT))
+        m.events = draw(
+            st.lists(st.builds(SimEvent, kind=st.text(max_size=12), detail=st.text(max_size=20), frame=counts), max_size=4)
+        )
+        m.header.stamp = stamp
+        return m
+
+    return build()
 
 
 def predictions():
@@ -233,18 +249,12 @@ def good_seg(w=200, h=88) -> Image:
 
 @functools.lru_cache(maxsize=1)
 def good_embedding():
-    from std_msgs.msg import Float32MultiArray, MultiArrayDimension
-
     from sdv_language.classifier import DEFAULT_CHECKPOINT
     from sdv_language.encoder import embed_text, identity, load
-    from sdv_language.encoder_node import embedding_label
 
     enc, vocab, _ = load(DEFAULT_CHECKPOINT)
     v = embed_text(enc, vocab, "turn left at the next junction")
-    m = Float32MultiArray()
-    m.layout.dim = [MultiArrayDimension(label=embedding_label(identity(enc, vocab)), size=len(v), stride=len(v))]
-    m.data = v.astype("float32").tolist()
-    return m
+    return InstructionEmbedding(encoder=identity(enc, vocab), embedding=v.astype("float32").tolist())
 
 
 @LIVE
@@ -257,15 +267,12 @@ def good_embedding():
 )
 def test_policy_brakes_or_drives_within_range_on_any_input(policy, rgb, seg, speed, emb, t):
     from nav_msgs.msg import Odometry
-    from std_msgs.msg import Float32MultiArray
 
     node = policy
     if emb == "good":
         node._on_embedding(good_embedding())
     elif emb is not None:
-        e = Float32MultiArray()
-        e.data = emb
-        node._on_embedding(e)
+        node._on_embedding(InstructionEmbedding(embedding=emb))
     rgb.header.stamp.sec, rgb.header.stamp.nanosec = t, 0
     odom = Odometry()
     odom.twist.twist.linear.x = speed
@@ -477,7 +484,7 @@ def test_benchmark_node_survives_any_episode_definition_and_frame(bench_node, da
     stamp = Time(sec=t, nanosec=0)
     odom, npcs = _frame_msgs(floats, stamp)
     node._part(stamp, "odom", odom)
-    node._part(stamp, "events", data.draw(diagnostic_arrays(stamp)))
+    node._part(stamp, "events", data.draw(sim_events(stamp)))
     node._part(stamp, "gt", data.draw(st.one_of(ground_truths(stamp), diagnostic_arrays(stamp))))
     node._part(stamp, "npcs", npcs)
     if policy:

@@ -27,8 +27,43 @@ def test_params_file_names_the_nodes_and_the_launch_file_reads_it():
     tree = ast.parse(src)
     assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description" for n in tree.body)
     assert '"config", "sdv.yaml"' in src
-    for node in ("town_sim", "segmenter", "instruction_encoder", "policy", "expert", "viewer"):
-        assert f'executable="{node}"' in src
+    # the nodes and their parameters come from what sdv-graph builds its graph with
+    assert "graph_nodes(" in src and "node_overrides(" in src and "executable=name" in src
+
+
+def test_the_launch_file_takes_every_option_of_sdv_graph(monkeypatch):
+    """launch/sdv.launch.py cannot run here (no launch / launch_ros wheels): what can be
+    checked is that it declares an argument for every sdv-graph option."""
+    import argparse
+
+    from sdv_bench import graph
+
+    tree = ast.parse(open(os.path.join(ROOT, "launch", "sdv.launch.py")).read())
+    table = next(n.value for n in tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "ARGUMENTS")
+    declared = {ast.literal_eval(row)[0] for row in table.elts}
+
+    class Parsed(Exception):
+        pass
+
+    def catch(self, args=None, namespace=None):
+        raise Parsed(self)
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", catch)
+    with pytest.raises(Parsed) as got:
+        graph.main([])
+    options = {a.dest for a in got.value.args[0]._actions if a.option_strings and a.dest != "help"}
+    options -= {"graph_png"}  # no launch equivalent: the ROS tools draw the graph
+    assert options <= declared, f"sdv-graph options the launch file lacks: {sorted(options - declared)}"
+
+
+def test_node_overrides_leave_the_params_file_alone_where_no_option_is_given():
+    from sdv_bench.graph import graph_nodes, node_overrides
+
+    assert all(v == {} for v in node_overrides().values())
+    o = node_overrides(family="sparse", town_seed=1101, npcs=0, viewer_port=0, operator_public_key="/k/operator.pub")
+    assert o["town_sim"] == {"town_family": "sparse", "town_seed": 1101, "npc_count": 0}
+    assert o["viewer"] == {"port": 0} and o["instruction_encoder"] == {"operator_public_key": "/k/operator.pub"}
+    assert graph_nodes("policy", viewer=True) == ("town_sim", "segmenter", "instruction_encoder", "policy", "viewer")
 
 
 @needs_exe

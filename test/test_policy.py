@@ -210,8 +210,8 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
     from rclpy.node import Node
     from rclpy.parameter import Parameter as P
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from sdv_interfaces.msg import PolicyPrediction, VehicleControl
-    from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
+    from sdv_interfaces.msg import InstructionEmbedding, PolicyPrediction, VehicleControl
+    from std_msgs.msg import String
 
     from sdv_control.policy.runtime.policy_node import PolicyNode
     from sdv_control.policy.runtime.prediction_msg import prediction_dict
@@ -272,10 +272,9 @@ def test_policy_node_drives_town_sim_in_lockstep(ros_context, tmp_path, conditio
             assert last.has_progress
             assert {"junctions_passed", "turns_made", "step", "in_junction", "manoeuvres"} <= keys.keys()
         # An embedding from another encoder: refused (logged once), the car brakes, the node keeps serving.
-        bad = Float32MultiArray(data=[0.0] * 128)
-        bad.layout.dim = [MultiArrayDimension(label="embedding@someone-else", size=128, stride=128)]
+        bad = InstructionEmbedding(encoder="someone-else", embedding=[0.0] * 128)
         fake = probe.create_publisher(
-            Float32MultiArray,
+            InstructionEmbedding,
             "instruction/embedding",
             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
         )

@@ -11,7 +11,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sdv_interfaces.msg import VehicleControl
+from sdv_interfaces.msg import SimEvents, VehicleControl
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -34,7 +34,7 @@ class Driver(Node):
         self.create_subscription(
             DiagnosticArray, "sim/ground_truth", lambda m: self.gt_stamps.append(ros_io.stamp_ns(m.header.stamp)), RELIABLE
         )
-        self.create_subscription(DiagnosticArray, "sim/events", self.events.append, RELIABLE)
+        self.create_subscription(SimEvents, "sim/events", self.events.append, RELIABLE)
         self.create_subscription(
             Image,
             "camera/rgb/image_raw",
@@ -72,8 +72,10 @@ def test_lockstep_exchange(ros_context):
         assert drv.speeds[-1] > 1.0  # the controls were applied
         assert set(drv.stamps) <= set(drv.gt_stamps) | {drv.stamps[-1]}
         assert drv.rgb_stamps and set(drv.rgb_stamps) <= set(drv.stamps)
-        counters = {kv.key: kv.value for kv in drv.events[-1].status[0].values}
-        assert counters["lockstep_timeouts"] == "0" and float(counters["distance_m"]) > 5.0
+        counters = ros_io.event_counters(drv.events[-1])
+        assert counters["lockstep_timeouts"] == 0 and counters["distance_m"] > 5.0
+        # every counter of the simulator is on the wire, by its own name
+        assert set(vars(sim.obs.counters)) | {"stale_controls"} == set(counters)
     finally:
         ex.shutdown()
         sim.destroy_node()

@@ -87,11 +87,15 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
     async def client():
         async with websockets.connect(f"ws://127.0.0.1:{viewer.server.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
             chans = {}
-            while "/camera/overlay" not in chans or "/policy/prediction" not in chans:
+            wanted = {"/camera/overlay", "/policy/prediction", "/camera/rgb/image_raw", "/perception/segmentation", "/tf"}
+            while not wanted <= chans.keys():
                 msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
                 if msg["op"] == "advertise":
                     chans.update({c["topic"]: c for c in msg["channels"]})
             assert chans["/camera/overlay"]["schemaName"] == "foxglove.CompressedImage"
+            assert chans["/camera/rgb/image_raw"]["schemaName"] == "foxglove.RawImage"
+            assert chans["/camera/camera_info"]["schemaName"] == "foxglove.CameraCalibration"
+            assert chans["/tf"]["schemaName"] == "foxglove.FrameTransform"
             await ws.send(
                 json.dumps(
                     {
@@ -138,13 +142,17 @@ def test_viewer_streams_to_a_websocket_client(ros_context):
         probe.destroy_node()
 
 
-def test_shipped_layout_names_the_viewer_channels():
+def test_shipped_layout_is_the_one_the_sdk_writes_and_shows_every_channel():
     import os
 
+    from sdv_bench.viewer.layout import layout_json
+
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    layout = json.load(open(os.path.join(root, "docs", "foxglove_layout.json")))
-    text = json.dumps(layout["configById"])
-    for topic in ("/camera/overlay", "/map", "/policy/prediction", "/instruction"):
-        assert topic in text
-    panes = json.dumps(layout["layout"])
-    assert all(k in panes for k in layout["configById"])  # every panel is placed
+    text = open(os.path.join(root, "docs", "foxglove_layout.json")).read()
+    assert text == layout_json() + "\n", "regenerate: python -m sdv_bench.viewer.layout"
+    layout = json.loads(text)
+    for topic in ("/camera/overlay", "/camera/rgb/image_raw", "/perception/segmentation", "/map", "/camera/camera_info"):
+        assert topic in text, topic
+    for path in ("/policy/prediction.speed", "/policy/prediction.steer", "/policy/prediction.p_LEFT", "/instruction"):
+        assert path in text, path  # plotted live: numbers, not strings, on the channel
+    assert layout["version"] == 1 and layout["content"]["type"] == "split"

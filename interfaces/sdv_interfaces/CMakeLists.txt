@@ -7,6 +7,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/VehicleControl.msg"
   "msg/RuleVerdict.msg"
   "msg/PolicyPrediction.msg"
+  "msg/SimEvent.msg"
+  "msg/SimEvents.msg"
+  "msg/InstructionEmbedding.msg"
   DEPENDENCIES std_msgs
 )
 ament_export_dependencies(rosidl_default_runtime)

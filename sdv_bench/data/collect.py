@@ -35,7 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from sdv_base.cli import one_line_errors
+from sdv_base.arguments import int_range, parse_range
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_bench.fault_injection import COLLECT_KILL_ONCE, maybe_die
 from sdv_data.bag_io import EPISODE_FILE, PARTIAL_DIR, bag_size
 from sdv_sim.camera import CameraConfig
@@ -57,20 +58,6 @@ class EpisodePlan:
     decisions: int
     behaviour: str = "normal"
     kind: str | None = None  # wanted instruction kind (--kinds): episode seeds are tried upwards
-
-
-def parse_range(text: str) -> list[int]:
-    """'0-9' or '0,3,5' or '2' to a list of ints."""
-    out: list[int] = []
-    for part in text.split(","):
-        if "-" in part:
-            a, b = part.split("-")
-            out += list(range(int(a), int(b) + 1))
-        elif part:
-            out.append(int(part))
-    if not out or min(out) < 0:
-        raise ValueError(f"bad seed range {text!r}; use e.g. 0-9 or 0,3,5")
-    return out
 
 
 def plan_episodes(
@@ -500,15 +487,17 @@ def existing(out: Path) -> set[str]:
 
 @one_line_errors("sdv-collect")
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="sdv-collect", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default="bags/collection")
-    ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
-    ap.add_argument("--town-seeds", default="0-9", help="training towns, e.g. 0-9")
-    ap.add_argument("--episodes-per-family", type=int, default=10)
+    ap = argparse.ArgumentParser(prog="sdv-collect", description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--out", default="bags/collection", help="folder that receives one bag per episode")
+    ap.add_argument("--families", nargs="+", default=["dense", "sparse"], help="town families")
+    ap.add_argument("--town-seeds", type=int_range, default="0-9", help="training towns, e.g. 0-9")
+    ap.add_argument("--episodes-per-family", type=int, default=10, help="episodes planned per family")
     ap.add_argument("--seed", type=int, default=0, help="seed of the episode list")
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--noise-fraction", type=float, default=0.2)
-    ap.add_argument("--two-step-fraction", type=float, default=0.1)
+    ap.add_argument("--workers", type=int, default=1, help="worker processes, each with its own ROS domain")
+    ap.add_argument(
+        "--noise-fraction", type=float, default=0.2, help="share of episodes with steering noise injected (the labels stay clean)"
+    )
+    ap.add_argument("--two-step-fraction", type=float, default=0.1, help="share of episodes with two instructed decisions")
     ap.add_argument(
         "--kinds",
         nargs="+",
@@ -516,7 +505,7 @@ def _parser() -> argparse.ArgumentParser:
         choices=("simple", "building", "skip", "ordinal", "two_step"),
         help="ask each episode for an instruction of these kinds in turn (seeds tried upwards)",
     )
-    ap.add_argument("--npcs", default="0-10", help="NPC count range")
+    ap.add_argument("--npcs", type=int_range, default="0-10", help="NPC count range")
     ap.add_argument("--weathers", nargs="+", default=None, help="default: the training weathers")
     ap.add_argument(
         "--driver",
@@ -531,12 +520,17 @@ def _parser() -> argparse.ArgumentParser:
         choices=("network", "counted", "supervised"),
         help="with --driver policy: the memory policy's decision mode",
     )
-    ap.add_argument("--width", type=int, default=200)
-    ap.add_argument("--height", type=int, default=88)
-    ap.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"))
-    ap.add_argument("--max-frames", type=int, default=1200)
-    ap.add_argument("--disk-budget-gb", type=float, default=20.0)
-    ap.add_argument("--domain-base", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "60")))
+    ap.add_argument("--width", type=int, default=200, help="camera width, pixels")
+    ap.add_argument("--height", type=int, default=88, help="camera height, pixels")
+    ap.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"), help="bag storage format")
+    ap.add_argument("--max-frames", type=int, default=1200, help="give an episode up after this many frames")
+    ap.add_argument("--disk-budget-gb", type=float, default=20.0, help="stop when the output folder reaches this size")
+    ap.add_argument(
+        "--domain-base",
+        type=int,
+        default=int(os.environ.get("ROS_DOMAIN_ID", "60")),
+        help="first ROS domain of the workers (default: $ROS_DOMAIN_ID, else 60)",
+    )
     ap.add_argument(
         "--backend",
         choices=("local", "ray"),

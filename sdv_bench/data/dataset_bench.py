@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from sdv_base.arguments import non_negative_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_sim.camera import CameraConfig
 
 
@@ -117,14 +117,12 @@ def training_step_rate(threads: int = 2, batch: int = 16) -> float:
 
 @one_line_errors("sdv-dataset-bench")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-dataset-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-dataset-bench", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--data", default="bags/sample", help="folder of bags for the reader figures")
     ap.add_argument("--collect-episodes", type=non_negative_int, default=8, help="episodes per collection run (0 = skip)")
-    ap.add_argument("--width", type=int, default=200)
-    ap.add_argument("--height", type=int, default=88)
-    ap.add_argument("--check", action="store_true")
+    ap.add_argument("--width", type=int, default=200, help="camera width of the generated episode, pixels")
+    ap.add_argument("--height", type=int, default=88, help="camera height, pixels")
+    ap.add_argument("--check", action="store_true", help="also check every frame decodes the same as written")
     a = ap.parse_args(argv)
     try:
         CameraConfig(width=a.width, height=a.height)

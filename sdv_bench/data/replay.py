@@ -16,12 +16,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
 
 @one_line_errors("sdv-replay")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-replay", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-replay", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("bag", help="an episode bag folder")
     ap.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
     ap.add_argument("--fast", action="store_true", help="no pacing; wait for reliable subscribers instead")
@@ -30,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reliable", action="store_true", help="publish sensor topics reliable (default best effort)")
     a = ap.parse_args(argv)
     bag = Path(a.bag)
+    if not bag.is_dir():
+        print(f"sdv-replay: {bag}: no such bag folder", file=sys.stderr)
+        return 2
     from rosbags.highlevel import AnyReader
 
     from sdv_data.bag_io import BagIntegrityError, verify_bag

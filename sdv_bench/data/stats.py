@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_data.bag_io import (
     EPISODE_FILE,
     PER_FRAME_TOPICS,
@@ -81,9 +81,7 @@ def openable(bag: Path) -> str | None:
 
 @one_line_errors("sdv-dataset-stats")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-dataset-stats", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-dataset-stats", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("root", help="folder of episode bags")
     ap.add_argument("--check", action="store_true", help="check every bag's checksums, read it with rosbags and check counts")
     ap.add_argument(

@@ -4,7 +4,9 @@ the way the app does (the `foxglove.sdk.v1` subprotocol), subscribes to every ch
 while the real graph drives (town_sim, segmenter, instruction_encoder, the shipped memory
 policy, viewer), and draws the last message of each: `/camera/overlay` (the JPEG as
 sent), `/map` (the SceneUpdate decoded with its own protobuf schema: route, trajectory,
-car), `/policy/prediction` and `/instruction` (their JSON).
+car, NPCs), `/camera/rgb/image_raw` and `/perception/segmentation` (RawImage), the frames
+`/tf` linked (every FrameTransform received), `/policy/prediction` and `/instruction`
+(their JSON).
 
     python -m sdv_bench.viewer.live_view_snapshot --out docs/live_view.png
 
@@ -23,9 +25,17 @@ import threading
 
 import numpy as np
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 
-CHANNELS = ("/camera/overlay", "/map", "/policy/prediction", "/instruction")
+CHANNELS = (
+    "/camera/overlay",
+    "/map",
+    "/policy/prediction",
+    "/instruction",
+    "/camera/rgb/image_raw",
+    "/perception/segmentation",
+    "/tf",
+)
 
 
 def _decoder(schema_name: str, schema_b64: str):
@@ -47,6 +57,8 @@ async def _receive(port: int, frames_wanted, stop: threading.Event) -> dict[str,
     last: dict[str, tuple[dict, bytes]] = {}
     from websockets.typing import Subprotocol
 
+    tree: dict[str, str] = {}
+
     async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v1")], max_size=None) as ws:
         chans: dict[str, dict] = {}
         while not set(CHANNELS) <= set(chans):
@@ -65,7 +77,19 @@ async def _receive(port: int, frames_wanted, stop: threading.Event) -> dict[str,
             if isinstance(m, bytes) and m[0] == 1:  # message data: op, subscription id, log time, payload
                 c = by_sub[struct.unpack("<I", m[1:5])[0]]
                 last[c["topic"]] = (c, m[13:])
+                if c["topic"] == "/tf":  # every transform: the tree, not only the last edge
+                    edge = _decoder(c["schemaName"], c["schema"]).FromString(m[13:])
+                    tree[edge.child_frame_id] = edge.parent_frame_id
+    last["/tf tree"] = ({}, json.dumps(tree).encode())
     return last
+
+
+def _raw_image(last: dict[str, tuple[dict, bytes]], topic: str) -> np.ndarray | None:
+    if topic not in last:
+        return None
+    c, payload = last[topic]
+    img = _decoder(c["schemaName"], c["schema"]).FromString(payload)
+    return np.frombuffer(img.data, np.uint8).reshape(img.height, img.step)[:, : img.width * 3].reshape(img.height, img.width, 3)
 
 
 def _draw(last: dict[str, tuple[dict, bytes]], path: str, title: str) -> None:
@@ -75,9 +99,9 @@ def _draw(last: dict[str, tuple[dict, bytes]], path: str, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig = plt.figure(figsize=(15, 8.2))
-    gs = fig.add_gridspec(2, 2, height_ratios=[1.15, 1], width_ratios=[1.6, 1])
-    ax = fig.add_subplot(gs[0, 0])
+    fig = plt.figure(figsize=(15, 11.5))
+    gs = fig.add_gridspec(3, 3, height_ratios=[1.15, 0.55, 1], width_ratios=[0.8, 0.8, 1])
+    ax = fig.add_subplot(gs[0, 0:2])
     ax.axis("off")
     if "/camera/overlay" in last:
         c, payload = last["/camera/overlay"]
@@ -87,7 +111,7 @@ def _draw(last: dict[str, tuple[dict, bytes]], path: str, title: str) -> None:
             raise ValueError("/camera/overlay did not decode as a JPEG")
         ax.imshow(jpg[:, :, ::-1])
         ax.set_title(f"/camera/overlay ({c['schemaName']}, {img.format}, {jpg.shape[1]}x{jpg.shape[0]})", fontsize=9)
-    ax = fig.add_subplot(gs[0, 1])
+    ax = fig.add_subplot(gs[0, 2])
     if "/map" in last:
         c, payload = last["/map"]
         scene = _decoder(c["schemaName"], c["schema"]).FromString(payload)
@@ -107,10 +131,32 @@ def _draw(last: dict[str, tuple[dict, bytes]], path: str, title: str) -> None:
                     label=e.id,
                 )
         ax.set_aspect("equal")
-        ax.legend(fontsize=8, loc="best")
+        handles, labels = ax.get_legend_handles_labels()
+        unique = dict(zip(labels, handles, strict=True))  # one legend entry per entity (the NPCs are many cubes)
+        ax.legend(unique.values(), unique.keys(), fontsize=8, loc="best")
         ax.set_title(f"/map ({c['schemaName']}, frame map, m)", fontsize=9)
-    for k, topic in enumerate(("/policy/prediction", "/instruction")):
+    for k, topic in enumerate(("/camera/rgb/image_raw", "/perception/segmentation")):
         ax = fig.add_subplot(gs[1, k])
+        ax.axis("off")
+        img = _raw_image(last, topic)
+        if img is not None:
+            ax.imshow(img)
+            ax.set_title(f"{topic} (foxglove.RawImage rgb8, {img.shape[1]}x{img.shape[0]}, camera_optical)", fontsize=9)
+    ax = fig.add_subplot(gs[1, 2])
+    ax.axis("off")
+    tree = json.loads(last.get("/tf tree", ({}, b"{}"))[1])
+    ax.text(
+        0.0,
+        1.0,
+        "\n".join(f"{parent} -> {child}" for child, parent in sorted(tree.items(), key=lambda kv: kv[1])),
+        va="top",
+        family="monospace",
+        fontsize=8,
+        transform=ax.transAxes,
+    )
+    ax.set_title("/tf (foxglove.FrameTransform): the frames linked", fontsize=9)
+    for topic, cols in (("/policy/prediction", slice(0, 2)), ("/instruction", slice(2, 3))):
+        ax = fig.add_subplot(gs[2, cols])
         ax.axis("off")
         if topic in last:
             c, payload = last[topic]
@@ -132,7 +178,7 @@ def _draw(last: dict[str, tuple[dict, bytes]], path: str, title: str) -> None:
 
 @one_line_errors("sdv-live-view-snapshot")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--out", default="out/live_view.png")
     ap.add_argument("--frames", type=int, default=120, help="sim frames to drive before the picture")
     ap.add_argument("--town-seed", type=int, default=1100)

@@ -72,9 +72,14 @@ def prediction_lines(instruction: str, status: dict, pred: dict) -> list[str]:
     return lines
 
 
-def scene_update(route_xy: np.ndarray | None, trajectory_xy: list[tuple[float, float]], car: tuple[float, float, float] | None):
-    """A Foxglove SceneUpdate in frame `map`: the route (green), the trajectory (blue) and
-    the car (a 4.5 x 1.8 m box)."""
+def scene_update(
+    route_xy: np.ndarray | None,
+    trajectory_xy: list[tuple[float, float]],
+    car: tuple[float, float, float] | None,
+    npcs: list[tuple[float, float, float, float]] | None = None,
+):
+    """A Foxglove SceneUpdate in frame `map`: the route (green), the trajectory (blue), the
+    car (a 4.5 x 1.8 m orange box) and the NPC vehicles (grey boxes, from sim/npc_poses)."""
     from foxglove.messages import (
         Color,
         CubePrimitive,
@@ -122,6 +127,25 @@ def scene_update(route_xy: np.ndarray | None, trajectory_xy: list[tuple[float, f
                         size=Vector3(x=4.5, y=1.8, z=1.5),
                         color=Color(r=1.0, g=0.5, b=0.0, a=1.0),
                     )
+                ],
+            )
+        )
+    if npcs:
+        entities.append(
+            SceneEntity(
+                frame_id="map",
+                id="npcs",
+                cubes=[
+                    CubePrimitive(
+                        pose=Pose(
+                            position=Vector3(x=float(x), y=float(y), z=0.8),
+                            orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)),
+                        ),
+                        size=Vector3(x=4.5, y=1.8, z=1.5),
+                        color=Color(r=0.6, g=0.6, b=0.65, a=1.0),
+                    )
+                    for x, y, yaw, _ in npcs
+                    if all(map(math.isfinite, (x, y, yaw)))
                 ],
             )
         )

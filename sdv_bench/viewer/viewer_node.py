@@ -9,7 +9,11 @@ ws://127.0.0.1:8765), and load docs/foxglove_layout.json. Channels:
 - `/policy/prediction` (JSON): every value of the latest policy/prediction;
 - `/instruction` (JSON): the text in force and the encoder's last status;
 - `/map` (foxglove.SceneUpdate): the episode's route (from benchmark/episode, when a
-  benchmark runner publishes one), the driven trajectory and the car;
+  benchmark runner publishes one), the driven trajectory, the car and the NPC vehicles
+  (sim/npc_poses);
+- `/camera/rgb/image_raw`, `/perception/segmentation` (foxglove.RawImage, rgb8, in
+  camera_optical; the segmentation coloured by class) and `/camera/camera_info`
+  (foxglove.CameraCalibration, once a second): the graph's images, as often as the overlay;
 - `/tf` (foxglove.FrameTransform): the graph's /tf (map -> odom -> base_link) and
   /tf_static (base_link -> camera_link -> camera_optical), the static ones sent again
   every second for clients that connect later.
@@ -25,13 +29,20 @@ import time
 
 import foxglove
 import numpy as np
-from foxglove.channels import CompressedImageChannel, FrameTransformChannel, SceneUpdateChannel
-from foxglove.messages import CompressedImage, FrameTransform, Quaternion, Timestamp, Vector3
+from foxglove.channels import (
+    CameraCalibrationChannel,
+    CompressedImageChannel,
+    FrameTransformChannel,
+    RawImageChannel,
+    SceneUpdateChannel,
+)
+from foxglove.messages import CameraCalibration, CompressedImage, FrameTransform, Quaternion, RawImage, Timestamp, Vector3
+from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sdv_interfaces.msg import PolicyPrediction
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
@@ -40,6 +51,7 @@ from sdv_base.node_main import ranged, run_node
 from sdv_base.ros_graph import EVENTS, LATCHED, NEWEST_FRAME, RELIABLE, SEGMENTATION
 from sdv_bench.viewer.scene import jpeg, overlay_frame, prediction_lines, scene_update
 from sdv_control.policy.runtime.prediction_msg import prediction_dict
+from sdv_perception.classes import colorize
 from sdv_sim import ros_io
 
 DEFAULT_PORT = 8765
@@ -78,6 +90,10 @@ class ViewerNode(Node):
         self.ch_ins = foxglove.Channel("/instruction", context=self.fox)
         self.ch_map = SceneUpdateChannel("/map", context=self.fox)
         self.ch_tf = FrameTransformChannel("/tf", context=self.fox)
+        # the graph's own images, in camera_optical, for the 3D and image panels
+        self.ch_rgb = RawImageChannel("/camera/rgb/image_raw", context=self.fox)
+        self.ch_seg = RawImageChannel("/perception/segmentation", context=self.fox)
+        self.ch_info = CameraCalibrationChannel("/camera/camera_info", context=self.fox)
         self.create_subscription(Image, "camera/rgb/image_raw", self._on_image, NEWEST_FRAME)
         self.create_subscription(Image, "perception/segmentation", self._on_seg, SEGMENTATION)
         self.create_subscription(PolicyPrediction, "policy/prediction", self._on_pred, RELIABLE)
@@ -85,6 +101,10 @@ class ViewerNode(Node):
         self.create_subscription(String, "instruction/status", self._on_status, RELIABLE)
         self.create_subscription(Odometry, "vehicle/odometry", self._on_odom, RELIABLE)
         self.create_subscription(TFMessage, "/tf", self._on_tf, EVENTS)
+        self.create_subscription(PoseArray, "sim/npc_poses", self._on_npcs, RELIABLE)
+        self.create_subscription(CameraInfo, "camera/camera_info", self._on_info, NEWEST_FRAME)
+        self.npcs: list[tuple[float, float, float, float]] = []
+        self._last_info = 0.0
         self.create_subscription(TFMessage, "/tf_static", lambda m: self._on_tf(m, static=True), LATCHED)
         self.static_tf: dict[str, FrameTransform] = {}
         self.create_subscription(String, "benchmark/episode", self._on_episode, LATCHED)
@@ -140,11 +160,47 @@ class ViewerNode(Node):
         now = time.monotonic()
         if now - self._last_map > 1.0:
             self._last_map = now
-            self.ch_map.log(scene_update(self.route, self.trajectory, self.car))
+            self.ch_map.log(scene_update(self.route, self.trajectory, self.car, self.npcs))
             # the static transforms again: a client that connected after /tf_static came
             # (ROS latches it; a Foxglove channel does not) still places the camera
             for t in self.static_tf.values():
                 self.ch_tf.log(t)
+
+    def _on_npcs(self, msg: PoseArray) -> None:
+        self.npcs = ros_io.parse_npc_poses(msg)
+
+    def _on_info(self, msg: CameraInfo) -> None:
+        now = time.monotonic()
+        if now - self._last_info < 1.0:  # it does not change within an episode
+            return
+        self._last_info = now
+        self.ch_info.log(
+            CameraCalibration(
+                timestamp=Timestamp(msg.header.stamp.sec, msg.header.stamp.nanosec),
+                frame_id=msg.header.frame_id or ros_io.CAMERA_FRAME,
+                width=msg.width,
+                height=msg.height,
+                distortion_model=msg.distortion_model or "plumb_bob",
+                D=[float(v) for v in msg.d],
+                K=[float(v) for v in msg.k],
+                R=[float(v) for v in msg.r],
+                P=[float(v) for v in msg.p],
+            )
+        )
+
+    def _raw(self, channel: RawImageChannel, stamp, img: np.ndarray) -> None:
+        img = np.ascontiguousarray(img)
+        channel.log(
+            RawImage(
+                timestamp=Timestamp(stamp.sec, stamp.nanosec),
+                frame_id=ros_io.CAMERA_FRAME,
+                width=int(img.shape[1]),
+                height=int(img.shape[0]),
+                encoding="rgb8",
+                step=int(img.strides[0]),
+                data=img.tobytes(),
+            )
+        )
 
     def _on_tf(self, msg: TFMessage, static: bool = False) -> None:
         """The graph's /tf and /tf_static, forwarded as Foxglove frame transforms."""
@@ -175,6 +231,9 @@ class ViewerNode(Node):
             self._bad(f"camera: {exc}")
             return
         seg = self.segs.get(ros_io.stamp_ns(msg.header.stamp))
+        self._raw(self.ch_rgb, msg.header.stamp, rgb)
+        if seg is not None:
+            self._raw(self.ch_seg, msg.header.stamp, colorize(seg))
         img = overlay_frame(rgb, seg, prediction_lines(self.instruction, self.status, self.pred), scale=self.scale)
         self.ch_image.log(
             CompressedImage(

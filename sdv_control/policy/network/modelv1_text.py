@@ -19,7 +19,7 @@ import time
 import torch
 
 from sdv_base.arguments import positive_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_control.policy.network.modelv1 import NLP_CLASSES, NLP_FORMAT, SentenceEncoder
 
 
@@ -98,15 +98,13 @@ def load_nlp(path: str) -> tuple[SentenceEncoder, dict]:
 
 @one_line_errors("sdv-pretrain-modelv1-nlp")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-pretrain-modelv1-nlp", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    ap.add_argument("--steps", type=int, default=400)
-    ap.add_argument("--batch", type=int, default=32)
-    ap.add_argument("--lr", type=float, default=3e-4)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=positive_int, default=2)
-    ap.add_argument("--out", default="runs/modelv1_nlp/nlp.pt")
+    ap = argparse.ArgumentParser(prog="sdv-pretrain-modelv1-nlp", description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--steps", type=int, default=400, help="training steps")
+    ap.add_argument("--batch", type=int, default=32, help="instructions per step")
+    ap.add_argument("--lr", type=float, default=3e-4, help="learning rate")
+    ap.add_argument("--seed", type=int, default=0, help="random seed")
+    ap.add_argument("--threads", type=positive_int, default=2, help="torch threads")
+    ap.add_argument("--out", default="runs/modelv1_nlp/nlp.pt", help="the pretrained text module written")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     try:

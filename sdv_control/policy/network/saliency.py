@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import torch
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_control.policy.network.checkpoint import DEFAULT_CHECKPOINT, PolicyCheckpointError, load
 from sdv_control.policy.network.inputs import image_tensor
 from sdv_control.policy.network.model import COMMAND_CLASSES, LIGHT_STATES, SPEED_LIMITS
@@ -58,12 +58,12 @@ def overlay(rgb: np.ndarray, cam: np.ndarray, label: str, scale: int = 3) -> np.
 
 @one_line_errors("sdv-saliency")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-saliency", description=__doc__)
-    ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
+    ap = argparse.ArgumentParser(prog="sdv-saliency", description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="policy checkpoint (default: the shipped one)")
     ap.add_argument("--bag", required=True, help="a bag folder (BagDataset root)")
     ap.add_argument("--frames", type=int, default=6, help="frames per head, chosen where the head has something to see")
-    ap.add_argument("--heads", nargs="+", default=list(HEADS), choices=list(HEADS))
-    ap.add_argument("--out", default="out/saliency")
+    ap.add_argument("--heads", nargs="+", default=list(HEADS), choices=list(HEADS), help="heads whose saliency is drawn")
+    ap.add_argument("--out", default="out/saliency", help="folder for the pictures")
     a = ap.parse_args(argv)
     try:
         model, info = load(a.checkpoint)

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_control.policy.network.checkpoint import MAIN_DRIVER, PolicyCheckpointError
 from sdv_control.policy.runtime.config import DEFAULT_DECISION, RunnerConfig
 from sdv_control.policy.runtime.runner import PolicyRunner
@@ -22,18 +22,18 @@ from sdv_control.policy.runtime.runner import PolicyRunner
 
 @one_line_errors("sdv-policy-bench")
 def main(argv: list[str] | None = None) -> int:  # noqa: C901 (over the cap of 15: to split, issue 34)
-    ap = argparse.ArgumentParser(prog="sdv-policy-bench", description=__doc__)
+    ap = argparse.ArgumentParser(prog="sdv-policy-bench", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--checkpoint", default=MAIN_DRIVER, help="policy checkpoint (default: the shipped main driver, memory.pt)")
     ap.add_argument("--bag", default="bags/sample", help="bag folder whose frames are fed")
-    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--frames", type=int, default=300, help="frames timed")
     ap.add_argument("--train-steps", type=int, default=8, help="timed training steps (0 = skip)")
-    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--batch", type=int, default=64, help="batch of the timed training steps")
     ap.add_argument("--decision", default=None, help="memory policy decision mode (default: the runner's)")
     ap.add_argument("--instruction", default="take the second right", help="the instruction in force")
     ap.add_argument(
         "--profile", action="store_true", help="also time every stage of the runner (checks, network, readers, rules, tracker)"
     )
-    ap.add_argument("--json")
+    ap.add_argument("--json", help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     try:

@@ -32,9 +32,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from sdv_interfaces.msg import PolicyPrediction, VehicleControl
+from sdv_interfaces.msg import InstructionEmbedding, PolicyPrediction, VehicleControl
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float32MultiArray, String
+from std_msgs.msg import String
 
 from sdv_base.node_main import WALL, choice, ranged, run_node
 from sdv_base.ros_graph import INSTRUCTION, LATCHED, RELIABLE, SEGMENTATION, SENSOR
@@ -150,7 +150,7 @@ class PolicyNode(Node):
         self.create_subscription(Image, "camera/rgb/image_raw", self._into("rgb"), CAMERA_QOS)
         self.create_subscription(Image, "perception/segmentation", self._into("seg"), SEG_QOS)
         self.create_subscription(Odometry, "vehicle/odometry", self._into("odom"), RELIABLE)
-        self.create_subscription(Float32MultiArray, "instruction/embedding", self._on_embedding, LATCHED)
+        self.create_subscription(InstructionEmbedding, "instruction/embedding", self._on_embedding, LATCHED)
         # the passenger's stop / wait / go on / cancel (sdv_language.dialogue), and the text they apply to
         self.hold = IntentHold()
         self._normalized: str | None = None
@@ -220,10 +220,10 @@ class PolicyNode(Node):
         else:
             self.instruction_seq += 1
 
-    def _on_embedding(self, msg: Float32MultiArray) -> None:
+    def _on_embedding(self, msg: InstructionEmbedding) -> None:
         if TEXT in self.runner.needs:
             return  # the runner embeds the text itself
-        emb = np.asarray(msg.data, np.float32)
+        emb = np.asarray(msg.embedding, np.float32)
         ident = encoder_of(msg)
         why = self.runner.check_embedding(emb, ident)
         if why:

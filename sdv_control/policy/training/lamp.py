@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_control.policy.readers.lamp import LIGHT_RANGE_M, LampConfig, LampReader, load, save
 from sdv_control.policy.training.readers import add_training_args, bag_datasets, train_reader
 
@@ -118,11 +118,11 @@ def evaluate(model: LampReader, ds, f: dict[str, np.ndarray], stride: int = 2, b
 
 @one_line_errors("sdv-train-lamp")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-train-lamp", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-train-lamp", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--data", nargs="+", default=["bags/policy"], help="training bags (train-split towns)")
     ap.add_argument("--val-data", default="bags/policy_val", help="bags of validation towns")
-    ap.add_argument("--out", default="runs/lamp")
-    ap.add_argument("--val-stride", type=int, default=2)
+    ap.add_argument("--out", default="runs/lamp", help="folder for checkpoints and the training log")
+    ap.add_argument("--val-stride", type=int, default=2, help="validate on every n-th validation frame")
     add_training_args(ap, batch=64, samples=150_000, eval_every=50_000)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)

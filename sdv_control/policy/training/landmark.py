@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_control.policy.readers.landmark import (
     ATTRIBUTES,
     TURNS,
@@ -174,12 +174,10 @@ def _descriptions(data: dict[str, np.ndarray]) -> list[str]:
 
 @one_line_errors("sdv-train-landmark")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-train-landmark", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-train-landmark", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--data", nargs="+", default=["bags/landmarks/train"], help="shard folders of training towns")
     ap.add_argument("--val-data", default="bags/landmarks/val", help="shard folder of validation towns")
-    ap.add_argument("--out", default="runs/landmark")
+    ap.add_argument("--out", default="runs/landmark", help="folder for checkpoints and the training log")
     add_training_args(ap, batch=32, samples=100_000, eval_every=25_000)
     a = ap.parse_args(argv)
     try:

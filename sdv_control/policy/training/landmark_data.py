@@ -31,7 +31,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_control.policy.readers.landmark import ATTRIBUTES, CELL, JUNCTION_RADIUS_M, TURNS
 
 TRAIN_WEATHERS = ("clear_noon", "cloudy_noon", "wet_noon", "clear_sunset")
@@ -171,14 +171,14 @@ def load_shards(paths: list[str]) -> dict[str, np.ndarray]:
 
 @one_line_errors("sdv-landmark-data")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-landmark-data", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="sdv-landmark-data", description=__doc__.split("\n\n")[0], formatter_class=HelpFormatter)
     ap.add_argument("--out", required=True, help="folder for the per-town shards")
-    ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
+    ap.add_argument("--families", nargs="+", default=["dense", "sparse"], help="town families")
     ap.add_argument("--town-seeds", default="0-299", help="e.g. 0-299 (training split) or 1000-1049 (validation)")
     ap.add_argument("--per-lane", type=int, default=2, help="poses per junction approach lane")
-    ap.add_argument("--width", type=int, default=200)
-    ap.add_argument("--height", type=int, default=88)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--width", type=int, default=200, help="camera width, pixels")
+    ap.add_argument("--height", type=int, default=88, help="camera height, pixels")
+    ap.add_argument("--workers", type=int, default=2, help="worker processes")
     a = ap.parse_args(argv)
     try:
         return _run(a)

@@ -30,7 +30,7 @@ import torch
 from torch.nn import functional as F
 
 from sdv_base.arguments import positive_int
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_control.policy.network.checkpoint import PolicyCheckpointError, read, save
 from sdv_control.policy.network.inputs import goal_features, goal_in_car_frame, image_tensor
 from sdv_control.policy.network.model import AGENT_OF, COMMAND_IDS, CONDITIONINGS, ModelV2, PolicyConfig, parameter_count
@@ -448,9 +448,7 @@ def episode_embeddings(ds, episode_ids, encoder, vocab) -> dict[int, torch.Tenso
 
 @one_line_errors("sdv-train-policy")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="sdv-train-policy", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(prog="sdv-train-policy", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument(
         "--data",
         nargs="+",
@@ -461,8 +459,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--seen-val-data", default="bags/policy_val_seen", help="bags of new episodes in training towns (seen-town validation)"
     )
-    ap.add_argument("--out", default="runs/policy")
-    ap.add_argument("--families", nargs="+", default=["dense", "sparse"])
+    ap.add_argument("--out", default="runs/policy", help="folder for checkpoints and the training log")
+    ap.add_argument("--families", nargs="+", default=["dense", "sparse"], help="town families of the training episodes")
     ap.add_argument("--preset", default="resnet10s", help="vision size: resnet10s (CPU default), resnet18, resnet34, resnet50")
     ap.add_argument(
         "--conditioning",
@@ -495,8 +493,8 @@ def main(argv: list[str] | None = None) -> int:
         help="segmentation channel: ground truth, or the segmenter's cached predictions (sdv-cache-segmentation)",
     )
     ap.add_argument("--episode-fraction", type=float, default=1.0, help="train on this share of the episodes (data-size study)")
-    ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--batch", type=int, default=64, help="frames per step")
+    ap.add_argument("--lr", type=float, default=1e-3, help="learning rate")
     ap.add_argument("--samples", type=int, default=600_000, help="training samples (the schedule's length)")
     ap.add_argument("--eval-every", type=int, default=50_000, help="validate and checkpoint every this many samples")
     ap.add_argument("--val-stride", type=int, default=4, help="every n-th frame of the validation episodes")
@@ -538,11 +536,11 @@ def main(argv: list[str] | None = None) -> int:
         help="with --init: the modules --init has no weights for (e.g. the light adjustment) learn at this "
         "multiple of --lr while the rest is fine-tuned",
     )
-    ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--no-augment", action="store_true", help="no photometric and crop augmentation")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
-    ap.add_argument("--threads", type=positive_int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--threads", type=positive_int, default=2, help="torch threads")
+    ap.add_argument("--seed", type=int, default=0, help="random seed")
+    ap.add_argument("--resume", action="store_true", help="go on from the last checkpoint in --out")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     command_line = "sdv-train-policy " + " ".join(sys.argv[1:] if argv is None else argv)

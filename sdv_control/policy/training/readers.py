@@ -26,15 +26,15 @@ M = TypeVar("M", bound=nn.Module)
 def add_training_args(ap: argparse.ArgumentParser, batch: int, samples: int, eval_every: int) -> None:
     """The options every reader's training takes (its data, output and validation options
     are its own)."""
-    ap.add_argument("--batch", type=int, default=batch)
-    ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--samples", type=int, default=samples)
-    ap.add_argument("--eval-every", type=int, default=eval_every)
+    ap.add_argument("--batch", type=int, default=batch, help="crops per step")
+    ap.add_argument("--lr", type=float, default=2e-3, help="learning rate")
+    ap.add_argument("--samples", type=int, default=samples, help="training samples (the schedule's length)")
+    ap.add_argument("--eval-every", type=int, default=eval_every, help="samples between validations")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
-    ap.add_argument("--threads", type=positive_int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--threads", type=positive_int, default=2, help="torch threads")
+    ap.add_argument("--seed", type=int, default=0, help="random seed")
+    ap.add_argument("--resume", action="store_true", help="go on from the last checkpoint in --out")
+    ap.add_argument("--no-augment", action="store_true", help="no photometric augmentation")
 
 
 def bag_datasets(prog: str, data: list[str], val_data: str):

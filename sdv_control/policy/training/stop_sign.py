@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from sdv_base.cli import one_line_errors
+from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_control.policy.readers.stop_sign import STOP_RANGE_M, StopConfig, StopSignReader, load, save
 from sdv_control.policy.training.lamp import image
 from sdv_control.policy.training.readers import add_training_args, bag_datasets, train_reader
@@ -127,11 +127,11 @@ def evaluate(model: StopSignReader, ds, f: dict[str, np.ndarray], stride: int = 
 
 @one_line_errors("sdv-train-stop")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sdv-train-stop", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="sdv-train-stop", description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--data", nargs="+", default=["bags/policy"], help="training bags (train-split towns)")
     ap.add_argument("--val-data", default="bags/policy_val", help="bags of validation towns")
-    ap.add_argument("--out", default="runs/stop")
-    ap.add_argument("--val-stride", type=int, default=2)
+    ap.add_argument("--out", default="runs/stop", help="folder for checkpoints and the training log")
+    ap.add_argument("--val-stride", type=int, default=2, help="validate on every n-th validation frame")
     add_training_args(ap, batch=64, samples=120_000, eval_every=40_000)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)

@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from sdv_interfaces.msg import PolicyPrediction, SimEvents
+from sdv_interfaces.msg import ExpertCommand, PolicyPrediction, SimEvents
 from std_msgs.msg import String
 
 from sdv_base import safe_json
@@ -65,12 +65,7 @@ class BenchmarkNode(Node):
         # only advises a privileged baseline publishes the route's own command, which would
         # score the baseline's similarity as perfect), else the expert's.
         self.create_subscription(PolicyPrediction, "policy/prediction", lambda m: self._on_command(m.command, m, True), RELIABLE)
-        self.create_subscription(
-            DiagnosticArray,
-            "expert/command",
-            lambda m: self._on_command(m.status[0].message if m.status else "", m, False),
-            RELIABLE,
-        )
+        self.create_subscription(ExpertCommand, "expert/command", lambda m: self._on_command(m.command, m, False), RELIABLE)
         self._policy_seen = False
         self._progress: dict | None = None
         self.episode: dict | None = None
@@ -109,10 +104,7 @@ class BenchmarkNode(Node):
             f'scoring episode {defn.get("id")}: {route.length:.0f} m, "{defn.get("instruction", {}).get("text", "")}"'
         )
 
-    def _on_expert_command(self, msg: DiagnosticArray) -> None:
-        self._on_command(msg.status[0].message if msg.status else "", msg, False)
-
-    def _on_command(self, command: str, msg: PolicyPrediction | DiagnosticArray, from_policy: bool) -> None:
+    def _on_command(self, command: str, msg: PolicyPrediction | ExpertCommand, from_policy: bool) -> None:
         if from_policy and not self._policy_seen:
             self._policy_seen = True
             self._commands.clear()

@@ -13,12 +13,12 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from sdv_interfaces.msg import VehicleControl
+from sdv_interfaces.msg import ExpertCommand, VehicleControl
 from std_msgs.msg import String
 
 from sdv_base import safe_json
@@ -65,7 +65,7 @@ class ExpertNode(Node):
         check_choices(self, {"behaviour": tuple(BEHAVIOURS)})
         self.bad_ground_truth = 0
         self.pub_control = self.create_publisher(VehicleControl, "vehicle/control", RELIABLE)
-        self.pub_command = self.create_publisher(DiagnosticArray, "expert/command", RELIABLE)
+        self.pub_command = self.create_publisher(ExpertCommand, "expert/command", RELIABLE)
         self.pub_route = self.create_publisher(Path, "expert/route", LATCHED)
         self.create_subscription(String, "sim/town", self._on_town, LATCHED)
         self.create_subscription(Odometry, "vehicle/odometry", self._on_odom, RELIABLE)
@@ -213,32 +213,25 @@ class ExpertNode(Node):
             self.get_logger().info("destination reached")
         control = (0.0, 0.0, 1.0) if self.done else out.executed
         self._publish_control(stamp, control)
-        msg = DiagnosticArray()
-        msg.header.stamp = stamp
-        kv = lambda **k: [KeyValue(key=a, value=str(b)) for a, b in k.items()]  # noqa: E731
         gx, gy = self.route.waypoints[-1]
         forward, left = to_body_frame(float(gx), float(gy), x, y, yaw)
-        msg.status.append(
-            DiagnosticStatus(
-                name="low_level_command",
-                message=out.command.name,
-                values=kv(
-                    goal_forward=f"{forward:.2f}",
-                    goal_left=f"{left:.2f}",
-                    id=int(out.command),
-                    steer=f"{out.steer:.5f}",
-                    throttle=f"{out.throttle:.5f}",
-                    brake=f"{out.brake:.5f}",
-                    target_speed=f"{out.target_speed:.3f}",
-                    reason=out.reason,
-                    remaining_m=f"{out.remaining_m:.2f}",
-                    done=int(self.done),
-                    noise_active=int(bool(self.expert.noise and self.expert.noise.active)),
-                    lateral_m=f"{out.lateral_error_m:.3f}",
-                    heading_error=f"{out.heading_error_rad:.4f}",
-                ),
-            )
+        msg = ExpertCommand(
+            command=out.command.name,
+            command_id=int(out.command),
+            goal_forward=float(forward),
+            goal_left=float(left),
+            steer=float(out.steer),
+            throttle=float(out.throttle),
+            brake=float(out.brake),
+            target_speed=float(out.target_speed),
+            reason=out.reason,
+            remaining_m=float(out.remaining_m),
+            done=bool(self.done),
+            noise_active=bool(self.expert.noise and self.expert.noise.active),
+            lateral_m=float(out.lateral_error_m),
+            heading_error=float(out.heading_error_rad),
         )
+        msg.header.stamp = stamp
         self.pub_command.publish(msg)
 
     def _on_intent(self, msg: String) -> None:

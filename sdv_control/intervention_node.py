@@ -13,10 +13,9 @@ from __future__ import annotations
 
 import math
 
-from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from sdv_interfaces.msg import VehicleControl
+from sdv_interfaces.msg import ExpertCommand, VehicleControl
 
 from sdv_base.node_main import ranged, run_node
 from sdv_base.ros_graph import RELIABLE
@@ -44,7 +43,7 @@ class SafetyDriverNode(Node):
         )
         self.pub_control = self.create_publisher(VehicleControl, "vehicle/control", RELIABLE)
         self.create_subscription(VehicleControl, "policy/control", lambda m: self._part(m.header.stamp, "learner", m), RELIABLE)
-        self.create_subscription(DiagnosticArray, "expert/command", lambda m: self._part(m.header.stamp, "expert", m), RELIABLE)
+        self.create_subscription(ExpertCommand, "expert/command", lambda m: self._part(m.header.stamp, "expert", m), RELIABLE)
         self.create_subscription(Odometry, "vehicle/odometry", lambda m: self._part(m.header.stamp, "odom", m), RELIABLE)
         self._frames: dict[int, dict] = {}
         self.bad_inputs = 0
@@ -67,7 +66,7 @@ class SafetyDriverNode(Node):
     def _answer(self, stamp, f: dict) -> None:
         try:
             learner = Controls(*ros_io.parse_control(f["learner"]))
-            kv = {v.key: v.value for v in f["expert"].status[0].values}
+            kv = ros_io.expert_command_fields(f["expert"])
             expert = Controls(float(kv["steer"]), float(kv["throttle"]), float(kv["brake"]))
             lat, head = float(kv["lateral_m"]), float(kv["heading_error"])
             target, reason = float(kv["target_speed"]), kv["reason"]

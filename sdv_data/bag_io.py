@@ -77,7 +77,7 @@ RECORDED_TOPICS: dict[str, str] = {
     "vehicle/control": "sdv_interfaces/msg/VehicleControl",
     "sim/ground_truth": "diagnostic_msgs/msg/DiagnosticArray",
     "sim/events": "sdv_interfaces/msg/SimEvents",
-    "expert/command": "diagnostic_msgs/msg/DiagnosticArray",
+    "expert/command": "sdv_interfaces/msg/ExpertCommand",
     "instruction/text": "std_msgs/msg/String",
     "sim/town": "std_msgs/msg/String",
     "/tf": "tf2_msgs/msg/TFMessage",

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from sdv_sim.ros_io import expert_command_fields
 from sdv_sim.splits import split_of
 
 from .bag_io import EPISODE_FILE, BagIntegrityError, decompress_image, topic_of, verify_checksums, verify_counts
@@ -62,10 +63,10 @@ def _kv(status: Any) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
 
 
-def _fnum(v: str) -> float:
+def _fnum(v: str | float) -> float:
     try:
         return float(v)
-    except ValueError:
+    except (TypeError, ValueError):
         return float("nan")
 
 
@@ -161,7 +162,7 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
                 elif topic == "sim/ground_truth":
                     f["gt"] = {s.name: _kv(s) for s in msg.status}
                 else:
-                    f["cmd"] = _kv(msg.status[0])
+                    f["cmd"] = expert_command_fields(msg)  # an ExpertCommand, or a DiagnosticArray in older bags
     except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds on damaged files
         raise BagError(f"{type(exc).__name__}: {exc}") from None
     try:

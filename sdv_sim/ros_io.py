@@ -8,6 +8,7 @@ never from numpy arrays (element-wise assignment costs ~50 ms per frame).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -258,6 +259,35 @@ def event_counters(msg: SimEvents) -> dict[str, float]:
     """The counters of a sim/events message by name (distance_m a float, the rest ints)."""
     names = [f for f in msg.get_fields_and_field_types() if f not in ("header", "events")]
     return {n: getattr(msg, n) for n in names}
+
+
+def expert_command_fields(msg: Any) -> dict[str, Any]:
+    """expert/command by the topic's historic key names (command, id, goal_forward,
+    goal_left, steer, throttle, brake, target_speed, reason, remaining_m, done,
+    noise_active, lateral_m, heading_error): from an ExpertCommand (rclpy's or a bag
+    reader's, numbers as numbers), or from the DiagnosticArray that bags recorded before
+    it carry (values as strings); {} for an empty DiagnosticArray."""
+    if hasattr(msg, "status"):
+        if not msg.status:
+            return {}
+        st = msg.status[0]
+        return {"command": st.message, **{kv.key: kv.value for kv in st.values}}
+    return {
+        "command": msg.command,
+        "id": int(msg.command_id),
+        "goal_forward": float(msg.goal_forward),
+        "goal_left": float(msg.goal_left),
+        "steer": float(msg.steer),
+        "throttle": float(msg.throttle),
+        "brake": float(msg.brake),
+        "target_speed": float(msg.target_speed),
+        "reason": msg.reason,
+        "remaining_m": float(msg.remaining_m),
+        "done": int(msg.done),
+        "noise_active": int(msg.noise_active),
+        "lateral_m": float(msg.lateral_m),
+        "heading_error": float(msg.heading_error),
+    }
 
 
 def control_msg(steer: float, throttle: float, brake: float, stamp: Time) -> VehicleControl:

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 from conftest import spin_until
-from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Path
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sdv_interfaces.msg import ExpertCommand
 
 from sdv_control.episodes import sample_episode
 from sdv_control.expert_node import ExpertNode
@@ -46,9 +46,9 @@ def test_episode_end_to_end_through_nodes_in_lockstep(ros_context):
     probe = Node("probe", context=ctx)
     commands, paths = [], []
     probe.create_subscription(
-        DiagnosticArray,
+        ExpertCommand,
         "expert/command",
-        lambda m: commands.append(m.status[0].message),
+        lambda m: commands.append(m.command),
         QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
     )
     probe.create_subscription(

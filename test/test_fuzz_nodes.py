@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from sdv_interfaces.msg import InstructionEmbedding, PolicyPrediction, SimEvent, SimEvents, VehicleControl
+from sdv_interfaces.msg import ExpertCommand, InstructionEmbedding, PolicyPrediction, SimEvent, SimEvents, VehicleControl
 from sensor_msgs.msg import Image
 
 from sdv_sim import ros_io
@@ -498,7 +498,9 @@ def test_benchmark_node_survives_any_episode_definition_and_frame(bench_node, da
         pred.header.stamp = stamp
         node._on_command(pred.command, pred, True)
     else:
-        node._on_expert_command(data.draw(diagnostic_arrays(stamp)))
+        cmd = ExpertCommand(command=data.draw(st.text(max_size=20)), steer=data.draw(ANY_FLOAT))
+        cmd.header.stamp = stamp
+        node._on_command(cmd.command, cmd, False)
 
 
 @pytest.fixture(scope="module")

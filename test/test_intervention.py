@@ -60,11 +60,10 @@ def test_a_learner_that_never_starts_is_started_by_the_expert():
 
 def test_safety_driver_node_answers_the_lockstep_with_one_of_the_two(ros_context):
     from conftest import spin_until
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from sdv_interfaces.msg import VehicleControl
+    from sdv_interfaces.msg import ExpertCommand, VehicleControl
 
     from sdv_base.ros_graph import RELIABLE
     from sdv_control.intervention_node import SafetyDriverNode
@@ -84,36 +83,32 @@ def test_safety_driver_node_answers_the_lockstep_with_one_of_the_two(ros_context
         RELIABLE,
     )
     pub_l = io.create_publisher(VehicleControl, "policy/control", RELIABLE)
-    pub_e = io.create_publisher(DiagnosticArray, "expert/command", RELIABLE)
+    pub_e = io.create_publisher(ExpertCommand, "expert/command", RELIABLE)
     pub_o = io.create_publisher(Odometry, "vehicle/odometry", RELIABLE)
     try:
         assert spin_until(
             ex, lambda: pub_l.get_subscription_count() and pub_e.get_subscription_count() and pub_o.get_subscription_count()
         )
 
-        def frame(k: int, lateral: str) -> None:
+        def frame(k: int, lateral: float) -> None:
             stamp = ros_io.stamp_of(k * 0.1)
             pub_l.publish(ros_io.control_msg(0.25, 0.5, 0.0, stamp))
-            cmd = DiagnosticArray()
+            cmd = ExpertCommand(steer=-0.1, throttle=0.3, brake=0.0, lateral_m=lateral, heading_error=0.0)
+            cmd.target_speed, cmd.reason = 8.0, "cruise"
             cmd.header.stamp = stamp
-            vals = dict(steer="-0.1", throttle="0.3", brake="0.0", lateral_m=lateral, heading_error="0.0")
-            vals |= dict(target_speed="8.0", reason="cruise")
-            cmd.status.append(
-                DiagnosticStatus(name="low_level_command", values=[KeyValue(key=a, value=b) for a, b in vals.items()])
-            )
             pub_e.publish(cmd)
             odom = Odometry()
             odom.header.stamp = stamp
             odom.twist.twist.linear.x = 5.0
             pub_o.publish(odom)
 
-        frame(1, "0.1")
+        frame(1, 0.1)
         assert spin_until(ex, lambda: len(got) == 1)
         assert got[100_000_000] == pytest.approx((0.25, 0.5, 0.0))  # the learner's
-        frame(2, "1.5")
+        frame(2, 1.5)
         assert spin_until(ex, lambda: len(got) == 2)
         assert got[200_000_000] == pytest.approx((-0.1, 0.3, 0.0))  # off the lane: the expert's
-        frame(3, "nan")
+        frame(3, float("nan"))
         assert spin_until(ex, lambda: len(got) == 3)
         assert got[300_000_000] == pytest.approx((0.0, 0.0, 1.0)) and node.bad_inputs == 1  # unreadable: brake
         assert node.rule.summary()["takeovers"] == {"off_lane": 1}

@@ -10,6 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/SimEvent.msg"
   "msg/SimEvents.msg"
   "msg/InstructionEmbedding.msg"
+  "msg/ExpertCommand.msg"
   DEPENDENCIES std_msgs
 )
 ament_export_dependencies(rosidl_default_runtime)

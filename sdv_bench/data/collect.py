@@ -108,9 +108,9 @@ class CollectionWorker:
         decision: str = "supervised",
     ):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.node import Node
         from rclpy.parameter import Parameter
+        from sdv_interfaces.msg import ExpertCommand
         from std_msgs.msg import String
 
         from sdv_base.ros_graph import EVENTS, INSTRUCTION, ComposedGraph
@@ -174,14 +174,14 @@ class CollectionWorker:
         self.io = Node("collector", context=self.ctx)
         self.pub_instruction = self.io.create_publisher(String, "instruction/text", INSTRUCTION)
         self.commands: dict[int, str] = {}
-        self.io.create_subscription(DiagnosticArray, "expert/command", self._on_command, EVENTS)
+        self.io.create_subscription(ExpertCommand, "expert/command", self._on_command, EVENTS)
         for n in (self.sim, self.expert, self.recorder, self.io, *learners):
             self.graph.add(n)
         self.ex = self.graph.executor
         self._towns: dict = {}
 
     def _on_command(self, msg) -> None:
-        self.commands[self.ros_io.stamp_ns(msg.header.stamp)] = msg.status[0].message
+        self.commands[self.ros_io.stamp_ns(msg.header.stamp)] = msg.command
 
     def _place(self, plan: EpisodePlan, seed: int, spec: Any) -> None:
         """town_sim's parameters for the episode (taken at the next reset)."""

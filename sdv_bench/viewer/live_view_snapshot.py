@@ -141,7 +141,7 @@ def _draw(last: dict[str, tuple[dict, bytes]], path: str, title: str) -> None:
         img = _raw_image(last, topic)
         if img is not None:
             ax.imshow(img)
-            ax.set_title(f"{topic} (foxglove.RawImage rgb8, {img.shape[1]}x{img.shape[0]}, camera_optical)", fontsize=9)
+            ax.set_title(f"{topic}\n(foxglove.RawImage rgb8, {img.shape[1]}x{img.shape[0]}, camera_optical)", fontsize=9)
     ax = fig.add_subplot(gs[1, 2])
     ax.axis("off")
     tree = json.loads(last.get("/tf tree", ({}, b"{}"))[1])

@@ -114,15 +114,20 @@ class ViewerNode(Node):
         self.trajectory: list[tuple[float, float]] = []
         self.car: tuple[float, float, float] | None = None
         self.counts = {"frames_sent": 0, "bad_frames": 0}
-        self._last_sent = self._last_map = 0.0
+        self._last_sent = self._last_map = self._last_seg_sent = 0.0
         self.get_logger().info(f"viewer: Foxglove WebSocket server on ws://{self.get_parameter('host').value}:{self.server.port}")
 
     # --- inputs ----------------------------------------------------------------------------
     def _on_seg(self, msg: Image) -> None:
         try:
-            self.segs[ros_io.stamp_ns(msg.header.stamp)] = ros_io.image_array(msg)
+            seg = self.segs[ros_io.stamp_ns(msg.header.stamp)] = ros_io.image_array(msg)
         except ValueError as exc:
             self._bad(f"segmentation: {exc}")
+            return
+        now = time.monotonic()
+        if now - self._last_seg_sent >= self.period:  # its own rate: it comes after its camera frame
+            self._last_seg_sent = now
+            self._raw(self.ch_seg, msg.header.stamp, colorize(seg))
         while len(self.segs) > 10:
             self.segs.pop(next(iter(self.segs)))
 
@@ -232,8 +237,6 @@ class ViewerNode(Node):
             return
         seg = self.segs.get(ros_io.stamp_ns(msg.header.stamp))
         self._raw(self.ch_rgb, msg.header.stamp, rgb)
-        if seg is not None:
-            self._raw(self.ch_seg, msg.header.stamp, colorize(seg))
         img = overlay_frame(rgb, seg, prediction_lines(self.instruction, self.status, self.pred), scale=self.scale)
         self.ch_image.log(
             CompressedImage(

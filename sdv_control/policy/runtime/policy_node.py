@@ -32,7 +32,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from sdv_interfaces.msg import InstructionEmbedding, PolicyPrediction, VehicleControl
+from sdv_interfaces.msg import ExpertCommand, InstructionEmbedding, PolicyPrediction, VehicleControl
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
@@ -165,7 +165,7 @@ class PolicyNode(Node):
         self.instruction_text: str | None = None
         self._reads_text = bool(getattr(self.runner, "needs_text", False))  # a memory policy reading the plan
         if GUIDANCE in needs:
-            self.create_subscription(DiagnosticArray, "expert/command", self._into(GUIDANCE), RELIABLE)
+            self.create_subscription(ExpertCommand, "expert/command", self._into(GUIDANCE), RELIABLE)
         self.create_timer(0.05, self._expire, clock=WALL)  # wall seconds, whatever use_sim_time says
         self.embedding: np.ndarray | None = None
         self.instruction_seq = 0  # instructions received; each prediction names the one it used
@@ -312,7 +312,7 @@ class PolicyNode(Node):
                 key=self.instruction_seq,
                 text=self.instruction_text,
             )
-            guide = {kv.key: kv.value for kv in f[GUIDANCE].status[0].values} if GUIDANCE in f and f[GUIDANCE].status else {}
+            guide = ros_io.expert_command_fields(f[GUIDANCE]) if GUIDANCE in f else {}
             if guide:
                 frame.guidance = {k: guide.get(v) for k, v in GUIDE_KEYS.items()}
             if DEPTH in f:

@@ -19,11 +19,10 @@ from __future__ import annotations
 
 import json
 
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from sdv_interfaces.msg import ExpertCommand, PolicyPrediction, SimEvents
+from sdv_interfaces.msg import ExpertCommand, GroundTruth, PolicyPrediction, SimEvents
 from std_msgs.msg import String
 
 from sdv_base import safe_json
@@ -59,7 +58,7 @@ class BenchmarkNode(Node):
         self.create_subscription(String, "benchmark/episode", self._on_episode, LATCHED)
         self.create_subscription(Odometry, "vehicle/odometry", lambda m: self._part(m.header.stamp, "odom", m), RELIABLE)
         self.create_subscription(SimEvents, "sim/events", lambda m: self._part(m.header.stamp, "events", m), RELIABLE)
-        self.create_subscription(DiagnosticArray, "sim/ground_truth", lambda m: self._part(m.header.stamp, "gt", m), RELIABLE)
+        self.create_subscription(GroundTruth, "sim/ground_truth", lambda m: self._part(m.header.stamp, "gt", m), RELIABLE)
         self.create_subscription(PoseArray, "sim/npc_poses", lambda m: self._part(m.header.stamp, "npcs", m), RELIABLE)
         # The agent's command: the policy's prediction where a policy drives (an expert that
         # only advises a privileged baseline publishes the route's own command, which would

@@ -18,7 +18,7 @@ from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from sdv_interfaces.msg import ExpertCommand, VehicleControl
+from sdv_interfaces.msg import ExpertCommand, GroundTruth, VehicleControl
 from std_msgs.msg import String
 
 from sdv_base import safe_json
@@ -76,7 +76,7 @@ class ExpertNode(Node):
         self._speed = 0.0
         self.create_subscription(String, "instruction/intent", self._on_intent, LATCHED)
         self.create_subscription(String, "instruction/normalized", self._on_normalized, LATCHED)
-        self.create_subscription(DiagnosticArray, "sim/ground_truth", self._on_gt, RELIABLE)
+        self.create_subscription(GroundTruth, "sim/ground_truth", self._on_gt, RELIABLE)
         self.create_subscription(PoseArray, "sim/npc_poses", self._on_npcs, RELIABLE)
         self.create_timer(0.5, self._check_alive, clock=WALL)
         self.town = None
@@ -122,7 +122,7 @@ class ExpertNode(Node):
         self._speed = float(msg.twist.twist.linear.x)
         self._part(msg.header.stamp, "odom", msg)
 
-    def _on_gt(self, msg: DiagnosticArray) -> None:
+    def _on_gt(self, msg: GroundTruth | DiagnosticArray) -> None:
         self._part(msg.header.stamp, "gt", ros_io.parse_ground_truth(msg))
 
     def _on_npcs(self, msg: PoseArray) -> None:

@@ -75,7 +75,7 @@ RECORDED_TOPICS: dict[str, str] = {
     "vehicle/imu": "sensor_msgs/msg/Imu",
     "vehicle/gnss": "sensor_msgs/msg/NavSatFix",
     "vehicle/control": "sdv_interfaces/msg/VehicleControl",
-    "sim/ground_truth": "diagnostic_msgs/msg/DiagnosticArray",
+    "sim/ground_truth": "sdv_interfaces/msg/GroundTruth",
     "sim/events": "sdv_interfaces/msg/SimEvents",
     "expert/command": "sdv_interfaces/msg/ExpertCommand",
     "instruction/text": "std_msgs/msg/String",

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from sdv_sim.ros_io import expert_command_fields
+from sdv_sim.ros_io import expert_command_fields, parse_ground_truth
 from sdv_sim.splits import split_of
 
 from .bag_io import EPISODE_FILE, BagIntegrityError, decompress_image, topic_of, verify_checksums, verify_counts
@@ -57,10 +57,6 @@ POSE_FIELDS = ("x", "y", "yaw")  # the car's pose per frame (odometry, map frame
 
 class BagError(Exception):
     pass
-
-
-def _kv(status: Any) -> dict[str, str]:
-    return {kv.key: kv.value for kv in status.values}
 
 
 def _fnum(v: str | float) -> float:
@@ -160,7 +156,7 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
                     # sensor_msgs/Joy axes [steer, throttle, brake] in bags before sdv_interfaces
                     f["exec"] = tuple(float(a) for a in msg.axes[:3]) if hasattr(msg, "axes") else control_of(msg)
                 elif topic == "sim/ground_truth":
-                    f["gt"] = {s.name: _kv(s) for s in msg.status}
+                    f["gt"] = parse_ground_truth(msg)  # a GroundTruth, or a DiagnosticArray in older bags
                 else:
                     f["cmd"] = expert_command_fields(msg)  # an ExpertCommand, or a DiagnosticArray in older bags
     except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds on damaged files

@@ -12,10 +12,9 @@ from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray, TransformStamped
 from nav_msgs.msg import Odometry
-from sdv_interfaces.msg import SimEvent, SimEvents, VehicleControl
+from sdv_interfaces.msg import GroundTruth, SimEvent, SimEvents, VehicleControl, VisibleBuilding
 from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix, NavSatStatus
 from tf2_msgs.msg import TFMessage
 
@@ -189,57 +188,62 @@ def gnss_msg(obs: Observation, stamp: Time, noise_m: float) -> NavSatFix:
     return msg
 
 
-def _kv(**kw) -> list[KeyValue]:
-    return [KeyValue(key=k, value=str(v)) for k, v in kw.items()]
-
-
-def ground_truth_msg(obs: Observation, stamp: Time) -> DiagnosticArray:
-    """The auxiliary-head labels and the visible buildings, as named key/value groups."""
-    msg = DiagnosticArray()
-    msg.header.stamp = stamp
+def ground_truth_msg(obs: Observation, stamp: Time) -> GroundTruth:
+    """The auxiliary heads' labels and the visible buildings of a frame."""
+    nan = float("nan")
     tl, sl, ss = obs.traffic_light, obs.speed_limit_sign, obs.stop_sign
-    msg.status.append(
-        DiagnosticStatus(
-            name="traffic_light",
-            values=_kv(
-                present=int(tl is not None),
-                id=tl.id if tl else -1,
-                state=tl.state if tl else "none",
-                distance_m=f"{tl.distance_m:.2f}" if tl else "nan",
-            ),
-        )
-    )
-    msg.status.append(
-        DiagnosticStatus(
-            name="speed_limit",
-            values=_kv(
-                in_force_kmh=obs.speed_limit_kmh,
-                sign_present=int(sl is not None),
-                sign_value_kmh=sl.value if sl else 0,
-                sign_distance_m=f"{sl.distance_m:.2f}" if sl else "nan",
-            ),
-        )
-    )
-    msg.status.append(
-        DiagnosticStatus(
-            name="stop_sign",
-            values=_kv(present=int(ss is not None), id=ss.id if ss else -1, distance_m=f"{ss.distance_m:.2f}" if ss else "nan"),
-        )
-    )
-    msg.status.append(DiagnosticStatus(name="lane", values=_kv(lane_id=obs.lane_id if obs.lane_id is not None else -1)))
-    msg.status.append(
-        DiagnosticStatus(
-            name="visible_buildings",
-            values=[
-                KeyValue(key=str(v.id), value=f"{v.description};{v.pixels};{v.distance_m:.2f}") for v in obs.visible_buildings
-            ],
-        )
-    )
+    msg = GroundTruth()
+    msg.header.stamp = stamp
+    msg.light_present, msg.light_id = tl is not None, int(tl.id) if tl else -1
+    msg.light_state, msg.light_distance_m = (tl.state, float(tl.distance_m)) if tl else ("none", nan)
+    msg.speed_limit_kmh = int(obs.speed_limit_kmh)
+    msg.limit_sign_present, msg.limit_sign_kmh = sl is not None, int(sl.value) if sl else 0
+    msg.limit_sign_distance_m = float(sl.distance_m) if sl else nan
+    msg.stop_sign_present, msg.stop_sign_id = ss is not None, int(ss.id) if ss else -1
+    msg.stop_sign_distance_m = float(ss.distance_m) if ss else nan
+    msg.lane_id = int(obs.lane_id) if obs.lane_id is not None else -1
+    msg.visible_buildings = [
+        VisibleBuilding(id=int(v.id), description=v.description, pixels=int(v.pixels), distance_m=float(v.distance_m))
+        for v in obs.visible_buildings
+    ]
     return msg
 
 
-def parse_ground_truth(msg: DiagnosticArray) -> dict[str, dict[str, str]]:
-    return {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}
+def parse_ground_truth(msg: Any) -> dict[str, dict[str, str]]:
+    """sim/ground_truth as named key/value groups of strings: traffic_light (present, id,
+    state, distance_m), speed_limit (in_force_kmh, sign_present, sign_value_kmh,
+    sign_distance_m), stop_sign (present, id, distance_m), lane (lane_id),
+    visible_buildings (id: 'description;pixels;distance_m'). This is the form the topic had
+    as a DiagnosticArray, which bags recorded before GroundTruth still carry; both read the
+    same, with the same formatting (distances to 2 decimals, "nan" where there is none),
+    so every reader (the expert, the benchmark, the dataset's labels) is unchanged."""
+    if hasattr(msg, "status"):
+        return {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}
+
+    def dist(present: bool, v: float) -> str:
+        return f"{v:.2f}" if present else "nan"
+
+    return {
+        "traffic_light": {
+            "present": str(int(msg.light_present)),
+            "id": str(msg.light_id),
+            "state": msg.light_state,
+            "distance_m": dist(msg.light_present, msg.light_distance_m),
+        },
+        "speed_limit": {
+            "in_force_kmh": str(msg.speed_limit_kmh),
+            "sign_present": str(int(msg.limit_sign_present)),
+            "sign_value_kmh": str(msg.limit_sign_kmh),
+            "sign_distance_m": dist(msg.limit_sign_present, msg.limit_sign_distance_m),
+        },
+        "stop_sign": {
+            "present": str(int(msg.stop_sign_present)),
+            "id": str(msg.stop_sign_id),
+            "distance_m": dist(msg.stop_sign_present, msg.stop_sign_distance_m),
+        },
+        "lane": {"lane_id": str(msg.lane_id)},
+        "visible_buildings": {str(v.id): f"{v.description};{v.pixels};{v.distance_m:.2f}" for v in msg.visible_buildings},
+    }
 
 
 def events_msg(obs: Observation, stamp: Time, extra: dict[str, int] | None = None) -> SimEvents:

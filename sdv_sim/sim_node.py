@@ -16,13 +16,12 @@ from __future__ import annotations
 import math
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from sdv_interfaces.msg import SimEvents, VehicleControl
+from sdv_interfaces.msg import GroundTruth, SimEvents, VehicleControl
 from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -111,7 +110,7 @@ class TownSimNode(Node):
         # Odometry, ground truth and events are small and every lockstep consumer needs
         # every frame of them, so they are reliable.
         self.pub_odom = self.create_publisher(Odometry, "vehicle/odometry", RELIABLE)
-        self.pub_gt = self.create_publisher(DiagnosticArray, "sim/ground_truth", RELIABLE)
+        self.pub_gt = self.create_publisher(GroundTruth, "sim/ground_truth", RELIABLE)
         self.pub_npcs = self.create_publisher(PoseArray, "sim/npc_poses", RELIABLE)
         self.pub_events = self.create_publisher(SimEvents, "sim/events", EVENTS)
         self.pub_town = self.create_publisher(String, "sim/town", LATCHED)

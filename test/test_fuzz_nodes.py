@@ -390,6 +390,36 @@ def ground_truths(draw, stamp):
     return m
 
 
+@st.composite
+def typed_ground_truths(draw, stamp):
+    """A GroundTruth with any values its types allow (NaN distances, any state text)."""
+    from sdv_interfaces.msg import GroundTruth, VisibleBuilding
+
+    i32 = st.integers(-(2**31), 2**31 - 1)
+    m = GroundTruth(
+        light_present=draw(st.booleans()),
+        light_id=draw(i32),
+        light_state=draw(st.one_of(st.sampled_from(["red", "green", "yellow", "none"]), st.text(max_size=8))),
+        light_distance_m=draw(ANY_FLOAT),
+        speed_limit_kmh=draw(i32),
+        limit_sign_present=draw(st.booleans()),
+        limit_sign_distance_m=draw(ANY_FLOAT),
+        stop_sign_present=draw(st.booleans()),
+        stop_sign_distance_m=draw(ANY_FLOAT),
+        lane_id=draw(i32),
+    )
+    m.visible_buildings = draw(
+        st.lists(
+            st.builds(
+                VisibleBuilding, id=i32, description=st.text(max_size=20), pixels=st.integers(0, 2**32 - 1), distance_m=ANY_FLOAT
+            ),
+            max_size=3,
+        )
+    )
+    m.header.stamp = stamp
+    return m
+
+
 def _frame_msgs(draw_floats, stamp):
     """Odometry and NPC poses of any values at one stamp."""
     from geometry_msgs.msg import Pose, PoseArray
@@ -450,7 +480,7 @@ def test_expert_survives_any_town_ground_truth_odometry_and_npcs(expert, sim, da
     if at_spawn:
         odom.pose.pose.orientation.z, odom.pose.pose.orientation.w = math.sin(sim.obs.yaw / 2), math.cos(sim.obs.yaw / 2)
     n = len(node.sent)
-    node._on_gt(data.draw(st.one_of(ground_truths(stamp), diagnostic_arrays(stamp))))
+    node._on_gt(data.draw(st.one_of(typed_ground_truths(stamp), ground_truths(stamp), diagnostic_arrays(stamp))))
     node._on_npcs(npcs)
     node._on_odom(odom)
     assert len(node.sent) == n + 1  # the frame is answered, once
@@ -485,7 +515,7 @@ def test_benchmark_node_survives_any_episode_definition_and_frame(bench_node, da
     odom, npcs = _frame_msgs(floats, stamp)
     node._part(stamp, "odom", odom)
     node._part(stamp, "events", data.draw(sim_events(stamp)))
-    node._part(stamp, "gt", data.draw(st.one_of(ground_truths(stamp), diagnostic_arrays(stamp))))
+    node._part(stamp, "gt", data.draw(st.one_of(typed_ground_truths(stamp), ground_truths(stamp), diagnostic_arrays(stamp))))
     node._part(stamp, "npcs", npcs)
     if policy:
         pred = PolicyPrediction(

@@ -76,3 +76,86 @@ def test_the_policy_prediction_reads_back_with_the_topic_key_names():
     assert close(d["lane_clearance_m"], 0.8) and close(d["steer_added"], 0.05)
     assert d["junctions_passed"] == 1 and d["manoeuvres"] == ["L"] and d["in_junction"] is True and d["bends"] == 2
     assert d["governing"] == "red_light" and "light_distance_m" not in d and "landmark_evidence" not in d
+
+
+def _legacy_ground_truth(obs):
+    """sim/ground_truth as town_sim published it before GroundTruth (a DiagnosticArray of
+    strings), kept here to check the typed message reads back the same."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    kv = lambda **kw: [KeyValue(key=k, value=str(v)) for k, v in kw.items()]  # noqa: E731
+    tl, sl, ss = obs.traffic_light, obs.speed_limit_sign, obs.stop_sign
+    m = DiagnosticArray()
+    m.status = [
+        DiagnosticStatus(
+            name="traffic_light",
+            values=kv(
+                present=int(tl is not None),
+                id=tl.id if tl else -1,
+                state=tl.state if tl else "none",
+                distance_m=f"{tl.distance_m:.2f}" if tl else "nan",
+            ),
+        ),
+        DiagnosticStatus(
+            name="speed_limit",
+            values=kv(
+                in_force_kmh=obs.speed_limit_kmh,
+                sign_present=int(sl is not None),
+                sign_value_kmh=sl.value if sl else 0,
+                sign_distance_m=f"{sl.distance_m:.2f}" if sl else "nan",
+            ),
+        ),
+        DiagnosticStatus(
+            name="stop_sign",
+            values=kv(present=int(ss is not None), id=ss.id if ss else -1, distance_m=f"{ss.distance_m:.2f}" if ss else "nan"),
+        ),
+        DiagnosticStatus(name="lane", values=kv(lane_id=obs.lane_id if obs.lane_id is not None else -1)),
+        DiagnosticStatus(
+            name="visible_buildings",
+            values=[
+                KeyValue(key=str(v.id), value=f"{v.description};{v.pixels};{v.distance_m:.2f}") for v in obs.visible_buildings
+            ],
+        ),
+    ]
+    return m
+
+
+def test_the_typed_ground_truth_reads_back_as_the_diagnostic_array_did():
+    """Every reader of sim/ground_truth (the expert, the benchmark, the dataset's labels)
+    sees the same strings from a GroundTruth as from the DiagnosticArray it replaced (and
+    that older bags carry), over a real drive past lights, signs and buildings; distances
+    may differ in the last of their two decimals (float32 on the wire)."""
+    import math
+
+    from sdv_sim import ros_io
+    from sdv_sim.camera import CameraConfig
+    from sdv_sim.sim_env import EpisodeConfig, SimConfig, TownEnv
+
+    env = TownEnv(SimConfig(camera=CameraConfig(width=64, height=32)))
+    seen = {"light": 0, "sign": 0, "building": 0}
+    try:
+        for k in range(1200):
+            if k % 150 == 0:  # a new spawn every 15 s: lights, signs and buildings all come by
+                obs, _ = env.reset(options=EpisodeConfig("dense", 1100, k // 150, "clear_noon", 0, None))
+            old = ros_io.parse_ground_truth(_legacy_ground_truth(obs))
+            new = ros_io.parse_ground_truth(ros_io.ground_truth_msg(obs, ros_io.stamp_of(k * 0.1)))
+            assert old.keys() == new.keys()
+            for group in old:
+                assert old[group].keys() == new[group].keys(), group
+                for key, a in old[group].items():
+                    b = new[group][key]
+                    if group == "visible_buildings":
+                        (da, pa, xa), (db, pb, xb) = a.rsplit(";", 2), b.rsplit(";", 2)
+                        assert (da, pa) == (db, pb) and abs(float(xa) - float(xb)) <= 0.011
+                    elif key.endswith("distance_m") and a != "nan":
+                        assert abs(float(a) - float(b)) <= 0.011, (group, key, a, b)
+                    else:
+                        assert a == b, (group, key, a, b)
+            seen["light"] += old["traffic_light"]["present"] == "1"
+            seen["sign"] += old["speed_limit"]["sign_present"] == "1" or old["stop_sign"]["present"] == "1"
+            seen["building"] += bool(old["visible_buildings"])
+            obs, *_ = env.step(0.0, 0.35, 0.0)
+            assert math.isfinite(obs.x)
+    finally:
+        env.close()
+    assert all(n > 0 for n in seen.values()), seen  # the comparison met every kind of label

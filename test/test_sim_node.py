@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 
 from conftest import spin_until
-from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sdv_interfaces.msg import SimEvents, VehicleControl
+from sdv_interfaces.msg import GroundTruth, SimEvents, VehicleControl
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -32,7 +31,7 @@ class Driver(Node):
         self.pub = self.create_publisher(VehicleControl, "vehicle/control", RELIABLE)
         self.create_subscription(Odometry, "vehicle/odometry", self.on_odom, RELIABLE)
         self.create_subscription(
-            DiagnosticArray, "sim/ground_truth", lambda m: self.gt_stamps.append(ros_io.stamp_ns(m.header.stamp)), RELIABLE
+            GroundTruth, "sim/ground_truth", lambda m: self.gt_stamps.append(ros_io.stamp_ns(m.header.stamp)), RELIABLE
         )
         self.create_subscription(SimEvents, "sim/events", self.events.append, RELIABLE)
         self.create_subscription(

@@ -11,6 +11,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/SimEvents.msg"
   "msg/InstructionEmbedding.msg"
   "msg/ExpertCommand.msg"
+  "msg/VisibleBuilding.msg"
+  "msg/GroundTruth.msg"
   DEPENDENCIES std_msgs
 )
 ament_export_dependencies(rosidl_default_runtime)

@@ -28,11 +28,10 @@ from typing import Any
 import cv2
 import numpy as np
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from sdv_interfaces.msg import ExpertCommand, InstructionEmbedding, PolicyPrediction, VehicleControl
+from sdv_interfaces.msg import ExpertCommand, GroundTruth, InstructionEmbedding, PolicyPrediction, VehicleControl
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
@@ -159,7 +158,7 @@ class PolicyNode(Node):
         if DEPTH in needs:
             self.create_subscription(Image, "camera/depth/image_raw", self._into(DEPTH), CAMERA_QOS)
         if GROUND_TRUTH in needs:
-            self.create_subscription(DiagnosticArray, "sim/ground_truth", self._into(GROUND_TRUTH), RELIABLE)
+            self.create_subscription(GroundTruth, "sim/ground_truth", self._into(GROUND_TRUTH), RELIABLE)
         if TEXT in needs:  # the runner embeds the text itself (ModelV1)
             self.create_subscription(String, "instruction/text", self._on_text, LATCHED_TEXT)
         self.instruction_text: str | None = None

@@ -55,12 +55,12 @@ def node_rate(checkpoint: str, bag: str, rate_hz: float, seconds: float) -> dict
     from sensor_msgs.msg import Image
 
     from sdv_base.ros_graph import best_effort, reliable
-    from sdv_data.bag_io import decompress_image, topic_of
+    from sdv_data.bag_io import decompress_image, image_of
     from sdv_sim import ros_io
 
     frames = []
     with AnyReader([Path(bag)]) as r:
-        conns = [c for c in r.connections if topic_of(c) == "camera/rgb/compressed"]
+        conns = [c for c in r.connections if image_of(c.topic) == "rgb"]
         for c, _t, raw in r.messages(connections=conns):
             frames.append(decompress_image(r.deserialize(raw, c.msgtype)))
     dom = str(70 + os.getpid() % 20)

@@ -3,9 +3,10 @@
 A bag is written under `<out>/.partial/<name>/` and renamed to `<out>/<name>/` only
 when complete (os.rename is atomic), so an interrupted run never leaves a half bag that
 looks whole. Messages arrive serialized and are written as they came, except camera
-images, which are re-encoded as sensor_msgs/CompressedImage on `<topic>/compressed`
-(PNG, lossless: RGB as is, class ids as 8-bit, depth as 16-bit millimetres with 65535
-for sky / beyond 65.5 m), as image_transport would name them.
+images, which are re-encoded as sensor_msgs/CompressedImage (PNG, lossless: RGB as is,
+class ids as 8-bit) on `<topic>/compressed`, and depth as image_transport's
+compressedDepth (16-bit millimetres, 0 for sky / beyond 65.5 m) on
+`<topic>/compressedDepth`, as image_transport names them.
 """
 
 from __future__ import annotations
@@ -63,7 +64,11 @@ EPISODE_FILE = "episode.json"
 SUMS_FILE = "SHA256SUMS"  # `sha256sum -c SHA256SUMS` in the bag folder checks it too
 SEALED_KEY = "sealed"
 PARTIAL_DIR = ".partial"
-DEPTH_FORMAT = "16UC1; png; depth_mm"
+LEGACY_DEPTH_FORMAT = "16UC1; png; depth_mm"  # sdv's own, before image_transport's compressedDepth
+DEPTH_FORMAT = "16UC1; compressedDepth png"
+# compressed_depth_image_transport's ConfigHeader before the PNG: int32 format (INV_DEPTH,
+# 0) and two float32 quantisation parameters, unused for a 16-bit depth image
+DEPTH_HEADER = struct.pack("<iff", 0, 0.0, 0.0)
 
 # The topics sdv records, with their types; images are stored compressed.
 RECORDED_TOPICS: dict[str, str] = {
@@ -132,9 +137,31 @@ def offered_qos(topic: str, sensor_reliable: bool = False) -> Qos:
 
 
 def stored_topic(topic: str, compress: bool) -> str:
-    """The name a topic is stored under: absolute, as rosbag2 writes it (`/camera/rgb/compressed`)."""
-    name = topic.replace("/image_raw", "/compressed") if compress and topic in IMAGE_TOPICS else topic
-    return "/" + name.lstrip("/")
+    """The name a topic is stored under: absolute, as rosbag2 writes it, and a compressed
+    image under image_transport's name for its transport (`/camera/rgb/image_raw/compressed`,
+    `/camera/depth/image_raw/compressedDepth`), as `ros2 bag record` of an image_transport
+    publisher would store it."""
+    if compress and topic in IMAGE_TOPICS:
+        topic += "/compressedDepth" if topic == "camera/depth/image_raw" else "/compressed"
+    return "/" + topic.lstrip("/")
+
+
+def image_of(stored: str) -> str | None:
+    """The camera ('rgb', 'depth', 'semantic') whose compressed frames a stored topic holds,
+    under today's names or those of bags recorded before them (`camera/rgb/compressed`);
+    None for any other topic."""
+    parts = stored.strip("/").split("/")
+    if len(parts) >= 3 and parts[0] == "camera" and parts[-1] in ("compressed", "compressedDepth"):
+        if parts[1:-1] in (
+            ["rgb"],
+            ["depth"],
+            ["semantic"],
+            ["rgb", "image_raw"],
+            ["depth", "image_raw"],
+            ["semantic", "image_raw"],
+        ):
+            return parts[1]
+    return None
 
 
 def topic_of(conn: Any) -> str:
@@ -163,30 +190,37 @@ def compress_image(raw: bytes) -> bytes:
     elif enc == "mono8":
         arr, fmt = data.reshape(h, w), "mono8; png compressed mono8"
     elif enc == "32FC1":
+        # millimetres in 16 bits (REP 118), 0 where nothing is measured: sky, or beyond 65.5 m
         d = data.view(np.float32).reshape(h, w)
-        arr = np.where(np.isfinite(d) & (d < 65.5), np.round(d * 1000.0), 65535).astype(np.uint16)
+        arr = np.where(np.isfinite(d) & (d < 65.5), np.maximum(np.round(d * 1000.0), 1), 0).astype(np.uint16)
         fmt = DEPTH_FORMAT
     else:
         raise ValueError(f"cannot compress image encoding {enc!r}")
     ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise ValueError("PNG encoding failed")
+    payload = (DEPTH_HEADER if fmt == DEPTH_FORMAT else b"") + buf.tobytes()
     Msg = TYPESTORE.types["sensor_msgs/msg/CompressedImage"]
-    msg = Msg(header=img.header, format=fmt, data=np.frombuffer(buf.tobytes(), np.uint8))
+    msg = Msg(header=img.header, format=fmt, data=np.frombuffer(payload, np.uint8))
     return bytes(TYPESTORE.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage"))
 
 
 def decompress_image(msg: Any) -> np.ndarray:
     """A deserialized CompressedImage back to RGB (H,W,3) uint8, ids (H,W) uint8 or depth (H,W) float32 m."""
     buf = np.asarray(msg.data, np.uint8)
+    depth = "compressedDepth" in msg.format
+    if depth:  # image_transport's compressedDepth: a 12-byte ConfigHeader, then the PNG
+        if not msg.format.startswith("16UC1"):
+            raise ValueError(f"unsupported depth format {msg.format!r}; sdv writes {DEPTH_FORMAT!r}")
+        buf = buf[len(DEPTH_HEADER) :]
     arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
     if arr is None:
         raise ValueError(f"cannot decode compressed image ({msg.format})")
     if msg.format.startswith("rgb8"):
         return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
-    if msg.format == DEPTH_FORMAT:
+    if depth or msg.format == LEGACY_DEPTH_FORMAT:
         d = arr.astype(np.float32) / 1000.0
-        d[arr == 65535] = np.inf
+        d[arr == (0 if depth else 65535)] = np.inf
         return d
     return arr
 
@@ -397,7 +431,7 @@ def verify_bag(bag: Path) -> int:
         with AnyReader([Path(bag)]) as reader:
             for conn, _t, raw in reader.messages():
                 msg = reader.deserialize(raw, conn.msgtype)
-                if conn.topic.endswith("/compressed"):
+                if image_of(conn.topic):
                     decompress_image(msg)
                 counts[topic_of(conn)] = counts.get(topic_of(conn), 0) + 1
     except BagIntegrityError:

@@ -28,7 +28,7 @@ from torch.utils.data import Dataset
 from sdv_sim.ros_io import expert_command_fields, parse_ground_truth
 from sdv_sim.splits import split_of
 
-from .bag_io import EPISODE_FILE, BagIntegrityError, decompress_image, topic_of, verify_checksums, verify_counts
+from .bag_io import EPISODE_FILE, BagIntegrityError, decompress_image, image_of, topic_of, verify_checksums, verify_counts
 
 log = logging.getLogger("sdv.dataset")
 CACHE_VERSION = 2
@@ -134,10 +134,8 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
                     text: Any = reader.deserialize(raw, conn.msgtype)
                     instruction = text.data
                     continue
-                if topic not in (
-                    "camera/rgb/compressed",
-                    "camera/depth/compressed",
-                    "camera/semantic/compressed",
+                camera = image_of(topic)
+                if camera is None and topic not in (
                     "vehicle/odometry",
                     "sim/ground_truth",
                     "expert/command",
@@ -147,8 +145,8 @@ def decode_bag(bag: Path) -> tuple[dict[str, np.ndarray], dict]:
                 msg: Any = reader.deserialize(raw, conn.msgtype)
                 stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
                 f = frames.setdefault(stamp, {})
-                if topic.endswith("/compressed"):
-                    f[topic.split("/")[1]] = decompress_image(msg)
+                if camera is not None:
+                    f[camera] = decompress_image(msg)
                 elif topic == "vehicle/odometry":
                     f["speed"] = msg.twist.twist.linear.x
                     f["pose"] = _pose(msg)

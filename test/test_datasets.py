@@ -13,6 +13,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -91,8 +92,14 @@ def test_a_recorded_bag_decodes_whole_in_the_mcap_ros2_reader_foxglove_uses(reco
             assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
             if channel.topic == "/vehicle/odometry":
                 assert decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec == message.log_time
-            if channel.topic == "/camera/rgb/compressed":
+            if channel.topic == "/camera/rgb/image_raw/compressed":  # image_transport's names
                 assert decoded.format.startswith("rgb8") and len(decoded.data) > 100
+            if channel.topic == "/camera/depth/image_raw/compressedDepth":
+                # compressed_depth_image_transport's layout: a 12-byte ConfigHeader, then a
+                # 16-bit PNG of millimetres (0: nothing measured), decoded here as it decodes it
+                assert decoded.format == "16UC1; compressedDepth png"
+                mm = cv2.imdecode(np.frombuffer(bytes(decoded.data[12:]), np.uint8), cv2.IMREAD_UNCHANGED)
+                assert mm.dtype == np.uint16 and mm.shape == (40, 80) and 0 < mm.max() <= 65500
     assert all(t.startswith("/") for t in counts)
     assert {t.lstrip("/"): n for t, n in counts.items()} == meta["message_counts"]
 
@@ -124,6 +131,19 @@ def test_bag_metadata_is_what_ros2_bag_record_writes(recorded):
             for t in reader.deserialize(raw, conn.msgtype).transforms:
                 frames[t.child_frame_id] = t.header.frame_id
     assert frames == {"odom": "map", "base_link": "odom", "camera_link": "base_link", "camera_optical": "camera_link"}
+
+
+def test_bags_recorded_before_image_transport_names_still_read(tmp_path):
+    """An image under the old stored name and sdv's old depth format reads as before."""
+    from sdv_data.bag_io import LEGACY_DEPTH_FORMAT, image_of
+
+    assert image_of("/camera/rgb/compressed") == "rgb" and image_of("/camera/depth/image_raw/compressedDepth") == "depth"
+    mm = np.array([[1500, 65535]], np.uint16)
+    ok, buf = cv2.imencode(".png", mm)
+    from types import SimpleNamespace
+
+    d = decompress_image(SimpleNamespace(format=LEGACY_DEPTH_FORMAT, data=np.frombuffer(buf.tobytes(), np.uint8)))
+    assert d[0, 0] == np.float32(1.5) and np.isinf(d[0, 1])
 
 
 def test_image_compression_is_lossless(recorded):

@@ -39,6 +39,8 @@ def test_colcon_build_installs_nodes_for_ros2_run(tmp_path):
             shutil.copytree(src, ws / "src" / "sdv" / name, ignore=shutil.ignore_patterns("__pycache__"))
         elif os.path.exists(src):
             shutil.copy(src, ws / "src" / "sdv" / name)
+    # the graph's messages are a package of their own, built beside sdv (a full install has tf2_msgs)
+    shutil.copytree(os.path.join(ROOT, "interfaces", "sdv_interfaces"), ws / "src" / "sdv_interfaces")
     colcon = os.path.join(os.path.dirname(sys.executable), "colcon")
     r = subprocess.run([colcon, "build", "--base-paths", "src"], cwd=ws, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -47,6 +49,7 @@ def test_colcon_build_installs_nodes_for_ros2_run(tmp_path):
         assert (lib / node).is_file() and os.access(lib / node, os.X_OK), node
     assert (ws / "install" / "sdv" / "share" / "ament_index" / "resource_index" / "packages" / "sdv").exists()
     assert (ws / "install" / "sdv" / "share" / "sdv" / "package.xml").exists()
+    assert (ws / "install" / "sdv_interfaces" / "share" / "sdv_interfaces" / "msg" / "VehicleControl.msg").exists()
     # the launch file and the params file it shares with sdv-graph are installed
     assert (ws / "install" / "sdv" / "share" / "sdv" / "launch" / "sdv.launch.py").is_file()
     assert (ws / "install" / "sdv" / "share" / "sdv" / "config" / "sdv.yaml").is_file()

@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     from rosgraph_msgs.msg import Clock
 
     from sdv_base.ros_graph import EVENTS, LATCHED, SENSOR
-    from sdv_data.bag_io import decompress_image, topic_of
+    from sdv_data.bag_io import decompress_image, image_of, topic_of
     from sdv_sim import ros_io
 
     rclpy.init()
@@ -76,8 +76,9 @@ def main(argv: list[str] | None = None) -> int:
             else (sensor if topic.startswith("camera/") or topic in ("vehicle/imu", "vehicle/gnss") else reliable)
         )
         pubs[c.topic] = node.create_publisher(cls, topic, qos)
-        if a.decompress and topic.endswith("/compressed"):
-            raw_pubs[c.topic] = node.create_publisher(Image, topic.replace("/compressed", "/image_raw"), sensor)
+        camera = image_of(topic)
+        if a.decompress and camera is not None:
+            raw_pubs[c.topic] = node.create_publisher(Image, f"camera/{camera}/image_raw", sensor)
     clock = node.create_publisher(Clock, "/clock", reliable)
     time.sleep(0.5)  # discovery
     t_first: int | None = None

@@ -23,8 +23,10 @@ import numpy as np
 from sdv_base.cli import HelpFormatter, one_line_errors
 from sdv_data.bag_io import (
     EPISODE_FILE,
+    IMAGE_TOPICS,
     PER_FRAME_TOPICS,
     BagIntegrityError,
+    image_of,
     seal,
     stored_topic,
     topic_of,
@@ -57,9 +59,13 @@ def check_bag(bag: Path) -> list[str]:
     if unique != frames:
         problems.append(f"{unique} distinct odometry stamps, episode.json says {frames} frames")
     for t in PER_FRAME_TOPICS:
-        name = stored_topic(t, True).lstrip("/")
-        if counts[name] < frames:
-            problems.append(f"{name}: {counts[name]} messages for {frames} frames")
+        # a camera under today's name or an older bag's (camera/rgb/compressed)
+        camera = t.split("/")[1] if t in IMAGE_TOPICS else None
+        names = [k for k in counts if k == t or (camera is not None and image_of(k) == camera)]
+        n = sum(counts[k] for k in names)
+        if n < frames:
+            name = names[0] if names else stored_topic(t, True).lstrip("/")
+            problems.append(f"{name}: {n} messages for {frames} frames")
     return problems
 
 

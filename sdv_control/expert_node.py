@@ -18,7 +18,7 @@ from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from sdv_interfaces.msg import ExpertCommand, GroundTruth, VehicleControl
+from sdv_interfaces.msg import ExpertCommand, GroundTruth, InstructionIntent, VehicleControl
 from std_msgs.msg import String
 
 from sdv_base import safe_json
@@ -74,7 +74,7 @@ class ExpertNode(Node):
         self.hold = IntentHold()
         self._normalized: str | None = None
         self._speed = 0.0
-        self.create_subscription(String, "instruction/intent", self._on_intent, LATCHED)
+        self.create_subscription(InstructionIntent, "instruction/intent", self._on_intent, LATCHED)
         self.create_subscription(String, "instruction/normalized", self._on_normalized, LATCHED)
         self.create_subscription(GroundTruth, "sim/ground_truth", self._on_gt, RELIABLE)
         self.create_subscription(PoseArray, "sim/npc_poses", self._on_npcs, RELIABLE)
@@ -234,8 +234,8 @@ class ExpertNode(Node):
         msg.header.stamp = stamp
         self.pub_command.publish(msg)
 
-    def _on_intent(self, msg: String) -> None:
-        if self.hold.on_intent(msg.data, self._normalized) == "cancel":
+    def _on_intent(self, msg: InstructionIntent) -> None:
+        if self.hold.on_intent(msg.intent, msg.seq, msg.instruction or None, self._normalized) == "cancel":
             self.hold.hold_until_new("cancel")  # no instruction in force: it stops and waits for one
 
     def _on_normalized(self, msg: String) -> None:

@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any
 
-from sdv_base import safe_json
 from sdv_sim.dynamics import VehicleParams
 
 COMFORT_DECEL = 2.5  # m/s^2: a firm but comfortable stop (a hard brake is 7)
@@ -38,15 +37,11 @@ class IntentHold:
     held: str | None = None  # stop | wait
     last_seq: int = 0
 
-    def on_intent(self, data: str, instruction_text: str | None) -> str | None:
-        """One instruction/intent message; returns what to do: 'hold', 'release', 'cancel'
-        or None (a malformed, repeated or stale message: one about another instruction than
-        the one in force, such as a latched intent a late-started node receives)."""
-        try:
-            msg = safe_json.loads(data)
-            name, seq, about = str(msg["intent"]), int(msg["seq"]), msg.get("instruction")
-        except (ValueError, KeyError, TypeError, OverflowError):
-            return None
+    def on_intent(self, name: str, seq: int, about: str | None, instruction_text: str | None) -> str | None:
+        """One instruction/intent message (its intent, its number, the instruction it was
+        said about or None); returns what to do: 'hold', 'release', 'cancel' or None (an
+        unknown, repeated or stale intent: one about another instruction than the one in
+        force, such as a latched intent a late-started node receives)."""
         if seq <= self.last_seq:
             return None
         self.last_seq = seq

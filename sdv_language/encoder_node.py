@@ -24,7 +24,7 @@ import time
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from sdv_interfaces.msg import InstructionEmbedding
+from sdv_interfaces.msg import InstructionEmbedding, InstructionIntent
 from std_msgs.msg import String
 
 from sdv_base.node_main import ranged, run_node
@@ -117,7 +117,7 @@ class InstructionEncoderNode(Node):
         self.pub_embedding = self.create_publisher(InstructionEmbedding, "instruction/embedding", LATCHED)
         self.pub_text = self.create_publisher(String, "instruction/normalized", LATCHED)
         self.pub_status = self.create_publisher(String, "instruction/status", RELIABLE)
-        self.pub_intent = self.create_publisher(String, "instruction/intent", LATCHED)
+        self.pub_intent = self.create_publisher(InstructionIntent, "instruction/intent", LATCHED)
         self.dialogue = Dialogue()
         self.declare_parameter(
             "max_rate_hz",
@@ -175,7 +175,9 @@ class InstructionEncoderNode(Node):
 
     def _intent(self, status: dict, intent: dict | None) -> None:
         if intent is not None:
-            self.pub_intent.publish(String(data=json.dumps(intent)))
+            msg = InstructionIntent(intent=intent["intent"], seq=int(intent["seq"]), instruction=intent["instruction"] or "")
+            msg.header.stamp = self.get_clock().now().to_msg()
+            self.pub_intent.publish(msg)
         self._publish_status(status)
         self.get_logger().info(status["says"])
 

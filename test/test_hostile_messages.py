@@ -67,7 +67,6 @@ def test_hostile_json_on_every_json_topic_leaves_every_node_up(ros_context):
         "sim/town": attacker.create_publisher(String, "sim/town", LATCHED),
         "benchmark/episode": attacker.create_publisher(String, "benchmark/episode", LATCHED),
         "instruction/status": attacker.create_publisher(String, "instruction/status", RELIABLE),
-        "instruction/intent": attacker.create_publisher(String, "instruction/intent", LATCHED),
         "instruction/text": attacker.create_publisher(String, "instruction/text", INSTRUCTION),
     }
     results: list[dict] = []

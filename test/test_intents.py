@@ -10,6 +10,7 @@ import json
 import math
 
 import pytest
+from sdv_interfaces.msg import InstructionIntent
 
 from sdv_control.intent_hold import COMFORT_DECEL, IntentHold
 from sdv_control.policy.runtime.runner import PolicyOutput
@@ -103,21 +104,21 @@ def test_the_hold_stops_comfortably_keeps_steering_and_waits_for_go_on():
     h = IntentHold()
     drive = PolicyOutput(0.1, 0.5, 0.0, target_speed=6.0)
     assert h.apply(drive, 5.0) is drive
-    msg = lambda intent, seq, about="turn left": json.dumps({"intent": intent, "seq": seq, "instruction": about})  # noqa: E731
-    assert h.on_intent(msg("stop", 1), "turn left") == "hold"
+    msg = lambda intent, seq, about="turn left": (intent, seq, about)  # noqa: E731
+    assert h.on_intent(*msg("stop", 1), "turn left") == "hold"
     out = h.apply(drive, 5.0)
     assert out.steer == 0.1 and out.throttle == 0.0 and 0.2 < out.brake < 0.6 and out.target_speed == 0.0
     assert out.stopped.startswith("stop")
     assert h.apply(drive, 0.0).brake == 0.6  # held at a standstill
     assert h.apply(drive, 5.0, inside_junction=True).throttle == 0.5  # not across the junction box
-    assert h.on_intent(msg("stop", 1), "turn left") is None  # a repeat
-    assert h.on_intent(msg("resume", 2, "turn right"), "turn left") is None  # about another instruction: stale
-    assert h.on_intent("{[[[", "turn left") is None and h.on_intent(json.dumps({"intent": "stop"}), None) is None
-    assert h.on_intent(msg("resume", 3), "turn left") == "release" and h.apply(drive, 5.0) is drive
-    assert h.on_intent(msg("wait", 4), "turn left") == "hold"
+    assert h.on_intent(*msg("stop", 1), "turn left") is None  # a repeat
+    assert h.on_intent(*msg("resume", 2, "turn right"), "turn left") is None  # about another instruction: stale
+    assert h.on_intent(*msg("fly", 3), "turn left") is None  # an intent no node knows
+    assert h.on_intent(*msg("resume", 4), "turn left") == "release" and h.apply(drive, 5.0) is drive
+    assert h.on_intent(*msg("wait", 5), "turn left") == "hold"
     h.new_instruction()
     assert h.held is None
-    assert h.on_intent(msg("cancel", 5), "turn left") == "cancel"
+    assert h.on_intent(*msg("cancel", 6), "turn left") == "cancel"
     assert COMFORT_DECEL < 4.0
 
 
@@ -142,7 +143,8 @@ def test_a_bare_negation_while_an_instruction_is_in_force_leaves_nothing_in_forc
     statuses: list[dict] = []
     intents: list[dict] = []
     probe.create_subscription(String, "instruction/status", lambda m: statuses.append(json.loads(m.data)), RELIABLE)
-    probe.create_subscription(String, "instruction/intent", lambda m: intents.append(json.loads(m.data)), LATCHED)
+    keep = lambda m: intents.append({"intent": m.intent, "seq": m.seq, "instruction": m.instruction or None})  # noqa: E731
+    probe.create_subscription(InstructionIntent, "instruction/intent", keep, LATCHED)
     say = probe.create_publisher(String, "instruction/text", INSTRUCTION)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(enc)

@@ -42,7 +42,12 @@ def test_colcon_build_installs_nodes_for_ros2_run(tmp_path):
     # the graph's messages are a package of their own, built beside sdv (a full install has tf2_msgs)
     shutil.copytree(os.path.join(ROOT, "interfaces", "sdv_interfaces"), ws / "src" / "sdv_interfaces")
     colcon = os.path.join(os.path.dirname(sys.executable), "colcon")
-    r = subprocess.run([colcon, "build", "--base-paths", "src"], cwd=ws, capture_output=True, text=True, timeout=300)
+    # the venv is the ROS prefix here: what sourcing /opt/ros/jazzy/setup.bash sets on a full install
+    env = dict(os.environ, CMAKE_PREFIX_PATH=sys.prefix, AMENT_PREFIX_PATH=sys.prefix)
+    args = ["--cmake-args", f"-DPython3_EXECUTABLE={sys.executable}", "-DBUILD_TESTING=OFF"]
+    r = subprocess.run(
+        [colcon, "build", "--base-paths", "src", *args], cwd=ws, env=env, capture_output=True, text=True, timeout=300
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     lib = ws / "install" / "sdv" / "lib" / "sdv"
     for node in NODES:

@@ -10,6 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/SimEvent.msg"
   "msg/SimEvents.msg"
   "msg/InstructionEmbedding.msg"
+  "msg/InstructionIntent.msg"
   "msg/ExpertCommand.msg"
   "msg/VisibleBuilding.msg"
   "msg/GroundTruth.msg"

@@ -3,7 +3,7 @@
 <package format="3">
   <name>sdv_interfaces</name>
   <version>0.1.0</version>
-  <description>Messages of the sdv graph: the vehicle control, the instruction's embedding, the policy's prediction, the expert's command, the simulator's ground truth and its events.</description>
+  <description>Messages of the sdv graph: the vehicle control, the instruction's embedding and the passenger's intents, the policy's prediction, the expert's command, the simulator's ground truth and its events.</description>
   <maintainer email="dev@sdv.invalid">sdv developers</maintainer>
   <license>Apache-2.0</license>
   <buildtool_depend>ament_cmake</buildtool_depend>

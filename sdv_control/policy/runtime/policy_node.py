@@ -31,7 +31,14 @@ from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from sdv_interfaces.msg import ExpertCommand, GroundTruth, InstructionEmbedding, PolicyPrediction, VehicleControl
+from sdv_interfaces.msg import (
+    ExpertCommand,
+    GroundTruth,
+    InstructionEmbedding,
+    InstructionIntent,
+    PolicyPrediction,
+    VehicleControl,
+)
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
@@ -153,7 +160,7 @@ class PolicyNode(Node):
         # the passenger's stop / wait / go on / cancel (sdv_language.dialogue), and the text they apply to
         self.hold = IntentHold()
         self._normalized: str | None = None
-        self.create_subscription(String, "instruction/intent", self._on_intent, LATCHED)
+        self.create_subscription(InstructionIntent, "instruction/intent", self._on_intent, LATCHED)
         self.create_subscription(String, "instruction/normalized", self._on_normalized, LATCHED)
         if DEPTH in needs:
             self.create_subscription(Image, "camera/depth/image_raw", self._into(DEPTH), CAMERA_QOS)
@@ -202,8 +209,8 @@ class PolicyNode(Node):
         if self._reads_text:
             self.instruction_text = msg.data
 
-    def _on_intent(self, msg: String) -> None:
-        what = self.hold.on_intent(msg.data, self._normalized)
+    def _on_intent(self, msg: InstructionIntent) -> None:
+        what = self.hold.on_intent(msg.intent, msg.seq, msg.instruction or None, self._normalized)
         if what == "cancel":
             # a comfortable stop, held until the next instruction (forgetting the embedding
             # would brake the car at once, with the full brake)

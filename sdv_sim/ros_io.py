@@ -1,4 +1,7 @@
-"""Conversions between simulator observations and standard ROS 2 messages.
+"""Conversions between simulator observations and their ROS 2 messages: the standard
+ones (images, odometry, IMU, GNSS, TF) and sdv_interfaces' (control, ground truth,
+events), and the readers that take a message from the live graph or from a bag recorded
+before a topic was typed (a DiagnosticArray of strings) alike.
 
 Message classes only (no rclpy node machinery), so they are testable without DDS and
 shared by every node that reads what the sim publishes. Images are filled from bytes,

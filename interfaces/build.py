@@ -112,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     if shutil.which("cmake") is None:
         raise SystemExit("interfaces: cmake is not on PATH (install cmake and a C/C++ compiler to build the messages)")
     stamps = read_stamp(prefix)
+    repointed = False
     for name in PACKAGES:
         pkg = HERE / name
         digest = source_hash(pkg)
@@ -120,7 +121,9 @@ def main(argv: list[str] | None = None) -> int:
         if not args.force and stamps.get(name) == digest and installed_in(prefix, name):
             continue
         t0 = time.monotonic()
-        repoint_manylinux_includes(prefix)
+        if not repointed:
+            repoint_manylinux_includes(prefix)
+            repointed = True
         build(pkg, prefix, args.jobs)
         stamps[name] = digest
         write_stamp(prefix, stamps)

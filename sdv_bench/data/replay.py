@@ -54,8 +54,10 @@ def main(argv: list[str] | None = None) -> int:
     from rosgraph_msgs.msg import Clock
 
     from sdv_base.ros_graph import EVENTS, LATCHED, SENSOR
-    from sdv_data.bag_io import decompress_image, image_of, topic_of
+    from sdv_data.bag_io import LATCHED_TOPICS, SENSOR_TOPICS, decompress_image, image_of, topic_of
     from sdv_sim import ros_io
+
+    latched_names = {t.lstrip("/") for t in LATCHED_TOPICS}
 
     rclpy.init()
     node = rclpy.create_node("replay")
@@ -66,15 +68,15 @@ def main(argv: list[str] | None = None) -> int:
 
     for c in reader.connections:
         topic = topic_of(c)  # published relative to the node, as the live graph's nodes do
-        if a.topics and topic not in {t.lstrip("/") for t in a.topics}:
+        # the recorded /clock is left out: the replay's own follows the bag (below), and a
+        # second publisher would double it
+        if topic == "clock" or (a.topics and topic not in {t.lstrip("/") for t in a.topics}):
             continue
         pkg, _, name = c.msgtype.split("/")
         cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
-        qos = (
-            latched
-            if topic in ("instruction/text", "sim/town")
-            else (sensor if topic.startswith("camera/") or topic in ("vehicle/imu", "vehicle/gnss") else reliable)
-        )
+        # offered as the live publishers offer them (bag_io's table): the town, the instruction
+        # and the static transforms latched, the cameras and the IMU / GNSS as sensor data
+        qos = latched if topic in latched_names else (sensor if image_of(topic) or topic in SENSOR_TOPICS else reliable)
         pubs[c.topic] = node.create_publisher(cls, topic, qos)
         camera = image_of(topic)
         if a.decompress and camera is not None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import json
 import os
 import struct
@@ -38,6 +39,7 @@ CHANNELS = (
 )
 
 
+@functools.lru_cache(maxsize=32)
 def _decoder(schema_name: str, schema_b64: str):
     """A protobuf message class from the schema the server advertised (a FileDescriptorSet)."""
     import base64
